@@ -1,0 +1,231 @@
+"""Typed configuration: YAML files → dataclasses, with errors that name the file, field and reason.
+
+Pure (no middleware). Nodes, the simulator, the controller and the launcher all load their
+parameters through here so that a bad file or value fails the same clear way everywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+T = TypeVar("T")
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+CONFIG_DIR = REPO_ROOT / "configs"
+
+
+class ConfigError(ValueError):
+    """A configuration problem, located by file, field (dotted path) and line when known."""
+
+    def __init__(self, reason: str, file: str | Path | None = None, field: str | None = None,
+                 line: int | None = None):
+        self.reason, self.file, self.field, self.line = reason, file, field, line
+        where = []
+        if file is not None:
+            where.append(f"{file}" + (f":{line}" if line is not None else ""))
+        if field:
+            where.append(f"field '{field}'")
+        super().__init__((": ".join([", ".join(where), reason])) if where else reason)
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """A path as given, else relative to the repository's configs/ folder."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    candidate = CONFIG_DIR / p
+    return candidate if candidate.exists() else p
+
+
+def load_yaml(path: str | Path) -> Any:
+    """Parse a YAML file; syntax errors become ConfigError with the line."""
+    p = resolve_config_path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ConfigError(f"cannot read file ({e.strerror or e})", file=p) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        line = mark.line + 1 if mark is not None else None
+        raise ConfigError(f"invalid YAML: {getattr(e, 'problem', None) or e}", file=p, line=line) from None
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """'a.b=value' → ('a.b', yaml-parsed value)."""
+    if "=" not in text:
+        raise ConfigError(f"override '{text}' is not of the form name=value")
+    key, _, value = text.partition("=")
+    return key.strip(), yaml.safe_load(value) if value.strip() else ""
+
+
+def _coerce(tp: Any, value: Any, field: str, file: Any) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(a, value, field, file)
+            except ConfigError as e:
+                errors.append(e.reason)
+        raise ConfigError("; ".join(errors) or "no matching type", file=file, field=field)
+    if origin is typing.Literal:
+        if value not in args:
+            raise ConfigError(f"must be one of {list(args)}, got {value!r}", file=file, field=field)
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"expected a mapping, got {type(value).__name__}", file=file, field=field)
+        return from_dict(tp, value, file=file, prefix=field + ".")
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"expected a list, got {type(value).__name__}", file=file, field=field)
+        inner = args[0] if args else Any
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(args) != len(value):
+                raise ConfigError(f"expected {len(args)} items, got {len(value)}", file=file, field=field)
+            return tuple(_coerce(a, v, f"{field}[{i}]", file) for i, (a, v) in enumerate(zip(args, value)))
+        items = [_coerce(inner, v, f"{field}[{i}]", file) for i, v in enumerate(value)]
+        return items if origin is list else tuple(items)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"expected a mapping, got {type(value).__name__}", file=file, field=field)
+        vt = args[1] if len(args) == 2 else Any
+        return {k: _coerce(vt, v, f"{field}.{k}", file) for k, v in value.items()}
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"expected true/false, got {value!r}", file=file, field=field)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"expected an integer, got {value!r}", file=file, field=field)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"expected a number, got {value!r}", file=file, field=field)
+        if not math.isfinite(value):
+            raise ConfigError(f"must be finite, got {value!r}", file=file, field=field)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"expected a string, got {value!r}", file=file, field=field)
+        return value
+    return value
+
+
+def from_dict(cls: type[T], data: dict | None, file: Any = None, prefix: str = "") -> T:
+    """Build dataclass `cls` from a mapping: unknown keys and wrong types raise ConfigError.
+
+    A dataclass may define `validate(self)` raising ValueError for range checks; its message is
+    reported as the reason (and names the field if the message starts with '<field>:').
+    """
+    data = data or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"expected a mapping, got {type(data).__name__}", file=file, field=prefix[:-1] or None)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"unknown key (known: {', '.join(sorted(fields))})", file=file,
+                          field=prefix + str(unknown[0]))
+    kwargs = {name: _coerce(hints[name], value, prefix + name, file) for name, value in data.items()}
+    try:
+        obj = cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(str(e), file=file, field=prefix[:-1] or None) from None
+    check = getattr(obj, "validate", None)
+    if callable(check):
+        try:
+            check()
+        except ValueError as e:
+            msg = str(e)
+            name, sep, reason = msg.partition(":")
+            if sep and name.strip() in fields:
+                raise ConfigError(reason.strip(), file=file, field=prefix + name.strip()) from None
+            raise ConfigError(msg, file=file, field=prefix[:-1] or None) from None
+    return obj
+
+
+def set_dotted(data: dict, key: str, value: Any) -> None:
+    """data['a']['b'] = value for key 'a.b', creating mappings on the way."""
+    parts = key.split(".")
+    cur = data
+    for part in parts[:-1]:
+        nxt = cur.get(part)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            cur[part] = nxt
+        cur = nxt
+    cur[parts[-1]] = value
+
+
+def load_dataclass(cls: type[T], path: str | Path | None = None, overrides: dict[str, Any] | None = None,
+                   section: str | None = None) -> T:
+    """Load `cls` from a YAML file (optionally one top-level `section` of it) plus dotted overrides."""
+    data: dict = {}
+    file = None
+    if path is not None:
+        file = resolve_config_path(path)
+        loaded = load_yaml(file)
+        if loaded is None:
+            loaded = {}
+        if not isinstance(loaded, dict):
+            raise ConfigError("top level must be a mapping", file=file)
+        if section is not None:
+            loaded = loaded.get(section, {}) or {}
+        data = dict(loaded)
+    for key, value in (overrides or {}).items():
+        set_dotted(data, key, value)
+    return from_dict(cls, data, file=file)
+
+
+def to_dict(obj: Any) -> dict:
+    """Dataclass → plain dict (for metadata records and parameter listings)."""
+    return dataclasses.asdict(obj)
+
+
+@dataclasses.dataclass(frozen=True)
+class VehicleGeometry:
+    """The vehicle facts the simulator and the controller's motion model share (configs/vehicle/*.yaml)."""
+
+    wheel_radius: float
+    track_width: float
+    max_wheel_speed: float
+
+    @property
+    def max_speed(self) -> float:
+        return self.wheel_radius * self.max_wheel_speed
+
+
+def load_vehicle_geometry(path: str | Path = "vehicle/warthog.yaml") -> VehicleGeometry:
+    """Read just the shared geometry keys from a vehicle config (the rest is the simulator's)."""
+    file = resolve_config_path(path)
+    data = load_yaml(file)
+    if not isinstance(data, dict):
+        raise ConfigError("top level must be a mapping", file=file)
+    out = {}
+    for key in ("wheel_radius", "track_width", "max_wheel_speed"):
+        if key not in data:
+            raise ConfigError("missing", file=file, field=key)
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise ConfigError(f"must be a positive number, got {value!r}", file=file, field=key)
+        out[key] = float(value)
+    return VehicleGeometry(**out)
