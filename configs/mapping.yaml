@@ -1,0 +1,18 @@
+# Semantic mapping: labelled hits (lidar or semantic patch) → rolling C×H×W class grid in `odom`.
+# Loaded by stack.mapping.config.load_mapping_config; unknown keys or bad values fail with file + field.
+grid:
+  width: 100               # cells along x (as in the paper: 100 × 100 at 0.4 m = 40 m × 40 m)
+  height: 100              # cells along y
+  resolution: 0.4          # m per cell
+  max_range: 20.0          # m, horizontal; farther hits are ignored (and counted)
+  min_range: 0.0           # m, nearer hits (self-hits) are ignored (and counted)
+  follow_robot: true       # the grid scrolls with the robot, by whole cells
+  hit_weight: 1.0          # evidence per labelled hit
+  dirichlet_prior: 0.0     # per-class pseudo-count when turning evidence into probabilities
+  decay_half_life_s: 0.0   # s; 0 = keep evidence forever (static world)
+  forget_below: 0.05       # with decay: a cell whose total evidence falls below this is unknown again
+  unknown_label: -1        # label of never-observed cells
+node:
+  rate_hz: 10.0            # semantic grid publishing rate (realtime mode)
+  source: lidar            # lidar | patch | ground_truth
+  frame_id: odom

@@ -1,0 +1,288 @@
+"""Rolling semantic grid: labelled hits → per-cell class evidence → C×H×W class probabilities.
+
+Pure numpy core of the mapping module (no middleware). The grid lives in the `odom` frame and is
+centred on the robot; it scrolls by whole cells so that its origin stays a multiple of the
+resolution and the evidence of the cells that stay in view is kept exactly. Hits arrive in the
+robot's `base_link` frame with the robot's ESTIMATED pose, so odometry drift shows in the map as it
+would on a real robot. Grid conventions (DESIGN.md): rows = H along y, cols = W along x, origin =
+position of the corner of cell (0, 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from stack.mapping.config import GridConfig
+
+
+@dataclass(frozen=True)
+class FuseStats:
+    """What one fuse() call did with its hits; every hit lands in exactly one count."""
+
+    fused: int = 0
+    nan_hits: int = 0          # a non-finite coordinate
+    out_of_range: int = 0      # horizontal distance outside [min_range, max_range]
+    bad_label: int = 0         # label not an index into the class list
+    outside_grid: int = 0      # in range but outside the grid's current extent
+    nan_pose: bool = False     # the whole scan was ignored: its pose was not finite
+
+    @property
+    def ignored(self) -> int:
+        return self.nan_hits + self.out_of_range + self.bad_label + self.outside_grid
+
+
+@dataclass
+class MappingCounters:
+    """Running totals since construction (or reset_counters()), for status/diagnostics."""
+
+    scans: int = 0
+    scans_empty: int = 0
+    scans_nan_pose: int = 0
+    hits_fused: int = 0
+    hits_nan: int = 0
+    hits_out_of_range: int = 0
+    hits_bad_label: int = 0
+    hits_outside_grid: int = 0
+    hits_nan_pose: int = 0     # hits dropped with their scan because the pose was not finite
+    recenters: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+
+class SemanticGrid:
+    """Rolling H×W grid of per-class hit evidence around the robot, in the odom frame."""
+
+    def __init__(self, config: GridConfig, class_names: Sequence[str]):
+        if not class_names:
+            raise ValueError("SemanticGrid needs at least one class name")
+        if len(class_names) > 127:
+            raise ValueError(f"at most 127 classes fit an int8 label, got {len(class_names)}")
+        self.config = config
+        self.class_names: tuple[str, ...] = tuple(class_names)
+        self._evidence = np.zeros((len(self.class_names), config.height, config.width), dtype=np.float32)
+        self._origin_index = np.array([-(config.width // 2), -(config.height // 2)], dtype=np.int64)
+        self._last_stamp_s: float | None = None
+        self.counters = MappingCounters()
+
+    # ----------------------------------------------------------------- geometry
+    @property
+    def resolution(self) -> float:
+        return self.config.resolution
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) = (rows along y, cols along x)."""
+        return self.config.height, self.config.width
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.class_names)
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        """Odom-frame position of the corner of cell (0, 0); always a multiple of the resolution."""
+        index_x, index_y = self._origin_index
+        return float(index_x * self.resolution), float(index_y * self.resolution)
+
+    def cell_of(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col) of odom-frame points under the current origin; not bounds-checked."""
+        global_col = np.floor(np.asarray(x, dtype=np.float64) / self.resolution).astype(np.int64)
+        global_row = np.floor(np.asarray(y, dtype=np.float64) / self.resolution).astype(np.int64)
+        return global_row - self._origin_index[1], global_col - self._origin_index[0]
+
+    def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """Odom-frame x (W,) and y (H,) of the cell centres."""
+        height, width = self.shape
+        xs = (self._origin_index[0] + np.arange(width) + 0.5) * self.resolution
+        ys = (self._origin_index[1] + np.arange(height) + 0.5) * self.resolution
+        return xs, ys
+
+    def recenter(self, x: float, y: float) -> bool:
+        """Scroll the grid by whole cells so that (x, y) sits in its centre cell; True if it moved.
+
+        Evidence of cells that stay inside the grid is kept; cells scrolled out are dropped and the
+        newly exposed cells start unknown.
+        """
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return False
+        height, width = self.shape
+        new_index = np.array([math.floor(x / self.resolution) - width // 2,
+                              math.floor(y / self.resolution) - height // 2], dtype=np.int64)
+        shift_x, shift_y = (int(v) for v in new_index - self._origin_index)
+        if shift_x == 0 and shift_y == 0:
+            return False
+        self._evidence = _shifted(self._evidence, shift_y, shift_x)
+        self._origin_index = new_index
+        self.counters.recenters += 1
+        return True
+
+    # ----------------------------------------------------------------- fusion
+    def fuse(self, hits_xyz: np.ndarray, labels: np.ndarray, pose_xyyaw: Sequence[float],
+             stamp_s: float | None = None) -> FuseStats:
+        """Add one scan: hits (N×3, base_link) with class labels (N,) seen from `pose` (x, y, yaw in odom).
+
+        Non-finite hits, hits out of range, hits with a label outside the class list and hits
+        outside the grid are ignored and counted; a non-finite pose drops the whole scan (counted).
+        With `stamp_s` and a decay half-life configured, old evidence decays first.
+        """
+        hits = np.asarray(hits_xyz)
+        labels = np.asarray(labels)
+        if hits.ndim != 2 or hits.shape[1] < 2:
+            raise ValueError(f"hits must be N×3 (or N×2), got shape {hits.shape}")
+        if labels.shape != (hits.shape[0],):
+            raise ValueError(f"labels must have shape ({hits.shape[0]},), got {labels.shape}")
+        pose = np.asarray(pose_xyyaw, dtype=np.float64)
+        if pose.shape != (3,):
+            raise ValueError(f"pose must be (x, y, yaw), got shape {pose.shape}")
+        self.counters.scans += 1
+        count = hits.shape[0]
+        if not np.isfinite(pose).all():
+            self.counters.scans_nan_pose += 1
+            self.counters.hits_nan_pose += count
+            return FuseStats(nan_pose=True)
+        if stamp_s is not None:
+            self.advance_time(stamp_s)
+        if self.config.follow_robot:
+            self.recenter(pose[0], pose[1])
+        if count == 0:
+            self.counters.scans_empty += 1
+            return FuseStats()
+
+        cfg = self.config
+        finite = np.isfinite(hits).all(axis=1)
+        range_sq = hits[:, 0].astype(np.float64) ** 2 + hits[:, 1].astype(np.float64) ** 2
+        with np.errstate(invalid="ignore"):
+            in_range = (range_sq >= cfg.min_range ** 2) & (range_sq <= cfg.max_range ** 2)
+        label_ok = (labels >= 0) & (labels < self.num_classes)
+        keep = finite & in_range & label_ok
+
+        cos_yaw, sin_yaw = math.cos(pose[2]), math.sin(pose[2])
+        bx, by = hits[keep, 0].astype(np.float64), hits[keep, 1].astype(np.float64)
+        row, col = self.cell_of(pose[0] + cos_yaw * bx - sin_yaw * by, pose[1] + sin_yaw * bx + cos_yaw * by)
+        height, width = self.shape
+        inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
+        kept_labels = labels[keep][inside].astype(np.int64)
+        flat = (kept_labels * height + row[inside]) * width + col[inside]
+        counts = np.bincount(flat, minlength=self._evidence.size)
+        self._evidence += (counts.reshape(self._evidence.shape) * cfg.hit_weight).astype(np.float32)
+
+        stats = FuseStats(
+            fused=int(flat.size),
+            nan_hits=int(np.count_nonzero(~finite)),
+            out_of_range=int(np.count_nonzero(finite & ~in_range)),
+            bad_label=int(np.count_nonzero(finite & in_range & ~label_ok)),
+            outside_grid=int(inside.size - flat.size),
+        )
+        c = self.counters
+        c.hits_fused += stats.fused
+        c.hits_nan += stats.nan_hits
+        c.hits_out_of_range += stats.out_of_range
+        c.hits_bad_label += stats.bad_label
+        c.hits_outside_grid += stats.outside_grid
+        return stats
+
+    def advance_time(self, stamp_s: float) -> None:
+        """Decay evidence by the time elapsed since the last stamp (no-op without a half-life)."""
+        if not math.isfinite(stamp_s):
+            return
+        if self._last_stamp_s is not None and stamp_s > self._last_stamp_s:
+            self.decay(stamp_s - self._last_stamp_s)
+        if self._last_stamp_s is None or stamp_s > self._last_stamp_s:
+            self._last_stamp_s = stamp_s
+
+    def decay(self, dt_s: float) -> None:
+        """Scale all evidence by 0.5^(dt / half-life); cells that fall below `forget_below` become unknown."""
+        if not self.config.decays or not dt_s > 0:
+            return
+        self._evidence *= np.float32(0.5 ** (dt_s / self.config.decay_half_life_s))
+        faded = self._evidence.sum(axis=0) < self.config.forget_below
+        self._evidence[:, faded] = 0.0
+
+    def fill_from_truth(self, truth_labels: np.ndarray, truth_origin: Sequence[float],
+                        truth_resolution: float, center_xy: Sequence[float] | None = None,
+                        grid_to_truth: Sequence[float] | None = None) -> int:
+        """Replace the grid's content by a ground-truth label grid sampled at the cell centres.
+
+        `truth_labels` is an int H'×W' grid (negative = unknown) with its own origin/resolution; cells
+        whose centre falls outside it, or on an unknown truth label, become unknown. `grid_to_truth` is
+        the pose (x, y, yaw) of this grid's frame in the truth's frame (default: the same frame), e.g.
+        the world → odom transform when the truth map is in `world`. Returns the number of known cells.
+        """
+        truth = np.asarray(truth_labels)
+        if truth.ndim != 2:
+            raise ValueError(f"truth labels must be H×W, got shape {truth.shape}")
+        if not truth_resolution > 0:
+            raise ValueError(f"truth resolution must be > 0, got {truth_resolution}")
+        if center_xy is not None:
+            self.recenter(float(center_xy[0]), float(center_xy[1]))
+        xs, ys = self.cell_centers()
+        grid_x, grid_y = np.meshgrid(xs, ys)  # H×W each
+        if grid_to_truth is not None:
+            tx, ty, tyaw = (float(v) for v in grid_to_truth)
+            cos_yaw, sin_yaw = math.cos(tyaw), math.sin(tyaw)
+            grid_x, grid_y = (tx + cos_yaw * grid_x - sin_yaw * grid_y,
+                              ty + sin_yaw * grid_x + cos_yaw * grid_y)
+        truth_col = np.floor((grid_x - truth_origin[0]) / truth_resolution).astype(np.int64)
+        truth_row = np.floor((grid_y - truth_origin[1]) / truth_resolution).astype(np.int64)
+        inside = ((truth_row >= 0) & (truth_row < truth.shape[0])
+                  & (truth_col >= 0) & (truth_col < truth.shape[1]))
+        sampled = np.full(self.shape, -1, dtype=np.int64)
+        sampled[inside] = truth[truth_row[inside], truth_col[inside]]
+        known = (sampled >= 0) & (sampled < self.num_classes)
+        rows, cols = np.nonzero(known)
+        self._evidence[:] = 0.0
+        self._evidence[sampled[rows, cols], rows, cols] = self.config.hit_weight
+        return int(rows.size)
+
+    def reset(self) -> None:
+        """Forget all evidence (the origin and counters stay)."""
+        self._evidence[:] = 0.0
+        self._last_stamp_s = None
+
+    # ----------------------------------------------------------------- outputs
+    @property
+    def evidence(self) -> np.ndarray:
+        """C×H×W accumulated (possibly decayed) hit evidence; a read-only view."""
+        view = self._evidence.view()
+        view.flags.writeable = False
+        return view
+
+    def observed(self) -> np.ndarray:
+        """H×W bool: the cell has evidence (otherwise it is unknown)."""
+        return self._evidence.sum(axis=0) > 0
+
+    def probabilities(self) -> np.ndarray:
+        """C×H×W float32 class probabilities (sum to 1 on observed cells, all zero on unknown cells)."""
+        total = self._evidence.sum(axis=0)
+        prior = np.float32(self.config.dirichlet_prior)
+        numerator = self._evidence + prior
+        denominator = total + prior * self.num_classes
+        probs = np.zeros_like(self._evidence)
+        np.divide(numerator, denominator, out=probs, where=(total > 0)[None, :, :])
+        return probs
+
+    def labels(self) -> np.ndarray:
+        """H×W int8 most likely class index; `unknown_label` (−1) where never observed."""
+        out = np.argmax(self._evidence, axis=0).astype(np.int8)
+        out[self._evidence.sum(axis=0) <= 0] = self.config.unknown_label
+        return out
+
+
+def _shifted(array: np.ndarray, shift_rows: int, shift_cols: int) -> np.ndarray:
+    """out[..., r, c] = array[..., r + shift_rows, c + shift_cols], zero where that falls outside."""
+    out = np.zeros_like(array)
+    height, width = array.shape[-2:]
+    if abs(shift_rows) >= height or abs(shift_cols) >= width:
+        return out
+    dst_rows = slice(max(0, -shift_rows), height - max(0, shift_rows))
+    src_rows = slice(max(0, shift_rows), height - max(0, -shift_rows))
+    dst_cols = slice(max(0, -shift_cols), width - max(0, shift_cols))
+    src_cols = slice(max(0, shift_cols), width - max(0, -shift_cols))
+    out[..., dst_rows, dst_cols] = array[..., src_rows, src_cols]
+    return out

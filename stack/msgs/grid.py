@@ -1,0 +1,100 @@
+"""foxglove.Grid ⇄ named H×W numpy layers (pure protobuf + numpy).
+
+Every map layer in Bushwhack travels as a foxglove.Grid so that it opens in Foxglove as it is.
+Layers are packed per cell, in the order given, without padding (cell_stride = sum of the layer
+item sizes, row_stride = W · cell_stride), little-endian. Grid conventions (DESIGN.md): row-major,
+rows = H along y, cols = W along x, `pose` = position of the corner of cell (0, 0), axis-aligned.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+
+NumericType = PackedElementField.NumericType
+
+_DTYPE_TO_TYPE: dict[np.dtype, int] = {
+    np.dtype("u1"): NumericType.UINT8,
+    np.dtype("i1"): NumericType.INT8,
+    np.dtype("<u2"): NumericType.UINT16,
+    np.dtype("<i2"): NumericType.INT16,
+    np.dtype("<u4"): NumericType.UINT32,
+    np.dtype("<i4"): NumericType.INT32,
+    np.dtype("<f4"): NumericType.FLOAT32,
+    np.dtype("<f8"): NumericType.FLOAT64,
+}
+_TYPE_TO_DTYPE: dict[int, np.dtype] = {v: k for k, v in _DTYPE_TO_TYPE.items()}
+
+
+def _wire_dtype(array: np.ndarray, name: str) -> np.dtype:
+    dtype = array.dtype.newbyteorder("<") if array.dtype.byteorder == ">" else array.dtype
+    if dtype not in _DTYPE_TO_TYPE:
+        raise ValueError(f"grid field '{name}': dtype {array.dtype} has no foxglove numeric type "
+                         f"(use one of {', '.join(str(d) for d in _DTYPE_TO_TYPE)})")
+    return np.dtype(dtype).newbyteorder("<")
+
+
+def grid_to_msg(fields: dict[str, np.ndarray], origin: tuple[float, float], resolution: float,
+                frame_id: str = "odom", stamp_ns: int = 0) -> Grid:
+    """Pack H×W layers (one per field, same shape, any foxglove numeric dtype) into a foxglove.Grid."""
+    if not fields:
+        raise ValueError("grid_to_msg needs at least one field")
+    shapes = {np.shape(a) for a in fields.values()}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        raise ValueError(f"grid fields must all be H×W arrays of one shape, got {sorted(shapes)}")
+    height, width = next(iter(shapes))
+    cell_dtype = np.dtype([(name, _wire_dtype(np.asarray(a), name)) for name, a in fields.items()])
+    cells = np.empty((height, width), dtype=cell_dtype)
+    for name, array in fields.items():
+        cells[name] = array
+
+    msg = Grid()
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(stamp_ns), 1_000_000_000)
+    msg.frame_id = frame_id
+    msg.pose.position.x, msg.pose.position.y = float(origin[0]), float(origin[1])
+    msg.pose.orientation.w = 1.0
+    msg.column_count = width
+    msg.cell_size.x = msg.cell_size.y = float(resolution)
+    msg.cell_stride = cell_dtype.itemsize
+    msg.row_stride = cell_dtype.itemsize * width
+    for name in cell_dtype.names:
+        dtype, offset = cell_dtype.fields[name][:2]
+        msg.fields.add(name=name, offset=offset, type=_DTYPE_TO_TYPE[dtype])
+    msg.data = cells.tobytes()
+    return msg
+
+
+def msg_to_grid(msg: Grid) -> tuple[dict[str, np.ndarray], tuple[float, float], float]:
+    """Unpack a foxglove.Grid into ({field: H×W array}, origin (x, y), resolution).
+
+    Raises ValueError on a grid this stack cannot interpret (rotated pose, non-square cells,
+    sizes that do not add up), so a malformed message is reported instead of misread.
+    """
+    q = msg.pose.orientation
+    if not np.allclose([q.x, q.y, q.z], 0.0, atol=1e-9):  # w = 0 (unset) or ±1 both mean identity
+        raise ValueError("grid pose must be axis-aligned (identity orientation)")
+    if msg.cell_size.x <= 0 or not np.isclose(msg.cell_size.x, msg.cell_size.y):
+        raise ValueError(f"grid cells must be square and positive, got {msg.cell_size.x}×{msg.cell_size.y}")
+    width, cell_stride, row_stride = msg.column_count, msg.cell_stride, msg.row_stride
+    if width <= 0 or cell_stride <= 0 or row_stride < width * cell_stride:
+        raise ValueError(f"inconsistent grid layout: column_count={width}, cell_stride={cell_stride}, "
+                         f"row_stride={row_stride}")
+    if len(msg.data) % row_stride:
+        raise ValueError(f"grid data length {len(msg.data)} is not a multiple of row_stride {row_stride}")
+    height = len(msg.data) // row_stride
+    names, formats, offsets = [], [], []
+    for field in msg.fields:
+        if field.type not in _TYPE_TO_DTYPE:
+            raise ValueError(f"grid field '{field.name}' has unsupported numeric type {field.type}")
+        dtype = _TYPE_TO_DTYPE[field.type]
+        if field.offset + dtype.itemsize > cell_stride:
+            raise ValueError(f"grid field '{field.name}' overruns the cell stride {cell_stride}")
+        names.append(field.name)
+        formats.append(dtype)
+        offsets.append(field.offset)
+    cell_dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": cell_stride})
+    rows = np.frombuffer(msg.data, dtype=np.uint8).reshape(height, row_stride)[:, : width * cell_stride]
+    cells = np.ascontiguousarray(rows).view(cell_dtype).reshape(height, width)
+    fields = {name: np.ascontiguousarray(cells[name]) for name in names}
+    return fields, (msg.pose.position.x, msg.pose.position.y), float(msg.cell_size.x)
