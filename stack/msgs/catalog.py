@@ -52,12 +52,10 @@ CATALOG: dict[str, TopicSpec] = {s.path: s for s in [
     _T("control", "wheel_cmd", "bushwhack.WheelCommand", "newest", 1, actuator=True),
     _T("control", "trajectory", "foxglove.SceneUpdate", "newest", 1, doc="MPPI optimal trajectory"),
     _T("control", "rollouts", "foxglove.SceneUpdate", "newest", 1, doc="a sample of MPPI rollouts"),
-    _T("control", "status", "bushwhack.ControllerStatus", "newest", 4),
+    _T("control", "state", "bushwhack.ControllerStatus", "newest", 4, doc="driving/stopped and why"),
     # mission
     _T("mission", "goal", "bushwhack.Goal", "newest", 4),
-    _T("mission", "status", "bushwhack.NavStatus", "fifo", 64),
-    # launcher
-    _T("launcher", "node_event", "bushwhack.NodeEvent", "fifo", 256),
+    _T("mission", "nav_status", "bushwhack.NavStatus", "fifo", 64),
 ]}
 
 # Published by every node under its own id: bw/<robot>/<node>/<topic>.
@@ -65,9 +63,12 @@ NODE_TOPICS: dict[str, TopicSpec] = {s.name: s for s in [
     _T("*", "status", "bushwhack.NodeStatus", "newest", 8),
     _T("*", "log", "foxglove.Log", "fifo", 256),
     _T("*", "param_event", "bushwhack.ParamEvent", "fifo", 64),
-    _T("*", "node_event", "bushwhack.NodeEvent", "fifo", 64),
+    _T("*", "node_event", "bushwhack.NodeEvent", "fifo", 256, doc="lifecycle; the launcher's: starts, swaps"),
     _T("*", "ack", "bushwhack.TickAck", "fifo", 1024),
 ]}
+
+# A module topic must not shadow a per-node topic (a node's id is often its module's name).
+assert not {s.name for s in CATALOG.values()} & set(NODE_TOPICS), "catalog topic shadows a per-node topic"
 
 PREFIX = "bw"
 

@@ -1,0 +1,2 @@
+"""The only package that imports zenoh: sessions, the Node base, typed pub/sub, parameters, clock,
+lockstep, liveliness and logging over Zenoh."""

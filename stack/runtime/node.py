@@ -1,0 +1,538 @@
+"""The Node base: one process's presence on the Zenoh graph.
+
+A node owns a session, typed publishers and subscribers for the catalog's topics, a parameter set
+served over a queryable, a liveliness token, a periodic status, logs published as foxglove.Log,
+and the clock (wall or sim, lockstep acknowledgements). Handlers never run on Zenoh's threads:
+Zenoh callbacks only append to a bounded per-subscription queue, and the node's single worker
+(the thread that calls `run()`) executes handlers in arrival order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import itertools
+import json
+import logging
+import os
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+from google.protobuf.message import DecodeError, Message
+
+from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs import encoding_for, key_expr, lookup_topic, message_class
+from stack.runtime.params import NoParams, ParamSet, to_json
+from stack.runtime.session import ZenohSettings, load_settings, open_session
+from stack.runtime.wire import Header, pack_header, unpack_header
+
+ALIVE = "@alive"
+LOCKSTEP = "@lockstep"
+PARAM = "@param"
+SERVICE = "@srv"
+STATUS_PERIOD_S = 1.0
+
+
+class RateLimitedWarning:
+    """At most one warning per key every `period_s`, with a count of the suppressed ones."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 5.0):
+        self.logger, self.period_s = logger, period_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warn(self, key: str, message: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -1e9) >= self.period_s:
+            extra = self._suppressed.pop(key, 0)
+            self._last[key] = now
+            self.logger.warning(message + (f" ({extra} more suppressed)" if extra else ""))
+        else:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+
+
+@dataclasses.dataclass
+class Received:
+    """What a handler gets besides the decoded message."""
+
+    key: str
+    header: Header | None
+    receipt_ns: int
+    encoding: str
+
+
+class Subscription:
+    def __init__(self, node: Node, key: str, cls: type[Message] | None, handler: Callable, queue: str,
+                 depth: int, label: str):
+        self.node, self.key, self.cls, self.handler = node, key, cls, handler
+        self.queue_policy, self.label = queue, label
+        self.items: deque = deque(maxlen=max(1, depth))
+        self.received = self.dropped = self.decode_errors = self.handled = 0
+        self._last_count, self._rate = 0, 0.0
+        self.expected_encoding = encoding_for(cls) if cls is not None else None
+        self.zsub = node.session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:  # Zenoh thread: enqueue only
+        node = self.node
+        with node._cond:
+            if len(self.items) == self.items.maxlen:
+                self.dropped += 1
+            self.received += 1
+            self.items.append((next(node._arrivals), time.time_ns(), sample))
+            node._cond.notify()
+
+    def deliver(self, receipt_ns: int, sample: zenoh.Sample) -> None:  # worker thread
+        payload = sample.payload.to_bytes()
+        encoding = str(sample.encoding)
+        att = sample.attachment
+        info = Received(str(sample.key_expr), unpack_header(att.to_bytes() if att is not None else None),
+                        receipt_ns, encoding)
+        if self.cls is None:
+            self.handler(payload, info)
+            self.handled += 1
+            return
+        if encoding != self.expected_encoding:
+            self.decode_errors += 1
+            self.node._warn.warn(f"type:{self.key}", f"dropped message on '{info.key}': encoding "
+                                 f"'{encoding}', expected '{self.expected_encoding}'")
+            return
+        msg = self.cls()
+        try:
+            msg.ParseFromString(payload)
+        except (DecodeError, ValueError, RuntimeError) as e:
+            self.decode_errors += 1
+            self.node._warn.warn(f"decode:{self.key}", f"dropped malformed {self.cls.DESCRIPTOR.full_name} on "
+                                 f"'{info.key}' ({len(payload)} bytes): {e}")
+            return
+        self.handler(msg, info)
+        self.handled += 1
+
+    def stats(self, dt: float) -> bw.TopicStats:
+        rate = (self.received - self._last_count) / dt if dt > 0 else 0.0
+        self._last_count = self.received
+        return bw.TopicStats(topic=self.label, publisher=False, count=self.received, rate_hz=rate,
+                             dropped=self.dropped, decode_errors=self.decode_errors)
+
+    def close(self) -> None:
+        try:
+            self.zsub.undeclare()
+        except zenoh.ZError:
+            pass
+
+
+class TypedPublisher:
+    """Publishes one message type on one key; stamps and sequence-numbers every message."""
+
+    def __init__(self, node: Node, key: str, cls: type[Message], label: str):
+        self.node, self.key, self.cls, self.label = node, key, cls, label
+        self.seq = 0
+        self.count, self._last_count = 0, 0
+        self.pub = node.session.declare_publisher(key, encoding=zenoh.Encoding(encoding_for(cls)))
+
+    def publish(self, msg: Message, stamp_ns: int | None = None) -> int:
+        if not isinstance(msg, self.cls):
+            raise TypeError(f"{self.label} takes {self.cls.DESCRIPTOR.full_name}, got {type(msg).__name__}")
+        self.publish_bytes(msg.SerializeToString(), stamp_ns)
+        return self.seq
+
+    def publish_bytes(self, payload: bytes, stamp_ns: int | None = None) -> None:
+        self.seq += 1
+        stamp = self.node.now_ns() if stamp_ns is None else stamp_ns
+        self.pub.put(payload, attachment=pack_header(stamp, self.seq, self.node.publisher_id))
+        self.count += 1
+
+    def stats(self, dt: float) -> bw.TopicStats:
+        rate = (self.count - self._last_count) / dt if dt > 0 else 0.0
+        self._last_count = self.count
+        return bw.TopicStats(topic=self.label, publisher=True, count=self.count, rate_hz=rate)
+
+    def close(self) -> None:
+        try:
+            self.pub.undeclare()
+        except zenoh.ZError:
+            pass
+
+
+class _ZenohLogHandler(logging.Handler):
+    """Python logging → foxglove.Log on the node's log topic."""
+
+    LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4, logging.CRITICAL: 5}
+
+    def __init__(self, node: Node):
+        super().__init__(level=logging.INFO)
+        self.node = node
+        self._cls = message_class("foxglove.Log")
+        self._busy = threading.local()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if getattr(self._busy, "on", False) or self.node._closed:
+            return
+        self._busy.on = True
+        try:
+            stamp = self.node.now_ns()
+            msg = self._cls(message=record.getMessage(), name=self.node.name, file=record.pathname,
+                            line=record.lineno, level=self.LEVELS.get(record.levelno, 2))
+            msg.timestamp.FromNanoseconds(stamp)
+            self.node._log_pub.publish(msg, stamp)
+        except Exception:  # logging must never take the node down
+            pass
+        finally:
+            self._busy.on = False
+
+
+class Node:
+    """Base class of every Bushwhack process. Subclasses set `module` and `Params`, and declare
+    their publishers/subscriptions in `setup()`."""
+
+    module: str = "node"
+    Params: type = NoParams
+
+    def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
+                 overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
+                 zenoh_config: str | None = None, lockstep: bool | None = None,
+                 after: list[str] | None = None, time_source: str | None = None):
+        env = os.environ
+        self.name = name or env.get("BW_NODE") or self.module
+        self.robot = robot or env.get("BW_ROBOT", "warthog")
+        self.lockstep = _env_bool("BW_LOCKSTEP") if lockstep is None else lockstep
+        self.after = list(after) if after is not None else [a for a in env.get("BW_AFTER", "").split(",") if a]
+        self.time_source = time_source or env.get("BW_TIME", "sim" if self.lockstep else "wall")
+        self.log = logging.getLogger(f"bw.{self.name}")
+        self._warn = RateLimitedWarning(self.log)
+        self.params = ParamSet(self.Params, params_file, overrides)
+        self.publisher_id = (os.getpid() * 2654435761 + id(self)) & 0xFFFFFFFF
+        self.started_wall = time.monotonic()
+        self.state = "starting"
+        self._cond = threading.Condition()
+        self._arrivals = itertools.count()
+        self._subs: list[Subscription] = []
+        self._pubs: dict[str, TypedPublisher] = {}
+        self._jobs: deque = deque()
+        self._timers: list[tuple[float, int, float, Callable[[], None]]] = []
+        self._timer_ids = itertools.count()
+        self._stop = threading.Event()
+        self._closed = False
+        self._sim_ns = 0
+        self._tick_pending: deque = deque()
+        self._acked: dict[str, int] = {}
+        self._zobjects: list[Any] = []
+        self._last_status = time.monotonic()
+        self.session = open_session(zenoh_settings or load_settings(zenoh_config))
+        self._log_pub = self.publisher(f"{self.name}/log")
+        self._status_pub = self.publisher(f"{self.name}/status")
+        self._param_pub = self.publisher(f"{self.name}/param_event")
+        self._event_pub = self.publisher(f"{self.name}/node_event")
+        self._ack_pub = self.publisher(f"{self.name}/ack") if self.lockstep else None
+        self.log.addHandler(_ZenohLogHandler(self))
+        self.log.setLevel(logging.INFO)
+        if self.time_source == "sim" or self.lockstep:
+            self.subscribe("sim/clock", self._on_clock, queue="fifo", depth=4096)
+        for dep in self.after:
+            self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
+        self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM}"), self._on_param_query))
+        self.every(STATUS_PERIOD_S, self._publish_status)
+        self.setup()
+        self._token = self.session.liveliness().declare_token(self.key(f"{ALIVE}/{self.name}"))
+        self._lock_token = (self.session.liveliness().declare_token(self.key(f"{LOCKSTEP}/{self.name}"))
+                            if self.lockstep else None)
+        self.state = "running"
+        self.event(bw.NodeEvent.ALIVE, f"module {self.module}, pid {os.getpid()}")
+
+    # ----- to override -------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare publishers, subscriptions and timers."""
+
+    def on_tick(self, tick: int, stamp_ns: int) -> None:
+        """Lockstep: handle sim tick `tick` (all inputs stamped up to it have been handled)."""
+
+    def on_param_change(self, name: str, old: Any, new: Any) -> None:
+        """An accepted parameter change; raise ValueError to refuse it (the change is rolled back)."""
+
+    def on_shutdown(self) -> None:
+        """Called on the worker before the session closes."""
+
+    # ----- topics ------------------------------------------------------------------------------
+    def key(self, path: str) -> str:
+        module, _, topic = path.partition("/")
+        return key_expr(self.robot, module, topic)
+
+    def _resolve(self, topic: str) -> tuple[str, str]:
+        path = topic if "/" in topic else f"{self.module}/{topic}"
+        return path, self.key(path)
+
+    def publisher(self, topic: str) -> TypedPublisher:
+        """Publisher for a catalog topic ('wheel_cmd' = this module's, or 'control/wheel_cmd')."""
+        path, key = self._resolve(topic)
+        if key not in self._pubs:
+            spec = lookup_topic(path)
+            self._pubs[key] = TypedPublisher(self, key, message_class(spec.type), path)
+        return self._pubs[key]
+
+    def subscribe(self, topic: str, handler: Callable[[Any, Received], None], *, queue: str | None = None,
+                  depth: int | None = None, raw: bool = False) -> Subscription:
+        """Subscribe a catalog topic (or, with raw=True, any key expression, handler gets bytes)."""
+        if raw:
+            sub = Subscription(self, topic, None, handler, queue or "fifo", depth or 1024, topic)
+        else:
+            path, key = self._resolve(topic)
+            spec = lookup_topic(path)
+            sub = Subscription(self, key, message_class(spec.type), handler, queue or spec.queue,
+                               depth or spec.depth, path)
+        self._subs.append(sub)
+        return sub
+
+    def service(self, name: str, handler: Callable[[dict], dict]) -> None:
+        """A JSON request/reply service at bw/<robot>/<node>/@srv/<name>, handled on the worker."""
+        def on_query(query: zenoh.Query) -> None:
+            self._submit(lambda: self._answer(query, handler))
+        self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{SERVICE}/{name}"), on_query))
+
+    def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Run `fn` on the worker every `period_s` seconds of wall time."""
+        with self._cond:
+            heapq.heappush(self._timers, (time.monotonic() + period_s, next(self._timer_ids), period_s, fn))
+            self._cond.notify()
+
+    def event(self, kind: int, detail: str = "") -> None:
+        self._event_pub.publish(bw.NodeEvent(stamp_ns=self.now_ns(), node=self.name, kind=kind, detail=detail,
+                                             pid=os.getpid()))
+
+    # ----- clock & lockstep ----------------------------------------------------------------------
+    def now_ns(self) -> int:
+        """Sim time when the clock drives this node, wall time otherwise."""
+        return self._sim_ns if self.time_source == "sim" else time.time_ns()
+
+    def now(self) -> float:
+        return self.now_ns() * 1e-9
+
+    def _on_clock(self, msg: bw.Clock, _: Received) -> None:
+        self._sim_ns = max(self._sim_ns, msg.stamp_ns)
+        if self.lockstep:
+            self._tick_pending.append((msg.tick, msg.stamp_ns))
+            self._run_ready_ticks()
+
+    def _on_dep_ack(self, msg: bw.TickAck, _: Received) -> None:
+        self._acked[msg.node] = max(self._acked.get(msg.node, -1), msg.tick)
+        self._run_ready_ticks()
+
+    def _run_ready_ticks(self) -> None:
+        while self._tick_pending:
+            tick, stamp = self._tick_pending[0]
+            if any(self._acked.get(dep, -1) < tick for dep in self.after):
+                return
+            self._tick_pending.popleft()
+            t0 = time.perf_counter()
+            try:
+                self.on_tick(tick, stamp)
+            except Exception:
+                self.log.exception("on_tick(%d) failed", tick)
+            self._ack_pub.publish(bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
+                                             compute_s=time.perf_counter() - t0), stamp)
+
+    # ----- parameters --------------------------------------------------------------------------
+    @property
+    def p(self) -> Any:
+        """The current parameter values (a dataclass instance)."""
+        return self.params.values
+
+    def set_param(self, name: str, value: Any, source: str = "local") -> tuple[bool, str]:
+        """Validate, apply, run the hook and publish the event. Returns (ok, reason)."""
+        try:
+            new, old = self.params.propose(name, value)
+        except (KeyError, ValueError) as e:
+            return False, str(e).strip("'\"")
+        previous = self.params.values
+        self.params.commit(new)
+        new_value = getattr(new, name)
+        try:
+            self.on_param_change(name, old, new_value)
+        except ValueError as e:
+            self.params.commit(previous)
+            return False, str(e)
+        self._param_pub.publish(bw.ParamEvent(stamp_ns=self.now_ns(), node=self.name, name=name,
+                                              old_value_json=to_json(old), new_value_json=to_json(new_value),
+                                              source=source))
+        self.log.info("parameter %s: %s -> %s (%s)", name, to_json(old), to_json(new_value), source)
+        return True, ""
+
+    def _on_param_query(self, query: zenoh.Query) -> None:  # Zenoh thread
+        params = _query_params(query)
+        op = params.get("op", "list")
+        if op in ("list", "get"):
+            try:
+                body = ({"ok": True, "node": self.name, "params": self.params.as_dict()} if op == "list" else
+                        {"ok": True, "node": self.name, "name": params.get("name", ""),
+                         "value": self.params.get(params.get("name", ""))})
+            except KeyError as e:
+                body = {"ok": False, "error": str(e).strip("'\"")}
+            _reply_json(query, body)
+            return
+
+        def do_set() -> None:
+            name = params.get("name", "")
+            try:
+                value = json.loads(query.payload.to_bytes() if query.payload is not None else b"null")
+            except ValueError as e:
+                _reply_json(query, {"ok": False, "error": f"value is not JSON: {e}"})
+                return
+            ok, reason = self.set_param(name, value, source=params.get("source", "service"))
+            _reply_json(query, {"ok": ok, "node": self.name, "name": name,
+                                **({"value": getattr(self.p, name)} if ok else {"error": reason})})
+        self._submit(do_set)
+
+    def _answer(self, query: zenoh.Query, handler: Callable[[dict], dict]) -> None:
+        try:
+            request = json.loads(query.payload.to_bytes()) if query.payload is not None else {}
+            reply = handler(request)
+        except Exception as e:
+            reply = {"ok": False, "error": f"{type(e).__name__}: {e}"}
+        _reply_json(query, reply)
+
+    # ----- worker ------------------------------------------------------------------------------
+    def _submit(self, job: Callable[[], None]) -> None:
+        with self._cond:
+            self._jobs.append(job)
+            self._cond.notify()
+
+    def _next_item(self, timeout: float | None) -> Callable[[], None] | None:
+        with self._cond:
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while not self._stop.is_set():
+                if self._jobs:
+                    return self._jobs.popleft()
+                best = None
+                for sub in self._subs:
+                    if sub.items and (best is None or sub.items[0][0] < best.items[0][0]):
+                        best = sub
+                now = time.monotonic()
+                if self._timers and self._timers[0][0] <= now:
+                    due, tid, period, fn = heapq.heappop(self._timers)
+                    heapq.heappush(self._timers, (max(due + period, now), tid, period, fn))
+                    return fn
+                if best is not None:
+                    _, receipt, sample = best.items.popleft()
+                    return lambda b=best, r=receipt, s=sample: b.deliver(r, s)
+                wait = self._timers[0][0] - now if self._timers else None
+                if deadline is not None:
+                    remaining = deadline - now
+                    if remaining <= 0:
+                        return None
+                    wait = remaining if wait is None else min(wait, remaining)
+                self._cond.wait(wait)
+            return None
+
+    def spin_once(self, timeout: float | None = 0.0) -> bool:
+        """Run one queued handler (waiting up to `timeout`); False if nothing ran."""
+        item = self._next_item(timeout)
+        if item is None:
+            return False
+        try:
+            item()
+        except Exception:
+            self.log.exception("handler failed")
+        return True
+
+    def process_pending(self) -> int:
+        """Run every handler already queued (e.g. after a lockstep wait); returns how many ran."""
+        n = 0
+        while self.spin_once(0.0):
+            n += 1
+        return n
+
+    def run(self, duration_s: float | None = None) -> None:
+        """The worker loop: handle messages, timers and queries until stopped (or for duration_s)."""
+        end = None if duration_s is None else time.monotonic() + duration_s
+        while not self._stop.is_set():
+            timeout = None if end is None else end - time.monotonic()
+            if timeout is not None and timeout <= 0:
+                break
+            self.spin_once(timeout if timeout is not None else 0.5)
+
+    def stop(self) -> None:
+        """Ask the worker to stop (safe from signal handlers and other threads)."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    def _publish_status(self) -> None:
+        now = time.monotonic()
+        dt, self._last_status = now - self._last_status, now
+        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.state,
+                            pid=os.getpid(), uptime_s=now - self.started_wall)
+        msg.topics.extend([s.stats(dt) for s in self._subs] +
+                          [p.stats(dt) for p in self._pubs.values() if p is not self._status_pub])
+        self._status_pub.publish(msg)
+
+    def stats(self) -> dict[str, dict[str, int]]:
+        """Per-subscription counters (received, dropped, decode_errors, handled)."""
+        return {s.label: {"received": s.received, "dropped": s.dropped, "decode_errors": s.decode_errors,
+                          "handled": s.handled} for s in self._subs}
+
+    def close(self) -> None:
+        """Undeclare everything and close the session."""
+        if self._closed:
+            return
+        self.state = "stopping"
+        try:
+            self.on_shutdown()
+        except Exception:
+            self.log.exception("on_shutdown failed")
+        try:
+            self.event(bw.NodeEvent.STOPPED, "clean shutdown")
+        except zenoh.ZError:
+            pass
+        self._closed = True
+        for token in (self._lock_token, self._token):
+            if token is not None:
+                try:
+                    token.undeclare()
+                except zenoh.ZError:
+                    pass
+        for sub in self._subs:
+            sub.close()
+        for obj in self._zobjects:
+            try:
+                obj.undeclare()
+            except zenoh.ZError:
+                pass
+        for pub in self._pubs.values():
+            pub.close()
+        self.session.close()
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        self.close()
+
+
+def _env_bool(name: str) -> bool:
+    return os.environ.get(name, "").lower() in ("1", "true", "yes", "on")
+
+
+def _query_params(query: zenoh.Query) -> dict[str, str]:
+    return dict(query.parameters)
+
+
+def _reply_json(query: zenoh.Query, body: dict) -> None:
+    try:
+        query.reply(query.key_expr, json.dumps(body, default=str).encode(),
+                    encoding=zenoh.Encoding("application/json"))
+    except zenoh.ZError:
+        pass
+    finally:
+        query.drop()
+
+
+def install_signal_handlers(node: Node) -> None:
+    """SIGINT/SIGTERM → stop the worker; `run()` then returns and the caller closes the node."""
+    def handler(signum: int, frame: object) -> None:
+        node.stop()
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
