@@ -1,0 +1,321 @@
+"""Semantic grid → K×H×W×B speed distribution map → K×H×W risk-adjusted speed map (pure core).
+
+Layer k (0-based here) covers commanded speeds [k/K, (k+1)/K]·s_max and uses the centre
+(k + 0.5)/K·s_max as the network's commanded-speed input. Unknown cells hold ``unknown_value``
+(negative by default: unknown, read as 0 m/s by the planner) and an all-zero PMF.
+
+Fast paths (what the speed-map node calls):
+- labels [H, W]: the network runs once on the K×C (layer, class) pairs; the risk of that K×C table
+  is cached, and the map is one numpy gather. Recomputed only when the model, K, α or β changes.
+- class probabilities [C, H, W]: the exact mixture Σ_c P(c)·p(s | s_cmd, c) as one matmul of the
+  cached K×C×B table with the probabilities, then the exact CVaR per cell (CVaR is not linear in
+  the PMF, so it cannot be mixed from the per-class table), vectorised over K×H×W×B.
+The naive paths run the network on every cell and layer; they are the reference for tests and bench.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from stack.speedmap import risk
+from stack.speedmap.model import SpeedModel, layer_speeds
+
+log = logging.getLogger(__name__)
+
+DEFAULT_UNKNOWN_VALUE = -1.0
+
+
+@dataclass
+class SpeedMapResult:
+    """Output of one map build."""
+
+    risk_map: np.ndarray                    # [K, H, W] float32; unknown cells = unknown_value
+    unknown: np.ndarray                     # [H, W] bool
+    distribution: np.ndarray | None = None  # [K, H, W, B] float32; unknown cells all zero
+    invalid_count: int = 0                  # cells marked unknown because their input was bad
+
+
+class SpeedMapBuilder:
+    """The speed-map service core: model + risk setting + unknown policy → maps from semantic grids."""
+
+    def __init__(self, model: SpeedModel, alpha: float = 0.1, beta: float = 0.5, num_layers: int = 10,
+                 unknown_value: float = DEFAULT_UNKNOWN_VALUE):
+        if num_layers < 1:
+            raise ValueError(f"num_layers must be >= 1, got {num_layers}")
+        self.alpha = risk.check_alpha(alpha)
+        self.beta = risk.check_beta(beta)
+        self.num_layers = int(num_layers)
+        self.unknown_value = float(unknown_value)
+        self._model = model
+        self._invalidate_table()
+
+    # -- settings -------------------------------------------------------------------------------
+    @property
+    def model(self) -> SpeedModel:
+        return self._model
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return self._model.class_names
+
+    @property
+    def edges(self) -> np.ndarray:
+        return self._model.edges
+
+    @property
+    def commanded_speeds(self) -> np.ndarray:
+        """[K] commanded speed of each layer (m/s)."""
+        return layer_speeds(self.num_layers, self._model.s_max)
+
+    def set_risk(self, alpha: float, beta: float) -> None:
+        """Change α and β (checked first; on error the old setting stays)."""
+        a, b = risk.check_alpha(alpha), risk.check_beta(beta)
+        if (a, b) != (self.alpha, self.beta):
+            self.alpha, self.beta = a, b
+            self._risk_table = None
+
+    def set_unknown_value(self, value: float) -> None:
+        self.unknown_value = float(value)
+        self._risk_table = None
+
+    def set_model(self, model: SpeedModel) -> None:
+        """Swap in an already loaded model."""
+        self._model = model
+        self._invalidate_table()
+
+    def load_model(self, path: str | Path, expected_class_names: list[str] | None = None) -> SpeedModel:
+        """Load and check a model file, then swap it in; on ModelFileError the old model stays."""
+        model = SpeedModel.load(path, expected_class_names=expected_class_names)
+        self.set_model(model)
+        return model
+
+    def _invalidate_table(self) -> None:
+        self._pmf_table: np.ndarray | None = None       # [K, C, B]
+        self._pmf_table_ext: np.ndarray | None = None   # [K, C+1, B], last column = unknown (zeros)
+        self._risk_table: np.ndarray | None = None      # [K, C+1], last column = unknown_value
+        self._mix_tables: tuple[np.ndarray, np.ndarray] | None = None
+
+    # -- cached tables --------------------------------------------------------------------------
+    def pmf_table(self) -> np.ndarray:
+        """[K, C, B] per-class PMF of each layer (network on the K×C distinct pairs; cached)."""
+        if self._pmf_table is None:
+            table = self._model.pmf_table(self.commanded_speeds)
+            self._pmf_table = table
+            k, _, b = table.shape
+            self._pmf_table_ext = np.concatenate([table, np.zeros((k, 1, b), np.float32)], axis=1)
+        return self._pmf_table
+
+    def risk_table(self) -> np.ndarray:
+        """[K, C+1] risk-adjusted speed per (layer, class), last column the unknown value (cached)."""
+        if self._risk_table is None:
+            table = risk.risk_adjusted(self.pmf_table(), self.edges, self.alpha, self.beta)
+            unknown = np.full((self.num_layers, 1), self.unknown_value, np.float32)
+            self._risk_table = np.concatenate([table.astype(np.float32), unknown], axis=1)
+        return self._risk_table
+
+    # -- fast paths -----------------------------------------------------------------------------
+    def _label_index(self, labels: np.ndarray) -> tuple[np.ndarray, int]:
+        """Labels → column of the extended tables (C = unknown), and the count of out-of-range labels."""
+        labels = np.asarray(labels)
+        if labels.ndim != 2 or not np.issubdtype(labels.dtype, np.integer):
+            raise ValueError(f"labels must be an integer [H, W] array, got {labels.dtype} {labels.shape}")
+        c = self._model.num_classes
+        too_high = labels >= c
+        invalid = int(np.count_nonzero(too_high))
+        if invalid:
+            log.warning("%d cells have labels >= %d (the model knows %d classes); marked unknown",
+                        invalid, c, c)
+        index = np.where((labels < 0) | too_high, c, labels)
+        return index, invalid
+
+    def build_from_labels(self, labels: np.ndarray, with_distribution: bool = False) -> SpeedMapResult:
+        """Risk-adjusted map [K, H, W] from a label grid [H, W] (negative = unknown): one gather."""
+        index, invalid = self._label_index(labels)
+        table = self.risk_table()
+        risk_map = table[:, index]                                          # [K, H, W]
+        distribution = self._pmf_table_ext[:, index] if with_distribution else None  # [K, H, W, B]
+        return SpeedMapResult(risk_map, index == self._model.num_classes, distribution, invalid)
+
+    def _check_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray, int]:
+        """(probabilities [C, H, W] normalised per cell, unknown [H, W], count of invalid cells)."""
+        probs = np.asarray(probs, dtype=np.float32)
+        c = self._model.num_classes
+        if probs.ndim != 3 or probs.shape[0] != c:
+            raise ValueError(f"class probabilities must be [C={c}, H, W], got {probs.shape}")
+        _, h, w = probs.shape
+        unknown = np.zeros((h, w), bool) if unknown_mask is None else np.asarray(unknown_mask, bool).copy()
+        if unknown.shape != (h, w):
+            raise ValueError(f"unknown mask must be [H={h}, W={w}], got {unknown.shape}")
+        total = probs.sum(axis=0)
+        bad = ~np.isfinite(total) | (probs < 0).any(axis=0)
+        empty = ~bad & (total <= 1e-6)
+        invalid_cells = bad & ~unknown
+        invalid = int(np.count_nonzero(invalid_cells))
+        if invalid:
+            log.warning("%d cells have NaN, infinite or negative class probabilities; marked unknown", invalid)
+        unknown |= bad | empty
+        # Renormalise so every known cell's mixture is a PMF (a grid may leave out a remainder).
+        scale = np.where(unknown, 0.0, 1.0 / np.where(unknown, 1.0, total)).astype(np.float32)
+        return np.nan_to_num(probs, nan=0.0, posinf=0.0, neginf=0.0) * scale, unknown, invalid
+
+    def distribution_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None
+                                ) -> tuple[np.ndarray, np.ndarray, int]:
+        """Mixture distribution map [K, H, W, B] (unknown cells zero), unknown [H, W], invalid count."""
+        probs, unknown, invalid = self._check_probs(probs, unknown_mask)
+        return self._mix(probs), unknown, invalid
+
+    def _mix(self, probs: np.ndarray) -> np.ndarray:
+        """[K, H, W, B] = Σ_c P(c) · table[k, c, :] for checked probabilities [C, H, W]."""
+        c, h, w = probs.shape
+        flat = probs.reshape(c, h * w).T                                    # [H·W, C]
+        mixture = np.matmul(flat[None], self.pmf_table())                   # [K, H·W, B]
+        return mixture.reshape(self.num_layers, h, w, -1)
+
+    def _cumulative_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-class tables that mix linearly: [K, 3, B, C] (PMF, CDF at each bin's upper edge, partial
+        mean Σ_{j<=i} p_j·centre_j) and the per-class mean [K, C]. Cached with the PMF table."""
+        if self._mix_tables is None:
+            table = np.moveaxis(self.pmf_table().astype(np.float64), 1, 2)    # [K, B, C]
+            centres = risk.bin_centres(self.edges)[None, :, None]
+            partial_mean = np.cumsum(table * centres, axis=1)
+            stacked = np.stack([table, np.cumsum(table, axis=1), partial_mean], axis=1)
+            self._mix_tables = (stacked.astype(np.float32), partial_mean[:, -1, :].astype(np.float32))
+        return self._mix_tables
+
+    def _mixture_risk(self, flat_probs: np.ndarray) -> np.ndarray:
+        """Exact β·CVaR_α + (1 − β)·mean of the class mixtures of H·W cells, [K, H·W].
+
+        The PMF, the CDF and the partial means are linear in the mixture weights, so one matmul with
+        the cached per-class tables gives them per cell and bin. CVaR then needs only the bin where
+        the CDF crosses α: i* = #bins whose upper-edge CDF is ≤ α; below it the full bins contribute
+        their partial mean M(i*−1), and the crossing bin contributes c·(lo + w·c/(2p)), c = α − F_lo.
+        """
+        tables, class_means = self._cumulative_tables()
+        mean = class_means @ flat_probs                                     # [K, N], linear in P(c)
+        if self.beta == 0:
+            return mean
+        alpha, num_bins = self.alpha, tables.shape[2]
+        mixed = np.matmul(tables, flat_probs)                               # [K, 3, B, N]
+        crossing = np.count_nonzero(mixed[:, 1] <= alpha, axis=1)          # [K, N] = i*
+        beyond = crossing >= num_bins                                       # α ≥ total mass (α = 1)
+        index = np.minimum(crossing, num_bins - 1)
+        at = np.take_along_axis(mixed, index[:, None, None, :], axis=2)[:, :, 0]  # [K, 3, N]
+        p, cdf_hi, partial_hi = at[:, 0], at[:, 1], at[:, 2]
+        lo, widths = self.edges[:-1].astype(np.float32), np.diff(self.edges).astype(np.float32)
+        centres = lo + widths / 2
+        below = partial_hi - p * centres[index]                             # M before the crossing bin
+        covered = np.minimum(np.maximum(alpha - (cdf_hi - p), 0), p)
+        crossing_part = covered * (lo[index] + widths[index] * 0.5 * covered / np.maximum(p, 1e-30))
+        cvar = np.where(beyond, mean, (below + crossing_part) / alpha)
+        return self.beta * cvar + (1 - self.beta) * mean
+
+    def build_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None,
+                         with_distribution: bool = False) -> SpeedMapResult:
+        """Risk-adjusted map [K, H, W] of the exact class mixture; unknown / invalid cells marked."""
+        probs, unknown, invalid = self._check_probs(probs, unknown_mask)
+        c, h, w = probs.shape
+        risk_map = self._mixture_risk(probs.reshape(c, h * w)).reshape(self.num_layers, h, w)
+        risk_map = risk_map.astype(np.float32, copy=False)
+        risk_map[:, unknown] = self.unknown_value
+        distribution = self._mix(probs) if with_distribution else None
+        return SpeedMapResult(risk_map, unknown, distribution, invalid)
+
+    # -- naive reference paths ------------------------------------------------------------------
+    def _naive(self, class_probs: np.ndarray, unknown: np.ndarray, invalid: int,
+               with_distribution: bool) -> SpeedMapResult:
+        """Network on every (layer, cell) with features [K·H·W, C+1], then mean and CVaR per cell."""
+        c, h, w = class_probs.shape
+        k = self.num_layers
+        cells = torch.from_numpy(np.ascontiguousarray(class_probs.reshape(c, h * w).T))   # [H·W, C]
+        probs = cells.repeat(k, 1)                                                      # [K·H·W, C]
+        cmd = torch.from_numpy(self.commanded_speeds.astype(np.float32)).repeat_interleave(h * w)
+        with torch.no_grad():
+            pmf = torch.softmax(self._model.logits(probs, cmd), dim=-1)                 # [K·H·W, B]
+        edges = torch.from_numpy(self.edges.astype(np.float32))
+        mean = risk.mean(pmf, edges)
+        risk_speed = risk.cvar(pmf, edges, self.alpha)
+        values = (self.beta * risk_speed + (1 - self.beta) * mean).reshape(k, h, w).numpy()
+        pmf = pmf.reshape(k, h, w, -1).numpy()
+        values[:, unknown] = self.unknown_value
+        pmf[:, unknown] = 0.0
+        return SpeedMapResult(values.astype(np.float32), unknown, pmf if with_distribution else None, invalid)
+
+    def naive_from_labels(self, labels: np.ndarray, with_distribution: bool = False) -> SpeedMapResult:
+        """Reference: one-hot every cell and evaluate the network on all K×H×W inputs."""
+        index, invalid = self._label_index(labels)
+        c = self._model.num_classes
+        one_hot = np.eye(c + 1, dtype=np.float32)[index][..., :c]            # unknown → all zeros
+        return self._naive(np.moveaxis(one_hot, -1, 0), index == c, invalid, with_distribution)
+
+    def naive_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None,
+                         with_distribution: bool = False) -> SpeedMapResult:
+        """Reference: class probabilities of every cell straight into the network (K×H×W inputs).
+
+        Note: this feeds the probabilities as the network input (what a naive pipeline does); it equals
+        the exact mixture only for one-hot cells. ``naive_mixture_from_probs`` is the exact reference.
+        """
+        probs, unknown, invalid = self._check_probs(probs, unknown_mask)
+        return self._naive(probs, unknown, invalid, with_distribution)
+
+    def naive_mixture_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None,
+                                 with_distribution: bool = False) -> SpeedMapResult:
+        """Reference for the mixture: network on every (layer, cell, class), mix, then mean and CVaR."""
+        probs, unknown, invalid = self._check_probs(probs, unknown_mask)
+        c, h, w = probs.shape
+        k = self.num_layers
+        one_hot = torch.eye(c).repeat(k * h * w, 1)                                     # [K·H·W·C, C]
+        cmd = torch.from_numpy(self.commanded_speeds.astype(np.float32)).repeat_interleave(h * w * c)
+        with torch.no_grad():
+            per_class = torch.softmax(self._model.logits(one_hot, cmd), dim=-1).reshape(k, h, w, c, -1)
+        weights = torch.from_numpy(np.moveaxis(probs, 0, -1).copy())                   # [H, W, C]
+        pmf = (per_class * weights[None, ..., None]).sum(dim=3)                         # [K, H, W, B]
+        edges = torch.from_numpy(self.edges.astype(np.float32))
+        values = (self.beta * risk.cvar(pmf, edges, self.alpha)
+                  + (1 - self.beta) * risk.mean(pmf, edges)).numpy()
+        pmf_np = pmf.numpy()
+        values[:, unknown] = self.unknown_value
+        pmf_np[:, unknown] = 0.0
+        return SpeedMapResult(values.astype(np.float32), unknown, pmf_np if with_distribution else None,
+                              invalid)
+
+    # -- per-cell continuous features ----------------------------------------------------------
+    def build_from_features(self, features: np.ndarray, unknown_mask: np.ndarray | None = None,
+                            batch_cells: int = 16384) -> SpeedMapResult:
+        """General path: per-cell input vectors [C, H, W] (e.g. soft scores) through the network in
+        batches of cells, all K layers per batch; then the risk per cell."""
+        feats = np.asarray(features, dtype=np.float32)
+        c, h, w = feats.shape
+        if c != self._model.num_classes:
+            raise ValueError(f"features must be [C={self._model.num_classes}, H, W], got {feats.shape}")
+        unknown = np.zeros((h, w), bool) if unknown_mask is None else np.asarray(unknown_mask, bool).copy()
+        bad = ~np.isfinite(feats).all(axis=0) & ~unknown
+        invalid = int(np.count_nonzero(bad))
+        if invalid:
+            log.warning("%d cells have non-finite features; marked unknown", invalid)
+        unknown |= bad
+        cells = np.nan_to_num(feats.reshape(c, h * w).T)
+        k, b = self.num_layers, self._model.num_bins
+        cmd = self.commanded_speeds.astype(np.float32)
+        pmf = np.empty((k, h * w, b), np.float32)
+        for start in range(0, h * w, batch_cells):  # batches of cells (not a loop over cells)
+            block = cells[start:start + batch_cells]
+            n = block.shape[0]
+            pmf[:, start:start + n] = self._model.pmf(np.tile(block, (k, 1)), np.repeat(cmd, n)).reshape(k, n, b)
+        pmf = pmf.reshape(k, h, w, b)
+        values = risk.risk_adjusted(pmf, self.edges, self.alpha, self.beta).astype(np.float32)
+        values[:, unknown] = self.unknown_value
+        pmf[:, unknown] = 0.0
+        return SpeedMapResult(values, unknown, pmf, invalid)
+
+    def describe(self) -> dict[str, Any]:
+        """Current settings (for status/parameter listings)."""
+        return {"alpha": self.alpha, "beta": self.beta, "num_layers": self.num_layers,
+                "unknown_value": self.unknown_value, "class_names": list(self.class_names),
+                "s_max": self._model.s_max, "num_bins": self._model.num_bins}
