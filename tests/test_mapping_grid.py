@@ -262,3 +262,15 @@ def test_mapping_config_file_loads_and_bad_values_name_the_field(tmp_path):
     assert "grid.resolution" in str(err.value) and str(bad) in str(err.value)
     with pytest.raises(ConfigError, match="grid.widht"):
         load_mapping_config(None, {"grid.widht": 10})
+
+
+def test_dirichlet_prior_smooths_probabilities_without_changing_labels():
+    grid = SemanticGrid(small_config(follow_robot=False, dirichlet_prior=1.0), CLASSES)
+    hits = np.array([[1.0, 0.0, 0.0]] * 3 + [[0.0, 1.0, 0.0]], np.float32)
+    grid.fuse(hits, np.array([2, 2, 1, 3], np.uint8), (0.0, 0.0, 0.0))
+    row, col = grid.cell_of(1.0, 0.0)
+    np.testing.assert_allclose(grid.probabilities()[:, row, col], [1 / 7, 2 / 7, 3 / 7, 1 / 7], rtol=1e-6)
+    assert grid.labels()[row, col] == 2
+    other = grid.cell_of(0.0, 1.0)
+    np.testing.assert_allclose(grid.probabilities()[:, other[0], other[1]], [0.2, 0.2, 0.2, 0.4], rtol=1e-6)
+    assert grid.probabilities()[:, 0, 0].sum() == 0  # unknown cells stay all-zero
