@@ -1,0 +1,51 @@
+# Controller (stack/control): which planner drives and its parameters.
+# Loaded with stack.control.config.load_controller_config; unknown keys or bad values fail at start
+# naming this file and the field. Vehicle geometry (wheel radius, track, max wheel speed) is NOT here:
+# it comes from configs/vehicle/warthog.yaml, shared with the simulator.
+#
+# Risk baselines: beta = 0 (mean speed only) and beta = 1 (CVaR only) are set on the speed-map module
+# (configs/speedmap.yaml, map.beta), not here: the same planner then runs on a differently risk-adjusted map.
+
+planner: mppi            # mppi | astar (classic baseline: A* on the risk-adjusted map + pure pursuit)
+rate_hz: 20.0            # control rate in realtime mode (lockstep: once per tick)
+visual_rate_hz: 2.0      # optimal trajectory + rollout sample (foxglove SceneUpdate)
+
+stale:
+  pose_timeout: 0.5      # s; an older pose → zero command, status stale_pose
+  map_timeout: 2.0       # s; an older speed map → zero command, status stale_map
+
+mppi:                    # defaults from the paper (IROS 2022, sec. "Minimum Time Navigation")
+  num_rollouts: 500      # K
+  horizon_steps: 100     # T: 5 s at 20 Hz
+  dt: 0.05               # s, Δ
+  noise_std: 5.0         # rad/s per wheel
+  noise_hold_steps: 1    # 1 = white noise per step (paper); e.g. 10 = each draw held 0.5 s
+  temperature: 0.3       # λ in s (costs are times): lower = follow the best rollouts more greedily
+  control_cost_weight: 0.0  # weight of Williams' λ·uᵀΣ⁻¹ε term (1 = textbook; 0 = pure min-time cost)
+  s_default: 0.5         # m/s, time-to-go φ = distance / s_default
+  goal_tolerance: 1.0    # m; rollout costs stop once a state is this close; the controller stops there
+  unknown_speed: 0.0     # m/s for unknown (negative) and out-of-map cells; > 0 = optimistic
+  speed_eps: 0.05        # m/s floor on S: slow/unknown cells cost a lot, never inf/NaN
+  wheel_speed_min: null  # rad/s; null = -max_wheel_speed (reverse allowed); 0.0 forbids reverse
+  wheel_speed_max: null  # rad/s; null = max_wheel_speed of the vehicle
+  warm_start_fill: last  # last | zero: control appended after shifting the previous solution
+  include_nominal_rollout: false  # rollout 0 = the nominal sequence without noise
+  primitive_grid: 6      # constant forward wheel pairs from a 6×6 grid join the samples (0 = off)
+  iterations_per_step: 1
+  num_visual_rollouts: 20
+  critics:               # cost terms and weights (stack/control/costs.py CRITICS)
+    stage_time: 1.0      # Σ s_t·Δ / S(M, p, s_t) until the goal is reached
+    time_to_go: 1.0      # ‖p_goal − p_T‖ / s_default unless the goal was reached
+    control_effort: 0.0  # Σ (ωl² + ωr²)·Δ
+    smoothness: 0.0      # Σ ‖u_{t+1} − u_t‖²
+  dtype: float32
+  device: cpu
+
+astar:
+  lookahead: 2.0         # m, pure-pursuit lookahead
+  max_speed: 5.0         # m/s cap
+  min_passable_speed: 0.1  # m/s; slower cells are obstacles
+  replan_period: 1.0     # s (also replans on every new map or goal)
+  turn_in_place_angle: 1.2  # rad
+  goal_tolerance: 1.0    # m
+  unknown_speed: 0.0     # m/s for unknown cells (0 = obstacle)

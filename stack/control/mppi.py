@@ -1,0 +1,175 @@
+"""MPPI min-time controller (Williams et al. 2017, Algorithm 2) on a risk-adjusted speed map. Pure torch.
+
+One iteration, all rollouts and time steps in one batch:
+  1. sample ε ~ N(0, σ²) of shape (K, T, 2); controls V = clamp(U + ε) to the wheel limits;
+  2. roll out the diff-drive model with cumulative sums (dynamics.DiffDriveModel.rollout);
+  3. cost every rollout with the configured critics (costs.py: the paper's stage time + time-to-go);
+  4. weights w = softmax(−C/λ); U ← clamp(U + Σ_k w_k ε_k).
+The first control is applied and U is shifted one step as the next warm start.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from stack.config import VehicleGeometry
+from stack.control.config import MppiConfig, StaleConfig
+from stack.control.costs import RolloutBatch, SpeedMapLookup, goal_activity, total_cost
+from stack.control.dynamics import DiffDriveModel, Trajectories
+from stack.control.interface import Command, ControllerBase, ControlStatus
+
+
+class MppiController(ControllerBase):
+    """Sampling MPC over wheel speeds minimising time to goal on the risk-adjusted speed map.
+
+    controller = MppiController(config, geometry, seed)
+    controller.set_map(speed_map_KxHxW, origin_xy, resolution, s_max); controller.set_goal((x, y))
+    left, right = controller.step((x, y, yaw))            # rad/s
+    controller.optimal_trajectory()  -> (T+1, 3);  controller.rollouts(n) -> (n, T+1, 2)
+    """
+
+    def __init__(self, config: MppiConfig, geometry: VehicleGeometry, seed: int = 0,
+                 stale: StaleConfig | None = None):
+        stale = stale or StaleConfig()
+        super().__init__(stale.pose_timeout, stale.map_timeout, config.goal_tolerance)
+        self.config = config
+        self.geometry = geometry
+        self.model = DiffDriveModel(geometry)
+        self.device = torch.device(config.device)
+        self.dtype = torch.float32 if config.dtype == "float32" else torch.float64
+        self.wheel_max = float(geometry.max_wheel_speed if config.wheel_speed_max is None
+                               else min(config.wheel_speed_max, geometry.max_wheel_speed))
+        self.wheel_min = float(-geometry.max_wheel_speed if config.wheel_speed_min is None
+                               else max(config.wheel_speed_min, -geometry.max_wheel_speed))
+        if self.wheel_min >= self.wheel_max:
+            raise ValueError(f"wheel limits are empty: [{self.wheel_min}, {self.wheel_max}] rad/s")
+        self.seed = int(seed)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(self.seed)
+        self.critic_weights = {name: float(w) for name, w in config.critics.items()}
+        self.speed_map: SpeedMapLookup | None = None
+        self.nominal = self._initial_controls()
+        self.primitives = self._primitive_controls()
+        self._plan_controls: torch.Tensor | None = None
+        self._plan_state: torch.Tensor | None = None
+        self._last_traj: Trajectories | None = None
+        self._last_costs: torch.Tensor | None = None
+
+    # ---- inputs -------------------------------------------------------------------------------
+    def set_map(self, speed_map: np.ndarray | torch.Tensor, origin_xy: tuple[float, float],
+                resolution: float, s_max: float) -> None:
+        """Use a K×H×W (or H×W) risk-adjusted speed map in m/s; negative cells are unknown."""
+        self.speed_map = SpeedMapLookup(speed_map, origin_xy, resolution, s_max,
+                                        unknown_speed=self.config.unknown_speed,
+                                        speed_eps=self.config.speed_eps, dtype=self.dtype,
+                                        device=self.device)
+        self.has_map = True
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the warm start and the visualisation state; reseed if `seed` is given."""
+        if seed is not None:
+            self.seed = int(seed)
+            self.generator.manual_seed(self.seed)
+        self.nominal = self._initial_controls()
+        self._plan_controls = self._plan_state = None
+        self._last_traj = self._last_costs = None
+
+    # ---- the algorithm ------------------------------------------------------------------------
+    def _initial_controls(self) -> torch.Tensor:
+        zero = min(max(0.0, self.wheel_min), self.wheel_max)
+        return torch.full((self.config.horizon_steps, 2), zero, dtype=self.dtype, device=self.device)
+
+    def _primitive_controls(self) -> torch.Tensor | None:
+        """(N, T, 2) constant forward-driving wheel pairs from a P×P grid over the limits (straights, arcs)."""
+        count = self.config.primitive_grid
+        if count < 2:
+            return None
+        levels = torch.linspace(self.wheel_min, self.wheel_max, count, dtype=self.dtype, device=self.device)
+        pairs = torch.cartesian_prod(levels, levels)                                     # (P², 2)
+        pairs = pairs[pairs.sum(dim=1) > 0]                                              # forward only
+        return pairs[:, None, :].expand(-1, self.config.horizon_steps, -1).contiguous()
+
+    def _plan(self, state: np.ndarray) -> Command:
+        state_t = torch.as_tensor(state, dtype=self.dtype, device=self.device)
+        for _ in range(self.config.iterations_per_step):
+            self.iterate(state_t)
+        first = self.nominal[0].tolist()
+        self._plan_controls = self.nominal.clone()
+        self._plan_state = state_t
+        self._shift()
+        return Command(float(first[0]), float(first[1]), ControlStatus.OK)
+
+    def iterate(self, state: torch.Tensor) -> torch.Tensor:
+        """One MPPI update of the nominal controls U (T, 2) from state (3,); returns the rollout costs (K,)."""
+        cfg = self.config
+        assert self.speed_map is not None and self.goal is not None
+        hold = cfg.noise_hold_steps
+        knots = -(-cfg.horizon_steps // hold)
+        noise = torch.randn((cfg.num_rollouts, knots, 2), generator=self.generator,
+                            dtype=self.dtype, device=self.device)
+        noise.mul_(cfg.noise_std)
+        if hold > 1:  # zero-order hold: each draw lasts `hold` steps (same per-step std, coherent exploration)
+            noise = noise.repeat_interleave(hold, dim=1)[:, :cfg.horizon_steps]
+        wheels = (noise + self.nominal).clamp_(self.wheel_min, self.wheel_max)
+        first = 0
+        if cfg.include_nominal_rollout:
+            wheels[0] = self.nominal
+            first = 1
+        if self.primitives is not None:
+            wheels[first:first + self.primitives.shape[0]] = self.primitives
+        effective_noise = wheels - self.nominal
+        traj = self.model.rollout(state, wheels, cfg.dt)
+        costs = self.rollout_costs(traj, wheels)
+        if cfg.control_cost_weight > 0:
+            gain = cfg.control_cost_weight * cfg.temperature / (cfg.noise_std ** 2)
+            costs += gain * torch.einsum("tn,ktn->k", self.nominal, effective_noise)
+        weights = torch.softmax(costs.mul(-1.0 / cfg.temperature), dim=0)
+        self.nominal.add_(torch.einsum("k,ktn->tn", weights, effective_noise))
+        self.nominal.clamp_(self.wheel_min, self.wheel_max)
+        self._last_traj, self._last_costs = traj, costs
+        return costs
+
+    def rollout_costs(self, traj: Trajectories, wheels: torch.Tensor) -> torch.Tensor:
+        """Cost (N,) of rollouts `traj` driven by `wheels` (N, T, 2) under the configured critics."""
+        cfg = self.config
+        assert self.speed_map is not None and self.goal is not None
+        stage_active, terminal_active = goal_activity(traj, self.goal[0], self.goal[1], cfg.goal_tolerance)
+        batch = RolloutBatch(traj=traj, wheels=wheels, dt=cfg.dt, goal_x=self.goal[0], goal_y=self.goal[1],
+                             stage_active=stage_active, terminal_active=terminal_active,
+                             speed_map=self.speed_map, s_default=cfg.s_default)
+        return total_cost(batch, self.critic_weights)
+
+    def _shift(self) -> None:
+        """Warm start: drop the applied control, fill the end per `warm_start_fill`."""
+        self.nominal = torch.roll(self.nominal, -1, dims=0)
+        if self.config.warm_start_fill == "zero":
+            self.nominal[-1] = min(max(0.0, self.wheel_min), self.wheel_max)
+        else:
+            self.nominal[-1] = self.nominal[-2]
+
+    # ---- outputs for visualisation --------------------------------------------------------------
+    def optimal_trajectory(self) -> np.ndarray | None:
+        """(T+1, 3) states (x, y, yaw) of the last optimised control sequence from the last state."""
+        if self._plan_controls is None or self._plan_state is None:
+            return None
+        traj = self.model.rollout(self._plan_state, self._plan_controls.unsqueeze(0), self.config.dt)
+        return torch.stack([traj.x[0], traj.y[0], traj.yaw[0]], dim=1).cpu().double().numpy()
+
+    def planned_controls(self) -> np.ndarray | None:
+        """(T, 2) wheel speeds (rad/s) of the last optimised control sequence."""
+        return None if self._plan_controls is None else self._plan_controls.cpu().double().numpy()
+
+    def rollouts(self, count: int | None = None) -> np.ndarray | None:
+        """The `count` (default num_visual_rollouts) lowest-cost rollouts as (n, T+1, 2) positions."""
+        if self._last_traj is None or self._last_costs is None:
+            return None
+        count = self.config.num_visual_rollouts if count is None else count
+        count = min(int(count), self._last_costs.shape[0])
+        best = torch.topk(self._last_costs, count, largest=False).indices
+        xy = torch.stack([self._last_traj.x[best], self._last_traj.y[best]], dim=-1)
+        return xy.cpu().double().numpy()
+
+    def rollout_costs_last(self) -> np.ndarray | None:
+        """(K,) costs of the last iteration's rollouts (s)."""
+        return None if self._last_costs is None else self._last_costs.cpu().double().numpy()
