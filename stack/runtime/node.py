@@ -79,19 +79,27 @@ class Subscription:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # Zenoh thread: enqueue only
         node = self.node
+        att = sample.attachment
+        header = unpack_header(att.to_bytes()) if att is not None else None
         with node._cond:
             if len(self.items) == self.items.maxlen:
                 self.dropped += 1
             self.received += 1
-            self.items.append((next(node._arrivals), time.time_ns(), sample))
+            self.items.append((next(node._arrivals), time.time_ns(), sample, header))
+            if header is not None:
+                k = (str(sample.key_expr), header.publisher_id)
+                if header.seq > node._seq_enqueued.get(k, 0):
+                    node._seq_enqueued[k] = header.seq
             node._cond.notify()
 
-    def deliver(self, receipt_ns: int, sample: zenoh.Sample) -> None:  # worker thread
+    def deliver(self, receipt_ns: int, sample: zenoh.Sample, header: Header | None) -> None:  # worker thread
         payload = sample.payload.to_bytes()
         encoding = str(sample.encoding)
-        att = sample.attachment
-        info = Received(str(sample.key_expr), unpack_header(att.to_bytes() if att is not None else None),
-                        receipt_ns, encoding)
+        info = Received(str(sample.key_expr), header, receipt_ns, encoding)
+        if header is not None:
+            k = (info.key, header.publisher_id)
+            if header.seq > self.node._seq_handled.get(k, 0):
+                self.node._seq_handled[k] = header.seq
         if self.cls is None:
             self.handler(payload, info)
             self.handled += 1
@@ -211,6 +219,7 @@ class Node:
         self._cond = threading.Condition()
         self._arrivals = itertools.count()
         self._subs: list[Subscription] = []
+        self._subscribed_keys: set[str] = set()
         self._pubs: dict[str, TypedPublisher] = {}
         self._jobs: deque = deque()
         self._timers: list[tuple[float, int, float, Callable[[], None]]] = []
@@ -219,7 +228,9 @@ class Node:
         self._closed = False
         self._sim_ns = 0
         self._tick_pending: deque = deque()
-        self._acked: dict[str, int] = {}
+        self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
+        self._seq_enqueued: dict[tuple[str, int], int] = {}
+        self._seq_handled: dict[tuple[str, int], int] = {}
         self._zobjects: list[Any] = []
         self._last_status = time.monotonic()
         self.session = open_session(zenoh_settings or load_settings(zenoh_config))
@@ -284,6 +295,7 @@ class Node:
             sub = Subscription(self, key, message_class(spec.type), handler, queue or spec.queue,
                                depth or spec.depth, path)
         self._subs.append(sub)
+        self._subscribed_keys.add(sub.key)
         return sub
 
     def service(self, name: str, handler: Callable[[dict], dict]) -> None:
@@ -310,21 +322,52 @@ class Node:
     def now(self) -> float:
         return self.now_ns() * 1e-9
 
-    def _on_clock(self, msg: bw.Clock, _: Received) -> None:
+    def _on_clock(self, msg: bw.Clock, info: Received) -> None:
         self._sim_ns = max(self._sim_ns, msg.stamp_ns)
         if self.lockstep:
-            self._tick_pending.append((msg.tick, msg.stamp_ns))
+            pid = info.header.publisher_id if info.header else 0
+            self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published)))
             self._run_ready_ticks()
 
-    def _on_dep_ack(self, msg: bw.TickAck, _: Received) -> None:
-        self._acked[msg.node] = max(self._acked.get(msg.node, -1), msg.tick)
+    def _on_dep_ack(self, msg: bw.TickAck, info: Received) -> None:
+        if msg.tick > self._acked.get(msg.node, (-1,))[0]:
+            pid = info.header.publisher_id if info.header else 0
+            self._acked[msg.node] = (msg.tick, pid, list(msg.published))
         self._run_ready_ticks()
+
+    def has_seen(self, publisher_id: int, published: list, table: dict | None = None) -> bool:
+        """True when every listed (key, seq) this node subscribes to has reached `table`
+        (default: handled). Keys the node does not subscribe are ignored."""
+        table = self._seq_handled if table is None else table
+        subscribed = self._subscribed_keys
+        return all(table.get((p.key, publisher_id), 0) >= p.seq for p in published if p.key in subscribed)
+
+    def wait_enqueued(self, publisher_id: int, published: list, timeout_s: float) -> bool:
+        """Block until the listed messages have arrived in this node's queues (for the lockstep clock)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not self.has_seen(publisher_id, published, self._seq_enqueued):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(remaining)
+        return True
+
+    def published_seqs(self) -> list[bw.PublishedSeq]:
+        """Last sequence number of each module topic this node has published (for barriers)."""
+        own = f"{self.name}/"
+        return [bw.PublishedSeq(key=p.key, seq=p.seq) for p in self._pubs.values()
+                if p.seq and not p.label.startswith(own)]
 
     def _run_ready_ticks(self) -> None:
         while self._tick_pending:
-            tick, stamp = self._tick_pending[0]
-            if any(self._acked.get(dep, -1) < tick for dep in self.after):
+            tick, stamp, clock_pid, clock_published = self._tick_pending[0]
+            if not self.has_seen(clock_pid, clock_published):
                 return
+            for dep in self.after:
+                dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
+                if dep_tick < tick or not self.has_seen(dep_pid, dep_published):
+                    return
             self._tick_pending.popleft()
             t0 = time.perf_counter()
             try:
@@ -332,7 +375,13 @@ class Node:
             except Exception:
                 self.log.exception("on_tick(%d) failed", tick)
             self._ack_pub.publish(bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
-                                             compute_s=time.perf_counter() - t0), stamp)
+                                             compute_s=time.perf_counter() - t0,
+                                             published=self.published_seqs()), stamp)
+
+    def _deliver(self, sub: Subscription, receipt_ns: int, sample: zenoh.Sample, header: Header | None) -> None:
+        sub.deliver(receipt_ns, sample, header)
+        if self._tick_pending and sub.handler not in (self._on_clock, self._on_dep_ack):
+            self._run_ready_ticks()  # a tick may have been waiting for exactly this message
 
     # ----- parameters --------------------------------------------------------------------------
     @property
@@ -415,8 +464,8 @@ class Node:
                     heapq.heappush(self._timers, (max(due + period, now), tid, period, fn))
                     return fn
                 if best is not None:
-                    _, receipt, sample = best.items.popleft()
-                    return lambda b=best, r=receipt, s=sample: b.deliver(r, s)
+                    _, receipt, sample, header = best.items.popleft()
+                    return lambda b=best, r=receipt, s=sample, h=header: self._deliver(b, r, s, h)
                 wait = self._timers[0][0] - now if self._timers else None
                 if deadline is not None:
                     remaining = deadline - now

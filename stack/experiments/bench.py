@@ -1,0 +1,34 @@
+"""`bushwhack bench NAME`: each benchmark is a module stack/experiments/bench_<NAME>.py exposing
+`add_arguments(parser)` and `run(args) -> int`. Benchmarks print figures; tests never time things."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCHMARKS = {
+    "runtime": "Node API vs raw zenoh-python: latency p50/p99 (64 B, 400 KB) and max rate",
+    "mapping": "fuse a 2048-hit scan and publish the semantic grid",
+    "speedmap": "risk-adjusted speed map from labels / class probabilities vs the naive pipeline",
+    "mppi": "one MPPI iteration vs pytorch_mppi on the same problem",
+    "record": "recorder throughput under load, lost sequence numbers",
+}
+
+
+def add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="performance benchmarks")
+    names = p.add_subparsers(dest="bench", required=True)
+    for name, help_ in BENCHMARKS.items():
+        bp = names.add_parser(name, help=help_, description=help_)
+        try:
+            module = importlib.import_module(f"stack.experiments.bench_{name}")
+        except ModuleNotFoundError:
+            bp.set_defaults(func=lambda a, n=name: _missing(n))
+            continue
+        module.add_arguments(bp)
+        bp.set_defaults(func=module.run)
+
+
+def _missing(name: str) -> int:
+    print(f"bushwhack bench {name}: not available in this build")
+    return 2

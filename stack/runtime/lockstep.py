@@ -1,0 +1,101 @@
+"""The simulator's side of lockstep (see DESIGN.md, "Time").
+
+Participants announce themselves with the liveliness token bw/<robot>/@lockstep/<node> and
+acknowledge each tick on <node>/ack after publishing their outputs for it (the Node base does that).
+The coordinator publishes the clock for tick t, then waits until every participant known at that
+moment has acknowledged t, has left, or the timeout passed (reported, not waited on forever).
+Participants joining mid-tick take part from the next tick, so a make-before-break swap loses none.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+
+from stack.msgs import bushwhack_pb2 as bw
+from stack.runtime.node import LOCKSTEP, Node
+from stack.runtime.wire import unpack_header
+
+
+class LockstepCoordinator:
+    def __init__(self, node: Node, timeout_s: float = 10.0, period_s: float = 0.05):
+        self.node, self.timeout_s, self.period_s = node, timeout_s, period_s
+        self._cond = threading.Condition()
+        self._participants: set[str] = set()
+        self._acked: dict[str, int] = {}
+        self.late: dict[str, int] = {}   # participant → ticks it missed the timeout on
+        self.clock_pub = node.publisher("sim/clock")
+        prefix = node.key(f"{LOCKSTEP}/")
+        self._prefix = prefix
+        live = node.session.liveliness()
+        self._live_sub = live.declare_subscriber(prefix + "*", self._on_token, history=True)
+        self._ack_sub = node.session.declare_subscriber(node.key("*/ack"), self._on_ack)
+        node._zobjects.extend([self._live_sub, self._ack_sub])
+
+    def _on_token(self, sample: zenoh.Sample) -> None:  # Zenoh thread; bookkeeping only
+        name = str(sample.key_expr)[len(self._prefix):]
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._participants.add(name)
+            else:
+                self._participants.discard(name)
+            self._cond.notify_all()
+
+    def _on_ack(self, sample: zenoh.Sample) -> None:  # Zenoh thread; bookkeeping only
+        msg = bw.TickAck()
+        try:
+            msg.ParseFromString(sample.payload.to_bytes())
+        except Exception:
+            return
+        att = sample.attachment
+        header = unpack_header(att.to_bytes()) if att is not None else None
+        with self._cond:
+            if msg.tick > self._acked.get(msg.node, (-1,))[0]:
+                self._acked[msg.node] = (msg.tick, header.publisher_id if header else 0, list(msg.published))
+            self._cond.notify_all()
+
+    def participants(self) -> set[str]:
+        with self._cond:
+            return set(self._participants)
+
+    def wait_for_participants(self, names: list[str], timeout_s: float) -> list[str]:
+        """Block until the named participants have announced themselves; returns the missing ones."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                missing = [n for n in names if n not in self._participants]
+                remaining = deadline - time.monotonic()
+                if not missing or remaining <= 0:
+                    return missing
+                self._cond.wait(remaining)
+
+    def tick(self, tick: int, stamp_ns: int) -> list[str]:
+        """Publish the clock for `tick` and wait for the acknowledgements; returns the late participants.
+
+        On return every output the participants announced for this tick is queued on the node:
+        call `node.process_pending()` to handle them (e.g. the wheel command) before stepping."""
+        with self._cond:
+            expected = set(self._participants)
+        self.clock_pub.publish(bw.Clock(stamp_ns=stamp_ns, tick=tick, period_s=self.period_s, lockstep=True,
+                                        published=self.node.published_seqs()), stamp_ns)
+        deadline = time.monotonic() + self.timeout_s
+        with self._cond:
+            while True:
+                expected &= self._participants  # a participant that left is not waited for
+                missing = sorted(n for n in expected if self._acked.get(n, (-1,))[0] < tick)
+                remaining = deadline - time.monotonic()
+                if not missing or remaining <= 0:
+                    break
+                self._cond.wait(remaining)
+            acks = [self._acked[n] for n in expected if n not in missing]
+        # acks can overtake the outputs published before them: wait until those are queued here
+        for _, pid, published in acks:
+            if not self.node.wait_enqueued(pid, published, max(0.0, deadline - time.monotonic()) + 1.0):
+                self.node._warn.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
+        for name in missing:
+            self.late[name] = self.late.get(name, 0) + 1
+            self.node._warn.warn(f"late:{name}", f"lockstep: no ack from '{name}' for tick {tick} within "
+                                 f"{self.timeout_s:.1f} s; stepping on")
+        return missing

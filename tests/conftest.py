@@ -1,0 +1,67 @@
+"""Shared fixtures: a private Zenoh hub on loopback for the whole test session.
+
+Every node and client in the tests connects to it (peer mode, multicast scouting off), so tests
+never touch a stack a developer may be running on the default port, and never leave loopback.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def zenoh_hub() -> Iterator[str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    os.environ["BW_ZENOH_HUB"] = endpoint
+    os.environ.pop("BW_ZENOH_CONFIG", None)
+    from stack.runtime.session import load_settings, open_session
+
+    hub = open_session(load_settings())
+    yield endpoint
+    hub.close()
+
+
+@pytest.fixture
+def robot(request: pytest.FixtureRequest) -> str:
+    """A namespace of its own for each test, so tests don't hear each other."""
+    return "t" + format(abs(hash(request.node.nodeid)) % 10**8, "08d")
+
+
+@pytest.fixture
+def spawn() -> Iterator[Callable[..., subprocess.Popen]]:
+    """Start `python -m <module> args...` as a real process; killed at teardown if still running."""
+    procs: list[subprocess.Popen] = []
+
+    def start(module: str, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+        p = subprocess.Popen([sys.executable, "-m", module, *args], env={**os.environ, **(env or {})},
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0, period_s: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return predicate()
