@@ -166,6 +166,25 @@ class TypedPublisher:
             pass
 
 
+class RawPublisher:
+    """Publishes pre-encoded payloads on any key with a given encoding (the MCAP player, bridges)."""
+
+    def __init__(self, node: Node, key: str, encoding: str):
+        self.node, self.key, self.encoding, self.label = node, key, encoding, key
+        self.seq = 0
+        self.count, self._last_count = 0, 0
+        self.pub = node.session.declare_publisher(key, encoding=zenoh.Encoding(encoding))
+
+    def publish_bytes(self, payload: bytes, stamp_ns: int | None = None) -> None:
+        self.seq += 1
+        stamp = self.node.now_ns() if stamp_ns is None else stamp_ns
+        self.pub.put(payload, attachment=pack_header(stamp, self.seq, self.node.publisher_id))
+        self.count += 1
+
+    stats = TypedPublisher.stats
+    close = TypedPublisher.close
+
+
 class _ZenohLogHandler(logging.Handler):
     """Python logging → foxglove.Log on the node's log topic."""
 
@@ -284,9 +303,27 @@ class Node:
             self._pubs[key] = TypedPublisher(self, key, message_class(spec.type), path)
         return self._pubs[key]
 
+    def raw_publisher(self, key: str, encoding: str) -> RawPublisher:
+        """Publisher for an arbitrary key expression and encoding (payloads already serialised)."""
+        if key not in self._pubs:
+            self._pubs[key] = RawPublisher(self, key, encoding)
+        return self._pubs[key]
+
+    def watch_alive(self, handler: Callable[[str, bool], None], which: str = ALIVE) -> None:
+        """Call handler(node_name, alive) on the worker whenever a node's liveliness token appears or
+        disappears in this namespace (tokens already present are reported at once)."""
+        prefix = self.key(f"{which}/")
+
+        def on_token(sample: zenoh.Sample) -> None:  # Zenoh thread
+            name = str(sample.key_expr)[len(prefix):]
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self._submit(lambda: handler(name, alive))
+        self._zobjects.append(self.session.liveliness().declare_subscriber(prefix + "*", on_token, history=True))
+
     def subscribe(self, topic: str, handler: Callable[[Any, Received], None], *, queue: str | None = None,
                   depth: int | None = None, raw: bool = False) -> Subscription:
-        """Subscribe a catalog topic (or, with raw=True, any key expression, handler gets bytes)."""
+        """Subscribe a catalog topic; with raw=True, any key expression (wildcards allowed) and the
+        handler gets the payload bytes plus Received (key, header, receipt time, encoding)."""
         if raw:
             sub = Subscription(self, topic, None, handler, queue or "fifo", depth or 1024, topic)
         else:
