@@ -15,6 +15,7 @@ dataset:
 training:
   epochs: 10
   learning_rate: 0.005
+  lr_schedule: cosine    # cosine (anneal to 0 over the run) | constant (the paper's plain Adam)
   batch_size: 64
   val_fraction: 0.2
   seed: 0

@@ -52,6 +52,9 @@ class TrainConfig:
 
     epochs: int = 10
     learning_rate: float = 0.005
+    # "cosine": anneal from learning_rate to 0 over the run (the final iterate of constant-rate Adam
+    # with small batches jitters by ~0.1 in total variation); "constant": the paper's plain Adam.
+    lr_schedule: Literal["cosine", "constant"] = "cosine"
     batch_size: int = 64
     val_fraction: float = 0.2
     seed: int = 0
