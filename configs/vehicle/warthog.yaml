@@ -6,3 +6,33 @@ wheel_radius: 0.3        # m
 track_width: 1.1         # m, distance between left and right wheel centres
 max_wheel_speed: 16.67   # rad/s  (0.3 m * 16.67 rad/s = 5 m/s top speed)
 # Simulator-only parameters below (the sim helper owns and documents them).
+wheelbase: 1.0                 # m, front-rear axle distance
+chassis_size: [1.5, 0.9, 0.35] # m, collision box length x width x height
+chassis_z: 0.12                # m, box centre above the axle plane (base_link origin = axle centre)
+chassis_mass: 240.0            # kg
+wheel_mass: 10.0               # kg per wheel (wheels are spheres of wheel_radius for contact)
+wheel_inertia: 1.2             # kg m^2 about the axle (wheel + gearbox-reflected rotor); keeps the motor loop stable
+motor_gain: 200.0              # N m per rad/s of wheel-speed error: finite, so loads slow the robot
+motor_max_torque: 250.0        # N m per wheel
+wheel_friction: 0.8            # lateral friction (Bullet multiplies it with the ground's)
+wheel_anisotropic_friction: [1.0, 0.7, 1.0]   # wheel-link axes scale: sideways (y) scrub is easier
+wheel_contact_stiffness: 30000.0   # N/m: compliant tyre contact spreads the load over all 4 wheels
+wheel_contact_damping: 2000.0      # N s/m
+yaw_drag_arm: 0.5              # m, turns a drag coefficient into a yaw damping (drag * arm^2)
+sensors:
+  ground_truth_rate_hz: 50.0
+  odometry_rate_hz: 50.0
+  speed_label_rate_hz: 100.0   # (commanded speed, class under robot, realized speed) samples
+  gyro_noise_std: 0.005        # rad/s per physics step
+  gyro_bias_std: 0.002         # rad/s, constant per run
+  lidar:
+    rate_hz: 10.0
+    azimuth_count: 512
+    elevations_deg: [-20.0, -13.0, -8.0, -4.0, -1.5, 0.0]
+    max_range: 30.0
+    mount: [0.3, 0.0, 0.75]    # sensor origin in base_link (m)
+    threads: 0
+  patch:
+    rate_hz: 10.0
+    half_size: 20.0            # m, square window around the robot (world-aligned)
+    resolution: 0.4            # m, one labelled point per cell
