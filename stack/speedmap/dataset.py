@@ -7,7 +7,8 @@ aligned (command applied, true forward speed and the terrain under the robot at 
 Extraction rules (defaults in configs/speedmap.yaml, ``dataset:``):
 - Decoding: a message that does not parse, or has a non-finite speed, is skipped and counted; a
   truncated file keeps what was read before the damage (counted in ``truncated_files``).
-- Time: samples are ordered by their stamp (MCAP publish_time, else log_time) per channel.
+- Time: samples are ordered per channel by their stamp (MCAP publish_time; if 0, the message's
+  stamp_ns; if 0 too, log_time).
 - Class names: an explicit list wins; else the log's "bushwhack" metadata record (key "class_names",
   a JSON list); else the terrain_name values seen, ordered by terrain_class. A sample's class is its
   terrain_name when set (else its terrain_class index into the log's list); unknown terrain (-1) and
@@ -152,7 +153,7 @@ def read_speed_samples(path: str | Path, topic_suffix: str = "/sim/speed") -> Sp
                     except DecodeError:
                         stats.decode_errors += 1
                         continue
-                    stamp = record.publish_time or record.log_time
+                    stamp = record.publish_time or msg.stamp_ns or record.log_time  # 0 = unset
                     rows.append((stamp, record.channel_id, msg.commanded_speed, msg.realized_speed,
                                  msg.terrain_class, msg.terrain_name))
                 elif isinstance(record, Metadata) and record.name == METADATA_NAME:
@@ -224,25 +225,31 @@ def observed_class_names(all_samples: Sequence[SpeedSamples]) -> list[str]:
     return sorted(pairs, key=lambda n: (pairs[n], n))
 
 
-def transient_mask(stamp_s: np.ndarray, segment: np.ndarray, commanded: np.ndarray,
+def transient_mask(stamp_ns: np.ndarray, segment: np.ndarray, commanded: np.ndarray,
                    config: DatasetConfig) -> np.ndarray:
     """True for samples inside a command transient (see the module docstring); arrays ordered by
-    (segment, time). Vectorised: step times are carried forward with a running maximum."""
-    n = stamp_s.shape[0]
+    (segment, time), times in integer ns (exact comparisons). Vectorised: the time of the latest
+    step is carried forward with a running maximum; the ramp check looks up the command settle_time
+    earlier with a binary search."""
+    n = stamp_ns.shape[0]
     if n == 0:
         return np.zeros(0, bool)
+    settle_ns = int(round(config.settle_time * 1e9))
     new_segment = np.ones(n, bool)
     new_segment[1:] = segment[1:] != segment[:-1]
-    dt = np.diff(stamp_s, prepend=-np.inf)
-    jump = np.abs(np.diff(commanded, prepend=np.nan)) > config.step_threshold
-    step = new_segment | (dt > config.max_gap) | jump
-    last_step = np.maximum.accumulate(np.where(step, stamp_s, -np.inf))
-    after_step = stamp_s - last_step < config.settle_time
-    # Ramps: compare with the command settle_time ago in the same segment (times made monotone across
-    # segments by offsetting each one past the previous).
-    offset = np.cumsum(new_segment) * (np.ptp(stamp_s) + 10 * config.settle_time + 1.0)
-    t = stamp_s + offset
-    lag_index = np.searchsorted(t, t - config.settle_time, side="left")
+    # Shift segments apart in time so that running maxima and binary searches over the whole array
+    # never reach into the previous segment.
+    stamp_ns = stamp_ns.astype(np.int64)
+    span = int(stamp_ns.max() - stamp_ns.min()) + 2 * settle_ns + 1
+    t = stamp_ns - stamp_ns.min() + np.cumsum(new_segment) * span
+    dt = np.diff(stamp_ns, prepend=stamp_ns[0])
+    jump = np.zeros(n, bool)
+    jump[1:] = np.abs(np.diff(commanded)) > config.step_threshold
+    step = new_segment | (dt > int(round(config.max_gap * 1e9))) | jump
+    last_step = np.maximum.accumulate(np.where(step, t, 0))
+    after_step = t - last_step < settle_ns
+    # Ramps: compare with the command settle_time earlier in the same segment.
+    lag_index = np.searchsorted(t, t - settle_ns, side="left")
     ramp = np.abs(commanded - commanded[lag_index]) > config.step_threshold
     return after_step | ramp
 
@@ -260,7 +267,7 @@ def extract(samples: SpeedSamples, class_names: Sequence[str], config: DatasetCo
         log.warning("log %s: classes %s are not in the class list %s; their samples are dropped",
                     samples.source, strange, list(class_names))
     cmd, real = samples.commanded_speed, samples.realized_speed.copy()
-    transient = transient_mask(samples.stamp_ns * 1e-9, samples.channel, cmd, config)
+    transient = transient_mask(samples.stamp_ns, samples.channel, cmd, config)
     stop = cmd < config.min_commanded_speed
     unknown = index < 0
     reverse = real < 0
