@@ -1,0 +1,127 @@
+"""Map builder: fast paths equal the naive per-cell pipeline; bad input; the service core's swaps."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stack.speedmap import risk
+from stack.speedmap.mapbuilder import SpeedMapBuilder
+from stack.speedmap.model import ModelFileError, SpeedModel, layer_speeds
+
+CLASSES = ("dirt", "grass", "bush", "tree")
+
+
+@pytest.fixture()
+def builder() -> SpeedMapBuilder:
+    return SpeedMapBuilder(SpeedModel(CLASSES, seed=0), alpha=0.1, beta=0.5, num_layers=10)
+
+
+def random_grid(rng: np.random.Generator, h: int = 30, w: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    labels = rng.integers(-1, len(CLASSES), (h, w))
+    probs = rng.dirichlet(np.full(len(CLASSES), 0.4), (h, w)).transpose(2, 0, 1).astype(np.float32)
+    probs[:, 0, :5] = np.eye(len(CLASSES), dtype=np.float32)[[0, 1, 2, 3, 1]].T  # some one-hot cells
+    return labels, probs
+
+
+@pytest.mark.parametrize(("alpha", "beta"), [(0.1, 0.5), (0.02, 1.0), (0.5, 0.0), (1.0, 0.7), (0.33, 0.2)])
+def test_fast_paths_equal_naive(builder: SpeedMapBuilder, alpha: float, beta: float) -> None:
+    rng = np.random.default_rng(int(alpha * 100 + beta * 10))
+    labels, probs = random_grid(rng)
+    builder.set_risk(alpha, beta)
+    fast = builder.build_from_labels(labels, with_distribution=True)
+    naive = builder.naive_from_labels(labels, with_distribution=True)
+    assert fast.risk_map.shape == (10, 30, 40) and fast.risk_map.dtype == np.float32
+    np.testing.assert_allclose(fast.risk_map, naive.risk_map, atol=1e-5)
+    np.testing.assert_allclose(fast.distribution, naive.distribution, atol=1e-6)
+    np.testing.assert_array_equal(fast.unknown, labels < 0)
+    assert np.all(fast.risk_map[:, labels < 0] == -1.0) and np.all(fast.risk_map[:, labels >= 0] >= 0)
+
+    unknown = rng.random(labels.shape) < 0.1
+    fast = builder.build_from_probs(probs, unknown, with_distribution=True)
+    naive = builder.naive_mixture_from_probs(probs, unknown, with_distribution=True)
+    np.testing.assert_allclose(fast.risk_map, naive.risk_map, atol=1e-5)
+    np.testing.assert_allclose(fast.distribution, naive.distribution, atol=1e-6)
+    assert np.all(fast.risk_map[:, unknown] == -1.0)
+    # The per-cell general path agrees with the mixture on one-hot cells (where input = mixture).
+    one_hot = np.eye(len(CLASSES), dtype=np.float32)[np.clip(labels, 0, None)].transpose(2, 0, 1)
+    general = builder.build_from_features(one_hot, labels < 0)
+    np.testing.assert_allclose(general.risk_map, builder.build_from_labels(labels).risk_map, atol=1e-5)
+
+
+def test_layers_use_the_bin_centre_commanded_speed(builder: SpeedMapBuilder) -> None:
+    np.testing.assert_allclose(builder.commanded_speeds, (np.arange(10) + 0.5) / 10 * 5.0)
+    np.testing.assert_allclose(layer_speeds(4, 2.0), [0.25, 0.75, 1.25, 1.75])
+    labels = np.array([[1]])
+    pmf = builder.model.pmf(np.eye(4, dtype=np.float32)[[1, 1]], np.array([0.25, 4.75]))
+    expected = risk.risk_adjusted(pmf, builder.edges, 0.1, 0.5)
+    out = builder.build_from_labels(labels).risk_map[[0, 9], 0, 0]
+    np.testing.assert_allclose(out, expected, atol=1e-6)
+
+
+def test_risk_change_applies_without_new_network_run(builder: SpeedMapBuilder) -> None:
+    labels = np.array([[0, 1], [2, -3]])
+    table = builder.pmf_table()
+    before = builder.build_from_labels(labels).risk_map.copy()
+    builder.set_risk(0.1, 1.0)
+    after = builder.build_from_labels(labels).risk_map
+    assert builder.pmf_table() is table                       # cached: network not run again
+    assert np.all(after[:, labels >= 0] <= before[:, labels >= 0] + 1e-6)
+    np.testing.assert_allclose(after[:, 0, 0], risk.cvar(table[:, 0], builder.edges, 0.1), atol=1e-6)
+    with pytest.raises(ValueError, match="alpha"):
+        builder.set_risk(0.0, 0.5)
+    assert (builder.alpha, builder.beta) == (0.1, 1.0)         # a rejected change keeps the old one
+    builder.set_unknown_value(0.0)
+    assert builder.build_from_labels(labels).risk_map[0, 1, 1] == 0.0
+
+
+def test_bad_probabilities_become_unknown_with_a_warning(builder: SpeedMapBuilder,
+                                                         caplog: pytest.LogCaptureFixture) -> None:
+    rng = np.random.default_rng(3)
+    _, probs = random_grid(rng, 5, 6)
+    probs[:, 1, 1] = np.nan
+    probs[2, 2, 3] = -0.2
+    probs[:, 4, 5] = 0.0                                       # no information: unknown, not invalid
+    probs[:, 3, 0] *= 2.0                                      # unnormalised: renormalised
+    with caplog.at_level(logging.WARNING, logger="stack.speedmap.mapbuilder"):
+        result = builder.build_from_probs(probs)
+    assert result.invalid_count == 2
+    assert "2 cells" in caplog.text
+    assert result.unknown.sum() == 3 and result.unknown[1, 1] and result.unknown[2, 3] and result.unknown[4, 5]
+    assert np.all(result.risk_map[:, result.unknown] == -1.0)
+    assert np.all(np.isfinite(result.risk_map))
+    fixed = probs[:, 3, 0] / probs[:, 3, 0].sum()
+    single = builder.build_from_probs(fixed[:, None, None]).risk_map[:, 0, 0]
+    np.testing.assert_allclose(result.risk_map[:, 3, 0], single, atol=1e-6)
+    with pytest.raises(ValueError, match="C=4"):
+        builder.build_from_probs(probs[:3])
+
+
+def test_labels_beyond_the_model_are_unknown(builder: SpeedMapBuilder, caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING):
+        result = builder.build_from_labels(np.array([[0, 7]]))
+    assert result.invalid_count == 1 and result.unknown.tolist() == [[False, True]]
+    with pytest.raises(ValueError, match="integer"):
+        builder.build_from_labels(np.zeros((2, 2), np.float32))
+
+
+def test_load_model_validates_before_swapping(builder: SpeedMapBuilder, tmp_path: Path) -> None:
+    old = builder.model
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(ModelFileError, match="corrupt"):
+        builder.load_model(bad)
+    assert builder.model is old
+    other = SpeedModel(("dirt", "vegetation"), seed=1)
+    path = other.save(tmp_path / "other.pt")
+    with pytest.raises(ModelFileError, match="class names"):
+        builder.load_model(path, expected_class_names=list(CLASSES))
+    assert builder.model is old
+    before = builder.build_from_labels(np.array([[0, 1]])).risk_map
+    builder.load_model(path)
+    assert builder.class_names == ("dirt", "vegetation")
+    after = builder.build_from_labels(np.array([[0, 1]])).risk_map
+    assert not np.allclose(before, after)                      # the new model's table, not the cache
