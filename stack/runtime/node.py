@@ -9,12 +9,12 @@ Zenoh callbacks only append to a bounded per-subscription queue, and the node's 
 
 from __future__ import annotations
 
-import dataclasses
 import heapq
 import itertools
 import json
 import logging
 import os
+import queue
 import signal
 import threading
 import time
@@ -25,8 +25,8 @@ from typing import Any
 import zenoh
 from google.protobuf.message import DecodeError, Message
 
+from stack.msgs import NODE_TOPICS, encoding_for, key_expr, lookup_topic, message_class
 from stack.msgs import bushwhack_pb2 as bw
-from stack.msgs import encoding_for, key_expr, lookup_topic, message_class
 from stack.runtime.params import NoParams, ParamSet, to_json
 from stack.runtime.session import ZenohSettings, load_settings, open_session
 from stack.runtime.wire import Header, pack_header, unpack_header
@@ -56,14 +56,13 @@ class RateLimitedWarning:
             self._suppressed[key] = self._suppressed.get(key, 0) + 1
 
 
-@dataclasses.dataclass
 class Received:
     """What a handler gets besides the decoded message."""
 
-    key: str
-    header: Header | None
-    receipt_ns: int
-    encoding: str
+    __slots__ = ("key", "header", "receipt_ns", "encoding")
+
+    def __init__(self, key: str, header: Header | None, receipt_ns: int, encoding: str):
+        self.key, self.header, self.receipt_ns, self.encoding = key, header, receipt_ns, encoding
 
 
 class Subscription:
@@ -75,27 +74,32 @@ class Subscription:
         self.received = self.dropped = self.decode_errors = self.handled = 0
         self._last_count, self._rate = 0, 0.0
         self.expected_encoding = encoding_for(cls) if cls is not None else None
+        self.exact = "*" not in key
         self.zsub = node.session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # Zenoh thread: enqueue only
+        # One Zenoh thread per subscription calls this, so the deque needs no lock; the wake-up token
+        # goes through a C-level SimpleQueue, the cheapest cross-thread hand-off CPython has.
         node = self.node
         att = sample.attachment
         header = unpack_header(att.to_bytes()) if att is not None else None
-        with node._cond:
-            if len(self.items) == self.items.maxlen:
-                self.dropped += 1
-            self.received += 1
-            self.items.append((next(node._arrivals), time.time_ns(), sample, header))
-            if header is not None:
-                k = (str(sample.key_expr), header.publisher_id)
-                if header.seq > node._seq_enqueued.get(k, 0):
-                    node._seq_enqueued[k] = header.seq
-            node._cond.notify()
+        if len(self.items) == self.items.maxlen:
+            self.dropped += 1
+        self.received += 1
+        self.items.append((time.time_ns(), sample, header))
+        if header is not None:
+            k = (self.key if self.exact else str(sample.key_expr), header.publisher_id)
+            if header.seq > node._seq_enqueued.get(k, 0):
+                node._seq_enqueued[k] = header.seq
+                if node._seq_waiters:
+                    with node._seq_cond:
+                        node._seq_cond.notify_all()
+        node._wakeups.put(self)
 
     def deliver(self, receipt_ns: int, sample: zenoh.Sample, header: Header | None) -> None:  # worker thread
         payload = sample.payload.to_bytes()
         encoding = str(sample.encoding)
-        info = Received(str(sample.key_expr), header, receipt_ns, encoding)
+        info = Received(self.key if self.exact else str(sample.key_expr), header, receipt_ns, encoding)
         if header is not None:
             k = (info.key, header.publisher_id)
             if header.seq > self.node._seq_handled.get(k, 0):
@@ -235,8 +239,9 @@ class Node:
         self.publisher_id = (os.getpid() * 2654435761 + id(self)) & 0xFFFFFFFF
         self.started_wall = time.monotonic()
         self.state = "starting"
-        self._cond = threading.Condition()
-        self._arrivals = itertools.count()
+        self._wakeups: queue.SimpleQueue = queue.SimpleQueue()  # arrival-ordered tokens: Subscription | job
+        self._seq_cond = threading.Condition()
+        self._seq_waiters = 0
         self._subs: list[Subscription] = []
         self._subscribed_keys: set[str] = set()
         self._pubs: dict[str, TypedPublisher] = {}
@@ -343,9 +348,8 @@ class Node:
 
     def every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Run `fn` on the worker every `period_s` seconds of wall time."""
-        with self._cond:
-            heapq.heappush(self._timers, (time.monotonic() + period_s, next(self._timer_ids), period_s, fn))
-            self._cond.notify()
+        heapq.heappush(self._timers, (time.monotonic() + period_s, next(self._timer_ids), period_s, fn))
+        self._wakeups.put(None)  # re-evaluate the next deadline
 
     def event(self, kind: int, detail: str = "") -> None:
         self._event_pub.publish(bw.NodeEvent(stamp_ns=self.now_ns(), node=self.name, kind=kind, detail=detail,
@@ -382,19 +386,23 @@ class Node:
     def wait_enqueued(self, publisher_id: int, published: list, timeout_s: float) -> bool:
         """Block until the listed messages have arrived in this node's queues (for the lockstep clock)."""
         deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while not self.has_seen(publisher_id, published, self._seq_enqueued):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._cond.wait(remaining)
+        with self._seq_cond:
+            self._seq_waiters += 1
+            try:
+                while not self.has_seen(publisher_id, published, self._seq_enqueued):
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        return False
+                    self._seq_cond.wait(min(remaining, 0.05))
+            finally:
+                self._seq_waiters -= 1
         return True
 
     def published_seqs(self) -> list[bw.PublishedSeq]:
         """Last sequence number of each module topic this node has published (for barriers)."""
-        own = f"{self.name}/"
+        per_node = {self.key(f"{self.name}/{t}") for t in NODE_TOPICS}
         return [bw.PublishedSeq(key=p.key, seq=p.seq) for p in self._pubs.values()
-                if p.seq and not p.label.startswith(own)]
+                if p.seq and p.key not in per_node]
 
     def _run_ready_ticks(self) -> None:
         while self._tick_pending:
@@ -481,36 +489,33 @@ class Node:
 
     # ----- worker ------------------------------------------------------------------------------
     def _submit(self, job: Callable[[], None]) -> None:
-        with self._cond:
-            self._jobs.append(job)
-            self._cond.notify()
+        self._wakeups.put(job)
 
     def _next_item(self, timeout: float | None) -> Callable[[], None] | None:
-        with self._cond:
-            deadline = None if timeout is None else time.monotonic() + timeout
-            while not self._stop.is_set():
-                if self._jobs:
-                    return self._jobs.popleft()
-                best = None
-                for sub in self._subs:
-                    if sub.items and (best is None or sub.items[0][0] < best.items[0][0]):
-                        best = sub
-                now = time.monotonic()
-                if self._timers and self._timers[0][0] <= now:
-                    due, tid, period, fn = heapq.heappop(self._timers)
-                    heapq.heappush(self._timers, (max(due + period, now), tid, period, fn))
-                    return fn
-                if best is not None:
-                    _, receipt, sample, header = best.items.popleft()
-                    return lambda b=best, r=receipt, s=sample, h=header: self._deliver(b, r, s, h)
-                wait = self._timers[0][0] - now if self._timers else None
-                if deadline is not None:
-                    remaining = deadline - now
-                    if remaining <= 0:
-                        return None
-                    wait = remaining if wait is None else min(wait, remaining)
-                self._cond.wait(wait)
-            return None
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._timers and self._timers[0][0] <= now:
+                due, tid, period, fn = heapq.heappop(self._timers)
+                heapq.heappush(self._timers, (max(due + period, now), tid, period, fn))
+                return fn
+            wait = self._timers[0][0] - now if self._timers else None
+            if deadline is not None:
+                wait = max(0.0, deadline - now) if wait is None else max(0.0, min(wait, deadline - now))
+            try:
+                token = self._wakeups.get(timeout=wait) if wait is None or wait > 0 else self._wakeups.get_nowait()
+            except queue.Empty:
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue
+            if token is None:
+                continue
+            if isinstance(token, Subscription):
+                if not token.items:
+                    continue  # its message was overwritten by a newer one (newest-wins), already handled
+                return token
+            return token
+        return None
 
     def spin_once(self, timeout: float | None = 0.0) -> bool:
         """Run one queued handler (waiting up to `timeout`); False if nothing ran."""
@@ -518,7 +523,11 @@ class Node:
         if item is None:
             return False
         try:
-            item()
+            if isinstance(item, Subscription):
+                receipt, sample, header = item.items.popleft()
+                self._deliver(item, receipt, sample, header)
+            else:
+                item()
         except Exception:
             self.log.exception("handler failed")
         return True
@@ -542,8 +551,7 @@ class Node:
     def stop(self) -> None:
         """Ask the worker to stop (safe from signal handlers and other threads)."""
         self._stop.set()
-        with self._cond:
-            self._cond.notify_all()
+        self._wakeups.put(None)
 
     def _publish_status(self) -> None:
         now = time.monotonic()
