@@ -1,0 +1,163 @@
+"""`bushwhack train LOG... -o MODEL` and `bushwhack model show MODEL` (wired into stack/cli.py).
+
+Each `add_*_parser(subparsers)` adds its subcommand and sets ``func`` (``func(args) -> int``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from stack.config import ConfigError, parse_override
+from stack.speedmap.config import DEFAULT_CONFIG, load_config
+from stack.speedmap.dataset import DatasetError, load_dataset
+from stack.speedmap.model import ModelFileError, SpeedModel, read_model_file
+from stack.speedmap.train import TrainProgress, train_model
+
+
+def _add_json(parser: argparse.ArgumentParser) -> None:
+    if "--json" not in parser._option_string_actions:
+        parser.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """`bushwhack train LOG... -o MODEL`: learn the speed distribution model from MCAP logs."""
+    p = subparsers.add_parser("train", help="train the speed-distribution model from MCAP logs",
+                              description="Extract (commanded speed, terrain class, realized speed) "
+                                          "tuples from the logs' /sim/speed channels and fit the model.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="MCAP log files")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write")
+    p.add_argument("--config", default=DEFAULT_CONFIG, help="speed-map config (default configs/speedmap.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set training.epochs=20 (repeatable)")
+    p.add_argument("--epochs", type=int, help="training epochs (default 10)")
+    p.add_argument("--lr", type=float, help="Adam learning rate (default 0.005)")
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--val-fraction", type=float, help="share held out for validation (default 0.2)")
+    p.add_argument("--classes", help="comma-separated class names (default: from the logs)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _add_json(p)
+    p.set_defaults(func=run_train)
+    return p
+
+
+def add_model_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """`bushwhack model show MODEL`: metadata and the learned-map figure."""
+    p = subparsers.add_parser("model", help="inspect speed-distribution model files")
+    sub = p.add_subparsers(dest="model_command", metavar="COMMAND", required=True)
+    show = sub.add_parser("show", help="print a model file's metadata and write its learned-map figure")
+    show.add_argument("model", metavar="MODEL", help="model file")
+    show.add_argument("--figure", help="PNG to write (default: MODEL with suffix .png)")
+    show.add_argument("--no-figure", action="store_true", help="do not write the figure")
+    show.add_argument("--layers", type=int, default=10, help="commanded-speed rows of the figure (default 10)")
+    _add_json(show)
+    show.set_defaults(func=run_model_show)
+    return p
+
+
+class ProgressLine:
+    """A one-line progress bar per epoch on stderr (redrawn on a terminal, one line per epoch otherwise)."""
+
+    def __init__(self, stream: Any = None, width: int = 30):
+        self.stream, self.width = stream if stream is not None else sys.stderr, width
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+
+    def __call__(self, p: TrainProgress) -> None:
+        if not p.done and not self.tty:
+            return
+        filled = int(self.width * p.batch / max(p.num_batches, 1))
+        bar = "#" * filled + "." * (self.width - filled)
+        val = f"  val NLL {p.val_nll:.4f}" if p.val_nll is not None else ""
+        line = f"epoch {p.epoch:>3}/{p.epochs} [{bar}] train NLL {p.train_nll:.4f}{val}  {p.seconds:6.1f} s"
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if p.done else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out = dict(parse_override(text) for text in args.set)
+    for attr, key in (("epochs", "training.epochs"), ("lr", "training.learning_rate"),
+                      ("batch_size", "training.batch_size"), ("seed", "training.seed"),
+                      ("val_fraction", "training.val_fraction")):
+        value = getattr(args, attr, None)
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Extract, train, save; a summary on stdout (JSON with --json). 2 on bad input."""
+    try:
+        config = load_config(args.config, _overrides(args))
+        classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
+        dataset = load_dataset(args.logs, classes, config.dataset)
+    except (ConfigError, DatasetError) as e:
+        print(f"bushwhack train: {e}", file=sys.stderr)
+        return 2
+    stats = asdict(dataset.stats)
+    if not args.quiet:
+        counts = ", ".join(f"{n} {c}" for n, c in zip(dataset.class_counts(), dataset.class_names, strict=True))
+        print(f"data set: {len(dataset)} samples ({counts}) from {len(dataset.sources)} log(s); dropped "
+              f"{stats['stops']} stops, {stats['transients']} transients, {stats['unknown_class']} unknown "
+              f"terrain, {stats['decode_errors']} malformed", file=sys.stderr)
+    if len(dataset) == 0:
+        print("bushwhack train: no usable samples in the logs (see the counts above)", file=sys.stderr)
+        return 2
+    model = train_model(dataset, config.model, config.training, None if args.quiet else ProgressLine())
+    path = model.save(args.output)
+    summary = {"model": str(path), "class_names": list(model.class_names), "samples": len(dataset),
+               "val_nll": model.training.val_nll, "train_nll": model.training.train_nll,
+               "extraction": stats}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        val = f"{model.training.val_nll:.4f}" if model.training.val_nll is not None else "n/a"
+        print(f"wrote {path}: {len(dataset)} samples, classes {', '.join(model.class_names)}, "
+              f"validation NLL {val} nats")
+    return 0
+
+
+def run_model_show(args: argparse.Namespace) -> int:
+    """Print metadata (JSON with --json) and write the learned-map PNG. 2 on a bad model file."""
+    try:
+        model = SpeedModel.load(args.model)
+        payload = read_model_file(args.model)
+    except ModelFileError as e:
+        print(f"bushwhack model show: {e}", file=sys.stderr)
+        return 2
+    metadata = {k: v for k, v in payload.items() if k != "state_dict"}
+    metadata["parameters"] = int(sum(p.numel() for p in model.net.parameters()))
+    figure = None
+    if not args.no_figure:
+        from stack.speedmap.figures import learned_map_figure
+
+        figure = learned_map_figure(model, args.figure or Path(args.model).with_suffix(".png"), args.layers)
+        metadata["figure"] = str(figure)
+    if args.json:
+        print(json.dumps(metadata, indent=2))
+        return 0
+    t = model.training
+    print(f"model      {args.model}  (format {metadata['format']} v{metadata['format_version']})")
+    print(f"classes    {', '.join(model.class_names)}")
+    print(f"speed bins {model.num_bins} over [0, {model.s_max:g}] m/s; hidden layers {list(model.hidden_sizes)}; "
+          f"{metadata['parameters']} parameters")
+    if t.class_counts:
+        counts = ", ".join(f"{c}: {n}" for c, n in zip(model.class_names, t.class_counts, strict=True))
+        print(f"trained on {t.num_train} + {t.num_val} validation samples ({counts})")
+        print(f"sources    {', '.join(t.sources) or '-'}; seed {t.seed}; {t.epochs} epochs, lr {t.learning_rate}, "
+              f"batch {t.batch_size}")
+        val = f"{t.val_nll:.4f}" if t.val_nll is not None else "n/a"
+        print(f"NLL        validation {val}, train {t.train_nll:.4f} (nats)" if t.train_nll is not None
+              else f"NLL        validation {val}")
+    else:
+        print("untrained (no training summary)")
+    if figure is not None:
+        print(f"figure     {figure}")
+    return 0
