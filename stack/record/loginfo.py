@@ -1,0 +1,129 @@
+"""`bushwhack log info`: what is in a log — duration, topics, types, counts, rates, gaps, lost messages.
+
+Loss is counted from the recorded sequence numbers, per topic and publisher: a publisher numbers its
+messages 1, 2, 3, ... on each key, so a hole between the first and the last number it was heard with
+is a message that never reached the recorder.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from stack.record.reading import bushwhack_metadata, iter_messages, open_log, type_name
+from stack.record.writer import SEQ_MOD
+
+
+@dataclass
+class _PublisherSeqs:
+    count: int = 0
+    first: int | None = None
+    last: int = 0
+    distinct: set = field(default_factory=set)
+    base: int = 0          # added to unwrap the 32-bit MCAP sequence
+    previous: int = 0
+
+    def add(self, seq: int) -> None:
+        if self.count and seq < self.previous and self.previous - seq > SEQ_MOD // 2:
+            self.base += SEQ_MOD
+        self.previous = seq
+        full = self.base + seq
+        self.count += 1
+        self.first = full if self.first is None else min(self.first, full)
+        self.last = max(self.last, full)
+        self.distinct.add(full)
+
+    @property
+    def lost(self) -> int:
+        return 0 if self.first is None else (self.last - self.first + 1) - len(self.distinct)
+
+
+@dataclass
+class _TopicStats:
+    type: str = ""
+    encoding: str = ""
+    count: int = 0
+    bytes: int = 0
+    first_ns: int = 0
+    last_ns: int = 0
+    max_gap_ns: int = 0
+    max_gap_at_ns: int = 0
+    stamp_regressions: int = 0
+    last_stamp: int = 0
+    publishers: dict[str, _PublisherSeqs] = field(default_factory=lambda: defaultdict(_PublisherSeqs))
+
+
+def summarise(path: str | Path) -> dict[str, Any]:
+    """Everything `log info` prints, as a JSON-ready dict."""
+    topics: dict[str, _TopicStats] = defaultdict(_TopicStats)
+    start = end = None
+    total = 0
+    for schema, channel, message in iter_messages(path):
+        t = topics[channel.topic]
+        if not t.count:
+            t.type, t.encoding, t.first_ns = type_name(schema, channel), channel.message_encoding, message.log_time
+        else:
+            gap = message.log_time - t.last_ns
+            if gap > t.max_gap_ns:
+                t.max_gap_ns, t.max_gap_at_ns = gap, t.last_ns
+            if message.publish_time < t.last_stamp:
+                t.stamp_regressions += 1
+        t.count += 1
+        t.bytes += len(message.data)
+        t.last_ns = message.log_time
+        t.last_stamp = message.publish_time
+        pid = channel.metadata.get("publisher_id")
+        if pid is not None and message.sequence:
+            t.publishers[pid].add(message.sequence)
+        start = message.log_time if start is None else min(start, message.log_time)
+        end = message.log_time if end is None else max(end, message.log_time)
+        total += 1
+    with open_log(path) as reader:
+        meta = bushwhack_metadata(reader)
+        summary = reader.get_summary()
+    start = start or 0
+    duration = ((end or 0) - start) * 1e-9
+    rows = []
+    for topic, t in sorted(topics.items()):
+        span = (t.last_ns - t.first_ns) * 1e-9
+        pubs = [{"publisher_id": pid, "count": s.count, "first_seq": s.first, "last_seq": s.last, "lost": s.lost}
+                for pid, s in sorted(t.publishers.items())]
+        rows.append({
+            "topic": topic, "type": t.type, "message_encoding": t.encoding, "count": t.count, "bytes": t.bytes,
+            "rate_hz": (t.count - 1) / span if span > 0 else 0.0,
+            "first_s": (t.first_ns - start) * 1e-9, "last_s": (t.last_ns - start) * 1e-9,
+            "max_gap_s": t.max_gap_ns * 1e-9, "max_gap_at_s": (t.max_gap_at_ns - start) * 1e-9 if t.max_gap_ns else 0,
+            "stamp_regressions": t.stamp_regressions,
+            "lost": sum(p["lost"] for p in pubs), "publishers": pubs,
+        })
+    return {
+        "file": str(path), "size_bytes": os.path.getsize(path), "has_summary": summary is not None,
+        "chunks": len(summary.chunk_indexes) if summary else None,
+        "start_ns": start, "end_ns": end or 0, "duration_s": duration, "messages": total,
+        "lost": sum(r["lost"] for r in rows), "topics": rows, "metadata": meta,
+    }
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """The human-readable table."""
+    meta = info["metadata"]
+    lines = [f"file:      {info['file']} ({info['size_bytes'] / 1e6:.1f} MB, "
+             f"{info['chunks'] if info['chunks'] is not None else '?'} chunks"
+             f"{'' if info['has_summary'] else ', NO SUMMARY: run bushwhack log recover'})",
+             f"duration:  {info['duration_s']:.3f} s, {info['messages']} messages, {info['lost']} lost"]
+    if meta:
+        lines.append(f"recorded:  robot {meta.get('robot', '?')}, git {meta.get('git_revision', '')[:12] or '?'}"
+                     f"{' (dirty)' if meta.get('git_dirty') == 'true' else ''}, launch "
+                     f"{meta.get('launch_file') or '-'}, seeds {meta.get('seeds') or '-'}")
+    width = max([len(r["topic"]) for r in info["topics"]] + [5])
+    tw = max([len(r["type"]) for r in info["topics"]] + [4])
+    lines.append("")
+    lines.append(f"{'topic':<{width}}  {'type':<{tw}}  {'count':>7}  {'rate Hz':>8}  {'MB':>7}  "
+                 f"{'max gap s':>9}  {'lost':>5}  pubs")
+    for r in info["topics"]:
+        lines.append(f"{r['topic']:<{width}}  {r['type']:<{tw}}  {r['count']:>7}  {r['rate_hz']:>8.1f}  "
+                     f"{r['bytes'] / 1e6:>7.2f}  {r['max_gap_s']:>9.3f}  {r['lost']:>5}  {len(r['publishers'])}")
+    return "\n".join(lines)

@@ -1,0 +1,187 @@
+"""The recorder module: every key under the namespace → MCAP (`python -m stack.record.recorder`).
+
+The Zenoh callback only queues (the runtime's subscription); the handler on the worker only appends
+to a list; a timer on the worker writes the list in batches through LogWriter. Parameter changes,
+node events and logs are topics like any other, so they are recorded too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from stack.config import ConfigError, parse_override, to_dict
+from stack.record.metadata import METADATA_NAME, build_metadata
+from stack.record.patterns import TopicFilter
+from stack.record.writer import Item, LogWriter, RecordError, WriterOptions
+from stack.runtime.main import node_arg_parser
+from stack.runtime.node import Node, Received, install_signal_handlers
+
+DEFAULT_PARAMS = "recorder.yaml"
+LIVE_PARAMS = ("include", "exclude")
+
+
+@dataclasses.dataclass
+class RecorderParams:
+    output: str = "logs/{robot}_{time}.mcap"
+    include: list[str] = dataclasses.field(default_factory=list)
+    exclude: list[str] = dataclasses.field(default_factory=list)
+    key_expr: str = ""
+    chunk_size: int = 1 << 20
+    compression: str = "zstd"
+    flush_period_s: float = 0.5
+    split_size_mb: float = 0.0
+    split_duration_s: float = 0.0
+    fsync: bool = False
+    batch_period_s: float = 0.05
+    queue_depth: int = 500_000
+    duration_s: float = 0.0
+    launch_file: str = ""
+    configs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    seeds: dict[str, Any] = dataclasses.field(default_factory=dict)
+    class_names: list[str] = dataclasses.field(default_factory=list)
+
+    def validate(self) -> None:
+        if not self.output:
+            raise ValueError("output: must name a file")
+        if self.compression not in ("zstd", "lz4", "none"):
+            raise ValueError("compression: must be zstd, lz4 or none")
+        if self.chunk_size < 1024:
+            raise ValueError("chunk_size: must be at least 1024 bytes")
+        if not 0 < self.flush_period_s <= 60 or not 0 < self.batch_period_s <= 5:
+            raise ValueError("flush_period_s: must be in (0, 60] (batch_period_s in (0, 5])")
+        if self.queue_depth < 1000:
+            raise ValueError("queue_depth: must be at least 1000")
+
+    def writer_options(self) -> WriterOptions:
+        return WriterOptions(chunk_size=self.chunk_size, compression=self.compression,
+                             flush_period_s=self.flush_period_s, split_size_mb=self.split_size_mb,
+                             split_duration_s=self.split_duration_s, fsync=self.fsync)
+
+
+def output_path(template: str, robot: str, node: str) -> Path:
+    return Path(template.format(robot=robot, node=node, time=time.strftime("%Y%m%d-%H%M%S")))
+
+
+class Recorder(Node):
+    """Subscribes bw/<robot>/** (or `key_expr`) and writes what passes include/exclude to MCAP."""
+
+    module = "recorder"
+    Params = RecorderParams
+
+    def __init__(self, name: str | None = None, *, params_file: str | None = None, **kwargs: Any):
+        super().__init__(name, params_file=params_file or DEFAULT_PARAMS, **kwargs)
+
+    def setup(self) -> None:
+        p = self.p
+        self.error: str | None = None
+        self.filter = TopicFilter(p.include, p.exclude)
+        self.output = output_path(p.output, self.robot, self.name)
+        meta = build_metadata(self.robot, p.launch_file, p.configs, p.seeds, p.class_names, to_dict(p))
+        self.writer = LogWriter(self.output, p.writer_options(), {METADATA_NAME: meta})
+        self._pending: list[Item] = []
+        self.sub = self.subscribe(p.key_expr or f"bw/{self.robot}/**", self._on_message, raw=True,
+                                  queue="fifo", depth=p.queue_depth)
+        self._dropped_seen = 0
+        self.every(p.batch_period_s, self.write_pending)
+        self.every(1.0, self._check_drops)
+        if p.duration_s > 0:
+            self.every(p.duration_s, self.stop)
+        self.log.info("recording %s to %s", self.sub.key, self.output)
+
+    def _on_message(self, payload: bytes, info: Received) -> None:  # the hot path: append only
+        self._pending.append((info.key, info.encoding, info.header, info.receipt_ns, payload))
+
+    def write_pending(self) -> None:
+        """Write the batch received since the last call (on the worker)."""
+        if not self._pending or self.error:
+            self._pending.clear()
+            return
+        batch, self._pending = self._pending, []
+        keep = self.filter
+        try:
+            self.writer.write_batch(item for item in batch if keep(item[0]))
+        except RecordError as e:
+            self._failed(str(e))
+
+    def _check_drops(self) -> None:
+        if self.error:
+            return
+        try:
+            self.writer.maybe_flush()
+        except RecordError as e:
+            self._failed(str(e))
+            return
+        dropped = self.sub.dropped
+        if dropped > self._dropped_seen:
+            self.log.warning("recorder queue overflowed: %d messages dropped (queue_depth %d)",
+                             dropped - self._dropped_seen, self.p.queue_depth)
+            self._dropped_seen = dropped
+
+    def _failed(self, reason: str) -> None:
+        self.error = reason
+        self.log.error("recording stopped: %s", reason)
+        self.stop()
+
+    def on_param_change(self, name: str, old: Any, new: Any) -> None:
+        if name not in LIVE_PARAMS:
+            raise ValueError(f"{name}: cannot change while recording (only {', '.join(LIVE_PARAMS)})")
+        self.write_pending()
+        self.filter = TopicFilter(self.p.include, self.p.exclude)
+
+    def on_shutdown(self) -> None:
+        """Write what is still queued, then the summary."""
+        while self.sub.items:  # messages that arrived before stop() but were not handled yet
+            _, receipt_ns, sample, header = self.sub.items.popleft()
+            self.sub.deliver(receipt_ns, sample, header)
+        self.write_pending()
+        try:
+            self.writer.add_metadata(f"{METADATA_NAME}.end", {
+                "messages": str(self.writer.messages), "bytes": str(self.writer.bytes),
+                "dropped_by_recorder": str(self.sub.dropped), "error": self.error or ""})
+            files = self.writer.close()
+        except RecordError as e:
+            self.error = self.error or str(e)
+            self.log.error("closing the log failed: %s", e)
+            return
+        self.log.info("wrote %d messages (%.1f MB) to %s", self.writer.messages, self.writer.bytes / 1e6,
+                      ", ".join(map(str, files)))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Like the runtime's node_main, but the exit status says whether the log was written."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        stream=sys.stderr)
+    args = node_arg_parser("recorder").parse_args(argv)
+    try:
+        overrides = dict(parse_override(s) for s in args.set)
+        node = Recorder(args.name, robot=args.robot, params_file=args.params, overrides=overrides,
+                        zenoh_config=args.zenoh, time_source=args.time)
+    except ConfigError as e:
+        print(f"recorder: configuration error: {e}", file=sys.stderr)
+        return 2
+    except RecordError as e:
+        print(f"recorder: {e}", file=sys.stderr)
+        return 1
+    install_signal_handlers(node)
+    try:
+        node.run()
+    finally:
+        node.close()
+    if node.error:
+        print(f"recorder: {node.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    import os
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
