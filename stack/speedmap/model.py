@@ -14,14 +14,18 @@ Model file (``torch.save`` of a plain dict, loaded with ``weights_only=True``):
     hidden_sizes      hidden-layer widths
     input_encoding    "class_probs+commanded_speed/s_max"
     state_dict        network weights (torch tensors)
-    training          training-data summary (see TrainingSummary.to_dict), {} if untrained
+    training          training-data summary, {} if untrained: class_counts [C],
+                      commanded_speed_edges [Kc+1], class_speed_counts [C][Kc] (samples per class and
+                      commanded-speed bin, for out-of-distribution checks), sources (log names), seed,
+                      num_train, num_val, train_nll, val_nll (nats), epochs, learning_rate,
+                      batch_size, extraction {rules, counts}
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +67,7 @@ class TrainingSummary:
     extraction: dict[str, Any] = field(default_factory=dict)       # data-set rules and drop counts
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items()}
+        return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainingSummary:
@@ -114,9 +118,10 @@ class SpeedModel:
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         self.edges = bin_edges(self.s_max, self.num_bins)
         if net is None:
-            if seed is not None:
-                torch.manual_seed(seed)
-            net = SpeedDistributionNet(len(self.class_names), self.num_bins, self.hidden_sizes)
+            with torch.random.fork_rng(devices=[]):  # seeded init without touching the global RNG
+                if seed is not None:
+                    torch.manual_seed(seed)
+                net = SpeedDistributionNet(len(self.class_names), self.num_bins, self.hidden_sizes)
         self.net = net.eval()
         self.training = training or TrainingSummary()
 
