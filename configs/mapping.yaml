@@ -16,3 +16,4 @@ node:
   rate_hz: 10.0            # semantic grid publishing rate (realtime mode)
   source: lidar            # lidar | patch | ground_truth
   frame_id: odom
+  class_names: [dirt, vegetation]   # label i of the sensor hits is class_names[i] (the world's class list)

@@ -59,6 +59,7 @@ class MappingNodeConfig:
     rate_hz: float = 10.0                                          # semantic grid publishing rate
     source: Literal["lidar", "patch", "ground_truth"] = "lidar"   # what fills the grid
     frame_id: str = "odom"
+    class_names: tuple[str, ...] = ("dirt", "vegetation")             # the sim world's ground classes, in order
 
     def validate(self) -> None:
         if not self.rate_hz > 0:

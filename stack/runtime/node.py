@@ -442,7 +442,7 @@ class Node:
             return False, str(e).strip("'\"")
         previous = self.params.values
         self.params.commit(new)
-        new_value = getattr(new, name)
+        new_value = self.params.get(name)
         try:
             self.on_param_change(name, old, new_value)
         except ValueError as e:
@@ -476,7 +476,7 @@ class Node:
                 return
             ok, reason = self.set_param(name, value, source=params.get("source", "service"))
             _reply_json(query, {"ok": ok, "node": self.name, "name": name,
-                                **({"value": getattr(self.p, name)} if ok else {"error": reason})})
+                                **({"value": self.params.get(name)} if ok else {"error": reason})})
         self._submit(do_set)
 
     def _answer(self, query: zenoh.Query, handler: Callable[[dict], dict]) -> None:

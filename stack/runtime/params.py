@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
-from stack.config import ConfigError, from_dict, load_dataclass, to_dict
+from stack.config import ConfigError, from_dict, load_dataclass, set_dotted, to_dict
 
 P = TypeVar("P")
 
@@ -35,15 +35,19 @@ class ParamSet(Generic[P]):
         return [f.name for f in dataclasses.fields(self.cls)]
 
     def get(self, name: str) -> Any:
-        if name not in self.names():
-            raise KeyError(f"no parameter '{name}' (known: {', '.join(self.names())})")
-        return self.as_dict()[name]
+        """A parameter by name; nested parameter groups by dotted name ('grid.resolution')."""
+        value: Any = self.as_dict()
+        for part in name.split("."):
+            if not isinstance(value, dict) or part not in value:
+                raise KeyError(f"no parameter '{name}' (known: {', '.join(self.names())})")
+            value = value[part]
+        return value
 
     def propose(self, name: str, value: Any) -> tuple[P, Any]:
         """Validate a change; return (new values, old value). Raises ConfigError/KeyError with the reason."""
         old = self.get(name)
         data = self.as_dict()
-        data[name] = value
+        set_dotted(data, name, value)
         new = from_dict(self.cls, data, file=f"parameter set of {self.cls.__name__}")
         return new, old
 

@@ -1,0 +1,129 @@
+"""Mapping module: labelled hits (sim/lidar or sim/patch) + estimated pose (sim/odom) → rolling
+semantic grid (mapping/semantic_map, foxglove.Grid with label and p_<class> fields) in `odom`.
+
+Thin adapter over stack.mapping.grid.SemanticGrid. Scans are fused with the estimated pose of the
+same stamp, so odometry drift reaches the map as on a real robot. In ground-truth mode the grid is
+filled from the simulator's truth map instead (to isolate planning from perception).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import deque
+
+from stack.mapping.config import MappingConfig
+from stack.mapping.grid import SemanticGrid
+from stack.mapping.gridmsg import semantic_grid_to_msg
+from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
+from stack.msgs.grid import msg_to_grid
+from stack.runtime.main import node_main
+from stack.runtime.node import Node, Received
+
+
+class MappingNode(Node):
+    module = "mapping"
+    Params = MappingConfig
+
+    def setup(self) -> None:
+        self.grid = SemanticGrid(self.p.grid, list(self.p.node.class_names))
+        self.poses: deque[tuple[int, tuple[float, float, float]]] = deque(maxlen=200)  # (stamp, odom pose)
+        self.scans: deque = deque(maxlen=8)        # scans waiting for their pose (lockstep)
+        self.true_pose: tuple[float, float, float] | None = None
+        self.truth: tuple | None = None
+        self.bad_scans = 0
+        self.last_publish_ns = -1
+        self.map_pub = self.publisher("semantic_map")
+        self.info_pub = self.publisher("semantic_info")
+        self.subscribe("sim/odom", self.on_odom)
+        source = self.p.node.source
+        if source in ("lidar", "patch"):
+            self.subscribe(f"sim/{source}", self.on_scan)
+        else:
+            self.subscribe("sim/truth_map", self.on_truth_map)
+            self.subscribe("sim/ground_truth", self.on_true_pose)
+        if not self.lockstep:
+            self.every(1.0 / self.p.node.rate_hz, self.publish_map)
+
+    # ----- inputs --------------------------------------------------------------------------------
+    def on_odom(self, msg, info: Received) -> None:
+        self.poses.append((msg.timestamp.ToNanoseconds(), pose_from_msg(msg)))
+        if not self.lockstep:
+            self.fuse_ready_scans()
+
+    def on_scan(self, msg, info: Received) -> None:
+        try:
+            xyz, labels = msg_to_labelled_points(msg)
+        except ValueError as e:
+            self.bad_scans += 1
+            self._warn.warn("scan", f"dropped scan on sim/{self.p.node.source}: {e}")
+            return
+        self.scans.append((msg.timestamp.ToNanoseconds(), xyz, labels))
+        if not self.lockstep:
+            self.fuse_ready_scans()
+
+    def on_true_pose(self, msg, info: Received) -> None:
+        self.true_pose = pose_from_msg(msg)
+
+    def on_truth_map(self, msg, info: Received) -> None:
+        fields, origin, resolution = msg_to_grid(msg)
+        self.truth = (fields["label"], origin, resolution)
+
+    def pose_at(self, stamp_ns: int) -> tuple[float, float, float] | None:
+        """The estimated pose with this stamp, else the newest one before it; None until the pose
+        stream has reached the stamp (the scan and its pose travel on different subscriptions)."""
+        if not self.poses or self.poses[-1][0] < stamp_ns:
+            return None
+        for stamp, pose in reversed(self.poses):
+            if stamp <= stamp_ns:
+                return pose
+        return self.poses[0][1]
+
+    def fuse_ready_scans(self) -> None:
+        while self.scans:
+            stamp, xyz, labels = self.scans[0]
+            pose = self.pose_at(stamp)
+            if pose is None:
+                return  # its pose has not arrived yet
+            self.scans.popleft()
+            self.grid.fuse(xyz, labels, pose, stamp_s=stamp * 1e-9)
+
+    def fill_from_truth(self) -> None:
+        if self.truth is None or self.true_pose is None or not self.poses:
+            return
+        odom_pose = self.poses[-1][1]
+        world_odom = compose(self.true_pose, invert(odom_pose))
+        labels, origin, resolution = self.truth
+        self.grid.recenter(odom_pose[0], odom_pose[1])
+        self.grid.fill_from_truth(labels, origin, resolution, grid_to_truth=world_odom)
+
+    # ----- outputs -------------------------------------------------------------------------------
+    def publish_map(self, stamp_ns: int | None = None) -> None:
+        stamp = self.now_ns() if stamp_ns is None else stamp_ns
+        if self.p.node.source == "ground_truth":
+            self.fill_from_truth()
+        msg = semantic_grid_to_msg(self.grid.labels(), self.grid.probabilities(), list(self.p.node.class_names),
+                                   self.grid.origin, self.grid.resolution, stamp_ns=stamp,
+                                   frame_id=self.p.node.frame_id)
+        self.map_pub.publish(msg, stamp)
+        self.info_pub.publish(bw.SemanticMapInfo(stamp_ns=stamp, class_names=list(self.p.node.class_names),
+                                                 unknown_label=self.p.grid.unknown_label,
+                                                 source=self.p.node.source), stamp)
+        self.last_publish_ns = stamp
+
+    def on_tick(self, tick: int, stamp_ns: int) -> None:
+        self.fuse_ready_scans()
+        due = self.last_publish_ns < 0 or stamp_ns - self.last_publish_ns >= 1e9 / self.p.node.rate_hz - 1e6
+        if due:
+            self.publish_map(stamp_ns)
+
+    def on_param_change(self, name: str, old, new) -> None:
+        if name.startswith("grid") or name in ("node.class_names",):
+            raise ValueError(f"{name} cannot change while running (restart the module with --set)")
+
+    def counters(self) -> dict[str, int]:
+        return {**self.grid.counters.as_dict(), "bad_scans": self.bad_scans}
+
+
+if __name__ == "__main__":
+    sys.exit(node_main(MappingNode))
