@@ -268,7 +268,8 @@ class LidarConfig:
     elevations_deg: list[float] = field(default_factory=lambda: [-20.0, -13.0, -8.0, -4.0, -1.5, 0.0])
     max_range: float = 30.0
     mount: tuple[float, float, float] = (0.3, 0.0, 0.75)   # sensor origin in base_link (m)
-    threads: int = 0   # rayTestBatch threads (0: let Bullet decide)
+    threads: int = 1   # rayTestBatch threads (0: let Bullet decide)
+    backend: Literal["fast", "bullet"] = "fast"   # bush hits: vectorised numpy (fast) or Bullet rays
 
     def validate(self) -> None:
         if not self.rate_hz > 0:
@@ -277,8 +278,8 @@ class LidarConfig:
             raise ValueError(f"azimuth_count: must be >= 1, got {self.azimuth_count}")
         if not self.elevations_deg:
             raise ValueError("elevations_deg: needs at least one angle")
-        if any(not -90.0 <= e <= 90.0 for e in self.elevations_deg):
-            raise ValueError(f"elevations_deg: angles must lie in [-90, 90], got {self.elevations_deg}")
+        if any(not -60.0 <= e <= 60.0 for e in self.elevations_deg):
+            raise ValueError(f"elevations_deg: angles must lie in [-60, 60], got {self.elevations_deg}")
         if not self.max_range > 0:
             raise ValueError(f"max_range: must be > 0, got {self.max_range}")
         if self.threads < 0:

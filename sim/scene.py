@@ -54,6 +54,23 @@ def build_terrain(client: int, world: World, gui: bool = False) -> int:
     return body
 
 
+def build_terrain_mesh(client: int, world: World) -> int:
+    """The terrain as a static triangle mesh (BVH): same surface, much faster ray tests than the
+    heightfield shape. Each quad is split along the (i+1, j)-(i, j+1) diagonal, as Bullet's heightfield."""
+    h = world.heights
+    ny, nx = h.shape
+    res = world.height_resolution
+    gx, gy = np.meshgrid(np.arange(nx) * res, np.arange(ny) * res)
+    vertices = np.stack([gx.ravel(), gy.ravel(), h.ravel()], axis=1)
+    i = (np.arange(ny - 1)[:, None] * nx + np.arange(nx - 1)[None, :]).ravel()
+    triangles = np.concatenate([np.stack([i, i + 1, i + nx], 1), np.stack([i + 1, i + nx + 1, i + nx], 1)])
+    shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices.tolist(), indices=triangles.ravel().tolist(),
+                                   physicsClientId=client)
+    body = p.createMultiBody(0, shape, -1, [0.0, 0.0, 0.0], physicsClientId=client)
+    p.setCollisionFilterGroupMask(body, -1, TERRAIN, RAY | ROBOT, physicsClientId=client)
+    return body
+
+
 def build_bushes(client: int, world: World, gui: bool = False) -> np.ndarray:
     """One static cylinder per bush (creation-time loop; a few ms for hundreds of bushes)."""
     b = world.bushes
@@ -70,7 +87,7 @@ def build_bushes(client: int, world: World, gui: bool = False) -> np.ndarray:
             visual = p.createVisualShape(p.GEOM_CYLINDER, radius=key[0], length=key[1],
                                          rgbaColor=RIGID_COLOUR if b.rigid[i] else SOFT_COLOUR,
                                          physicsClientId=client)
-        z = float(b.ground_z[i]) + key[1] / 2.0 - 0.1
+        z = float(b.bottom_z[i]) + key[1] / 2.0
         body = p.createMultiBody(0, shape, visual, [float(b.position[i, 0]), float(b.position[i, 1]), z],
                                  physicsClientId=client)
         if b.rigid[i]:

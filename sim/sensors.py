@@ -13,7 +13,7 @@ import pybullet as p
 
 from sim.config import LidarConfig, PatchConfig
 from sim.readings import SemanticScan
-from sim.scene import RAY_MASK, SceneBodies
+from sim.scene import RAY_MASK, TERRAIN, SceneBodies
 from sim.world import World
 
 MAX_RAYS_PER_BATCH = 16384  # pybullet's limit per rayTestBatch call
@@ -91,37 +91,124 @@ def lidar_directions(cfg: LidarConfig) -> np.ndarray:
     return d.reshape(-1, 3)
 
 
-class SemanticLidar:
-    """Ray-cast lidar: each hit gets the ground class at the hit point, or the bush's class."""
+def ray_cylinder_hits(origin: np.ndarray, directions: np.ndarray, max_range: float, centres: np.ndarray,
+                      radii: np.ndarray, bottoms: np.ndarray, tops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First hit of each ray with a set of vertical cylinders (side or top cap), vectorised.
 
-    def __init__(self, client: int, cfg: LidarConfig, world: World, scene: SceneBodies):
+    Rays start at `origin` (3,) along unit `directions` (N, 3). Only (ray, cylinder) pairs whose
+    azimuths overlap are tested: rays are sorted by azimuth once, each cylinder takes the azimuth
+    window it subtends. Cylinders containing the origin's xy are ignored. Returns (distance (N,) with
+    inf for no hit, cylinder index (N,) with -1 for no hit).
+    """
+    n = directions.shape[0]
+    best = np.full(n, np.inf)
+    which = np.full(n, -1, dtype=np.int64)
+    if centres.shape[0] == 0 or n == 0:
+        return best, which
+    rel = centres - origin[:2]
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    near = np.flatnonzero((dist > radii) & (dist - radii < max_range))
+    if near.size == 0:
+        return best, which
+    theta = np.arctan2(rel[near, 1], rel[near, 0])
+    half = np.arcsin(np.clip(radii[near] / dist[near], 0.0, 1.0)) + 1e-9
+    phi = np.arctan2(directions[:, 1], directions[:, 0])
+    order = np.argsort(phi, kind="stable")
+    phi_sorted = phi[order]
+    two_pi = 2.0 * np.pi
+    phi_ext = np.concatenate([phi_sorted - two_pi, phi_sorted, phi_sorted + two_pi])
+    order_ext = np.concatenate([order, order, order])
+    lo = np.searchsorted(phi_ext, theta - half, side="left")
+    hi = np.searchsorted(phi_ext, theta + half, side="right")
+    counts = np.minimum(hi - lo, n)
+    total = int(counts.sum())
+    if total == 0:
+        return best, which
+    cyl = np.repeat(near, counts)
+    start = np.repeat(lo, counts)
+    offset = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    ray = order_ext[start + offset]
+    d = directions[ray]
+    ox = origin[0] - centres[cyl, 0]
+    oy = origin[1] - centres[cyl, 1]
+    r = radii[cyl]
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    b = ox * d[:, 0] + oy * d[:, 1]
+    c = ox * ox + oy * oy - r * r
+    disc = b * b - a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_side = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+        z_side = origin[2] + t_side * d[:, 2]
+        side_ok = (disc > 0) & (a > 1e-12) & (t_side >= 0) & (z_side >= bottoms[cyl]) & (z_side <= tops[cyl])
+        t_cap = (tops[cyl] - origin[2]) / d[:, 2]
+        px, py = ox + t_cap * d[:, 0], oy + t_cap * d[:, 1]
+        cap_ok = (d[:, 2] < 0) & (origin[2] > tops[cyl]) & (px * px + py * py <= r * r)
+    t = np.minimum(np.where(side_ok, t_side, np.inf), np.where(cap_ok, t_cap, np.inf))
+    t[t > max_range] = np.inf
+    np.minimum.at(best, ray, t)
+    winner = np.isfinite(t) & (t == best[ray])
+    which[ray[winner]] = cyl[winner]
+    return best, which
+
+
+class SemanticLidar:
+    """Ray-cast lidar: each hit gets the ground class at the hit point, or the bush's class.
+
+    backend `fast`: ground hits from pybullet rayTestBatch in `ray_client` (a pybullet client that holds
+    only the terrain), bush hits from the exact vectorised ray/cylinder test above; the nearer wins.
+    Bullet's own convex ray test costs ~15 us per ray with a few hundred cylinders (45 ms per 3072-ray
+    scan, measured), even for bodies excluded by the ray mask, so the bushes are kept out of its way.
+    backend `bullet`: one rayTestBatch against the full physics scene (same result, slow; validation).
+    """
+
+    def __init__(self, client: int, cfg: LidarConfig, world: World, scene: SceneBodies,
+                 ray_client: int | None = None):
         self.client, self.cfg, self.world, self.scene = client, cfg, world, scene
+        self.ray_client = client if ray_client is None else ray_client
         self.directions = lidar_directions(cfg)
         self.mount = np.asarray(cfg.mount, dtype=float)
+        b = world.bushes
+        self._bush = (b.position, b.radius, b.bottom_z, b.top_z)
 
     @property
     def ray_count(self) -> int:
         return int(self.directions.shape[0])
 
-    def scan(self, stamp_ns: int, base_position: np.ndarray, base_orientation: np.ndarray) -> SemanticScan:
-        """Cast all rays from the sensor at the given true base pose."""
-        rot = rotation_matrix(base_orientation)
-        origin = base_position + rot @ self.mount
-        to = origin + (self.directions @ rot.T) * self.cfg.max_range
+    def _bullet_rays(self, client: int, origin: np.ndarray, dirs: np.ndarray, mask: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        to = origin + dirs * self.cfg.max_range
         frm = np.broadcast_to(origin, to.shape)
         results: list = []
         for start in range(0, to.shape[0], MAX_RAYS_PER_BATCH):
             stop = start + MAX_RAYS_PER_BATCH
             results += p.rayTestBatch(frm[start:stop].tolist(), to[start:stop].tolist(),
-                                      numThreads=self.cfg.threads, collisionFilterMask=RAY_MASK,
-                                      physicsClientId=self.client)
-        ids, _links, _fractions, positions, _normals = zip(*results) if results else ((), (), (), (), ())
-        body = np.asarray(ids, dtype=np.int64)
-        hit = body >= 0
-        body = body[hit]
-        pts = np.asarray(positions, dtype=float).reshape(-1, 3)[hit]
-        lookup = self.scene.body_to_bush
-        bush = np.where(body < lookup.shape[0], lookup[np.minimum(body, lookup.shape[0] - 1)], -1)
+                                      numThreads=self.cfg.threads, collisionFilterMask=mask,
+                                      physicsClientId=client)
+        ids, _links, fractions, positions, _normals = zip(*results)
+        return (np.asarray(ids, dtype=np.int64), np.asarray(fractions, dtype=float) * self.cfg.max_range,
+                np.asarray(positions, dtype=float).reshape(-1, 3))
+
+    def scan(self, stamp_ns: int, base_position: np.ndarray, base_orientation: np.ndarray) -> SemanticScan:
+        """Cast all rays from the sensor at the given true base pose."""
+        rot = rotation_matrix(base_orientation)
+        origin = base_position + rot @ self.mount
+        dirs = self.directions @ rot.T
+        if self.cfg.backend == "bullet":
+            body, _dist, pts = self._bullet_rays(self.ray_client, origin, dirs, RAY_MASK)
+            hit = body >= 0
+            body, pts = body[hit], pts[hit]
+            lookup = self.scene.body_to_bush
+            bush = np.where(body < lookup.shape[0], lookup[np.minimum(body, lookup.shape[0] - 1)], -1)
+        else:
+            body, ground_dist, ground_pts = self._bullet_rays(self.ray_client, origin, dirs, TERRAIN)
+            ground_dist = np.where(body >= 0, ground_dist, np.inf)
+            bush_dist, bush_idx = ray_cylinder_hits(origin, dirs, self.cfg.max_range, *self._bush)
+            use_bush = bush_dist < ground_dist
+            dist = np.minimum(bush_dist, ground_dist)
+            hit = np.isfinite(dist)
+            pts = np.where(use_bush[:, None], origin + dirs * np.where(use_bush, bush_dist, 0.0)[:, None],
+                           ground_pts)[hit]
+            bush = np.where(use_bush, bush_idx, -1)[hit]
         labels = self.world.class_at(pts[:, :2])
         labels[bush >= 0] = self.world.bushes.label
         base_pts = (pts - base_position) @ rot

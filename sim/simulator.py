@@ -21,7 +21,7 @@ import pybullet as p
 
 from sim.config import SimOptions, VehicleConfig, WorldConfig, load_vehicle_config, load_world_config
 from sim.readings import GroundTruth, Odometry, SemanticScan, SpeedSample, StepOutput
-from sim.scene import build_scene
+from sim.scene import build_scene, build_terrain_mesh
 from sim.sensors import SemanticLidar, WheelOdometry, semantic_patch, yaw_of
 from sim.vehicle import SkidSteerVehicle
 from sim.world import World
@@ -52,6 +52,8 @@ class Simulator:
         self.client = p.connect(p.GUI if self.options.gui else p.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to pybullet")
+        # a second, terrain-only client for the lidar's ground rays (see SemanticLidar)
+        self.ray_client = p.connect(p.DIRECT)
         self.initial_output = self.reset(world, seed)
 
     # ------------------------------------------------------------------ lifecycle
@@ -95,7 +97,10 @@ class Simulator:
         s = self.vehicle_config.sensors
         self.odometry_model = WheelOdometry(self.vehicle_config.wheel_radius, sensor_rng, s.gyro_noise_std,
                                             s.gyro_bias_std, self.dt)
-        self.lidar = SemanticLidar(cid, s.lidar, world, self.scene)
+        p.resetSimulation(physicsClientId=self.ray_client)
+        build_terrain_mesh(self.ray_client, world)
+        ray_client = self.ray_client if s.lidar.backend == "fast" else cid
+        self.lidar = SemanticLidar(cid, s.lidar, world, self.scene, ray_client=ray_client)
         perception = self.options.perception
         self._scan_sources = {"lidar": ("lidar",), "patch": ("patch",), "both": ("lidar", "patch"),
                               "none": ()}[perception]
@@ -114,12 +119,14 @@ class Simulator:
 
     def close(self) -> None:
         """Disconnect from pybullet."""
-        if self.client >= 0:
-            try:
-                p.disconnect(physicsClientId=self.client)
-            except p.error:
-                pass
-            self.client = -1
+        for attr in ("ray_client", "client"):
+            cid = getattr(self, attr, -1)
+            if cid >= 0:
+                try:
+                    p.disconnect(physicsClientId=cid)
+                except p.error:
+                    pass
+                setattr(self, attr, -1)
 
     def __enter__(self) -> Simulator:
         return self

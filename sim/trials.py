@@ -102,3 +102,21 @@ def turn_in_place(sim: Simulator, x: float, y: float, wheel_speed: float, durati
     c = sim.vehicle_config
     commanded = c.wheel_radius * 2.0 * wheel_speed / c.track_width
     return float(rates.mean() / commanded)
+
+
+def run_driver(sim: Simulator, driver, duration: float, period: float = 0.05):
+    """Drive `sim` with a DataCollectionDriver for `duration` s of sim time, one command per `period`.
+
+    Returns (speed samples, ground-truth samples) collected on the way.
+    """
+    from sim.readings import StepOutput
+
+    collected = StepOutput(sim.time_ns)
+    gt = sim.ground_truth()
+    for _ in range(int(round(duration / period))):
+        command = driver.command(sim.time, (gt.position[0], gt.position[1], gt.yaw))
+        out = sim.step(period, command=command)
+        collected.extend(out)
+        if out.ground_truth:
+            gt = out.ground_truth[-1]
+    return collected.speed_samples, collected.ground_truth

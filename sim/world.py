@@ -16,6 +16,8 @@ import numpy as np
 
 from sim.config import UNKNOWN_LABEL, Bounds, RegionConfig, WorldConfig, check_world_config, load_world_config
 
+BUSH_SINK = 0.1  # m a bush cylinder reaches below the terrain (so it stands on slopes without gaps)
+
 
 @dataclass(frozen=True)
 class SemanticGrid:
@@ -47,6 +49,16 @@ class Bushes:
     drag_linear: np.ndarray     # (N,) N per m/s (0 for rigid bushes)
     drag_quadratic: np.ndarray  # (N,) N per (m/s)^2 (0 for rigid bushes)
     label: int                  # class index the sensors report for a bush
+
+    @property
+    def bottom_z(self) -> np.ndarray:
+        """(N,) z of each bush's base (sunk BUSH_SINK below the terrain at its centre)."""
+        return self.ground_z - BUSH_SINK
+
+    @property
+    def top_z(self) -> np.ndarray:
+        """(N,) z of each bush's top."""
+        return self.ground_z - BUSH_SINK + self.height
 
     def __len__(self) -> int:
         return int(self.radius.shape[0])

@@ -31,7 +31,8 @@ sensors:
     elevations_deg: [-20.0, -13.0, -8.0, -4.0, -1.5, 0.0]
     max_range: 30.0
     mount: [0.3, 0.0, 0.75]    # sensor origin in base_link (m)
-    threads: 0
+    threads: 1                 # rayTestBatch threads
+    backend: fast              # fast: bushes by exact numpy ray/cylinder test; bullet: all by Bullet rays
   patch:
     rate_hz: 10.0
     half_size: 20.0            # m, square window around the robot (world-aligned)

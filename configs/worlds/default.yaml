@@ -32,7 +32,7 @@ ground_physics:                      # resistance of open ground: F = -(linear +
 bushes:
   on_classes: [vegetation]
   label: vegetation
-  density: 0.12                      # per m^2 of vegetation
+  density: 0.07                      # per m^2 of vegetation
   radius: [0.4, 0.8]
   height: [0.8, 1.6]
   min_gap: 0.2
