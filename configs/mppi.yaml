@@ -19,17 +19,18 @@ mppi:                    # defaults from the paper (IROS 2022, sec. "Minimum Tim
   horizon_steps: 100     # T: 5 s at 20 Hz
   dt: 0.05               # s, Δ
   noise_std: 5.0         # rad/s per wheel
-  noise_hold_steps: 1    # 1 = white noise per step (paper); e.g. 10 = each draw held 0.5 s
+  noise_hold_steps: 10   # each draw held 10 steps (0.5 s): same per-step std, coherent exploration; 1 = white
   temperature: 0.3       # λ in s (costs are times): lower = follow the best rollouts more greedily
   control_cost_weight: 0.0  # weight of Williams' λ·uᵀΣ⁻¹ε term (1 = textbook; 0 = pure min-time cost)
   s_default: 0.5         # m/s, time-to-go φ = distance / s_default
   goal_tolerance: 1.0    # m; rollout costs stop once a state is this close; the controller stops there
   unknown_speed: 0.0     # m/s for unknown (negative) and out-of-map cells; > 0 = optimistic
-  speed_eps: 0.05        # m/s floor on S: slow/unknown cells cost a lot, never inf/NaN
+  speed_eps: 0.001       # m/s floor on S: zero-speed/unknown cells cost 1000 s per m, never inf/NaN
   wheel_speed_min: null  # rad/s; null = -max_wheel_speed (reverse allowed); 0.0 forbids reverse
   wheel_speed_max: null  # rad/s; null = max_wheel_speed of the vehicle
   warm_start_fill: last  # last | zero: control appended after shifting the previous solution
-  include_nominal_rollout: false  # rollout 0 = the nominal sequence without noise
+  include_nominal_rollout: false  # one rollout = the nominal sequence without noise
+  include_stop_rollout: false     # one rollout stands still (safe, but standing still is a local minimum)
   primitive_grid: 6      # constant forward wheel pairs from a 6×6 grid join the samples (0 = off)
   iterations_per_step: 1
   num_visual_rollouts: 20

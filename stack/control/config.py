@@ -24,17 +24,18 @@ class MppiConfig:
     horizon_steps: int = 100         # T steps (5 s at 20 Hz)
     dt: float = 0.05                 # s, Δ: step length of the rollouts (and the control period)
     noise_std: float = 5.0           # rad/s, std of the Gaussian noise on each wheel speed
-    noise_hold_steps: int = 1        # each noise draw is held this many steps (1 = white noise per step)
+    noise_hold_steps: int = 10       # each noise draw is held this many steps (1 = white noise per step)
     temperature: float = 0.3         # λ, s: lower = greedier weighting of the best rollouts
     control_cost_weight: float = 0.0  # γ/λ: weight of Alg. 2's λ·uᵀΣ⁻¹ε term (0 = off, 1 = textbook)
     s_default: float = 0.5           # m/s, speed assumed for the time-to-go estimate φ
     goal_tolerance: float = 1.0      # m, a rollout state this close to the goal counts as "done"
     unknown_speed: float = 0.0       # m/s used for unknown (negative) and out-of-map cells; >0 = optimistic
-    speed_eps: float = 0.05          # m/s, floor on S in q = s·Δ/max(S, eps): large but finite cost
+    speed_eps: float = 0.001         # m/s, floor on S in q = s·Δ/max(S, eps): large but finite cost
     wheel_speed_min: float | None = None  # rad/s; None = -max_wheel_speed (reverse allowed); 0 = no reverse
     wheel_speed_max: float | None = None  # rad/s; None = the vehicle's max_wheel_speed
     warm_start_fill: Literal["last", "zero"] = "last"  # the new last control after shifting the solution
     include_nominal_rollout: bool = False  # rollout 0 is the noise-free nominal sequence
+    include_stop_rollout: bool = False # one rollout stands still: when every motion is bad, stopping wins
     primitive_grid: int = 6          # P: P² rollouts hold constant wheel pairs on a P×P grid (0 = off)
     iterations_per_step: int = 1     # MPPI refinements per control step
     num_visual_rollouts: int = 20    # rollouts kept for visualisation (lowest cost first)
@@ -54,7 +55,7 @@ class MppiConfig:
             raise ValueError("control_cost_weight: must be >= 0")
         if self.unknown_speed < 0:
             raise ValueError("unknown_speed: must be >= 0")
-        if self.primitive_grid < 0 or self.primitive_grid ** 2 + 1 > self.num_rollouts:
+        if self.primitive_grid < 0 or self.primitive_grid ** 2 + 2 > self.num_rollouts:
             raise ValueError("primitive_grid: must be >= 0 with primitive_grid² < num_rollouts")
         if self.num_visual_rollouts < 0:
             raise ValueError("num_visual_rollouts: must be >= 0")

@@ -32,9 +32,9 @@ class SpeedMapLookup:
     """
 
     def __init__(self, speed_map: np.ndarray | torch.Tensor, origin_xy: tuple[float, float],
-                 resolution: float, s_max: float, unknown_speed: float = 0.0, speed_eps: float = 0.05,
+                 resolution: float, s_max: float, unknown_speed: float = 0.0, speed_eps: float = 0.001,
                  dtype: torch.dtype = torch.float32, device: str | torch.device = "cpu"):
-        speeds = torch.as_tensor(np.asarray(speed_map) if not torch.is_tensor(speed_map) else speed_map)
+        speeds = speed_map if torch.is_tensor(speed_map) else torch.from_numpy(np.array(speed_map, np.float64))
         if speeds.ndim == 2:
             speeds = speeds.unsqueeze(0)
         if speeds.ndim != 3 or min(speeds.shape) < 1:

@@ -114,8 +114,11 @@ class MppiController(ControllerBase):
         wheels = (noise + self.nominal).clamp_(self.wheel_min, self.wheel_max)
         first = 0
         if cfg.include_nominal_rollout:
-            wheels[0] = self.nominal
-            first = 1
+            wheels[first] = self.nominal
+            first += 1
+        if cfg.include_stop_rollout:
+            wheels[first] = min(max(0.0, self.wheel_min), self.wheel_max)
+            first += 1
         if self.primitives is not None:
             wheels[first:first + self.primitives.shape[0]] = self.primitives
         effective_noise = wheels - self.nominal
