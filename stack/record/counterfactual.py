@@ -1,0 +1,100 @@
+"""Counterfactual replay: a run's inputs into freshly started modules, their outputs into a new log.
+
+1. a recorder and the given modules start in a fresh namespace (so nothing of a live stack hears them);
+2. the player replays the selected input topics of LOG remapped into that namespace, driving the clock
+   (optionally in lockstep, so every tick waits for the modules: deterministic);
+3. the modules and the recorder stop; the new log is compared with the original, topic by topic.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+from stack.record.compare import compare
+from stack.record.patterns import key_robot
+from stack.record.playback import PlayOptions
+from stack.record.player import Player
+from stack.record.reading import LogError, open_log
+from stack.runtime.client import GraphClient
+
+
+def source_robot(path: str | Path) -> str:
+    with open_log(path) as reader:
+        summary = reader.get_summary()
+    for channel in (summary.channels.values() if summary else []):
+        robot = key_robot(channel.topic)
+        if robot:
+            return robot
+    raise LogError(f"'{path}' has no Bushwhack topics (bw/<robot>/...)")
+
+
+def _module_cmd(spec: str, namespace: str, lockstep: bool) -> list[str]:
+    module, *args = shlex.split(spec)
+    cmd = [sys.executable, "-m", module, *args, "--robot", namespace]
+    return cmd + (["--lockstep"] if lockstep and "--lockstep" not in args else [])
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.returncode
+
+
+def run_counterfactual(log: str | Path, output: str | Path, inputs: list[str], modules: list[str], *,
+                       namespace: str | None = None, rate: float = 1.0, lockstep: bool = False,
+                       allow_actuation: bool = False, settle_s: float = 1.0, compare_topics: list[str] | None = None,
+                       start_s: float | None = None, end_s: float | None = None,
+                       progress: bool = True) -> dict[str, Any]:
+    """Run it end to end; returns the comparison report (plus where the module output went)."""
+    log, output = Path(log), Path(output)
+    original = source_robot(log)
+    namespace = namespace or "cf" + uuid.uuid4().hex[:8]
+    output.parent.mkdir(parents=True, exist_ok=True)
+    module_log = output.with_suffix(".modules.log")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    procs: list[subprocess.Popen] = []
+    with open(module_log, "w") as sink:
+        recorder = subprocess.Popen([sys.executable, "-m", "stack.record.recorder", "--robot", namespace,
+                                     "--set", f"output={output}"], env=env, stdout=sink, stderr=sink)
+        try:
+            procs = [subprocess.Popen(_module_cmd(m, namespace, lockstep), env=env, stdout=sink, stderr=sink)
+                     for m in modules]
+            with GraphClient(namespace) as client:
+                deadline = time.monotonic() + 60
+                while len(client.alive(0.5)) < 1 + len(procs):
+                    dead = [p.args for p in [recorder, *procs] if p.poll() is not None]
+                    if dead or time.monotonic() > deadline:
+                        raise RuntimeError(f"counterfactual: modules did not start ({dead or 'timeout'}); "
+                                           f"see {module_log}")
+                    time.sleep(0.1)
+            options = PlayOptions(rate=rate, include=inputs, remaps=[(f"bw/{original}/", f"bw/{namespace}/")],
+                                  allow_actuation=allow_actuation, lockstep=lockstep, delay_s=1.0,
+                                  start_s=start_s, end_s=end_s)
+            player = Player(str(log), options, robot=namespace, progress=progress, keyboard=False)
+            try:
+                player.run()
+            finally:
+                player.close()
+            time.sleep(settle_s)
+        finally:
+            codes = [_stop(p, 10) for p in procs]
+            rec_code = _stop(recorder, 30)
+    if rec_code != 0:
+        raise RuntimeError(f"counterfactual: the recorder failed (exit {rec_code}); see {module_log}")
+    report = compare(log, output, include=compare_topics)
+    report.update({"namespace": namespace, "inputs": inputs, "modules": modules, "module_exit_codes": codes,
+                   "module_log": str(module_log), "replayed": player.published})
+    return report
