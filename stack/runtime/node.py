@@ -222,6 +222,7 @@ class Node:
 
     module: str = "node"
     Params: type = NoParams
+    params_section: str | None = None  # read only this top-level section of the parameter file
 
     def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
                  overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
@@ -235,7 +236,7 @@ class Node:
         self.time_source = time_source or env.get("BW_TIME", "sim" if self.lockstep else "wall")
         self.log = logging.getLogger(f"bw.{self.name}")
         self._warn = RateLimitedWarning(self.log)
-        self.params = ParamSet(self.Params, params_file, overrides)
+        self.params = ParamSet(self.Params, params_file, overrides, self.params_section)
         self.publisher_id = (os.getpid() * 2654435761 + id(self)) & 0xFFFFFFFF
         self.started_wall = time.monotonic()
         self.state = "starting"

@@ -23,10 +23,11 @@ class NoParams:
 
 
 class ParamSet(Generic[P]):
-    def __init__(self, cls: type[P], path: str | Path | None = None, overrides: dict[str, Any] | None = None):
+    def __init__(self, cls: type[P], path: str | Path | None = None, overrides: dict[str, Any] | None = None,
+                 section: str | None = None):
         self.cls = cls
         self.path = path
-        self.values: P = load_dataclass(cls, path, overrides)
+        self.values: P = load_dataclass(cls, path, overrides, section)
 
     def as_dict(self) -> dict[str, Any]:
         return to_dict(self.values)

@@ -1,0 +1,92 @@
+"""The speed-map module over real Zenoh: semantic grid in, risk-adjusted speed layers out; β and the
+model file change at runtime."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from stack.config import ConfigError
+from stack.mapping.gridmsg import semantic_grid_to_msg
+from stack.msgs.grid import msg_to_grid
+from stack.runtime.client import GraphClient
+from stack.runtime.node import Node
+from stack.speedmap.mapbuilder import SpeedMapBuilder
+from stack.speedmap.model import SpeedModel
+from stack.speedmap.node import SpeedMapNode, parse_layer_fields
+from tests.conftest import wait_until
+
+
+class FakeMapping(Node):
+    module = "mapping"
+
+    def setup(self) -> None:
+        self.grid_pub = self.publisher("semantic_map")
+
+
+def _labels() -> np.ndarray:
+    labels = np.zeros((20, 30), dtype=np.int8)
+    labels[:, 15:] = 1
+    labels[:3, :3] = -1
+    return labels
+
+
+def _publish(fake: FakeMapping, labels: np.ndarray, stamp: int) -> None:
+    probs = np.stack([(labels == 0), (labels == 1)]).astype(np.float32)
+    fake.grid_pub.publish(semantic_grid_to_msg(labels, probs, ["dirt", "vegetation"], (-6.0, -4.0), 0.4,
+                                               stamp_ns=stamp), stamp)
+
+
+def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
+    model_path = tmp_path / "model.pt"
+    SpeedModel(["dirt", "vegetation"], seed=1).save(model_path)
+    maps = []
+    node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.0, "alpha": 0.1})
+    fake = FakeMapping(robot=robot)
+    fake.subscribe("speedmap/speed_map", lambda m, _: maps.append(m))
+    threads = [threading.Thread(target=n.run, daemon=True) for n in (node, fake)]
+    for t in threads:
+        t.start()
+    try:
+        labels = _labels()
+        _publish(fake, labels, 1)
+        assert wait_until(lambda: len(maps) >= 1, 5)
+        fields, origin, res = msg_to_grid(maps[-1])
+        assert origin == (-6.0, -4.0) and res == 0.4 and len(fields) == 10
+        assert parse_layer_fields(list(fields)) == 5.0
+        layers = np.stack(list(fields.values()))
+        expected = SpeedMapBuilder(SpeedModel.load(model_path), 0.1, 0.0).build_from_labels(labels).risk_map
+        np.testing.assert_allclose(layers, expected, atol=1e-6)
+        assert (layers[:, :3, :3] < 0).all() and (layers[:, 5:, 5:] >= 0).all()
+        with GraphClient(robot) as c:
+            assert c.param_set("speedmap", "beta", 1.0)["ok"]
+            _publish(fake, labels, 2)
+            assert wait_until(lambda: len(maps) >= 2, 5)
+            cvar_layers = np.stack(list(msg_to_grid(maps[-1])[0].values()))
+            known = layers >= 0
+            assert (cvar_layers[known] <= layers[known] + 1e-6).all() and (cvar_layers[known] < layers[known]).any()
+            bad = c.param_set("speedmap", "beta", 1.5)
+            assert not bad["ok"] and "beta" in bad["error"]
+            missing = c.param_set("speedmap", "model_path", str(tmp_path / "nope.pt"))
+            assert not missing["ok"] and "nope.pt" in missing["error"]
+            other = tmp_path / "other.pt"
+            SpeedModel(["dirt", "vegetation"], seed=7).save(other)
+            assert c.param_set("speedmap", "model_path", str(other))["ok"]
+            _publish(fake, labels, 3)
+            assert wait_until(lambda: len(maps) >= 3, 5)
+            swapped = np.stack(list(msg_to_grid(maps[-1])[0].values()))
+            assert not np.allclose(swapped, cvar_layers)
+    finally:
+        for n in (node, fake):
+            n.stop()
+        for t in threads:
+            t.join(5)
+        node.close()
+        fake.close()
+
+
+def test_missing_model_fails_at_start_with_reason(robot, tmp_path):
+    with pytest.raises(ConfigError, match="model_path.*(no such|not found|does not exist|missing)"):
+        SpeedMapNode(robot=robot, overrides={"model_path": str(tmp_path / "absent.pt")})
