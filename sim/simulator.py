@@ -164,11 +164,14 @@ class Simulator:
         self.odometry_model.reset(pos[0], pos[1], yaw_of(orn))
         self._refresh_candidates(pos)
         s = self.vehicle_config.sensors
-        due = self.time_ns
-        self._next = {"gt": due, "odom": due, "speed": due, "lidar": due, "patch": due}
         self._period = {"gt": _period_ns(s.ground_truth_rate_hz), "odom": _period_ns(s.odometry_rate_hz),
                         "speed": _period_ns(s.speed_label_rate_hz), "lidar": _period_ns(s.lidar.rate_hz),
                         "patch": _period_ns(s.patch.rate_hz)}
+        self._schedule_after(self.time_ns)
+
+    def _schedule_after(self, t_ns: int) -> None:
+        """Next sample of every sensor: the first multiple of its period after t_ns (aligned stamps)."""
+        self._next = {key: (t_ns // period + 1) * period for key, period in self._period.items()}
 
     def step(self, duration: float | None = None, command: tuple[float, float] | None = None,
              steps: int | None = None) -> StepOutput:
@@ -280,8 +283,7 @@ class Simulator:
         out = StepOutput(self.time_ns, [self.ground_truth()], [self.odometry()], [], [self.speed_sample()])
         for source in self._scan_sources:
             out.scans.append(self.lidar_scan() if source == "lidar" else self.patch_scan())
-        for key in self._next:
-            self._next[key] = self.time_ns + self._period[key]
+        self._schedule_after(self.time_ns)
         return out
 
     def ground_truth(self) -> GroundTruth:

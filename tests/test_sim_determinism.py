@@ -1,0 +1,45 @@
+"""Reproducibility: same seed and commands give bit-identical runs; another seed another world."""
+
+import numpy as np
+
+from sim.simulator import Simulator
+
+
+def run(seed: int, sim: Simulator | None = None) -> np.ndarray:
+    """4 s of varied driving through vegetation and bushes; returns every pose, odometry and scan point."""
+    own = sim is None
+    sim = sim or Simulator("worlds/default.yaml", seed=seed, perception="lidar")
+    rng = np.random.default_rng(7)
+    rows = []
+    for _ in range(80):
+        out = sim.step(0.05, command=tuple(rng.uniform(-4.0, 16.0, 2)))
+        for g, o in zip(out.ground_truth, out.odometry):
+            rows.append(np.concatenate([g.position, g.orientation, [g.forward_speed, o.x, o.y, o.yaw]]))
+        for scan in out.scans:
+            rows.append(scan.points_world[:5].ravel()[:11])
+    if own:
+        sim.close()
+    return np.concatenate(rows)
+
+
+def test_same_seed_same_commands_bit_identical():
+    a, b = run(5), run(5)
+    assert a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_reset_reproduces_a_fresh_run():
+    sim = Simulator("worlds/default.yaml", seed=2, perception="lidar")
+    sim.step(1.0, command=(9.0, 3.0))
+    sim.reset(seed=5)
+    assert sim.time_ns == 0
+    assert np.array_equal(run(5, sim), run(5))
+    sim.close()
+
+
+def test_different_seed_different_world_and_run():
+    a = Simulator("worlds/default.yaml", seed=1, perception="none")
+    b = Simulator("worlds/default.yaml", seed=2, perception="none")
+    assert not np.array_equal(a.world.labels, b.world.labels)
+    assert not np.array_equal(run(1, a), run(2, b))
+    a.close()
+    b.close()
