@@ -43,3 +43,30 @@ def test_different_seed_different_world_and_run():
     assert not np.array_equal(run(1, a), run(2, b))
     a.close()
     b.close()
+
+
+def test_reset_to_another_world_and_pacing_helpers():
+    from sim.pacing import RealtimePacer, run
+
+    sim = Simulator("worlds/default.yaml", seed=0, perception="patch")
+    first = sim.reset("worlds/ood.yaml", seed=3)
+    assert sim.world.config.name == "ood" and "mud" in sim.world.classes and sim.time_ns == 0
+    assert first.ground_truth[0].stamp_ns == 0 and len(first.scans) == 1
+    outputs = list(run(sim, 1.0, 0.05, controller=lambda s, last: (6.0, 6.0)))
+    assert len(outputs) == 20 and outputs[-1].time_ns == 1_000_000_000
+    sim.close()
+
+    now = [0.0]
+    slept = []
+
+    def fake_sleep(seconds: float) -> None:
+        slept.append(seconds)
+        now[0] += seconds
+
+    pacer = RealtimePacer(rate=2.0, clock=lambda: now[0], sleep=fake_sleep)
+    pacer.wait(0.0)
+    pacer.wait(1.0)  # 1 s of sim time at 2x real time: half a second of wall time
+    assert slept == [0.5]
+    now[0] += 2.0
+    pacer.wait(1.5)  # behind schedule: no sleep, lateness reported
+    assert slept == [0.5] and pacer.late > 0
