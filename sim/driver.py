@@ -21,7 +21,7 @@ from sim.config import Bounds
 class DriverConfig:
     """Tuning of the data-collection driver (SI units)."""
 
-    max_speed: float = 5.0              # m/s, targets are drawn in [0, max_speed]
+    max_speed: float = 5.4              # m/s, targets drawn in [0, max_speed] (wheel limit caps at 5)
     speed_hold: tuple[float, float] = (1.5, 4.0)  # s a target speed is held (uniform)
     acceleration: float = 2.0           # m/s^2 ramp toward the target speed
     curvature_std: float = 0.2          # 1/m, stationary std of the curvature random walk

@@ -59,5 +59,5 @@ def test_three_minutes_give_9000_samples_over_all_speed_bins():
     commanded, classes = check(samples, truth, world, 180.0)
     assert len(samples) >= 9000
     bins = np.histogram(commanded, bins=10, range=(0.0, 5.0))[0]
-    assert (bins[:9] > 100).all(), bins
+    assert (bins > 100).all(), bins
     assert (classes == 1).sum() > 2000 and (classes == 0).sum() > 1000
