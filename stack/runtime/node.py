@@ -239,7 +239,7 @@ class Node:
         self.params = ParamSet(self.Params, params_file, overrides, self.params_section)
         self.publisher_id = (os.getpid() * 2654435761 + id(self)) & 0xFFFFFFFF
         self.started_wall = time.monotonic()
-        self.state = "starting"
+        self.lifecycle = "starting"
         self._wakeups: queue.SimpleQueue = queue.SimpleQueue()  # arrival-ordered tokens: Subscription | job
         self._seq_cond = threading.Condition()
         self._seq_waiters = 0
@@ -276,7 +276,7 @@ class Node:
         self._token = self.session.liveliness().declare_token(self.key(f"{ALIVE}/{self.name}"))
         self._lock_token = (self.session.liveliness().declare_token(self.key(f"{LOCKSTEP}/{self.name}"))
                             if self.lockstep else None)
-        self.state = "running"
+        self.lifecycle = "running"
         self.event(bw.NodeEvent.ALIVE, f"module {self.module}, pid {os.getpid()}")
 
     # ----- to override -------------------------------------------------------------------------
@@ -557,7 +557,7 @@ class Node:
     def _publish_status(self) -> None:
         now = time.monotonic()
         dt, self._last_status = now - self._last_status, now
-        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.state,
+        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.lifecycle,
                             pid=os.getpid(), uptime_s=now - self.started_wall)
         msg.topics.extend([s.stats(dt) for s in self._subs] +
                           [p.stats(dt) for p in self._pubs.values() if p is not self._status_pub])
@@ -572,7 +572,7 @@ class Node:
         """Undeclare everything and close the session."""
         if self._closed:
             return
-        self.state = "stopping"
+        self.lifecycle = "stopping"
         try:
             self.on_shutdown()
         except Exception:

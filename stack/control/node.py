@@ -1,0 +1,106 @@
+"""Controller module: estimated pose (sim/odom) + risk-adjusted speed map (speedmap/speed_map) + goal
+(mission/goal) → wheel commands (control/wheel_cmd) at 20 Hz (realtime) or once per tick (lockstep).
+
+Thin adapter over the planners in stack/control (MPPI by default, A* + pure pursuit as a baseline).
+A stale pose or map stops the robot and the controller state says why; the goal reached → stop.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from stack.config import load_vehicle_geometry
+from stack.control.baselines import make_controller
+from stack.control.config import ControllerConfig
+from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.geometry import pose_from_msg
+from stack.msgs.grid import msg_to_grid
+from stack.msgs.scene import lines_update
+from stack.runtime.main import node_main
+from stack.runtime.node import Node, Received
+from stack.speedmap.node import parse_layer_fields
+
+
+class ControllerNode(Node):
+    module = "control"
+    Params = ControllerConfig
+
+    def setup(self) -> None:
+        self.geometry = load_vehicle_geometry()
+        self.controller = make_controller(self.p, self.geometry, seed=int.from_bytes(self.name.encode()[:4], "little"))
+        self.pose: tuple[float, float, float] | None = None
+        self.pose_stamp: float | None = None
+        self.map_stamp: float | None = None
+        self.bad_maps = 0
+        self.last_visual = -1e18
+        self.cmd_pub = self.publisher("wheel_cmd")
+        self.state_pub = self.publisher("state")
+        self.traj_pub = self.publisher("trajectory")
+        self.rollout_pub = self.publisher("rollouts")
+        self.subscribe("sim/odom", self.on_pose)
+        self.subscribe("speedmap/speed_map", self.on_map)
+        self.subscribe("mission/goal", self.on_goal)
+        if not self.lockstep:
+            self.every(1.0 / self.p.rate_hz, self.control_step)
+
+    def on_pose(self, msg, info: Received) -> None:
+        pose = pose_from_msg(msg)
+        if np.all(np.isfinite(pose)):
+            self.pose, self.pose_stamp = pose, msg.timestamp.ToNanoseconds() * 1e-9
+
+    def on_map(self, msg, info: Received) -> None:
+        try:
+            fields, origin, resolution = msg_to_grid(msg)
+            s_max = parse_layer_fields(list(fields))
+        except ValueError as e:
+            self.bad_maps += 1
+            self._warn.warn("map", f"dropped speed map: {e}")
+            return
+        layers = np.nan_to_num(np.stack(list(fields.values())).astype(np.float32), nan=-1.0)
+        self.controller.set_map(layers, origin, resolution, s_max)
+        self.map_stamp = msg.timestamp.ToNanoseconds() * 1e-9
+
+    def on_goal(self, msg: bw.Goal, info: Received) -> None:
+        goal = (msg.x, msg.y) if np.isfinite(msg.x) and np.isfinite(msg.y) and msg.frame_id != "none" else None
+        if goal != self.controller.goal:
+            self.controller.set_goal(goal)
+            self.controller.reset()
+
+    def control_step(self, stamp_ns: int | None = None) -> None:
+        stamp = self.now_ns() if stamp_ns is None else stamp_ns
+        t0 = time.perf_counter()
+        state = self.pose if self.pose is not None else (0.0, 0.0, 0.0)
+        command = self.controller.command(state, stamp * 1e-9, self.pose_stamp, self.map_stamp)
+        left, right = command.wheels
+        self.cmd_pub.publish(bw.WheelCommand(stamp_ns=stamp, left=left, right=right), stamp)
+        moving = not command.is_stop
+        self.state_pub.publish(bw.ControllerStatus(stamp_ns=stamp, state="driving" if moving else str(command.status),
+                                                   reason=command.reason,
+                                                   compute_ms=(time.perf_counter() - t0) * 1e3), stamp)
+        if stamp - self.last_visual >= 1e9 / self.p.visual_rate_hz:
+            self.last_visual = stamp
+            self.publish_visuals(stamp)
+
+    def publish_visuals(self, stamp: int) -> None:
+        traj = self.controller.optimal_trajectory()
+        if traj is not None:
+            self.traj_pub.publish(lines_update("mppi_trajectory", "odom", [traj], stamp, (0.1, 0.4, 1.0, 1.0), 0.08),
+                                  stamp)
+        rollouts = self.controller.rollouts()
+        if rollouts is not None and len(rollouts):
+            self.rollout_pub.publish(lines_update("mppi_rollouts", "odom", list(rollouts), stamp,
+                                                  (1.0, 0.6, 0.1, 0.35), 0.02), stamp)
+
+    def on_tick(self, tick: int, stamp_ns: int) -> None:
+        self.control_step(stamp_ns)
+
+    def on_param_change(self, name: str, old, new) -> None:
+        # The planner is built at start; a different planner is a module swap (`bushwhack swap control ...`).
+        raise ValueError(f"{name}: planner parameters apply at start; restart or swap the module")
+
+
+if __name__ == "__main__":
+    sys.exit(node_main(ControllerNode))
