@@ -124,9 +124,10 @@ def test_cumsum_rollout_equals_the_euler_recursion():
         for t in range(30):
             x, y, yaw = (x + v[n, t].item() * math.cos(yaw) * DT, y + v[n, t].item() * math.sin(yaw) * DT,
                          yaw + omega[n, t].item() * DT)
-            assert traj.x[n, t + 1].item() == pytest.approx(x, abs=1e-9)
-            assert traj.y[n, t + 1].item() == pytest.approx(y, abs=1e-9)
-            assert traj.yaw[n, t + 1].item() == pytest.approx(yaw, abs=1e-9)
+            assert traj.x[n, t].item() == pytest.approx(x, abs=1e-9)
+            assert traj.y[n, t].item() == pytest.approx(y, abs=1e-9)
+            assert traj.yaw[n, t].item() == pytest.approx(yaw, abs=1e-9)
+    assert traj.states().shape == (4, 31, 3) and traj.states()[0, 0].tolist() == start.tolist()
 
 
 def _straight_batch(speed_map: SpeedMapLookup, wheel: float, steps: int, goal: tuple[float, float],
@@ -158,7 +159,7 @@ def test_costs_stop_counting_once_the_goal_was_reached():
     speed_map = SpeedMapLookup(np.full((1, 20, 200), 2.0), (0.0, 0.0), RES, S_MAX, dtype=torch.float64)
     # 3 m/s for 40 steps runs 6 m straight through a goal 2.5 m ahead (tolerance 0.5 m) and beyond it.
     batch = _straight_batch(speed_map, 10.0, steps=40, goal=(3.0, 0.5), tolerance=0.5)
-    x = batch.traj.x[0].numpy()
+    x = batch.traj.states()[0, :, 0].numpy()                      # x_0..x_T
     first_done = int(np.argmax(np.abs(x - 3.0) <= 0.5))           # index of the first state in tolerance
     expected_stage = first_done * 3.0 * DT / 2.0                   # steps 0..first_done-1 count
     assert total_cost(batch, {"stage_time": 1.0}).item() == pytest.approx(expected_stage, rel=1e-9)

@@ -15,6 +15,7 @@ config (`critics: {name: weight}`) to add a term.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -29,6 +30,8 @@ class SpeedMapLookup:
 
     Rows run along y and columns along x; `origin_xy` is the world position of cell (0,0)'s corner.
     Layer k covers commanded speeds [k/K·s_max, (k+1)/K·s_max] (0-based; clamped to K−1 above s_max).
+    The map is padded with a one-cell border holding the out-of-map value, so a lookup is a clamp of
+    the cell coordinates and one gather, with no masks.
     """
 
     def __init__(self, speed_map: np.ndarray | torch.Tensor, origin_xy: tuple[float, float],
@@ -45,40 +48,51 @@ class SpeedMapLookup:
         known = torch.isfinite(speeds) & (speeds >= 0)
         speeds = torch.where(known, speeds, torch.full_like(speeds, unknown_speed))
         self.layers, self.rows, self.cols = (int(n) for n in speeds.shape)
+        padded = torch.nn.functional.pad(speeds, (1, 1, 1, 1), value=float(unknown_speed))
+        if padded.numel() >= 2 ** 24 and dtype == torch.float32:
+            dtype_index = torch.float64          # flat indices must stay exact
+        else:
+            dtype_index = dtype
+        self._index_dtype = dtype_index
         self.origin_x, self.origin_y = float(origin_xy[0]), float(origin_xy[1])
         self.resolution, self.s_max = float(resolution), float(s_max)
         self.speed_eps = float(speed_eps)
-        outside = torch.tensor([unknown_speed], dtype=torch.float64, device=device)
-        flat = torch.cat([speeds.reshape(-1), outside])
-        self.speed_flat = flat.to(dtype)                                  # (K·H·W + 1,), last = outside
-        self.inverse_speed_flat = (1.0 / flat.clamp_min(speed_eps)).to(dtype)
-        self.outside_index = self.layers * self.rows * self.cols
+        self.speed_flat = padded.reshape(-1).to(dtype)
+        self.inverse_speed_flat = (1.0 / padded.clamp_min(speed_eps)).reshape(-1).to(dtype)
+        # cell coordinate + 1 (the border) = position * scale + offset, clamped to [0, W+1] / [0, H+1]
+        self._scale = 1.0 / self.resolution
+        self._col_offset = 1.0 - self.origin_x * self._scale
+        self._row_offset = 1.0 - self.origin_y * self._scale
+        self._row_stride = float(self.cols + 2)
+        self._layer_stride = float((self.rows + 2) * (self.cols + 2))
 
     def cell_index(self, x: torch.Tensor, y: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
-        """Flat index into the map for positions and speeds of any common shape; outside → outside_index."""
-        inv_res = 1.0 / self.resolution
-        col = torch.floor((x - self.origin_x) * inv_res)
-        row = torch.floor((y - self.origin_y) * inv_res)
-        layer = torch.floor(speed * (self.layers / self.s_max)).clamp_(0, self.layers - 1)
-        inside = (col >= 0) & (col < self.cols) & (row >= 0) & (row < self.rows)
-        index = (layer * self.rows + row) * self.cols + col
-        index = torch.where(inside, index, torch.full_like(index, self.outside_index))
+        """Flat index into the padded map (int64, shape of x) for positions (m) and speeds (m/s)."""
+        x, y, speed = (t.to(self._index_dtype) for t in (x, y, speed))
+        col = (x * self._scale).add_(self._col_offset).clamp_(0.0, self.cols + 1).floor_()
+        row = (y * self._scale).add_(self._row_offset).clamp_(0.0, self.rows + 1).floor_()
+        layer = (speed * (self.layers / self.s_max)).clamp_(0.0, self.layers - 1).floor_()
+        index = layer.mul_(self._layer_stride).add_(row.mul_(self._row_stride)).add_(col)
         return index.long()
+
+    def _gather(self, table: torch.Tensor, x: torch.Tensor, y: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        index = self.cell_index(x, y, speed)
+        return table.index_select(0, index.reshape(-1)).reshape(index.shape)
 
     def speed(self, x: torch.Tensor, y: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         """S(M, p, s) in m/s (unknown/outside → unknown_speed, no eps floor)."""
-        return self.speed_flat[self.cell_index(x, y, speed)]
+        return self._gather(self.speed_flat, x, y, speed)
 
     def inverse_speed(self, x: torch.Tensor, y: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         """1 / max(S(M, p, s), eps) in s/m."""
-        return self.inverse_speed_flat[self.cell_index(x, y, speed)]
+        return self._gather(self.inverse_speed_flat, x, y, speed)
 
 
 @dataclass
 class RolloutBatch:
     """Everything a critic may look at for N rollouts of T steps."""
 
-    traj: Trajectories              # states (N, T+1), speeds (N, T)
+    traj: Trajectories              # states after each step (N, T), speeds (N, T)
     wheels: torch.Tensor            # (N, T, 2) rad/s, the (clamped) sampled controls
     dt: float
     goal_x: float
@@ -89,20 +103,34 @@ class RolloutBatch:
     s_default: float
 
 
-def goal_activity(traj: Trajectories, goal_x: float, goal_y: float,
-                  tolerance: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """(stage_active (N, T), terminal_active (N,)): False from the first state within tolerance on."""
-    near = (traj.x - goal_x).square_() + (traj.y - goal_y).square_() <= tolerance * tolerance
-    reached = torch.cumsum(near, dim=1, dtype=torch.int32) > 0       # reached[:, t] = done(x_{0:t})
-    active = ~reached
-    return active[:, :-1], active[:, -1]
+def goal_activity(traj: Trajectories, goal_x: float, goal_y: float, tolerance: float,
+                  max_travel: float = math.inf) -> tuple[torch.Tensor, torch.Tensor]:
+    """(stage_active (N, T), terminal_active (N,)): False from the first state within tolerance on.
+
+    `max_travel` (m, the farthest any rollout can get) lets a goal out of reach skip the test exactly.
+    """
+    start_x, start_y = (float(c) for c in traj.start[:2].tolist())
+    start_distance = math.hypot(start_x - goal_x, start_y - goal_y)
+    if start_distance <= tolerance:                                                    # x_0 already there
+        inactive = torch.zeros_like(traj.x, dtype=torch.bool)
+        return inactive, inactive[:, -1]
+    if start_distance > max_travel + tolerance:                                        # nobody gets there
+        active = torch.ones_like(traj.x, dtype=torch.bool)
+        return active, active[:, -1]
+    dx = traj.x - goal_x
+    dy = traj.y - goal_y
+    near = dx.square_().add_(dy.square_()) <= tolerance * tolerance                    # near x_{t+1}
+    reached = torch.cumsum(near, dim=1, dtype=torch.int32) > 0                         # any of x_1..x_{t+1}
+    stage_active = torch.ones_like(reached)
+    stage_active[:, 1:] = ~reached[:, :-1]                                             # none of x_1..x_t
+    return stage_active, ~reached[:, -1]
 
 
 def stage_time(batch: RolloutBatch, weight: float) -> torch.Tensor:
     """Σ_t s_t·Δ / S(M, p_{t+1}, s_t) over steps before the goal is reached (seconds)."""
     traj = batch.traj
-    inverse = batch.speed_map.inverse_speed(traj.x[:, 1:], traj.y[:, 1:], traj.speed)
-    per_step = traj.speed * inverse * batch.stage_active
+    per_step = batch.speed_map.inverse_speed(traj.x, traj.y, traj.speed).mul_(traj.speed)
+    per_step.masked_fill_(~batch.stage_active, 0.0)
     return per_step.sum(dim=1).mul_(weight * batch.dt)
 
 

@@ -19,13 +19,24 @@ from stack.config import VehicleGeometry
 
 @dataclass
 class Trajectories:
-    """Rollout states for a batch: every tensor is (N, T+1) with index 0 the start state; v, s are (N, T)."""
+    """Rollouts of N control sequences of T steps from one start state.
 
+    x, y, yaw are (N, T): the states x_1..x_T *after* each step (contiguous, what the costs read);
+    v and speed are (N, T): the signed forward speed and s_t = |v_t| during step t; start is (3,).
+    """
+
+    start: torch.Tensor
     x: torch.Tensor
     y: torch.Tensor
     yaw: torch.Tensor
-    v: torch.Tensor       # m/s, signed forward speed during step t
-    speed: torch.Tensor   # m/s, s_t = |v_t|
+    v: torch.Tensor
+    speed: torch.Tensor
+
+    def states(self) -> torch.Tensor:
+        """(N, T+1, 3) states including the start (for visualisation)."""
+        n = self.x.shape[0]
+        body = torch.stack([self.x, self.y, self.yaw], dim=-1)
+        return torch.cat([self.start.reshape(1, 1, 3).expand(n, 1, 3), body], dim=1)
 
 
 class DiffDriveModel:
@@ -39,8 +50,8 @@ class DiffDriveModel:
     def body_velocity(self, wheels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """wheels[..., 2] (rad/s) → (v m/s, ω rad/s), each of shape wheels.shape[:-1]."""
         left, right = wheels[..., 0], wheels[..., 1]
-        v = (0.5 * self.wheel_radius) * (left + right)
-        omega = (self.wheel_radius / self.track_width) * (right - left)
+        v = (left + right).mul_(0.5 * self.wheel_radius)
+        omega = (right - left).mul_(self.wheel_radius / self.track_width)
         return v, omega
 
     def wheel_speeds(self, v: float, omega: float) -> tuple[float, float]:
@@ -48,27 +59,18 @@ class DiffDriveModel:
         half = 0.5 * omega * self.track_width
         return (v - half) / self.wheel_radius, (v + half) / self.wheel_radius
 
-    def rollout(self, state: torch.Tensor, wheels: torch.Tensor, dt: float) -> Trajectories:
-        """Integrate controls wheels[N, T, 2] from state[3] (or [N, 3]) → Trajectories with T+1 states."""
+    def rollout(self, start: torch.Tensor, wheels: torch.Tensor, dt: float) -> Trajectories:
+        """Integrate controls wheels[N, T, 2] (rad/s) from start (x, y, yaw) with Euler steps of dt s."""
         v, omega = self.body_velocity(wheels)
-        n, horizon = v.shape
-        state = state.reshape(-1, 3)
-        x0, y0, yaw0 = state[:, 0:1], state[:, 1:2], state[:, 2:3]
-        yaw = torch.empty((n, horizon + 1), dtype=v.dtype, device=v.device)
-        yaw[:, 0:1] = yaw0
-        torch.cumsum(omega * dt, dim=1, out=yaw[:, 1:])
-        yaw[:, 1:] += yaw0
-        heading = yaw[:, :-1]
+        start = start.reshape(3).to(dtype=v.dtype, device=v.device)
+        x0, y0, yaw0 = (float(c) for c in start.tolist())
+        turn = omega.mul_(dt)                                   # Δyaw of each step
+        yaw = torch.cumsum(turn, dim=1).add_(yaw0)              # yaw_{t+1}
+        heading = yaw - turn                                    # yaw_t, the heading during step t
         step = v * dt
-        x = torch.empty_like(yaw)
-        y = torch.empty_like(yaw)
-        x[:, 0:1] = x0
-        y[:, 0:1] = y0
-        torch.cumsum(step * torch.cos(heading), dim=1, out=x[:, 1:])
-        torch.cumsum(step * torch.sin(heading), dim=1, out=y[:, 1:])
-        x[:, 1:] += x0
-        y[:, 1:] += y0
-        return Trajectories(x=x, y=y, yaw=yaw, v=v, speed=v.abs())
+        x = torch.cumsum(step * torch.cos(heading), dim=1).add_(x0)
+        y = torch.cumsum(step.mul_(torch.sin(heading)), dim=1).add_(y0)
+        return Trajectories(start=start, x=x, y=y, yaw=yaw, v=v, speed=v.abs())
 
 
 def integrate_exact(state: np.ndarray, wheels: tuple[float, float], duration: float,

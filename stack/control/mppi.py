@@ -106,12 +106,11 @@ class MppiController(ControllerBase):
         assert self.speed_map is not None and self.goal is not None
         hold = cfg.noise_hold_steps
         knots = -(-cfg.horizon_steps // hold)
-        noise = torch.randn((cfg.num_rollouts, knots, 2), generator=self.generator,
-                            dtype=self.dtype, device=self.device)
-        noise.mul_(cfg.noise_std)
+        noise = torch.empty((cfg.num_rollouts, knots, 2), dtype=self.dtype, device=self.device)
+        noise.normal_(0.0, cfg.noise_std, generator=self.generator)
         if hold > 1:  # zero-order hold: each draw lasts `hold` steps (same per-step std, coherent exploration)
             noise = noise.repeat_interleave(hold, dim=1)[:, :cfg.horizon_steps]
-        wheels = (noise + self.nominal).clamp_(self.wheel_min, self.wheel_max)
+        wheels = noise.add_(self.nominal).clamp_(self.wheel_min, self.wheel_max)
         first = 0
         if cfg.include_nominal_rollout:
             wheels[first] = self.nominal
@@ -121,15 +120,15 @@ class MppiController(ControllerBase):
             first += 1
         if self.primitives is not None:
             wheels[first:first + self.primitives.shape[0]] = self.primitives
-        effective_noise = wheels - self.nominal
+        effective_noise = (wheels - self.nominal).reshape(cfg.num_rollouts, -1)       # (K, T·2)
         traj = self.model.rollout(state, wheels, cfg.dt)
         costs = self.rollout_costs(traj, wheels)
         if cfg.control_cost_weight > 0:
             gain = cfg.control_cost_weight * cfg.temperature / (cfg.noise_std ** 2)
-            costs += gain * torch.einsum("tn,ktn->k", self.nominal, effective_noise)
-        weights = torch.softmax(costs.mul(-1.0 / cfg.temperature), dim=0)
-        self.nominal.add_(torch.einsum("k,ktn->tn", weights, effective_noise))
-        self.nominal.clamp_(self.wheel_min, self.wheel_max)
+            costs.add_(torch.mv(effective_noise, self.nominal.reshape(-1)), alpha=gain)
+        weights = torch.softmax(costs * (-1.0 / cfg.temperature), dim=0)
+        update = torch.mv(effective_noise.t(), weights).reshape(cfg.horizon_steps, 2)
+        self.nominal.add_(update).clamp_(self.wheel_min, self.wheel_max)
         self._last_traj, self._last_costs = traj, costs
         return costs
 
@@ -137,7 +136,10 @@ class MppiController(ControllerBase):
         """Cost (N,) of rollouts `traj` driven by `wheels` (N, T, 2) under the configured critics."""
         cfg = self.config
         assert self.speed_map is not None and self.goal is not None
-        stage_active, terminal_active = goal_activity(traj, self.goal[0], self.goal[1], cfg.goal_tolerance)
+        max_travel = float(traj.speed.shape[1]) * cfg.dt * self.geometry.wheel_radius * max(
+            abs(self.wheel_min), abs(self.wheel_max))
+        stage_active, terminal_active = goal_activity(traj, self.goal[0], self.goal[1], cfg.goal_tolerance,
+                                                      max_travel)
         batch = RolloutBatch(traj=traj, wheels=wheels, dt=cfg.dt, goal_x=self.goal[0], goal_y=self.goal[1],
                              stage_active=stage_active, terminal_active=terminal_active,
                              speed_map=self.speed_map, s_default=cfg.s_default)
@@ -157,7 +159,7 @@ class MppiController(ControllerBase):
         if self._plan_controls is None or self._plan_state is None:
             return None
         traj = self.model.rollout(self._plan_state, self._plan_controls.unsqueeze(0), self.config.dt)
-        return torch.stack([traj.x[0], traj.y[0], traj.yaw[0]], dim=1).cpu().double().numpy()
+        return traj.states()[0].cpu().double().numpy()
 
     def planned_controls(self) -> np.ndarray | None:
         """(T, 2) wheel speeds (rad/s) of the last optimised control sequence."""
@@ -170,7 +172,9 @@ class MppiController(ControllerBase):
         count = self.config.num_visual_rollouts if count is None else count
         count = min(int(count), self._last_costs.shape[0])
         best = torch.topk(self._last_costs, count, largest=False).indices
-        xy = torch.stack([self._last_traj.x[best], self._last_traj.y[best]], dim=-1)
+        traj = self._last_traj
+        start = traj.start[:2].reshape(1, 1, 2).expand(count, 1, 2)
+        xy = torch.cat([start, torch.stack([traj.x[best], traj.y[best]], dim=-1)], dim=1)
         return xy.cpu().double().numpy()
 
     def rollout_costs_last(self) -> np.ndarray | None:
