@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         gen = subprocess.Popen([sys.executable, "-m", "stack.record.loadgen", "--robot", robot,
                                 "--duration", str(args.duration), "--small-rate", str(args.small_rate),
                                 "--grid-rate", str(args.grid_rate), "--grid-kb", str(args.grid_kb),
-                                "--wait-for", "recorder", "--delay", "0.5"],
+                                "--wait-for", "recorder", "--delay", "1.0"],
                                env=env, stdout=subprocess.PIPE, text=True)
         cpu0, t0 = _cpu_seconds(recorder.pid), time.monotonic()
         stdout, _ = gen.communicate(timeout=args.duration + 60)

@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from stack.config import ConfigError, parse_override
 from stack.record.playback import PlayOptions
 from stack.record.reading import LogError
-from stack.record.writer import RecordError
 
 
 def _patterns(values: list[str] | None) -> list[str]:
@@ -59,9 +58,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"bushwhack record: configuration error: {e}", file=sys.stderr)
         return 2
-    except RecordError as e:
-        print(f"bushwhack record: {e}", file=sys.stderr)
-        return 1
+    if node.error:
+        node.close()
+        return _exit(f"bushwhack record: {node.error}", 1)
     install_signal_handlers(node)
     if not args.quiet:
         def progress() -> None:
@@ -76,10 +75,16 @@ def cmd_record(args: argparse.Namespace) -> int:
         node.close()
     print(f"\nrecorded {node.writer.messages} messages to {', '.join(map(str, node.writer.paths))}",
           file=sys.stderr)
-    if node.error:
-        print(f"bushwhack record: {node.error}", file=sys.stderr)
-        return 1
-    return 0
+    return _exit(f"bushwhack record: {node.error}" if node.error else "", 1 if node.error else 0)
+
+
+def _exit(message: str, code: int) -> int:
+    """Print and leave at once: no lingering middleware threads after the node is closed."""
+    if message:
+        print(message, file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 # ----- replay -------------------------------------------------------------------------------------

@@ -50,6 +50,11 @@ def generate(node: Node, duration_s: float, small_rate: float, grid_rate: float,
     small = node.publisher("sim/speed")
     grid = node.publisher("mapping/semantic_map")
     raw = node.raw_publisher(node.key("loadgen/blob"), RAW_ENCODING) if raw_rate > 0 else None
+    return _publish(node, small, grid, raw, duration_s, small_rate, grid_rate, grid_kb, raw_rate)
+
+
+def _publish(node: Node, small, grid, raw, duration_s: float, small_rate: float, grid_rate: float,
+             grid_kb: float, raw_rate: float) -> dict[str, int]:
     grid_payload = make_grid(grid_kb, 0) if grid_rate > 0 else b""
     sent = {"small": 0, "grid": 0, "raw": 0}
     t0 = time.monotonic()
@@ -83,9 +88,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--grid-kb", type=float, default=400.0)
     ap.add_argument("--raw-rate", type=float, default=0.0)
     ap.add_argument("--wait-for", default="recorder", help="comma-separated nodes to wait for ('' = none)")
-    ap.add_argument("--delay", type=float, default=0.5, help="seconds after they are alive")
+    ap.add_argument("--delay", type=float, default=1.0, help="seconds after they are alive")
     args = ap.parse_args(argv)
     node = LoadGen(robot=args.robot)
+    # declare the publishers before waiting: the peers mesh (hub → direct link) during the delay, and
+    # a message sent while that happens can be lost
+    for topic in ("sim/speed", "mapping/semantic_map"):
+        node.publisher(topic)
+    if args.raw_rate > 0:
+        node.raw_publisher(node.key("loadgen/blob"), RAW_ENCODING)
     names = [n for n in args.wait_for.split(",") if n]
     if names and not wait_for_nodes(node, names, 20.0):
         print(f"loadgen: {names} not alive after 20 s", file=sys.stderr)
@@ -94,6 +105,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     while time.monotonic() < end:
         node.spin_once(0.01)
     counts = generate(node, args.duration, args.small_rate, args.grid_rate, args.grid_kb, args.raw_rate)
+    end = time.monotonic() + 0.5  # let Zenoh send its last batch: a put right before close() can be lost
+    while time.monotonic() < end:
+        node.spin_once(0.01)
     print(json.dumps(counts), flush=True)
     node.close()
     return 0

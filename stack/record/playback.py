@@ -131,8 +131,9 @@ class Playback:
                 tick, next_tick = tick + 1, next_tick + period
             yield Event(message.log_time, route.key, route.encoding, message.data, message.publish_time,
                         route.is_clock)
-        if period:
+        while period and next_tick <= self.end_ns:  # the clock runs to the end of the selected span
             yield self._tick(tick, next_tick)
+            tick, next_tick = tick + 1, next_tick + period
 
     def _tick(self, tick: int, stamp_ns: int) -> Event:
         return Event(stamp_ns, "", "", b"", stamp_ns, True, synthetic=True, tick=tick)

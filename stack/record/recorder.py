@@ -83,7 +83,11 @@ class Recorder(Node):
         self.filter = TopicFilter(p.include, p.exclude)
         self.output = output_path(p.output, self.robot, self.name)
         meta = build_metadata(self.robot, p.launch_file, p.configs, p.seeds, p.class_names, to_dict(p))
-        self.writer = LogWriter(self.output, p.writer_options(), {METADATA_NAME: meta})
+        try:
+            self.writer: LogWriter | None = LogWriter(self.output, p.writer_options(), {METADATA_NAME: meta})
+        except RecordError as e:  # reported by the caller (node.error), which closes the node
+            self.writer, self.error = None, str(e)
+            return
         self._pending: list[Item] = []
         self.sub = self.subscribe(p.key_expr or f"bw/{self.robot}/**", self._on_message, raw=True,
                                   queue="fifo", depth=p.queue_depth)
@@ -136,6 +140,8 @@ class Recorder(Node):
 
     def on_shutdown(self) -> None:
         """Write what is still queued, then the summary."""
+        if self.writer is None:
+            return
         while self.sub.items:  # messages that arrived before stop() but were not handled yet
             _, receipt_ns, sample, header = self.sub.items.popleft()
             self.sub.deliver(receipt_ns, sample, header)
@@ -165,8 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as e:
         print(f"recorder: configuration error: {e}", file=sys.stderr)
         return 2
-    except RecordError as e:
-        print(f"recorder: {e}", file=sys.stderr)
+    if node.error:
+        node.close()
+        print(f"recorder: {node.error}", file=sys.stderr)
         return 1
     install_signal_handlers(node)
     try:
