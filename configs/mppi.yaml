@@ -46,6 +46,7 @@ astar:
   lookahead: 2.0         # m, pure-pursuit lookahead
   max_speed: 5.0         # m/s cap
   min_passable_speed: 0.1  # m/s; slower cells are obstacles
+  inflation_radius: 1.5  # m; cells this close to an obstacle are avoided
   replan_period: 1.0     # s (also replans on every new map or goal)
   turn_in_place_angle: 1.2  # rad
   goal_tolerance: 1.0    # m

@@ -28,13 +28,16 @@ _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1,
 
 def best_layer_speeds(speed_map: np.ndarray, s_max: float,
                       unknown_speed: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Per cell: (best risk-adjusted speed over layers, commanded speed of that layer), both H×W in m/s."""
+    """Per cell: (best risk-adjusted speed over layers, commanded speed of that layer), both H×W in m/s.
+
+    The commanded speed is layer k's centre, (k + 0.5)/K·s_max (0-based k), like the speed-map module.
+    """
     speeds = np.asarray(speed_map, dtype=np.float64)
     if speeds.ndim == 2:
         speeds = speeds[None]
     speeds = np.where(np.isfinite(speeds) & (speeds >= 0), speeds, unknown_speed)
     layers = speeds.shape[0]
-    best = speeds.argmax(axis=0)
+    best = layers - 1 - speeds[::-1].argmax(axis=0)        # ties → the faster commanded speed
     commanded = (best + 0.5) / layers * s_max
     return speeds.max(axis=0), commanded
 
@@ -85,6 +88,21 @@ def astar(traversal_time: np.ndarray, start: tuple[int, int], goal: tuple[int, i
                 h = math.hypot(gr - nr, gc - nc) * min_time_per_cell
                 heapq.heappush(heap, (g_next + h, g_next, (nr, nc)))
     return None
+
+
+def inflate(blocked: np.ndarray, radius_cells: float) -> np.ndarray:
+    """Cells within `radius_cells` of a blocked cell (vectorised: one shifted OR per disk offset)."""
+    reach = int(math.floor(radius_cells))
+    if reach < 1:
+        return blocked.copy()
+    rows, cols = blocked.shape
+    padded = np.pad(blocked, reach, constant_values=False)
+    out = np.zeros_like(blocked)
+    for dr in range(-reach, reach + 1):
+        for dc in range(-reach, reach + 1):
+            if dr * dr + dc * dc <= radius_cells * radius_cells:
+                out |= padded[reach + dr:reach + dr + rows, reach + dc:reach + dc + cols]
+    return out
 
 
 def _wrap(angle: float) -> float:
@@ -142,10 +160,12 @@ class AStarController(ControllerBase):
         assert self._speeds is not None and self.goal is not None
         cfg = self.config
         passable = self._speeds >= cfg.min_passable_speed
-        time_per_cell = np.where(passable, self._resolution / np.maximum(self._speeds, 1e-9), np.inf)
+        goal_cell = self._cell(*self.goal)
+        clear = ~inflate(~passable, cfg.inflation_radius / self._resolution)
+        clear[goal_cell] = passable[goal_cell]          # a goal near an obstacle stays reachable
+        time_per_cell = np.where(clear, self._resolution / np.maximum(self._speeds, 1e-9), np.inf)
         fastest = float(self._speeds[passable].max()) if passable.any() else 1.0
-        cells = astar(time_per_cell, self._cell(state[0], state[1]), self._cell(*self.goal),
-                      self._resolution / fastest)
+        cells = astar(time_per_cell, self._cell(state[0], state[1]), goal_cell, self._resolution / fastest)
         self._steps_since_plan = 0
         self._needs_plan = False
         self._progress = 0

@@ -78,6 +78,7 @@ class AStarConfig:
     lookahead: float = 2.0           # m, pure-pursuit lookahead distance
     max_speed: float = 5.0           # m/s, cap on the cruise speed
     min_passable_speed: float = 0.1  # m/s, cells slower than this are obstacles
+    inflation_radius: float = 1.5    # m, cells this close to an obstacle are avoided (half width + margin)
     replan_period: float = 1.0       # s, replan at least this often (and on every new map or goal)
     turn_in_place_angle: float = 1.2  # rad, heading error beyond which the vehicle turns on the spot
     goal_tolerance: float = 1.0      # m, stop within this distance of the goal
@@ -91,6 +92,8 @@ class AStarConfig:
                 raise ValueError(f"{name}: must be > 0")
         if self.unknown_speed < 0:
             raise ValueError("unknown_speed: must be >= 0")
+        if self.inflation_radius < 0:
+            raise ValueError("inflation_radius: must be >= 0")
 
 
 @dataclass
