@@ -324,7 +324,7 @@ def test_lockstep_swap_loses_no_tick(tmp_path, robot):
 
 
 def test_two_launches_form_one_stack_through_explicit_endpoints(tmp_path, robot):
-    hub_a, hub_b, entry = (f"tcp/127.0.0.1:{free_port()}" for _ in range(3))
+    hub_a, hub_b, hub_c, entry = (f"tcp/127.0.0.1:{free_port()}" for _ in range(4))
     host_a = f"""\
     name: launcher_a
     zenoh_endpoints: {{hub: "{hub_a}", listen: ["{entry}"]}}
@@ -340,17 +340,23 @@ def test_two_launches_form_one_stack_through_explicit_endpoints(tmp_path, robot)
       - id: listener
         {LISTENER}
     """
-    with Launch(tmp_path, robot, host_a, "a") as a, Launch(tmp_path, robot, host_b, "b") as b:
-        def listener_rate() -> float:
-            reply = b.cli("status", "--json", "--launcher", "launcher_b", timeout=20)
-            if reply.returncode != 0:
-                return 0.0
-            st = json.loads(reply.stdout)
-            return st["modules"][0]["receives"].get("control/wheel_cmd", 0.0)
-        b.env["BW_ZENOH_HUB"] = hub_b  # the status client joins host B's side only
-        assert wait_until(lambda: listener_rate() > 10, 20, 0.2), a.output() + b.output()
+    alone = host_b.replace("launcher_b", "launcher_c").replace(f'hub: "{hub_b}", connect: ["{entry}"]',
+                                                               f'hub: "{hub_c}"')
+
+    def listener_rate(launch: Launch, name: str) -> float:
+        reply = launch.cli("status", "--json", "--launcher", name, timeout=20)
+        if reply.returncode != 0:
+            return 0.0
+        return json.loads(reply.stdout)["modules"][0]["receives"].get("control/wheel_cmd", 0.0)
+
+    with (Launch(tmp_path, robot, host_a, "a") as a, Launch(tmp_path, robot, host_b, "b") as b,
+          Launch(tmp_path, robot, alone, "c") as c):
+        b.env["BW_ZENOH_HUB"], c.env["BW_ZENOH_HUB"] = hub_b, hub_c  # status clients join one side only
+        assert wait_until(lambda: listener_rate(b, "launcher_b") > 10, 20, 0.2), a.output() + b.output()
         assert wait_until(lambda: "first wheel command" in b.output(), 5)
-        assert a.terminate()[0] == 0 and b.terminate()[0] == 0
+        # the control: same robot and modules, but no endpoint to host A → hears nothing
+        assert listener_rate(c, "launcher_c") == 0.0 and "first wheel command" not in c.output()
+        assert a.terminate()[0] == 0 and b.terminate()[0] == 0 and c.terminate()[0] == 0
 
 
 def test_launch_file_errors_start_nothing(tmp_path, robot):
@@ -402,3 +408,23 @@ def test_ctrl_c_stops_in_reverse_order(tmp_path, robot, signum):
         out = launch.output()
         assert out.index("second: stopped") < out.index("first: stopped")
         assert all(pid_gone(p) for p in pids.values())
+
+
+def test_alive_timeout_and_process_alive_check(tmp_path, robot):
+    body = """\
+    modules:
+      - id: mute
+        command: [python, -c, "import time; time.sleep(60)"]
+        alive_timeout_s: 1.0
+        restart: never
+        required: false
+      - id: daemon
+        command: [python, -c, "import time; time.sleep(60)"]
+        alive_check: process
+    """
+    with Launch(tmp_path, robot, body) as launch:
+        assert wait_until(lambda: launch.module("daemon")["state"] == "alive", 10, 0.1), launch.output()
+        mute_pid = launch.module("mute")["pid"]
+        assert wait_until(lambda: launch.module("mute")["state"] == "failed", 5, 0.1)
+        assert "not alive within 1.0 s" in launch.module("mute")["message"] and pid_gone(mute_pid)
+        assert launch.terminate()[0] == 0

@@ -6,6 +6,7 @@ now and then (or never, with --quiet). Module output is always shown.
 
 from __future__ import annotations
 
+import shutil
 import sys
 import threading
 from typing import IO, Any
@@ -49,6 +50,9 @@ class Console:
             return
         with self._lock:
             self._erase_table()
+            if self.tty:  # a wrapped line would break the in-place redraw
+                width = max(20, shutil.get_terminal_size().columns - 1)
+                lines = [ln[:width] for ln in lines]
             try:
                 self.stream.write("\n".join(lines) + "\n")
                 self.stream.flush()
