@@ -6,6 +6,12 @@ One iteration, all rollouts and time steps in one batch:
   3. cost every rollout with the configured critics (costs.py: the paper's stage time + time-to-go);
   4. weights w = softmax(−C/λ); U ← clamp(U + Σ_k w_k ε_k).
 The first control is applied and U is shifted one step as the next warm start.
+
+Sampling extras (configs/mppi.yaml): `noise_hold_steps` holds each draw for several steps (same per-step
+σ, more coherent exploration); `primitive_grid` replaces a few samples by constant forward wheel pairs
+(straights and arcs), which pull the solution out of the standing-still local minimum of the min-time
+cost; `include_nominal_rollout` / `include_stop_rollout` add the noise-free and the zero sequence.
+With all of them off (hold 1, grid 0) this is plain Algorithm 2 with white noise.
 """
 
 from __future__ import annotations
