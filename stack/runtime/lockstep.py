@@ -18,6 +18,8 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.node import LOCKSTEP, Node
 from stack.runtime.wire import unpack_header
 
+RESEND_S = 0.5  # re-publish a tick's clock if an acknowledgement is this late
+
 
 class LockstepCoordinator:
     def __init__(self, node: Node, timeout_s: float = 10.0, period_s: float = 0.05):
@@ -78,17 +80,25 @@ class LockstepCoordinator:
         call `node.process_pending()` to handle them (e.g. the wheel command) before stepping."""
         with self._cond:
             expected = set(self._participants)
-        self.clock_pub.publish(bw.Clock(stamp_ns=stamp_ns, tick=tick, period_s=self.period_s, lockstep=True,
-                                        published=self.node.published_seqs()), stamp_ns)
-        deadline = time.monotonic() + self.timeout_s
+        clock = bw.Clock(stamp_ns=stamp_ns, tick=tick, period_s=self.period_s, lockstep=True,
+                         published=self.node.published_seqs())
+        self.clock_pub.publish(clock, stamp_ns)
+        start = time.monotonic()
+        deadline = start + self.timeout_s
+        next_resend = start + RESEND_S
         with self._cond:
             while True:
                 expected &= self._participants  # a participant that left is not waited for
                 missing = sorted(n for n in expected if self._acked.get(n, (-1,))[0] < tick)
-                remaining = deadline - time.monotonic()
-                if not missing or remaining <= 0:
+                now = time.monotonic()
+                if not missing or now >= deadline:
                     break
-                self._cond.wait(remaining)
+                if now >= next_resend:
+                    # A participant that just appeared may not have been reachable when the clock went
+                    # out (Zenoh links form a moment after discovery): say it again; duplicates are ignored.
+                    self.clock_pub.publish(clock, stamp_ns)
+                    next_resend = now + RESEND_S
+                self._cond.wait(min(deadline, next_resend) - now)
             acks = [self._acked[n] for n in expected if n not in missing]
         # acks can overtake the outputs published before them: wait until those are queued here
         for _, pid, published in acks:

@@ -223,6 +223,7 @@ class Node:
     module: str = "node"
     Params: type = NoParams
     params_section: str | None = None  # read only this top-level section of the parameter file
+    drives_clock: bool = False  # the simulator / player: publishes sim/clock, never acknowledges it
 
     def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
                  overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
@@ -232,6 +233,9 @@ class Node:
         self.name = name or env.get("BW_NODE") or self.module
         self.robot = robot or env.get("BW_ROBOT", "warthog")
         self.lockstep = _env_bool("BW_LOCKSTEP") if lockstep is None else lockstep
+        self.lockstep_requested = self.lockstep  # a clock driver runs the lockstep instead of joining it
+        if self.drives_clock:
+            self.lockstep = False
         self.after = list(after) if after is not None else [a for a in env.get("BW_AFTER", "").split(",") if a]
         self.time_source = time_source or env.get("BW_TIME", "sim" if self.lockstep else "wall")
         self.log = logging.getLogger(f"bw.{self.name}")
@@ -253,6 +257,8 @@ class Node:
         self._closed = False
         self._sim_ns = 0
         self._tick_pending: deque = deque()
+        self._last_tick_done = -1
+        self._last_ack: bw.TickAck | None = None
         self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
         self._seq_enqueued: dict[tuple[str, int], int] = {}
         self._seq_handled: dict[tuple[str, int], int] = {}
@@ -266,7 +272,7 @@ class Node:
         self._ack_pub = self.publisher(f"{self.name}/ack") if self.lockstep else None
         self.log.addHandler(_ZenohLogHandler(self))
         self.log.setLevel(logging.INFO)
-        if self.time_source == "sim" or self.lockstep:
+        if (self.time_source == "sim" or self.lockstep) and not self.drives_clock:
             self.subscribe("sim/clock", self._on_clock, queue="fifo", depth=4096)
         for dep in self.after:
             self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
@@ -366,10 +372,18 @@ class Node:
 
     def _on_clock(self, msg: bw.Clock, info: Received) -> None:
         self._sim_ns = max(self._sim_ns, msg.stamp_ns)
-        if self.lockstep:
-            pid = info.header.publisher_id if info.header else 0
-            self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published)))
-            self._run_ready_ticks()
+        if not self.lockstep:
+            return
+        if msg.tick <= self._last_tick_done:
+            # the coordinator re-sends a clock whose ack it missed: acknowledge again, don't redo the work
+            if msg.tick == self._last_tick_done and self._last_ack is not None:
+                self._ack_pub.publish(self._last_ack, self._last_ack.stamp_ns)
+            return
+        if any(t == msg.tick for t, *_ in self._tick_pending):
+            return
+        pid = info.header.publisher_id if info.header else 0
+        self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published)))
+        self._run_ready_ticks()
 
     def _on_dep_ack(self, msg: bw.TickAck, info: Received) -> None:
         if msg.tick > self._acked.get(msg.node, (-1,))[0]:
@@ -420,9 +434,10 @@ class Node:
                 self.on_tick(tick, stamp)
             except Exception:
                 self.log.exception("on_tick(%d) failed", tick)
-            self._ack_pub.publish(bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
-                                             compute_s=time.perf_counter() - t0,
-                                             published=self.published_seqs()), stamp)
+            self._last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
+                                        compute_s=time.perf_counter() - t0, published=self.published_seqs())
+            self._last_tick_done = tick
+            self._ack_pub.publish(self._last_ack, stamp)
 
     def _deliver(self, sub: Subscription, receipt_ns: int, sample: zenoh.Sample, header: Header | None) -> None:
         sub.deliver(receipt_ns, sample, header)
