@@ -35,7 +35,7 @@ def _scalars(msg: Message) -> dict[str, float]:
         return out
     out = {}
     for fd, value in msg.ListFields():
-        if fd.name in IGNORED or fd.label == fd.LABEL_REPEATED:
+        if fd.name in IGNORED or getattr(fd, "is_repeated", False):
             continue
         if isinstance(value, (bool, int, float)):
             out[fd.name] = float(value)

@@ -1,0 +1,117 @@
+"""Log tools on files with known content: info (counts, rates, gaps, loss), plot, recover, compare."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from mcap.reader import make_reader
+
+from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs import encoding_for, message_class
+from stack.record.compare import compare
+from stack.record.recover import recover
+from stack.record.writer import LogWriter, WriterOptions
+from stack.runtime.wire import Header
+from tests.test_record_replay import T0, write_synthetic_log
+
+ENC = encoding_for("bushwhack.SpeedSample")
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "stack.cli", *args], capture_output=True, text=True, timeout=60)
+
+
+def test_info_counts_rates_gaps_and_loss_by_sequence(tmp_path):
+    log = tmp_path / "gappy.mcap"
+    items = []
+    for i in range(100):  # 10 Hz, seq 41..50 missing, a 2 s hole after message 60
+        if 40 <= i < 50:
+            continue
+        t = T0 + i * 100_000_000 + (2_000_000_000 if i > 60 else 0)
+        items.append(("bw/r/sim/speed", ENC, Header(t, i + 1, 7), t, bw.SpeedSample(stamp_ns=t).SerializeToString()))
+    items.append(("bw/r/x/raw", "text/plain", None, T0 + 5, b"hello"))
+    items.sort(key=lambda it: it[3])
+    w = LogWriter(log, metadata={"bushwhack": {"robot": "r", "git_revision": "abc"}})
+    w.write_batch(items)
+    w.close()
+    res = _cli("log", "info", str(log), "--json")
+    assert res.returncode == 0, res.stderr
+    info = json.loads(res.stdout)
+    speed = {t["topic"]: t for t in info["topics"]}["bw/r/sim/speed"]
+    assert speed["count"] == 90 and speed["lost"] == 10 and speed["type"] == "bushwhack.SpeedSample"
+    assert speed["publishers"] == [{"publisher_id": "7", "count": 90, "first_seq": 1, "last_seq": 100, "lost": 10}]
+    assert abs(speed["max_gap_s"] - 2.1) < 1e-6 and abs(speed["max_gap_at_s"] - 6.0) < 1e-6
+    assert abs(info["duration_s"] - 11.9) < 1e-6 and info["lost"] == 10
+    raw = {t["topic"]: t for t in info["topics"]}["bw/r/x/raw"]
+    assert raw["type"] == "text/plain" and raw["count"] == 1
+    text = _cli("log", "info", str(log))
+    assert text.returncode == 0 and "bw/r/sim/speed" in text.stdout and "10 lost" in text.stdout
+
+
+def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
+    log = tmp_path / "drive.mcap"
+    pose_cls = message_class("foxglove.PoseInFrame")
+    items = []
+    for i in range(50):
+        t = T0 + i * 50_000_000
+        for topic, frame, off in (("sim/ground_truth", "world", 0.0), ("sim/odom", "odom", 0.1)):
+            p = pose_cls(frame_id=frame)
+            p.pose.position.x, p.pose.position.y = i * 0.1, off + 0.01 * i
+            items.append((f"bw/r/{topic}", encoding_for(pose_cls), Header(t, i + 1, 1), t, p.SerializeToString()))
+    write_synthetic_log(tmp_path / "syn.mcap", robot="r")
+    with open(tmp_path / "syn.mcap", "rb") as f:  # borrow its truth map and speed samples
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic.endswith(("/sim/truth_map", "/sim/speed")):
+                items.append((channel.topic, encoding_for(schema.name), Header(message.publish_time,
+                              message.sequence, 2), message.log_time, message.data))
+    items.sort(key=lambda it: it[3])
+    w = LogWriter(log)
+    w.write_batch(items)
+    w.close()
+    png = tmp_path / "drive.png"
+    res = _cli("log", "plot", str(log), "-o", str(png), "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out == {"output": str(png), "true_poses": 50, "estimated_poses": 50, "speed_samples": 100,
+                   "map": "sim/truth_map"}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_recover_a_torn_file_keeps_every_complete_chunk(tmp_path):
+    log = tmp_path / "torn.mcap"
+    write_synthetic_log(log, seconds=8)
+    whole = tmp_path / "whole.mcap"
+    opts = WriterOptions(chunk_size=1024)
+    w = LogWriter(whole, opts, metadata={"bushwhack": {"robot": "orig"}})
+    with open(log, "rb") as f:
+        items = [(c.topic, encoding_for(s.name), Header(m.publish_time, m.sequence, 1), m.log_time, m.data)
+                 for s, c, m in make_reader(f).iter_messages()]
+    w.write_batch(items)
+    w.close()
+    data = whole.read_bytes()
+    torn = tmp_path / "cut.mcap"
+    torn.write_bytes(data[: int(len(data) * 0.4)])
+    report = recover(torn)
+    assert not report.complete and 0 < report.messages < len(items) and "torn tail" in report.reason
+    with open(report.output, "rb") as f:
+        reader = make_reader(f)
+        got = list(reader.iter_messages(log_time_order=False))
+        assert reader.get_summary().statistics.message_count == report.messages
+        assert "bushwhack" in {m.name for m in reader.iter_metadata()}
+    assert [m.data for _, _, m in got] == [it[4] for it in items[: len(got)]], "a prefix, in order"
+    again = recover(whole, tmp_path / "again.mcap")  # a complete file round-trips whole
+    assert again.complete and again.messages == len(items)
+    bad = _cli("log", "recover", str(tmp_path / "missing.mcap"))
+    assert bad.returncode == 1 and "missing.mcap" in bad.stderr
+
+
+def test_compare_matches_topics_across_namespaces(tmp_path):
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    write_synthetic_log(a, robot="one")
+    write_synthetic_log(b, robot="two", seconds=1.0)
+    report = compare(a, b, include=["sim/speed"])
+    (row,) = report["topics"]
+    assert row["topic"] == "sim/speed" and row["original"] == 100 and row["new"] == 50 and row["identical"] == 50
+    assert row["fields"]["commanded_speed"]["delta"] < 0
