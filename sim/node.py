@@ -183,6 +183,7 @@ class SimNode(Node):
             if missing:
                 self.log.warning("lockstep: starting without %s (not alive after %.0f s)", missing,
                                  self.p.participant_timeout_s)
+
         self.publish_outputs(self.sim.observe())
         pacer = RealtimePacer(self.p.realtime_rate) if self.mode == "realtime" else None
         wall_end = None if duration_s is None else time.monotonic() + duration_s

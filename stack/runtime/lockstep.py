@@ -19,6 +19,7 @@ from stack.runtime.node import LOCKSTEP, Node
 from stack.runtime.wire import unpack_header
 
 RESEND_S = 0.5  # re-publish a tick's clock if an acknowledgement is this late
+JOIN_SETTLE_S = 1.0  # a newly seen participant is waited for from this long after its token appeared
 
 
 class LockstepCoordinator:
@@ -26,6 +27,7 @@ class LockstepCoordinator:
         self.node, self.timeout_s, self.period_s = node, timeout_s, period_s
         self._cond = threading.Condition()
         self._participants: set[str] = set()
+        self._joined: dict[str, float] = {}  # participant → when its token appeared (monotonic)
         self._acked: dict[str, int] = {}
         self.late: dict[str, int] = {}   # participant → ticks it missed the timeout on
         self.clock_pub = node.publisher("sim/clock")
@@ -41,8 +43,10 @@ class LockstepCoordinator:
         with self._cond:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._participants.add(name)
+                self._joined[name] = time.monotonic()
             else:
                 self._participants.discard(name)
+                self._joined.pop(name, None)
             self._cond.notify_all()
 
     def _on_ack(self, sample: zenoh.Sample) -> None:  # Zenoh thread; bookkeeping only
@@ -63,15 +67,19 @@ class LockstepCoordinator:
             return set(self._participants)
 
     def wait_for_participants(self, names: list[str], timeout_s: float) -> list[str]:
-        """Block until the named participants have announced themselves; returns the missing ones."""
+        """Block until the named participants have announced themselves and settled; returns the missing."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
                 missing = [n for n in names if n not in self._participants]
                 remaining = deadline - time.monotonic()
                 if not missing or remaining <= 0:
-                    return missing
+                    break
                 self._cond.wait(remaining)
+            joined = [self._joined[n] for n in names if n in self._joined]
+        if joined:  # and let their data routes settle, so the first tick waits for them
+            time.sleep(max(0.0, max(joined) + JOIN_SETTLE_S - time.monotonic()))
+        return missing
 
     def tick(self, tick: int, stamp_ns: int) -> list[str]:
         """Publish the clock for `tick` and wait for the acknowledgements; returns the late participants.
@@ -79,7 +87,10 @@ class LockstepCoordinator:
         On return every output the participants announced for this tick is queued on the node:
         call `node.process_pending()` to handle them (e.g. the wheel command) before stepping."""
         with self._cond:
-            expected = set(self._participants)
+            # A participant is waited for once its data routes have had JOIN_SETTLE_S to form (see
+            # RESEND_S); before that it may take part, but a lost first message must not hold the tick.
+            now = time.monotonic()
+            expected = {n for n in self._participants if now - self._joined.get(n, now) >= JOIN_SETTLE_S}
         clock = bw.Clock(stamp_ns=stamp_ns, tick=tick, period_s=self.period_s, lockstep=True,
                          published=self.node.published_seqs())
         self.clock_pub.publish(clock, stamp_ns)

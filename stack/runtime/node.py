@@ -249,6 +249,7 @@ class Node:
         self._seq_waiters = 0
         self._subs: list[Subscription] = []
         self._subscribed_keys: set[str] = set()
+        self._key_match_cache: dict[str, bool] = {}
         self._pubs: dict[str, TypedPublisher] = {}
         self._jobs: deque = deque()
         self._timers: list[tuple[float, int, float, Callable[[], None]]] = []
@@ -345,6 +346,7 @@ class Node:
                                depth or spec.depth, path)
         self._subs.append(sub)
         self._subscribed_keys.add(sub.key)
+        self._key_match_cache.clear()
         return sub
 
     def service(self, name: str, handler: Callable[[dict], dict]) -> None:
@@ -395,8 +397,17 @@ class Node:
         """True when every listed (key, seq) this node subscribes to has reached `table`
         (default: handled). Keys the node does not subscribe are ignored."""
         table = self._seq_handled if table is None else table
-        subscribed = self._subscribed_keys
-        return all(table.get((p.key, publisher_id), 0) >= p.seq for p in published if p.key in subscribed)
+        return all(table.get((p.key, publisher_id), 0) >= p.seq for p in published if self._subscribes(p.key))
+
+    def _subscribes(self, key: str) -> bool:
+        """Whether one of this node's subscriptions (exact or wildcard, e.g. the recorder's) covers `key`."""
+        hit = self._key_match_cache.get(key)
+        if hit is None:
+            hit = key in self._subscribed_keys or any(
+                zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(key)) for pattern in self._subscribed_keys
+                if "*" in pattern)
+            self._key_match_cache[key] = hit
+        return hit
 
     def wait_enqueued(self, publisher_id: int, published: list, timeout_s: float) -> bool:
         """Block until the listed messages have arrived in this node's queues (for the lockstep clock)."""
@@ -612,6 +623,7 @@ class Node:
                 pass
         for pub in self._pubs.values():
             pub.close()
+        time.sleep(0.05)  # let the last puts leave: closing the session at once can drop them
         self.session.close()
 
     def __enter__(self) -> Node:
