@@ -138,6 +138,8 @@ class MissionConfig:
     goal_tolerance: float = 3.0      # m, success radius
     timeout: float = 40.0            # s per goal, from the moment it becomes active
     stop_on_failure: bool = True     # False: a timed-out goal is skipped and the next one starts
+    exit_when_done: bool = False     # the mission node exits (code 0) once the mission has ended
+    result_file: str = ""            # write the final status and per-goal results here (JSON)
 
     def validate(self) -> None:
         for name in ("goal_tolerance", "timeout"):

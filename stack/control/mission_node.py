@@ -6,8 +6,10 @@ with time to goal, distance travelled and average speed.
 
 from __future__ import annotations
 
+import json
 import math
 import sys
+from pathlib import Path
 
 from stack.control.config import MissionConfig
 from stack.control.mission import Mission, MissionState
@@ -91,6 +93,23 @@ class MissionNode(Node):
             self.log.info("mission: %s", status.message)
             self.last_state = status.state
             self.publish_goal(stamp)
+            if status.state in (MissionState.SUCCEEDED, MissionState.FAILED):
+                self.finish(status)
+
+    def finish(self, status) -> None:
+        """The mission has ended: write the results, and exit if configured to."""
+        if self.p.result_file:
+            results = [{"goal": list(r.goal), "outcome": str(r.outcome), "time_s": r.time, "distance_m": r.distance,
+                        "average_speed": r.average_speed} for r in status.results]
+            path = Path(self.p.result_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(path.suffix + ".tmp")
+            tmp.write_text(json.dumps({"state": str(status.state), "message": status.message, "results": results,
+                                       "final_position": list(self.position or ())}, indent=2))
+            tmp.replace(path)
+        if self.p.exit_when_done:
+            self.log.info("mission ended (%s): exiting", status.state)
+            self.stop()
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
         self.update(stamp_ns)
