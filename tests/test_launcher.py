@@ -428,3 +428,16 @@ def test_alive_timeout_and_process_alive_check(tmp_path, robot):
         assert wait_until(lambda: launch.module("mute")["state"] == "failed", 5, 0.1)
         assert "not alive within 1.0 s" in launch.module("mute")["message"] and pid_gone(mute_pid)
         assert launch.terminate()[0] == 0
+
+
+def test_modules_do_not_outlive_a_killed_launcher(tmp_path, robot):
+    body = f"""\
+    modules:
+      - id: talker
+        {TALKER}
+    """
+    with Launch(tmp_path, robot, body) as launch:
+        pid = launch.wait_all_alive()["modules"][0]["pid"]
+        launch.proc.send_signal(signal.SIGKILL)
+        launch.proc.wait(5)
+        assert wait_until(lambda: pid_gone(pid), 5), "the module outlived its launcher"

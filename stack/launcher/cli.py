@@ -76,8 +76,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
     def on_signal(signum: int, frame: object) -> None:
         if not launcher.shutting_down:
             launcher.stop()  # the main thread leaves run() and shuts down (bounded); later signals are ignored
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, on_signal)
     try:
         launcher.run()
     finally:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections import deque
@@ -14,6 +15,20 @@ from typing import IO
 from stack.launcher.spec import ModuleSpec
 
 LineSink = Callable[[str, str], None]  # (module id, line)
+
+# Linux: the module gets SIGTERM if the launcher dies (even by SIGKILL), so no orphan outlives it.
+# Done by a tiny exec wrapper rather than preexec_fn, which is unsafe in a process with threads; exec
+# keeps the pid, so the launcher still sees the module's own pid.
+_DIE_WITH_PARENT = ("import ctypes, os, signal, sys\n"
+                    "ctypes.CDLL(None).prctl(1, signal.SIGTERM)\n"  # PR_SET_PDEATHSIG
+                    "if os.getppid() != int(sys.argv[1]): sys.exit(70)\n"  # the launcher died meanwhile
+                    "os.execvp(sys.argv[2], sys.argv[2:])")
+
+
+def _with_parent_watch(argv: list[str]) -> list[str]:
+    if not sys.platform.startswith("linux"):
+        return argv
+    return [sys.executable, "-S", "-c", _DIE_WITH_PARENT, str(os.getpid()), *argv]
 
 
 class Instance:
@@ -26,8 +41,8 @@ class Instance:
         self._sink, self._log, self._log_lock = sink, log, log_lock
         self.tail: deque[str] = deque(maxlen=20)
         self._write_log(f"===== {time.strftime('%Y-%m-%d %H:%M:%S')} instance {number}: {' '.join(self.argv)}")
-        self.proc = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, start_new_session=True)
+        self.proc = subprocess.Popen(_with_parent_watch(self.argv), env=env, stdin=subprocess.DEVNULL,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
         self.pid = self.proc.pid
         self.started = time.monotonic()
         self.alive_at: float | None = None
