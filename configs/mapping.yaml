@@ -14,6 +14,6 @@ grid:
   unknown_label: -1        # label of never-observed cells
 node:
   rate_hz: 10.0            # semantic grid publishing rate (realtime mode)
-  source: lidar            # lidar | patch | ground_truth
+  source: patch            # lidar | patch | ground_truth (match the sim perception in configs/sim.yaml)
   frame_id: odom
   class_names: [dirt, vegetation]   # label i of the sensor hits is class_names[i] (the world's class list)

@@ -68,7 +68,9 @@ class SimNode(Node):
 
     def setup(self) -> None:
         p = self.p
-        self.mode = ("lockstep" if self.lockstep_requested else "realtime") if p.mode == "auto" else p.mode
+        # auto: lockstep when the launch runs in lockstep (sim time), realtime otherwise
+        in_lockstep = self.lockstep_requested or self.time_source == "sim"
+        self.mode = ("lockstep" if in_lockstep else "realtime") if p.mode == "auto" else p.mode
         self.period_ns = int(round(p.control_period_s * 1e9))
         self.sim = Simulator(p.world, p.vehicle, seed=p.seed,
                              options=SimOptions(physics_rate_hz=p.physics_rate_hz, perception=p.perception, gui=p.gui))

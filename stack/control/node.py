@@ -74,7 +74,9 @@ class ControllerNode(Node):
         t0 = time.perf_counter()
         state = self.pose if self.pose is not None else (0.0, 0.0, 0.0)
         command = self.controller.command(state, stamp * 1e-9, self.pose_stamp, self.map_stamp)
-        left, right = command.wheels
+        # the planner computes in float32: clip in float64 so the limits hold exactly on the wire
+        limit = self.geometry.max_wheel_speed
+        left, right = (float(np.clip(w, -limit, limit)) for w in command.wheels)
         self.cmd_pub.publish(bw.WheelCommand(stamp_ns=stamp, left=left, right=right), stamp)
         moving = not command.is_stop
         self.state_pub.publish(bw.ControllerStatus(stamp_ns=stamp, state="driving" if moving else str(command.status),

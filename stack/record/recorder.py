@@ -142,9 +142,7 @@ class Recorder(Node):
         """Write what is still queued, then the summary."""
         if self.writer is None:
             return
-        while self.sub.items:  # messages that arrived before stop() but were not handled yet
-            _, receipt_ns, sample, header = self.sub.items.popleft()
-            self.sub.deliver(receipt_ns, sample, header)
+        self.sub.drain()  # messages that arrived before stop() but were not handled yet
         self.write_pending()
         try:
             self.writer.add_metadata(f"{METADATA_NAME}.end", {

@@ -124,6 +124,15 @@ class Subscription:
         self.handler(msg, info)
         self.handled += 1
 
+    def drain(self) -> int:
+        """Handle every message still queued (e.g. at shutdown, after the worker stopped); returns how many."""
+        n = 0
+        while self.items:
+            receipt_ns, sample, header = self.items.popleft()
+            self.deliver(receipt_ns, sample, header)
+            n += 1
+        return n
+
     def stats(self, dt: float) -> bw.TopicStats:
         rate = (self.received - self._last_count) / dt if dt > 0 else 0.0
         self._last_count = self.received

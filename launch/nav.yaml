@@ -1,0 +1,18 @@
+# One navigation run in the test area: the whole stack in lockstep, recorded; the mission ends it.
+#   bushwhack launch launch/nav.yaml --set speedmap.model_path=logs/model.pt \
+#       --set sim.start=[66.0,8.0,0.679] --set mission.goals=[[92.0,29.0]] --set speedmap.beta=0.6
+# The mission writes its result file and exits when it has ended (success or timeout); stop the
+# launch then (Ctrl-C) — `bushwhack demo` and `bushwhack experiment nav` do this for you.
+include: stack.yaml
+description: navigation run (lockstep, recorded)
+modules:
+  - id: sim
+    params: sim.yaml
+    set: {participants: [recorder, mapping, speedmap, control, mission]}
+  - id: recorder
+    lockstep: true
+    set: {output: logs/nav.mcap}
+  - id: mission
+    lockstep: true
+    set: {exit_when_done: true, result_file: logs/nav_result.json}
+    restart: never

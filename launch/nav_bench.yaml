@@ -1,0 +1,7 @@
+# nav.yaml without the recorder: the navigation benchmark's trials (bushwhack experiment nav).
+include: nav.yaml
+description: navigation trial (lockstep, not recorded)
+remove: [recorder]
+modules:
+  - id: sim
+    set: {participants: [mapping, speedmap, control, mission]}

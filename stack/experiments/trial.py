@@ -1,0 +1,120 @@
+"""Run a launch file as a subprocess for an experiment, and stop it when a condition holds.
+
+Each run gets its own robot namespace and its own Zenoh hub port on loopback, so runs side by side
+(the navigation benchmark runs trials in parallel) never hear each other.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class LaunchRun:
+    """A running `bushwhack launch`; its output lines are kept (and optionally echoed)."""
+
+    launch_file: str
+    sets: list[str]
+    robot: str
+    log_dir: str = "logs"
+    echo: Callable[[str], None] | None = None
+    lines: list[str] = field(default_factory=list)
+    proc: subprocess.Popen | None = None
+
+    def start(self) -> LaunchRun:
+        env = {**os.environ, "BW_ZENOH_HUB": f"tcp/127.0.0.1:{free_port()}"}
+        cmd = [sys.executable, "-m", "stack.cli", "launch", self.launch_file, "--robot", self.robot, "--quiet",
+               "--log-dir", self.log_dir]
+        for s in self.sets:
+            cmd += ["--set", s]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                                     start_new_session=True)
+        threading.Thread(target=self._read, daemon=True).start()
+        return self
+
+    def _read(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            line = line.rstrip("\n")
+            self.lines.append(line)
+            if self.echo is not None:
+                self.echo(line)
+
+    def saw(self, text: str) -> bool:
+        return any(text in line for line in self.lines)
+
+    def wait_until(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait for `done()` (True), the launch ending by itself, or the timeout (False)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if done():
+                return True
+            if self.proc is not None and self.proc.poll() is not None:
+                return done()
+            time.sleep(0.1)
+        return False
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGINT (as Ctrl-C) → the launcher stops every module; SIGKILL the group if it hangs."""
+        if self.proc is None:
+            return 0
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        return self.proc.returncode
+
+
+def yaml_value(value: object) -> str:
+    """A Python value as the YAML text `--set` takes (lists without spaces)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(yaml_value(v) for v in value) + "]"
+    return str(value)
+
+
+def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: float, alpha: float, seed: int,
+                   robot: str, result_file: Path, world: str = "worlds/default.yaml", record: Path | None = None,
+                   timeout_s: float = 40.0, wall_timeout_s: float = 300.0, extra_sets: list[str] | None = None,
+                   echo: Callable[[str], None] | None = None, log_dir: str = "logs") -> dict:
+    """One navigation trial with the full multi-process stack in lockstep; returns its result."""
+    import json
+
+    result_file.unlink(missing_ok=True)
+    sets = [f"speedmap.model_path={model}", f"speedmap.beta={beta}", f"speedmap.alpha={alpha}",
+            f"sim.start={yaml_value(start)}", f"sim.seed={seed}", f"sim.world={world}",
+            f"mission.goals={yaml_value([goal])}", f"mission.timeout={timeout_s}",
+            f"mission.result_file={result_file}", *(extra_sets or [])]
+    if record is not None:
+        sets.append(f"recorder.output={record}")
+    run = LaunchRun("nav.yaml" if record is not None else "nav_bench.yaml", sets, robot, log_dir, echo).start()
+    t0 = time.monotonic()
+    finished = run.wait_until(result_file.exists, wall_timeout_s)
+    code = run.stop()
+    wall = time.monotonic() - t0
+    if not finished:
+        tail = "\n".join(run.lines[-15:])
+        return {"ok": False, "error": f"no result within {wall_timeout_s:.0f} s (launch exit {code})", "tail": tail,
+                "wall_s": wall}
+    result = json.loads(result_file.read_text())
+    result.update(ok=True, wall_s=wall, launch_exit=code)
+    return result
