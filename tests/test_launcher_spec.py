@@ -166,3 +166,14 @@ def test_swap_target_keeps_identity_and_validates(tmp_path):
     assert clean.command == [sys.executable, "-c", "pass"] and clean.set == {} and clean.module is None
     with pytest.raises(ConfigError, match="not found"):
         swap_target(old, {"module": "stack.nope"})
+
+
+@pytest.mark.parametrize("path", sorted(LAUNCH_DIR.glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_launch_file_validates(path):
+    try:
+        spec = load_launch(path)
+    except ConfigError as e:
+        if "python cannot import it" in str(e):
+            pytest.skip(f"module not built yet: {e}")
+        raise
+    assert spec.modules
