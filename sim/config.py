@@ -134,6 +134,8 @@ class BushConfig:
     soft_drag_quadratic: tuple[float, float] = (0.0, 100.0)   # N per (m/s)^2, uniform per bush
     engage_depth: float = 0.3          # m of overlap over which a soft bush's drag ramps up to full
     keep_clear: float = 3.0            # m, no bush within this radius of the spawn and route endpoints
+    edge_margin: float = 0.0           # m; a bush stands only where the ground within radius + margin is
+                                       # on_classes, so a robot touching it is itself over that class
 
     def validate(self) -> None:
         if self.density < 0:
@@ -150,6 +152,8 @@ class BushConfig:
             raise ValueError(f"engage_depth: must be > 0, got {self.engage_depth}")
         if self.keep_clear < 0:
             raise ValueError(f"keep_clear: must be >= 0, got {self.keep_clear}")
+        if self.edge_margin < 0:
+            raise ValueError(f"edge_margin: must be >= 0, got {self.edge_margin}")
 
 
 @dataclass(frozen=True)

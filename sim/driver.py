@@ -29,7 +29,8 @@ class DriverConfig:
     max_curvature: float = 0.5          # 1/m
     margin: float = 10.0                # m from the area edge where the driver turns back
     return_speed: float = 2.0           # m/s cap while turning back toward the centre
-    stuck_time: float = 1.5             # s without progress (while commanding > 0.5 m/s) = stuck
+    stuck_time: float = 3.0             # s without progress (while commanding > 0.5 m/s) = stuck; an operator
+                                        # keeps pushing a while, and those samples are the stuck mode
     stuck_distance: float = 0.4         # m
     reverse_time: float = 1.2           # s backing out
     reverse_speed: float = 1.0          # m/s

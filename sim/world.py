@@ -190,6 +190,12 @@ class World:
         clear_xy = np.asarray(clear, dtype=float).reshape(-1, 2)
         d_clear = np.linalg.norm(xy[:, None, :] - clear_xy[None, :, :], axis=-1) - radius[:, None]
         ok = (d_clear >= b.keep_clear).all(axis=1)
+        if b.edge_margin > 0:  # the whole neighbourhood of the bush must be bush ground (8 probes on a circle)
+            angles = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+            ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+            probes = xy[:, None, :] + (radius + b.edge_margin)[:, None, None] * ring[None]
+            on_ids = [self.classes.index(c) for c in b.on_classes]
+            ok &= np.isin(_lookup(self.labels, (0.0, 0.0), res, probes), on_ids).all(axis=1)
         # minimum spacing, greedy in draw order (creation-time loop, vectorised inner test)
         keep = np.zeros(n_candidates, dtype=bool)
         for i in np.flatnonzero(ok):

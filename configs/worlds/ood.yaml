@@ -39,7 +39,7 @@ ground_physics:                      # resistance of open ground: F = -(linear +
 bushes:
   on_classes: [vegetation]
   label: vegetation
-  density: 0.07                      # per m^2 of vegetation
+  density: 0.10                      # per m^2 of vegetation
   radius: [0.4, 0.8]
   height: [0.8, 1.6]
   min_gap: 0.2
@@ -48,6 +48,7 @@ bushes:
   soft_drag_quadratic: [0.0, 100.0]
   engage_depth: 0.3
   keep_clear: 3.0
+  edge_margin: 1.0                   # bushes stand fully inside vegetation: touching one means being over vegetation
 routes:                              # start [x, y, yaw] and goal [x, y], all on dirt in the test area
   - {name: sw_block, start: [66.0, 8.0, 0.679], goal: [92.0, 29.0]}
   - {name: se_block, start: [92.0, 2.0, 0.724], goal: [118.0, 25.0]}
