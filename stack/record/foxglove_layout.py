@@ -1,0 +1,178 @@
+"""The Foxglove layout shipped in configs/foxglove/bushwhack_layout.json, and how it is made.
+
+Topic names are full keys (`bw/<robot>/sim/speed`): the MCAP recorder and the live bridge both use
+them, so the same layout opens a recorded log and a live run. The file is generated from this module
+(a test fails when it is stale); for another robot namespace write your own copy:
+
+    bushwhack view --robot other --write-layout other_layout.json
+    python -m stack.record.foxglove_layout --robot other -o other_layout.json
+
+Panels: a tab of three 3D views (speed map + plan, semantic map, ground truth), the commanded vs
+realized speed plot, the navigation status and the parameter panel. Colour ranges are taken from
+configs/ (speed-map layers and s_max, mapping classes), so they match what the modules publish.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from stack.config import CONFIG_DIR, load_yaml
+from stack.msgs.catalog import key_expr
+from stack.record.foxglove_bridge import GOAL_MARKER_TOPIC, FoxgloveBridge
+from stack.speedmap.node import layer_field_names
+
+LAYOUT_PATH = CONFIG_DIR / "foxglove" / "bushwhack_layout.json"
+SLOW_RGBA, FAST_RGBA = "#d7301fff", "#1a9850ff"   # speed map: red = 0 m/s (and unknown), green = s_max
+SOFT_BUSH_RGBA = "#2e7d32aa"                       # bushes as the robot could know them: all alike
+
+
+def speed_map_colouring() -> tuple[str, float]:
+    """(layer field shown by default, s_max): the middle commanded-speed layer of configs/speedmap.yaml."""
+    cfg = load_yaml(CONFIG_DIR / "speedmap.yaml")
+    num_layers, s_max = int(cfg["map"]["num_layers"]), float(cfg["model"]["s_max"])
+    return layer_field_names(num_layers, s_max)[num_layers // 2], s_max
+
+
+def class_count() -> int:
+    return len(load_yaml(CONFIG_DIR / "mapping.yaml")["node"]["class_names"])
+
+
+def _three_d(topics: dict[str, dict[str, Any]], follow_tf: str, distance: float, follow_mode: str) -> dict:
+    """A top-down 3D panel config with a 1 m ground grid."""
+    return {
+        "cameraState": {"perspective": False, "distance": distance, "phi": 0, "thetaOffset": 90,
+                        "target": [0, 0, 0], "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1],
+                        "fovy": 45, "near": 0.5, "far": 5000},
+        "followTf": follow_tf,
+        "followMode": follow_mode,
+        "scene": {"transforms": {"showLabel": True, "axisScale": 1.5}, "backgroundColor": "#1b1d22ff"},
+        "layers": {"grid": {"layerId": "foxglove.Grid", "instanceId": "grid", "label": "1 m grid", "visible": True,
+                            "frameId": "world", "size": 200, "divisions": 200, "lineWidth": 0.5,
+                            "color": "#ffffff22", "position": [0, 0, -0.01], "rotation": [0, 0, 0], "order": 1}},
+        "topics": topics,
+        "transforms": {},
+    }
+
+
+def build_layout(robot: str = "warthog") -> dict[str, Any]:
+    """The layout as a dict (Foxglove's layout file format: configById + a mosaic of panel ids)."""
+    def k(path: str) -> str:
+        module, _, topic = path.partition("/")
+        return key_expr(robot, module, topic)
+
+    layer, s_max = speed_map_colouring()
+    classes = class_count()
+    goal = k(f"{FoxgloveBridge.module}/{GOAL_MARKER_TOPIC}")
+    robot_arrow = {"visible": True, "type": "arrow", "arrowScale": [2.0, 0.4, 0.4], "color": "#ffffffff"}
+    label_colours = {"colorMode": "colormap", "colorMap": "turbo", "colorField": "label",
+                     "minValue": -1, "maxValue": classes - 1, "explicitAlpha": 0.9, "frameLocked": True}
+    plan = {
+        k("speedmap/speed_map"): {"visible": True, "colorMode": "gradient", "colorField": layer,
+                                  "gradient": [SLOW_RGBA, FAST_RGBA], "minValue": 0.0, "maxValue": s_max,
+                                  "frameLocked": True},
+        k("control/rollouts"): {"visible": True},
+        k("control/trajectory"): {"visible": True},
+        goal: {"visible": True},
+        k("sim/scene"): {"visible": True, "color": SOFT_BUSH_RGBA},
+        k("sim/odom"): robot_arrow,
+    }
+    semantic = {
+        k("mapping/semantic_map"): {"visible": True, **label_colours},
+        k("sim/patch"): {"visible": True, "colorMode": "colormap", "colorMap": "turbo", "colorField": "label",
+                         "minValue": -1, "maxValue": classes - 1, "pointSize": 3},
+        k("sim/lidar"): {"visible": True, "colorMode": "colormap", "colorMap": "turbo", "colorField": "label",
+                         "minValue": -1, "maxValue": classes - 1, "pointSize": 3},
+        k("control/trajectory"): {"visible": True},
+        k("sim/odom"): robot_arrow,
+    }
+    truth = {
+        k("sim/truth_map"): {"visible": True, **label_colours},
+        k("sim/scene"): {"visible": True},  # soft bushes green, rigid ones red: only in this view
+        k("sim/ground_truth"): robot_arrow,
+        goal: {"visible": True},
+    }
+    config_by_id: dict[str, Any] = {
+        "Tab!views": {"activeTabIdx": 0, "tabs": [
+            {"title": "Speed map + plan", "layout": "3D!plan"},
+            {"title": "Semantic map", "layout": "3D!semantic"},
+            {"title": "Ground truth", "layout": "3D!truth"}]},
+        "3D!plan": _three_d(plan, "base_link", 45.0, "follow-position"),
+        "3D!semantic": _three_d(semantic, "base_link", 45.0, "follow-position"),
+        "3D!truth": _three_d(truth, "world", 140.0, "follow-none"),
+        "Plot!speed": {
+            "title": "Commanded vs realized speed (m/s)",
+            "paths": [
+                {"value": f"{k('sim/speed')}.commanded_speed", "enabled": True, "label": "commanded",
+                 "color": "#4e98e2", "timestampMethod": "receiveTime"},
+                {"value": f"{k('sim/speed')}.realized_speed", "enabled": True, "label": "realized",
+                 "color": "#f5774d", "timestampMethod": "receiveTime"}],
+            "minYValue": 0, "maxYValue": s_max + 0.5, "showLegend": True, "legendDisplay": "floating",
+            "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True, "xAxisVal": "timestamp",
+            "followingViewWidth": 30},
+        "RawMessages!nav": {"topicPath": k("mission/nav_status"), "diffEnabled": False,
+                            "diffMethod": "custom", "diffTopicPath": "", "showFullMessageForDiff": False,
+                            "expansion": "all"},
+        "StateTransitions!states": {"paths": [
+            {"value": f"{k('mission/nav_status')}.state", "label": "mission", "timestampMethod": "receiveTime"},
+            {"value": f"{k('control/state')}.state", "label": "controller", "timestampMethod": "receiveTime"}],
+            "isSynced": True},
+        "Parameters!params": {"title": "Parameters (live: <node>.<name>)"},
+    }
+    mosaic = {
+        "direction": "row", "splitPercentage": 62, "first": "Tab!views",
+        "second": {"direction": "column", "splitPercentage": 34, "first": "Plot!speed",
+                   "second": {"direction": "column", "splitPercentage": 42,
+                              "first": {"direction": "column", "splitPercentage": 62,
+                                        "first": "RawMessages!nav", "second": "StateTransitions!states"},
+                              "second": "Parameters!params"}},
+    }
+    return {"configById": config_by_id, "globalVariables": {}, "userNodes": {}, "linkedGlobalVariables": [],
+            "playbackConfig": {"speed": 1.0}, "layout": mosaic}
+
+
+def layout_topics(layout: dict[str, Any]) -> dict[str, set[str]]:
+    """Every topic a layout reads → the fields (message paths) it reads from it ('' = the whole message)."""
+    topics: dict[str, set[str]] = {}
+
+    def add_path(path: str) -> None:
+        topic, _, field = path.partition(".")
+        topics.setdefault(topic, set()).add(field)
+
+    for config in layout["configById"].values():
+        for topic in config.get("topics", {}):
+            topics.setdefault(topic, set()).add("")
+        for series in config.get("paths", []):
+            add_path(series["value"])
+        if "topicPath" in config:
+            add_path(config["topicPath"])
+    return topics
+
+
+def render(robot: str = "warthog") -> str:
+    return json.dumps(build_layout(robot), indent=2) + "\n"
+
+
+def write_layout(path: str | Path = LAYOUT_PATH, robot: str = "warthog") -> Path:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(render(robot))
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m stack.record.foxglove_layout",
+                                 description="write the Foxglove layout for a robot namespace")
+    ap.add_argument("--robot", default="warthog")
+    ap.add_argument("-o", "--output", default=str(LAYOUT_PATH))
+    args = ap.parse_args(argv)
+    print(write_layout(args.output, args.robot))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
