@@ -49,3 +49,8 @@ routes:                              # start [x, y, yaw] and goal [x, y], all on
   - {name: ne_block, start: [92.0, 58.0, -0.702], goal: [118.0, 36.0]}
   - {name: cross_south, start: [66.0, 30.0, -0.702], goal: [92.0, 8.0]}
   - {name: corridor, start: [66.0, 30.0, 0.0], goal: [100.0, 30.0]}
+  - {name: ne_cross, start: [92.0, 31.0, 0.724], goal: [118.0, 54.0]}   # 34.7 m
+  - {name: sw_reverse, start: [92.0, 29.0, -2.462], goal: [66.0, 8.0]}   # 33.4 m
+  - {name: se_reverse, start: [118.0, 25.0, -2.417], goal: [92.0, 2.0]}   # 34.7 m
+  - {name: east_cross, start: [92.0, 30.0, -0.702], goal: [118.0, 8.0]}   # 34.1 m
+  - {name: nw_reverse, start: [92.0, 31.0, 2.462], goal: [66.0, 52.0]}   # 33.4 m
