@@ -120,7 +120,12 @@ class FoxgloveBridge(Node):
                  **kwargs: Any):
         self.zenoh_config_path = kwargs.get("zenoh_config")
         # A viewer never takes part in lockstep: it must not hold the simulator back.
-        super().__init__(name, params_file=params_file or DEFAULT_PARAMS, lockstep=False, **kwargs)
+        try:
+            super().__init__(name, params_file=params_file or DEFAULT_PARAMS, lockstep=False, **kwargs)
+        except ConfigError:
+            if getattr(self, "session", None) is not None:  # the port was refused after the session opened
+                self.session.close()
+            raise
 
     def setup(self) -> None:
         p = self.p

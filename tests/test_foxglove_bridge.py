@@ -1,0 +1,343 @@
+"""The Foxglove bridge over real Zenoh and a real WebSocket: what Foxglove sees of a live stack.
+
+FoxgloveClient below is a small client of the Foxglove WebSocket protocol (serverInfo, advertise,
+subscribe, binary message/time frames, parameters, status), decoding every payload with classes
+built from the advertised schema alone — as Foxglove does, without the stack's generated code.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import itertools
+import json
+import struct
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Subprotocol
+
+from stack.mapping.gridmsg import semantic_grid_to_msg
+from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.grid import msg_to_grid
+from stack.record.foxglove_bridge import FoxgloveBridge
+from stack.record.foxglove_markers import GOAL_ENTITY, goal_marker
+from stack.record.foxglove_params import coerce_like, flatten, split_name
+from stack.runtime.node import Node
+from stack.speedmap.model import SpeedModel
+from stack.speedmap.node import SpeedMapNode
+from tests.conftest import free_port, wait_until
+
+SUBPROTOCOLS = [Subprotocol("foxglove.sdk.v1"), Subprotocol("foxglove.websocket.v1")]
+OP_MESSAGE_DATA, OP_TIME = 0x01, 0x02
+
+
+def class_from_schema(schema_name: str, schema_b64: str) -> type:
+    """A message class from an advertised protobuf schema (base64 FileDescriptorSet), in a pool of its own."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
+    pool = descriptor_pool.DescriptorPool()
+    for file in fds.file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+class FoxgloveClient:
+    """Connects, records advertisements, decodes subscribed messages and time, gets/sets parameters."""
+
+    def __init__(self, port: int, timeout_s: float = 15.0):
+        self._exit = contextlib.ExitStack()
+        self.ws = self._exit.enter_context(self._connect(port, timeout_s))
+        self.server_info: dict | None = None
+        self.channels: dict[int, dict] = {}
+        self.classes: dict[int, type] = {}
+        self.subscriptions: dict[int, int] = {}  # subscription id → channel id
+        self.messages: dict[str, list[tuple[int, Any]]] = {}  # topic → [(log time, decoded)]
+        self.times: list[int] = []
+        self.params: dict[str, Any] = {}
+        self.statuses: list[dict] = []
+        self._ids = itertools.count(1)
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    @staticmethod
+    def _connect(port: int, timeout_s: float) -> ClientConnection:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=2)
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+
+    def close(self) -> None:
+        self._exit.close()
+        self._reader.join(5)
+
+    def __enter__(self) -> FoxgloveClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----- receiving ----------------------------------------------------------------------------------
+    def _read(self) -> None:
+        while True:
+            try:
+                frame = self.ws.recv()
+            except ConnectionClosed:
+                return
+            if isinstance(frame, str):
+                self._on_json(json.loads(frame))
+            else:
+                self._on_binary(frame)
+
+    def _on_json(self, msg: dict) -> None:
+        op = msg["op"]
+        with self._lock:
+            if op == "serverInfo":
+                self.server_info = msg
+            elif op == "advertise":
+                for channel in msg["channels"]:
+                    self.channels[channel["id"]] = channel
+            elif op == "parameterValues":
+                self.params.update({p["name"]: p.get("value") for p in msg["parameters"]})
+            elif op == "status":
+                self.statuses.append(msg)
+
+    def _on_binary(self, frame: bytes) -> None:
+        if frame[0] == OP_TIME:
+            self.times.append(struct.unpack_from("<Q", frame, 1)[0])
+        elif frame[0] == OP_MESSAGE_DATA:
+            sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+            channel_id = self.subscriptions[sub_id]
+            msg = self.classes[channel_id].FromString(frame[13:])
+            with self._lock:
+                self.messages.setdefault(self.channels[channel_id]["topic"], []).append((log_time, msg))
+
+    # ----- asking ---------------------------------------------------------------------------------------
+    def channel(self, topic: str) -> dict | None:
+        with self._lock:
+            return next((c for c in self.channels.values() if c["topic"] == topic), None)
+
+    def subscribe(self, topic: str) -> None:
+        channel = self.channel(topic)
+        assert channel is not None, f"{topic} not advertised"
+        self.classes[channel["id"]] = class_from_schema(channel["schemaName"], channel["schema"])
+        sub_id = next(self._ids)
+        self.subscriptions[sub_id] = channel["id"]
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": channel["id"]}]}))
+
+    def received(self, topic: str) -> list[tuple[int, Any]]:
+        with self._lock:
+            return list(self.messages.get(topic, []))
+
+    def get_parameters(self, names: list[str] | None = None) -> None:
+        self.ws.send(json.dumps({"op": "getParameters", "parameterNames": names or [], "id": f"get{next(self._ids)}"}))
+
+    def subscribe_parameter_updates(self, names: list[str]) -> None:
+        self.ws.send(json.dumps({"op": "subscribeParameterUpdates", "parameterNames": names}))
+
+    def set_parameters(self, values: dict[str, Any]) -> None:
+        params = [{"name": n, "value": v} for n, v in values.items()]
+        self.ws.send(json.dumps({"op": "setParameters", "parameters": params, "id": f"set{next(self._ids)}"}))
+
+
+class Spinning:
+    """Run nodes' workers in background threads for the duration of a with-block."""
+
+    def __init__(self, *nodes: Node):
+        self.nodes = nodes
+        self.threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
+
+    def __enter__(self) -> Spinning:
+        for t in self.threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for n in self.nodes:
+            n.stop()
+        for t in self.threads:
+            t.join(5)
+        for n in self.nodes:
+            n.close()
+
+
+class SimClockAndGoal(Node):
+    """Stands in for the simulator and the mission: sim/clock at 20 Hz from 1000 s, and a goal."""
+
+    module = "sim"
+    START_NS = 1000 * 10**9
+
+    def setup(self) -> None:
+        self.tick = 0
+        self.goal = bw.Goal(frame_id="world", x=12.0, y=-3.0, tolerance=2.5, goal_id=7)
+        self.clock = self.publisher("clock")
+        self.goal_pub = self.publisher("mission/goal")
+        self.every(0.05, self.step)
+
+    def step(self) -> None:
+        self.tick += 1
+        stamp = self.START_NS + self.tick * 50_000_000
+        self.clock.publish(bw.Clock(stamp_ns=stamp, tick=self.tick, period_s=0.05), stamp)
+        if self.tick % 5 == 0:
+            self.goal.stamp_ns = stamp
+            self.goal_pub.publish(self.goal, stamp)
+
+
+def _spawn_bridge(spawn, robot: str) -> int:
+    port = free_port()
+    spawn("stack.record.foxglove_bridge", "--robot", robot, "--port", str(port), "--set", "param_refresh_s=0.5")
+    return port
+
+
+def test_live_topics_arrive_with_loadable_schemas_and_the_timeline_follows_the_sim_clock(robot, spawn):
+    port = _spawn_bridge(spawn, robot)
+    spawn("stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=50", "--set", "left=0.75")
+    cmd_topic = f"bw/{robot}/control/wheel_cmd"
+    with FoxgloveClient(port) as client:
+        assert wait_until(lambda: client.server_info is not None, 5)
+        assert {"parameters", "time"} <= set(client.server_info["capabilities"])
+        assert wait_until(lambda: client.channel(cmd_topic) is not None, 15), sorted(
+            c["topic"] for c in client.channels.values())
+        channel = client.channel(cmd_topic)
+        assert (channel["encoding"], channel["schemaName"], channel["schemaEncoding"]) == (
+            "protobuf", "bushwhack.WheelCommand", "protobuf")
+        client.subscribe(cmd_topic)
+        assert wait_until(lambda: len(client.received(cmd_topic)) >= 5, 10)
+        log_time, cmd = client.received(cmd_topic)[-1]
+        assert type(cmd) is not bw.WheelCommand  # decoded from the advertised schema alone
+        assert (cmd.left, cmd.right) == (0.75, -0.75)
+        assert abs(log_time - cmd.stamp_ns) < 10**9  # placed at its own stamp
+        # no sim clock yet: the server time is the wall clock, the time base of the stamps
+        assert wait_until(lambda: client.times, 3) and abs(client.times[-1] - time.time_ns()) < 5 * 10**9
+
+        with Spinning(SimClockAndGoal(robot=robot)) as fake:
+            sim = fake.nodes[0]
+            # topics published after the client connected are advertised as they first appear
+            clock_topic, marker_topic = f"bw/{robot}/sim/clock", f"bw/{robot}/viewer/goal_marker"
+            assert wait_until(lambda: client.channel(clock_topic) and client.channel(marker_topic), 10)
+            assert client.channel(marker_topic)["schemaName"] == "foxglove.SceneUpdate"
+            client.subscribe(marker_topic)
+            # the timeline follows sim time: the server time is the last sim/clock stamp
+            sim_range = (SimClockAndGoal.START_NS, SimClockAndGoal.START_NS + 10**12)
+            assert wait_until(lambda: client.times and sim_range[0] < client.times[-1] < sim_range[1], 5)
+            assert wait_until(lambda: client.times[-1] >= SimClockAndGoal.START_NS + (sim.tick - 2) * 50_000_000, 2)
+            # wall-stamped messages (the talker) are placed at the current sim time beside the sim data
+            n = len(client.received(cmd_topic))
+            assert wait_until(lambda: len(client.received(cmd_topic)) > n + 5, 5)
+            assert sim_range[0] < client.received(cmd_topic)[-1][0] < sim_range[1]
+            assert wait_until(lambda: client.received(marker_topic), 5)
+            log_time, update = client.received(marker_topic)[-1]
+            entity = update.entities[0]
+            assert entity.id == GOAL_ENTITY and entity.frame_id == "world"
+            disc = entity.cylinders[0]
+            assert (disc.pose.position.x, disc.pose.position.y, disc.size.x) == (12.0, -3.0, 5.0)
+            assert sim_range[0] < log_time < sim_range[1]
+
+
+class FakeMapping(Node):
+    """Publishes one semantic map (half dirt, half vegetation, an unknown corner) five times a second."""
+
+    module = "mapping"
+
+    def setup(self) -> None:
+        self.labels = np.zeros((20, 30), dtype=np.int8)
+        self.labels[:, 15:] = 1
+        self.labels[:3, :3] = -1
+        self.grid_pub = self.publisher("semantic_map")
+        self.every(0.2, self.publish)
+
+    def publish(self) -> None:
+        probs = np.stack([(self.labels == 0), (self.labels == 1)]).astype(np.float32)
+        stamp = self.now_ns()
+        self.grid_pub.publish(semantic_grid_to_msg(self.labels, probs, ["dirt", "vegetation"], (-6.0, -4.0), 0.4,
+                                                   stamp_ns=stamp), stamp)
+
+
+def _layers(grid_msg: Any) -> np.ndarray:
+    return np.stack(list(msg_to_grid(grid_msg)[0].values()))
+
+
+def test_setting_beta_from_the_parameter_panel_changes_the_speed_map(robot, spawn, tmp_path):
+    model_path = tmp_path / "model.pt"
+    SpeedModel(["dirt", "vegetation"], seed=1).save(model_path)
+    speedmap = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.0, "alpha": 0.1})
+    map_topic, event_topic = f"bw/{robot}/speedmap/speed_map", f"bw/{robot}/speedmap/param_event"
+    with Spinning(speedmap, FakeMapping(robot=robot)):
+        port = _spawn_bridge(spawn, robot)
+        with FoxgloveClient(port) as client:
+            assert wait_until(lambda: client.channel(map_topic), 15)
+            client.subscribe(map_topic)
+            # the speed-map node's parameters are listed, named <node>.<name>
+            assert wait_until(lambda: client.get_parameters() or client.params.get("speedmap.beta") == 0.0, 10, 0.3)
+            assert client.params["speedmap.alpha"] == 0.1 and client.params["speedmap.num_layers"] == 10
+            client.subscribe_parameter_updates(["speedmap.beta"])
+            assert wait_until(lambda: client.received(map_topic), 5)
+            mean_layers = _layers(client.received(map_topic)[-1][1])
+
+            client.set_parameters({"speedmap.beta": 1})  # a whole number, as a panel may send it
+            assert wait_until(lambda: speedmap.p.beta == 1.0, 5)
+            assert wait_until(lambda: client.params.get("speedmap.beta") == 1.0, 5)
+            n = len(client.received(map_topic))
+            assert wait_until(lambda: len(client.received(map_topic)) >= n + 2, 5)
+            cvar_layers = _layers(client.received(map_topic)[-1][1])
+            known = mean_layers >= 0
+            assert (cvar_layers[known] <= mean_layers[known] + 1e-6).all()
+            assert (cvar_layers[known] < mean_layers[known] - 1e-3).any()
+            # the change went through the parameter service: recorded as a ParamEvent from foxglove
+            assert wait_until(lambda: client.channel(event_topic), 5)
+            client.subscribe(event_topic)
+            client.set_parameters({"speedmap.alpha": 0.2})
+            assert wait_until(lambda: client.received(event_topic), 5)
+            event = client.received(event_topic)[-1][1]
+            assert (event.name, event.source, json.loads(event.new_value_json)) == ("alpha", "foxglove", 0.2)
+
+            # a refused value: the node keeps its own, the panel is told why and shows the real value
+            client.set_parameters({"speedmap.beta": 1.5})
+            assert wait_until(lambda: any("speedmap.beta" in s["message"] for s in client.statuses), 5)
+            assert "refused" in client.statuses[-1]["message"] and "beta" in client.statuses[-1]["message"]
+            assert wait_until(lambda: client.params.get("speedmap.beta") == 1.0, 5)
+            assert speedmap.p.beta == 1.0
+
+
+def test_parameter_names_values_and_goal_marker_helpers():
+    assert flatten({"grid": {"resolution": 0.4, "width": 100}, "beta": 0.5, "goals": []}) == {
+        "grid.resolution": 0.4, "grid.width": 100, "beta": 0.5, "goals": []}
+    assert split_name("mapping.grid.resolution") == ("mapping", "grid.resolution")
+    for bad in ("beta", ".beta", "speedmap."):
+        try:
+            split_name(bad)
+        except ValueError as e:
+            assert "<node>.<name>" in str(e)
+        else:
+            raise AssertionError(bad)
+    assert coerce_like(0.5, 1) == 1.0 and isinstance(coerce_like(0.5, 1), float)
+    assert coerce_like(10, 4.0) == 4 and isinstance(coerce_like(10, 4.0), int)
+    assert coerce_like(0.5, "0.3") == 0.3 and coerce_like("a", "0.3") == "0.3" and coerce_like(True, 0) == 0
+    deletion = goal_marker(bw.Goal(frame_id="none", x=float("nan"), y=float("nan")))
+    assert not deletion.entities and deletion.deletions[0].id == GOAL_ENTITY
+
+
+def test_bridge_refuses_a_busy_port_with_the_reason(robot):
+    import socket
+
+    from stack.config import ConfigError
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        try:
+            FoxgloveBridge(robot=robot, overrides={"port": port}).close()
+        except ConfigError as e:
+            assert "port" in str(e) and str(port) in str(e)
+        else:
+            raise AssertionError("the bridge started on a port that is in use")
