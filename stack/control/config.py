@@ -36,6 +36,7 @@ class MppiConfig:
     warm_start_fill: Literal["last", "zero"] = "last"  # the new last control after shifting the solution
     include_nominal_rollout: bool = False  # rollout 0 is the noise-free nominal sequence
     include_stop_rollout: bool = False # one rollout stands still: when every motion is bad, stopping wins
+    time_to_go_coarsening: int = 2   # map_time_to_go critic: field on cells this many times coarser
     primitive_grid: int = 6          # P: P² rollouts hold constant wheel pairs on a P×P grid (0 = off)
     iterations_per_step: int = 1     # MPPI refinements per control step
     num_visual_rollouts: int = 20    # rollouts kept for visualisation (lowest cost first)

@@ -101,6 +101,7 @@ class RolloutBatch:
     terminal_active: torch.Tensor   # (N,) bool, 1 − done(x_{0:T})
     speed_map: SpeedMapLookup
     s_default: float
+    time_to_go_map: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None  # φ over the map
 
 
 def goal_activity(traj: Trajectories, goal_x: float, goal_y: float, tolerance: float,
@@ -141,6 +142,15 @@ def time_to_go(batch: RolloutBatch, weight: float) -> torch.Tensor:
     return distance * batch.terminal_active * (weight / batch.s_default)
 
 
+def map_time_to_go(batch: RolloutBatch, weight: float) -> torch.Tensor:
+    """Shortest time to the goal over the risk-adjusted map from p_T (stack/control/costtogo.py) unless the
+    rollout reached the goal (seconds); the straight-line term where no field is available."""
+    if batch.time_to_go_map is None:
+        return time_to_go(batch, weight)
+    traj = batch.traj
+    return batch.time_to_go_map(traj.x[:, -1], traj.y[:, -1]) * batch.terminal_active * weight
+
+
 def control_effort(batch: RolloutBatch, weight: float) -> torch.Tensor:
     """Σ_t (ωl² + ωr²)·Δ: discourages needless wheel speed (off by default)."""
     return batch.wheels.square().sum(dim=(1, 2)).mul_(weight * batch.dt)
@@ -156,6 +166,7 @@ Critic = Callable[[RolloutBatch, float], torch.Tensor]
 CRITICS: dict[str, Critic] = {
     "stage_time": stage_time,
     "time_to_go": time_to_go,
+    "map_time_to_go": map_time_to_go,
     "control_effort": control_effort,
     "smoothness": smoothness,
 }

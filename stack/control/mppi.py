@@ -22,6 +22,7 @@ import torch
 from stack.config import VehicleGeometry
 from stack.control.config import MppiConfig, StaleConfig
 from stack.control.costs import RolloutBatch, SpeedMapLookup, goal_activity, total_cost
+from stack.control.costtogo import TimeToGoLookup, coarsen_best_speed, time_to_go_field
 from stack.control.dynamics import DiffDriveModel, Trajectories
 from stack.control.interface import Command, ControllerBase, ControlStatus
 
@@ -55,6 +56,8 @@ class MppiController(ControllerBase):
         self.generator.manual_seed(self.seed)
         self.critic_weights = {name: float(w) for name, w in config.critics.items()}
         self.speed_map: SpeedMapLookup | None = None
+        self._map_for_field: tuple | None = None
+        self._time_to_go: TimeToGoLookup | None = None
         self.nominal = self._initial_controls()
         self.primitives = self._primitive_controls()
         self._plan_controls: torch.Tensor | None = None
@@ -70,7 +73,27 @@ class MppiController(ControllerBase):
                                         unknown_speed=self.config.unknown_speed,
                                         speed_eps=self.config.speed_eps, dtype=self.dtype,
                                         device=self.device)
+        self._map_for_field = (np.asarray(speed_map), tuple(origin_xy), float(resolution))
+        self._time_to_go = None
         self.has_map = True
+
+    def set_goal(self, goal_xy: tuple[float, float] | None) -> None:
+        super().set_goal(goal_xy)
+        self._time_to_go = None
+
+    def _time_to_go_lookup(self) -> TimeToGoLookup | None:
+        """The map time-to-go field for the current map and goal (built lazily, when the critic is on)."""
+        if not self.critic_weights.get("map_time_to_go") or self.goal is None or self._map_for_field is None:
+            return None
+        if self._time_to_go is None:
+            speed_map, origin, resolution = self._map_for_field
+            factor = max(1, self.config.time_to_go_coarsening)
+            best, _ = coarsen_best_speed(speed_map, factor)
+            field = time_to_go_field(best, origin, resolution * factor, self.goal, self.config.goal_tolerance,
+                                     self.config.s_default)
+            self._time_to_go = TimeToGoLookup(field, origin, resolution * factor, self.goal, self.config.s_default,
+                                              self.dtype, self.device)
+        return self._time_to_go
 
     def reset(self, seed: int | None = None) -> None:
         """Forget the warm start and the visualisation state; reseed if `seed` is given."""
@@ -148,7 +171,8 @@ class MppiController(ControllerBase):
                                                       max_travel)
         batch = RolloutBatch(traj=traj, wheels=wheels, dt=cfg.dt, goal_x=self.goal[0], goal_y=self.goal[1],
                              stage_active=stage_active, terminal_active=terminal_active,
-                             speed_map=self.speed_map, s_default=cfg.s_default)
+                             speed_map=self.speed_map, s_default=cfg.s_default,
+                             time_to_go_map=self._time_to_go_lookup())
         return total_cost(batch, self.critic_weights)
 
     def _shift(self) -> None:

@@ -7,10 +7,12 @@ A stale pose or map stops the robot and the controller state says why; the goal 
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
 import numpy as np
+import torch
 
 from stack.config import load_vehicle_geometry
 from stack.control.baselines import make_controller
@@ -29,6 +31,8 @@ class ControllerNode(Node):
     Params = ControllerConfig
 
     def setup(self) -> None:
+        # one MPPI batch is too small to gain from threads (bench mppi), and trials run side by side
+        torch.set_num_threads(int(os.environ.get("BW_TORCH_THREADS", "1")))
         self.geometry = load_vehicle_geometry()
         self.controller = make_controller(self.p, self.geometry, seed=int.from_bytes(self.name.encode()[:4], "little"))
         self.pose: tuple[float, float, float] | None = None
