@@ -1,0 +1,62 @@
+"""The whole pipeline, reduced: collect (180 s sim, as the paper) → train → navigate one route → report, as
+`bushwhack demo` runs it on a fresh machine; and the model learned from the simulator's log has the
+paper's shape (vegetation bimodal at speed, dirt unimodal)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from stack.speedmap.model import SpeedModel, layer_speeds
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("demo")
+    proc = subprocess.run([sys.executable, "-m", "stack.cli", "demo", "--out", str(out), "--collect-s", "180",
+                           "--routes", "corridor", "--timeout", "25", "--json"],
+                          capture_output=True, text=True, timeout=600)
+    return out, proc
+
+
+def test_demo_runs_end_to_end_and_reports(demo):
+    out, proc = demo
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(proc.stdout)
+    assert report == json.loads((out / "report.json").read_text())
+    assert [r["route"] for r in report["runs"]] == ["corridor"]
+    run = report["runs"][0]
+    assert run["outcome"] == "success" and 0 < run["time_s"] < 25 and run["average_speed"] > 1.0
+    for name in ("collect.mcap", "model.pt", "learned_map.png", "nav_corridor.mcap", "nav_corridor.png",
+                 "report.md"):
+        assert (out / name).stat().st_size > 0, name
+    with open(out / "nav_corridor.mcap", "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    for path in ("sim/clock", "sim/ground_truth", "sim/odom", "mapping/semantic_map", "speedmap/speed_map",
+                 "control/wheel_cmd", "mission/nav_status"):
+        assert any(t.endswith("/" + path) for t in topics), path
+    assert "| corridor | success |" in (out / "report.md").read_text()
+
+
+def test_model_learned_from_the_sim_log_has_the_papers_shape(demo):
+    out, proc = demo
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    model = SpeedModel.load(out / "model.pt")
+    assert list(model.class_names) == ["dirt", "vegetation"]
+    table = model.pmf_table(layer_speeds(10, model.s_max))        # [K, C, B]
+    centres = (model.edges[:-1] + model.edges[1:]) / 2
+    k = 8                                                          # commanded 4.25 m/s
+    cmd = layer_speeds(10, model.s_max)[k]
+    near_cmd = np.abs(centres - cmd) <= 1.0
+    dirt, veg = table[k, 0], table[k, 1]
+    # vegetation: stuck on rigid bushes (mass near 0) or through (mass near the command)
+    assert veg[0] > 0.15 and veg[near_cmd].sum() > 0.25, veg.round(3)
+    # dirt: one mode near the command, nothing stuck
+    assert dirt[near_cmd].sum() > 0.8 and dirt[0] < 0.05, dirt.round(3)
+    assert int(np.argmax(dirt)) in np.flatnonzero(near_cmd)
