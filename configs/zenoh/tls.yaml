@@ -1,9 +1,10 @@
-# TLS between hosts. Create a CA and a certificate for each host (see README, "TLS"), then point
-# these paths at them. `bushwhack` resolves relative paths against the folder you run it from.
-# Loopback TLS works as-is with the files the README's recipe writes to logs/tls/.
+# TLS on every link. Make a CA and a certificate for "localhost" (README, "TLS"; the recipe writes
+# logs/tls/), or point the paths at your own. The first process takes the hub over TLS, the others
+# connect to it over TLS and gossip meshes them, as in default.yaml. For two hosts, put a host's
+# address in `hub`/`connect` and issue certificates for those names.
 mode: peer
-hub: null
-listen: [tls/localhost:7451]
+hub: tls/localhost:7451
+listen: [tls/localhost:0]
 connect: []
 multicast_scouting: false
 zenoh:                           # raw Zenoh settings (json5 paths), passed through unchanged
