@@ -159,6 +159,9 @@ class FoxgloveBridge(Node):
         if p.progress_period_s > 0:
             self.every(p.progress_period_s, self._progress)
         self.params_relay.start()
+        if p.host not in ("127.0.0.1", "localhost", "::1"):
+            self.log.warning("Foxglove server on %s: reachable from the network, with no authentication "
+                             "(anyone who connects can change node parameters)", p.host)
         self.log.info("Foxglove: open a connection to ws://%s:%d (Foxglove WebSocket), robot '%s'; "
                       "layout configs/foxglove/bushwhack_layout.json", p.host, self.port, self.robot)
 
@@ -332,6 +335,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--host")
     ap.add_argument("--port", type=int)
     args, rest = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
+    if "-h" in rest or "--help" in rest:
+        print("bridge options: --host HOST (listen address, default 127.0.0.1), --port PORT (default 8765)\n")
     return node_main(FoxgloveBridge, _node_argv(args, rest))
 
 
