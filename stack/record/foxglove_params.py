@@ -82,6 +82,7 @@ class ParamRelay:
         self._values: dict[str, Any] = {}
         self._lock = threading.Lock()
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._refresh_queued = threading.Event()  # one pending refresh is enough (nodes start in bursts)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="foxglove-params", daemon=True)
 
@@ -110,7 +111,9 @@ class ParamRelay:
         return coerced
 
     def request_refresh(self) -> None:
-        self._jobs.put(("refresh", None))
+        if not self._refresh_queued.is_set():
+            self._refresh_queued.set()
+            self._jobs.put(("refresh", None))
 
     def on_param_event(self, node: str, name: str, new_value_json: str) -> None:
         """A node announced an accepted change (its param_event topic): update and push it."""
@@ -158,6 +161,7 @@ class ParamRelay:
         return changed
 
     def _refresh(self, client: GraphClient) -> None:
+        self._refresh_queued.clear()
         try:
             nodes = [n for n in client.alive(0.5) if n != self.own_node]
         except Exception as e:
