@@ -42,11 +42,19 @@ def class_count() -> int:
     return len(load_yaml(CONFIG_DIR / "mapping.yaml")["node"]["class_names"])
 
 
-def _three_d(topics: dict[str, dict[str, Any]], follow_tf: str, distance: float, follow_mode: str) -> dict:
+def world_view() -> tuple[list[float], float]:
+    """(camera target offset, distance) that frame the whole default world (configs/worlds/default.yaml)."""
+    width, height = (float(v) for v in load_yaml(CONFIG_DIR / "worlds" / "default.yaml")["size"])
+    return [width / 2, height / 2, 0.0], round(1.1 * max(width, height), 1)
+
+
+def _three_d(topics: dict[str, dict[str, Any]], follow_tf: str, distance: float, follow_mode: str,
+             target_offset: list[float] | None = None) -> dict:
     """A top-down 3D panel config with a 1 m ground grid."""
     return {
         "cameraState": {"perspective": False, "distance": distance, "phi": 0, "thetaOffset": 90,
-                        "target": [0, 0, 0], "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1],
+                        "target": [0, 0, 0], "targetOffset": target_offset or [0, 0, 0],
+                        "targetOrientation": [0, 0, 0, 1],
                         "fovy": 45, "near": 0.5, "far": 5000},
         "followTf": follow_tf,
         "followMode": follow_mode,
@@ -67,6 +75,7 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
 
     layer, s_max = speed_map_colouring()
     classes = class_count()
+    world_centre, world_distance = world_view()
     goal = k(f"{FoxgloveBridge.module}/{GOAL_MARKER_TOPIC}")
     robot_arrow = {"visible": True, "type": "arrow", "arrowScale": [2.0, 0.4, 0.4], "color": "#ffffffff"}
     label_colours = {"colorMode": "colormap", "colorMap": "turbo", "colorField": "label",
@@ -103,7 +112,7 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
             {"title": "Ground truth", "layout": "3D!truth"}]},
         "3D!plan": _three_d(plan, "base_link", 45.0, "follow-position"),
         "3D!semantic": _three_d(semantic, "base_link", 45.0, "follow-position"),
-        "3D!truth": _three_d(truth, "world", 140.0, "follow-none"),
+        "3D!truth": _three_d(truth, "world", world_distance, "follow-none", world_centre),
         "Plot!speed": {
             "title": "Commanded vs realized speed (m/s)",
             "paths": [
