@@ -5,6 +5,7 @@
 # launch then (Ctrl-C) — `bushwhack demo` and `bushwhack experiment nav` do this for you.
 include: stack.yaml
 description: navigation run (lockstep, recorded)
+remove: [viewer]               # runs side by side (benchmark, tests) must not share a port; see nav_view.yaml
 modules:
   - id: sim
     params: sim.yaml
