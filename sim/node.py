@@ -16,7 +16,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
-import numpy as np
 
 from sim.config import SimOptions
 from sim.driver import DataCollectionDriver
@@ -215,5 +214,8 @@ def run_collection(world: str, seed: int, duration_s: float, robot: str, **param
 
 
 if __name__ == "__main__":
-    np.seterr(all="ignore")
-    sys.exit(node_main(SimNode))
+    # `--gui` is short for `--set gui=true` (the pybullet window, for watching; needs a display)
+    argv = []
+    for arg in sys.argv[1:]:
+        argv += ["--set", "gui=true"] if arg == "--gui" else [arg]
+    sys.exit(node_main(SimNode, argv))

@@ -12,6 +12,7 @@ BENCHMARKS = {
     "speedmap": "risk-adjusted speed map from labels / class probabilities vs the naive pipeline",
     "mppi": "one MPPI iteration vs pytorch_mppi on the same problem",
     "record": "recorder throughput under load, lost sequence numbers",
+    "sim": "simulator realtime factor with the semantic patch and with the lidar",
 }
 
 
