@@ -16,7 +16,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
-
 from sim.config import SimOptions
 from sim.driver import DataCollectionDriver
 from sim.pacing import RealtimePacer
