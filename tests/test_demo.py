@@ -42,6 +42,14 @@ def test_demo_runs_end_to_end_and_reports(demo):
                  "control/wheel_cmd", "mission/nav_status"):
         assert any(t.endswith("/" + path) for t in topics), path
     assert "| corridor | success |" in (out / "report.md").read_text()
+    # the launcher told the recorder what ran: launch file, effective configs, seeds
+    with open(out / "collect.mcap", "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}["bushwhack"]
+    assert meta["launch_file"].endswith("launch/collect.yaml")
+    configs = json.loads(meta["configs"])
+    assert configs["sim"]["params"]["driver"] is True and configs["sim"]["params"]["duration_s"] == 180.0
+    assert json.loads(meta["seeds"]) == {"sim": 0}
+    assert json.loads(meta["class_names"]) == ["dirt", "vegetation"]
 
 
 def test_model_learned_from_the_sim_log_has_the_papers_shape(demo):

@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from stack.config import REPO_ROOT, ConfigError, parse_override, resolve_config_path
+from stack.config import REPO_ROOT, ConfigError, load_yaml, parse_override, resolve_config_path, set_dotted
 from stack.launcher.source import Location, LocDict, LocList, error, load_located, plain
 
 LAUNCH_DIR = REPO_ROOT / "launch"
@@ -114,6 +114,7 @@ class LaunchSpec:
     env: dict[str, str] = field(default_factory=dict)
     stop_timeout_s: float = 5.0
     modules: list[ModuleSpec] = field(default_factory=list)
+    _provenance: dict[str, Any] | None = field(default=None, repr=False, compare=False)
 
     def module(self, module_id: str) -> ModuleSpec:
         for m in self.modules:
@@ -121,11 +122,40 @@ class LaunchSpec:
                 return m
         raise KeyError(module_id)
 
+    def provenance(self) -> dict[str, Any]:
+        """What a recording should say about this launch: each module's effective parameters (its
+        parameter file with the launch's overrides applied), the seeds among them, the class names."""
+        configs: dict[str, Any] = {}
+        for m in self.modules:
+            params: dict[str, Any] = {}
+            if m.params:
+                try:
+                    loaded = load_yaml(m.params)
+                    params = dict(loaded) if isinstance(loaded, dict) else {}
+                except ConfigError:
+                    params = {}
+            for key, value in m.set.items():
+                set_dotted(params, key, value)
+            configs[m.id] = {"run": m.describe(), "params_file": m.params or "", "params": params}
+        seeds = {mid: c["params"]["seed"] for mid, c in configs.items() if "seed" in c["params"]}
+        class_names = next((c["params"]["node"]["class_names"] for c in configs.values()
+                            if isinstance(c["params"].get("node"), dict) and "class_names" in c["params"]["node"]),
+                           None)
+        return {"launch_file": str(self.file), "configs": configs, "seeds": seeds, "class_names": class_names}
+
     def child_env(self, module: ModuleSpec) -> dict[str, str]:
         """Environment additions for a module's process (on top of the launcher's own environment)."""
         env = {**self.env, **module.env, "BW_NODE": module.id, "BW_ROBOT": self.robot,
                "BW_LOCKSTEP": "1" if module.lockstep else "0", "BW_AFTER": ",".join(module.after),
                "PYTHONUNBUFFERED": "1"}
+        if self._provenance is None:
+            self._provenance = self.provenance()
+        prov = self._provenance  # read by the recorder for its metadata record (stack/record/metadata.py)
+        env["BW_LAUNCH_FILE"] = prov["launch_file"]
+        env["BW_CONFIGS"] = json.dumps(prov["configs"], default=str)
+        env["BW_SEEDS"] = json.dumps(prov["seeds"], default=str)
+        if prov["class_names"]:
+            env["BW_CLASS_NAMES"] = json.dumps(prov["class_names"])
         if self.time == "lockstep":
             env["BW_TIME"] = "sim"
         if self.zenoh:
