@@ -187,7 +187,7 @@ class SimNode(Node):
         self.publish_outputs(self.sim.observe())
         pacer = RealtimePacer(self.p.realtime_rate) if self.mode == "realtime" else None
         wall_end = None if duration_s is None else time.monotonic() + duration_s
-        while not self._stop.is_set():
+        while not self.stopping:
             if self.p.duration_s and self.sim.time >= self.p.duration_s - 1e-9:
                 self.log.info("sim: duration %.1f s reached after %d ticks", self.p.duration_s, self.tick)
                 break

@@ -263,7 +263,7 @@ class Node:
         self._jobs: deque = deque()
         self._timers: list[tuple[float, int, float, Callable[[], None]]] = []
         self._timer_ids = itertools.count()
-        self._stop = threading.Event()
+        self._stopping = False  # a plain flag: stop() runs in signal handlers, which must not take locks
         self._closed = False
         self._sim_ns = 0
         self._tick_pending: deque = deque()
@@ -529,7 +529,7 @@ class Node:
 
     def _next_item(self, timeout: float | None) -> Callable[[], None] | None:
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not self._stop.is_set():
+        while not self._stopping:
             now = time.monotonic()
             if self._timers and self._timers[0][0] <= now:
                 due, tid, period, fn = heapq.heappop(self._timers)
@@ -578,15 +578,21 @@ class Node:
     def run(self, duration_s: float | None = None) -> None:
         """The worker loop: handle messages, timers and queries until stopped (or for duration_s)."""
         end = None if duration_s is None else time.monotonic() + duration_s
-        while not self._stop.is_set():
+        while not self._stopping:
             timeout = None if end is None else end - time.monotonic()
             if timeout is not None and timeout <= 0:
                 break
             self.spin_once(timeout if timeout is not None else 0.5)
 
+    @property
+    def stopping(self) -> bool:
+        """True once stop() was called: loops of subclasses (the simulator's) end on it."""
+        return self._stopping
+
     def stop(self) -> None:
-        """Ask the worker to stop (safe from signal handlers and other threads)."""
-        self._stop.set()
+        """Ask the worker to stop. Safe from signal handlers (no lock: SimpleQueue.put is reentrant)
+        and from other threads."""
+        self._stopping = True
         self._wakeups.put(None)
 
     def _publish_status(self) -> None:
