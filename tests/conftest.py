@@ -10,6 +10,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -56,6 +57,28 @@ def spawn() -> Iterator[Callable[..., subprocess.Popen]]:
         if p.poll() is None:
             p.kill()
             p.wait(5)
+
+
+class Spinning:
+    """Run nodes' workers in background threads for a with-block; stop and close them after.
+    `with Spinning(node) as node:` gives the node back; with several nodes, the Spinning itself."""
+
+    def __init__(self, *nodes):
+        self.nodes = nodes
+        self.threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
+
+    def __enter__(self):
+        for t in self.threads:
+            t.start()
+        return self.nodes[0] if len(self.nodes) == 1 else self
+
+    def __exit__(self, *exc: object) -> None:
+        for n in self.nodes:
+            n.stop()
+        for t in self.threads:
+            t.join(5)
+        for n in self.nodes:
+            n.close()
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float = 5.0, period_s: float = 0.02) -> bool:

@@ -31,7 +31,7 @@ from stack.record.foxglove_params import coerce_like, flatten, split_name
 from stack.runtime.node import Node
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
-from tests.conftest import free_port, wait_until
+from tests.conftest import Spinning, free_port, wait_until
 
 SUBPROTOCOLS = [Subprotocol("foxglove.sdk.v1"), Subprotocol("foxglove.websocket.v1")]
 OP_MESSAGE_DATA, OP_TIME = 0x01, 0x02
@@ -149,27 +149,6 @@ class FoxgloveClient:
         self.ws.send(json.dumps({"op": "setParameters", "parameters": params, "id": f"set{next(self._ids)}"}))
 
 
-class Spinning:
-    """Run nodes' workers in background threads for the duration of a with-block."""
-
-    def __init__(self, *nodes: Node):
-        self.nodes = nodes
-        self.threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
-
-    def __enter__(self) -> Spinning:
-        for t in self.threads:
-            t.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for n in self.nodes:
-            n.stop()
-        for t in self.threads:
-            t.join(5)
-        for n in self.nodes:
-            n.close()
-
-
 class SimClockAndGoal(Node):
     """Stands in for the simulator and the mission: sim/clock at 20 Hz from 1000 s, and a goal."""
 
@@ -219,8 +198,7 @@ def test_live_topics_arrive_with_loadable_schemas_and_the_timeline_follows_the_s
         # no sim clock yet: the server time is the wall clock, the time base of the stamps
         assert wait_until(lambda: client.times, 3) and abs(client.times[-1] - time.time_ns()) < 5 * 10**9
 
-        with Spinning(SimClockAndGoal(robot=robot)) as fake:
-            sim = fake.nodes[0]
+        with Spinning(SimClockAndGoal(robot=robot)) as sim:
             # topics published after the client connected are advertised as they first appear
             clock_topic, marker_topic = f"bw/{robot}/sim/clock", f"bw/{robot}/viewer/goal_marker"
             assert wait_until(lambda: client.channel(clock_topic) and client.channel(marker_topic), 10)

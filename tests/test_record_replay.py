@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from stack.record.writer import LogWriter
 from stack.runtime.client import GraphClient
 from stack.runtime.node import Node, Received
 from stack.runtime.wire import Header
-from tests.conftest import wait_until
+from tests.conftest import Spinning, wait_until
 
 T0 = 1_700_000_000_000_000_000
 SOURCE = "orig"
@@ -72,21 +71,6 @@ class Sink(Node):
 
     def paths(self) -> list[str]:
         return [g[0] for g in self.got]
-
-
-class Spinning:
-    def __init__(self, node: Node):
-        self.node = node
-        self.thread = threading.Thread(target=node.run, daemon=True)
-
-    def __enter__(self) -> Node:
-        self.thread.start()
-        return self.node
-
-    def __exit__(self, *exc: object) -> None:
-        self.node.stop()
-        self.thread.join(5)
-        self.node.close()
 
 
 def replay(log: Path, robot: str, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:

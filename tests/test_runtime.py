@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -15,25 +14,7 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for
 from stack.runtime.client import GraphClient
 from stack.runtime.demo_nodes import Listener, Talker
-from stack.runtime.node import Node
-from tests.conftest import wait_until
-
-
-class Spinning:
-    """Run a node's worker in a background thread for the duration of a with-block."""
-
-    def __init__(self, node: Node):
-        self.node = node
-        self.thread = threading.Thread(target=node.run, daemon=True)
-
-    def __enter__(self) -> Node:
-        self.thread.start()
-        return self.node
-
-    def __exit__(self, *exc: object) -> None:
-        self.node.stop()
-        self.thread.join(5)
-        self.node.close()
+from tests.conftest import Spinning, wait_until
 
 
 def test_round_trip_between_processes(robot, spawn):

@@ -4,7 +4,8 @@
 from __future__ import annotations
 
 import argparse
-import importlib
+
+from stack.experiments.dispatch import add_module_commands
 
 BENCHMARKS = {
     "runtime": "Node API vs raw zenoh-python: latency p50/p99 (64 B, 400 KB) and max rate",
@@ -18,18 +19,5 @@ BENCHMARKS = {
 
 def add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="performance benchmarks")
-    names = p.add_subparsers(dest="bench", required=True)
-    for name, help_ in BENCHMARKS.items():
-        bp = names.add_parser(name, help=help_, description=help_)
-        try:
-            module = importlib.import_module(f"stack.experiments.bench_{name}")
-        except ModuleNotFoundError:
-            bp.set_defaults(func=lambda a, n=name: _missing(n))
-            continue
-        module.add_arguments(bp)
-        bp.set_defaults(func=module.run)
-
-
-def _missing(name: str) -> int:
-    print(f"bushwhack bench {name}: not available in this build")
-    return 2
+    add_module_commands(p, "bench", {name: (f"stack.experiments.bench_{name}", help_)
+                                     for name, help_ in BENCHMARKS.items()}, "bench")

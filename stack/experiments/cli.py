@@ -4,7 +4,8 @@
 from __future__ import annotations
 
 import argparse
-import importlib
+
+from stack.experiments.dispatch import add_module_commands
 
 EXPERIMENTS = {
     "gridworld": ("stack.experiments.gridworld", "grid world: best-first search over speed PMFs, beta sweep"),
@@ -14,18 +15,4 @@ EXPERIMENTS = {
 
 def add_experiment(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="paper experiments")
-    names = p.add_subparsers(dest="experiment", required=True)
-    for name, (module_name, help_) in EXPERIMENTS.items():
-        ep = names.add_parser(name, help=help_, description=help_)
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError:
-            ep.set_defaults(func=lambda a, n=name: _missing(n))
-            continue
-        module.add_arguments(ep)
-        ep.set_defaults(func=module.run)
-
-
-def _missing(name: str) -> int:
-    print(f"bushwhack experiment {name}: not available in this build")
-    return 2
+    add_module_commands(p, "experiment", EXPERIMENTS, "experiment")
