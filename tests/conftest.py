@@ -35,6 +35,22 @@ def zenoh_hub() -> Iterator[str]:
     hub.close()
 
 
+def _zenoh_threads() -> set[threading.Thread]:
+    return {t for t in threading.enumerate() if "pyo3" in t.name and not t.daemon}
+
+
+@pytest.fixture(autouse=True)
+def no_leaked_zenoh_threads() -> Iterator[None]:
+    """Zenoh runs each declared callback on a non-daemon thread until it is undeclared: a test that leaves
+    one behind (a node or client never closed) would keep the test process, and CI, from exiting."""
+    before = _zenoh_threads()
+    yield
+    deadline = time.monotonic() + 3.0
+    while (leaked := _zenoh_threads() - before) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not leaked, f"zenoh callback threads left running: {sorted(t.name for t in leaked)}"
+
+
 @pytest.fixture
 def robot(request: pytest.FixtureRequest) -> str:
     """A namespace of its own for each test, so tests don't hear each other."""

@@ -93,9 +93,12 @@ def test_participant_that_leaves_is_not_waited_for(robot):
     up = Upstream("mapping", robot=robot, lockstep=True)
     sim = Sim("sim", robot=robot)
     coord = LockstepCoordinator(sim, timeout_s=3.0)
+    thread = _spin(up)
     try:
         assert coord.wait_for_participants(["mapping"], 5.0) == []
-        up.close()  # gone without running its worker: the token disappears
+        up.stop()
+        thread.join(5)
+        up.close()  # gone: the token disappears
         time.sleep(0.3)
         t0 = time.monotonic()
         assert coord.tick(1, 1) == []

@@ -76,9 +76,29 @@ class LockstepCoordinator:
                 if not missing or remaining <= 0:
                     break
                 self._cond.wait(remaining)
-            joined = [self._joined[n] for n in names if n in self._joined]
-        if joined:  # and let their data routes settle, so the first tick waits for them
-            time.sleep(max(0.0, max(joined) + JOIN_SETTLE_S - time.monotonic()))
+        present = [n for n in names if n not in missing]
+        if present:
+            missing += self._handshake(present, max(1.0, deadline - time.monotonic()))
+        return missing
+
+    def _handshake(self, names: list[str], timeout_s: float) -> list[str]:
+        """Tick 0, re-sent until every named participant has acknowledged it: once a participant's ack
+        for it is back, the routes both ways exist, so data published from now on reaches it (a token is
+        seen before the routes are there, and what is published in between is lost). Participants
+        acknowledge tick 0 without handling it. Returns the names that never answered."""
+        deadline = time.monotonic() + timeout_s
+        clock = bw.Clock(stamp_ns=0, tick=0, period_s=self.period_s, lockstep=True)
+        with self._cond:
+            while True:
+                missing = [n for n in names if self._acked.get(n, (-1,))[0] < 0]
+                now = time.monotonic()
+                if not missing or now >= deadline:
+                    break
+                self.clock_pub.publish(clock, 0)
+                self._cond.wait(min(0.2, deadline - now))
+            now = time.monotonic()
+            for n in names:  # they have answered: wait for them from the first tick on
+                self._joined[n] = now - JOIN_SETTLE_S
         return missing
 
     def tick(self, tick: int, stamp_ns: int) -> list[str]:
@@ -112,8 +132,8 @@ class LockstepCoordinator:
                 self._cond.wait(min(deadline, next_resend) - now)
             acks = [self._acked[n] for n in expected if n not in missing]
         # acks can overtake the outputs published before them: wait until those are queued here
-        for _, pid, published in acks:
-            if not self.node.wait_enqueued(pid, published, max(0.0, deadline - time.monotonic()) + 1.0):
+        for _, pid, published in acks:  # an output not here within RESEND_S of its ack was lost in transit
+            if not self.node.wait_enqueued(pid, published, RESEND_S):
                 self.node._warn.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
         for name in missing:
             self.late[name] = self.late.get(name, 0) + 1

@@ -268,6 +268,7 @@ class Node:
         self._sim_ns = 0
         self._tick_pending: deque = deque()
         self._last_tick_done = -1
+        self._forced_ticks: set[int] = set()
         self._last_ack: bw.TickAck | None = None
         self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
         self._seq_enqueued: dict[tuple[str, int], int] = {}
@@ -288,7 +289,15 @@ class Node:
             self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
         self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM}"), self._on_param_query))
         self.every(STATUS_PERIOD_S, self._publish_status)
-        self.setup()
+        self._token = self._lock_token = None
+        try:
+            self.setup()
+        except BaseException:
+            # Zenoh runs each callback on a (non-daemon) thread of its own: a node that fails to start
+            # must still undeclare everything, or those threads keep the process from exiting.
+            self._closed = True
+            self._release()
+            raise
         self._token = self.session.liveliness().declare_token(self.key(f"{ALIVE}/{self.name}"))
         self._lock_token = (self.session.liveliness().declare_token(self.key(f"{LOCKSTEP}/{self.name}"))
                             if self.lockstep else None)
@@ -391,6 +400,14 @@ class Node:
                 self._ack_pub.publish(self._last_ack, self._last_ack.stamp_ns)
             return
         if any(t == msg.tick for t, *_ in self._tick_pending):
+            # Re-sent: the coordinator has waited RESEND_S for our ack, so an input the tick is held for
+            # was lost in transit (Zenoh drops messages sent before a new peer's routes exist). Waiting
+            # longer cannot bring it back: handle the tick with what arrived.
+            if self._tick_pending[0][0] == msg.tick and msg.tick not in self._forced_ticks:
+                self._forced_ticks.add(msg.tick)
+                self._warn.warn("lost-input", f"lockstep: inputs announced for tick {msg.tick} did not arrive; "
+                                "handling it without them")
+                self._run_ready_ticks()
             return
         pid = info.header.publisher_id if info.header else 0
         self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published)))
@@ -442,16 +459,19 @@ class Node:
     def _run_ready_ticks(self) -> None:
         while self._tick_pending:
             tick, stamp, clock_pid, clock_published = self._tick_pending[0]
-            if not self.has_seen(clock_pid, clock_published):
+            forced = tick in self._forced_ticks
+            if not forced and not self.has_seen(clock_pid, clock_published):
                 return
             for dep in self.after:
                 dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
-                if dep_tick < tick or not self.has_seen(dep_pid, dep_published):
+                if dep_tick < tick or not (forced or self.has_seen(dep_pid, dep_published)):
                     return
             self._tick_pending.popleft()
+            self._forced_ticks.discard(tick)
             t0 = time.perf_counter()
             try:
-                self.on_tick(tick, stamp)
+                if tick > 0:  # tick 0 is the coordinator's handshake: acknowledged, not handled
+                    self.on_tick(tick, stamp)
             except Exception:
                 self.log.exception("on_tick(%d) failed", tick)
             self._last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
@@ -623,6 +643,10 @@ class Node:
         except zenoh.ZError:
             pass
         self._closed = True
+        self._release()
+
+    def _release(self) -> None:
+        """Undeclare tokens, subscriptions, queryables and publishers, then close the session."""
         for token in (self._lock_token, self._token):
             if token is not None:
                 try:
