@@ -27,3 +27,22 @@ map:
   beta: 0.5               # β·CVaR + (1 − β)·mean
   unknown_value: -1.0     # value of unknown cells; negative = unknown (0 m/s to the planner)
   publish_distribution: false
+  online_beta:            # β from speed surprise (stack/speedmap/ONLINE_BETA.md); every change is a ParamEvent
+    enabled: false
+    beta_min: 0.3         # β while realized speeds match the model (relaxes toward it)
+    beta_max: 1.0         # β while they sit persistently in the model's lower tail
+    tail: 0.1             # lower-tail level q: surprise = P(u < q), u = predicted CDF at the realized speed
+    tau_s: 3.0            # s of driving: time constant of the tail-rate moving average r (starts at q)
+    gain: 3.0             # target β = clamp(beta_min + gain·(r − q), beta_min, beta_max)
+    rise_rate: 0.5        # β/s at most while raising β ...
+    relax_rate: 0.05      # ... and while relaxing it
+    step: 0.02            # β is set (a ParamEvent) when it moved by at least this, or reached a bound
+    min_commanded_speed: 0.3   # m/s; samples with slower commands are skipped
+    max_yaw_rate: 1.5     # rad/s; samples with harder commanded turns are skipped (skid-steer scrub, not terrain)
+    response_time_s: 0.4  # s; commanded speed low-passed with this (vehicle response) picks the layer
+    max_dt_s: 0.1         # s; a longer gap between used samples weighs as this much
+  ood:                    # out-of-distribution terrain (stack/speedmap/ood.py)
+    enabled: true         # classes the model never saw → fallback, marked in the map's "ood" field
+    min_samples: 0        # training samples a (class, commanded-speed layer) pair needs; 0 = no check
+    fallback_speed: null  # m/s for OOD cells (capped at the layer's commanded speed); null = unknown_value
+    unseen_as: ""         # enabled: false → unseen classes read as this model class ("" = the first: dirt)

@@ -71,6 +71,56 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class OnlineBetaConfig:
+    """Online β from speed surprise (stack/speedmap/online_beta.py, rule in ONLINE_BETA.md)."""
+
+    enabled: bool = False
+    beta_min: float = 0.3            # β when the realized speeds match the model (relax toward it)
+    beta_max: float = 1.0            # β when they sit persistently in the model's lower tail
+    tail: float = 0.1                # lower-tail level: a realized speed below the predicted `tail` quantile
+    tau_s: float = 3.0               # s of driving: time constant of the tail-rate moving average
+    gain: float = 3.0                # β per unit of tail rate above `tail`
+    rise_rate: float = 0.5           # β/s at most while raising β (be careful fast) ...
+    relax_rate: float = 0.05         # ... and while relaxing it (trust again slowly)
+    step: float = 0.02               # set (and publish) β when it moved by at least this
+    min_commanded_speed: float = 0.3  # m/s; slower commands say little about the terrain: skipped
+    max_yaw_rate: float = 1.5        # rad/s; harder commanded turns (beyond the training driver's) skipped
+    response_time_s: float = 0.4     # s; the command is low-passed with this before picking the layer
+    max_dt_s: float = 0.1            # s; a longer gap between used samples weighs as this much
+
+    def validate(self) -> None:
+        if not 0.0 <= self.beta_min <= self.beta_max <= 1.0:
+            raise ValueError(f"beta_min: need 0 <= beta_min <= beta_max <= 1, got {self.beta_min}, {self.beta_max}")
+        if not 0.0 < self.tail < 1.0:
+            raise ValueError(f"tail: must be in (0, 1), got {self.tail}")
+        for name in ("tau_s", "rise_rate", "relax_rate", "step", "max_dt_s", "max_yaw_rate"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("gain", "min_commanded_speed", "response_time_s"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class OodConfig:
+    """Out-of-distribution terrain (stack/speedmap/ood.py): classes the model never saw, and (class,
+    commanded-speed layer) pairs with less than `min_samples` training samples, get the fallback."""
+
+    enabled: bool = True
+    min_samples: int = 0                 # training samples a (class, layer) pair needs; 0 = no support check
+    fallback_speed: float | None = None  # m/s for OOD cells (capped at each layer's commanded speed);
+    #                                      None = the unknown value (0 m/s to the planner, as in the paper)
+    unseen_as: str = ""                  # enabled: false → classes the model lacks read as this model
+    #                                      class ("" = the model's first class), i.e. no OOD handling
+
+    def validate(self) -> None:
+        if self.min_samples < 0:
+            raise ValueError(f"min_samples: must be >= 0, got {self.min_samples}")
+        if self.fallback_speed is not None and self.fallback_speed < 0:
+            raise ValueError(f"fallback_speed: must be >= 0 m/s or null (the unknown value), got {self.fallback_speed}")
+
+
+@dataclass(frozen=True)
 class MapConfig:
     """Map building: layers, risk and what unknown cells hold."""
 
@@ -80,6 +130,8 @@ class MapConfig:
     beta: float = 0.5                       # risk weight: β·CVaR + (1 − β)·mean
     unknown_value: float = -1.0             # negative marks unknown (the planner reads 0 m/s)
     publish_distribution: bool = False
+    online_beta: OnlineBetaConfig = field(default_factory=OnlineBetaConfig)
+    ood: OodConfig = field(default_factory=OodConfig)
 
     def validate(self) -> None:
         if self.num_layers < 1:

@@ -11,6 +11,11 @@ Fast paths (what the speed-map node calls):
   cached K×C×B table with the probabilities, then the exact CVaR per cell (CVaR is not linear in
   the PMF, so it cannot be mixed from the per-class table), vectorised over K×H×W×B.
 The naive paths run the network on every cell and layer; they are the reference for tests and bench.
+
+Out-of-distribution terrain (stack/speedmap/ood.py) on the label path: the tables have two extra
+columns, C = unknown and C + 1 = a class the model never saw (``OOD_COLUMN``), and the (layer, class)
+entries without training support hold the fallback value too. A semantic map with its own class list
+reaches the tables through a label → column lookup (``class_lut``), still one gather per map.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import torch
 
 from stack.speedmap import risk
 from stack.speedmap.model import SpeedModel, layer_speeds
+from stack.speedmap.ood import OOD_CLASS, OOD_SUPPORT
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +45,7 @@ class SpeedMapResult:
     unknown: np.ndarray                     # [H, W] bool
     distribution: np.ndarray | None = None  # [K, H, W, B] float32; unknown cells all zero
     invalid_count: int = 0                  # cells marked unknown because their input was bad
+    ood: np.ndarray | None = None           # [H, W] uint8 (ood.OOD_*), label path only
 
 
 class SpeedMapBuilder:
@@ -53,6 +60,8 @@ class SpeedMapBuilder:
         self.num_layers = int(num_layers)
         self.unknown_value = float(unknown_value)
         self._model = model
+        self._low_support: np.ndarray | None = None    # [K, C] bool: (layer, class) pairs to fall back
+        self._fallback: np.ndarray | None = None       # [K] value of OOD entries; None = unknown_value
         self._invalidate_table()
 
     # -- settings -------------------------------------------------------------------------------
@@ -84,9 +93,40 @@ class SpeedMapBuilder:
         self.unknown_value = float(value)
         self._risk_table = None
 
+    @property
+    def ood_column(self) -> int:
+        """Table column of classes the model never saw (C + 1; column C is unknown)."""
+        return self._model.num_classes + 1
+
+    @property
+    def low_support(self) -> np.ndarray | None:
+        return self._low_support
+
+    def set_ood(self, low_support: np.ndarray | None, fallback: np.ndarray | None) -> None:
+        """OOD policy: [K, C] pairs without training support (None = none) and the [K] value of OOD
+        entries (None = the unknown value)."""
+        k, c = self.num_layers, self._model.num_classes
+        if low_support is not None:
+            low_support = np.asarray(low_support, bool)
+            if low_support.shape != (k, c):
+                raise ValueError(f"low_support must be [K={k}, C={c}], got {low_support.shape}")
+        if fallback is not None:
+            fallback = np.asarray(fallback, np.float32)
+            if fallback.shape != (k,):
+                raise ValueError(f"fallback must be [K={k}], got {fallback.shape}")
+        self._low_support, self._fallback = low_support, fallback
+        self._risk_table = None
+
+    def fallback_values(self) -> np.ndarray:
+        """[K] value of OOD entries."""
+        if self._fallback is None:
+            return np.full(self.num_layers, self.unknown_value, np.float32)
+        return self._fallback
+
     def set_model(self, model: SpeedModel) -> None:
-        """Swap in an already loaded model."""
+        """Swap in an already loaded model (the OOD policy is reset: set_ood it for the new model)."""
         self._model = model
+        self._low_support = None
         self._invalidate_table()
 
     def load_model(self, path: str | Path, expected_class_names: list[str] | None = None) -> SpeedModel:
@@ -97,8 +137,8 @@ class SpeedMapBuilder:
 
     def _invalidate_table(self) -> None:
         self._pmf_table: np.ndarray | None = None       # [K, C, B]
-        self._pmf_table_ext: np.ndarray | None = None   # [K, C+1, B], last column = unknown (zeros)
-        self._risk_table: np.ndarray | None = None      # [K, C+1], last column = unknown_value
+        self._pmf_table_ext: np.ndarray | None = None   # [K, C+2, B], columns C, C+1 = unknown, OOD (zeros)
+        self._risk_table: np.ndarray | None = None      # [K, C+2], columns C, C+1 = unknown, OOD value
         self._mix_tables: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- cached tables --------------------------------------------------------------------------
@@ -108,39 +148,60 @@ class SpeedMapBuilder:
             table = self._model.pmf_table(self.commanded_speeds)
             self._pmf_table = table
             k, _, b = table.shape
-            self._pmf_table_ext = np.concatenate([table, np.zeros((k, 1, b), np.float32)], axis=1)
+            self._pmf_table_ext = np.concatenate([table, np.zeros((k, 2, b), np.float32)], axis=1)
         return self._pmf_table
 
     def risk_table(self) -> np.ndarray:
-        """[K, C+1] risk-adjusted speed per (layer, class), last column the unknown value (cached)."""
+        """[K, C+2] risk-adjusted speed per (layer, class); column C the unknown value, C+1 and the
+        unsupported (layer, class) pairs the OOD fallback (cached)."""
         if self._risk_table is None:
-            table = risk.risk_adjusted(self.pmf_table(), self.edges, self.alpha, self.beta)
+            table = risk.risk_adjusted(self.pmf_table(), self.edges, self.alpha, self.beta).astype(np.float32)
+            fallback = self.fallback_values()
+            if self._low_support is not None:
+                table = np.where(self._low_support, fallback[:, None], table)
             unknown = np.full((self.num_layers, 1), self.unknown_value, np.float32)
-            self._risk_table = np.concatenate([table.astype(np.float32), unknown], axis=1)
+            self._risk_table = np.concatenate([table, unknown, fallback[:, None]], axis=1)
         return self._risk_table
 
+    def ood_codes(self) -> np.ndarray:
+        """[C+2] uint8 OOD mark per table column (ood.OOD_NONE / OOD_SUPPORT / OOD_CLASS)."""
+        c = self._model.num_classes
+        codes = np.zeros(c + 2, np.uint8)
+        if self._low_support is not None:
+            codes[:c][self._low_support.any(axis=0)] = OOD_SUPPORT
+        codes[c + 1] = OOD_CLASS
+        return codes
+
     # -- fast paths -----------------------------------------------------------------------------
-    def _label_index(self, labels: np.ndarray) -> tuple[np.ndarray, int]:
-        """Labels → column of the extended tables (C = unknown), and the count of out-of-range labels."""
+    def _label_index(self, labels: np.ndarray, class_lut: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """Labels → column of the extended tables (C = unknown, C+1 = OOD), and the count of
+        out-of-range labels. ``class_lut[M]`` maps a map's own labels 0..M−1 to columns (default:
+        labels are model class indices)."""
         labels = np.asarray(labels)
         if labels.ndim != 2 or not np.issubdtype(labels.dtype, np.integer):
             raise ValueError(f"labels must be an integer [H, W] array, got {labels.dtype} {labels.shape}")
         c = self._model.num_classes
-        too_high = labels >= c
+        m = c if class_lut is None else len(class_lut)
+        too_high = labels >= m
         invalid = int(np.count_nonzero(too_high))
         if invalid:
-            log.warning("%d cells have labels >= %d (the model knows %d classes); marked unknown",
-                        invalid, c, c)
-        index = np.where((labels < 0) | too_high, c, labels)
-        return index, invalid
+            log.warning("%d cells have labels >= %d (the map has %d classes); marked unknown", invalid, m, m)
+        out = (labels < 0) | too_high
+        if class_lut is None:
+            return np.where(out, c, labels), invalid
+        lut = np.append(np.asarray(class_lut, np.int64), c)                  # label M (out of range) → unknown
+        return lut[np.where(out, m, labels)], invalid
 
-    def build_from_labels(self, labels: np.ndarray, with_distribution: bool = False) -> SpeedMapResult:
-        """Risk-adjusted map [K, H, W] from a label grid [H, W] (negative = unknown): one gather."""
-        index, invalid = self._label_index(labels)
+    def build_from_labels(self, labels: np.ndarray, with_distribution: bool = False,
+                          class_lut: np.ndarray | None = None) -> SpeedMapResult:
+        """Risk-adjusted map [K, H, W] from a label grid [H, W] (negative = unknown): one gather.
+        ``class_lut``: see _label_index (a map with its own class list, OOD classes → ood_column)."""
+        index, invalid = self._label_index(labels, class_lut)
         table = self.risk_table()
         risk_map = table[:, index]                                          # [K, H, W]
         distribution = self._pmf_table_ext[:, index] if with_distribution else None  # [K, H, W, B]
-        return SpeedMapResult(risk_map, index == self._model.num_classes, distribution, invalid)
+        return SpeedMapResult(risk_map, index == self._model.num_classes, distribution, invalid,
+                              self.ood_codes()[index])
 
     def _check_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None
                      ) -> tuple[np.ndarray, np.ndarray, int]:
