@@ -23,7 +23,7 @@ from stack.msgs.grid import msg_to_grid
 from stack.msgs.scene import lines_update
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
-from stack.speedmap.node import parse_layer_fields
+from stack.speedmap.node import parse_layer_fields, speed_layer_names
 
 
 class ControllerNode(Node):
@@ -63,7 +63,8 @@ class ControllerNode(Node):
             self.bad_maps += 1
             self._warn.warn("map", f"dropped speed map: {e}")
             return
-        layers = np.nan_to_num(np.stack(list(fields.values())).astype(np.float32), nan=-1.0)
+        layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32)  # not 'ood'
+        layers = np.nan_to_num(layers, nan=-1.0)
         self.controller.set_map(layers, origin, resolution, s_max)
         self.map_stamp = msg.timestamp.ToNanoseconds() * 1e-9
 

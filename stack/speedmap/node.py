@@ -1,10 +1,14 @@
 """Speed-map module: semantic grid (mapping/semantic_map) → K-layer risk-adjusted speed map
-(speedmap/speed_map, foxglove.Grid with one FLOAT32 field per commanded-speed layer) and, on request,
-the full K×H×W×B distribution map.
+(speedmap/speed_map, foxglove.Grid with one FLOAT32 field per commanded-speed layer, plus a UINT8
+"ood" field when out-of-distribution terrain handling is on and something can be OOD) and, on
+request, the full K×H×W×B distribution map.
 
-Thin adapter over stack.speedmap.mapbuilder.SpeedMapBuilder. β, α, the unknown-cell value and the
-model file are runtime parameters: a change applies to the next map; a new model file is loaded and
-checked before it replaces the old one (a bad file is refused and the old model stays).
+Thin adapter over stack.speedmap.mapbuilder.SpeedMapBuilder (map), stack.speedmap.ood (classes by
+name, training support) and stack.speedmap.online_beta (β from speed surprise on sim/speed). β, α,
+the unknown-cell value, the OOD policy, online β and the model file are runtime parameters: a change
+applies to the next map; a new model file is loaded and checked before it replaces the old one (a bad
+file is refused and the old model stays). Online β changes β through set_param (source "auto"), so
+every change is a ParamEvent on speedmap/param_event; in lockstep it updates once per tick.
 """
 
 from __future__ import annotations
@@ -22,19 +26,30 @@ from stack.runtime.node import Node, Received
 from stack.speedmap.config import MapConfig
 from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import ModelFileError, SpeedModel
+from stack.speedmap.online_beta import OnlineBeta
+from stack.speedmap.ood import ClassMapping, fallback_layers, low_support, map_classes, unseen_classes
+
+LAYER_PREFIX = "speed@"
+OOD_FIELD = "ood"
 
 
 def layer_field_names(num_layers: int, s_max: float) -> list[str]:
     """'speed@0.00-0.50' …: each layer's commanded-speed range, so the map describes itself."""
     edges = np.linspace(0.0, s_max, num_layers + 1)
-    return [f"speed@{lo:.2f}-{hi:.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
+    return [f"{LAYER_PREFIX}{lo:.2f}-{hi:.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def speed_layer_names(names: list[str]) -> list[str]:
+    """The layer fields among a speed map's fields (others, e.g. 'ood', are annotations)."""
+    return [n for n in names if n.startswith(LAYER_PREFIX)]
 
 
 def parse_layer_fields(names: list[str]) -> float:
-    """s_max from the layer field names written by layer_field_names (ValueError if they are not)."""
-    if not names or not all(n.startswith("speed@") for n in names):
-        raise ValueError(f"fields {names} are not speed-map layers 'speed@LO-HI'")
-    return float(names[-1].split("-")[-1])
+    """s_max from the layer field names written by layer_field_names (ValueError if there are none)."""
+    layers = speed_layer_names(names)
+    if not layers:
+        raise ValueError(f"fields {names} have no speed-map layers 'speed@LO-HI'")
+    return float(layers[-1].split("-")[-1])
 
 
 class SpeedMapNode(Node):
@@ -52,39 +67,136 @@ class SpeedMapNode(Node):
             raise ConfigError(str(e), field="map.model_path") from None
         self.builder = SpeedMapBuilder(model, self.p.alpha, self.p.beta, self.p.num_layers, self.p.unknown_value)
         self.fields = layer_field_names(self.p.num_layers, model.s_max)
+        self.online = OnlineBeta(self.p.online_beta, self.builder.pmf_table(), self.builder.edges, model.s_max,
+                                 self.p.beta)
+        try:
+            self.apply_ood_policy()
+        except ValueError as e:
+            raise ConfigError(str(e), field="map.ood.unseen_as") from None
         self.pending: tuple | None = None
         self.bad_maps = 0
+        self.samples: list[tuple[float, float, float, int, float]] = []
         self.map_pub = self.publisher("speed_map")
         self.dist_pub = self.publisher("speed_distribution")
         self.risk_pub = self.publisher("risk")
         self.subscribe("mapping/semantic_map", self.on_semantic_map)
+        self.subscribe("sim/speed", self.on_speed_sample)
 
+    # ----- out-of-distribution policy --------------------------------------------------------------
+    def apply_ood_policy(self) -> None:
+        """Training support → builder (fallback entries) and online β (usable pairs); ValueError if
+        ood.unseen_as is not a model class."""
+        model, cfg = self.builder.model, self.p.ood
+        k, c = self.builder.num_layers, model.num_classes
+        map_classes([], model.class_names, self.builder.ood_column, unseen_as=cfg.unseen_as)  # checks unseen_as
+        if cfg.enabled:
+            never = unseen_classes(model.training, model.class_names)
+            low = low_support(model.training, c, k, model.s_max, cfg.min_samples)
+            if cfg.min_samples > 0 and low is None:
+                self._warn.warn("support", f"model {self.p.model_path} has no training summary: "
+                                "support check off (unseen classes are still OOD)")
+            if never:
+                unused = np.isin(np.array(model.class_names), never)[None, :].repeat(k, 0)
+                low = unused if low is None else low | unused
+        else:
+            never, low = [], None
+        self.never_seen = never
+        fallback = fallback_layers(cfg.fallback_speed, self.p.unknown_value, self.builder.commanded_speeds)
+        self.builder.set_ood(low, None if cfg.fallback_speed is None else fallback)
+        self.online.set_model(self.builder.pmf_table(), self.builder.edges, model.s_max,
+                              None if low is None else ~low)
+        self.class_maps: dict[tuple[str, ...], ClassMapping] = {}
+        self.sample_classes: dict[str, int] = {}
+
+    def class_mapping(self, names: list[str]) -> ClassMapping:
+        """Map classes → table columns by name (cached per class list; logged once per list)."""
+        key = tuple(names)
+        mapping = self.class_maps.get(key)
+        if mapping is None:
+            cfg = self.p.ood
+            mapping = map_classes(names, self.builder.class_names, self.builder.ood_column, enabled=cfg.enabled,
+                                  unseen_as=cfg.unseen_as, never_seen=self.never_seen)
+            self.class_maps[key] = mapping
+            if mapping.ood_names:
+                self.log.info("semantic map classes %s are out of distribution for the model %s: fallback %s",
+                              list(mapping.ood_names), list(self.builder.class_names),
+                              "unknown" if cfg.fallback_speed is None else f"{cfg.fallback_speed} m/s")
+            if mapping.aliased:
+                self.log.info("semantic map classes %s are unknown to the model; OOD handling is off: read as %s",
+                              list(mapping.aliased), cfg.unseen_as or self.builder.class_names[0])
+        return mapping
+
+    def sample_class(self, name: str) -> int:
+        """Model class index of a speed sample's terrain name; −1 = unknown or OOD (not compared)."""
+        index = self.sample_classes.get(name)
+        if index is None:
+            index = -1
+            if name and name != "unknown":
+                cfg = self.p.ood
+                column = int(map_classes([name], self.builder.class_names, self.builder.ood_column,
+                                         enabled=cfg.enabled, unseen_as=cfg.unseen_as,
+                                         never_seen=self.never_seen).lut[0])
+                index = column if column < self.builder.model.num_classes else -1
+            self.sample_classes[name] = index
+        return index
+
+    def ood_field_wanted(self, mapping: ClassMapping) -> bool:
+        low = self.builder.low_support
+        return self.p.ood.enabled and (bool(mapping.ood_names) or (low is not None and bool(low.any())))
+
+    # ----- inputs ----------------------------------------------------------------------------------
     def on_semantic_map(self, msg, info: Received) -> None:
         try:
             labels, probs, names, origin, resolution = msg_to_semantic_grid(msg)
+            mapping = self.class_mapping(list(names))
         except ValueError as e:
             self.bad_maps += 1
             self._warn.warn("grid", f"dropped semantic map: {e}")
             return
-        if list(names) != list(self.builder.class_names):
-            self.bad_maps += 1
-            self._warn.warn("classes", f"semantic map classes {names} differ from the model's "
-                            f"{list(self.builder.class_names)}: map dropped")
-            return
-        self.pending = (msg.timestamp.ToNanoseconds(), labels, origin, resolution)
+        self.pending = (msg.timestamp.ToNanoseconds(), labels, mapping, origin, resolution)
         if not self.lockstep:
             self.publish_pending()
 
+    def on_speed_sample(self, msg: bw.SpeedSample, info: Received) -> None:
+        if not self.p.online_beta.enabled:
+            return
+        self.samples.append((msg.stamp_ns * 1e-9, msg.commanded_speed, msg.realized_speed,
+                             self.sample_class(msg.terrain_name), msg.commanded_yaw_rate))
+        if not self.lockstep:
+            self.update_beta()
+
     def on_tick(self, tick: int, stamp_ns: int) -> None:
+        self.update_beta()
         self.publish_pending()
 
+    # ----- online β ----------------------------------------------------------------------------------
+    def update_beta(self) -> None:
+        """Feed the buffered speed samples to the rule; set β (a ParamEvent, source "auto") if it moved."""
+        if not self.samples:
+            return
+        t, cmd, real, cls, yaw = (np.array(col) for col in zip(*self.samples))
+        self.samples.clear()
+        if not self.p.online_beta.enabled:
+            return
+        self.online.update(t, cmd, real, cls, yaw)
+        cfg, new, current = self.p.online_beta, round(self.online.beta, 4), self.p.beta
+        at_bound = new in (round(cfg.beta_min, 4), round(cfg.beta_max, 4))
+        if abs(new - current) >= cfg.step or (at_bound and new != current):
+            ok, reason = self.set_param("beta", new, source="auto")
+            if not ok:
+                self._warn.warn("online_beta", f"online beta: could not set beta {new}: {reason}")
+
+    # ----- output ------------------------------------------------------------------------------------
     def publish_pending(self) -> None:
         if self.pending is None:
             return
-        stamp, labels, origin, resolution = self.pending
+        stamp, labels, mapping, origin, resolution = self.pending
         self.pending = None
-        result = self.builder.build_from_labels(labels, with_distribution=self.p.publish_distribution)
+        result = self.builder.build_from_labels(labels, with_distribution=self.p.publish_distribution,
+                                                class_lut=mapping.lut)
         fields = {name: result.risk_map[k] for k, name in enumerate(self.fields)}
+        if self.ood_field_wanted(mapping):
+            fields[OOD_FIELD] = result.ood
         self.map_pub.publish(grid_to_msg(fields, origin, resolution, frame_id="odom", stamp_ns=stamp), stamp)
         self.risk_pub.publish(bw.RiskParams(stamp_ns=stamp, alpha=self.builder.alpha, beta=self.builder.beta), stamp)
         if self.p.publish_distribution and result.distribution is not None:
@@ -95,16 +207,26 @@ class SpeedMapNode(Node):
                 pmf=result.distribution.astype(np.float32).tobytes(), s_max=float(self.builder.model.s_max)), stamp)
 
     def on_param_change(self, name: str, old, new) -> None:
+        group = name.split(".")[0]
         if name in ("alpha", "beta"):
             self.builder.set_risk(self.p.alpha, self.p.beta)
+            if name == "beta":
+                self.online.set_beta(new)  # an operator's β is the rule's new starting point
         elif name == "unknown_value":
             self.builder.set_unknown_value(new)
+            self.apply_ood_policy()
+        elif group == "online_beta":
+            self.online.set_config(self.p.online_beta)
+            self.samples.clear()
+        elif group == "ood":
+            self.apply_ood_policy()  # a bad ood.unseen_as raises ValueError before changing anything
         elif name == "model_path":
             try:
                 model = self.builder.load_model(new, expected_class_names=list(self.builder.class_names))
             except ModelFileError as e:
                 raise ValueError(f"model_path: {e}") from None
             self.fields = layer_field_names(self.p.num_layers, model.s_max)
+            self.apply_ood_policy()
         elif name == "num_layers":
             raise ValueError("num_layers cannot change while running (restart the module with --set)")
 
