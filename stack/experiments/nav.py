@@ -5,6 +5,11 @@ each with different seeds, β in {0, 0.15, 0.3, 0.45, 0.6, 1.0}, α = 0.1, goal 
 40 s. Each trial is the full multi-process stack (launch/nav_bench.yaml) in lockstep, in its own
 namespace and Zenoh hub, using the speed model learned from a training-area log and the drifting
 odometry estimate. Success is judged on the true pose. Trials run in parallel (--jobs).
+
+Beyond the paper: `--betas ... auto` adds trials with online β (the speed map moves β within its
+online_beta bounds from speed surprise; configs/speedmap.yaml, stack/speedmap/ONLINE_BETA.md), and
+`--ood` runs in worlds/ood.yaml (mud in the test area, never in the training area) with
+launch/nav_ood.yaml; `--set speedmap.ood.enabled=false` turns the OOD handling off for comparison.
 """
 
 from __future__ import annotations
@@ -19,15 +24,43 @@ from pathlib import Path
 
 import numpy as np
 
-from stack.experiments.trial import LaunchRun, run_navigation
+from stack.experiments.trial import AUTO_BETA, LaunchRun, run_navigation, yaml_value
 
 PAPER_BETAS = [0.0, 0.15, 0.3, 0.45, 0.6, 1.0]
+DEFAULT_WORLD = "worlds/default.yaml"
+OOD_WORLD = "worlds/ood.yaml"
+OOD_LAUNCH = "nav_ood.yaml"
+
+
+def beta_arg(text: str) -> float | str:
+    """A β value for --betas: a number in [0, 1] or 'auto' (online β)."""
+    if text.strip().lower() == AUTO_BETA:
+        return AUTO_BETA
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"β must be a number in [0, 1] or '{AUTO_BETA}', got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"β must be in [0, 1], got {value}")
+    return value
+
+
+def fmt_beta(beta: float | str, spec: str) -> str:
+    """β as the tables print it: numbers with `spec` + 'g', 'auto' padded alike."""
+    return format(beta, spec + "g") if beta != AUTO_BETA else format(beta, spec)
+
+
+def beta_order(beta: float | str) -> tuple[int, float]:
+    return (1, 0.0) if beta == AUTO_BETA else (0, float(beta))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="speed model file; default: collect and train one first (into --out)")
-    p.add_argument("--world", default="worlds/default.yaml")
-    p.add_argument("--betas", nargs="+", type=float, default=PAPER_BETAS)
+    p.add_argument("--world", default=None, help=f"world config (default {DEFAULT_WORLD}; {OOD_WORLD} with --ood)")
+    p.add_argument("--ood", action="store_true", help=f"out-of-distribution variant: {OOD_WORLD} with launch/"
+                   f"{OOD_LAUNCH} (turn the handling off with --set speedmap.ood.enabled=false)")
+    p.add_argument("--betas", nargs="+", type=beta_arg, default=PAPER_BETAS,
+                   help=f"fixed β values and/or '{AUTO_BETA}' (online β within the speed map's online_beta bounds)")
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--trials", type=int, default=3, help="trials (seeds) per start/goal pair (default 3)")
     p.add_argument("--routes", nargs="*", help="route names (default: every route of the world)")
@@ -60,12 +93,32 @@ def train_default_model(out: Path, world: str, collect_s: float, seed: int) -> P
     return model
 
 
+def variant_sets(launch_file: str, module_ids: tuple[str, ...] = ("mapping", "speedmap")) -> list[str]:
+    """A launch variant's `set` entries for these modules as --set overrides (so a recorded trial, which
+    runs nav.yaml, gets the same settings as the variant's unrecorded trials)."""
+    from stack.launcher.spec import load_launch
+
+    spec = load_launch(launch_file, check_modules=False)
+    return [f"{m}.{k}={yaml_value(v)}" for m in module_ids for k, v in spec.module(m).set.items()]
+
+
+def world_class_sets(world_classes: list[str]) -> list[str]:
+    """mapping.node.class_names for a world whose class list differs from configs/mapping.yaml."""
+    from stack.config import CONFIG_DIR, load_yaml
+
+    mapping_classes = load_yaml(CONFIG_DIR / "mapping.yaml")["node"]["class_names"]
+    return [] if list(world_classes) == list(mapping_classes) else [
+        f"mapping.node.class_names={yaml_value(list(world_classes))}"]
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.config import load_world_config
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    routes = load_world_config(args.world).routes
+    args.world = args.world or (OOD_WORLD if args.ood else DEFAULT_WORLD)
+    world_config = load_world_config(args.world)
+    routes = world_config.routes
     if args.routes:
         known = {r.name for r in routes}
         if unknown := [n for n in args.routes if n not in known]:
@@ -74,6 +127,10 @@ def run(args: argparse.Namespace) -> int:
         routes = [r for r in routes if r.name in args.routes]
     model = Path(args.model) if args.model else train_default_model(out, args.world, args.collect_s, args.seed)
     model = model.resolve()
+    trial_launch, record_sets = None, []  # run_navigation's defaults: nav_bench.yaml, nav.yaml when recording
+    if args.ood:
+        trial_launch, record_sets = OOD_LAUNCH, variant_sets(OOD_LAUNCH)
+    extra_sets = [*world_class_sets(world_config.classes), *args.set]
     example_route = routes[0].name
     trials = [(beta, route, args.seed + k) for route in routes for k in range(args.trials) for beta in args.betas]
     _say(f"{len(trials)} trials: {len(routes)} start/goal pairs × {args.trials} seeds × β {args.betas}, "
@@ -87,8 +144,9 @@ def run(args: argparse.Namespace) -> int:
             record = out / f"example_beta{beta:g}.mcap"
         res = run_navigation(model=model, start=list(route.start), goal=list(route.goal), beta=beta, alpha=args.alpha,
                              seed=seed, robot=f"nav{index}", result_file=out / "trials" / f"{index}.json",
-                             world=args.world, record=record, timeout_s=args.timeout, extra_sets=args.set,
-                             log_dir=str(out / "launch"))
+                             world=args.world, record=record, timeout_s=args.timeout,
+                             extra_sets=[*(record_sets if record is not None else []), *extra_sets],
+                             log_dir=str(out / "launch"), launch_file=None if record is not None else trial_launch)
         final = res.get("results", [{}])[-1] if res.get("results") else {}
         return {"beta": beta, "route": route.name, "seed": seed, "ok": res.get("ok", False),
                 "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
@@ -103,12 +161,17 @@ def run(args: argparse.Namespace) -> int:
             eta = (time.monotonic() - t0) / n * (len(trials) - n)
             outcome = "success" if r["success"] else ("failure" if r["ok"] else f"ERROR {r['error']}")
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
-            _say(f"[{n}/{len(trials)}] β={r['beta']:<5g} {r['route']:<12} seed {r['seed']}: {outcome}{took}"
+            _say(f"[{n}/{len(trials)}] β={fmt_beta(r['beta'], '<5')} {r['route']:<12} seed {r['seed']}: {outcome}{took}"
                  f"   (eta {eta / 60:.1f} min)")
     summary = summarise(results, args.betas)
     report = {"world": args.world, "model": str(model), "alpha": args.alpha, "trials_per_pair": args.trials,
-              "pairs": [r.name for r in routes], "summary": summary, "trials": sorted(
-                  results, key=lambda r: (r["beta"], r["route"], r["seed"])), "wall_s": time.monotonic() - t0}
+              "pairs": [r.name for r in routes], "summary": summary,
+              "trials": sorted(results, key=lambda r: (beta_order(r["beta"]), r["route"], r["seed"])),
+              "wall_s": time.monotonic() - t0}
+    if args.ood:
+        report["ood"] = {"launch": OOD_LAUNCH, "sets": record_sets}
+    if AUTO_BETA in args.betas:
+        report["online_beta"] = online_beta_settings(args.set)
     (out / "results.json").write_text(json.dumps(report, indent=2))
     figure = plot_summary(summary, out / "nav_benchmark.png")
     example = plot_examples(out, example_route)
@@ -120,7 +183,23 @@ def run(args: argparse.Namespace) -> int:
     return 0 if all(r["ok"] for r in results) else 1
 
 
-def summarise(results: list[dict], betas: list[float]) -> list[dict]:
+def online_beta_settings(sets: list[str]) -> dict:
+    """The online-β settings the auto trials ran with: configs/speedmap.yaml plus speedmap.* overrides."""
+    from dataclasses import asdict
+
+    from stack.config import parse_override
+    from stack.speedmap.config import load_config
+
+    overrides = {}
+    for text in sets:
+        key, value = parse_override(text)
+        if key.startswith("speedmap."):
+            overrides["map." + key.removeprefix("speedmap.")] = value
+    config = load_config(overrides=overrides).map
+    return {"start_beta": config.beta, **asdict(config.online_beta), "enabled": True}
+
+
+def summarise(results: list[dict], betas: list[float | str]) -> list[dict]:
     rows = []
     for beta in betas:
         rs = [r for r in results if r["beta"] == beta]
@@ -139,7 +218,7 @@ def table(summary: list[dict]) -> str:
     for r in summary:
         speed = "-" if r["average_speed"] is None else f"{r['average_speed']:.2f} ± {r['average_speed_std']:.2f}"
         t = "-" if r["time_to_goal_s"] is None else f"{r['time_to_goal_s']:.1f}"
-        lines.append(f"{r['beta']:>5g} {r['trials']:>6} {r['successes']:>8} {r['success_rate']:>6.0%} "
+        lines.append(f"{fmt_beta(r['beta'], '>5')} {r['trials']:>6} {r['successes']:>8} {r['success_rate']:>6.0%} "
                      f"{speed:>14} {t:>7}")
     return "\n".join(lines)
 
@@ -149,16 +228,25 @@ def plot_summary(summary: list[dict], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    betas = [r["beta"] for r in summary]
+    fixed = [r for r in summary if r["beta"] != AUTO_BETA]
+    auto = [r for r in summary if r["beta"] == AUTO_BETA]
+    betas = [r["beta"] for r in fixed]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(betas, [100 * r["success_rate"] for r in summary], "o-", color="tab:blue", label="success rate")
+    ax.plot(betas, [100 * r["success_rate"] for r in fixed], "o-", color="tab:blue", label="success rate")
     ax.set_xlabel("risk weight β (α = 0.1)")
     ax.set_ylabel("success rate (%)", color="tab:blue")
     ax.set_ylim(0, 100)
     ax2 = ax.twinx()
-    speeds = [np.nan if r["average_speed"] is None else r["average_speed"] for r in summary]
+    speeds = [np.nan if r["average_speed"] is None else r["average_speed"] for r in fixed]
     ax2.plot(betas, speeds, "s--", color="tab:red", label="average speed (successful)")
     ax2.set_ylabel("average speed of successful trials (m/s)", color="tab:red")
+    if auto:  # online β: its own column right of the fixed values, marked with stars
+        x = (max(betas) if betas else 0.0) + 0.2
+        ax.plot([x], [100 * auto[0]["success_rate"]], "*", ms=14, color="tab:blue")
+        if auto[0]["average_speed"] is not None:
+            ax2.plot([x], [auto[0]["average_speed"]], "*", ms=14, color="tab:red")
+        ticks = [*betas, x]
+        ax.set_xticks(ticks, [f"{b:g}" for b in betas] + [AUTO_BETA])
     ax.set_title(f"navigation benchmark ({summary[0]['trials']} trials per β)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -92,21 +92,33 @@ def yaml_value(value: object) -> str:
     return str(value)
 
 
-def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: float, alpha: float, seed: int,
-                   robot: str, result_file: Path, world: str = "worlds/default.yaml", record: Path | None = None,
-                   timeout_s: float = 40.0, wall_timeout_s: float = 300.0, extra_sets: list[str] | None = None,
-                   echo: Callable[[str], None] | None = None, log_dir: str = "logs") -> dict:
-    """One navigation trial with the full multi-process stack in lockstep; returns its result."""
+AUTO_BETA = "auto"
+
+
+def beta_sets(beta: float | str) -> list[str]:
+    """Launch overrides for a fixed β, or for online β ("auto": the speed map's online_beta bounds,
+    starting from its configured β)."""
+    return ["speedmap.online_beta.enabled=true"] if beta == AUTO_BETA else [f"speedmap.beta={beta}"]
+
+
+def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: float | str, alpha: float,
+                   seed: int, robot: str, result_file: Path, world: str = "worlds/default.yaml",
+                   record: Path | None = None, timeout_s: float = 40.0, wall_timeout_s: float = 300.0,
+                   extra_sets: list[str] | None = None, echo: Callable[[str], None] | None = None,
+                   log_dir: str = "logs", launch_file: str | None = None) -> dict:
+    """One navigation trial with the full multi-process stack in lockstep; returns its result.
+    Launch file: `launch_file`, else nav.yaml when recording and nav_bench.yaml when not."""
     import json
 
     result_file.unlink(missing_ok=True)
-    sets = [f"speedmap.model_path={model}", f"speedmap.beta={beta}", f"speedmap.alpha={alpha}",
+    sets = [f"speedmap.model_path={model}", *beta_sets(beta), f"speedmap.alpha={alpha}",
             f"sim.start={yaml_value(start)}", f"sim.seed={seed}", f"sim.world={world}",
             f"mission.goals={yaml_value([goal])}", f"mission.timeout={timeout_s}",
             f"mission.result_file={result_file}", *(extra_sets or [])]
     if record is not None:
         sets.append(f"recorder.output={record}")
-    run = LaunchRun("nav.yaml" if record is not None else "nav_bench.yaml", sets, robot, log_dir, echo).start()
+    launch_file = launch_file or ("nav.yaml" if record is not None else "nav_bench.yaml")
+    run = LaunchRun(launch_file, sets, robot, log_dir, echo).start()
     t0 = time.monotonic()
     finished = run.wait_until(result_file.exists, wall_timeout_s)
     code = run.stop()
