@@ -51,8 +51,8 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
         t.start()
     try:
         labels = _labels()
-        _publish(fake, labels, 1)
-        assert wait_until(lambda: len(maps) >= 1, 5)
+        # the first map is re-sent until the new peers' routes carry it (Zenoh drops what goes out before)
+        assert wait_until(lambda: maps or _publish(fake, labels, 1), 10, 0.3)
         fields, origin, res = msg_to_grid(maps[-1])
         assert origin == (-6.0, -4.0) and res == 0.4 and len(fields) == 10
         assert parse_layer_fields(list(fields)) == 5.0
@@ -63,7 +63,7 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
         with GraphClient(robot) as c:
             assert c.param_set("speedmap", "beta", 1.0)["ok"]
             _publish(fake, labels, 2)
-            assert wait_until(lambda: len(maps) >= 2, 5)
+            assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 2, 5)
             cvar_layers = np.stack(list(msg_to_grid(maps[-1])[0].values()))
             known = layers >= 0
             assert (cvar_layers[known] <= layers[known] + 1e-6).all() and (cvar_layers[known] < layers[known]).any()
@@ -75,7 +75,7 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
             SpeedModel(["dirt", "vegetation"], seed=7).save(other)
             assert c.param_set("speedmap", "model_path", str(other))["ok"]
             _publish(fake, labels, 3)
-            assert wait_until(lambda: len(maps) >= 3, 5)
+            assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 3, 5)
             swapped = np.stack(list(msg_to_grid(maps[-1])[0].values()))
             assert not np.allclose(swapped, cvar_layers)
     finally:

@@ -140,8 +140,8 @@ def test_node_maps_classes_by_name_and_marks_ood_cells(robot, tmp_path):
         labels[0, 0] = -1
         reference = SpeedMapBuilder(SpeedModel.load(model_path), 0.1, 0.5).build_from_labels(
             np.where(labels == 2, -1, labels).astype(np.int8)).risk_map
-        fake.send(labels, ["dirt", "vegetation", "mud"], 1)     # once dropped (classes differ), now mapped
-        assert wait_until(lambda: len(maps) >= 1, 5)
+        # once dropped (classes differ), now mapped; re-sent until the new peers' routes carry it
+        assert wait_until(lambda: maps or fake.send(labels, ["dirt", "vegetation", "mud"], 1), 10, 0.3)
         fields, _, _ = msg_to_grid(maps[-1])
         assert list(fields)[-1] == OOD_FIELD and parse_layer_fields(list(fields)) == 5.0
         layers = np.stack([fields[n] for n in speed_layer_names(list(fields))])
@@ -154,7 +154,7 @@ def test_node_maps_classes_by_name_and_marks_ood_cells(robot, tmp_path):
         # the same map with the classes in another order gives the same speeds
         fake.send(np.select([labels == 0, labels == 1, labels == 2], [2, 0, 1], -1).astype(np.int8),
                   ["vegetation", "mud", "dirt"], 2)
-        assert wait_until(lambda: len(maps) >= 2, 5)
+        assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 2, 5)
         reordered, _, _ = msg_to_grid(maps[-1])
         np.testing.assert_array_equal(reordered[OOD_FIELD], ood)
         # OOD handling off: mud reads as dirt (what a closed-set pipeline does), no "ood" field
@@ -163,7 +163,7 @@ def test_node_maps_classes_by_name_and_marks_ood_cells(robot, tmp_path):
             bad = c.param_set("speedmap", "ood.unseen_as", "gravel")
             assert not bad["ok"] and "gravel" in bad["error"]
         fake.send(labels, ["dirt", "vegetation", "mud"], 3)
-        assert wait_until(lambda: len(maps) >= 3, 5)
+        assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 3, 5)
         off, _, _ = msg_to_grid(maps[-1])
         assert OOD_FIELD not in off
         off_layers = np.stack([off[n] for n in speed_layer_names(list(off))])

@@ -37,12 +37,15 @@ def add_launch(sub: argparse._SubParsersAction) -> None:
 
 def _run_dir(spec: LaunchSpec) -> Path:
     base = spec.log_dir / f"{spec.file.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    spec.log_dir.mkdir(parents=True, exist_ok=True)
     run_dir, n = base, 1
-    while run_dir.exists():
-        n += 1
-        run_dir = Path(f"{base}-{n}")
-    run_dir.mkdir(parents=True)
-    return run_dir
+    while True:  # mkdir is the atomic claim: two launches in the same second get different folders
+        try:
+            run_dir.mkdir()
+            return run_dir
+        except FileExistsError:
+            n += 1
+            run_dir = Path(f"{base}-{n}")
 
 
 def _plan(spec: LaunchSpec) -> str:
