@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -17,7 +16,7 @@ from stack.msgs.grid import grid_to_msg
 from stack.runtime.client import GraphClient
 from stack.runtime.node import Node
 from stack.speedmap.node import layer_field_names
-from tests.conftest import wait_until
+from tests.conftest import Spinning, wait_until
 
 
 class KinematicSim(Node):
@@ -72,10 +71,7 @@ def test_closed_loop_reaches_goal_then_stale_pose_stops(robot):
     sim = nodes[0]
     sim.subscribe("mission/nav_status", lambda m, _: statuses.append(m))
     sim.subscribe("control/state", lambda m, _: states.append(m))
-    threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
-    for t in threads:
-        t.start()
-    try:
+    with Spinning(*nodes):
         assert wait_until(lambda: statuses and statuses[-1].state == bw.NavStatus.SUCCEEDED, 25), \
             statuses[-1] if statuses else "no status"
         done = statuses[-1]
@@ -93,13 +89,6 @@ def test_closed_loop_reaches_goal_then_stale_pose_stops(robot):
         assert wait_until(lambda: states[-1].state == "stale_pose", 3), states[-1]
         assert time.monotonic() - t0 < 1.5 and "timeout" in states[-1].reason
         assert wait_until(lambda: sim.wheels == (0.0, 0.0), 2)
-    finally:
-        for n in nodes:
-            n.stop()
-        for t in threads:
-            t.join(5)
-        for n in nodes:
-            n.close()
 
 
 def test_mission_times_out(robot):
@@ -107,17 +96,7 @@ def test_mission_times_out(robot):
     sim = KinematicSim(robot=robot)  # nothing drives it: the robot stays at the origin
     mission = MissionNode(robot=robot, overrides={"goals": [[30.0, 0.0]], "timeout": 1.0})
     sim.subscribe("mission/nav_status", lambda m, _: statuses.append(m))
-    threads = [threading.Thread(target=n.run, daemon=True) for n in (sim, mission)]
-    for t in threads:
-        t.start()
-    try:
+    with Spinning(sim, mission):
         assert wait_until(lambda: statuses and statuses[-1].state == bw.NavStatus.FAILED_TIMEOUT, 5)
         assert statuses[-1].time_to_goal_s == 0 and "timed out" in statuses[-1].message
         assert abs(statuses[-1].distance_to_goal_m - 30.0) < 1e-6
-    finally:
-        for n in (sim, mission):
-            n.stop()
-        for t in threads:
-            t.join(5)
-        sim.close()
-        mission.close()

@@ -3,8 +3,6 @@ model file change at runtime."""
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 
@@ -16,7 +14,7 @@ from stack.runtime.node import Node
 from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode, parse_layer_fields
-from tests.conftest import wait_until
+from tests.conftest import Spinning, wait_until
 
 
 class FakeMapping(Node):
@@ -46,10 +44,7 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
     node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.0, "alpha": 0.1})
     fake = FakeMapping(robot=robot)
     fake.subscribe("speedmap/speed_map", lambda m, _: maps.append(m))
-    threads = [threading.Thread(target=n.run, daemon=True) for n in (node, fake)]
-    for t in threads:
-        t.start()
-    try:
+    with Spinning(node, fake):
         labels = _labels()
         # the first map is re-sent until the new peers' routes carry it (Zenoh drops what goes out before)
         assert wait_until(lambda: maps or _publish(fake, labels, 1), 10, 0.3)
@@ -78,13 +73,6 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
             assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 3, 5)
             swapped = np.stack(list(msg_to_grid(maps[-1])[0].values()))
             assert not np.allclose(swapped, cvar_layers)
-    finally:
-        for n in (node, fake):
-            n.stop()
-        for t in threads:
-            t.join(5)
-        node.close()
-        fake.close()
 
 
 def test_missing_model_fails_at_start_with_reason(robot, tmp_path):
