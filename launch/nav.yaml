@@ -13,7 +13,10 @@ modules:
   - id: recorder
     lockstep: true
     set: {output: logs/nav.mcap}
+  - id: control
+    after: [speedmap, mission]   # the goal of tick t is in before control handles t: reproducible runs
   - id: mission
+    depends_on: [sim]            # (stack.yaml starts it after control; here control waits for it)
     lockstep: true
     set: {exit_when_done: true, result_file: logs/nav_result.json}
     restart: never

@@ -35,8 +35,8 @@ class MissionNode(Node):
         self.status_pub = self.publisher("nav_status")
         self.subscribe("sim/ground_truth", self.on_true_pose)
         self.service("goal", self.on_goal_request)
-        self.every(0.5, self.publish_goal)  # late joiners (a swapped controller) learn the goal too
-        if not self.lockstep:
+        if not self.lockstep:  # in lockstep the goal goes out on ticks, so runs are reproducible
+            self.every(0.5, self.publish_goal)  # late joiners (a swapped controller) learn the goal too
             self.every(0.1, self.update)
 
     def on_true_pose(self, msg, info: Received) -> None:
@@ -113,7 +113,7 @@ class MissionNode(Node):
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
         self.update(stamp_ns)
-        if tick % 10 == 0:
+        if tick == 1 or tick % 10 == 0:  # from the first tick on, and again for late joiners
             self.publish_goal(stamp_ns)
 
 
