@@ -202,16 +202,6 @@ class SimNode(Node):
         self.sim.close()
 
 
-def run_collection(world: str, seed: int, duration_s: float, robot: str, **params: object) -> None:
-    """In-process helper (demo, tests): a freerun sim with the data-collection driver for duration_s."""
-    node = SimNode(robot=robot, overrides={"world": world, "seed": seed, "driver": True, "mode": "freerun",
-                                           "duration_s": duration_s, **params})
-    try:
-        node.run()
-    finally:
-        node.close()
-
-
 if __name__ == "__main__":
     # `--gui` is short for `--set gui=true` (the pybullet window, for watching; needs a display)
     argv = []
