@@ -130,8 +130,8 @@ class BushConfig:
     height: tuple[float, float] = (0.8, 1.6)      # m, uniform
     min_gap: float = 0.2               # m, minimum free gap between two bushes
     rigid_fraction: float = 0.25
-    soft_drag_linear: tuple[float, float] = (600.0, 1400.0)   # N per m/s, uniform per bush
-    soft_drag_quadratic: tuple[float, float] = (0.0, 100.0)   # N per (m/s)^2, uniform per bush
+    soft_drag_linear: tuple[float, float] = (100.0, 250.0)    # N per m/s, uniform per bush (sim/calibration.py)
+    soft_drag_quadratic: tuple[float, float] = (0.0, 10.0)    # N per (m/s)^2, uniform per bush
     engage_depth: float = 0.3          # m of overlap over which a soft bush's drag ramps up to full
     keep_clear: float = 3.0            # m, no bush within this radius of the spawn and route endpoints
     edge_margin: float = 0.0           # m; a bush stands only where the ground within radius + margin is

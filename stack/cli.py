@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("stack.speedmap.cli:add_train_parser", "train the speed model from MCAP logs"),
     "model": ("stack.speedmap.cli:add_model_parser", "show a speed model file"),
     "goal": ("stack.control.cli:add_goal", "send a navigation goal"),
+    "world": ("sim.world_cli:add_world", "generate test worlds, show what a world contains, measure the physics"),
     "experiment": ("stack.experiments.cli:add_experiment", "paper experiments (gridworld, nav)"),
     "demo": ("stack.experiments.demo:add_demo", "collect, train, navigate, report: the whole story"),
     "view": ("stack.record.foxglove_bridge:add_view", "serve the live stack to Foxglove"),

@@ -34,12 +34,26 @@ def test_rigid_bush_stops_robot_and_odometry_drifts(trials):
 
 
 def test_soft_bush_slows_but_lets_through(trials):
+    # calibrated (bushwhack world physics): at 3 m/s the motors cover the drag, the robot loses a few %
     results, dirt_speed = trials
     assert abs(dirt_speed - SPEED) < 0.05 * SPEED
     soft = np.array([r.contact_speed for r in results if not r.rigid])
-    assert (soft < 0.85 * dirt_speed).all() and (soft > 0.35 * SPEED).all(), soft
-    assert 0.4 * SPEED < np.median(soft) < 0.8 * SPEED
+    assert (soft < 0.98 * dirt_speed).all() and (soft > 0.9 * SPEED).all(), soft
     assert all(r.true_distance > 6.0 for r in results if not r.rigid)  # drove through
+
+
+def test_soft_bush_at_full_speed_slows_without_stalling():
+    """At 5 m/s a soft bush's drag is about the traction limit: the robot slows, the wheels slip a
+    little, and it drives through; it does not stall as on a rigid bush."""
+    full = 5.0
+    with Simulator("worlds/bush_field.yaml", seed=0, perception="none") as sim:
+        soft = [int(i) for i in isolated_bushes(sim.world, clearance=5.0) if not sim.world.bushes.rigid[i]][:6]
+        results = [bush_trial(sim, i, full) for i in soft]
+    ratio = np.array([r.contact_speed for r in results]) / full
+    assert ((ratio > 0.75) & (ratio < 0.97)).all(), ratio
+    assert all(r.true_distance > 10.0 for r in results)
+    slip = np.array([(r.odometry_distance - r.true_distance) / r.odometry_distance for r in results])
+    assert (slip < 0.2).all(), slip  # a stall would be a slip near 1
 
 
 def test_vegetation_speed_is_bimodal(trials):

@@ -44,8 +44,8 @@ bushes:
   height: [0.8, 1.6]
   min_gap: 0.2
   rigid_fraction: 0.25
-  soft_drag_linear: [600.0, 1400.0]
-  soft_drag_quadratic: [0.0, 100.0]
+  soft_drag_linear: [100.0, 250.0]     # N·s/m; `bushwhack world physics` measures it against traction
+  soft_drag_quadratic: [0.0, 10.0]
   engage_depth: 0.3
   keep_clear: 3.0
   edge_margin: 1.0                   # bushes stand fully inside vegetation: touching one means being over vegetation
