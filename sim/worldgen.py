@@ -38,6 +38,7 @@ import numpy as np
 import yaml
 
 from sim.config import RegionConfig, RouteConfig, WorldConfig, check_world_config, load_world_config
+from sim.world import World
 
 BASE_WORLD = "worlds/default.yaml"
 DEV_SEEDS = range(0, 10_000)       # generator seeds for development: look, tune, debug here
@@ -120,8 +121,6 @@ class GeneratedWorld:
 
 def _label_grid(config: WorldConfig) -> tuple[np.ndarray, float]:
     """Labels of the world's ground (seed 0; the test area's circles do not depend on the seed)."""
-    from sim.world import World
-
     world = World(dataclasses.replace(config, bushes=dataclasses.replace(config.bushes, density=0.0)), 0)
     return world.labels, world.label_resolution
 
@@ -489,3 +488,40 @@ def write_world(world: GeneratedWorld, path: str | Path) -> list[RouteStats]:
     path.write_text(world.yaml_text())
     loaded = load_world_config(path.resolve())
     return check_routes(loaded, world.criteria, path)
+
+
+# ------------------------------------------------------------------------------------ reference time
+
+ROBOT_HALF_WIDTH = 0.75   # m: rigid bushes are inflated by this much for the reference path
+
+
+def route_reference_time(world: World, start: tuple[float, float], goal: tuple[float, float],
+                         goal_tolerance: float = 3.0, speed: float | None = None) -> float:
+    """t_ref for SCT: the shortest path on the true map from the start into the goal disc that keeps the
+    robot's half-width off every rigid bush (soft bushes and vegetation are passable), driven at the
+    vehicle's top speed. inf when the rigid bushes of this seed wall the goal off."""
+    speed = float(speed or _top_speed())
+    res = world.label_resolution
+    h, w = world.labels.shape
+    xs, ys = (np.arange(w) + 0.5) * res, (np.arange(h) + 0.5) * res
+    # only the box around start and goal (+ a detour margin) is searched
+    margin = 15.0
+    x0, x1 = max(min(start[0], goal[0]) - margin, 0.0), min(max(start[0], goal[0]) + margin, world.size[0])
+    y0, y1 = max(min(start[1], goal[1]) - margin, 0.0), min(max(start[1], goal[1]) + margin, world.size[1])
+    c0, c1 = int(x0 / res), int(np.ceil(x1 / res))
+    r0, r1 = int(y0 / res), int(np.ceil(y1 / res))
+    cx, cy = np.meshgrid(xs[c0:c1], ys[r0:r1])
+    blocked = np.zeros(cx.shape, dtype=bool)
+    b = world.bushes
+    for i in np.flatnonzero(b.rigid):  # a few dozen rigid bushes at most
+        blocked |= np.hypot(cx - b.position[i, 0], cy - b.position[i, 1]) <= b.radius[i] + ROBOT_HALF_WIDTH
+    cost = np.where(blocked, np.inf, 1.0)
+    field_ = least_cost_field(cost, (c0 * res, r0 * res), res, goal, goal_tolerance)
+    col, row = int(start[0] / res) - c0, int(start[1] / res) - r0
+    return float(field_[row, col]) / speed
+
+
+def _top_speed() -> float:
+    from sim.config import load_vehicle_config
+
+    return load_vehicle_config().max_speed

@@ -1,15 +1,22 @@
-"""`bushwhack experiment nav`: the paper's min-time navigation benchmark in the simulator.
+"""`bushwhack experiment nav`: the paper's min-time navigation benchmark, on held-out generated worlds.
 
-Start/goal pairs in the unseen test area (the world config's routes, up to ~35 m apart), 3 trials
-each with different seeds, β in {0, 0.15, 0.3, 0.45, 0.6, 1.0}, α = 0.1, goal tolerance 3 m, timeout
-40 s. Each trial is the full multi-process stack (launch/nav_bench.yaml) in lockstep, in its own
-namespace and Zenoh hub, using the speed model learned from a training-area log and the drifting
-odometry estimate. Success is judged on the true pose. Trials run in parallel (--jobs).
+Default (the headline sweep): 10 worlds generated at run time from the evaluation seed range
+(sim.worldgen.EVAL_SEED_BASE on; never committed, never tuned on), 8 routes each with every goal inside
+vegetation, 2 simulator seeds per route (bushes and sensor noise differ per seed), β in
+{0, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0}, α = 0.1, goal tolerance 3 m, timeout 40 s: 160 paired trials per β.
+Paired: every β runs the same (world, route, seed) triples. Each trial is the full multi-process stack
+(launch/nav_bench.yaml) in lockstep, in its own namespace and Zenoh hub, using the speed model learned
+from a training-area log and the drifting odometry estimate; success is judged on the true pose.
 
-Beyond the paper: `--betas ... auto` adds trials with online β (the speed map moves β within its
-online_beta bounds from speed surprise; configs/speedmap.yaml, stack/speedmap/ONLINE_BETA.md), and
-`--ood` runs in worlds/ood.yaml (mud in the test area, never in the training area) with
-launch/nav_ood.yaml; `--set speedmap.ood.enabled=false` turns the OOD handling off for comparison.
+results.json is rewritten after every trial (every trial record, and the summary over the triples that
+are complete for every β), so a sweep stopped early is still readable; `--resume` reuses the records of
+an earlier results.json with the same settings. The summary per β: Wilson 95 % interval of the success
+rate, exact McNemar p against β = 0 and against the best β, mean time counting failures at the timeout,
+SCT (S·t_ref / max(t, t_ref), t_ref from sim.worldgen.route_reference_time), average speed of successes.
+
+`--world FILE` (repeatable) runs given world files instead (their own routes); `--quick` is a small
+first look. Beyond the paper: `--betas ... auto` adds online β trials, `--ood` runs worlds/ood.yaml
+with launch/nav_ood.yaml (`--set speedmap.ood.enabled=false` turns the OOD handling off).
 """
 
 from __future__ import annotations
@@ -20,16 +27,22 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from stack.experiments.trial import AUTO_BETA, LaunchRun, run_navigation, yaml_value
+from stack.experiments.stats import mcnemar_exact, mean_time_with_failures, sct, wilson_interval
+from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, run_trial, yaml_value
 
-PAPER_BETAS = [0.0, 0.15, 0.3, 0.45, 0.6, 1.0]
-DEFAULT_WORLD = "worlds/default.yaml"
+HEADLINE_BETAS = [0.0, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0]
+QUICK_BETAS = [0.0, 0.3, 0.6, 1.0]
+DEFAULT_WORLD = "worlds/default.yaml"   # the training area (and the old fixed test layout)
 OOD_WORLD = "worlds/ood.yaml"
 OOD_LAUNCH = "nav_ood.yaml"
+HEADLINE = {"worlds": 10, "routes_per_world": 8, "trials": 2}
+QUICK = {"worlds": 2, "routes_per_world": 3, "trials": 1}
+EXAMPLE_BETAS = (0.0, 0.6)
 
 
 def beta_arg(text: str) -> float | str:
@@ -56,19 +69,35 @@ def beta_order(beta: float | str) -> tuple[int, float]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="speed model file; default: collect and train one first (into --out)")
-    p.add_argument("--world", default=None, help=f"world config (default {DEFAULT_WORLD}; {OOD_WORLD} with --ood)")
+    p.add_argument("--world", action="append", default=None,
+                   help="world file(s) to run instead of generated worlds (repeatable; their own routes)")
+    p.add_argument("--worlds", type=int, default=None,
+                   help=f"generated evaluation worlds (default {HEADLINE['worlds']}, --quick {QUICK['worlds']})")
+    p.add_argument("--world-seed", type=int, default=None,
+                   help="first generator seed (default: the evaluation range, sim.worldgen.EVAL_SEED_BASE)")
+    p.add_argument("--style", default="mixed", help="generator style (mixed | blobs | belts)")
+    p.add_argument("--routes-per-world", type=int, default=None,
+                   help=f"routes per world (default {HEADLINE['routes_per_world']}, "
+                        f"--quick {QUICK['routes_per_world']})")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a first look: {QUICK['worlds']} worlds × {QUICK['routes_per_world']} routes × "
+                        f"{QUICK['trials']} seed, β {QUICK_BETAS}")
     p.add_argument("--ood", action="store_true", help=f"out-of-distribution variant: {OOD_WORLD} with launch/"
                    f"{OOD_LAUNCH} (turn the handling off with --set speedmap.ood.enabled=false)")
-    p.add_argument("--betas", nargs="+", type=beta_arg, default=PAPER_BETAS,
-                   help=f"fixed β values and/or '{AUTO_BETA}' (online β within the speed map's online_beta bounds)")
+    p.add_argument("--betas", nargs="+", type=beta_arg, default=None,
+                   help=f"fixed β values and/or '{AUTO_BETA}' (default {HEADLINE_BETAS}; --quick {QUICK_BETAS})")
     p.add_argument("--alpha", type=float, default=0.1)
-    p.add_argument("--trials", type=int, default=3, help="trials (seeds) per start/goal pair (default 3)")
-    p.add_argument("--routes", nargs="*", help="route names (default: every route of the world)")
+    p.add_argument("--trials", type=int, default=None, help="simulator seeds per route (default 2, --quick 1)")
+    p.add_argument("--routes", nargs="*", help="route names (default: every route of each world)")
     p.add_argument("--jobs", type=int, default=2, help="trials in parallel (default 2 = cores here)")
     p.add_argument("--timeout", type=float, default=40.0, help="sim seconds per trial (default 40)")
     p.add_argument("--collect-s", type=float, default=180.0, help="data collection when no --model (sim s)")
-    p.add_argument("--seed", type=int, default=0, help="first trial seed")
+    p.add_argument("--seed", type=int, default=0, help="first simulator seed")
     p.add_argument("--out", default="logs/nav", help="output folder (default logs/nav)")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the trials of an earlier OUT/results.json with the same settings")
+    p.add_argument("--summarise", action="store_true",
+                   help="run nothing: summarise OUT/results.json (e.g. of a sweep stopped early) and redraw figures")
     p.add_argument("--set", action="append", default=[], metavar="MODULE.PARAM=VALUE",
                    help="extra launch overrides for every trial (e.g. mapping.node.source=lidar)")
     p.add_argument("--json", action="store_true")
@@ -111,76 +140,194 @@ def world_class_sets(world_classes: list[str]) -> list[str]:
         f"mapping.node.class_names={yaml_value(list(world_classes))}"]
 
 
+@dataclass(frozen=True)
+class BenchWorld:
+    """A world the benchmark runs: its file, its label in the results, and how it was made."""
+
+    path: Path
+    name: str
+    generator_seed: int | None = None
+
+
+def generated_worlds(out: Path, count: int, first_seed: int, style: str, routes_per_world: int) -> tuple[
+        list[BenchWorld], list[dict]]:
+    """`count` worlds from consecutive generator seeds (a seed whose layout cannot supply the routes is
+    skipped and reported), written to OUT/worlds/."""
+    from sim.worldgen import RouteCriteria, generate_world, write_world
+
+    worlds, skipped = [], []
+    seed = first_seed
+    while len(worlds) < count:
+        if seed - first_seed > 5 * count + 20:
+            raise RuntimeError(f"only {len(worlds)} of {count} worlds from seeds {first_seed}..{seed - 1}")
+        try:
+            world = generate_world(seed, style, RouteCriteria(count=routes_per_world))
+            path = out / "worlds" / f"{style}_{seed}.yaml"
+            write_world(world, path)
+            worlds.append(BenchWorld(path.resolve(), f"{style}_{seed}", seed))
+        except ValueError as e:
+            skipped.append({"seed": seed, "reason": str(e)})
+        seed += 1
+    return worlds, skipped
+
+
+def settings_key(args: argparse.Namespace, worlds: list[BenchWorld], model: Path) -> dict:
+    """What must match for --resume to reuse a trial record."""
+    return {"worlds": [w.name for w in worlds], "model": str(model), "alpha": args.alpha, "timeout_s": args.timeout,
+            "sets": list(args.set), "ood": bool(args.ood)}
+
+
+def trial_key(r: dict) -> tuple:
+    return (r["world"], r["route"], r["seed"], str(r["beta"]))
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.config import load_world_config
+    from sim.world import World
+    from sim.worldgen import EVAL_SEED_BASE, route_reference_time
 
     out = Path(args.out)
+    if args.summarise:
+        return summarise_file(out, args.json)
     out.mkdir(parents=True, exist_ok=True)
-    args.world = args.world or (OOD_WORLD if args.ood else DEFAULT_WORLD)
-    world_config = load_world_config(args.world)
-    routes = world_config.routes
-    if args.routes:
-        known = {r.name for r in routes}
-        if unknown := [n for n in args.routes if n not in known]:
-            _say(f"bushwhack experiment nav: unknown route(s) {unknown}; known: {sorted(known)}")
+    preset = QUICK if args.quick else HEADLINE
+    betas = args.betas or (QUICK_BETAS if args.quick else HEADLINE_BETAS)
+    trials_per_route = args.trials or preset["trials"]
+    skipped: list[dict] = []
+    if args.ood or args.world:
+        worlds = [BenchWorld(Path(w).resolve() if Path(w).exists() else Path(w), Path(w).stem)
+                  for w in (args.world or [OOD_WORLD])]
+    else:
+        worlds, skipped = generated_worlds(out, args.worlds or preset["worlds"],
+                                           EVAL_SEED_BASE if args.world_seed is None else args.world_seed,
+                                           args.style, args.routes_per_world or preset["routes_per_world"])
+    configs = {}
+    for w in worlds:
+        try:
+            configs[w.name] = load_world_config(w.path)
+        except ValueError as e:
+            _say(f"bushwhack experiment nav: {e}")
             return 2
-        routes = [r for r in routes if r.name in args.routes]
-    model = Path(args.model) if args.model else train_default_model(out, args.world, args.collect_s, args.seed)
+    routes = {}
+    for w in worlds:
+        rs = configs[w.name].routes
+        if args.routes:
+            rs = [r for r in rs if r.name in args.routes]
+        elif args.world and (args.quick or args.routes_per_world):
+            rs = rs[:args.routes_per_world or preset["routes_per_world"]]
+        routes[w.name] = rs
+    if args.routes and not any(routes.values()):
+        known = sorted({r.name for c in configs.values() for r in c.routes})
+        _say(f"bushwhack experiment nav: unknown route(s) {args.routes}; known: {known}")
+        return 2
+    model = Path(args.model) if args.model else train_default_model(out, DEFAULT_WORLD, args.collect_s, args.seed)
     model = model.resolve()
-    trial_launch, record_sets = None, []  # run_navigation's defaults: nav_bench.yaml, nav.yaml when recording
+    trial_launch, record_sets = None, []  # run_trial's defaults: nav_bench.yaml, nav.yaml when recording
     if args.ood:
         trial_launch, record_sets = OOD_LAUNCH, variant_sets(OOD_LAUNCH)
-    extra_sets = [*world_class_sets(world_config.classes), *args.set]
-    example_route = routes[0].name
-    trials = [(beta, route, args.seed + k) for route in routes for k in range(args.trials) for beta in args.betas]
-    _say(f"{len(trials)} trials: {len(routes)} start/goal pairs × {args.trials} seeds × β {args.betas}, "
-         f"α = {args.alpha}, {args.jobs} in parallel")
-    results: list[dict] = []
+    seeds = [args.seed + k for k in range(trials_per_route)]
+    # triples outer, β inner: the trials of one triple finish close together, so a partial sweep is paired;
+    # triples interleaved over worlds (route k of every world, then route k + 1), so it covers every world
+    specs: list[TrialSpec] = []
+    example = (worlds[0].name, routes[worlds[0].name][0].name, seeds[0]) if routes[worlds[0].name] else None
+    world_cache: dict[tuple[str, int], World] = {}
+    triples = [(w, route, seed) for seed in seeds for k in range(max(len(r) for r in routes.values()))
+               for w in worlds for route in routes[w.name][k:k + 1]]
+    for w, route, seed in triples:
+        extra = tuple([*world_class_sets(configs[w.name].classes), *args.set])
+        world = world_cache.setdefault((w.name, seed), World(configs[w.name], seed))
+        t_ref = route_reference_time(world, route.start[:2], route.goal)
+        for beta in betas:
+            record = None
+            if (w.name, route.name, seed) == example and beta in EXAMPLE_BETAS:
+                record = str(out / f"example_beta{beta:g}.mcap")
+            specs.append(TrialSpec(
+                world=str(w.path), world_name=w.name, route=route.name, start=tuple(route.start),
+                goal=tuple(route.goal), seed=seed, beta=beta, alpha=args.alpha, model=str(model),
+                robot=f"nav{len(specs)}", out_dir=str(out), timeout_s=args.timeout,
+                reference_time_s=t_ref if np.isfinite(t_ref) else None,
+                extra_sets=tuple([*(record_sets if record else []), *extra]),
+                launch_file=None if record else trial_launch, record=record))
+    settings = settings_key(args, worlds, model)
+    done: dict[tuple, dict] = {}
+    if args.resume and (out / "results.json").exists():
+        previous = json.loads((out / "results.json").read_text())
+        if previous.get("settings") == settings:
+            done = {trial_key(r): r for r in previous.get("trials", []) if r.get("ok")}
+        else:
+            _say("--resume: the earlier results.json has other settings; starting afresh")
+    pending = [s for s in specs if trial_key({"world": s.world_name, "route": s.route, "seed": s.seed,
+                                              "beta": s.beta}) not in done]
+    n_triples = len(specs) // len(betas)
+    _say(f"{len(specs)} trials: {len(worlds)} worlds, {n_triples} (world, route, seed) triples × β {betas}, "
+         f"α = {args.alpha}, {args.jobs} in parallel" + (f"; {len(specs) - len(pending)} reused" if done else ""))
+    results: list[dict] = [r for r in done.values()
+                           if trial_key(r) in {trial_key({"world": s.world_name, "route": s.route, "seed": s.seed,
+                                                          "beta": s.beta}) for s in specs}]
     t0 = time.monotonic()
+    meta = {"worlds": [{"name": w.name, "file": str(w.path), "generator_seed": w.generator_seed,
+                        "routes": [r.name for r in routes[w.name]]} for w in worlds],
+            "skipped_world_seeds": skipped, "style": None if args.world or args.ood else args.style,
+            "model": str(model), "alpha": args.alpha, "betas": betas, "seeds": seeds, "timeout_s": args.timeout,
+            "goal_tolerance_m": 3.0, "command": " ".join(["bushwhack", "experiment", "nav", *sys.argv[3:]])
+            if sys.argv[1:3] == ["experiment", "nav"] else None, "settings": settings}
+    if args.ood:
+        meta["ood"] = {"launch": OOD_LAUNCH, "sets": record_sets}
+    if AUTO_BETA in betas:
+        meta["online_beta"] = online_beta_settings(args.set)
 
-    def one(index: int, beta: float, route, seed: int) -> dict:
-        record = None
-        if route.name == example_route and seed == args.seed and beta in (0.0, 0.6):
-            record = out / f"example_beta{beta:g}.mcap"
-        res = run_navigation(model=model, start=list(route.start), goal=list(route.goal), beta=beta, alpha=args.alpha,
-                             seed=seed, robot=f"nav{index}", result_file=out / "trials" / f"{index}.json",
-                             world=args.world, record=record, timeout_s=args.timeout,
-                             extra_sets=[*(record_sets if record is not None else []), *extra_sets],
-                             log_dir=str(out / "launch"), launch_file=None if record is not None else trial_launch)
-        final = res.get("results", [{}])[-1] if res.get("results") else {}
-        return {"beta": beta, "route": route.name, "seed": seed, "ok": res.get("ok", False),
-                "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
-                "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
-                "final_position": res.get("final_position"), "wall_s": res.get("wall_s"), "error": res.get("error")}
+    def write(final: bool) -> dict:
+        report = {**meta, "complete": final and len(results) == len(specs), "planned_trials": len(specs),
+                  "finished_trials": len(results), "summary": summarise(results, betas, args.timeout),
+                  "trials": sorted(results, key=lambda r: (r["world"], r["route"], r["seed"], beta_order(r["beta"]))),
+                  "wall_s": time.monotonic() - t0}
+        tmp = out / "results.json.tmp"
+        tmp.write_text(json.dumps(report, indent=2))
+        tmp.replace(out / "results.json")
+        return report
 
+    write(False)
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [pool.submit(one, i, *t) for i, t in enumerate(trials)]
+        futures = [pool.submit(run_trial, s) for s in pending]
         for n, future in enumerate(as_completed(futures), 1):
             r = future.result()
             results.append(r)
-            eta = (time.monotonic() - t0) / n * (len(trials) - n)
+            write(False)
+            eta = (time.monotonic() - t0) / n * (len(pending) - n)
             outcome = "success" if r["success"] else ("failure" if r["ok"] else f"ERROR {r['error']}")
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
-            _say(f"[{n}/{len(trials)}] β={fmt_beta(r['beta'], '<5')} {r['route']:<12} seed {r['seed']}: {outcome}{took}"
-                 f"   (eta {eta / 60:.1f} min)")
-    summary = summarise(results, args.betas)
-    report = {"world": args.world, "model": str(model), "alpha": args.alpha, "trials_per_pair": args.trials,
-              "pairs": [r.name for r in routes], "summary": summary,
-              "trials": sorted(results, key=lambda r: (beta_order(r["beta"]), r["route"], r["seed"])),
-              "wall_s": time.monotonic() - t0}
-    if args.ood:
-        report["ood"] = {"launch": OOD_LAUNCH, "sets": record_sets}
-    if AUTO_BETA in args.betas:
-        report["online_beta"] = online_beta_settings(args.set)
-    (out / "results.json").write_text(json.dumps(report, indent=2))
+            _say(f"[{n}/{len(pending)}] β={fmt_beta(r['beta'], '<5')} {r['world']} {r['route']:<14} seed {r['seed']}: "
+                 f"{outcome}{took}   (eta {eta / 60:.1f} min)")
+    report = write(True)
+    summary = report["summary"]
     figure = plot_summary(summary, out / "nav_benchmark.png")
-    example = plot_examples(out, example_route)
+    example_png = plot_examples(out, f"{example[0]} {example[1]}") if example else None
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         print(table(summary))
-        print(f"wrote {out / 'results.json'}, {figure}" + (f", {example}" if example else ""))
+        print(f"wrote {out / 'results.json'}, {figure}" + (f", {example_png}" if example_png else ""))
     return 0 if all(r["ok"] for r in results) else 1
+
+
+def summarise_file(out: Path, as_json: bool) -> int:
+    """Re-summarise an existing results.json (complete or not) and redraw its figure."""
+    path = out / "results.json"
+    try:
+        report = json.loads(path.read_text())
+        betas = [b if b == AUTO_BETA else float(b) for b in report["betas"]]
+        summary = summarise(report["trials"], betas, float(report["timeout_s"]))
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        _say(f"bushwhack experiment nav --summarise: cannot read {path}: {e}")
+        return 2
+    report["summary"] = summary
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2))
+    tmp.replace(path)
+    figure = plot_summary(summary, out / "nav_benchmark.png")
+    print(json.dumps(report, indent=2) if as_json else f"{table(summary)}\n"
+          f"{report['finished_trials']} of {report['planned_trials']} trials; wrote {path}, {figure}")
+    return 0
 
 
 def online_beta_settings(sets: list[str]) -> dict:
@@ -199,55 +346,111 @@ def online_beta_settings(sets: list[str]) -> dict:
     return {"start_beta": config.beta, **asdict(config.online_beta), "enabled": True}
 
 
-def summarise(results: list[dict], betas: list[float | str]) -> list[dict]:
+def complete_triples(results: list[dict], betas: list[float | str]) -> dict[tuple, dict]:
+    """(world, route, seed) → {β: record} for the triples that ran without error under every β."""
+    by_triple: dict[tuple, dict] = {}
+    for r in results:
+        by_triple.setdefault((r["world"], r["route"], r["seed"]), {})[str(r["beta"])] = r
+    return {k: v for k, v in by_triple.items()
+            if all(str(b) in v and v[str(b)]["ok"] for b in betas)}
+
+
+def summarise(results: list[dict], betas: list[float | str], timeout_s: float) -> list[dict]:
+    """Per β over the complete triples (paired): success with a Wilson 95 % interval, exact McNemar p
+    against β = 0 and against the best β, mean time with failures at the timeout, SCT, average speed."""
+    triples = complete_triples(results, betas)
+    keys = sorted(triples)
+    outcome = {b: [triples[k][str(b)] for k in keys] for b in betas}
+    success = {b: [bool(r["success"]) for r in rs] for b, rs in outcome.items()}
+    best = max(betas, key=lambda b: (sum(success[b]), -beta_order(b)[0])) if keys else None
+    errors = {b: sum(1 for r in results if str(r["beta"]) == str(b) and not r["ok"]) for b in betas}
     rows = []
     for beta in betas:
-        rs = [r for r in results if r["beta"] == beta]
-        ok = [r for r in rs if r["success"]]
-        speeds = [r["average_speed"] for r in ok if r["average_speed"] is not None]
-        rows.append({"beta": beta, "trials": len(rs), "successes": len(ok), "errors": sum(not r["ok"] for r in rs),
-                     "success_rate": len(ok) / len(rs) if rs else 0.0,
-                     "average_speed": float(np.mean(speeds)) if speeds else None,
-                     "average_speed_std": float(np.std(speeds)) if speeds else None,
-                     "time_to_goal_s": float(np.mean([r["time_s"] for r in ok])) if ok else None})
+        rs, ok = outcome[beta], success[beta]
+        n, k = len(rs), sum(ok)
+        wins = [r for r in rs if r["success"]]
+        speeds = [r["average_speed"] for r in wins if r["average_speed"] is not None]
+        scts = [sct(r["success"], r["time_s"], r["reference_time_s"]) for r in rs
+                if r["reference_time_s"] is not None]
+        vs0 = mcnemar_exact(ok, success[0.0]) if 0.0 in success and n else None
+        vs_best = mcnemar_exact(ok, success[best]) if best is not None and n else None
+        rows.append({
+            "beta": beta, "trials": n, "successes": k, "errors": errors[beta],
+            "success_rate": k / n if n else None,
+            "success_ci95": list(wilson_interval(k, n)) if n else None,
+            "mcnemar_p_vs_beta0": vs0["p"] if vs0 else None,
+            "discordant_vs_beta0": [vs0["a_only"], vs0["b_only"]] if vs0 else None,
+            "best_beta": best,
+            "mcnemar_p_vs_best": vs_best["p"] if vs_best else None,
+            "discordant_vs_best": [vs_best["a_only"], vs_best["b_only"]] if vs_best else None,
+            "mean_time_with_failures_s": mean_time_with_failures(ok, [r["time_s"] for r in rs], timeout_s)
+            if n else None,
+            "sct": float(np.mean(scts)) if scts else None,
+            "average_speed": float(np.mean(speeds)) if speeds else None,
+            "average_speed_std": float(np.std(speeds)) if speeds else None,
+            "time_to_goal_s": float(np.mean([r["time_s"] for r in wins])) if wins else None})
     return rows
 
 
 def table(summary: list[dict]) -> str:
-    lines = [f"{'beta':>5} {'trials':>6} {'success':>8} {'rate':>6} {'avg speed m/s':>14} {'time s':>7}"]
+    """The summary as a markdown table (the README's tables are this output)."""
+    lines = ["| β | successes / trials | success rate (95 % CI) | McNemar p vs β=0 | p vs best | "
+             "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) |",
+             "|---|---|---|---|---|---|---|---|"]
+
+    def f(value, spec: str) -> str:
+        return "-" if value is None else format(value, spec)
+
     for r in summary:
-        speed = "-" if r["average_speed"] is None else f"{r['average_speed']:.2f} ± {r['average_speed_std']:.2f}"
-        t = "-" if r["time_to_goal_s"] is None else f"{r['time_to_goal_s']:.1f}"
-        lines.append(f"{fmt_beta(r['beta'], '>5')} {r['trials']:>6} {r['successes']:>8} {r['success_rate']:>6.0%} "
-                     f"{speed:>14} {t:>7}")
+        ci = r["success_ci95"]
+        rate = "-" if ci is None else f"{r['success_rate']:.0%} ({ci[0]:.0%}–{ci[1]:.0%})"
+        best = " (best)" if r["beta"] == r["best_beta"] else ""
+        lines.append(f"| {fmt_beta(r['beta'], '')}{best} | {r['successes']} / {r['trials']} | {rate} | "
+                     f"{f(r['mcnemar_p_vs_beta0'], '.3g')} | {f(r['mcnemar_p_vs_best'], '.3g')} | "
+                     f"{f(r['mean_time_with_failures_s'], '.1f')} | {f(r['sct'], '.3f')} | "
+                     f"{f(r['average_speed'], '.2f')} |")
     return "\n".join(lines)
 
 
 def plot_summary(summary: list[dict], path: Path) -> Path:
+    """Success rate with its Wilson interval, mean time (failures at the timeout), SCT and average speed
+    per β; online β ('auto') in its own column."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fixed = [r for r in summary if r["beta"] != AUTO_BETA]
-    auto = [r for r in summary if r["beta"] == AUTO_BETA]
-    betas = [r["beta"] for r in fixed]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(betas, [100 * r["success_rate"] for r in fixed], "o-", color="tab:blue", label="success rate")
-    ax.set_xlabel("risk weight β (α = 0.1)")
-    ax.set_ylabel("success rate (%)", color="tab:blue")
-    ax.set_ylim(0, 100)
-    ax2 = ax.twinx()
-    speeds = [np.nan if r["average_speed"] is None else r["average_speed"] for r in fixed]
-    ax2.plot(betas, speeds, "s--", color="tab:red", label="average speed (successful)")
-    ax2.set_ylabel("average speed of successful trials (m/s)", color="tab:red")
-    if auto:  # online β: its own column right of the fixed values, marked with stars
-        x = (max(betas) if betas else 0.0) + 0.2
-        ax.plot([x], [100 * auto[0]["success_rate"]], "*", ms=14, color="tab:blue")
-        if auto[0]["average_speed"] is not None:
-            ax2.plot([x], [auto[0]["average_speed"]], "*", ms=14, color="tab:red")
-        ticks = [*betas, x]
-        ax.set_xticks(ticks, [f"{b:g}" for b in betas] + [AUTO_BETA])
-    ax.set_title(f"navigation benchmark ({summary[0]['trials']} trials per β)")
+    rows = [r for r in summary if r["trials"]]
+    fixed = [r for r in rows if r["beta"] != AUTO_BETA]
+    x_of = {id(r): float(r["beta"]) for r in fixed}
+    auto_x = (max(x_of.values()) if x_of else 0.0) + 0.2
+    for r in rows:
+        x_of.setdefault(id(r), auto_x)
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5), sharex=True)
+    (a_rate, a_time), (a_sct, a_speed) = axes
+    xs = [x_of[id(r)] for r in rows]
+    rate = np.array([100 * r["success_rate"] for r in rows])
+    low = np.array([100 * r["success_ci95"][0] for r in rows])
+    high = np.array([100 * r["success_ci95"][1] for r in rows])
+    a_rate.errorbar(xs, rate, yerr=[rate - low, high - rate], fmt="o-", capsize=4, color="tab:blue")
+    a_rate.set_ylabel("success rate (%), Wilson 95 %")
+    a_rate.set_ylim(0, 100)
+    a_time.plot(xs, [r["mean_time_with_failures_s"] for r in rows], "s-", color="tab:purple")
+    a_time.set_ylabel("mean time, failures at timeout (s)")
+    a_sct.plot(xs, [np.nan if r["sct"] is None else r["sct"] for r in rows], "d-", color="tab:green")
+    a_sct.set_ylabel("SCT")
+    a_sct.set_ylim(0, 1)
+    speed = np.array([np.nan if r["average_speed"] is None else r["average_speed"] for r in rows])
+    spread = np.array([0.0 if r["average_speed_std"] is None else r["average_speed_std"] for r in rows])
+    a_speed.errorbar(xs, speed, yerr=spread, fmt="^-", capsize=4, color="tab:red")
+    a_speed.set_ylabel("avg speed of successes (m/s, ± sd)")
+    ticks = [x_of[id(r)] for r in rows]
+    labels = [fmt_beta(r["beta"], "") for r in rows]
+    for ax in (a_sct, a_speed):
+        ax.set_xticks(ticks, labels)
+        ax.set_xlabel("risk weight β (α = 0.1)")
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"navigation benchmark: {rows[0]['trials'] if rows else 0} paired trials per β")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -258,7 +461,7 @@ def plot_examples(out: Path, route: str) -> Path | None:
     """Trajectories for β = 0 and β = 0.6 from the same start and goal, over the true semantic map."""
     from stack.record.plots import collect
 
-    logs = {beta: out / f"example_beta{beta:g}.mcap" for beta in (0.0, 0.6)}
+    logs = {beta: out / f"example_beta{beta:g}.mcap" for beta in EXAMPLE_BETAS}
     if not all(p.exists() for p in logs.values()):
         return None
     import matplotlib
@@ -267,7 +470,7 @@ def plot_examples(out: Path, route: str) -> Path | None:
 
     fig, ax = plt.subplots(figsize=(7, 5))
     drawn_map = False
-    for beta, color in ((0.0, "tab:red"), (0.6, "tab:blue")):
+    for beta, color in zip(EXAMPLE_BETAS, ("tab:red", "tab:blue")):
         try:
             data = collect(logs[beta])
         except Exception as e:  # a damaged example log must not lose the benchmark's results

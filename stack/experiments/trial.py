@@ -130,3 +130,45 @@ def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: 
     result = json.loads(result_file.read_text())
     result.update(ok=True, wall_s=wall, launch_exit=code)
     return result
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One navigation trial: a (world, route, seed) triple under one β, and where its files go.
+
+    `run_trial(spec)` runs it and returns the result record; the benchmark builds one spec per trial,
+    so any runner (threads here; a cluster later) only needs this pair."""
+
+    world: str                         # world file (absolute path, or under configs/)
+    world_name: str                    # label in the results (e.g. the generator seed)
+    route: str
+    start: tuple[float, float, float]
+    goal: tuple[float, float]
+    seed: int                          # simulator seed: bushes, sensor noise
+    beta: float | str                  # fixed β, or AUTO_BETA
+    alpha: float
+    model: str                         # speed model file (absolute path)
+    robot: str                         # namespace, unique among trials running at the same time
+    out_dir: str                       # result file, launch logs
+    timeout_s: float = 40.0            # sim seconds
+    reference_time_s: float | None = None   # t_ref for SCT (sim.worldgen.route_reference_time)
+    extra_sets: tuple[str, ...] = ()
+    launch_file: str | None = None     # default: nav_bench.yaml (nav.yaml when recording)
+    record: str | None = None          # MCAP file to record the trial to
+
+
+def run_trial(spec: TrialSpec) -> dict:
+    """Run one trial (the full stack in lockstep) and return its record: the spec's keys, success, time,
+    distance, average speed, final true position, wall time, and an error when the run itself failed."""
+    out = Path(spec.out_dir)
+    res = run_navigation(model=Path(spec.model), start=list(spec.start), goal=list(spec.goal), beta=spec.beta,
+                         alpha=spec.alpha, seed=spec.seed, robot=spec.robot,
+                         result_file=out / "trials" / f"{spec.robot}.json", world=spec.world,
+                         record=Path(spec.record) if spec.record else None, timeout_s=spec.timeout_s,
+                         extra_sets=list(spec.extra_sets), log_dir=str(out / "launch"), launch_file=spec.launch_file)
+    final = res.get("results", [{}])[-1] if res.get("results") else {}
+    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed, "beta": spec.beta,
+            "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
+            "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
+            "reference_time_s": spec.reference_time_s, "final_position": res.get("final_position"),
+            "wall_s": res.get("wall_s"), "error": res.get("error")}

@@ -1,0 +1,94 @@
+"""The navigation benchmark: paired summary statistics, and a paired mini-sweep end to end."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from sim.worldgen import generate_world, write_world
+from stack.experiments.nav import complete_triples, summarise, table
+from stack.experiments.stats import mcnemar_p, wilson_interval
+from stack.speedmap.model import SpeedModel
+
+
+def _trial(world, route, seed, beta, success, time_s=None, ok=True, t_ref=5.0, speed=None):
+    return {"world": world, "route": route, "seed": seed, "beta": beta, "ok": ok, "success": success,
+            "time_s": time_s if time_s is not None else (10.0 if success else 40.0),
+            "average_speed": speed if speed is not None else (3.0 if success else 0.5),
+            "reference_time_s": t_ref, "error": None if ok else "boom"}
+
+
+def test_summary_is_paired_over_complete_triples():
+    # β = 0 succeeds on triples 0-1, β = 0.5 on 0-5, β = 1 on 0-3; triple 7 has an error at β = 1 (dropped)
+    results = []
+    for i in range(8):
+        results.append(_trial("w", f"r{i}", 0, 0.0, i < 2))
+        results.append(_trial("w", f"r{i}", 0, 0.5, i < 6, time_s=20.0 if i < 6 else None))
+        results.append(_trial("w", f"r{i}", 0, 1.0, i < 4, ok=i != 7))
+    results.append(_trial("w", "extra", 0, 0.0, True))  # a triple without its other βs: not counted
+    assert len(complete_triples(results, [0.0, 0.5, 1.0])) == 7
+    rows = {r["beta"]: r for r in summarise(results, [0.0, 0.5, 1.0], timeout_s=40.0)}
+    assert [rows[b]["trials"] for b in rows] == [7, 7, 7]
+    assert [rows[b]["successes"] for b in rows] == [2, 6, 4]
+    assert rows[1.0]["errors"] == 1
+    assert rows[0.5]["best_beta"] == 0.5
+    assert rows[0.5]["success_ci95"] == pytest.approx(list(wilson_interval(6, 7)))
+    # vs β = 0: β = 0.5 alone succeeded on 4 triples, β = 0 alone on none
+    assert rows[0.5]["discordant_vs_beta0"] == [4, 0]
+    assert rows[0.5]["mcnemar_p_vs_beta0"] == pytest.approx(mcnemar_p(4, 0)) == pytest.approx(0.125)
+    assert rows[0.0]["mcnemar_p_vs_beta0"] == 1.0
+    assert rows[1.0]["discordant_vs_best"] == [0, 2] and rows[1.0]["mcnemar_p_vs_best"] == pytest.approx(0.5)
+    # failures count at the timeout; SCT = t_ref / t for successes, 0 for failures
+    assert rows[0.5]["mean_time_with_failures_s"] == pytest.approx((6 * 20.0 + 1 * 40.0) / 7)
+    assert rows[0.5]["sct"] == pytest.approx(6 * (5.0 / 20.0) / 7)
+    assert rows[0.0]["average_speed"] == pytest.approx(3.0)
+    assert "| 0.5 (best) | 6 / 7 | 86% (49%–97%) | 0.125 |" in table(list(rows.values()))
+
+
+@pytest.fixture(scope="module")
+def mini_sweep(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("nav")
+    world = tmp / "w7.yaml"
+    write_world(generate_world(7), world)
+    model = SpeedModel(["dirt", "vegetation"], seed=1).save(tmp / "model.pt")  # untrained: plumbing, not skill
+    out = tmp / "out"
+    cmd = [sys.executable, "-m", "stack.cli", "experiment", "nav", "--world", str(world), "--quick",
+           "--routes-per-world", "1", "--betas", "0", "1", "--timeout", "6", "--model", str(model),
+           "--out", str(out), "--json"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return out, done
+
+
+def test_paired_mini_sweep_end_to_end(mini_sweep):
+    out, done = mini_sweep
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads(done.stdout)
+    assert report == json.loads((out / "results.json").read_text())
+    assert report["complete"] and report["planned_trials"] == report["finished_trials"] == 2
+    trials = report["trials"]
+    triples = {(t["world"], t["route"], t["seed"]) for t in trials}
+    assert len(triples) == 1
+    for triple in triples:  # every β ran the same triple
+        assert sorted(t["beta"] for t in trials if (t["world"], t["route"], t["seed"]) == triple) == [0.0, 1.0]
+    for t in trials:
+        assert t["ok"] and t["reference_time_s"] > 0
+        assert t["success"] or t["time_s"] is None or t["time_s"] >= 6.0 - 0.1
+    for row in report["summary"]:
+        assert row["trials"] == 1
+        for key in ("successes", "success_ci95", "mcnemar_p_vs_beta0", "mcnemar_p_vs_best",
+                    "mean_time_with_failures_s", "sct", "average_speed"):
+            assert key in row
+        assert row["success_ci95"] == pytest.approx(list(wilson_interval(row["successes"], 1)))
+        assert row["mean_time_with_failures_s"] <= 6.0 + 0.1
+    assert (out / "nav_benchmark.png").stat().st_size > 0
+    assert report["worlds"][0]["name"] == "w7" and report["worlds"][0]["routes"] == ["r0_veg_e25"]
+
+
+def test_bad_world_file_is_a_one_line_error(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nsize: [10, 10]\n")
+    done = subprocess.run([sys.executable, "-m", "stack.cli", "experiment", "nav", "--world", str(bad), "--model",
+                           str(tmp_path / "none.pt"), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "bad.yaml" in done.stderr and "Traceback" not in done.stderr
