@@ -6,9 +6,12 @@
 include: stack.yaml
 description: navigation run (lockstep, recorded)
 remove: [viewer]               # runs side by side (benchmark, tests) must not share a port; see nav_view.yaml
+defaults:
+  alive_timeout_s: 90          # trials side by side on a busy machine: torch imports can take a minute
 modules:
   - id: sim
     params: sim.yaml
+    alive_timeout_s: 90
     set: {participants: [recorder, mapping, speedmap, control, mission]}
   - id: recorder
     lockstep: true

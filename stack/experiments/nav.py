@@ -288,7 +288,7 @@ def run(args: argparse.Namespace) -> int:
 
     write(False)
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [pool.submit(run_trial, s) for s in pending]
+        futures = [pool.submit(run_trial_retrying, s) for s in pending]
         for n, future in enumerate(as_completed(futures), 1):
             r = future.result()
             results.append(r)
@@ -308,6 +308,20 @@ def run(args: argparse.Namespace) -> int:
         print(table(summary))
         print(f"wrote {out / 'results.json'}, {figure}" + (f", {example_png}" if example_png else ""))
     return 0 if all(r["ok"] for r in results) else 1
+
+
+def run_trial_retrying(spec: TrialSpec, attempts: int = 2) -> dict:
+    """run_trial, once more when the run itself failed (a module that did not start in time on a busy
+    machine): a lockstep trial is deterministic, so a rerun is the same trial. Navigation failures are
+    results, never retried."""
+    for attempt in range(attempts):
+        record = run_trial(spec)
+        if record["ok"]:
+            break
+        _say(f"trial {spec.world_name} {spec.route} seed {spec.seed} β={spec.beta}: {record['error']}"
+             + ("; retrying" if attempt + 1 < attempts else ""))
+    record["attempts"] = attempt + 1
+    return record
 
 
 def summarise_file(out: Path, as_json: bool) -> int:

@@ -101,6 +101,16 @@ def beta_sets(beta: float | str) -> list[str]:
     return ["speedmap.online_beta.enabled=true"] if beta == AUTO_BETA else [f"speedmap.beta={beta}"]
 
 
+def unclean_line(line: str) -> bool:
+    """A launch output line saying the lockstep run was not the reproducible one: the simulator stepped
+    on without a participant, a module was restarted mid-run, or a node handled a tick after tick 0
+    without inputs it was told of. (Tick 0's inputs are often lost to Zenoh route set-up, and handled
+    without them — before anything has moved — in most runs; that is not counted.)"""
+    if "WARNING" in line and "lockstep: " in line:
+        return "for tick 0 did not arrive" not in line
+    return "restart " in line and "/" in line and " in " in line
+
+
 def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: float | str, alpha: float,
                    seed: int, robot: str, result_file: Path, world: str = "worlds/default.yaml",
                    record: Path | None = None, timeout_s: float = 40.0, wall_timeout_s: float = 300.0,
@@ -128,7 +138,8 @@ def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: 
         return {"ok": False, "error": f"no result within {wall_timeout_s:.0f} s (launch exit {code})", "tail": tail,
                 "wall_s": wall}
     result = json.loads(result_file.read_text())
-    result.update(ok=True, wall_s=wall, launch_exit=code)
+    result.update(ok=True, wall_s=wall, launch_exit=code,
+                  lockstep_warnings=[line for line in run.lines if unclean_line(line)])
     return result
 
 
@@ -157,15 +168,23 @@ class TrialSpec:
     record: str | None = None          # MCAP file to record the trial to
 
 
+# A busy machine must slow a trial down, never change it: wait long for modules to start and for acks.
+PATIENT_LOCKSTEP_SETS = ("sim.participant_timeout_s=300", "sim.lockstep_timeout_s=120")
+
+
 def run_trial(spec: TrialSpec) -> dict:
     """Run one trial (the full stack in lockstep) and return its record: the spec's keys, success, time,
-    distance, average speed, final true position, wall time, and an error when the run itself failed."""
+    distance, average speed, final true position, wall time, and an error when the run itself failed —
+    including a lockstep that stepped on without a participant (then it was not the reproducible trial)."""
     out = Path(spec.out_dir)
     res = run_navigation(model=Path(spec.model), start=list(spec.start), goal=list(spec.goal), beta=spec.beta,
                          alpha=spec.alpha, seed=spec.seed, robot=spec.robot,
                          result_file=out / "trials" / f"{spec.robot}.json", world=spec.world,
                          record=Path(spec.record) if spec.record else None, timeout_s=spec.timeout_s,
-                         extra_sets=list(spec.extra_sets), log_dir=str(out / "launch"), launch_file=spec.launch_file)
+                         extra_sets=[*PATIENT_LOCKSTEP_SETS, *spec.extra_sets], log_dir=str(out / "launch"),
+                         launch_file=spec.launch_file)
+    if res.get("ok") and res.get("lockstep_warnings"):
+        res.update(ok=False, error=f"not a clean lockstep run: {res['lockstep_warnings'][0].strip()}")
     final = res.get("results", [{}])[-1] if res.get("results") else {}
     return {"world": spec.world_name, "route": spec.route, "seed": spec.seed, "beta": spec.beta,
             "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
