@@ -227,12 +227,12 @@ def run(args: argparse.Namespace) -> int:
         trial_launch, record_sets = OOD_LAUNCH, variant_sets(OOD_LAUNCH)
     seeds = [args.seed + k for k in range(trials_per_route)]
     # triples outer, β inner: the trials of one triple finish close together, so a partial sweep is paired;
-    # triples interleaved over worlds (route k of every world, then route k + 1), so it covers every world
+    # triples in a fixed random order (seed 0), so a sweep stopped early is a random sample of them
     specs: list[TrialSpec] = []
-    example = (worlds[0].name, routes[worlds[0].name][0].name, seeds[0]) if routes[worlds[0].name] else None
     world_cache: dict[tuple[str, int], World] = {}
-    triples = [(w, route, seed) for seed in seeds for k in range(max(len(r) for r in routes.values()))
-               for w in worlds for route in routes[w.name][k:k + 1]]
+    triples = [(w, route, seed) for w in worlds for route in routes[w.name] for seed in seeds]
+    triples = [triples[i] for i in np.random.default_rng(0).permutation(len(triples))]
+    example = (triples[0][0].name, triples[0][1].name, triples[0][2]) if triples else None
     for w, route, seed in triples:
         extra = tuple([*world_class_sets(configs[w.name].classes), *args.set])
         world = world_cache.setdefault((w.name, seed), World(configs[w.name], seed))
