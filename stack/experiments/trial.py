@@ -7,6 +7,7 @@ Each run gets its own robot namespace and its own Zenoh hub port on loopback, so
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -101,13 +102,24 @@ def beta_sets(beta: float | str) -> list[str]:
     return ["speedmap.online_beta.enabled=true"] if beta == AUTO_BETA else [f"speedmap.beta={beta}"]
 
 
+EARLY_TICKS = 5  # ticks (0.25 s) in which Zenoh may still be setting up routes between new processes
+
+
+def lost_input_tick(line: str) -> int | None:
+    """The tick of a 'lockstep: inputs announced for tick N did not arrive' warning, else None."""
+    match = re.search(r"announced for tick (\d+) did not arrive", line)
+    return int(match.group(1)) if match else None
+
+
 def unclean_line(line: str) -> bool:
     """A launch output line saying the lockstep run was not the reproducible one: the simulator stepped
-    on without a participant, a module was restarted mid-run, or a node handled a tick after tick 0
-    without inputs it was told of. (Tick 0's inputs are often lost to Zenoh route set-up, and handled
-    without them — before anything has moved — in most runs; that is not counted.)"""
+    on without a participant, a module was restarted mid-run, or a node handled a tick past the first
+    EARLY_TICKS without inputs it was told of. (Inputs of the first ticks are sometimes lost to Zenoh
+    route set-up between fresh processes and handled without, before the robot has moved: tolerated,
+    and counted in the trial record as `early_lost_inputs`.)"""
     if "WARNING" in line and "lockstep: " in line:
-        return "for tick 0 did not arrive" not in line
+        tick = lost_input_tick(line)
+        return tick is None or tick > EARLY_TICKS
     return "restart " in line and "/" in line and " in " in line
 
 
@@ -139,7 +151,9 @@ def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: 
                 "wall_s": wall}
     result = json.loads(result_file.read_text())
     result.update(ok=True, wall_s=wall, launch_exit=code,
-                  lockstep_warnings=[line for line in run.lines if unclean_line(line)])
+                  lockstep_warnings=[line for line in run.lines if unclean_line(line)],
+                  early_lost_inputs=sum(1 for line in run.lines if lost_input_tick(line) is not None
+                                        and not unclean_line(line)))
     return result
 
 
@@ -190,4 +204,5 @@ def run_trial(spec: TrialSpec) -> dict:
             "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
             "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
             "reference_time_s": spec.reference_time_s, "final_position": res.get("final_position"),
+            "early_lost_inputs": res.get("early_lost_inputs"),
             "wall_s": res.get("wall_s"), "error": res.get("error")}
