@@ -14,6 +14,7 @@ import re
 import shlex
 import shutil
 import sys
+import uuid
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -115,6 +116,8 @@ class LaunchSpec:
     stop_timeout_s: float = 5.0
     modules: list[ModuleSpec] = field(default_factory=list)
     _provenance: dict[str, Any] | None = field(default=None, repr=False, compare=False)
+    # one id per launch, the same for every (re)start of its modules: a restarted recorder continues its set
+    launch_id: str = field(default_factory=lambda: uuid.uuid4().hex[:16], repr=False, compare=False)
 
     def module(self, module_id: str) -> ModuleSpec:
         for m in self.modules:
@@ -151,6 +154,7 @@ class LaunchSpec:
         if self._provenance is None:
             self._provenance = self.provenance()
         prov = self._provenance  # read by the recorder for its metadata record (stack/record/metadata.py)
+        env["BW_LAUNCH_ID"] = self.launch_id
         env["BW_LAUNCH_FILE"] = prov["launch_file"]
         env["BW_CONFIGS"] = json.dumps(prov["configs"], default=str)
         env["BW_SEEDS"] = json.dumps(prov["seeds"], default=str)

@@ -266,6 +266,17 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_recover(args: argparse.Namespace) -> int:
     from stack.record.recover import recover
+    from stack.record.splitset import members, recover_set
+    if len(members(args.log)) > 1:
+        try:
+            joined = recover_set(args.log, args.output)
+        except LogError as e:
+            return _fail("recover", e)
+        print(json.dumps(joined, indent=2) if args.json else
+              f"recovered {joined['messages']} messages from {len(joined['members'])} files of the split set "
+              f"to {joined['output']}" + ("" if joined["complete"] else "; " + "; ".join(
+                  f"{r['source']}: {r['reason'] or 'no footer'}" for r in joined["members"] if not r["complete"])))
+        return 0 if joined["messages"] else 1
     try:
         report = recover(args.log, args.output)
     except LogError as e:

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from stack.record.reading import bushwhack_metadata, iter_messages, open_log, type_name
+from stack.record.reading import bushwhack_metadata, open_log, type_name
+from stack.record.splitset import file_summary, iter_set_messages, members, set_summary
 from stack.record.writer import SEQ_MOD
 
 
@@ -57,11 +58,13 @@ class _TopicStats:
 
 
 def summarise(path: str | Path) -> dict[str, Any]:
-    """Everything `log info` prints, as a JSON-ready dict."""
+    """Everything `log info` prints, as a JSON-ready dict; a split set (splitset.py) counts as one log."""
     topics: dict[str, _TopicStats] = defaultdict(_TopicStats)
     start = end = None
     total = 0
-    for schema, channel, message in iter_messages(path):
+    damaged: list[str] = []
+    files = members(path)
+    for schema, channel, message in iter_set_messages(path, damaged=damaged):
         t = topics[channel.topic]
         if not t.count:
             t.type, t.encoding, t.first_ns = type_name(schema, channel), channel.message_encoding, message.log_time
@@ -81,9 +84,10 @@ def summarise(path: str | Path) -> dict[str, Any]:
         start = message.log_time if start is None else min(start, message.log_time)
         end = message.log_time if end is None else max(end, message.log_time)
         total += 1
-    with open_log(path) as reader:
+    with open_log(files[0]) as reader:
         meta = bushwhack_metadata(reader)
-        summary = reader.get_summary()
+    summaries = [file_summary(member) for member in files]
+    summary = summaries[-1]
     start = start or 0
     duration = ((end or 0) - start) * 1e-9
     rows = []
@@ -100,8 +104,10 @@ def summarise(path: str | Path) -> dict[str, Any]:
             "lost": sum(p["lost"] for p in pubs), "publishers": pubs,
         })
     return {
-        "file": str(path), "size_bytes": os.path.getsize(path), "has_summary": summary is not None,
-        "chunks": len(summary.chunk_indexes) if summary else None,
+        "file": str(path), "size_bytes": sum(os.path.getsize(m) for m in files),
+        "has_summary": all(s is not None for s in summaries),
+        "chunks": sum(len(s.chunk_indexes) for s in summaries if s) if summary else None,
+        "split_set": set_summary(path) if len(files) > 1 else [], "damaged": damaged,
         "start_ns": start, "end_ns": end or 0, "duration_s": duration, "messages": total,
         "lost": sum(r["lost"] for r in rows), "topics": rows, "metadata": meta,
     }
@@ -118,6 +124,10 @@ def format_info(info: dict[str, Any]) -> str:
         lines.append(f"recorded:  robot {meta.get('robot', '?')}, git {meta.get('git_revision', '')[:12] or '?'}"
                      f"{' (dirty)' if meta.get('git_dirty') == 'true' else ''}, launch "
                      f"{meta.get('launch_file') or '-'}, seeds {meta.get('seeds') or '-'}")
+    for m in info.get("split_set", []):
+        lines.append(f"member:    {m['file']} ({m['size_bytes'] / 1e6:.1f} MB, {m['reason'] or '?'}"
+                     f"{', continues ' + m['continues'] if m['continues'] else ''})")
+    lines += [f"damaged:   {d}" for d in info.get("damaged", [])]
     width = max([len(r["topic"]) for r in info["topics"]] + [5])
     tw = max([len(r["type"]) for r in info["topics"]] + [4])
     lines.append("")

@@ -137,3 +137,50 @@ class Playback:
 
     def _tick(self, tick: int, stamp_ns: int) -> Event:
         return Event(stamp_ns, "", "", b"", stamp_ns, True, synthetic=True, tick=tick)
+
+
+class PlaybackSet:
+    """A split set (stack/record/splitset.py) played as one log: its members one after the other,
+    with `start_s`/`end_s` counted from the set's start and a synthesised clock numbered on across
+    members. Offers what the player reads of a Playback."""
+
+    def __init__(self, paths: list[Path], options: PlayOptions):
+        self.path, self.options = paths[0], options
+        whole = dataclasses.replace(options, start_s=None, end_s=None)
+        self.parts = [Playback(p, whole) for p in paths]
+        self.log_start_ns = min(p.log_start_ns for p in self.parts)
+        self.log_end_ns = max(p.log_end_ns for p in self.parts)
+        self.start_ns = self.log_start_ns + int((options.start_s or 0.0) * 1e9)
+        self.end_ns = (self.log_end_ns if options.end_s is None
+                       else min(self.log_end_ns, self.log_start_ns + int(options.end_s * 1e9)))
+        self.skipped_actuators = sorted({k for p in self.parts for k in p.skipped_actuators})
+
+    @property
+    def robot(self) -> str | None:
+        return next((r for r in (p.robot for p in self.parts) if r), None)
+
+    @property
+    def duration_s(self) -> float:
+        return max(0.0, (self.end_ns - self.start_ns) * 1e-9)
+
+    def selected_count(self) -> int:
+        return sum(p.selected_count() for p in self.parts)
+
+    def events(self) -> Iterator[Event]:
+        tick_offset = 0
+        for part in self.parts:
+            last_tick = -1
+            for event in part.events():
+                if event.synthetic:
+                    event.tick += tick_offset
+                    last_tick = event.tick
+                if self.start_ns <= event.log_time <= self.end_ns:
+                    yield event
+            tick_offset = last_tick + 1 if last_tick >= 0 else tick_offset
+
+
+def open_playback(path: str | Path, options: PlayOptions) -> Playback | PlaybackSet:
+    """A Playback of one file, or of every member of the split set `path` names."""
+    from stack.record.splitset import members
+    files = members(path)
+    return Playback(files[0], options) if len(files) == 1 else PlaybackSet(files, options)

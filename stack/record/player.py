@@ -24,7 +24,7 @@ from google.protobuf.message import DecodeError
 
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for
-from stack.record.playback import CLOCK_PATH, Event, Playback, PlayOptions
+from stack.record.playback import CLOCK_PATH, Event, PlayOptions, open_playback
 from stack.runtime.lockstep import LockstepCoordinator
 from stack.runtime.node import Node
 
@@ -47,7 +47,7 @@ class Player(Node):
 
     def __init__(self, path: str, options: PlayOptions, name: str | None = None, *, robot: str | None = None,
                  progress: bool = True, keyboard: bool = True, **kwargs: Any):
-        self.playback = Playback(path, options)
+        self.playback = open_playback(path, options)
         self.options = options
         self.progress_enabled = progress
         self.keyboard_enabled = keyboard
@@ -61,6 +61,9 @@ class Player(Node):
         self.quit = False
         self.published = 0
         self.loops = 0
+        # --loop: each pass is shifted past the last one (stamps and ticks), so sim time keeps advancing
+        self._loop_shift_ns = self._loop_tick_shift = 0
+        self._last_stamp_ns, self._last_tick = 0, -1
         self.position_ns = self.playback.start_ns
         self._anchor_wall, self._anchor_log = time.monotonic(), self.playback.start_ns
         self._last_progress = 0.0
@@ -150,6 +153,12 @@ class Player(Node):
     def _play_once(self) -> None:
         self.position_ns = self.playback.start_ns
         self._reanchor()
+        if self.loops:
+            period_ns = int(1e9 / self.options.clock_hz) if self.options.clock_hz > 0 else 50_000_000
+            first = next((e for e in self.playback.events() if e.is_clock), None)
+            first_stamp, first_tick = (self._first_clock(first) if first is not None else (0, 0))
+            self._loop_shift_ns = self._last_stamp_ns + period_ns - first_stamp
+            self._loop_tick_shift = self._last_tick + 1 - first_tick
         for event in self.playback.events():
             if not self._wait_turn(event):
                 return
@@ -180,11 +189,24 @@ class Player(Node):
             self.spin_once(min(remaining, SLICE_S))
         return False
 
+    def _first_clock(self, event: Event) -> tuple[int, int]:
+        """(stamp, tick) of a clock event as recorded (before any loop shift)."""
+        if event.synthetic:
+            return event.stamp_ns, event.tick
+        msg = bw.Clock()
+        try:
+            msg.ParseFromString(event.payload)
+        except DecodeError:
+            return event.stamp_ns, 0
+        return msg.stamp_ns, msg.tick
+
     def _publish(self, event: Event) -> None:
         if event.is_clock:
             self._publish_clock(event)
         else:
-            self.raw_publisher(event.key, event.encoding).publish_bytes(event.payload, event.stamp_ns)
+            stamp = event.stamp_ns + self._loop_shift_ns
+            self.raw_publisher(event.key, event.encoding).publish_bytes(event.payload, stamp)
+            self._last_stamp_ns = max(self._last_stamp_ns, stamp)
         self.published += 1
 
     def _publish_clock(self, event: Event) -> None:
@@ -197,6 +219,10 @@ class Player(Node):
             except DecodeError:
                 self.raw_publisher(event.key, event.encoding).publish_bytes(event.payload, event.stamp_ns)
                 return
+        msg.stamp_ns += self._loop_shift_ns
+        msg.tick += self._loop_tick_shift
+        self._last_stamp_ns = max(self._last_stamp_ns, msg.stamp_ns)
+        self._last_tick = max(self._last_tick, msg.tick)
         if self.coordinator is not None:
             self.coordinator.tick(msg.tick, msg.stamp_ns)
             self.process_pending()

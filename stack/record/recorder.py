@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -18,6 +19,7 @@ from typing import Any
 from stack.config import ConfigError, parse_override, to_dict
 from stack.record.metadata import METADATA_NAME, build_metadata
 from stack.record.patterns import TopicFilter
+from stack.record.splitset import continuation, new_set_id
 from stack.record.writer import Item, LogWriter, RecordError, WriterOptions
 from stack.runtime.main import node_arg_parser
 from stack.runtime.node import Node, Received, install_signal_handlers
@@ -83,8 +85,12 @@ class Recorder(Node):
         self.filter = TopicFilter(p.include, p.exclude)
         self.output = output_path(p.output, self.robot, self.name)
         meta = build_metadata(self.robot, p.launch_file, p.configs, p.seeds, p.class_names, to_dict(p))
+        # Restarted by the launcher onto the same path: continue the set in a new file, never overwrite.
+        set_id = new_set_id(os.environ.get("BW_LAUNCH_ID", ""), self.name)
+        first_index, previous = continuation(self.output, set_id)
         try:
-            self.writer: LogWriter | None = LogWriter(self.output, p.writer_options(), {METADATA_NAME: meta})
+            self.writer: LogWriter | None = LogWriter(self.output, p.writer_options(), {METADATA_NAME: meta},
+                                                      set_id=set_id, first_index=first_index, previous=previous)
         except RecordError as e:  # reported by the caller (node.error), which closes the node
             self.writer, self.error = None, str(e)
             return
@@ -96,7 +102,8 @@ class Recorder(Node):
         self.every(1.0, self._check_drops)
         if p.duration_s > 0:
             self.every(p.duration_s, self.stop)
-        self.log.info("recording %s to %s", self.sub.key, self.output)
+        self.log.info("recording %s to %s%s", self.sub.key, self.writer.path,
+                      f" (continuing {previous.name}: restarted)" if previous else "")
 
     def _on_message(self, payload: bytes, info: Received) -> None:  # the hot path: append only
         self._pending.append((info.key, info.encoding, info.header, info.receipt_ns, payload))
@@ -112,6 +119,18 @@ class Recorder(Node):
             self.writer.write_batch(item for item in batch if keep(item[0]))
         except RecordError as e:
             self._failed(str(e))
+
+    def on_tick(self, tick: int, stamp_ns: int) -> None:
+        """Lockstep: everything stamped up to this tick is on disk before the tick is acknowledged, so a
+        SIGKILL loses nothing the simulator has stepped past (the clock of this very tick may still be on
+        its way on the wildcard subscription: it is written with the next one)."""
+        self.sub.drain()
+        self.write_pending()
+        if not self.error:
+            try:
+                self.writer.maybe_flush(force=True)
+            except RecordError as e:
+                self._failed(str(e))
 
     def _check_drops(self) -> None:
         if self.error:
@@ -185,7 +204,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    import os
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()

@@ -22,6 +22,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from stack.msgs import file_descriptor_set, message_class, type_from_encoding
+from stack.record.splitset import SPLIT_METADATA, new_set_id, next_free_index, numbered_path, split_record
 from stack.runtime.wire import Header
 
 SEQ_MOD = 1 << 32
@@ -46,10 +47,6 @@ class WriterOptions:
 Item = tuple[str, str, Header | None, int, bytes]
 
 
-def split_path(path: Path, index: int) -> Path:
-    """logs/run.mcap, 3 → logs/run_003.mcap"""
-    return path.with_name(f"{path.stem}_{index:03d}{path.suffix or '.mcap'}")
-
 
 def _compression(name: str) -> CompressionType:
     try:
@@ -59,11 +56,20 @@ def _compression(name: str) -> CompressionType:
 
 
 class LogWriter:
-    """Writes recorded messages to one MCAP file, or a numbered series when splitting."""
+    """Writes recorded messages to one MCAP file, or a numbered series when splitting.
+
+    Every file is a member of a split set (stack/record/splitset.py): `set_id` names the recording,
+    and a writer that continues one (`first_index` > 0, `previous` = its last file) writes numbered
+    files from there on, skipping any that exist, so it never overwrites."""
 
     def __init__(self, path: str | Path, options: WriterOptions | None = None,
-                 metadata: dict[str, dict[str, str]] | None = None, clock: Callable[[], float] = time.monotonic):
+                 metadata: dict[str, dict[str, str]] | None = None, clock: Callable[[], float] = time.monotonic,
+                 *, set_id: str = "", first_index: int = 0, previous: Path | None = None):
         self.base = Path(path)
+        self.set_id = set_id or new_set_id()
+        self._index = first_index
+        self._previous = previous
+        self._reason = "restart" if first_index else "start"
         self.options = options or WriterOptions()
         self.metadata = metadata or {}
         self.clock = clock
@@ -87,7 +93,11 @@ class LogWriter:
         return RecordError(self.failed)
 
     def _open_next(self) -> None:
-        path = split_path(self.base, len(self.paths)) if self._splitting else self.base
+        if self._index or self._splitting:
+            self._index = next_free_index(self.base, self._index) if self._index else 0
+            path = numbered_path(self.base, self._index)
+        else:
+            path = self.base
         self.paths.append(path)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -95,6 +105,8 @@ class LogWriter:
             self._writer = Writer(self._stream, chunk_size=self.options.chunk_size,
                                   compression=_compression(self.options.compression))
             self._writer.start(profile="", library=LIBRARY)
+            self._writer.add_metadata(SPLIT_METADATA, split_record(self.set_id, self._index, self._previous,
+                                                                   self._reason))
             for name, data in self.metadata.items():
                 self._writer.add_metadata(name, data)
             self._stream.flush()
@@ -105,6 +117,7 @@ class LogWriter:
         self._file_bytes = 0
         self._file_start_ns: int | None = None
         self._last_flush = self.clock()
+        self._previous, self._index = path, self._index + 1
 
     def _close_current(self) -> None:
         if self._writer is None:
@@ -157,6 +170,7 @@ class LogWriter:
         try:
             for key, encoding, header, receipt_ns, payload in items:
                 if self._splitting and self._due_split(receipt_ns):
+                    self._reason = "size" if self._file_bytes >= self.options.split_size_mb * 1e6 > 0 else "duration"
                     self._close_current()
                     self._open_next()
                 channel = self._channel(key, encoding, header)
