@@ -433,7 +433,9 @@ class Launcher(Node):
         own = f"{run.id}/"
         topics = [t for t in (status.topics if status else []) if not t.topic.startswith(own)]
         swap = self.swaps.get(run.id)
-        return {"id": run.id, "spec": run.spec.describe(), "pid": inst.pid if inst else None, "state": run.state,
+        # a node that reports itself stalled (stack/runtime/node.py, STALL_S) shows so while its process lives
+        state = "stalled" if run.state == "alive" and status is not None and status.state == "stalled" else run.state
+        return {"id": run.id, "spec": run.spec.describe(), "pid": inst.pid if inst else None, "state": state,
                 "restarts": run.restarts, "required": run.spec.required, "lockstep": run.spec.lockstep,
                 "message": (f"swapping ({swap.phase}, new pid {swap.instance.pid})" if swap else run.message),
                 "uptime_s": round(time.monotonic() - inst.started, 2) if inst else None,

@@ -15,6 +15,7 @@ import time
 import zenoh
 
 from stack.msgs import bushwhack_pb2 as bw
+from stack.runtime.guards import node_of_ack_key
 from stack.runtime.node import LOCKSTEP, Node
 from stack.runtime.wire import unpack_header
 
@@ -30,6 +31,8 @@ class LockstepCoordinator:
         self._joined: dict[str, float] = {}  # participant → when its token appeared (monotonic)
         self._acked: dict[str, int] = {}
         self.late: dict[str, int] = {}   # participant → ticks it missed the timeout on
+        self.rejected = 0                # acks refused: a tick not clocked yet, impossible sequence numbers
+        self._current = 0                # the tick being waited for: no ack may be for a later one
         self.clock_pub = node.publisher("sim/clock")
         prefix = node.key(f"{LOCKSTEP}/")
         self._prefix = prefix
@@ -57,10 +60,22 @@ class LockstepCoordinator:
             return
         att = sample.attachment
         header = unpack_header(att.to_bytes()) if att is not None else None
+        pid = header.publisher_id if header else 0
+        name = node_of_ack_key(str(sample.key_expr))  # an ack speaks for the key it came on, whatever its body says
         with self._cond:
-            if msg.tick > self._acked.get(msg.node, (-1,))[0]:
-                self._acked[msg.node] = (msg.tick, header.publisher_id if header else 0, list(msg.published))
+            if msg.tick > self._current:
+                reason = f"acknowledges tick {msg.tick} before it was clocked (clock at {self._current})"
+            elif msg.tick > self._acked.get(name, (-1,))[0]:
+                reason = self.node.seq_guard.check_published(pid, msg.published)
+            else:
+                reason = None
+            if reason is None and msg.tick > self._acked.get(name, (-1,))[0]:
+                self._acked[name] = (msg.tick, pid, list(msg.published))
             self._cond.notify_all()
+        if reason is not None:
+            self.rejected += 1
+            self.node._submit(lambda: self.node._warn.warn(
+                f"ack:{name}", f"lockstep: rejected ack on '{sample.key_expr}': {reason} ({self.rejected} rejected)"))
 
     def participants(self) -> set[str]:
         with self._cond:
@@ -89,6 +104,7 @@ class LockstepCoordinator:
         deadline = time.monotonic() + timeout_s
         clock = bw.Clock(stamp_ns=0, tick=0, period_s=self.period_s, lockstep=True)
         with self._cond:
+            self._current = max(self._current, 0)
             while True:
                 missing = [n for n in names if self._acked.get(n, (-1,))[0] < 0]
                 now = time.monotonic()
@@ -107,6 +123,7 @@ class LockstepCoordinator:
         On return every output the participants announced for this tick is queued on the node:
         call `node.process_pending()` to handle them (e.g. the wheel command) before stepping."""
         with self._cond:
+            self._current = tick
             # A participant is waited for once its data routes have had JOIN_SETTLE_S to form (see
             # RESEND_S); before that it may take part, but a lost first message must not hold the tick.
             now = time.monotonic()

@@ -27,6 +27,7 @@ from google.protobuf.message import DecodeError, Message
 
 from stack.msgs import NODE_TOPICS, encoding_for, key_expr, lookup_topic, message_class
 from stack.msgs import bushwhack_pb2 as bw
+from stack.runtime.guards import Bounds, ClockGuard, Rejected, SeqGuard, check_ack, node_of_ack_key
 from stack.runtime.params import NoParams, ParamSet, to_json
 from stack.runtime.session import ZenohSettings, load_settings, open_session
 from stack.runtime.wire import Header, pack_header, unpack_header
@@ -36,6 +37,8 @@ LOCKSTEP = "@lockstep"
 PARAM = "@param"
 SERVICE = "@srv"
 STATUS_PERIOD_S = 1.0
+IMPLAUSIBLE = Header(0, 0, 0)  # stands for the header of a message whose sequence number is impossible
+STALL_S = 5.0  # a lockstep tick pending this long without being handled: the node reports "stalled"
 
 
 class RateLimitedWarning:
@@ -71,7 +74,7 @@ class Subscription:
         self.node, self.key, self.cls, self.handler = node, key, cls, handler
         self.queue_policy, self.label = queue, label
         self.items: deque = deque(maxlen=max(1, depth))
-        self.received = self.dropped = self.decode_errors = self.handled = 0
+        self.received = self.dropped = self.decode_errors = self.handled = self.rejected = 0
         self._last_count, self._rate = 0, 0.0
         self.expected_encoding = encoding_for(cls) if cls is not None else None
         self.exact = "*" not in key
@@ -86,9 +89,15 @@ class Subscription:
         if len(self.items) == self.items.maxlen:
             self.dropped += 1
         self.received += 1
+        k = (self.key if self.exact else str(sample.key_expr), header.publisher_id) if header is not None else None
+        if k is not None and not node.seq_guard.plausible(k[0], k[1], header.seq):
+            # a forged or corrupt header must not satisfy (or block) any lockstep barrier; a typed input
+            # drops the message, the recorder (raw) keeps what it heard
+            self.items.append((time.time_ns(), sample, header if self.cls is None else IMPLAUSIBLE))
+            node._wakeups.put(self)
+            return
         self.items.append((time.time_ns(), sample, header))
-        if header is not None:
-            k = (self.key if self.exact else str(sample.key_expr), header.publisher_id)
+        if k is not None:
             if header.seq > node._seq_enqueued.get(k, 0):
                 node._seq_enqueued[k] = header.seq
                 if node._seq_waiters:
@@ -97,6 +106,9 @@ class Subscription:
         node._wakeups.put(self)
 
     def deliver(self, receipt_ns: int, sample: zenoh.Sample, header: Header | None) -> None:  # worker thread
+        if header is IMPLAUSIBLE:
+            self.reject(str(sample.key_expr), "header sequence number beyond what its publisher can have sent")
+            return
         payload = sample.payload.to_bytes()
         encoding = str(sample.encoding)
         info = Received(self.key if self.exact else str(sample.key_expr), header, receipt_ns, encoding)
@@ -121,8 +133,18 @@ class Subscription:
             self.node._warn.warn(f"decode:{self.key}", f"dropped malformed {self.cls.DESCRIPTOR.full_name} on "
                                  f"'{info.key}' ({len(payload)} bytes): {e}")
             return
-        self.handler(msg, info)
+        try:
+            self.handler(msg, info)
+        except (ValueError, OverflowError) as e:  # Rejected, or a value the handler could not take
+            self.reject(info.key, str(e) if isinstance(e, Rejected) else f"{type(e).__name__}: {e}")
+            return
         self.handled += 1
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count a message that decoded but is not sane; one warning per topic per period."""
+        self.rejected += 1
+        self.node._warn.warn(f"rejected:{self.key}", f"rejected message on '{key}': {reason} "
+                             f"({self.rejected} rejected on {self.label})")
 
     def drain(self) -> int:
         """Handle every message still queued (e.g. at shutdown, after the worker stopped); returns how many."""
@@ -137,7 +159,7 @@ class Subscription:
         rate = (self.received - self._last_count) / dt if dt > 0 else 0.0
         self._last_count = self.received
         return bw.TopicStats(topic=self.label, publisher=False, count=self.received, rate_hz=rate,
-                             dropped=self.dropped, decode_errors=self.decode_errors)
+                             dropped=self.dropped, decode_errors=self.decode_errors + self.rejected)
 
     def close(self) -> None:
         try:
@@ -233,6 +255,7 @@ class Node:
     Params: type = NoParams
     params_section: str | None = None  # read only this top-level section of the parameter file
     drives_clock: bool = False  # the simulator / player: publishes sim/clock, never acknowledges it
+    stall_s: float = STALL_S  # see state()
 
     def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
                  overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
@@ -271,6 +294,12 @@ class Node:
         self._forced_ticks: set[int] = set()
         self._last_ack: bw.TickAck | None = None
         self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
+        self.bounds = Bounds()
+        self.clock_guard = ClockGuard(self.bounds)
+        self.seq_guard = SeqGuard(self.bounds)
+        self._progress_at = time.monotonic()  # last lockstep tick handled (for the "stalled" state)
+        self._stalled_reported = False
+        self._failures_seen: set[str] = set()
         self._seq_enqueued: dict[tuple[str, int], int] = {}
         self._seq_handled: dict[tuple[str, int], int] = {}
         self._zobjects: list[Any] = []
@@ -391,6 +420,16 @@ class Node:
         return self.now_ns() * 1e-9
 
     def _on_clock(self, msg: bw.Clock, info: Received) -> None:
+        pid = info.header.publisher_id if info.header else 0
+        jumps = self.clock_guard.reanchored
+        reason = self.clock_guard.check(msg.tick, msg.stamp_ns, pid)
+        if reason is None and msg.tick > self._last_tick_done:
+            reason = self.seq_guard.check_published(pid, msg.published)
+        if reason is not None:
+            raise Rejected(f"clock {reason}")
+        if self.clock_guard.reanchored != jumps:
+            self.log.warning("clock jumped to tick %d (stamp %d ns), %d clocks in a row from one publisher: "
+                             "following it", msg.tick, msg.stamp_ns, self.bounds.reanchor_after)
         self._sim_ns = max(self._sim_ns, msg.stamp_ns)
         if not self.lockstep:
             return
@@ -409,14 +448,21 @@ class Node:
                                 "handling it without them")
                 self._run_ready_ticks()
             return
-        pid = info.header.publisher_id if info.header else 0
+        if not self._tick_pending:
+            self._progress_at = time.monotonic()  # "stalled" counts from when a tick starts waiting
         self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published)))
         self._run_ready_ticks()
 
     def _on_dep_ack(self, msg: bw.TickAck, info: Received) -> None:
-        if msg.tick > self._acked.get(msg.node, (-1,))[0]:
-            pid = info.header.publisher_id if info.header else 0
-            self._acked[msg.node] = (msg.tick, pid, list(msg.published))
+        dep = node_of_ack_key(info.key)  # the key it came on says whose it is, not the body
+        pid = info.header.publisher_id if info.header else 0
+        reason = check_ack(msg.tick, self.clock_guard.tick, self.bounds)
+        if reason is None and msg.tick > self._acked.get(dep, (-1,))[0]:
+            reason = self.seq_guard.check_published(pid, msg.published)
+        if reason is not None:
+            raise Rejected(f"ack {reason}")
+        if msg.tick > self._acked.get(dep, (-1,))[0]:
+            self._acked[dep] = (msg.tick, pid, list(msg.published))
         self._run_ready_ticks()
 
     def has_seen(self, publisher_id: int, published: list, table: dict | None = None) -> bool:
@@ -469,11 +515,12 @@ class Node:
             self._tick_pending.popleft()
             self._forced_ticks.discard(tick)
             t0 = time.perf_counter()
+            self._progress_at = time.monotonic()
             try:
                 if tick > 0:  # tick 0 is the coordinator's handshake: acknowledged, not handled
                     self.on_tick(tick, stamp)
-            except Exception:
-                self.log.exception("on_tick(%d) failed", tick)
+            except Exception as e:
+                self._failure("on_tick", f"on_tick({tick}) failed", e)
             self._last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
                                         compute_s=time.perf_counter() - t0, published=self.published_seqs())
             self._last_tick_done = tick
@@ -584,9 +631,18 @@ class Node:
                 self._deliver(item, receipt, sample, header)
             else:
                 item()
-        except Exception:
-            self.log.exception("handler failed")
+        except Exception as e:
+            label = item.label if isinstance(item, Subscription) else getattr(item, "__name__", "job")
+            self._failure(f"handler:{label}", f"handler for {label} failed", e)
         return True
+
+    def _failure(self, key: str, what: str, e: Exception) -> None:
+        """A handler or tick that raised: the first one with its traceback, then one line per period."""
+        if key not in self._failures_seen:
+            self._failures_seen.add(key)
+            self.log.exception(what)
+        else:
+            self._warn.warn(f"failure:{key}", f"{what}: {type(e).__name__}: {e}")
 
     def process_pending(self) -> int:
         """Run every handler already queued (e.g. after a lockstep wait); returns how many ran."""
@@ -618,16 +674,26 @@ class Node:
     def _publish_status(self) -> None:
         now = time.monotonic()
         dt, self._last_status = now - self._last_status, now
-        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.lifecycle,
+        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.state(),
                             pid=os.getpid(), uptime_s=now - self.started_wall)
         msg.topics.extend([s.stats(dt) for s in self._subs] +
                           [p.stats(dt) for p in self._pubs.values() if p is not self._status_pub])
         self._status_pub.publish(msg)
 
+    def state(self) -> str:
+        """The lifecycle state, or "stalled": a lockstep tick has waited STALL_S without being handled."""
+        stalled = (self.lifecycle == "running" and bool(self._tick_pending)
+                   and time.monotonic() - self._progress_at > self.stall_s)
+        if stalled and not self._stalled_reported:
+            self.log.warning("stalled: tick %d waiting for its inputs for more than %.0f s",
+                             self._tick_pending[0][0], self.stall_s)
+        self._stalled_reported = stalled
+        return "stalled" if stalled else self.lifecycle
+
     def stats(self) -> dict[str, dict[str, int]]:
-        """Per-subscription counters (received, dropped, decode_errors, handled)."""
+        """Per-subscription counters (received, dropped, decode_errors, rejected, handled)."""
         return {s.label: {"received": s.received, "dropped": s.dropped, "decode_errors": s.decode_errors,
-                          "handled": s.handled} for s in self._subs}
+                          "rejected": s.rejected, "handled": s.handled} for s in self._subs}
 
     def close(self) -> None:
         """Undeclare everything and close the session."""
