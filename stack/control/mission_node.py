@@ -14,6 +14,7 @@ from pathlib import Path
 from stack.control.config import MissionConfig
 from stack.control.mission import Mission, MissionState
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.checks import MAX_COORD_M, InsaneMessage
 from stack.msgs.geometry import pose_from_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
@@ -41,8 +42,9 @@ class MissionNode(Node):
 
     def on_true_pose(self, msg, info: Received) -> None:
         x, y, _ = pose_from_msg(msg)
-        if math.isfinite(x) and math.isfinite(y):
-            self.position = (x, y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise InsaneMessage(f"true pose ({x}, {y}) is not finite")
+        self.position = (x, y)
 
     def on_goal_request(self, request: dict) -> dict:
         goals = request.get("goals")
@@ -52,13 +54,23 @@ class MissionNode(Node):
             goals = [(float(x), float(y)) for x, y in goals]
         except (TypeError, ValueError):
             return {"ok": False, "error": "goal coordinates must be numbers"}
-        if not all(math.isfinite(c) for g in goals for c in g):
-            return {"ok": False, "error": "goal coordinates must be finite"}
+        if not all(math.isfinite(c) and abs(c) <= MAX_COORD_M for g in goals for c in g):
+            return self.refuse(goals, f"goal coordinates must be finite and within ±{MAX_COORD_M:g} m")
         self.mission.set_goals(goals)
         self.goal_id += 1
         self.log.info("new goals: %s", goals)
         self.publish_goal()
         return {"ok": True, "goals": goals}
+
+    def refuse(self, goals: list, reason: str) -> dict:
+        """A refused goal request: the reply says why, and so does mission/nav_status (for whoever watches
+        the mission rather than the caller); the current goals stay."""
+        text = f"goal refused {[list(g) for g in goals]}: {reason}"
+        self.log.warning("%s", text)
+        stamp = self.now_ns()
+        self.status_pub.publish(bw.NavStatus(stamp_ns=stamp, state=_STATE[self.mission.state],
+                                             goal_id=self.goal_id * 1000 + self.mission.index, message=text), stamp)
+        return {"ok": False, "error": reason}
 
     def publish_goal(self, stamp_ns: int | None = None) -> None:
         stamp = self.now_ns() if stamp_ns is None else stamp_ns

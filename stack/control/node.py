@@ -18,6 +18,7 @@ from stack.config import load_vehicle_geometry
 from stack.control.baselines import make_controller
 from stack.control.config import ControllerConfig
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.checks import InsaneMessage, check_speed_layers, finite_coord, stamp_ns
 from stack.msgs.geometry import pose_from_msg
 from stack.msgs.grid import msg_to_grid
 from stack.msgs.scene import lines_update
@@ -51,25 +52,29 @@ class ControllerNode(Node):
             self.every(1.0 / self.p.rate_hz, self.control_step)
 
     def on_pose(self, msg, info: Received) -> None:
+        stamp = stamp_ns(msg.timestamp, "sim/odom timestamp")
         pose = pose_from_msg(msg)
-        if np.all(np.isfinite(pose)):
-            self.pose, self.pose_stamp = pose, msg.timestamp.ToNanoseconds() * 1e-9
+        if not np.all(np.isfinite(pose)):
+            raise InsaneMessage(f"pose {pose} is not finite")
+        finite_coord(pose[0], "pose x"), finite_coord(pose[1], "pose y")
+        self.pose, self.pose_stamp = pose, self.received_stamp(stamp) * 1e-9
 
     def on_map(self, msg, info: Received) -> None:
         try:
+            stamp = stamp_ns(msg.timestamp, "speed map timestamp")
             fields, origin, resolution = msg_to_grid(msg)
             s_max = parse_layer_fields(list(fields))
-        except ValueError as e:
+            layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32)  # not 'ood'
+            check_speed_layers(layers, s_max)
+        except ValueError:
             self.bad_maps += 1
-            self._warn.warn("map", f"dropped speed map: {e}")
-            return
-        layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32)  # not 'ood'
-        layers = np.nan_to_num(layers, nan=-1.0)
+            raise  # counted and logged (once per period) as a rejection on the topic
         self.controller.set_map(layers, origin, resolution, s_max)
-        self.map_stamp = msg.timestamp.ToNanoseconds() * 1e-9
+        self.map_stamp = self.received_stamp(stamp) * 1e-9
 
     def on_goal(self, msg: bw.Goal, info: Received) -> None:
-        goal = (msg.x, msg.y) if np.isfinite(msg.x) and np.isfinite(msg.y) and msg.frame_id != "none" else None
+        # frame "none" clears the goal (the mission has none); any other goal must be a real place
+        goal = None if msg.frame_id == "none" else (finite_coord(msg.x, "goal x"), finite_coord(msg.y, "goal y"))
         if goal != self.controller.goal:
             self.controller.set_goal(goal)
             self.controller.reset()

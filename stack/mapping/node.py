@@ -15,6 +15,7 @@ from stack.mapping.config import MappingConfig
 from stack.mapping.grid import SemanticGrid
 from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.checks import stamp_ns
 from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
 from stack.msgs.grid import msg_to_grid
 from stack.runtime.main import node_main
@@ -47,18 +48,18 @@ class MappingNode(Node):
 
     # ----- inputs --------------------------------------------------------------------------------
     def on_odom(self, msg, info: Received) -> None:
-        self.poses.append((msg.timestamp.ToNanoseconds(), pose_from_msg(msg)))
+        self.poses.append((stamp_ns(msg.timestamp, "sim/odom timestamp"), pose_from_msg(msg)))
         if not self.lockstep:
             self.fuse_ready_scans()
 
     def on_scan(self, msg, info: Received) -> None:
         try:
+            stamp = stamp_ns(msg.timestamp, f"sim/{self.p.node.source} timestamp")
             xyz, labels = msg_to_labelled_points(msg)
-        except ValueError as e:
+        except ValueError:
             self.bad_scans += 1
-            self._warn.warn("scan", f"dropped scan on sim/{self.p.node.source}: {e}")
-            return
-        self.scans.append((msg.timestamp.ToNanoseconds(), xyz, labels))
+            raise  # counted and logged (once per period) as a rejection on the topic
+        self.scans.append((stamp, xyz, labels))
         if not self.lockstep:
             self.fuse_ready_scans()
 

@@ -12,6 +12,8 @@ import numpy as np
 from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 
+from stack.msgs.checks import check_grid_geometry
+
 NumericType = PackedElementField.NumericType
 
 _DTYPE_TO_TYPE: dict[np.dtype, int] = {
@@ -74,7 +76,7 @@ def msg_to_grid(msg: Grid) -> tuple[dict[str, np.ndarray], tuple[float, float], 
     q = msg.pose.orientation
     if not np.allclose([q.x, q.y, q.z], 0.0, atol=1e-9):  # w = 0 (unset) or ±1 both mean identity
         raise ValueError("grid pose must be axis-aligned (identity orientation)")
-    if msg.cell_size.x <= 0 or not np.isclose(msg.cell_size.x, msg.cell_size.y):
+    if not msg.cell_size.x > 0 or not np.isclose(msg.cell_size.x, msg.cell_size.y):
         raise ValueError(f"grid cells must be square and positive, got {msg.cell_size.x}×{msg.cell_size.y}")
     width, cell_stride, row_stride = msg.column_count, msg.cell_stride, msg.row_stride
     if width <= 0 or cell_stride <= 0 or row_stride < width * cell_stride:
@@ -83,6 +85,7 @@ def msg_to_grid(msg: Grid) -> tuple[dict[str, np.ndarray], tuple[float, float], 
     if len(msg.data) % row_stride:
         raise ValueError(f"grid data length {len(msg.data)} is not a multiple of row_stride {row_stride}")
     height = len(msg.data) // row_stride
+    check_grid_geometry(width, height, float(msg.cell_size.x), (msg.pose.position.x, msg.pose.position.y))
     names, formats, offsets = [], [], []
     for field in msg.fields:
         if field.type not in _TYPE_TO_DTYPE:

@@ -27,17 +27,17 @@ from google.protobuf.message import DecodeError, Message
 
 from stack.msgs import NODE_TOPICS, encoding_for, key_expr, lookup_topic, message_class
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.checks import InsaneMessage
 from stack.runtime.guards import Bounds, ClockGuard, Rejected, SeqGuard, check_ack, node_of_ack_key
 from stack.runtime.params import NoParams, ParamSet, to_json
 from stack.runtime.session import ZenohSettings, load_settings, open_session
-from stack.runtime.wire import Header, pack_header, unpack_header
+from stack.runtime.wire import HEADER_SIZE, Header, pack_header, unpack_header
 
 ALIVE = "@alive"
 LOCKSTEP = "@lockstep"
 PARAM = "@param"
 SERVICE = "@srv"
 STATUS_PERIOD_S = 1.0
-IMPLAUSIBLE = Header(0, 0, 0)  # stands for the header of a message whose sequence number is impossible
 STALL_S = 5.0  # a lockstep tick pending this long without being handled: the node reports "stalled"
 
 
@@ -85,15 +85,21 @@ class Subscription:
         # goes through a C-level SimpleQueue, the cheapest cross-thread hand-off CPython has.
         node = self.node
         att = sample.attachment
-        header = unpack_header(att.to_bytes()) if att is not None else None
+        raw_att = att.to_bytes() if att is not None else None
+        header = unpack_header(raw_att)
         if len(self.items) == self.items.maxlen:
             self.dropped += 1
         self.received += 1
         k = (self.key if self.exact else str(sample.key_expr), header.publisher_id) if header is not None else None
-        if k is not None and not node.seq_guard.plausible(k[0], k[1], header.seq):
+        problem = None
+        if raw_att is not None and header is None:
+            problem = f"attachment of {len(raw_att)} bytes is not a {HEADER_SIZE}-byte Bushwhack header"
+        elif k is not None and not node.seq_guard.plausible(k[0], k[1], header.seq):
+            problem = "header sequence number beyond what its publisher can have sent"
+        if problem is not None:
             # a forged or corrupt header must not satisfy (or block) any lockstep barrier; a typed input
-            # drops the message, the recorder (raw) keeps what it heard
-            self.items.append((time.time_ns(), sample, header if self.cls is None else IMPLAUSIBLE))
+            # drops the message (the reason takes the header's place), the recorder (raw) keeps it
+            self.items.append((time.time_ns(), sample, header if self.cls is None else problem))
             node._wakeups.put(self)
             return
         self.items.append((time.time_ns(), sample, header))
@@ -106,8 +112,8 @@ class Subscription:
         node._wakeups.put(self)
 
     def deliver(self, receipt_ns: int, sample: zenoh.Sample, header: Header | None) -> None:  # worker thread
-        if header is IMPLAUSIBLE:
-            self.reject(str(sample.key_expr), "header sequence number beyond what its publisher can have sent")
+        if isinstance(header, str):  # marked on arrival (see _on_sample)
+            self.reject(str(sample.key_expr), header)
             return
         payload = sample.payload.to_bytes()
         encoding = str(sample.encoding)
@@ -136,7 +142,7 @@ class Subscription:
         try:
             self.handler(msg, info)
         except (ValueError, OverflowError) as e:  # Rejected, or a value the handler could not take
-            self.reject(info.key, str(e) if isinstance(e, Rejected) else f"{type(e).__name__}: {e}")
+            self.reject(info.key, str(e) if isinstance(e, (Rejected, InsaneMessage)) else f"{type(e).__name__}: {e}")
             return
         self.handled += 1
 
@@ -418,6 +424,12 @@ class Node:
 
     def now(self) -> float:
         return self.now_ns() * 1e-9
+
+    def received_stamp(self, stamp_ns: int, max_ahead_s: float = 1.0) -> int:
+        """A message stamp as a staleness guard should age it: a stamp more than `max_ahead_s` ahead of
+        this node's clock at receipt counts as receipt time + max_ahead_s, so a future stamp (forged or
+        skewed) cannot keep stale input looking fresh."""
+        return min(stamp_ns, self.now_ns() + int(max_ahead_s * 1e9))
 
     def _on_clock(self, msg: bw.Clock, info: Received) -> None:
         pid = info.header.publisher_id if info.header else 0

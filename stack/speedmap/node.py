@@ -13,6 +13,7 @@ every change is a ParamEvent on speedmap/param_event; in lockstep it updates onc
 
 from __future__ import annotations
 
+import math
 import sys
 
 import numpy as np
@@ -20,6 +21,7 @@ import numpy as np
 from stack.config import ConfigError
 from stack.mapping.gridmsg import msg_to_semantic_grid
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
 from stack.msgs.grid import grid_to_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
@@ -147,19 +149,25 @@ class SpeedMapNode(Node):
     # ----- inputs ----------------------------------------------------------------------------------
     def on_semantic_map(self, msg, info: Received) -> None:
         try:
+            stamp = stamp_ns(msg.timestamp, "semantic map timestamp")
             labels, probs, names, origin, resolution = msg_to_semantic_grid(msg)
+            if probs.size and not (np.isfinite(probs).all() and probs.min() >= 0 and probs.max() <= 1 + 1e-6):
+                raise InsaneMessage("semantic map probabilities must be finite and in [0, 1]")
             mapping = self.class_mapping(list(names))
-        except ValueError as e:
+        except ValueError:
             self.bad_maps += 1
-            self._warn.warn("grid", f"dropped semantic map: {e}")
-            return
-        self.pending = (msg.timestamp.ToNanoseconds(), labels, mapping, origin, resolution)
+            raise  # counted and logged (once per period) as a rejection on the topic
+        self.pending = (stamp, labels, mapping, origin, resolution)
         if not self.lockstep:
             self.publish_pending()
 
     def on_speed_sample(self, msg: bw.SpeedSample, info: Received) -> None:
         if not self.p.online_beta.enabled:
             return
+        check_int_stamp(msg.stamp_ns)
+        if not all(math.isfinite(v) and abs(v) < 1e3 for v in (msg.commanded_speed, msg.realized_speed,
+                                                                 msg.commanded_yaw_rate)):
+            raise InsaneMessage("speed sample: speeds and yaw rate must be finite and below 1000")
         self.samples.append((msg.stamp_ns * 1e-9, msg.commanded_speed, msg.realized_speed,
                              self.sample_class(msg.terrain_name), msg.commanded_yaw_rate))
         if not self.lockstep:
