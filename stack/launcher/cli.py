@@ -8,6 +8,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import signal
 import sys
 import time
@@ -32,6 +33,8 @@ def add_launch(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--status-period", type=float, default=10.0,
                    help="seconds between status tables when not on a terminal (default 10)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, start nothing")
+    p.add_argument("--allow-duplicate", action="store_true",
+                   help="start even if a launch of this name is already running in the namespace (they will mix)")
     p.set_defaults(func=cmd_launch)
 
 
@@ -68,10 +71,20 @@ def cmd_launch(args: argparse.Namespace) -> int:
         print(_plan(spec))
         return 0
     from stack.launcher.supervisor import Launcher  # imports zenoh (through the runtime): only when launching
+    from stack.runtime.unique import ENV_REPLACES, DuplicateNode
 
+    if args.allow_duplicate:  # asked for: the launcher and its modules skip the duplicate-id check
+        os.environ[ENV_REPLACES] = "1"
     run_dir = _run_dir(spec)
     console = Console(show_table=not args.quiet)
-    launcher = Launcher(spec, run_dir, console, status_period_s=args.status_period)
+    try:
+        launcher = Launcher(spec, run_dir, console, status_period_s=args.status_period)
+    except DuplicateNode as e:
+        shutil.rmtree(run_dir, ignore_errors=True)
+        print(f"bushwhack launch: another launch is running: {e}; use --allow-duplicate to start anyway",
+              file=sys.stderr)
+        print("nothing was started", file=sys.stderr)
+        return 2
     launcher.write_resolved()
     launcher.log.info("launching %s (robot %s, %s): %d modules, logs in %s", spec.file, spec.robot, spec.time,
                       len(spec.modules), run_dir)

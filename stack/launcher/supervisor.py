@@ -26,6 +26,7 @@ from stack.launcher.swap import Swap
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.node import Node, Received
 from stack.runtime.session import ZenohSettings, load_settings
+from stack.runtime.unique import ENV_REPLACES
 
 SUPERVISE_PERIOD_S = 0.05
 STABLE_S = 10.0          # alive this long → the consecutive-restart count starts again
@@ -189,8 +190,10 @@ class Launcher(Node):
     def _finish(self, ticket: int, ok: bool, message: str) -> None:
         self.results[ticket] = {"done": True, "ok": ok, "message": message}
 
-    def _spawn(self, run: ModuleRun, spec: ModuleSpec) -> Instance | None:
+    def _spawn(self, run: ModuleRun, spec: ModuleSpec, replaces: bool = False) -> Instance | None:
         env = {**os.environ, **self.spec.child_env(spec)}
+        if replaces:  # a swap's new instance starts beside the old one under the same id, on purpose
+            env[ENV_REPLACES] = "1"
         run.instances_started += 1
         if run.first_start_order is None:
             self._start_counter += 1
@@ -418,7 +421,7 @@ class Launcher(Node):
         self.announce(run, bw.NodeEvent.SWAP_BEGIN, f"pid {run.instance.pid} → {target.describe()}",
                       run.instance.pid, spec=target)
         self.log.info("%s: swap begins: %s → %s", run.id, run.spec.describe(), target.describe())
-        new = self._spawn(run, target)
+        new = self._spawn(run, target, replaces=True)
         if new is None:
             self._finish(ticket, False, "could not start the new process")
             self.announce(run, bw.NodeEvent.SWAP_FAILED, "could not start the new process", spec=target)

@@ -58,6 +58,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"bushwhack record: configuration error: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:  # DuplicateNode: a recorder of this id is already running here
+        print(f"bushwhack record: {e}", file=sys.stderr)
+        return 2
     if node.error:
         node.close()
         return _exit(f"bushwhack record: {node.error}", 1)
@@ -143,7 +146,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         options = play_options(args)
         player = Player(args.log, options, args.name, robot=args.robot, zenoh_config=args.zenoh,
                         progress=not args.quiet, keyboard=not args.no_keys)
-    except (LogError, ValueError) as e:
+    except (RuntimeError, ValueError) as e:  # LogError, a bad option, DuplicateNode
         print(f"bushwhack replay: {e}", file=sys.stderr)
         return 2
     if player.playback.skipped_actuators and not args.quiet:

@@ -23,6 +23,7 @@ from stack.record.splitset import continuation, new_set_id
 from stack.record.writer import Item, LogWriter, RecordError, WriterOptions
 from stack.runtime.main import node_arg_parser
 from stack.runtime.node import Node, Received, install_signal_handlers
+from stack.runtime.unique import DuplicateNode
 
 DEFAULT_PARAMS = "recorder.yaml"
 LIVE_PARAMS = ("include", "exclude")
@@ -187,6 +188,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         zenoh_config=args.zenoh, time_source=args.time)
     except ConfigError as e:
         print(f"recorder: configuration error: {e}", file=sys.stderr)
+        return 2
+    except DuplicateNode as e:
+        print(f"recorder: {e}", file=sys.stderr)
         return 2
     if node.error:
         node.close()

@@ -25,9 +25,8 @@ def add_nodes(sub: argparse._SubParsersAction) -> None:
 
 def cmd_nodes(args: argparse.Namespace) -> int:
     with GraphClient(args.robot, args.zenoh) as c:
-        alive = c.alive()
+        alive, statuses = c.alive_with_status()  # waits for every alive token's status
         lockstep = set(c.lockstep_participants())
-        statuses = c.statuses() if alive else {}
     rows = []
     for name in alive:
         st = statuses.get(name)

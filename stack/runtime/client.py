@@ -75,6 +75,38 @@ class GraphClient:
         sub.undeclare()
         return out
 
+    def alive_with_status(self, max_wait_s: float = 4.0) -> tuple[list[str], dict[str, bw.NodeStatus]]:
+        """Every alive node and its status. A session that has just opened may not have heard of every
+        peer's token yet: liveliness is asked again while listening, for at least one status period,
+        until every node found has reported its status (or `max_wait_s`)."""
+        out: dict[str, bw.NodeStatus] = {}
+        lock = threading.Lock()
+
+        def on(sample: zenoh.Sample) -> None:
+            msg = bw.NodeStatus()
+            try:
+                msg.ParseFromString(sample.payload.to_bytes())
+            except DecodeError:
+                return
+            with lock:
+                out[msg.node] = msg
+        sub = self.session.declare_subscriber(self.key("*/status"), on)
+        start = time.monotonic()
+        names: set[str] = set()
+        try:
+            while True:
+                names |= set(self.alive(0.3))
+                elapsed = time.monotonic() - start
+                with lock:
+                    complete = names <= set(out)
+                if (complete and elapsed >= 1.2) or elapsed >= max_wait_s:
+                    break
+                time.sleep(0.1)
+        finally:
+            sub.undeclare()
+        with lock:
+            return sorted(names), dict(out)
+
     def topics(self, listen_s: float = 2.0) -> list[dict[str, Any]]:
         """Every key heard under the namespace within `listen_s`: type, count, rate, bytes, lost."""
         stats: dict[str, dict[str, Any]] = defaultdict(lambda: {"count": 0, "bytes": 0, "type": "", "lost": 0,

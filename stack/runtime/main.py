@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 from stack.config import ConfigError, parse_override
 from stack.runtime.node import Node, install_signal_handlers
+from stack.runtime.unique import DuplicateNode
 
 
 def node_arg_parser(prog: str) -> argparse.ArgumentParser:
@@ -43,6 +44,9 @@ def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: 
                         time_source=args.time, **extra)
     except ConfigError as e:
         print(f"{node_cls.module}: configuration error: {e}", file=sys.stderr)
+        return 2
+    except DuplicateNode as e:
+        print(f"{node_cls.module}: {e}", file=sys.stderr)
         return 2
     install_signal_handlers(node)
     logging.getLogger().addHandler(node.log.handlers[0])  # library logs reach the log topic too

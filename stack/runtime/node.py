@@ -31,6 +31,7 @@ from stack.msgs.checks import InsaneMessage
 from stack.runtime.guards import Bounds, ClockGuard, Rejected, SeqGuard, check_ack, node_of_ack_key
 from stack.runtime.params import NoParams, ParamSet, to_json
 from stack.runtime.session import ZenohSettings, load_settings, open_session
+from stack.runtime.unique import DuplicateNode, ensure_unique
 from stack.runtime.wire import HEADER_SIZE, Header, pack_header, unpack_header
 
 ALIVE = "@alive"
@@ -311,6 +312,12 @@ class Node:
         self._zobjects: list[Any] = []
         self._last_status = time.monotonic()
         self.session = open_session(zenoh_settings or load_settings(zenoh_config))
+        try:
+            ensure_unique(self.session, self.key(f"{ALIVE}/{self.name}"), f"node '{self.name}' in namespace "
+                          f"'{self.robot}'", time.monotonic())
+        except DuplicateNode:
+            self.session.close()
+            raise
         self._log_pub = self.publisher(f"{self.name}/log")
         self._status_pub = self.publisher(f"{self.name}/status")
         self._param_pub = self.publisher(f"{self.name}/param_event")
