@@ -68,6 +68,12 @@ def cmd_launch(args: argparse.Namespace) -> int:
         print("nothing was started", file=sys.stderr)
         return 2
     if args.check:
+        from stack.launcher.paramcheck import check_params
+        problems = check_params(spec)
+        if problems:
+            print("\n".join(f"bushwhack launch: {p}" for p in problems), file=sys.stderr)
+            print("nothing was started", file=sys.stderr)
+            return 2
         print(_plan(spec))
         return 0
     from stack.launcher.supervisor import Launcher  # imports zenoh (through the runtime): only when launching

@@ -63,7 +63,7 @@ class Player(Node):
         self.loops = 0
         # --loop: each pass is shifted past the last one (stamps and ticks), so sim time keeps advancing
         self._loop_shift_ns = self._loop_tick_shift = 0
-        self._last_stamp_ns, self._last_tick = 0, -1
+        self._last_stamp_ns, self._last_clock_ns, self._last_tick = 0, None, -1
         self.position_ns = self.playback.start_ns
         self._anchor_wall, self._anchor_log = time.monotonic(), self.playback.start_ns
         self._last_progress = 0.0
@@ -157,7 +157,8 @@ class Player(Node):
             period_ns = int(1e9 / self.options.clock_hz) if self.options.clock_hz > 0 else 50_000_000
             first = next((e for e in self.playback.events() if e.is_clock), None)
             first_stamp, first_tick = (self._first_clock(first) if first is not None else (0, 0))
-            self._loop_shift_ns = self._last_stamp_ns + period_ns - first_stamp
+            last = self._last_clock_ns if self._last_clock_ns is not None else self._last_stamp_ns
+            self._loop_shift_ns = last + period_ns - first_stamp  # the next pass starts one period on
             self._loop_tick_shift = self._last_tick + 1 - first_tick
         for event in self.playback.events():
             if not self._wait_turn(event):
@@ -221,7 +222,7 @@ class Player(Node):
                 return
         msg.stamp_ns += self._loop_shift_ns
         msg.tick += self._loop_tick_shift
-        self._last_stamp_ns = max(self._last_stamp_ns, msg.stamp_ns)
+        self._last_clock_ns = msg.stamp_ns if self._last_clock_ns is None else max(self._last_clock_ns, msg.stamp_ns)
         self._last_tick = max(self._last_tick, msg.tick)
         if self.coordinator is not None:
             self.coordinator.tick(msg.tick, msg.stamp_ns)

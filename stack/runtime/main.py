@@ -36,6 +36,7 @@ def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
     args = node_arg_parser(node_cls.module).parse_args(argv)
+    label = args.name or os.environ.get("BW_NODE") or node_cls.module  # the id the user knows it by
     try:
         overrides = dict(parse_override(s) for s in args.set)
         node = node_cls(args.name, robot=args.robot, params_file=args.params, overrides=overrides,
@@ -43,10 +44,10 @@ def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: 
                         after=None if args.after is None else [a for a in args.after.split(",") if a],
                         time_source=args.time, **extra)
     except ConfigError as e:
-        print(f"{node_cls.module}: configuration error: {e}", file=sys.stderr)
+        print(f"{label}: configuration error: {e}", file=sys.stderr)
         return 2
     except DuplicateNode as e:
-        print(f"{node_cls.module}: {e}", file=sys.stderr)
+        print(f"{label}: {e}", file=sys.stderr)
         return 2
     install_signal_handlers(node)
     logging.getLogger().addHandler(node.log.handlers[0])  # library logs reach the log topic too

@@ -329,6 +329,9 @@ class Node:
             self.subscribe("sim/clock", self._on_clock, queue="fifo", depth=4096)
         for dep in self.after:
             self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
+        self._deps_gone: set[str] = set()  # `after` nodes whose lockstep token went away (exited): not waited for
+        if self.after and self.lockstep:
+            self.watch_alive(self._on_dep_token, LOCKSTEP)
         self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM}"), self._on_param_query))
         self.every(STATUS_PERIOD_S, self._publish_status)
         self._token = self._lock_token = None
@@ -484,6 +487,16 @@ class Node:
             self._acked[dep] = (msg.tick, pid, list(msg.published))
         self._run_ready_ticks()
 
+    def _on_dep_token(self, name: str, alive: bool) -> None:
+        if name not in self.after:
+            return
+        if alive:
+            self._deps_gone.discard(name)
+        else:  # e.g. the mission exited when done: waiting for its acks would hold every later tick
+            self._deps_gone.add(name)
+            self.log.info("lockstep: '%s' has left; ticks no longer wait for it", name)
+            self._run_ready_ticks()
+
     def has_seen(self, publisher_id: int, published: list, table: dict | None = None) -> bool:
         """True when every listed (key, seq) this node subscribes to has reached `table`
         (default: handled). Keys the node does not subscribe are ignored."""
@@ -528,6 +541,8 @@ class Node:
             if not forced and not self.has_seen(clock_pid, clock_published):
                 return
             for dep in self.after:
+                if dep in self._deps_gone:
+                    continue
                 dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
                 if dep_tick < tick or not (forced or self.has_seen(dep_pid, dep_published)):
                     return
@@ -561,7 +576,7 @@ class Node:
         try:
             new, old = self.params.propose(name, value)
         except (KeyError, ValueError) as e:
-            return False, str(e).strip("'\"")
+            return False, _reason(e)
         previous = self.params.values
         self.params.commit(new)
         new_value = self.params.get(name)
@@ -585,7 +600,7 @@ class Node:
                         {"ok": True, "node": self.name, "name": params.get("name", ""),
                          "value": self.params.get(params.get("name", ""))})
             except KeyError as e:
-                body = {"ok": False, "error": str(e).strip("'\"")}
+                body = {"ok": False, "error": _reason(e)}
             _reply_json(query, body)
             return
 
@@ -756,6 +771,12 @@ class Node:
     def __exit__(self, *exc: object) -> None:
         self.stop()
         self.close()
+
+
+def _reason(e: Exception) -> str:
+    """The text of an error; a KeyError's str() is the repr of its message (quotes added), so take the
+    message itself rather than stripping quotes (that ate the closing quote of "got 'NaN'")."""
+    return str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)
 
 
 def _env_bool(name: str) -> bool:
