@@ -78,7 +78,7 @@ def test_forged_clocks_and_acks_are_rejected_counted_and_lockstep_goes_on(robot)
             assert down.ticks_with_input == [(t, str(t)) for t in range(1, 16)]
             assert up.stats()["sim/clock"]["rejected"] == 3 and down.stats()["sim/clock"]["rejected"] == 3
             assert coord.rejected >= 2  # the 2^63 ack on mapping/ack and the tick-7 ack on forger/ack
-            assert up.state() == down.state() == "running"
+            assert up.reported_state() == down.reported_state() == "running"
             assert up.now_ns() == 15 * 50_000_000
     finally:
         sim.close()

@@ -262,7 +262,7 @@ class Node:
     Params: type = NoParams
     params_section: str | None = None  # read only this top-level section of the parameter file
     drives_clock: bool = False  # the simulator / player: publishes sim/clock, never acknowledges it
-    stall_s: float = STALL_S  # see state()
+    stall_s: float = STALL_S  # see reported_state()
 
     def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
                  overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
@@ -708,13 +708,13 @@ class Node:
     def _publish_status(self) -> None:
         now = time.monotonic()
         dt, self._last_status = now - self._last_status, now
-        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.state(),
+        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.reported_state(),
                             pid=os.getpid(), uptime_s=now - self.started_wall)
         msg.topics.extend([s.stats(dt) for s in self._subs] +
                           [p.stats(dt) for p in self._pubs.values() if p is not self._status_pub])
         self._status_pub.publish(msg)
 
-    def state(self) -> str:
+    def reported_state(self) -> str:
         """The lifecycle state, or "stalled": a lockstep tick has waited STALL_S without being handled."""
         stalled = (self.lifecycle == "running" and bool(self._tick_pending)
                    and time.monotonic() - self._progress_at > self.stall_s)

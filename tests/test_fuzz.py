@@ -1,0 +1,202 @@
+"""Fuzzing a running stack: random, malformed and decodable-but-insane messages on every catalog topic
+and every per-node topic. Afterwards every module is alive and running, the rejection counters have
+moved, and the robot still drives to a fresh goal.
+
+The stack: the real mapping (ground-truth source), speed map (a small untrained model), controller and
+mission nodes, each with its own Zenoh session, around a kinematic stand-in for the simulator that
+publishes odometry, the true pose and an all-dirt truth map. Bounded: a few hundred messages per case.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+from google.protobuf.descriptor import FieldDescriptor as FD
+
+from stack.control.mission_node import MissionNode
+from stack.control.node import ControllerNode
+from stack.mapping.node import MappingNode
+from stack.msgs import CATALOG, NODE_TOPICS, encoding_for, message_class
+from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.grid import grid_to_msg
+from stack.runtime.client import GraphClient
+from stack.runtime.node import Node
+from stack.runtime.wire import pack_header
+from stack.speedmap.model import SpeedModel
+from stack.speedmap.node import SpeedMapNode
+from tests.conftest import Spinning, wait_until
+from tests.test_control_nodes import KinematicSim
+
+DOUBLES = [math.nan, math.inf, -math.inf, 1e30, -1e300, 5e-324, 0.0, 1.0]
+INTS = {FD.TYPE_INT64: [2**63 - 1, -2**63, 0, 1 << 40], FD.TYPE_SINT64: [2**63 - 1, -2**63],
+        FD.TYPE_SFIXED64: [2**63 - 1, -2**63], FD.TYPE_UINT64: [2**64 - 1, 1 << 63, 0, 1 << 60],
+        FD.TYPE_FIXED64: [2**64 - 1, 0], FD.TYPE_INT32: [2**31 - 1, -2**31, 0], FD.TYPE_SINT32: [2**31 - 1, -2**31],
+        FD.TYPE_SFIXED32: [2**31 - 1, -2**31], FD.TYPE_UINT32: [2**32 - 1, 0, 10**9], FD.TYPE_FIXED32: [2**32 - 1],
+        FD.TYPE_ENUM: [0, 1, 99, -5]}
+STRINGS = ["", "none", "x" * 2000, "\x00", "speed@0-1e30", "p_dirt", "label", "world"]
+
+
+def _repeated(field) -> bool:
+    return field.is_repeated if hasattr(field, "is_repeated") else field.label == FD.LABEL_REPEATED
+
+
+def insane(cls, rng: random.Random):
+    """A message of `cls` with every field set to an extreme or nonsensical (but encodable) value."""
+    msg = cls()
+    _fill(msg, rng, 0)
+    return msg
+
+
+def _fill(msg, rng: random.Random, depth: int) -> None:
+    for field in msg.DESCRIPTOR.fields:
+        count = rng.randint(0, 3) if _repeated(field) else 1
+        for _ in range(count):
+            if field.type == FD.TYPE_MESSAGE:
+                if depth > 3:
+                    continue
+                target = getattr(msg, field.name)
+                sub = target.add() if _repeated(field) else target
+                if field.message_type.full_name == "google.protobuf.Timestamp":
+                    sub.seconds, sub.nanos = rng.choice([2**40, -2**40, 0, 1]), rng.choice([0, 999_999_999])
+                elif field.message_type.full_name.startswith(("foxglove.", "bushwhack.")):
+                    _fill(sub, rng, depth + 1)
+                continue
+            if field.type in (FD.TYPE_DOUBLE, FD.TYPE_FLOAT):
+                value = rng.choice(DOUBLES)
+                if field.type == FD.TYPE_FLOAT and abs(value) > 3e38 and math.isfinite(value):
+                    value = math.copysign(math.inf, value)
+            elif field.type == FD.TYPE_BOOL:
+                value = rng.random() < 0.5
+            elif field.type == FD.TYPE_STRING:
+                value = rng.choice(STRINGS)
+            elif field.type == FD.TYPE_BYTES:
+                value = rng.choice([b"", rng.randbytes(37), b"\x00" * 4096])
+            else:
+                value = rng.choice(INTS[field.type])
+            if _repeated(field):
+                getattr(msg, field.name).append(value)
+            else:
+                setattr(msg, field.name, value)
+
+
+def special_cases() -> dict[str, list]:
+    """Insane messages the generic generator is unlikely to build, for the topics the issue names."""
+    huge = grid_to_msg({"label": np.zeros((2, 2), np.int8)}, (0.0, 0.0), 0.4, "odom", 0)
+    huge.column_count, huge.row_stride, huge.data = 10**9, 10**9, b""
+    nan_map = grid_to_msg({"speed@0.00-5.00": np.full((4, 4), np.nan, np.float32)}, (0.0, 0.0), 0.4, "odom", 0)
+    return {"mapping/semantic_map": [huge], "speedmap/speed_map": [huge, nan_map], "sim/truth_map": [huge],
+            "sim/clock": [bw.Clock(tick=(1 << 63) - 1, stamp_ns=10**18)],
+            "mission/goal": [bw.Goal(frame_id="world", x=math.nan, y=0.0), bw.Goal(frame_id="world", x=1e30)]}
+
+
+class Fuzzer:
+    """Puts payloads straight on the node's session, with headers and attachments of its choosing."""
+
+    def __init__(self, node: Node, rng: random.Random):
+        self.node, self.rng, self.seq = node, rng, {}
+        self.sent = 0
+
+    def put(self, key: str, payload: bytes, encoding: str, attachment: bytes | None) -> None:
+        self.node.session.put(key, payload, encoding=encoding, attachment=attachment)
+        self.sent += 1
+
+    def header(self, key: str, pid: int = 0xF0220) -> bytes:
+        self.seq[key] = self.seq.get(key, 0) + 1
+        return pack_header(self.rng.choice([0, 2**63 - 1, -2**63, 10**18]), self.seq[key], pid)
+
+    def topic(self, key: str, type_name: str, extra: list, per_case: int) -> None:
+        cls, enc, rng = message_class(type_name), encoding_for(type_name), self.rng
+        for _ in range(per_case):
+            self.put(key, rng.randbytes(rng.randint(0, 300)), enc, self.header(key))           # garbage
+            self.put(key, insane(cls, rng).SerializeToString(), enc, self.header(key))         # insane
+            good = cls().SerializeToString()
+            self.put(key, good, rng.choice(["text/plain", "application/protobuf;bushwhack.Clock", ""]),
+                     self.header(key))                                                         # wrong type
+            self.put(key, good, enc, rng.choice([b"", b"abc", rng.randbytes(64 * 1024)]))   # bad attachment
+            self.put(key, good, enc, pack_header(0, 1 << 60, rng.randrange(1 << 32)))        # impossible seq
+        for msg in extra:
+            self.put(key, msg.SerializeToString(), enc, self.header(key))
+
+
+class TruthSim(KinematicSim):
+    """The kinematic stand-in plus an all-dirt truth map, so the real mapping and speed map run."""
+
+    def setup(self) -> None:
+        super().setup()
+        self.truth_map = self.publisher("truth_map")
+        self.every(0.5, self.publish_truth)
+
+    def on_cmd(self, msg: bw.WheelCommand, info) -> None:
+        if math.isfinite(msg.left) and math.isfinite(msg.right):  # the real simulator clamps; so does this one
+            limit = self.geometry.max_wheel_speed
+            super().on_cmd(bw.WheelCommand(left=float(np.clip(msg.left, -limit, limit)),
+                                           right=float(np.clip(msg.right, -limit, limit))), info)
+
+    def publish_truth(self) -> None:
+        stamp = self.now_ns()
+        self.truth_map.publish(grid_to_msg({"label": np.zeros((200, 200), np.int8)}, (-40.0, -40.0), 0.4, "world",
+                                           stamp), stamp)
+
+
+def _run_fuzz(robot: str, tmp_path, per_case: int, seed: int) -> None:
+    model = tmp_path / "model.pt"
+    SpeedModel(["dirt", "vegetation"], seed=1).save(model)
+    statuses: list[bw.NavStatus] = []
+    sim = TruthSim(robot=robot)
+    nodes = [sim, MappingNode(robot=robot, overrides={"node.source": "ground_truth", "node.rate_hz": 5.0}),
+             SpeedMapNode(robot=robot, overrides={"model_path": str(model), "beta": 0.0}),
+             ControllerNode(robot=robot, overrides={"mppi.num_rollouts": 200, "mppi.horizon_steps": 40}),
+             MissionNode(robot=robot, overrides={"goals": [], "timeout": 60.0}),
+             Node("fuzzer", robot=robot)]
+    modules = nodes[1:5]
+    fuzz_node = nodes[-1]
+    fuzz_node.subscribe("mission/nav_status", lambda m, _: statuses.append(m), queue="fifo", depth=10000)
+    fuzzer = Fuzzer(fuzz_node, random.Random(seed))
+    with Spinning(*nodes):
+        with GraphClient(robot) as c:
+            assert wait_until(lambda: {"mapping", "speedmap", "control", "mission"} <= set(c.alive(0.3)), 20)
+        pids = {n.name: n.publisher_id for n in modules}
+        extra = special_cases()
+        for path, spec in CATALOG.items():
+            fuzzer.topic(fuzz_node.key(path), spec.type, extra.get(path, []), per_case)
+        for name in ("mapping", "speedmap", "control", "mission", "sim"):
+            for topic, spec in NODE_TOPICS.items():
+                fuzzer.topic(fuzz_node.key(f"{name}/{topic}"), spec.type, [], max(1, per_case // 2))
+        assert fuzzer.sent > 500
+
+        def refused(node: Node) -> int:
+            return sum(s["decode_errors"] + s["rejected"] for s in node.stats().values())
+        # every module counted what it refused (each subscription hears 5 bad cases × per_case + extras)
+        assert wait_until(lambda: all(refused(n) >= 2 * per_case for n in modules), 20), \
+            {n.name: n.stats() for n in modules}
+        assert all(s["rejected"] > 0 for n in modules for s in n.stats().values() if s["received"] > 1)
+        # every module alive and still running (no worker died, nothing was replaced)
+        assert all(n.reported_state() == "running" for n in modules)
+        assert {n.name: n.publisher_id for n in modules} == pids
+        with GraphClient(robot) as c:
+            assert {"mapping", "speedmap", "control", "mission"} <= set(c.alive(0.5))
+            def healthy() -> bool:  # running, and still publishing at its rate (mapping 5 Hz, control 20 Hz)
+                st = c.statuses(1.2)
+                rate = {(n, t.topic): t.rate_hz for n, s in st.items() for t in s.topics if t.publisher}
+                return (all(st[n].state == "running" for n in pids if n in st) and set(pids) <= set(st)
+                        and rate.get(("mapping", "mapping/semantic_map"), 0) > 2.5
+                        and rate.get(("control", "control/wheel_cmd"), 0) > 10)
+            assert wait_until(healthy, 15)
+            # the robot drives to a fresh goal afterwards
+            start = tuple(sim.state[:2])
+            goal = [float(start[0] + 6.0), float(start[1] + 2.0)]
+            assert c.call("mission", "goal", {"goals": [goal]}, 5.0)["ok"]
+        assert wait_until(lambda: any(s.state == bw.NavStatus.SUCCEEDED and abs(s.goal_x - goal[0]) < 1e-9
+                                      for s in statuses), 40), statuses[-1] if statuses else "no status"
+
+
+def test_fuzzed_stack_stays_alive_counts_rejections_and_still_drives(robot, tmp_path):
+    _run_fuzz(robot, tmp_path, per_case=4, seed=15)
+
+
+@pytest.mark.slow
+def test_fuzzed_stack_long(robot, tmp_path):
+    _run_fuzz(robot, tmp_path, per_case=40, seed=1515)
