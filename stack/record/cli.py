@@ -58,6 +58,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     except ConfigError as e:
         print(f"bushwhack record: configuration error: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:  # DuplicateNode: a recorder of this id is already running here
+        print(f"bushwhack record: {e}", file=sys.stderr)
+        return 2
     if node.error:
         node.close()
         return _exit(f"bushwhack record: {node.error}", 1)
@@ -143,7 +146,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         options = play_options(args)
         player = Player(args.log, options, args.name, robot=args.robot, zenoh_config=args.zenoh,
                         progress=not args.quiet, keyboard=not args.no_keys)
-    except (LogError, ValueError) as e:
+    except (RuntimeError, ValueError) as e:  # LogError, a bad option, DuplicateNode
         print(f"bushwhack replay: {e}", file=sys.stderr)
         return 2
     if player.playback.skipped_actuators and not args.quiet:
@@ -266,6 +269,17 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_recover(args: argparse.Namespace) -> int:
     from stack.record.recover import recover
+    from stack.record.splitset import members, recover_set
+    if len(members(args.log)) > 1:
+        try:
+            joined = recover_set(args.log, args.output)
+        except LogError as e:
+            return _fail("recover", e)
+        print(json.dumps(joined, indent=2) if args.json else
+              f"recovered {joined['messages']} messages from {len(joined['members'])} files of the split set "
+              f"to {joined['output']}" + ("" if joined["complete"] else "; " + "; ".join(
+                  f"{r['source']}: {r['reason'] or 'no footer'}" for r in joined["members"] if not r["complete"])))
+        return 0 if joined["messages"] else 1
     try:
         report = recover(args.log, args.output)
     except LogError as e:

@@ -27,15 +27,19 @@ from google.protobuf.message import DecodeError, Message
 
 from stack.msgs import NODE_TOPICS, encoding_for, key_expr, lookup_topic, message_class
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.checks import InsaneMessage
+from stack.runtime.guards import Bounds, ClockGuard, Rejected, SeqGuard, check_ack, node_of_ack_key
 from stack.runtime.params import NoParams, ParamSet, to_json
 from stack.runtime.session import ZenohSettings, load_settings, open_session
-from stack.runtime.wire import Header, pack_header, unpack_header
+from stack.runtime.unique import DuplicateNode, ensure_unique
+from stack.runtime.wire import HEADER_SIZE, Header, pack_header, unpack_header
 
 ALIVE = "@alive"
 LOCKSTEP = "@lockstep"
 PARAM = "@param"
 SERVICE = "@srv"
 STATUS_PERIOD_S = 1.0
+STALL_S = 5.0  # a lockstep tick pending this long without being handled: the node reports "stalled"
 
 
 class RateLimitedWarning:
@@ -71,7 +75,7 @@ class Subscription:
         self.node, self.key, self.cls, self.handler = node, key, cls, handler
         self.queue_policy, self.label = queue, label
         self.items: deque = deque(maxlen=max(1, depth))
-        self.received = self.dropped = self.decode_errors = self.handled = 0
+        self.received = self.dropped = self.decode_errors = self.handled = self.rejected = 0
         self._last_count, self._rate = 0, 0.0
         self.expected_encoding = encoding_for(cls) if cls is not None else None
         self.exact = "*" not in key
@@ -82,13 +86,25 @@ class Subscription:
         # goes through a C-level SimpleQueue, the cheapest cross-thread hand-off CPython has.
         node = self.node
         att = sample.attachment
-        header = unpack_header(att.to_bytes()) if att is not None else None
+        raw_att = att.to_bytes() if att is not None else None
+        header = unpack_header(raw_att)
         if len(self.items) == self.items.maxlen:
             self.dropped += 1
         self.received += 1
+        k = (self.key if self.exact else str(sample.key_expr), header.publisher_id) if header is not None else None
+        problem = None
+        if raw_att is not None and header is None:
+            problem = f"attachment of {len(raw_att)} bytes is not a {HEADER_SIZE}-byte Bushwhack header"
+        elif k is not None and not node.seq_guard.plausible(k[0], k[1], header.seq):
+            problem = "header sequence number beyond what its publisher can have sent"
+        if problem is not None:
+            # a forged or corrupt header must not satisfy (or block) any lockstep barrier; a typed input
+            # drops the message (the reason takes the header's place), the recorder (raw) keeps it
+            self.items.append((time.time_ns(), sample, header if self.cls is None else problem))
+            node._wakeups.put(self)
+            return
         self.items.append((time.time_ns(), sample, header))
-        if header is not None:
-            k = (self.key if self.exact else str(sample.key_expr), header.publisher_id)
+        if k is not None:
             if header.seq > node._seq_enqueued.get(k, 0):
                 node._seq_enqueued[k] = header.seq
                 if node._seq_waiters:
@@ -97,6 +113,9 @@ class Subscription:
         node._wakeups.put(self)
 
     def deliver(self, receipt_ns: int, sample: zenoh.Sample, header: Header | None) -> None:  # worker thread
+        if isinstance(header, str):  # marked on arrival (see _on_sample)
+            self.reject(str(sample.key_expr), header)
+            return
         payload = sample.payload.to_bytes()
         encoding = str(sample.encoding)
         info = Received(self.key if self.exact else str(sample.key_expr), header, receipt_ns, encoding)
@@ -121,8 +140,18 @@ class Subscription:
             self.node._warn.warn(f"decode:{self.key}", f"dropped malformed {self.cls.DESCRIPTOR.full_name} on "
                                  f"'{info.key}' ({len(payload)} bytes): {e}")
             return
-        self.handler(msg, info)
+        try:
+            self.handler(msg, info)
+        except (ValueError, OverflowError) as e:  # Rejected, or a value the handler could not take
+            self.reject(info.key, str(e) if isinstance(e, (Rejected, InsaneMessage)) else f"{type(e).__name__}: {e}")
+            return
         self.handled += 1
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count a message that decoded but is not sane; one warning per topic per period."""
+        self.rejected += 1
+        self.node._warn.warn(f"rejected:{self.key}", f"rejected message on '{key}': {reason} "
+                             f"({self.rejected} rejected on {self.label})")
 
     def drain(self) -> int:
         """Handle every message still queued (e.g. at shutdown, after the worker stopped); returns how many."""
@@ -137,7 +166,7 @@ class Subscription:
         rate = (self.received - self._last_count) / dt if dt > 0 else 0.0
         self._last_count = self.received
         return bw.TopicStats(topic=self.label, publisher=False, count=self.received, rate_hz=rate,
-                             dropped=self.dropped, decode_errors=self.decode_errors)
+                             dropped=self.dropped, decode_errors=self.decode_errors + self.rejected)
 
     def close(self) -> None:
         try:
@@ -233,6 +262,7 @@ class Node:
     Params: type = NoParams
     params_section: str | None = None  # read only this top-level section of the parameter file
     drives_clock: bool = False  # the simulator / player: publishes sim/clock, never acknowledges it
+    stall_s: float = STALL_S  # see reported_state()
 
     def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
                  overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
@@ -271,11 +301,23 @@ class Node:
         self._forced_ticks: set[int] = set()
         self._last_ack: bw.TickAck | None = None
         self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
+        self.bounds = Bounds()
+        self.clock_guard = ClockGuard(self.bounds)
+        self.seq_guard = SeqGuard(self.bounds)
+        self._progress_at = time.monotonic()  # last lockstep tick handled (for the "stalled" state)
+        self._stalled_reported = False
+        self._failures_seen: set[str] = set()
         self._seq_enqueued: dict[tuple[str, int], int] = {}
         self._seq_handled: dict[tuple[str, int], int] = {}
         self._zobjects: list[Any] = []
         self._last_status = time.monotonic()
         self.session = open_session(zenoh_settings or load_settings(zenoh_config))
+        try:
+            ensure_unique(self.session, self.key(f"{ALIVE}/{self.name}"), f"node '{self.name}' in namespace "
+                          f"'{self.robot}'", time.monotonic())
+        except DuplicateNode:
+            self.session.close()
+            raise
         self._log_pub = self.publisher(f"{self.name}/log")
         self._status_pub = self.publisher(f"{self.name}/status")
         self._param_pub = self.publisher(f"{self.name}/param_event")
@@ -287,6 +329,9 @@ class Node:
             self.subscribe("sim/clock", self._on_clock, queue="fifo", depth=4096)
         for dep in self.after:
             self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
+        self._deps_gone: set[str] = set()  # `after` nodes whose lockstep token went away (exited): not waited for
+        if self.after and self.lockstep:
+            self.watch_alive(self._on_dep_token, LOCKSTEP)
         self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM}"), self._on_param_query))
         self.every(STATUS_PERIOD_S, self._publish_status)
         self._token = self._lock_token = None
@@ -390,7 +435,23 @@ class Node:
     def now(self) -> float:
         return self.now_ns() * 1e-9
 
+    def received_stamp(self, stamp_ns: int, max_ahead_s: float = 1.0) -> int:
+        """A message stamp as a staleness guard should age it: a stamp more than `max_ahead_s` ahead of
+        this node's clock at receipt counts as receipt time + max_ahead_s, so a future stamp (forged or
+        skewed) cannot keep stale input looking fresh."""
+        return min(stamp_ns, self.now_ns() + int(max_ahead_s * 1e9))
+
     def _on_clock(self, msg: bw.Clock, info: Received) -> None:
+        pid = info.header.publisher_id if info.header else 0
+        jumps = self.clock_guard.reanchored
+        reason = self.clock_guard.check(msg.tick, msg.stamp_ns, pid)
+        if reason is None and msg.tick > self._last_tick_done:
+            reason = self.seq_guard.check_published(pid, msg.published)
+        if reason is not None:
+            raise Rejected(f"clock {reason}")
+        if self.clock_guard.reanchored != jumps:
+            self.log.warning("clock jumped to tick %d (stamp %d ns), %d clocks in a row from one publisher: "
+                             "following it", msg.tick, msg.stamp_ns, self.bounds.reanchor_after)
         self._sim_ns = max(self._sim_ns, msg.stamp_ns)
         if not self.lockstep:
             return
@@ -409,15 +470,32 @@ class Node:
                                 "handling it without them")
                 self._run_ready_ticks()
             return
-        pid = info.header.publisher_id if info.header else 0
+        if not self._tick_pending:
+            self._progress_at = time.monotonic()  # "stalled" counts from when a tick starts waiting
         self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published)))
         self._run_ready_ticks()
 
     def _on_dep_ack(self, msg: bw.TickAck, info: Received) -> None:
-        if msg.tick > self._acked.get(msg.node, (-1,))[0]:
-            pid = info.header.publisher_id if info.header else 0
-            self._acked[msg.node] = (msg.tick, pid, list(msg.published))
+        dep = node_of_ack_key(info.key)  # the key it came on says whose it is, not the body
+        pid = info.header.publisher_id if info.header else 0
+        reason = check_ack(msg.tick, self.clock_guard.tick, self.bounds)
+        if reason is None and msg.tick > self._acked.get(dep, (-1,))[0]:
+            reason = self.seq_guard.check_published(pid, msg.published)
+        if reason is not None:
+            raise Rejected(f"ack {reason}")
+        if msg.tick > self._acked.get(dep, (-1,))[0]:
+            self._acked[dep] = (msg.tick, pid, list(msg.published))
         self._run_ready_ticks()
+
+    def _on_dep_token(self, name: str, alive: bool) -> None:
+        if name not in self.after:
+            return
+        if alive:
+            self._deps_gone.discard(name)
+        else:  # e.g. the mission exited when done: waiting for its acks would hold every later tick
+            self._deps_gone.add(name)
+            self.log.info("lockstep: '%s' has left; ticks no longer wait for it", name)
+            self._run_ready_ticks()
 
     def has_seen(self, publisher_id: int, published: list, table: dict | None = None) -> bool:
         """True when every listed (key, seq) this node subscribes to has reached `table`
@@ -463,17 +541,20 @@ class Node:
             if not forced and not self.has_seen(clock_pid, clock_published):
                 return
             for dep in self.after:
+                if dep in self._deps_gone:
+                    continue
                 dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
                 if dep_tick < tick or not (forced or self.has_seen(dep_pid, dep_published)):
                     return
             self._tick_pending.popleft()
             self._forced_ticks.discard(tick)
             t0 = time.perf_counter()
+            self._progress_at = time.monotonic()
             try:
                 if tick > 0:  # tick 0 is the coordinator's handshake: acknowledged, not handled
                     self.on_tick(tick, stamp)
-            except Exception:
-                self.log.exception("on_tick(%d) failed", tick)
+            except Exception as e:
+                self._failure("on_tick", f"on_tick({tick}) failed", e)
             self._last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
                                         compute_s=time.perf_counter() - t0, published=self.published_seqs())
             self._last_tick_done = tick
@@ -495,7 +576,7 @@ class Node:
         try:
             new, old = self.params.propose(name, value)
         except (KeyError, ValueError) as e:
-            return False, str(e).strip("'\"")
+            return False, _reason(e)
         previous = self.params.values
         self.params.commit(new)
         new_value = self.params.get(name)
@@ -519,7 +600,7 @@ class Node:
                         {"ok": True, "node": self.name, "name": params.get("name", ""),
                          "value": self.params.get(params.get("name", ""))})
             except KeyError as e:
-                body = {"ok": False, "error": str(e).strip("'\"")}
+                body = {"ok": False, "error": _reason(e)}
             _reply_json(query, body)
             return
 
@@ -584,9 +665,18 @@ class Node:
                 self._deliver(item, receipt, sample, header)
             else:
                 item()
-        except Exception:
-            self.log.exception("handler failed")
+        except Exception as e:
+            label = item.label if isinstance(item, Subscription) else getattr(item, "__name__", "job")
+            self._failure(f"handler:{label}", f"handler for {label} failed", e)
         return True
+
+    def _failure(self, key: str, what: str, e: Exception) -> None:
+        """A handler or tick that raised: the first one with its traceback, then one line per period."""
+        if key not in self._failures_seen:
+            self._failures_seen.add(key)
+            self.log.exception(what)
+        else:
+            self._warn.warn(f"failure:{key}", f"{what}: {type(e).__name__}: {e}")
 
     def process_pending(self) -> int:
         """Run every handler already queued (e.g. after a lockstep wait); returns how many ran."""
@@ -618,16 +708,26 @@ class Node:
     def _publish_status(self) -> None:
         now = time.monotonic()
         dt, self._last_status = now - self._last_status, now
-        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.lifecycle,
+        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.reported_state(),
                             pid=os.getpid(), uptime_s=now - self.started_wall)
         msg.topics.extend([s.stats(dt) for s in self._subs] +
                           [p.stats(dt) for p in self._pubs.values() if p is not self._status_pub])
         self._status_pub.publish(msg)
 
+    def reported_state(self) -> str:
+        """The lifecycle state, or "stalled": a lockstep tick has waited STALL_S without being handled."""
+        stalled = (self.lifecycle == "running" and bool(self._tick_pending)
+                   and time.monotonic() - self._progress_at > self.stall_s)
+        if stalled and not self._stalled_reported:
+            self.log.warning("stalled: tick %d waiting for its inputs for more than %.0f s",
+                             self._tick_pending[0][0], self.stall_s)
+        self._stalled_reported = stalled
+        return "stalled" if stalled else self.lifecycle
+
     def stats(self) -> dict[str, dict[str, int]]:
-        """Per-subscription counters (received, dropped, decode_errors, handled)."""
+        """Per-subscription counters (received, dropped, decode_errors, rejected, handled)."""
         return {s.label: {"received": s.received, "dropped": s.dropped, "decode_errors": s.decode_errors,
-                          "handled": s.handled} for s in self._subs}
+                          "rejected": s.rejected, "handled": s.handled} for s in self._subs}
 
     def close(self) -> None:
         """Undeclare everything and close the session."""
@@ -671,6 +771,12 @@ class Node:
     def __exit__(self, *exc: object) -> None:
         self.stop()
         self.close()
+
+
+def _reason(e: Exception) -> str:
+    """The text of an error; a KeyError's str() is the repr of its message (quotes added), so take the
+    message itself rather than stripping quotes (that ate the closing quote of "got 'NaN'")."""
+    return str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)
 
 
 def _env_bool(name: str) -> bool:
