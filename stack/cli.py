@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("stack.experiments.cli:add_experiment", "paper experiments (gridworld, nav)"),
     "demo": ("stack.experiments.demo:add_demo", "collect, train, navigate, report: the whole story"),
     "view": ("stack.record.foxglove_bridge:add_view", "serve the live stack to Foxglove"),
+    "security": ("stack.security.cli:add_security", "identities, certificates, access-control policy, check"),
 }
 
 

@@ -275,7 +275,7 @@ class Node:
         self._seq_handled: dict[tuple[str, int], int] = {}
         self._zobjects: list[Any] = []
         self._last_status = time.monotonic()
-        self.session = open_session(zenoh_settings or load_settings(zenoh_config))
+        self.session = open_session(zenoh_settings or load_settings(zenoh_config, identity=self.name))
         self._log_pub = self.publisher(f"{self.name}/log")
         self._status_pub = self.publisher(f"{self.name}/status")
         self._param_pub = self.publisher(f"{self.name}/param_event")

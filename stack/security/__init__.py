@@ -1,0 +1,1 @@
+"""Identities, certificates and the Zenoh access-control policy generated from the topic catalog."""
