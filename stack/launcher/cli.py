@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import ipaddress
 import json
 import os
 import re
@@ -12,10 +13,14 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from stack.config import ConfigError, parse_override
 from stack.launcher.console import Console, format_table, status_header
 from stack.launcher.spec import LaunchSpec, load_launch
+
+if TYPE_CHECKING:
+    from stack.runtime.session import ZenohSettings
 
 DEFAULT_ROBOT = os.environ.get("BW_ROBOT", "warthog")
 
@@ -32,6 +37,8 @@ def add_launch(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--status-period", type=float, default=10.0,
                    help="seconds between status tables when not on a terminal (default 10)")
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, start nothing")
+    p.add_argument("--security", metavar="DIR", help="keystore (bushwhack security init): every module runs with "
+                                                     "its identity, mTLS links and the access-control policy")
     p.set_defaults(func=cmd_launch)
 
 
@@ -59,15 +66,25 @@ def _plan(spec: LaunchSpec) -> str:
 
 def cmd_launch(args: argparse.Namespace) -> int:
     try:
-        spec = load_launch(args.file, args.set, robot=args.robot, log_dir=args.log_dir)
+        spec = load_launch(args.file, args.set, robot=args.robot, log_dir=args.log_dir, security=args.security)
+        problems = _security_problems(spec)
     except ConfigError as e:
-        print(f"bushwhack launch: {e}", file=sys.stderr)
+        problems = [str(e)]
+    if problems:
+        for line in problems:
+            print(f"bushwhack launch: {line}", file=sys.stderr)
         print("nothing was started", file=sys.stderr)
         return 2
     if args.check:
         print(_plan(spec))
         return 0
-    from stack.launcher.supervisor import Launcher  # imports zenoh (through the runtime): only when launching
+    from stack.launcher.supervisor import Launcher, launcher_settings  # imports zenoh: only when launching
+
+    exposed = exposed_endpoints(launcher_settings(spec)) if not spec.security else []
+    if exposed:
+        print(f"bushwhack launch: WARNING: listening on {', '.join(exposed)} without security: anyone who reaches "
+              "it can drive the robot, change parameters and swap modules (give the launch `security: DIR`, "
+              "see README \"Security\")", file=sys.stderr)
 
     run_dir = _run_dir(spec)
     console = Console(show_table=not args.quiet)
@@ -89,6 +106,35 @@ def cmd_launch(args: argparse.Namespace) -> int:
         launcher.close()
     sys.stdout.flush()
     os._exit(launcher.exit_code)  # no lingering zenoh threads
+
+
+def _security_problems(spec: LaunchSpec) -> list[str]:
+    """A secured launch: the keystore's policy must cover every module and pass the check (then it is
+    compiled for the modules to read)."""
+    if not spec.security:
+        return []
+    from stack.security import keystore
+    from stack.security.layout import Keystore
+    from stack.security.policy import modules_of_launch
+
+    ks = Keystore(Path(spec.security))
+    return [f"security: {ks.policy_path}: {p}" for p in keystore.prepare(ks, modules_of_launch(spec))]
+
+
+def exposed_endpoints(settings: ZenohSettings) -> list[str]:
+    """The endpoints a session listens on beyond loopback (hub and listen)."""
+    hub = [settings.hub] if settings.hub and settings.mode == "peer" else []
+    return [e for e in [*hub, *settings.listen] if not _loopback(e)]
+
+
+def _loopback(endpoint: str) -> bool:
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 # ----- talking to a running launch -----------------------------------------------------------------------

@@ -31,7 +31,7 @@ ID_PATTERN = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 RESERVED_IDS = {"launcher", "sim_clock"}
 
 LAUNCH_KEYS = {"include", "remove", "name", "description", "robot", "zenoh", "zenoh_endpoints", "time",
-               "log_dir", "env", "defaults", "stop_timeout_s", "modules"}
+               "log_dir", "env", "defaults", "stop_timeout_s", "modules", "security", "swap_allow"}
 ENDPOINT_KEYS = {"hub", "listen", "connect"}
 MODULE_KEYS = {"id", "description", "module", "command", "args", "params", "set", "env", "restart",
                "max_restarts", "restart_delay_s", "restart_max_delay_s", "lockstep", "after", "depends_on",
@@ -114,6 +114,8 @@ class LaunchSpec:
     env: dict[str, str] = field(default_factory=dict)
     stop_timeout_s: float = 5.0
     modules: list[ModuleSpec] = field(default_factory=list)
+    security: str | None = None    # keystore folder (stack/security): every module runs with its identity
+    swap_allow: list[str] = field(default_factory=list)  # extra entry points the swap service may start
     _provenance: dict[str, Any] | None = field(default=None, repr=False, compare=False)
 
     def module(self, module_id: str) -> ModuleSpec:
@@ -160,6 +162,8 @@ class LaunchSpec:
             env["BW_TIME"] = "sim"
         if self.zenoh:
             env["BW_ZENOH_CONFIG"] = self.zenoh
+        if self.security:
+            env["BW_SECURITY_DIR"], env["BW_IDENTITY"] = self.security, module.id
         ep = self.endpoints
         if ep.hub:
             env["BW_ZENOH_HUB"] = ep.hub
@@ -197,7 +201,7 @@ def resolve_launch_path(path: str | Path, relative_to: Path | None = None) -> Pa
 
 
 def load_launch(path: str | Path, overrides: list[str] | None = None, *, robot: str | None = None,
-                log_dir: str | None = None, check_modules: bool = True) -> LaunchSpec:
+                log_dir: str | None = None, check_modules: bool = True, security: str | None = None) -> LaunchSpec:
     """Read, merge and validate a launch file. `overrides` are 'module_id.param=value' strings.
 
     With check_modules=False the module entry points are not looked up (for files naming modules
@@ -211,6 +215,8 @@ def load_launch(path: str | Path, overrides: list[str] | None = None, *, robot: 
         spec.robot = robot
     if log_dir:
         spec.log_dir = Path(log_dir)
+    if security:
+        spec.security = str(Path(security).resolve())
     for text in overrides or []:
         key, value = parse_override(text)
         module_id, dot, param = key.partition(".")
@@ -482,6 +488,15 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
                 if not re.match(r"^[a-z\-]+/.+", endpoint):
                     raise error(f"{key}[{i}]: endpoint {endpoint!r} must look like tcp/HOST:PORT",
                                 ep[key].loc(i), "zenoh_endpoints")
+    if doc.get("security") is not None:
+        folder = Path(_get(doc, "security", str, None, what))
+        candidates = [folder] if folder.is_absolute() else [folder, file.parent / folder]
+        found = next((c for c in candidates if (c / "keystore.json").is_file()), None)
+        if found is None:
+            raise error(f"security: no keystore at '{folder}' (create it with `bushwhack security init {folder} "
+                        f"--launch {file.name}`)", doc.loc("security"))
+        spec.security = str(found.resolve())
+    spec.swap_allow = _str_list(doc, "swap_allow", what)
     entries = doc.get("modules")
     if not isinstance(entries, LocList) or not entries:
         raise error("modules: expected a non-empty list of modules", doc.loc("modules") if "modules" in doc

@@ -22,10 +22,11 @@ import yaml
 from stack.launcher.console import Console, format_table, status_header
 from stack.launcher.process import Instance
 from stack.launcher.spec import LaunchSpec, ModuleSpec, swap_target
-from stack.launcher.swap import Swap
+from stack.launcher.swap import Swap, check_request
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.node import Node, Received
-from stack.runtime.session import ZenohSettings, load_settings
+from stack.runtime.session import Security, ZenohSettings, load_settings
+from stack.security.layout import Keystore
 
 SUPERVISE_PERIOD_S = 0.05
 STABLE_S = 10.0          # alive this long → the consecutive-restart count starts again
@@ -68,6 +69,8 @@ def launcher_settings(spec: LaunchSpec) -> ZenohSettings:
         settings = replace(settings, listen=list(ep.listen))
     if ep.connect:
         settings = replace(settings, connect=[*settings.connect, *ep.connect])
+    if spec.security:
+        settings = replace(settings, security=Security(Keystore(Path(spec.security)), spec.name))
     return settings
 
 
@@ -412,6 +415,7 @@ class Launcher(Node):
             if run.state != "alive" or run.instance is None:
                 raise ValueError(f"{run.id}: is {run.state}, a swap needs it alive (use start)")
             target = swap_target(run.spec, request)
+            check_request(self.spec, request)  # what the network may start: only what the launch file names
         except (KeyError, ValueError) as e:
             return {"ok": False, "error": str(e.args[0]) if isinstance(e, KeyError) else str(e)}
         ticket = self._ticket()

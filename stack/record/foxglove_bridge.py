@@ -37,6 +37,7 @@ from stack.record.foxglove_params import ParamRelay
 from stack.record.patterns import TopicFilter
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
+from stack.security.layout import keystore_from_env
 
 DEFAULT_PARAMS = "foxglove/bridge.yaml"
 GOAL_MARKER_TOPIC = "goal_marker"
@@ -55,6 +56,7 @@ class BridgeParams:
     message_backlog: int = 1024         # per Foxglove client: oldest messages dropped past this
     queue_depth: int = 8192             # messages the subscription may hold for the worker
     progress_period_s: float = 10.0     # a progress line in the log this often; 0 = never
+    allow_params: bool = False          # secured stack: Foxglove may set parameters only with this (--allow-params)
 
     def validate(self) -> None:
         if not self.host:
@@ -92,6 +94,10 @@ class _Listener(ServerListener):
                           request_id: str | None = None) -> list[Parameter]:
         # The reply goes out at once with the requested values (as Foxglove itself assumes); the
         # node's answer follows as a parameter update: the accepted value, or the old one + a status.
+        if not self.bridge.may_set_params:
+            self.bridge._report("parameter changes from Foxglove are off (the bridge is read-only under security; "
+                                "start it with --allow-params)")
+            return _parameters(self.bridge.params_relay.values([p.name for p in parameters]))
         sent = {}
         for p in parameters:
             value = p.get_value()
@@ -138,6 +144,8 @@ class FoxgloveBridge(Node):
         self.subscriptions = 0
         self.clock_ns: int | None = None
         self.clock_key = self.key("sim/clock")
+        # Under security the bridge is read-only unless allow_params: its identity may not set parameters.
+        self.may_set_params = p.allow_params or keystore_from_env() is None
         self.params_relay = ParamRelay(self.robot, self.name, self.zenoh_config_path, self._publish_params,
                                        self._report, p.param_refresh_s, p.param_timeout_s, self.log)
         try:
@@ -296,6 +304,8 @@ def _node_argv(args: argparse.Namespace, rest: Sequence[str] = ()) -> list[str]:
         argv += ["--set", f"host={args.host}"]
     if args.port is not None:
         argv += ["--set", f"port={args.port}"]
+    if getattr(args, "allow_params", False):
+        argv += ["--set", "allow_params=true"]
     return argv
 
 
@@ -324,6 +334,8 @@ def add_view(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--params", help=f"bridge parameter file (default configs/{DEFAULT_PARAMS})")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="bridge parameter override")
     p.add_argument("--zenoh", help="zenoh config file (default configs/zenoh/default.yaml)")
+    p.add_argument("--allow-params", action="store_true",
+                   help="with security on: let Foxglove set node parameters (needs allow_params in the policy)")
     p.add_argument("--write-layout", metavar="PATH",
                    help="write the Foxglove layout for --robot's topic names to PATH and exit")
     p.set_defaults(func=run_view)

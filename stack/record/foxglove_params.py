@@ -128,7 +128,7 @@ class ParamRelay:
     # ----- the relay thread -----------------------------------------------------------------------
     def _run(self) -> None:
         try:
-            client = GraphClient(self.robot, self.zenoh_config)
+            client = GraphClient(self.robot, self.zenoh_config, identity=self.own_node)  # the bridge's identity
         except Exception as e:  # no session: parameters are unavailable, the relay of topics goes on
             self.log.error("parameters unavailable: cannot open a Zenoh session (%s)", e)
             return

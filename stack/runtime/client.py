@@ -18,7 +18,7 @@ from google.protobuf.message import DecodeError
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import key_expr, message_class, type_from_encoding
 from stack.msgs.catalog import split_key
-from stack.runtime.node import ALIVE, LOCKSTEP, PARAM, SERVICE
+from stack.runtime.node import ALIVE, LOCKSTEP, PARAM, PARAM_SET, SERVICE
 from stack.runtime.session import load_settings, open_session
 from stack.runtime.wire import unpack_header
 
@@ -28,9 +28,11 @@ class ServiceError(RuntimeError):
 
 
 class GraphClient:
-    def __init__(self, robot: str = "warthog", zenoh_config: str | None = None):
+    def __init__(self, robot: str = "warthog", zenoh_config: str | None = None, identity: str | None = None):
+        """`identity`: which keystore identity to present when $BW_SECURITY_DIR secures the session
+        (default: $BW_IDENTITY, else the operator)."""
         self.robot = robot
-        self.session = open_session(load_settings(zenoh_config), take_hub=False)
+        self.session = open_session(load_settings(zenoh_config, identity=identity), take_hub=False)
 
     def close(self) -> None:
         self.session.close()
@@ -147,7 +149,7 @@ class GraphClient:
         return self._get_json(self.key(f"{node}/{PARAM}") + f"?op=get;name={name}", None, timeout_s)
 
     def param_set(self, node: str, name: str, value: Any, timeout_s: float = 5.0, source: str = "cli") -> dict:
-        return self._get_json(self.key(f"{node}/{PARAM}") + f"?op=set;name={name};source={source}",
+        return self._get_json(self.key(f"{node}/{PARAM_SET}") + f"?name={name};source={source}",
                               json.dumps(value).encode(), timeout_s)
 
     def call(self, node: str, service: str, request: dict | None = None, timeout_s: float = 10.0) -> dict:

@@ -34,6 +34,7 @@ from stack.runtime.wire import Header, pack_header, unpack_header
 ALIVE = "@alive"
 LOCKSTEP = "@lockstep"
 PARAM = "@param"
+PARAM_SET = "@param/set"
 SERVICE = "@srv"
 STATUS_PERIOD_S = 1.0
 
@@ -288,6 +289,8 @@ class Node:
         for dep in self.after:
             self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
         self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM}"), self._on_param_query))
+        # Setting is a key of its own so access control can grant reading to all and setting to the operator.
+        self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM_SET}"), self._on_param_set))
         self.every(STATUS_PERIOD_S, self._publish_status)
         self._token = self._lock_token = None
         try:
@@ -522,6 +525,11 @@ class Node:
                 body = {"ok": False, "error": str(e).strip("'\"")}
             _reply_json(query, body)
             return
+        _reply_json(query, {"ok": False, "error": f"op '{op}': {PARAM} lists and gets; set through "
+                                                  f"{self.name}/{PARAM_SET}?name=NAME"})
+
+    def _on_param_set(self, query: zenoh.Query) -> None:  # Zenoh thread
+        params = _query_params(query)
 
         def do_set() -> None:
             name = params.get("name", "")
