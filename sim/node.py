@@ -107,6 +107,12 @@ class SimNode(Node):
         world = request.get("world")
         seed = request.get("seed")
         start = request.get("start")
+        # The request comes from the network: a world is a file under configs/worlds/, a pose 3 finite numbers.
+        if world is not None and not (isinstance(world, str) and _world_file_ok(world)):
+            return {"ok": False, "error": f"world: {world!r} must name a YAML file under configs/worlds/"}
+        if start and not (isinstance(start, list) and len(start) == 3 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in start)):
+            return {"ok": False, "error": f"start: expected [x, y, yaw] (finite numbers), got {start!r}"}
         try:
             self.sim.reset(world, None if seed is None else int(seed),
                            None if not start else tuple(float(v) for v in start))
@@ -208,3 +214,10 @@ if __name__ == "__main__":
     for arg in sys.argv[1:]:
         argv += ["--set", "gui=true"] if arg == "--gui" else [arg]
     sys.exit(node_main(SimNode, argv))
+
+
+def _world_file_ok(world: str) -> bool:
+    from stack.config import CONFIG_DIR, resolve_config_path
+
+    path = resolve_config_path(world).resolve()
+    return path.suffix in (".yaml", ".yml") and path.is_relative_to((CONFIG_DIR / "worlds").resolve())

@@ -18,6 +18,9 @@ from stack.msgs.geometry import pose_from_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
+MAX_GOALS = 1000          # a goal request from the network is bounded
+MAX_GOAL_COORD = 1e6     # m
+
 _STATE = {MissionState.IDLE: bw.NavStatus.IDLE, MissionState.ACTIVE: bw.NavStatus.ACTIVE,
           MissionState.SUCCEEDED: bw.NavStatus.SUCCEEDED, MissionState.FAILED: bw.NavStatus.FAILED_TIMEOUT}
 
@@ -52,8 +55,10 @@ class MissionNode(Node):
             goals = [(float(x), float(y)) for x, y in goals]
         except (TypeError, ValueError):
             return {"ok": False, "error": "goal coordinates must be numbers"}
-        if not all(math.isfinite(c) for g in goals for c in g):
-            return {"ok": False, "error": "goal coordinates must be finite"}
+        if not all(math.isfinite(c) and abs(c) <= MAX_GOAL_COORD for g in goals for c in g):
+            return {"ok": False, "error": f"goal coordinates must be finite and within ±{MAX_GOAL_COORD:g} m"}
+        if len(goals) > MAX_GOALS:
+            return {"ok": False, "error": f"at most {MAX_GOALS} goals, got {len(goals)}"}
         self.mission.set_goals(goals)
         self.goal_id += 1
         self.log.info("new goals: %s", goals)
