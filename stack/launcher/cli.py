@@ -75,9 +75,6 @@ def cmd_launch(args: argparse.Namespace) -> int:
             print(f"bushwhack launch: {line}", file=sys.stderr)
         print("nothing was started", file=sys.stderr)
         return 2
-    if args.check:
-        print(_plan(spec))
-        return 0
     from stack.launcher.supervisor import Launcher, launcher_settings  # imports zenoh: only when launching
 
     exposed = exposed_endpoints(launcher_settings(spec)) if not spec.security else []
@@ -85,6 +82,9 @@ def cmd_launch(args: argparse.Namespace) -> int:
         print(f"bushwhack launch: WARNING: listening on {', '.join(exposed)} without security: anyone who reaches "
               "it can drive the robot, change parameters and swap modules (give the launch `security: DIR`, "
               "see README \"Security\")", file=sys.stderr)
+    if args.check:
+        print(_plan(spec))
+        return 0
 
     run_dir = _run_dir(spec)
     console = Console(show_table=not args.quiet)

@@ -489,13 +489,11 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
                     raise error(f"{key}[{i}]: endpoint {endpoint!r} must look like tcp/HOST:PORT",
                                 ep[key].loc(i), "zenoh_endpoints")
     if doc.get("security") is not None:
+        # As given (absolute or from the working directory), else next to the launch file. Whether it
+        # holds a keystore is checked when launching (`bushwhack security init` reads this file first).
         folder = Path(_get(doc, "security", str, None, what))
         candidates = [folder] if folder.is_absolute() else [folder, file.parent / folder]
-        found = next((c for c in candidates if (c / "keystore.json").is_file()), None)
-        if found is None:
-            raise error(f"security: no keystore at '{folder}' (create it with `bushwhack security init {folder} "
-                        f"--launch {file.name}`)", doc.loc("security"))
-        spec.security = str(found.resolve())
+        spec.security = str(next((c for c in candidates if c.exists()), file.parent / folder).resolve())
     spec.swap_allow = _str_list(doc, "swap_allow", what)
     entries = doc.get("modules")
     if not isinstance(entries, LocList) or not entries:

@@ -32,7 +32,9 @@ class GraphClient:
         """`identity`: which keystore identity to present when $BW_SECURITY_DIR secures the session
         (default: $BW_IDENTITY, else the operator)."""
         self.robot = robot
-        self.session = open_session(load_settings(zenoh_config, identity=identity), take_hub=False)
+        settings = load_settings(zenoh_config, identity=identity)
+        self.identity = settings.security.identity if settings.security else None
+        self.session = open_session(settings, take_hub=False)
 
     def close(self) -> None:
         self.session.close()
@@ -140,7 +142,8 @@ class GraphClient:
             if time.monotonic() >= deadline:
                 break
             time.sleep(0.05)
-        raise ServiceError(f"no answer from '{selector.split('?')[0]}' within {timeout_s:.1f} s (is it running?)")
+        hint = f"; or the access policy does not let identity '{self.identity}' ask it" if self.identity else ""
+        raise ServiceError(f"no answer from '{selector.split('?')[0]}' within {timeout_s:.1f} s (is it running?{hint})")
 
     def param_list(self, node: str, timeout_s: float = 2.0) -> dict:
         return self._get_json(self.key(f"{node}/{PARAM}") + "?op=list", None, timeout_s)

@@ -91,7 +91,7 @@ def check(ks: Keystore, modules: list[pol.Module] | None = None) -> tuple[pol.Po
                 problems.append(f"identities.{name}: no {f.name} in {f.parent} (`bushwhack security add {ks.root} "
                                 f"{name}`)")
             elif f.suffix != ".pem" or f.name == "key.pem":
-                problems += _private(f)
+                problems += [f"identities.{name}: {p}" for p in _private(f)]
         if manifest["mode"] == "mtls" and ks.cert(name).is_file():
             if not certs.signed_by(ks.cert(name), ks.ca_cert):
                 problems.append(f"identities.{name}: {ks.cert(name)} is not signed by {ks.ca_cert}")

@@ -256,9 +256,9 @@ def check(policy: Policy, modules: list[Module] | None = None) -> list[str]:
                 elif not spec.actuator and spec.module != g.role and not (g.role == "player" and spec.module == "sim"):
                     problems.append(f"{where}.publish: '{path}' belongs to the '{spec.module}' module "
                                     f"(catalog), not to role '{g.role}'")
-            elif head == name:
-                continue  # its own per-node topics (status, log, ...) and node-owned extras
-            elif head in {s.module for s in CATALOG.values()}:
+            elif head == name and (topic in NODE_TOPICS or head not in ROLES):
+                continue  # its own per-node topics (status, log, ...) and, outside the catalog roles, extras
+            elif head in ROLES:
                 problems.append(f"{where}.publish: '{path}' is not in the catalog (stack/msgs/catalog.py)")
             else:
                 problems.append(f"{where}.publish: '{path}' is outside this identity's own topics ({name}/...)")
