@@ -122,7 +122,7 @@ def test_usrpwd_keystore_has_private_passwords_and_matches_usernames(tmp_path):
         assert mode_of(ks.password_path(name)) == 0o600
     assert len(set(users.values())) == 3 and not ks.ca_cert.exists()
     acl = json.loads(ks.compiled_path.read_text())
-    assert {"id": "id-sim", "usernames": ["sim"]} in acl["subjects"]
+    assert {"id": "id-sim", "usernames": ["sim"]} in acl["subjects"] and acl["enabled"] is False
     assert keystore.check(ks)[1] == []
 
 

@@ -7,7 +7,7 @@ Secured (a keystore in $BW_SECURITY_DIR, see stack/security): the session presen
 mTLS mode: every endpoint becomes `tls/`, no other link protocol is accepted, every link (also those
 gossip opens between peers) checks the peer's certificate against the keystore's CA both ways, and the
 keystore's compiled policy is the session's `access_control`. usrpwd mode: TCP links that open only
-with a known user and password, and the same policy matched on usernames.
+with a known user and password (admission; the per-identity rules need mTLS, see stack/security/policy.py).
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ from the controller (and the player with allow_actuation); parameter `set` (`<no
 every service (`<node>/@srv/...`: swap, start, stop, reset, goal, player control) only from the
 operator. Reading parameters, the launcher's status and results is open to every identity.
 
-Compiled (DIR/access_control.json): Zenoh's `access_control` section with default deny. Every process
+Compiled (DIR/access_control.json): Zenoh's `access_control` section with default deny (enforced in
+mtls mode; usrpwd mode only admits password holders, see `compile_acl`). Every process
 enforces it on what it receives (`ingress`): a put on `control/wheel_cmd` from a peer whose certificate
 CN (or username) is `mapping` is dropped by the simulator's own session before any handler sees it.
 What a process sends (`egress`) is allowed towards every identity of the policy; a peer that matches
@@ -315,7 +316,10 @@ def compile_acl(policy: Policy) -> dict[str, Any]:
             own.append(rule_id)
         if own:
             policies.append({"id": f"grants-{n}", "rules": own, "subjects": [f"id-{n}"]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
+    # Zenoh's user/password authentication is one-way (the listener checks the connector), so in usrpwd
+    # mode a process cannot tell which user the peer it connected to is: per-identity rules would drop
+    # every message from a listener. There the keystore only admits password holders; rules need mtls.
+    return {"enabled": policy.mode == "mtls", "default_permission": "deny", "rules": rules,
             "subjects": [{"id": f"id-{n}", subject_key: [n]} for n in names], "policies": policies}
 
 
