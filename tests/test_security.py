@@ -148,3 +148,27 @@ def test_usrpwd_admits_only_password_holders(tmp_path, robot, monkeypatch):
     finally:
         for c in (rogue, impostor, controller, mapping):
             c.close()
+
+
+@pytest.mark.parametrize("allow_params", [False, True])
+def test_foxglove_bridge_is_read_only_under_security_unless_allowed(tmp_path, robot, monkeypatch, spawn,
+                                                                    allow_params):
+    from tests.test_foxglove_bridge import FoxgloveClient
+
+    modules = [pol.Module("control", "control"), pol.Module("viewer", "viewer", allow_params=allow_params)]
+    keys = keystore.init(tmp_path / "keys", modules).root
+    monkeypatch.setenv("BW_SECURITY_DIR", str(keys))
+    monkeypatch.setenv("BW_ZENOH_HUB", f"tcp/127.0.0.1:{free_port()}")
+    port = free_port()
+    talker = Talker("control", robot=robot, overrides={"rate_hz": 20, "left": 1.0})
+    with Spinning(talker):
+        spawn("stack.cli", "view", "--robot", robot, "--port", str(port), "--set", "param_refresh_s=0.5",
+              *(["--allow-params"] if allow_params else []))
+        with FoxgloveClient(port) as fox:
+            assert wait_until(lambda: fox.get_parameters() or fox.params.get("control.left") == 1.0, 20, 0.3)
+            fox.set_parameters({"control.left": 2.0})
+            if allow_params:
+                assert wait_until(lambda: talker.p.left == 2.0, 10)
+            else:
+                assert wait_until(lambda: any("read-only" in s["message"] for s in fox.statuses), 10), fox.statuses
+                assert talker.p.left == 1.0 and fox.params.get("control.left") == 1.0
