@@ -54,8 +54,10 @@ def test_swap_over_zenoh_refuses_a_command_line_and_starts_nothing(tmp_path, rob
 
 
 def _stack_body(model: str, hub: str) -> str:
+    # Realtime, as on a robot: the controller publishes at 20 Hz, so a faster publisher would win the wheels
+    # (unsecured, the attack below moved the robot 9.9 m in 2.7 s; README "Security").
     return f"""\
-    time: lockstep
+    time: realtime
     security: keys
     zenoh_endpoints: {{hub: {hub}}}
     defaults: {{restart: never, alive_timeout_s: 90}}
@@ -63,28 +65,24 @@ def _stack_body(model: str, hub: str) -> str:
       - id: sim
         module: sim.node
         params: sim.yaml
-        set: {{participants: [mapping, speedmap, control, mission], start: [66.0, 30.0, 0.0]}}
+        set: {{start: [66.0, 30.0, 0.0]}}
       - id: mapping
         module: stack.mapping.node
         params: mapping.yaml
-        lockstep: true
         depends_on: [sim]
       - id: speedmap
         module: stack.speedmap.node
         params: speedmap.yaml
-        lockstep: true
-        after: [mapping]
+        depends_on: [mapping]
         set: {{model_path: {model}}}
       - id: control
         module: stack.control.node
         params: mppi.yaml
-        lockstep: true
-        after: [speedmap, mission]
+        depends_on: [speedmap, mission]
         set: {{mppi.num_rollouts: 200}}
       - id: mission
         module: stack.control.mission_node
         params: mission.yaml
-        lockstep: true
         depends_on: [sim]
         set: {{goals: []}}
     """
@@ -92,7 +90,7 @@ def _stack_body(model: str, hub: str) -> str:
 
 @pytest.mark.slow
 def test_secured_stack_on_loopback_keeps_rogues_out_and_drives(tmp_path, robot, monkeypatch):
-    """The issue's must-show: a secured launch of sim, mapping, speed map, MPPI and mission."""
+    """The issue's must-show: a secured launch of sim, mapping, speed map, MPPI controller and mission."""
     model = tmp_path / "model.pt"
     SpeedModel(["dirt", "vegetation"], seed=1).save(model)
     hub = f"tcp/127.0.0.1:{free_port()}"
@@ -129,10 +127,10 @@ def test_secured_stack_on_loopback_keeps_rogues_out_and_drives(tmp_path, robot, 
             first = len(poses) - 1
             start = position(first)
             full_speed = bw.WheelCommand(left=16.0, right=16.0).SerializeToString()
-            for _ in range(100):  # 2 s of full-speed commands from the rogue and from the mapping identity
+            for _ in range(400):  # 2 s of full-speed commands at 200 Hz from the rogue and the mapping identity
                 for c in (rogue, mapping):
                     c.session.put(f"bw/{robot}/control/wheel_cmd", full_speed, encoding=encoding_for(bw.WheelCommand))
-                time.sleep(0.02)
+                time.sleep(0.005)
             n = len(poses)
             assert wait_until(lambda: len(poses) > n + 20, 30)
             moved = ((position()[0] - start[0]) ** 2 + (position()[1] - start[1]) ** 2) ** 0.5
@@ -152,7 +150,7 @@ def test_secured_stack_on_loopback_keeps_rogues_out_and_drives(tmp_path, robot, 
             assert wait_until(lambda: ((position()[0] - 76) ** 2 + (position()[1] - 30) ** 2) ** 0.5 < 4.0, 60), \
                 position()
             print(f"rogue + mapping identity, 2 s of full-speed wheel commands: robot moved {moved:.3f} m in "
-                  f"{sim_s:.1f} s of sim time; the rogue heard {len(heard_by_rogue) - 100} messages of the stack")
+                  f"{sim_s:.1f} s of sim time; the rogue heard {len(heard_by_rogue) - 400} messages of the stack")
         finally:
             pose_sub.undeclare()
             rogue_sub.undeclare()
