@@ -235,7 +235,6 @@ def test_sigkill_restarts_by_policy_and_never_stays_down(tmp_path, robot):
 def test_swap_replaces_a_publisher_without_gap_and_nothing_else_restarts(tmp_path, robot):
     probe = Probe(robot)
     body = f"""\
-    swap_allow: ["python -c 'import time; time.sleep(60)'"]   # a command the swap service may start
     modules:
       - id: talker
         {TALKER}

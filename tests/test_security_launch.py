@@ -6,6 +6,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -41,14 +42,19 @@ def test_swap_over_zenoh_refuses_a_command_line_and_starts_nothing(tmp_path, rob
                              f"{marker}''); name the command exactly in the launch file's swap_allow list to make it "
                              "swappable"}
             assert not other["ok"] and "module 'stack.cli' is not named by the launch file" in other["error"]
-            cli = launch.cli("swap", "talker", f"sh -c 'id > {marker}'")
-            assert cli.returncode == 1 and "command lines are not accepted over the network" in cli.stderr
             after = launch.status()
             assert {m["id"]: m["pid"] for m in after["modules"]} == pids and after["all_alive"]
             assert not marker.exists()
             kinds = [bw.NodeEvent.Kind.Name(e.kind) for e in probe.events[events_before:]]
             assert "STARTED" not in kinds and "SWAP_BEGIN" not in kinds, kinds
+            # from this machine's terminal, `bushwhack swap` goes through the launcher's local socket,
+            # where a command line the launch file does not name is accepted
+            cli = launch.cli("swap", "talker", "python -m stack.runtime.demo_nodes talker --set left=4.0")
+            assert cli.returncode == 0 and "ok" in cli.stdout, cli.stdout + cli.stderr
+            assert launch.module("talker")["spec"].endswith("demo_nodes talker --set left=4.0")
+            assert Path(after["local_control"]).stat().st_mode & 0o077 == 0
             assert launch.terminate()[0] == 0
+            assert not Path(after["local_control"]).exists()
     finally:
         probe.close()
 

@@ -279,6 +279,20 @@ def _findable(module: str) -> bool:
         return False
 
 
+def _swap_call(args: argparse.Namespace, request: dict) -> dict:
+    """Through the launcher's local socket when it runs on this machine (any command line may be
+    swapped in from here), else over Zenoh (only what the launch file names)."""
+    from stack.launcher.local import local_call
+
+    path = _call(args, "status", {}).get("local_control")
+    if path and Path(path).exists():
+        try:
+            return local_call(path, request)
+        except OSError:
+            pass  # not ours after all (another user's launch): ask over the network
+    return _call(args, "swap", request)
+
+
 def cmd_swap(args: argparse.Namespace) -> int:
     from stack.runtime.client import ServiceError
 
@@ -287,7 +301,7 @@ def cmd_swap(args: argparse.Namespace) -> int:
     except ConfigError as e:
         return _service_error("swap", e)
     try:
-        reply = _call(args, "swap", request)
+        reply = _swap_call(args, request)
         timeout = (args.alive_timeout or 60.0) * 2 + 10.0
         return _report(args, f"swap {args.module_id}", reply, timeout)
     except ServiceError as e:

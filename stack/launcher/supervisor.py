@@ -20,6 +20,7 @@ from typing import IO, Any
 import yaml
 
 from stack.launcher.console import Console, format_table, status_header
+from stack.launcher.local import LocalControl
 from stack.launcher.process import Instance
 from stack.launcher.spec import LaunchSpec, ModuleSpec, swap_target
 from stack.launcher.swap import Swap, check_request
@@ -121,6 +122,8 @@ class Launcher(Node):
                               ("swap", self.srv_swap), ("result", self.srv_result)):
             self.service(name, handler)
         self.every(SUPERVISE_PERIOD_S, self._supervise)
+        # arbitrary command lines only from this machine's user (stack/launcher/local.py)
+        self.local = LocalControl(lambda request: self.srv_swap(request, local=True), self._submit)
         if self.console.show_table:
             self.every(1.0 if self.console.tty else self.status_period_s, self.show_table)
 
@@ -407,7 +410,8 @@ class Launcher(Node):
             self._finish(ticket, False, f"{run.id}: is {run.state}; start works on stopped, exited or failed modules")
         return {"ok": True, "ticket": ticket}
 
-    def srv_swap(self, request: dict) -> dict:
+    def srv_swap(self, request: dict, local: bool = False) -> dict:
+        """Over Zenoh only what the launch file names; through the local socket any command line."""
         try:
             run = self._run_of(request)
             if run.id in self.swaps:
@@ -415,7 +419,8 @@ class Launcher(Node):
             if run.state != "alive" or run.instance is None:
                 raise ValueError(f"{run.id}: is {run.state}, a swap needs it alive (use start)")
             target = swap_target(run.spec, request)
-            check_request(self.spec, request)  # what the network may start: only what the launch file names
+            if not local:
+                check_request(self.spec, request)  # what the network may start: only what the launch file names
         except (KeyError, ValueError) as e:
             return {"ok": False, "error": str(e.args[0]) if isinstance(e, KeyError) else str(e)}
         ticket = self._ticket()
@@ -449,7 +454,8 @@ class Launcher(Node):
         modules = [self.module_status(r) for r in self.runs.values()]
         return {"launch": str(self.spec.file), "name": self.name, "robot": self.robot, "time": self.spec.time,
                 "run_dir": str(self.run_dir), "pid": os.getpid(), "uptime_s": round(time.monotonic() - self.t0, 2),
-                "all_alive": all(m["state"] == "alive" for m in modules), "modules": modules}
+                "all_alive": all(m["state"] == "alive" for m in modules), "modules": modules,
+                "local_control": str(self.local.path)}
 
     def show_table(self) -> None:
         st = self.status()
@@ -488,6 +494,7 @@ class Launcher(Node):
 
     def close(self) -> None:
         super().close()
+        self.local.close()
         for run in self.runs.values():
             run.log.close()
         self._own_log.close()
