@@ -128,10 +128,14 @@ def test_usrpwd_keystore_has_private_passwords_and_matches_usernames(tmp_path):
 
 def test_cli_init_with_a_launch_file_and_extra_identities(tmp_path):
     run = bushwhack("security", "init", str(tmp_path / "keys"), "--launch", str(REPO / "launch/demo.yaml"),
-                    "--identity", "bench", "--host", "robot.local")
+                    "--identity", "bench", "--identity", "player", "--allow-actuation", "--host", "robot.local")
     assert run.returncode == 0, run.stderr
     ks = Keystore(tmp_path / "keys")
-    assert ks.manifest()["identities"] == ["launcher", "talker", "listener", "bench", "operator"]
+    assert ks.manifest()["identities"] == ["launcher", "talker", "listener", "bench", "player", "operator"]
+    policy, problems = keystore.check(ks)
+    assert problems == [] and "control/wheel_cmd" in policy.identities["player"].publish
+    assert "sim/odom" in policy.identities["player"].publish and policy.identities["bench"].subscribe == ["**"]
+    assert "control/wheel_cmd" in policy.identities["talker"].publish  # the demo talker plays the controller
     assert ks.manifest()["hosts"] == ["robot.local"]
     again = bushwhack("security", "init", str(ks.root))
     assert again.returncode == 2 and "already exists" in again.stderr

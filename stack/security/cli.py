@@ -21,7 +21,11 @@ def add_security(sub: argparse._SubParsersAction) -> None:
     init.add_argument("dir", help="keystore folder (created; must not hold a keystore yet)")
     init.add_argument("--launch", action="append", default=[], metavar="FILE",
                       help="launch file whose modules get identities (repeatable)")
-    init.add_argument("--identity", action="append", default=[], metavar="ID", help="an extra identity (repeatable)")
+    init.add_argument("--identity", action="append", default=[], metavar="ID",
+                      help="an extra identity (repeatable); 'player' (bushwhack replay) and 'viewer' (bushwhack "
+                           "view) get those roles")
+    init.add_argument("--allow-actuation", action="store_true",
+                      help="let the player identity publish control/wheel_cmd (bushwhack replay --allow-actuation)")
     init.add_argument("--mode", choices=pol.MODES, default="mtls",
                       help="mtls (default): certificates, every link TLS; usrpwd: user/password, plain TCP")
     init.add_argument("--host", action="append", default=[],
@@ -67,7 +71,9 @@ def _fail(what: str, e: Exception) -> int:
 
 def cmd_init(args: argparse.Namespace) -> int:
     try:
-        modules = launch_modules(args.launch) + [pol.Module(i) for i in args.identity]
+        modules = launch_modules(args.launch) + [
+            pol.Module(i, pol.role_of(None, [], i), allow_actuation=args.allow_actuation and i == "player")
+            for i in args.identity]
         ks = keystore.init(Path(args.dir), modules, args.mode, args.host, ",".join(args.launch),
                            _time_sim(args.launch))
     except ConfigError as e:

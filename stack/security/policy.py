@@ -101,7 +101,7 @@ def role_of(entry_point: str | None, args: list[str], module_id: str) -> str | N
         return {"talker": "control"}.get(args[0])
     if entry_point in ENTRY_ROLES:
         return ENTRY_ROLES[entry_point]
-    return module_id if module_id in ROLES else None
+    return module_id if module_id in ROLES or module_id in ENTRY_ROLES.values() else None
 
 
 def modules_of_launch(spec: Any) -> list[Module]:
