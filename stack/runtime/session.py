@@ -41,6 +41,8 @@ class ZenohSettings:
     security: Security | None = None  # from $BW_SECURITY_DIR / $BW_IDENTITY, never from the file
 
     def validate(self) -> None:
+        if self.security is not None:
+            raise ValueError("security: comes from $BW_SECURITY_DIR or a launch file's `security:`, not a zenoh file")
         for ep in [*self.listen, *self.connect, *([self.hub] if self.hub else [])]:
             if "/" not in ep:
                 raise ValueError(f"listen: endpoint '{ep}' must look like tcp/HOST:PORT")
@@ -70,13 +72,6 @@ def load_settings(path: str | Path | None = None, identity: str | None = None) -
     if keystore is not None:
         settings = replace(settings, security=Security(keystore, os.environ.get(ENV_IDENTITY) or identity or OPERATOR))
     return settings
-
-
-def secured(settings: ZenohSettings, identity: str) -> ZenohSettings:
-    """The same settings presenting `identity` (when they are secured at all)."""
-    if settings.security is None:
-        return settings
-    return replace(settings, security=Security(settings.security.keystore, identity))
 
 
 def _tls(endpoint: str) -> str:
