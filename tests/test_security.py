@@ -172,3 +172,15 @@ def test_foxglove_bridge_is_read_only_under_security_unless_allowed(tmp_path, ro
             else:
                 assert wait_until(lambda: any("read-only" in s["message"] for s in fox.statuses), 10), fox.statuses
                 assert talker.p.left == 1.0 and fox.params.get("control.left") == 1.0
+
+
+def test_parameter_set_has_its_own_key_and_the_read_key_refuses_it(robot):
+    talker = Talker("control", robot=robot, overrides={"rate_hz": 20, "left": 1.0})
+    with Spinning(talker), GraphClient(robot) as c:
+        assert wait_until(lambda: c.alive(0.5) == ["control"], 10)
+        replies = list(c.session.get(f"bw/{robot}/control/@param?op=set;name=left", payload=b"2.0", timeout=5.0))
+        assert [r.ok.payload.to_string() for r in replies if r.ok is not None] == [
+            '{"ok": false, "error": "op \'set\': @param lists and gets; set through control/@param/set?name=NAME"}']
+        assert talker.p.left == 1.0
+        assert c.param_set("control", "left", 2.0) == {"ok": True, "node": "control", "name": "left", "value": 2.0}
+        assert talker.p.left == 2.0
