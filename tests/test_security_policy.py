@@ -137,6 +137,12 @@ def test_cli_init_with_a_launch_file_and_extra_identities(tmp_path):
     assert "sim/odom" in policy.identities["player"].publish and policy.identities["bench"].subscribe == ["**"]
     assert "control/wheel_cmd" in policy.identities["talker"].publish  # the demo talker plays the controller
     assert ks.manifest()["hosts"] == ["robot.local"]
+    from cryptography import x509
+
+    san = x509.load_pem_x509_certificate(ks.cert("talker").read_bytes()).extensions.get_extension_for_class(
+        x509.SubjectAlternativeName).value
+    assert san.get_values_for_type(x509.DNSName) == ["localhost", "robot.local"]
+    assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1", "::1"]
     again = bushwhack("security", "init", str(ks.root))
     assert again.returncode == 2 and "already exists" in again.stderr
 
