@@ -19,6 +19,8 @@ from stack.msgs.geometry import pose_from_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
+MAX_GOALS = 1000          # a goal request from the network is bounded
+
 _STATE = {MissionState.IDLE: bw.NavStatus.IDLE, MissionState.ACTIVE: bw.NavStatus.ACTIVE,
           MissionState.SUCCEEDED: bw.NavStatus.SUCCEEDED, MissionState.FAILED: bw.NavStatus.FAILED_TIMEOUT}
 
@@ -56,6 +58,8 @@ class MissionNode(Node):
             return {"ok": False, "error": "goal coordinates must be numbers"}
         if not all(math.isfinite(c) and abs(c) <= MAX_COORD_M for g in goals for c in g):
             return self.refuse(goals, f"goal coordinates must be finite and within ±{MAX_COORD_M:g} m")
+        if len(goals) > MAX_GOALS:
+            return self.refuse(goals[:3], f"at most {MAX_GOALS} goals, got {len(goals)}")
         self.mission.set_goals(goals)
         self.goal_id += 1
         self.log.info("new goals: %s", goals)

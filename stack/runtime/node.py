@@ -37,6 +37,7 @@ from stack.runtime.wire import HEADER_SIZE, Header, pack_header, unpack_header
 ALIVE = "@alive"
 LOCKSTEP = "@lockstep"
 PARAM = "@param"
+PARAM_SET = "@param/set"
 SERVICE = "@srv"
 STATUS_PERIOD_S = 1.0
 STALL_S = 5.0  # a lockstep tick pending this long without being handled: the node reports "stalled"
@@ -311,7 +312,7 @@ class Node:
         self._seq_handled: dict[tuple[str, int], int] = {}
         self._zobjects: list[Any] = []
         self._last_status = time.monotonic()
-        self.session = open_session(zenoh_settings or load_settings(zenoh_config))
+        self.session = open_session(zenoh_settings or load_settings(zenoh_config, identity=self.name))
         try:
             ensure_unique(self.session, self.key(f"{ALIVE}/{self.name}"), f"node '{self.name}' in namespace "
                           f"'{self.robot}'", time.monotonic())
@@ -333,6 +334,8 @@ class Node:
         if self.after and self.lockstep:
             self.watch_alive(self._on_dep_token, LOCKSTEP)
         self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM}"), self._on_param_query))
+        # Setting is a key of its own so access control can grant reading to all and setting to the operator.
+        self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM_SET}"), self._on_param_set))
         self.every(STATUS_PERIOD_S, self._publish_status)
         self._token = self._lock_token = None
         try:
@@ -603,6 +606,11 @@ class Node:
                 body = {"ok": False, "error": _reason(e)}
             _reply_json(query, body)
             return
+        _reply_json(query, {"ok": False, "error": f"op '{op}': {PARAM} lists and gets; set through "
+                                                  f"{self.name}/{PARAM_SET}?name=NAME"})
+
+    def _on_param_set(self, query: zenoh.Query) -> None:  # Zenoh thread
+        params = _query_params(query)
 
         def do_set() -> None:
             name = params.get("name", "")
