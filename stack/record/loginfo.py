@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from stack.record.reading import bushwhack_metadata, iter_messages, open_log, type_name
+from stack.record.reading import bushwhack_metadata, iter_messages, open_log, read_summary, type_name
 from stack.record.writer import SEQ_MOD
 
 
@@ -83,7 +83,7 @@ def summarise(path: str | Path) -> dict[str, Any]:
         total += 1
     with open_log(path) as reader:
         meta = bushwhack_metadata(reader)
-        summary = reader.get_summary()
+        summary = read_summary(reader, path)
     start = start or 0
     duration = ((end or 0) - start) * 1e-9
     rows = []

@@ -15,7 +15,7 @@ from mcap.records import Channel, Schema
 
 from stack.msgs.catalog import lookup_topic
 from stack.record.patterns import TopicFilter, key_robot, remap_key, topic_path
-from stack.record.reading import LogError, iter_messages, open_log, wire_encoding
+from stack.record.reading import iter_messages, read_index, wire_encoding
 
 CLOCK_PATH = "sim/clock"
 DEFAULT_EXCLUDE = ["*/status", "*/ack"]  # live-graph state of the recorded nodes, not the story
@@ -75,16 +75,11 @@ class Playback:
         self.path, self.options = Path(path), options
         exclude = list(options.exclude) + ([] if options.all_topics else DEFAULT_EXCLUDE)
         self.filter = TopicFilter(options.include, exclude)
-        with open_log(path) as reader:
-            summary = reader.get_summary()
-        if summary is None or summary.statistics is None:
-            raise LogError(f"'{path}' has no summary (was the recorder killed?); "
-                           f"run 'bushwhack log recover {path}' first")
-        stats = summary.statistics
-        self.log_start_ns, self.log_end_ns = stats.message_start_time, stats.message_end_time
-        self.routes: dict[int, Route] = {cid: self._route(summary.schemas.get(ch.schema_id), ch)
-                                         for cid, ch in summary.channels.items()}
-        self.counts = {cid: stats.channel_message_counts.get(cid, 0) for cid in summary.channels}
+        index = read_index(path)  # LogError naming the file when it is damaged or was cut short
+        self.log_start_ns, self.log_end_ns = index.start_ns, index.end_ns
+        self.routes: dict[int, Route] = {cid: self._route(index.schemas.get(ch.schema_id), ch)
+                                         for cid, ch in index.channels.items()}
+        self.counts = dict(index.message_counts)
         self.has_clock = any(r.is_clock and not r.skip for r in self.routes.values())
         self.start_ns = self.log_start_ns + int((options.start_s or 0.0) * 1e9)
         self.end_ns = (self.log_end_ns if options.end_s is None
