@@ -191,6 +191,8 @@ def add_log(sub: argparse._SubParsersAction) -> None:
 
     info = cmds.add_parser("info", help="duration, topics, types, counts, rates, gaps, lost messages")
     info.add_argument("log")
+    info.add_argument("--verify", action="store_true",
+                      help="also read every byte and check chunk, data and summary CRCs (exit 1 on damage)")
     info.add_argument("--json", action="store_true")
     info.set_defaults(func=cmd_info)
 
@@ -241,12 +243,28 @@ def _fail(command: str, e: Exception, code: int = 1) -> int:
 
 def cmd_info(args: argparse.Namespace) -> int:
     from stack.record.loginfo import format_info, summarise
+    from stack.record.verify import format_verify, verify
+    info, error = None, None
     try:
         info = summarise(args.log)
     except LogError as e:
+        error = e
+    if not args.verify:
+        if error is not None:
+            return _fail("info", error)
+        print(json.dumps(info, indent=2) if args.json else format_info(info))
+        return 0
+    try:
+        check = verify(args.log)  # a damaged file still gets its verification report
+    except LogError as e:
         return _fail("info", e)
-    print(json.dumps(info, indent=2) if args.json else format_info(info))
-    return 0
+    if error is not None:
+        _fail("info", error)
+    if args.json:
+        print(json.dumps({**(info or {"file": args.log, "error": str(error)}), "verify": check}, indent=2))
+    else:
+        print((format_info(info) + "\n" if info else "") + format_verify(check))
+    return 0 if check["ok"] and error is None else 1
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -275,8 +293,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
     else:
         state = "complete file" if report.complete else (report.reason or "no footer")
         print(f"recovered {report.messages} messages in {report.chunks} chunks ({report.channels} channels) "
-              f"to {report.output}; {state}" + (f"; {report.bad_chunks} corrupt chunks skipped"
-                                                 if report.bad_chunks else ""))
+              f"to {report.output}; {state}")
     return 0 if report.messages or report.complete else 1
 
 

@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import mmap
 import struct
 import zlib
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 from mcap.data_stream import ReadDataStream
@@ -37,6 +39,8 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.stream_reader import breakup_chunk
+
+from stack.record.reading import LogError
 
 MAGIC = b"\x89MCAP0\r\n"
 FRAME = 9                      # opcode (1 byte) + record length (8 bytes)
@@ -130,24 +134,42 @@ def next_intact_chunk(buf: Any, start: int) -> Piece | None:
         at += 1
 
 
+def _footer_at_end(buf: Any, after: int) -> Piece | None:
+    """The footer of a finished file (footer + magic are its last 37 bytes), if it lies after `after`."""
+    at = len(buf) - FRAME - 20 - len(MAGIC)
+    if at <= after or buf[at] != Opcode.FOOTER or bytes(buf[-len(MAGIC):]) != MAGIC:
+        return None
+    try:
+        return Piece(at, at + FRAME + 20, Opcode.FOOTER, parse_record(Opcode.FOOTER, buf[at + FRAME: at + FRAME + 20]))
+    except Exception:  # damaged bytes make the parsers raise anything
+        return None
+
+
+def _resync(buf: Any, bad: int) -> Piece | None:
+    """Where reading can go on after a bad record at `bad`: the next intact chunk, else the footer."""
+    return next_intact_chunk(buf, bad + 1) or _footer_at_end(buf, bad)
+
+
 def walk(buf: Any) -> Iterator[Piece]:
     """Every record of an MCAP file's bytes (bytes, mmap) in file order, and the stretches skipped.
 
-    Stops after the footer, or at the end of the bytes; a stretch that cannot be read is one Piece
-    with a `problem`, ending where the next intact chunk starts (or at the end of the file).
+    Stops after the footer, or at the end of the bytes. A stretch that cannot be read is one Piece
+    with a `problem` (and, for a chunk that framed but failed its CRC, the chunk's header fields in
+    `record`); it ends where reading goes on: at the next intact chunk if one starts inside the bad
+    record (its length was what got damaged), else after the bad record when it framed, else at the
+    next intact chunk or the footer.
     """
     n = len(buf)
-    pos = 0
     if bytes(buf[:len(MAGIC)]) == MAGIC:
         pos = len(MAGIC)
     else:
-        found = next_intact_chunk(buf, 0)
+        found = _resync(buf, -1)
         yield Piece(0, found.offset if found else n, problem="no MCAP magic at the start")
         if found is None:
             return
         pos = found.offset
     while pos < n:
-        problem = ""
+        framed_end, opcode, record = 0, 0, None
         if n - pos < FRAME:
             problem = f"{n - pos} stray bytes (a torn record)"
         else:
@@ -159,6 +181,7 @@ def walk(buf: Any) -> Iterator[Piece]:
             elif opcode == 0 or (Opcode.DATA_END < opcode < 0x80):
                 problem = f"unknown record opcode 0x{opcode:02x}"
             else:
+                framed_end = end
                 try:
                     record = parse_record(opcode, buf[pos + FRAME: end])
                     inner = open_chunk(record) if isinstance(record, Chunk) else None  # type: ignore[arg-type]
@@ -171,12 +194,29 @@ def walk(buf: Any) -> Iterator[Piece]:
                         return
                     pos = end
                     continue
-        found = next_intact_chunk(buf, pos + 1)
-        yield Piece(pos, found.offset if found else n, problem=problem)
+        found = _resync(buf, pos)
+        if framed_end and (found is None or found.offset >= framed_end):
+            yield Piece(pos, framed_end, opcode, record if isinstance(record, Chunk) else None, problem=problem)
+            pos = framed_end
+            continue
+        yield Piece(pos, found.offset if found else n, opcode, problem=problem)
         if found is None:
             return
         yield found
+        if isinstance(found.record, Footer):
+            return
         pos = found.end
+
+
+def map_file(path: Path) -> Any:
+    """The file's bytes, memory-mapped (b'' for an empty file); LogError naming it when unreadable."""
+    try:
+        with open(path, "rb") as f:
+            if f.seek(0, 2) == 0:
+                return b""
+            return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    except OSError as e:
+        raise LogError(f"cannot read '{path}': {e.strerror or e}") from None
 
 
 def data_section_crc(buf: Any, data_end_offset: int) -> int:
