@@ -3,10 +3,15 @@
 Relays every message of the robot's namespace (`bw/<robot>/**`) as it is — the protobuf payload with
 its FileDescriptorSet schema — on a channel named by the full key, the same topic name the MCAP
 recorder writes, so one layout opens a live run and a recorded log alike. A channel is created the
-first time its key is heard. The sim clock is broadcast as the server time (Foxglove's timeline
-follows sim time in lockstep); every node's parameters are listed and settable from Foxglove's
-parameter panel through the runtime's parameter service; the mission goal is added as a scene entity
-(`bw/<robot>/<bridge>/goal_marker`, published on Zenoh too, so the recorder keeps it).
+first time its key is heard, one per topic: in the type the topic catalog gives it (else the first
+type heard); a message in another encoding is not relayed (reported once per key and encoding), so
+a stray publisher can neither multiply the channels nor flip a topic's type under the viewer.
+Every Foxglove-family viewer connects: the public port negotiates `foxglove.websocket.v1` as well
+as the SDK's own `foxglove.sdk.v1`/`v1.1` (foxglove_protocols.ProtocolFront). The sim clock is
+broadcast as the server time (Foxglove's timeline follows sim time in lockstep); every node's
+parameters are listed and settable from Foxglove's parameter panel through the runtime's parameter
+service; the mission goal is added as a scene entity (`bw/<robot>/<bridge>/goal_marker`, published
+on Zenoh too, so the recorder keeps it).
 
     bushwhack view [--robot R] [--host 127.0.0.1] [--port 8765]
     python -m stack.record.foxglove_bridge [--robot R] [--host H] [--port P] [--set name=value ...]
@@ -32,15 +37,17 @@ from google.protobuf.message import DecodeError, Message
 from stack.config import ConfigError
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for, file_descriptor_set, message_class, type_from_encoding
+from stack.msgs.catalog import lookup_topic, split_key
 from stack.record.foxglove_markers import goal_marker
 from stack.record.foxglove_params import ParamRelay
+from stack.record.foxglove_protocols import PREFERENCE, ProtocolFront
 from stack.record.patterns import TopicFilter
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
 DEFAULT_PARAMS = "foxglove/bridge.yaml"
 GOAL_MARKER_TOPIC = "goal_marker"
-SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk ≥ 0.30 speaks (the app's current protocol)
+SUBPROTOCOLS = PREFERENCE  # foxglove.sdk.v1, foxglove.websocket.v1, foxglove.sdk.v1.1, on the one port
 OTHER_TIME_BASE_NS = 10 * 10**9  # a stamp this far from the sim clock is wall time, not sim time
 
 
@@ -132,6 +139,7 @@ class FoxgloveBridge(Node):
         self.context = foxglove.Context()
         self.channels: dict[str, tuple[str, foxglove.Channel]] = {}  # key → (encoding, channel)
         self.not_relayed: set[tuple[str, str]] = set()
+        self.dropped = 0  # messages not relayed: an encoding Foxglove cannot decode, or not the topic's
         self.schemas: dict[str, Schema] = {}
         self.filter = TopicFilter([], p.exclude)
         self.relayed = 0
@@ -140,15 +148,19 @@ class FoxgloveBridge(Node):
         self.clock_key = self.key("sim/clock")
         self.params_relay = ParamRelay(self.robot, self.name, self.zenoh_config_path, self._publish_params,
                                        self._report, p.param_refresh_s, p.param_timeout_s, self.log)
-        try:
+        self.front: ProtocolFront | None = None
+        try:  # the SDK on a loopback port of its own; the front takes the public one
             self.server = foxglove.start_server(
-                name=f"bushwhack {self.robot}", host=p.host, port=p.port,
+                name=f"bushwhack {self.robot}", host="127.0.0.1", port=0,
                 capabilities=[Capability.Parameters, Capability.Time], server_listener=_Listener(self),
                 supported_encodings=["protobuf", "json"], context=self.context,
                 message_backlog_size=p.message_backlog)
-        except Exception as e:  # the SDK raises its own error types (port in use, bad address)
+            self.front = ProtocolFront(p.host, p.port, self.server.port, self.log)
+        except Exception as e:  # the SDK and the OS raise their own error types (port in use, bad address)
+            if getattr(self, "server", None) is not None:
+                self.server.stop()
             raise ConfigError(f"cannot serve Foxglove on {p.host}:{p.port}: {e}", field="port") from None
-        self.port = self.server.port
+        self.port = self.front.port
         self.subscribe(f"bw/{self.robot}/**", self.on_message, raw=True, queue="fifo", depth=p.queue_depth)
         if p.goal_marker:
             self.marker_pub = self.raw_publisher(self.key(f"{self.name}/{GOAL_MARKER_TOPIC}"),
@@ -162,8 +174,9 @@ class FoxgloveBridge(Node):
         if p.host not in ("127.0.0.1", "localhost", "::1"):
             self.log.warning("Foxglove server on %s: reachable from the network, with no authentication "
                              "(anyone who connects can change node parameters)", p.host)
-        self.log.info("Foxglove: open a connection to ws://%s:%d (Foxglove WebSocket), robot '%s'; "
-                      "layout configs/foxglove/bushwhack_layout.json", p.host, self.port, self.robot)
+        self.log.info("Foxglove: open a connection to ws://%s:%d (Foxglove WebSocket: %s), robot '%s'; "
+                      "layout: bushwhack view --robot %s --write-layout FILE", p.host, self.port,
+                      ", ".join(SUBPROTOCOLS), self.robot, self.robot)
 
     # ----- topics ----------------------------------------------------------------------------------
     def on_message(self, payload: bytes, info: Received) -> None:
@@ -175,12 +188,15 @@ class FoxgloveBridge(Node):
         elif key.endswith("/param_event"):
             self._on_param_event(payload)
         entry = self.channels.get(key)
-        if entry is None or entry[0] != info.encoding:
+        if entry is None:
             channel = self._open_channel(key, info.encoding)
-            if channel is None:
-                return
+        elif entry[0] != info.encoding:
+            channel = self._skip(key, info.encoding, f"the channel carries '{entry[0]}'")
         else:
             channel = entry[1]
+        if channel is None:
+            self.dropped += 1
+            return
         channel.log(payload, log_time=self._log_time(stamp, info.receipt_ns))
         self.relayed += 1
 
@@ -199,6 +215,9 @@ class FoxgloveBridge(Node):
     def _open_channel(self, key: str, encoding: str) -> foxglove.Channel | None:
         if (key, encoding) in self.not_relayed or not self.filter(key):
             return None
+        expected = _catalog_encoding(key)
+        if expected is not None and encoding != expected:
+            return self._skip(key, encoding, f"the topic catalog gives it '{expected}'")
         type_name = type_from_encoding(encoding)
         if type_name is not None:
             try:
@@ -210,9 +229,6 @@ class FoxgloveBridge(Node):
             channel = foxglove.Channel(key, message_encoding="json", context=self.context)
         else:
             return self._skip(key, encoding, "Foxglove decodes protobuf or JSON only")
-        old = self.channels.get(key)
-        if old is not None:  # the topic changed type (a swapped module): one channel per topic
-            old[1].close()
         self.channels[key] = (encoding, channel)
         self.log.debug("channel %s (%s)", key, type_name or encoding)
         return channel
@@ -225,8 +241,9 @@ class FoxgloveBridge(Node):
         return schema
 
     def _skip(self, key: str, encoding: str, reason: str) -> None:
-        self.not_relayed.add((key, encoding))
-        self.log.info("not relayed: %s (encoding '%s'): %s", key, encoding, reason)
+        if (key, encoding) not in self.not_relayed:  # once per key and encoding: a flood logs one line
+            self.not_relayed.add((key, encoding))
+            self.log.info("not relayed: %s (encoding '%s'): %s", key, encoding, reason)
         return None
 
     # ----- time --------------------------------------------------------------------------------------
@@ -263,14 +280,29 @@ class FoxgloveBridge(Node):
 
     # ----- lifecycle -------------------------------------------------------------------------------
     def _progress(self) -> None:
-        self.log.info("relaying %d topics (%d messages so far), %d subscriptions, %d parameters",
-                      len(self.channels), self.relayed, self.subscriptions, len(self.params_relay.values()))
+        self.log.info("relaying %d topics (%d messages so far, %d not relayed), %d subscriptions, %d parameters; "
+                      "clients by subprotocol %s", len(self.channels), self.relayed, self.dropped,
+                      self.subscriptions, len(self.params_relay.values()),
+                      self.front.clients if self.front else {})
 
     def on_shutdown(self) -> None:
         self.params_relay.stop()
+        if self.front is not None:
+            self.front.stop()
         for _, channel in self.channels.values():
             channel.close()
         self.server.stop()
+
+
+def _catalog_encoding(key: str) -> str | None:
+    """The encoding the topic catalog gives a key (None: not a catalogued topic)."""
+    parts = split_key(key)
+    if parts is None:
+        return None
+    try:
+        return encoding_for(lookup_topic(parts[1]).type)
+    except KeyError:
+        return None
 
 
 def _decode(cls: type[Message], payload: bytes) -> Any:
