@@ -18,12 +18,13 @@ from typing import Any
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
 from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs import encoding_for
 from stack.msgs.grid import msg_to_grid
 from stack.record.foxglove_bridge import FoxgloveBridge
 from stack.record.foxglove_markers import GOAL_ENTITY, goal_marker
@@ -70,7 +71,7 @@ class FoxgloveClient:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                return connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=2)
+                return connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=2, proxy=None)
             except OSError:
                 if time.monotonic() > deadline:
                     raise
@@ -319,3 +320,67 @@ def test_bridge_refuses_a_busy_port_with_the_reason(robot):
             assert "port" in str(e) and str(port) in str(e)
         else:
             raise AssertionError("the bridge started on a port that is in use")
+
+
+class RawTalker(Node):
+    """Publishes one payload in one encoding on one key 20 times a second (a node per encoding: a
+    node keeps one publisher per key)."""
+
+    module = "stray"
+
+    def __init__(self, path: str, encoding: str, payload: bytes, name: str, **kwargs):
+        self.path, self.encoding, self.payload = path, encoding, payload
+        super().__init__(name, **kwargs)
+
+    def setup(self) -> None:
+        self.n = 0
+        self.pub = self.raw_publisher(self.key(self.path), self.encoding)
+        self.every(0.05, self.step)
+
+    def step(self) -> None:
+        self.n += 1
+        self.pub.publish_bytes(self.payload, self.now_ns())
+
+
+def test_one_channel_per_topic_whatever_encodings_arrive_and_v1_v1_1_clients_connect(robot, spawn):
+    port = _spawn_bridge(spawn, robot)
+    speed, custom = f"bw/{robot}/sim/speed", f"bw/{robot}/stray/custom"
+    sample, cmd = bw.SpeedSample(commanded_speed=2.0).SerializeToString(), bw.WheelCommand(left=1).SerializeToString()
+    first = [RawTalker("sim/speed", encoding_for("bushwhack.SpeedSample"), sample, "right", robot=robot),
+             RawTalker("stray/custom", encoding_for("bushwhack.WheelCommand"), cmd, "custom1", robot=robot)]
+    # once those channels exist, publishers in other encodings try to take them over
+    later = [RawTalker("sim/speed", "application/json", b'{"x": 1}', "json", robot=robot),
+             RawTalker("sim/speed", encoding_for("bushwhack.WheelCommand"), cmd, "cmd", robot=robot),
+             RawTalker("stray/custom", encoding_for("bushwhack.SpeedSample"), sample, "custom2", robot=robot)]
+    with Spinning(*first), FoxgloveClient(port) as client:
+        assert wait_until(lambda: client.channel(speed) and client.channel(custom), 15)
+        client.subscribe(speed)
+        with Spinning(*later):
+            assert wait_until(lambda: min(t.n for t in later) > 20, 15)
+        assert wait_until(lambda: len(client.received(speed)) > 20, 10)
+        with client._lock:
+            advertised = [c for c in client.channels.values() if c["topic"] in (speed, custom)]
+        assert sorted((c["topic"], c["schemaName"]) for c in advertised) == [
+            (speed, "bushwhack.SpeedSample"), (custom, "bushwhack.WheelCommand")]
+        assert {msg.commanded_speed for _, msg in client.received(speed)} == {2.0}
+
+        for offer in (["foxglove.websocket.v1"], ["foxglove.sdk.v1.1"]):
+            with connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(p) for p in offer], open_timeout=5,
+                         proxy=None) as ws:
+                assert ws.subprotocol == offer[0]
+                info = json.loads(ws.recv(timeout=5))
+                advertise = json.loads(ws.recv(timeout=5))
+                assert info["op"] == "serverInfo" and advertise["op"] == "advertise"
+                channel = next(c for c in advertise["channels"] if c["topic"] == speed)
+                if offer[0] == "foxglove.sdk.v1.1":  # schemas in a table of their own, named by id
+                    schema = next(s for s in advertise["schemas"] if s["id"] == channel["schemaId"])
+                    assert schema["name"] == "bushwhack.SpeedSample"
+                else:
+                    assert channel["schemaName"] == "bushwhack.SpeedSample" and channel["schema"]
+        try:
+            connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v2")], open_timeout=5,
+                    proxy=None).close()
+        except InvalidStatus as e:
+            assert e.response.status_code == 400 and b"foxglove.websocket.v1" in e.response.body
+        else:
+            raise AssertionError("a client offering no protocol we speak was accepted")
