@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from stack.record.foxglove_layout import layout_for_log, layout_topics
 from stack.speedmap.model import SpeedModel, layer_speeds
 
 
@@ -42,6 +43,12 @@ def test_demo_runs_end_to_end_and_reports(demo):
                  "control/wheel_cmd", "mission/nav_status"):
         assert any(t.endswith("/" + path) for t in topics), path
     assert "| corridor | success |" in (out / "report.md").read_text()
+    # the Foxglove layout beside the log names the log's own namespace: every panel has data
+    layout = json.loads((out / "nav_corridor.layout.json").read_text())
+    assert run["layout"] == str(out / "nav_corridor.layout.json")
+    fitted, fit = layout_for_log(out / "nav_corridor.mcap")
+    assert layout == fitted and fit["robot"] == "demo0n0" and fit["empty_panels"] == []
+    assert set(layout_topics(layout)) - topics <= {"bw/demo0n0/viewer/goal_marker"}  # drawn by a live bridge
     # the launcher told the recorder what ran: launch file, effective configs, seeds
     with open(out / "collect.mcap", "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}["bushwhack"]

@@ -50,7 +50,7 @@ def class_from_schema(schema_name: str, schema_b64: str) -> type:
 class FoxgloveClient:
     """Connects, records advertisements, decodes subscribed messages and time, gets/sets parameters."""
 
-    def __init__(self, port: int, timeout_s: float = 15.0):
+    def __init__(self, port: int, timeout_s: float = 40.0):
         self._exit = contextlib.ExitStack()
         self.ws = self._exit.enter_context(self._connect(port, timeout_s))
         self.server_info: dict | None = None

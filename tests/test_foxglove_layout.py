@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 from mcap.reader import make_reader
@@ -105,9 +107,54 @@ def test_layout_opens_a_recorded_run_and_the_live_bridge_serves_the_same_topics(
     for topic, colour_fields in _grid_colour_fields(layout).items():
         grid = class_from_schema(channels[topic][0], _b64(channels[topic][1])).FromString(last[topic])
         assert colour_fields <= {f.name for f in grid.fields}, (topic, [f.name for f in grid.fields])
+    # `bushwhack log layout` fits the layout to the log's namespace: every layout topic is in it
+    fitted = tmp_path / "run.layout.json"
+    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "layout", str(log), "-o", str(fitted), "--json"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    fit = json.loads(res.stdout)
+    assert json.loads(fitted.read_text()) == layout
+    assert (fit["robot"], fit["missing"], fit["empty_panels"]) == (robot, [], [])
+    assert fit["in_log"] == fit["layout_topics"] == len(wanted)
 
 
 def _b64(data: bytes) -> str:
     import base64
 
     return base64.b64encode(data).decode()
+
+
+def test_log_layout_picks_the_namespace_in_the_log_and_says_what_is_missing(tmp_path):
+    from stack.msgs import bushwhack_pb2 as bw
+    from stack.msgs import encoding_for
+    from stack.record.foxglove_layout import layout_for_log, panel_topics
+    from stack.record.writer import LogWriter
+    from stack.runtime.wire import Header
+
+    log = tmp_path / "nav.mcap"
+    sample, status = bw.SpeedSample().SerializeToString(), bw.NavStatus().SerializeToString()
+    items = [("bw/demo0n0/sim/speed", encoding_for("bushwhack.SpeedSample"), Header(10, 1, 1), 10, sample),
+             ("bw/demo0n0/mission/nav_status", encoding_for("bushwhack.NavStatus"), Header(11, 1, 1), 11, status),
+             ("bw/cf1/sim/speed", encoding_for("bushwhack.SpeedSample"), Header(12, 1, 2), 12, sample)]
+    w = LogWriter(log)
+    w.write_batch(items)
+    w.close()
+    layout, fit = layout_for_log(log)
+    assert layout == build_layout("demo0n0") and fit["robots_in_log"] == ["cf1", "demo0n0"]
+    assert fit["in_log"] == 2 and "bw/demo0n0/speedmap/speed_map" in fit["missing"]
+    panels = panel_topics(layout)
+    assert set(fit["empty_panels"]) == {p for p, ts in panels.items()
+                                        if not ts & {"bw/demo0n0/sim/speed", "bw/demo0n0/mission/nav_status"}}
+    assert "Plot!speed" in panels and "Plot!speed" not in fit["empty_panels"]
+    assert layout_for_log(log, robot="cf1")[0] == build_layout("cf1")
+    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "layout", str(log)], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 0 and "layout for robot 'demo0n0', 2 of 14 layout topics" in res.stdout
+    assert json.loads((tmp_path / "nav.layout.json").read_text()) == layout
+    plain = tmp_path / "plain.mcap"
+    w = LogWriter(plain)
+    w.write_batch([("example", "text/plain", None, 5, b"x")])
+    w.close()
+    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "layout", str(plain)], capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 1 and "no Bushwhack topics" in res.stderr and "Traceback" not in res.stderr

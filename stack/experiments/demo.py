@@ -66,7 +66,8 @@ def run_demo(args: argparse.Namespace) -> int:
     if not finished or not collect_log.exists():
         _say("bushwhack demo: data collection did not finish:\n" + "\n".join(run.lines[-20:]))
         return 1
-    report["collect"] = {"log": str(collect_log), "wall_s": round(time.monotonic() - t0, 1)}
+    report["collect"] = {"log": str(collect_log), "wall_s": round(time.monotonic() - t0, 1),
+                         "layout": _write_layout(collect_log)}
     _say(f"      wrote {collect_log} in {report['collect']['wall_s']} s")
 
     # 2. train
@@ -99,6 +100,7 @@ def run_demo(args: argparse.Namespace) -> int:
                                 timeout_s=args.timeout, echo=echo, log_dir=str(out))
         entry = {"route": name, "log": str(log), **_summary(result)}
         if log.exists():
+            entry["layout"] = _write_layout(log)
             plot = out / f"nav_{name}.png"
             subprocess.run([sys.executable, "-m", "stack.cli", "log", "plot", str(log), "-o", str(plot)],
                            capture_output=True, text=True, check=False)
@@ -115,6 +117,17 @@ def run_demo(args: argparse.Namespace) -> int:
     else:
         print(_markdown(report))
     return 0 if all(r["ok"] for r in report["runs"]) else 1
+
+
+def _write_layout(log: Path) -> str | None:
+    """The Foxglove layout fitted to the log's namespace (demo{seed}c, demo{seed}n{i}), beside it."""
+    from stack.record.foxglove_layout import write_log_layout
+    from stack.record.reading import LogError
+    try:
+        return write_log_layout(log, log.with_suffix(".layout.json"))["output"]
+    except (LogError, OSError) as e:
+        _say(f"      no Foxglove layout for {log}: {e}")
+        return None
 
 
 def _summary(result: dict) -> dict:
@@ -139,5 +152,8 @@ def _markdown(report: dict) -> str:
     for r in report["runs"]:
         lines.append(f"| {r['route']} | {r['outcome']} | {r.get('time_s', '')} | {r.get('distance_m', '')} | "
                      f"{r.get('average_speed', '')} | {r.get('plot', '')} |")
+    layouts = [r["layout"] for r in report["runs"] if r.get("layout")]
+    if layouts:
+        lines += ["", f"Foxglove: open a log, then import its layout ({', '.join(layouts)})"]
     lines += ["", f"total wall time {report['wall_s']} s", ""]
     return "\n".join(lines)

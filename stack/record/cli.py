@@ -1,4 +1,4 @@
-"""`bushwhack record | replay | log {info,plot,recover,compare,counterfactual}`."""
+"""`bushwhack record | replay | log {info,plot,layout,recover,compare,counterfactual}`."""
 
 from __future__ import annotations
 
@@ -209,6 +209,15 @@ def add_log(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--json", action="store_true")
     rec.set_defaults(func=cmd_recover)
 
+    lay = cmds.add_parser("layout", help="write the Foxglove layout fitted to a log's robot namespace",
+                          description="The shipped layout names bw/warthog/...; demo and benchmark logs use other "
+                                      "namespaces. This writes the layout for the namespace found in LOG.")
+    lay.add_argument("log")
+    lay.add_argument("-o", "--output", help="layout file (default LOG with .layout.json)")
+    lay.add_argument("--robot", help="namespace to lay out (default: the one in the log)")
+    lay.add_argument("--json", action="store_true")
+    lay.set_defaults(func=cmd_layout)
+
     cmp_ = cmds.add_parser("compare", help="compare two logs topic by topic (counts, identical, field means)")
     cmp_.add_argument("original")
     cmp_.add_argument("new")
@@ -279,6 +288,19 @@ def cmd_plot(args: argparse.Namespace) -> int:
     print(json.dumps(result) if args.json else
           f"wrote {output}: {result['true_poses']} true / {result['estimated_poses']} estimated poses, "
           f"{result['speed_samples']} speed samples, map {result['map'] or 'none'}")
+    return 0
+
+
+def cmd_layout(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from stack.record.foxglove_layout import format_fit, write_log_layout
+    output = args.output or str(Path(args.log).with_suffix(".layout.json"))
+    try:
+        report = write_log_layout(args.log, output, args.robot)
+    except (LogError, OSError) as e:
+        return _fail("layout", e)
+    print(json.dumps(report, indent=2) if args.json else format_fit(report))
     return 0
 
 

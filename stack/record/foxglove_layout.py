@@ -6,6 +6,11 @@ them, so the same layout opens a recorded log and a live run. The file is genera
 
     bushwhack view --robot other --write-layout other_layout.json
     python -m stack.record.foxglove_layout --robot other -o other_layout.json
+    bushwhack log layout logs/demo/nav_corridor.mcap -o nav_corridor.layout.json   # fitted to a log
+
+`bushwhack demo` and the benchmark run each stack in a namespace of its own (`demo0n0`, `nav3`), so
+the layout for a log is made for the namespace found in it (`layout_for_log`); the demo writes one
+beside each log it records.
 
 Panels: a tab of three 3D views (speed map + plan, semantic map, ground truth), the commanded vs
 realized speed plot, the navigation status and the parameter panel. Colour ranges are taken from
@@ -142,6 +147,59 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
     }
     return {"configById": config_by_id, "globalVariables": {}, "userNodes": {}, "linkedGlobalVariables": [],
             "playbackConfig": {"speed": 1.0}, "layout": mosaic}
+
+
+def panel_topics(layout: dict[str, Any]) -> dict[str, set[str]]:
+    """Panel id → the topics it shows (panels that read no topic, like Parameters, are left out)."""
+    out = {}
+    for panel_id, config in layout["configById"].items():
+        topics = layout_topics({"configById": {panel_id: config}})
+        if topics:
+            out[panel_id] = set(topics)
+    return out
+
+
+def layout_for_log(path: str | Path, robot: str | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(layout, fit report) for a recorded log: the layout made for the namespace the log holds (the
+    one most of whose layout topics it has, when there are several; `robot` to choose), and which
+    layout topics and panels the log fills. LogError when the log has no Bushwhack topics."""
+    from stack.record.patterns import key_robot
+    from stack.record.reading import LogError, read_index
+
+    topics = {c.topic for c in read_index(path).channels.values()}
+    robots = sorted({r for r in map(key_robot, topics) if r})
+    if robot is None:
+        if not robots:
+            raise LogError(f"'{path}' has no Bushwhack topics (bw/<robot>/...): nothing for a layout to show")
+        robot = max(robots, key=lambda r: (len(set(layout_topics(build_layout(r))) & topics),
+                                           sum(key_robot(t) == r for t in topics)))
+    layout = build_layout(robot)
+    wanted = set(layout_topics(layout))
+    panels = panel_topics(layout)
+    report = {"log": str(path), "robot": robot, "robots_in_log": robots,
+              "layout_topics": len(wanted), "in_log": len(wanted & topics), "missing": sorted(wanted - topics),
+              "panels": len(panels), "empty_panels": sorted(p for p, ts in panels.items() if not ts & topics)}
+    return layout, report
+
+
+def write_log_layout(log: str | Path, output: str | Path, robot: str | None = None) -> dict[str, Any]:
+    """Write the layout fitted to `log` to `output`; returns the fit report (with 'output')."""
+    layout, report = layout_for_log(log, robot)
+    out = Path(output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(layout, indent=2) + "\n")
+    return {**report, "output": str(out)}
+
+
+def format_fit(report: dict[str, Any]) -> str:
+    line = (f"wrote {report['output']}: layout for robot '{report['robot']}', {report['in_log']} of "
+            f"{report['layout_topics']} layout topics in the log, "
+            f"{report['panels'] - len(report['empty_panels'])} of {report['panels']} panels with data")
+    if report["missing"]:
+        line += f"; not in the log: {', '.join(report['missing'])}"
+    if GOAL_MARKER_TOPIC in " ".join(report["missing"]):
+        line += f" (the goal marker is drawn by the bridge: record with 'bushwhack view --robot {report['robot']}' up)"
+    return line
 
 
 def layout_topics(layout: dict[str, Any]) -> dict[str, set[str]]:

@@ -87,8 +87,21 @@ def read_summary(reader: McapReader, path: str | Path) -> Summary | None:
     try:
         return reader.get_summary()
     except READ_ERRORS as e:
-        raise LogError(f"'{path}' has no readable footer or summary (was the recorder killed, or the file "
-                       f"cut short?) ({_why(e)}); run 'bushwhack log recover {path}'") from None
+        if not _ends_in_magic(Path(path)):
+            raise LogError(f"'{path}' ends without a footer (was the recorder killed, or the file cut short?); "
+                           f"run 'bushwhack log recover {path}'") from None
+        raise LogError(f"'{path}' has a damaged footer or summary ({_why(e)}); "
+                       f"run 'bushwhack log recover {path}'") from None
+
+
+def _ends_in_magic(path: Path) -> bool:
+    """Did the writer finish the file? (It ends in the MCAP magic after the footer.)"""
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, f.seek(0, 2) - 8))
+            return f.read() == b"\x89MCAP0\r\n"
+    except OSError:
+        return False
 
 
 def summary_is_complete(summary: Summary | None) -> bool:
