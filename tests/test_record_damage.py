@@ -143,3 +143,33 @@ def test_the_command_line_gives_one_line_and_an_exit_code_for_damage(recorded, t
     clean.write_bytes(bytes(summary_flip))
     bad_summary = _cli("log", "info", "--verify", str(clean))
     assert bad_summary.returncode == 1 and "summary CRC does not match" in bad_summary.stdout
+
+
+@pytest.mark.slow
+def test_300_fuzzed_copies_end_in_a_reason_and_every_flipped_chunk_is_found(recorded, tmp_path):
+    data, _ = recorded
+    chunks = _chunks(data)
+    rng = random.Random(2026)
+    path, out = tmp_path / "fuzzed.mcap", tmp_path / "out.mcap"
+    for _ in range(100):
+        path.write_bytes(data[: rng.randrange(len(data))])
+        _every_reader(path, out)
+    for _ in range(100):
+        b = bytearray(data)
+        b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+        path.write_bytes(bytes(b))
+        _every_reader(path, out)
+    for _ in range(50):
+        b = bytearray(data)
+        chunk = rng.choice(chunks)
+        b[chunk.offset + 1: chunk.offset + 9] = struct.pack("<Q", rng.choice([1 << 62, 1 << 40, 2**64 - 1, len(data)]))
+        path.write_bytes(bytes(b))
+        assert _every_reader(path, out)["recover"].chunks == 17
+    for _ in range(50):
+        b = bytearray(data)
+        chunk = rng.choice(chunks)
+        b[rng.randrange(chunk.end - 200, chunk.end)] ^= 1 << rng.randrange(8)
+        path.write_bytes(bytes(b))
+        results = _every_reader(path, out)
+        assert [(c["offset"], c["end"]) for c in results["verify"]["bad_chunks"]] == [(chunk.offset, chunk.end)]
+        assert results["recover"].chunks == 17

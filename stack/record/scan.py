@@ -46,6 +46,7 @@ MAGIC = b"\x89MCAP0\r\n"
 FRAME = 9                      # opcode (1 byte) + record length (8 bytes)
 CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # a chunk body without its compression name and records
 COMPRESSIONS = ("", "zstd", "lz4")
+MAX_CHUNK_BYTES = 1 << 30      # the recorder closes chunks at 1 MiB; other writers' are far below this
 
 _READERS: dict[int, Callable[[ReadDataStream], McapRecord]] = {
     Opcode.HEADER: Header.read, Opcode.FOOTER: Footer.read, Opcode.SCHEMA: Schema.read,
@@ -81,8 +82,10 @@ def open_chunk(chunk: Chunk) -> list[McapRecord]:
     """The records of a chunk, its CRC checked (ValueError naming the reason when it is bad)."""
     if chunk.compression not in COMPRESSIONS:
         raise ValueError(f"unknown compression '{chunk.compression}'")
-    if chunk.uncompressed_size > 64 * len(chunk.data) + (1 << 20):
-        raise ValueError(f"implausible uncompressed size {chunk.uncompressed_size} for {len(chunk.data)} bytes")
+    if chunk.compression == "" and chunk.uncompressed_size != len(chunk.data):
+        raise ValueError(f"uncompressed size {chunk.uncompressed_size} != its {len(chunk.data)} bytes")
+    if chunk.uncompressed_size > MAX_CHUNK_BYTES:  # a damaged size must not make the decompressor allocate it
+        raise ValueError(f"implausible uncompressed size {chunk.uncompressed_size}")
     try:
         return breakup_chunk(chunk, validate_crc=True)
     except Exception as e:  # damaged bytes make the parsers and decompressors raise anything
