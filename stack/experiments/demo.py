@@ -121,13 +121,11 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def _write_layout(log: Path) -> str | None:
     """The Foxglove layout fitted to the log's namespace (demo{seed}c, demo{seed}n{i}), beside it."""
-    from stack.record.foxglove_layout import write_log_layout
-    from stack.record.reading import LogError
-    try:
-        return write_log_layout(log, log.with_suffix(".layout.json"))["output"]
-    except (LogError, OSError) as e:
-        _say(f"      no Foxglove layout for {log}: {e}")
-        return None
+    from stack.record.foxglove_layout import write_layout_beside
+    path = write_layout_beside(log)
+    if path is None:
+        _say(f"      no Foxglove layout for {log} (no Bushwhack topics in it?)")
+    return path
 
 
 def _summary(result: dict) -> dict:

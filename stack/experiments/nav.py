@@ -147,6 +147,9 @@ def run(args: argparse.Namespace) -> int:
                              world=args.world, record=record, timeout_s=args.timeout,
                              extra_sets=[*(record_sets if record is not None else []), *extra_sets],
                              log_dir=str(out / "launch"), launch_file=None if record is not None else trial_launch)
+        if record is not None and record.exists():  # Foxglove: the layout for this trial's namespace
+            from stack.record.foxglove_layout import write_layout_beside
+            write_layout_beside(record)
         final = res.get("results", [{}])[-1] if res.get("results") else {}
         return {"beta": beta, "route": route.name, "seed": seed, "ok": res.get("ok", False),
                 "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),

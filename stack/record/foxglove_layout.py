@@ -191,6 +191,17 @@ def write_log_layout(log: str | Path, output: str | Path, robot: str | None = No
     return {**report, "output": str(out)}
 
 
+def write_layout_beside(log: str | Path) -> str | None:
+    """`<log>.layout.json`, fitted to the log (what the demo and the benchmark write beside their logs);
+    None, with nothing written, when the log cannot be read or has no Bushwhack topics."""
+    from stack.record.reading import LogError
+    log = Path(log)
+    try:
+        return write_log_layout(log, log.with_suffix(".layout.json"))["output"]
+    except (LogError, OSError):
+        return None
+
+
 def format_fit(report: dict[str, Any]) -> str:
     line = (f"wrote {report['output']}: layout for robot '{report['robot']}', {report['in_log']} of "
             f"{report['layout_topics']} layout topics in the log, "
