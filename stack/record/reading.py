@@ -125,7 +125,6 @@ class LogIndex:
     start_ns: int                         # first and last log time (0, 0 without messages)
     end_ns: int
     has_summary: bool
-    chunks: int | None                    # None when the summary does not say
 
     @property
     def messages(self) -> int:
@@ -138,12 +137,10 @@ def read_index(path: str | Path) -> LogIndex:
     with open_log(path) as reader:
         summary = read_summary(reader, path)
     stats = summary.statistics if summary is not None else None
-    chunks = len(summary.chunk_indexes) if summary is not None and (summary.chunk_indexes or stats) else None
-    if summary is not None and stats is not None and (summary_is_complete(summary) or
-                                                      (stats.message_count == 0 and summary.channels)):
+    if summary is not None and stats is not None and summary_is_complete(summary):
         counts = {cid: stats.channel_message_counts.get(cid, 0) for cid in summary.channels}
         return LogIndex(dict(summary.schemas), dict(summary.channels), counts, stats.message_start_time,
-                        stats.message_end_time, True, chunks)
+                        stats.message_end_time, True)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     counts: Counter[int] = Counter()
@@ -165,7 +162,7 @@ def read_index(path: str | Path) -> LogIndex:
             raise damaged(path, e) from None
     for cid in channels:
         counts.setdefault(cid, 0)
-    return LogIndex(schemas, channels, dict(counts), start or 0, end or 0, summary is not None, chunks)
+    return LogIndex(schemas, channels, dict(counts), start or 0, end or 0, summary is not None)
 
 
 def wire_encoding(schema: Schema | None, channel: Channel) -> str:
