@@ -101,10 +101,19 @@ def summarise(path: str | Path) -> dict[str, Any]:
         })
     return {
         "file": str(path), "size_bytes": os.path.getsize(path), "has_summary": summary is not None,
-        "chunks": len(summary.chunk_indexes) if summary else None,
+        "chunks": _chunk_count(summary),
         "start_ns": start, "end_ns": end or 0, "duration_s": duration, "messages": total,
         "lost": sum(r["lost"] for r in rows), "topics": rows, "metadata": meta,
     }
+
+
+def _chunk_count(summary: Any) -> int | None:
+    """From the statistics, else the chunk index; None when the summary says neither."""
+    if summary is None:
+        return None
+    if summary.statistics is not None:
+        return summary.statistics.chunk_count
+    return len(summary.chunk_indexes) if summary.chunk_indexes else None
 
 
 def format_info(info: dict[str, Any]) -> str:
@@ -112,7 +121,7 @@ def format_info(info: dict[str, Any]) -> str:
     meta = info["metadata"]
     lines = [f"file:      {info['file']} ({info['size_bytes'] / 1e6:.1f} MB, "
              f"{info['chunks'] if info['chunks'] is not None else '?'} chunks"
-             f"{'' if info['has_summary'] else ', NO SUMMARY: run bushwhack log recover'})",
+             f"{'' if info['has_summary'] else ', no summary: read end to end; log recover writes an indexed copy'})",
              f"duration:  {info['duration_s']:.3f} s, {info['messages']} messages, {info['lost']} lost"]
     if meta:
         lines.append(f"recorded:  robot {meta.get('robot', '?')}, git {meta.get('git_revision', '')[:12] or '?'}"
