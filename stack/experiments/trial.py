@@ -197,6 +197,9 @@ def run_trial(spec: TrialSpec) -> dict:
                          record=Path(spec.record) if spec.record else None, timeout_s=spec.timeout_s,
                          extra_sets=[*PATIENT_LOCKSTEP_SETS, *spec.extra_sets], log_dir=str(out / "launch"),
                          launch_file=spec.launch_file)
+    if spec.record and Path(spec.record).exists():  # Foxglove: the layout for this trial's namespace
+        from stack.record.foxglove_layout import write_layout_beside
+        write_layout_beside(spec.record)
     if res.get("ok") and res.get("lockstep_warnings"):
         res.update(ok=False, error=f"not a clean lockstep run: {res['lockstep_warnings'][0].strip()}")
     final = res.get("results", [{}])[-1] if res.get("results") else {}

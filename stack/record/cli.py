@@ -1,4 +1,4 @@
-"""`bushwhack record | replay | log {info,plot,recover,compare,counterfactual}`."""
+"""`bushwhack record | replay | log {info,plot,layout,recover,compare,counterfactual}`."""
 
 from __future__ import annotations
 
@@ -194,6 +194,8 @@ def add_log(sub: argparse._SubParsersAction) -> None:
 
     info = cmds.add_parser("info", help="duration, topics, types, counts, rates, gaps, lost messages")
     info.add_argument("log")
+    info.add_argument("--verify", action="store_true",
+                      help="also read every byte and check chunk, data and summary CRCs (exit 1 on damage)")
     info.add_argument("--json", action="store_true")
     info.set_defaults(func=cmd_info)
 
@@ -209,6 +211,15 @@ def add_log(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("-o", "--output", help="default LOG.recovered.mcap")
     rec.add_argument("--json", action="store_true")
     rec.set_defaults(func=cmd_recover)
+
+    lay = cmds.add_parser("layout", help="write the Foxglove layout fitted to a log's robot namespace",
+                          description="The shipped layout names bw/warthog/...; demo and benchmark logs use other "
+                                      "namespaces. This writes the layout for the namespace found in LOG.")
+    lay.add_argument("log")
+    lay.add_argument("-o", "--output", help="layout file (default LOG with .layout.json)")
+    lay.add_argument("--robot", help="namespace to lay out (default: the one in the log)")
+    lay.add_argument("--json", action="store_true")
+    lay.set_defaults(func=cmd_layout)
 
     cmp_ = cmds.add_parser("compare", help="compare two logs topic by topic (counts, identical, field means)")
     cmp_.add_argument("original")
@@ -244,12 +255,28 @@ def _fail(command: str, e: Exception, code: int = 1) -> int:
 
 def cmd_info(args: argparse.Namespace) -> int:
     from stack.record.loginfo import format_info, summarise
+    from stack.record.verify import format_verify, verify
+    info, error = None, None
     try:
         info = summarise(args.log)
     except LogError as e:
+        error = e
+    if not args.verify:
+        if error is not None:
+            return _fail("info", error)
+        print(json.dumps(info, indent=2) if args.json else format_info(info))
+        return 0
+    try:
+        check = verify(args.log)  # a damaged file still gets its verification report
+    except LogError as e:
         return _fail("info", e)
-    print(json.dumps(info, indent=2) if args.json else format_info(info))
-    return 0
+    if error is not None:
+        _fail("info", error)
+    if args.json:
+        print(json.dumps({**(info or {"file": args.log, "error": str(error)}), "verify": check}, indent=2))
+    else:
+        print((format_info(info) + "\n" if info else "") + format_verify(check))
+    return 0 if check["ok"] and error is None else 1
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -264,6 +291,19 @@ def cmd_plot(args: argparse.Namespace) -> int:
     print(json.dumps(result) if args.json else
           f"wrote {output}: {result['true_poses']} true / {result['estimated_poses']} estimated poses, "
           f"{result['speed_samples']} speed samples, map {result['map'] or 'none'}")
+    return 0
+
+
+def cmd_layout(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from stack.record.foxglove_layout import format_fit, write_log_layout
+    output = args.output or str(Path(args.log).with_suffix(".layout.json"))
+    try:
+        report = write_log_layout(args.log, output, args.robot)
+    except (LogError, OSError) as e:
+        return _fail("layout", e)
+    print(json.dumps(report, indent=2) if args.json else format_fit(report))
     return 0
 
 
@@ -289,8 +329,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
     else:
         state = "complete file" if report.complete else (report.reason or "no footer")
         print(f"recovered {report.messages} messages in {report.chunks} chunks ({report.channels} channels) "
-              f"to {report.output}; {state}" + (f"; {report.bad_chunks} corrupt chunks skipped"
-                                                 if report.bad_chunks else ""))
+              f"to {report.output}; {state}")
     return 0 if report.messages or report.complete else 1
 
 

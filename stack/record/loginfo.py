@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from stack.record.reading import bushwhack_metadata, open_log, type_name
+from stack.record.reading import bushwhack_metadata, open_log, read_summary, type_name
 from stack.record.splitset import file_summary, iter_set_messages, members, set_summary
 from stack.record.writer import SEQ_MOD
 
@@ -86,7 +86,8 @@ def summarise(path: str | Path) -> dict[str, Any]:
         total += 1
     with open_log(files[0]) as reader:
         meta = bushwhack_metadata(reader)
-    summaries = [file_summary(member) for member in files]
+        summaries = [read_summary(reader, files[0])] if len(files) == 1 else None
+    summaries = summaries or [file_summary(member) for member in files]
     summary = summaries[-1]
     start = start or 0
     duration = ((end or 0) - start) * 1e-9
@@ -106,11 +107,20 @@ def summarise(path: str | Path) -> dict[str, Any]:
     return {
         "file": str(path), "size_bytes": sum(os.path.getsize(m) for m in files),
         "has_summary": all(s is not None for s in summaries),
-        "chunks": sum(len(s.chunk_indexes) for s in summaries if s) if summary else None,
+        "chunks": sum(_chunk_count(s) or 0 for s in summaries if s) if summary else None,
         "split_set": set_summary(path) if len(files) > 1 else [], "damaged": damaged,
         "start_ns": start, "end_ns": end or 0, "duration_s": duration, "messages": total,
         "lost": sum(r["lost"] for r in rows), "topics": rows, "metadata": meta,
     }
+
+
+def _chunk_count(summary: Any) -> int | None:
+    """From the statistics, else the chunk index; None when the summary says neither."""
+    if summary is None:
+        return None
+    if summary.statistics is not None:
+        return summary.statistics.chunk_count
+    return len(summary.chunk_indexes) if summary.chunk_indexes else None
 
 
 def format_info(info: dict[str, Any]) -> str:
@@ -118,7 +128,7 @@ def format_info(info: dict[str, Any]) -> str:
     meta = info["metadata"]
     lines = [f"file:      {info['file']} ({info['size_bytes'] / 1e6:.1f} MB, "
              f"{info['chunks'] if info['chunks'] is not None else '?'} chunks"
-             f"{'' if info['has_summary'] else ', NO SUMMARY: run bushwhack log recover'})",
+             f"{'' if info['has_summary'] else ', no summary: read end to end; log recover writes an indexed copy'})",
              f"duration:  {info['duration_s']:.3f} s, {info['messages']} messages, {info['lost']} lost"]
     if meta:
         lines.append(f"recorded:  robot {meta.get('robot', '?')}, git {meta.get('git_revision', '')[:12] or '?'}"
