@@ -26,10 +26,15 @@ def _add_json(parser: argparse.ArgumentParser) -> None:
 
 def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """`bushwhack train LOG... -o MODEL`: learn the speed distribution model from MCAP logs."""
-    p = subparsers.add_parser("train", help="train the speed-distribution model from MCAP logs",
+    p = subparsers.add_parser("train", help="train the speed-distribution model from MCAP logs or ROS bags",
                               description="Extract (commanded speed, terrain class, realized speed) "
-                                          "tuples from the logs' /sim/speed channels and fit the model.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="MCAP log files")
+                                          "tuples from the logs' /sim/speed channels (or, with --ros, from ROS "
+                                          "bags through a topic-mapping file) and fit the model.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="MCAP log files (with --ros: ROS 1 .bag files, rosbag2 "
+                                                          "folders or their .mcap/.db3 files)")
+    p.add_argument("--ros", action="store_true", help="the inputs are ROS bags (needs --topics)")
+    p.add_argument("--topics", metavar="FILE.yaml", help="with --ros: which topics hold the command, the realized "
+                                                         "speed and the terrain (see configs/ros_topics/)")
     p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write")
     p.add_argument("--config", default=DEFAULT_CONFIG, help="speed-map config (default configs/speedmap.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -94,13 +99,26 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_train(args: argparse.Namespace) -> int:
     """Extract, train, save; a summary on stdout (JSON with --json). 2 on bad input."""
+    if bool(args.ros) != bool(args.topics):
+        print("bushwhack train: --ros and --topics FILE.yaml go together (ROS bags need the topic mapping)",
+              file=sys.stderr)
+        return 2
+    report = None
     try:
         config = load_config(args.config, _overrides(args))
         classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
-        dataset = load_dataset(args.logs, classes, config.dataset)
+        if args.ros:
+            from stack.speedmap.rosbag_dataset import load_ros_dataset, load_topics_config
+
+            dataset, report = load_ros_dataset(args.logs, load_topics_config(args.topics), classes, config.dataset)
+        else:
+            dataset = load_dataset(args.logs, classes, config.dataset)
     except (ConfigError, DatasetError) as e:
         print(f"bushwhack train: {e}", file=sys.stderr)
         return 2
+    if report is not None:   # not progress: shown with --quiet too
+        for line in report.problems():
+            print(f"bushwhack train: {line}", file=sys.stderr)
     stats = asdict(dataset.stats)
     if not args.quiet:
         counts = ", ".join(f"{n} {c}" for n, c in zip(dataset.class_counts(), dataset.class_names, strict=True))
