@@ -1,4 +1,4 @@
-"""`bushwhack record | replay | log {info,plot,recover,compare,counterfactual}`."""
+"""`bushwhack record | replay | log {info,plot,recover,compare,counterfactual,export}`."""
 
 from __future__ import annotations
 
@@ -232,6 +232,9 @@ def add_log(sub: argparse._SubParsersAction) -> None:
     cf.add_argument("--settle", type=float, default=1.0, help="seconds to let outputs drain after the replay")
     cf.add_argument("--json", action="store_true")
     cf.set_defaults(func=cmd_counterfactual)
+
+    from stack.record.ros.cli import add_export
+    add_export(cmds)   # `log export LOG --ros2 -o DIR` (stack/record/ros/)
 
 
 def _fail(command: str, e: Exception, code: int = 1) -> int:
