@@ -2,21 +2,24 @@
 CDR) with standard ROS 2 types, written with rosbags, so that ROS tools (ros2 bag, rviz2, Foxglove, PlotJuggler)
 read a Bushwhack run as they read a robot's bag.
 
-Topics (``/<ns>`` is the robot namespace of the key, ``--namespace`` to change it):
+Topics (``/<ns>`` is the robot namespace of the key; ``--namespace`` changes it):
 
-| Bushwhack topic         | ROS topic                       | ROS type                                          |
-|-------------------------|---------------------------------|---------------------------------------------------|
-| sim/ground_truth        | /<ns>/ground_truth/odom         | nav_msgs/Odometry (world → base_link; twist: the simulator's true body velocity from sim/speed at the same stamp, else pose differences) |
-| sim/odom                | /<ns>/odom                      | nav_msgs/Odometry (odom → base_link; twist from successive poses) |
-| sim/tf                  | /<ns>/tf                        | tf2_msgs/TFMessage                                |
-| control/wheel_cmd       | /<ns>/cmd_vel                   | geometry_msgs/Twist (v = r(ωl+ωr)/2, ω = r(ωr−ωl)/track, the vehicle config's geometry) |
-| sim/speed               | /<ns>/speed/commanded, /<ns>/speed/realized | geometry_msgs/TwistStamped (base_link): the applied command and the true body velocity |
-| sim/speed               | /<ns>/terrain/class             | std_msgs/String (the class name under the robot)  |
-| sim/imu (once it exists)| /<ns>/imu                       | sensor_msgs/Imu                                   |
-| sim/patch, sim/lidar    | /<ns>/patch, /<ns>/lidar        | sensor_msgs/PointCloud2 (the cloud's fields: x, y, z, label) |
-| grids with a label field (sim/truth_map, mapping/semantic_map) | /<ns>/<name> | nav_msgs/OccupancyGrid (cell = class index, −1 unknown) |
-| multi-layer grids (mapping/semantic_map, speedmap/speed_map)   | /<ns>/<name>/grid_map | grid_map_msgs/GridMap (every field a layer; negative = unknown → NaN) |
-| */log                   | /rosout                         | rcl_interfaces/Log                                |
+- sim/ground_truth → /<ns>/ground_truth/odom, nav_msgs/Odometry (world → base_link); twist: the simulator's
+  true body velocity (sim/speed at the same stamp), else from successive poses
+- sim/odom → /<ns>/odom, nav_msgs/Odometry (odom → base_link); twist from successive poses
+- sim/tf → /<ns>/tf, tf2_msgs/TFMessage
+- control/wheel_cmd → /<ns>/cmd_vel, geometry_msgs/Twist: v = r(ωl+ωr)/2, ω = r(ωr−ωl)/track with the vehicle
+  config's geometry
+- sim/speed → /<ns>/speed/commanded and /<ns>/speed/realized, geometry_msgs/TwistStamped (base_link): the
+  applied command and the true body velocity; and /<ns>/terrain/class, std_msgs/String (class under the robot)
+- sim/imu (only when the log has it; the IMU does not exist yet) → /<ns>/imu, sensor_msgs/Imu
+- point clouds (sim/patch, sim/lidar) → /<ns>/<name>, sensor_msgs/PointCloud2 with the cloud's fields
+  (x, y, z float32, label uint8)
+- grids with a ``label`` field (sim/truth_map, mapping/semantic_map) → /<ns>/<name>, nav_msgs/OccupancyGrid
+  (cell = class index, −1 unknown)
+- multi-layer grids (mapping/semantic_map, speedmap/speed_map) → /<ns>/<name>/grid_map, grid_map_msgs/GridMap
+  (every field a layer; negative values, Bushwhack's unknown, become NaN)
+- */log → /rosout, rcl_interfaces/Log
 
 Every other topic (clock, acks, status, scenes, project messages without a ROS counterpart) is listed in the
 report as skipped, with its count and reason. Frames are kept as the messages name them (world, odom,
@@ -40,7 +43,7 @@ from stack.config import ConfigError, VehicleGeometry, load_vehicle_geometry
 from stack.msgs.catalog import split_key
 from stack.msgs.grid import msg_to_grid
 from stack.msgs.ros_types import GRID_MAP, header_msg, new_message, ros2_typestore, time_msg
-from stack.record.reading import LogError, bushwhack_metadata, decode, iter_messages, open_log, type_name
+from stack.record.reading import bushwhack_metadata, decode, iter_messages, open_log, type_name
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 TF = "tf2_msgs/msg/TFMessage"
@@ -209,7 +212,8 @@ def grid_map(S: Any, msg: Any, layers: dict[str, np.ndarray], origin: tuple[floa
     for values in layers.values():
         v = values.astype(np.float32)
         v = np.where(v < 0, np.float32(np.nan), v)
-        data.append(T["std_msgs/msg/Float32MultiArray"](layout=layout, data=np.ascontiguousarray(v[::-1, ::-1]).reshape(-1)))
+        flipped = np.ascontiguousarray(v[::-1, ::-1]).reshape(-1)
+        data.append(T["std_msgs/msg/Float32MultiArray"](layout=layout, data=flipped))
     info = T["grid_map_msgs/msg/GridMapInfo"](
         resolution=float(resolution), length_x=width * resolution, length_y=height * resolution,
         pose=_origin_pose(S, origin[0] + 0.5 * width * resolution, origin[1] + 0.5 * height * resolution))
@@ -400,7 +404,8 @@ def format_report(report: ExportReport) -> str:
     lines += [f"{t.topic:<{width}}  {t.type:<{tw}}  {t.count:>7}  {t.source}" for t in rows]
     if report.skipped:
         lines += ["", "not exported:"]
-        lines += [f"  {topic} ({s['type']}, {s['count']}): {s['reason']}" for topic, s in sorted(report.skipped.items())]
+        lines += [f"  {topic} ({s['type']}, {s['count']}): {s['reason']}"
+                  for topic, s in sorted(report.skipped.items())]
     if report.errors:
         lines += ["", "undecodable messages: " + ", ".join(f"{t}: {n}" for t, n in sorted(report.errors.items()))]
     return "\n".join(lines)
