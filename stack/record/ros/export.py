@@ -339,6 +339,19 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
         raise ExportError(f"cannot write '{output}': {e}") from None
     connections: dict[tuple[str, str], Any] = {}
     written = 0
+    from mcap_protobuf.decoder import DecoderFactory
+
+    schema_decoders = DecoderFactory()   # for protobuf types this version's stack.msgs does not know (sim/imu)
+
+    def decode_any(schema: Any, channel: Any, message: Any) -> Any:
+        msg = decode(schema, message)
+        if msg is None and schema is not None and schema.encoding == "protobuf":
+            try:
+                decoder = schema_decoders.decoder_for(channel.message_encoding, schema)
+                msg = decoder(message.data) if decoder is not None else None
+            except Exception:  # noqa: BLE001 - a bad schema or payload: the message does not decode
+                msg = None
+        return msg
 
     def skip(topic: str, kind: str, reason: str) -> None:
         report.skipped.setdefault(topic, {"type": kind, "count": 0, "reason": reason})["count"] += 1
@@ -347,7 +360,7 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
         for schema, channel, message in iter_messages(log):
             kind = type_name(schema, channel)
             parts = split_key(channel.topic)
-            msg = decode(schema, message)
+            msg = decode_any(schema, channel, message)
             if parts is None or msg is None:
                 undecodable = parts is not None and schema is not None and schema.encoding == "protobuf"
                 if undecodable:
