@@ -26,7 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("stack.record.cli:add_record", "record topics to an MCAP file"),
     "replay": ("stack.record.cli:add_replay", "replay an MCAP log through the stack"),
     "log": ("stack.record.cli:add_log", "inspect, plot and recover MCAP logs"),
-    "train": ("stack.speedmap.cli:add_train_parser", "train the speed model from MCAP logs"),
+    "train": ("stack.speedmap.cli:add_train_parser", "train the speed model from MCAP logs or ROS bags"),
     "model": ("stack.speedmap.cli:add_model_parser", "show a speed model file"),
     "goal": ("stack.control.cli:add_goal", "send a navigation goal"),
     "experiment": ("stack.experiments.cli:add_experiment", "paper experiments (gridworld, nav)"),

@@ -379,3 +379,12 @@ def test_cli_trains_from_bags_and_records_the_sources(bags: dict[str, Path], tmp
     proc = subprocess.run([sys.executable, "-m", "stack.cli", "train", str(bags["ros1"]), "--ros", "-o",
                            str(tmp_path / "m2.pt")], capture_output=True, text=True, timeout=120, env=ONE_THREAD)
     assert proc.returncode == 2 and "--topics" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_shipped_topic_files_parse() -> None:
+    root = Path(__file__).resolve().parent.parent / "configs" / "ros_topics"
+    files = sorted(root.glob("*.yaml"))
+    assert {f.name for f in files} >= {"ros2_robot.yaml", "ros1_bag.yaml", "bushwhack_export.yaml"}
+    for f in files:
+        config = load_topics_config(f)
+        assert config.command.topic and config.realized.topic and config.classes == CLASSES, f
