@@ -105,13 +105,17 @@ def run_train(args: argparse.Namespace) -> int:
         return 2
     report = None
     try:
-        config = load_config(args.config, _overrides(args))
         classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
         if args.ros:
             from stack.speedmap.rosbag_dataset import load_ros_dataset, load_topics_config
 
-            dataset, report = load_ros_dataset(args.logs, load_topics_config(args.topics), classes, config.dataset)
+            topics = load_topics_config(args.topics)
+            # the topic file's `dataset:` rules apply over configs/speedmap.yaml, and --set over both
+            file_rules = {f"dataset.{key}": value for key, value in topics.dataset.items()}
+            config = load_config(args.config, {**file_rules, **_overrides(args)})
+            dataset, report = load_ros_dataset(args.logs, topics, classes, config.dataset)
         else:
+            config = load_config(args.config, _overrides(args))
             dataset = load_dataset(args.logs, classes, config.dataset)
     except (ConfigError, DatasetError) as e:
         print(f"bushwhack train: {e}", file=sys.stderr)

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -500,8 +499,7 @@ def read_bag_samples(path: str | Path, config: RosTopicsConfig, class_names: Seq
                 if terrain.source == "map" else None)
         class_index = _classes_from_map(t, poses, maps, terrain, raster, tolerance_ns, report)
 
-    unknown = set(config.unknown_names)
-    class_name = np.asarray([("" if n in unknown else n) for n in class_name], dtype=object)
+    class_name = np.where(np.isin(class_name, list(config.unknown_names)), "", class_name).astype(object)
     finite = np.isfinite(speed) & (np.isfinite(commanded) | ~has_command)
     report.non_finite += int(np.count_nonzero(~finite))
     keep = has_command & finite
@@ -545,7 +543,8 @@ def _classes_from_map(t: np.ndarray, poses: _Stream, maps: _Stream | None, terra
         if grid is None:
             report.no_class += rows.shape[0]
             continue
-        same_frame = np.asarray([not grid.frame_id or not f or f == grid.frame_id for f in pose_frames[rows]], bool)
+        frames = pose_frames[rows]
+        same_frame = (frames == grid.frame_id) | (frames == "") | (grid.frame_id == "")
         report.frame_mismatch += int(np.count_nonzero(~same_frame))
         rows = rows[same_frame]
         values, inside = grid.lookup(xy[pose_index[rows]])
@@ -557,10 +556,11 @@ def _classes_from_map(t: np.ndarray, poses: _Stream, maps: _Stream | None, terra
 # ----- bags → data set -----------------------------------------------------------------------------
 def load_ros_dataset(paths: Iterable[str | Path], topics: RosTopicsConfig, class_names: Sequence[str] | None = None,
                      config: DatasetConfig | None = None) -> tuple[SpeedDataset, RosImportReport]:
-    """Training tuples from ROS bags (rules in the module docstring) and the report of what was skipped."""
-    config = config or DatasetConfig()
-    if topics.dataset:
-        config = from_dict(DatasetConfig, {**asdict(config), **topics.dataset})
+    """Training tuples from ROS bags (rules in the module docstring) and the report of what was skipped.
+    `config`: the extraction rules; when None, the defaults with the topic file's `dataset:` overrides (the CLI
+    applies those itself, below its --set options)."""
+    if config is None:
+        config = from_dict(DatasetConfig, dict(topics.dataset))
     paths = [Path(p) for p in paths]
     if not paths:
         raise DatasetError("no bags given")
@@ -569,8 +569,9 @@ def load_ros_dataset(paths: Iterable[str | Path], topics: RosTopicsConfig, class
     report = RosImportReport()
     raw = [read_bag_samples(p, topics, names, report, raster) for p in paths]
     if not names:   # class names as strings on a class topic: the names seen, by first appearance
-        seen = Counter(n for r in raw for n in r.terrain_name if n)
-        names = list(seen)
+        seen = np.concatenate([r.terrain_name for r in raw]) if raw else np.zeros(0, object)
+        unique, first = np.unique(seen[seen != ""].astype(str), return_index=True)
+        names = [str(n) for n in unique[np.argsort(first)]]
     if not names:
         problems = "; ".join(report.problems()) or "no class names in the bags"
         raise DatasetError(f"no terrain classes in {[r.source for r in raw]} ({problems}); give `classes:` in the "

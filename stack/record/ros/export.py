@@ -287,8 +287,9 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
     S = ros2_typestore()
     velocities = _true_velocities(log)
     robots = _robots(log)
-    if namespace == "" and len(robots) > 1:
-        raise ExportError(f"--namespace '' needs a one-robot log; this one has {sorted(robots)}")
+    if namespace is not None and len(robots) > 1:
+        raise ExportError(f"--namespace needs a one-robot log (the robots' topics would collide); this one has "
+                          f"{sorted(robots)}")
     report = ExportReport(str(log), str(output), vehicle_path)
     pose_rates: dict[str, _PoseVelocity] = defaultdict(_PoseVelocity)
 
