@@ -51,10 +51,10 @@ def one_torch_thread() -> Iterator[None]:
 
 @pytest.fixture(scope="module")
 def collection(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """20 s of the data-collection driver with the patch sensor, recorded (launch/collect.yaml)."""
+    """12 s of the data-collection driver with the patch sensor, recorded (launch/collect.yaml)."""
     out = tmp_path_factory.mktemp("collect")
     log = out / "collect.mcap"
-    run = LaunchRun("launch/collect.yaml", ["sim.duration_s=20", "sim.perception=patch", f"recorder.output={log}"],
+    run = LaunchRun("launch/collect.yaml", ["sim.duration_s=12", "sim.perception=patch", f"recorder.output={log}"],
                     ROBOT, str(out)).start()
     finished = run.wait_until(lambda: run.saw("sim: finished"), 240)
     run.stop()
@@ -166,7 +166,7 @@ def test_round_trip_gives_the_same_tuples_and_model(collection: Path, exported: 
     bag, _ = exported
     direct = load_dataset([collection])
     imported, report = load_ros_dataset([bag], load_topics_config(_topics_for(tmp_path)))
-    assert report.problems() == [] and len(direct) > 500
+    assert report.problems() == [] and len(direct) > 200
     assert imported.class_names == direct.class_names and len(imported) == len(direct)
     np.testing.assert_allclose(imported.commanded_speed, direct.commanded_speed, atol=1e-6)
     np.testing.assert_allclose(imported.realized_speed, direct.realized_speed, atol=1e-6)

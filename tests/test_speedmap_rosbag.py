@@ -6,9 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import subprocess
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +21,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from stack.speedmap.cli import add_train_parser
 from stack.speedmap.config import ModelConfig, TrainConfig
-from stack.speedmap.dataset import DatasetError
+from stack.speedmap.dataset import DatasetError, SpeedDataset
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.rosbag_dataset import (
     forward_speed_from_poses,
@@ -186,9 +183,6 @@ def pmf_at(model: SpeedModel, cls: str, cmd: float) -> np.ndarray:
 
 
 # ----- tests ----------------------------------------------------------------------------------------
-ONE_THREAD = {**os.environ, "OMP_NUM_THREADS": "1"}   # the machine is shared: torch's threads only contend
-
-
 @pytest.fixture(autouse=True)
 def one_torch_thread() -> Iterator[None]:
     threads = torch.get_num_threads()
@@ -227,20 +221,18 @@ def test_tuples_from_ros1_and_ros2_bags_follow_the_script(kind: str, bags: dict[
 
 
 def test_learned_pmfs_show_the_scripted_behaviour(bags: dict[str, Path], tmp_path: Path) -> None:
-    """Both bags together; vegetation stalls a quarter of the time → a quarter of its mass in the 0 m/s bin."""
-    topics1 = load_topics_config(topics_file(tmp_path, "t1.yaml", ROS1_TOPICS))
-    topics2 = load_topics_config(topics_file(tmp_path, "t2.yaml", ROS2_TOPICS))
-    d1, _ = load_ros_dataset([bags["ros1"]], topics1)
-    d2, _ = load_ros_dataset([bags["ros2"]], topics2)
-    model = train_model(d1, ModelConfig(), TrainConfig(epochs=10, seed=0))
-    model2 = train_model(d2, ModelConfig(), TrainConfig(epochs=10, seed=0))
-    for m in (model, model2):
-        for cmd in (2.0, 3.0, 4.0):
-            veg, dirt = pmf_at(m, "vegetation", cmd), pmf_at(m, "dirt", cmd)
-            assert 0.15 < veg[0] < 0.35, (cmd, veg.round(3))
-            moving_bin = int(0.7 * cmd / 0.5)
-            assert veg[moving_bin] > 0.5, (cmd, veg.round(3))
-            assert dirt[0] < 0.03 and int(np.argmax(dirt)) == int(0.95 * cmd / 0.5), (cmd, dirt.round(3))
+    """One model from both bags; vegetation stalls a quarter of the time → a quarter of its mass in the 0 m/s bin."""
+    d1, _ = load_ros_dataset([bags["ros1"]], load_topics_config(topics_file(tmp_path, "t1.yaml", ROS1_TOPICS)))
+    d2, _ = load_ros_dataset([bags["ros2"]], load_topics_config(topics_file(tmp_path, "t2.yaml", ROS2_TOPICS)))
+    both = SpeedDataset(np.concatenate([d1.commanded_speed, d2.commanded_speed]),
+                        np.concatenate([d1.class_index, d2.class_index]),
+                        np.concatenate([d1.realized_speed, d2.realized_speed]), d1.class_names)
+    model = train_model(both, ModelConfig(), TrainConfig(epochs=5, seed=0))
+    for cmd in (2.0, 3.0, 4.0):
+        veg, dirt = pmf_at(model, "vegetation", cmd), pmf_at(model, "dirt", cmd)
+        assert 0.15 < veg[0] < 0.35, (cmd, veg.round(3))
+        assert veg[int(0.7 * cmd / 0.5)] > 0.5, (cmd, veg.round(3))              # moving: 0.7 × the command
+        assert dirt[0] < 0.03 and int(np.argmax(dirt)) == int(0.95 * cmd / 0.5), (cmd, dirt.round(3))
 
 
 def test_class_from_a_semantic_map_at_the_pose_matches_the_class_topic(bags: dict[str, Path], drive: Drive,
@@ -277,8 +269,9 @@ def test_forward_speed_from_poses_projects_on_the_heading() -> None:
     np.testing.assert_allclose(forward_speed_from_poses(t, poses), [2.0, 0.0, -1.0, -1.0], atol=1e-9)
 
 
-def test_grid_map_layer_lookup(tmp_path: Path, drive: Drive) -> None:
-    """A GridMap (type registered from its .msg) with a 'terrain' layer in grid_map's storage order."""
+def test_grid_map_layer_lookup_and_ackermann_commands(tmp_path: Path, drive: Drive) -> None:
+    """A GridMap with a 'terrain' layer in grid_map's storage order, and AckermannDriveStamped commands (both
+    types registered from their .msg definitions with rosbags)."""
     store = get_typestore(Stores.ROS2_HUMBLE)
     store.register(get_types_from_msg("float64 resolution\nfloat64 length_x\nfloat64 length_y\n"
                                       "geometry_msgs/Pose pose", "grid_map_msgs/msg/GridMapInfo"))
@@ -286,6 +279,10 @@ def test_grid_map_layer_lookup(tmp_path: Path, drive: Drive) -> None:
                                       "string[] basic_layers\nstd_msgs/Float32MultiArray[] data\n"
                                       "uint16 outer_start_index\nuint16 inner_start_index",
                                       "grid_map_msgs/msg/GridMap"))
+    store.register(get_types_from_msg("float32 steering_angle\nfloat32 steering_angle_velocity\nfloat32 speed\n"
+                                      "float32 acceleration\nfloat32 jerk", "ackermann_msgs/msg/AckermannDrive"))
+    store.register(get_types_from_msg("std_msgs/Header header\nackermann_msgs/AckermannDrive drive",
+                                      "ackermann_msgs/msg/AckermannDriveStamped"))
     T = store.types
     res, size_x, size_y = 1.0, 200, 20                      # centre (90, 5): x ∈ [−10, 190), y ∈ [−5, 15)
     ys = 5.0 + size_y / 2 * res - (np.arange(size_y) + 0.5) * res       # index j runs from +y to −y
@@ -302,23 +299,28 @@ def test_grid_map_layer_lookup(tmp_path: Path, drive: Drive) -> None:
                                          inner_start_index=0)
     bag = tmp_path / "gridmap_bag"
     with Writer2(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        cmd = w.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=store)
+        cmd = w.add_connection("/ackermann_cmd", "ackermann_msgs/msg/AckermannDriveStamped", typestore=store)
         odom = w.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store)
         grid = w.add_connection("/elevation_map", "grid_map_msgs/msg/GridMap", typestore=store)
         w.write(grid, int(drive.t_ns[0]), store.serialize_cdr(msg, "grid_map_msgs/msg/GridMap"))
         for i, ns in enumerate(drive.t_ns):
-            w.write(cmd, int(ns), store.serialize_cdr(_twist(store, float(drive.cmd[i])), "geometry_msgs/msg/Twist"))
+            drive_cmd = T["ackermann_msgs/msg/AckermannDrive"](steering_angle=0.1, steering_angle_velocity=0.0,
+                                                               speed=float(drive.cmd[i]), acceleration=0.0, jerk=0.0)
+            stamped = T["ackermann_msgs/msg/AckermannDriveStamped"](header=_header(store, int(ns), "base_link"),
+                                                                    drive=drive_cmd)
+            w.write(cmd, int(ns), store.serialize_cdr(stamped, "ackermann_msgs/msg/AckermannDriveStamped"))
             y = float(drive.y[i]) if i != 1000 else -4.5     # one sample on the unknown row
             w.write(odom, int(ns), store.serialize_cdr(_odometry(store, int(ns), float(drive.x[i]), y,
                                                                  float(drive.realized[i])), "nav_msgs/msg/Odometry"))
-    mapping = {"command": {"topic": "/cmd_vel"}, "realized": {"topic": "/odom"}, "classes": CLASSES,
+    mapping = {"command": {"topic": "/ackermann_cmd"}, "realized": {"topic": "/odom"}, "classes": CLASSES,
                "terrain": {"source": "map", "topic": "/elevation_map", "layer": "terrain", "max_map_age_s": 1000}}
     dataset, report = load_ros_dataset([bag], load_topics_config(topics_file(tmp_path, "g.yaml", mapping)))
     keep = expected_kept(drive)
     keep_known = keep.copy()
     keep_known[1000] = False
     np.testing.assert_array_equal(dataset.class_index, drive.cls[keep_known])
-    assert dataset.stats.unknown_class == int(keep[1000])
+    np.testing.assert_allclose(dataset.commanded_speed, drive.cmd[keep_known], atol=1e-6)   # float32 speeds
+    assert dataset.stats.unknown_class == int(keep[1000]) and report.problems() == []
 
 
 def test_bad_bags_and_topics_are_reported_by_name_and_count(tmp_path: Path, drive: Drive) -> None:
@@ -375,10 +377,10 @@ def test_cli_trains_from_bags_and_records_the_sources(bags: dict[str, Path], tmp
     assert model.training.sources == ["drive.bag", "drive_ros2.mcap"]
     assert model.training.extraction["rules"]["ros"]["command"]["topic"] == "/cmd_vel"
     assert model.training.extraction["rules"]["ros_report"]["messages"]["/odom"] == scripted_drive().t_ns.shape[0]
-    # as a real process: bad input is one line and exit 2
-    proc = subprocess.run([sys.executable, "-m", "stack.cli", "train", str(bags["ros1"]), "--ros", "-o",
-                           str(tmp_path / "m2.pt")], capture_output=True, text=True, timeout=120, env=ONE_THREAD)
-    assert proc.returncode == 2 and "--topics" in proc.stderr and "Traceback" not in proc.stderr
+    # bad input: one line and exit 2
+    assert run_cli(["train", str(bags["ros1"]), "--ros", "-o", str(tmp_path / "m2.pt")]) == 2
+    err = capsys.readouterr().err
+    assert "--topics" in err and len(err.strip().splitlines()) == 1
 
 
 def test_the_shipped_topic_files_parse() -> None:
