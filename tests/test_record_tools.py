@@ -67,7 +67,7 @@ def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
                 items.append((channel.topic, encoding_for(schema.name), Header(message.publish_time,
                               message.sequence, 2), message.log_time, message.data))
     items.sort(key=lambda it: it[3])
-    w = LogWriter(log)
+    w = LogWriter(log, metadata={"bushwhack": {"robot": "r", "class_names": json.dumps(["dirt", "vegetation"])}})
     w.write_batch(items)
     w.close()
     png = tmp_path / "drive.png"
@@ -75,7 +75,7 @@ def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert out == {"output": str(png), "true_poses": 50, "estimated_poses": 50, "speed_samples": 100,
-                   "map": "sim/truth_map"}
+                   "map": "sim/truth_map", "classes": ["dirt", "vegetation"]}  # the legend names the classes
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 

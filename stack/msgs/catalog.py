@@ -23,6 +23,7 @@ class TopicSpec:
     depth: int = 64           # subscriber queue bound
     actuator: bool = False    # drives the robot: never replayed unless asked
     doc: str = ""
+    command_input: bool = False  # a module needs it to act (the goal): a counterfactual replays it with the inputs
 
     @property
     def path(self) -> str:
@@ -54,7 +55,7 @@ CATALOG: dict[str, TopicSpec] = {s.path: s for s in [
     _T("control", "rollouts", "foxglove.SceneUpdate", "newest", 1, doc="a sample of MPPI rollouts"),
     _T("control", "state", "bushwhack.ControllerStatus", "newest", 4, doc="driving/stopped and why"),
     # mission
-    _T("mission", "goal", "bushwhack.Goal", "newest", 4),
+    _T("mission", "goal", "bushwhack.Goal", "newest", 4, command_input=True),
     _T("mission", "nav_status", "bushwhack.NavStatus", "fifo", 64),
 ]}
 
@@ -76,6 +77,11 @@ PREFIX = "bw"
 def key_expr(robot: str, module: str, topic: str) -> str:
     """bw/<robot>/<module>/<topic>"""
     return f"{PREFIX}/{robot}/{module}/{topic}"
+
+
+def command_inputs() -> list[str]:
+    """Topic paths a module needs besides its sensor inputs before it acts (the mission's goal)."""
+    return [path for path, spec in CATALOG.items() if spec.command_input]
 
 
 def lookup_topic(path: str) -> TopicSpec:

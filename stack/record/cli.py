@@ -1,4 +1,4 @@
-"""`bushwhack record | replay | log {info,plot,recover,compare,counterfactual}`."""
+"""`bushwhack record | replay | log {info,plot,recover,compare,counterfactual,rerun}`."""
 
 from __future__ import annotations
 
@@ -230,8 +230,26 @@ def add_log(sub: argparse._SubParsersAction) -> None:
     cf.add_argument("--lockstep", action="store_true", help="modules run in lockstep on the replayed clock")
     cf.add_argument("--allow-actuation", action="store_true")
     cf.add_argument("--settle", type=float, default=1.0, help="seconds to let outputs drain after the replay")
+    cf.add_argument("--no-command-inputs", action="store_true",
+                    help="do not replay the catalog's command inputs (mission/goal) with the inputs")
     cf.add_argument("--json", action="store_true")
     cf.set_defaults(func=cmd_counterfactual)
+
+    rr = cmds.add_parser("rerun", help="re-run a log's scenario closed loop with changes; outcomes side by side",
+                         description="e.g. bushwhack log rerun logs/demo/nav_corridor.mcap --set speedmap.beta=0.9 "
+                                     "-o logs/rerun_beta09.mcap")
+    rr.add_argument("log")
+    rr.add_argument("-o", "--output", required=True, help="the new log (never overwritten)")
+    rr.add_argument("--set", action="append", default=[], metavar="MODULE.PARAM=VALUE",
+                    help="a change to the recorded scenario (repeat), e.g. speedmap.beta=0.9")
+    rr.add_argument("--module", action="append", default=[], metavar="ID=MODULE [ARGS]",
+                    help="run another entry point for a module id, e.g. 'control=my_pkg.planner --fast'")
+    rr.add_argument("--tolerance", type=float, default=0.05,
+                    help="metres apart at which the true trajectories count as parted (default 0.05)")
+    rr.add_argument("--wall-timeout", type=float, help="seconds to wait for the mission to end")
+    rr.add_argument("--verbose", action="store_true", help="show every module's output")
+    rr.add_argument("--json", action="store_true")
+    rr.set_defaults(func=cmd_rerun)
 
 
 def _fail(command: str, e: Exception, code: int = 1) -> int:
@@ -298,8 +316,26 @@ def cmd_counterfactual(args: argparse.Namespace) -> int:
                                     namespace=args.namespace, rate=args.rate, lockstep=args.lockstep,
                                     allow_actuation=args.allow_actuation, settle_s=args.settle,
                                     compare_topics=_patterns(args.compare) or None, start_s=args.start,
-                                    end_s=args.end, progress=not args.json)
+                                    end_s=args.end, progress=not args.json,
+                                    replay_command_inputs=not args.no_command_inputs)
     except (LogError, RuntimeError) as e:
         return _fail("counterfactual", e)
     print(json.dumps(report, indent=2) if args.json else format_compare(report))
+    return 0
+
+
+def cmd_rerun(args: argparse.Namespace) -> int:
+    from stack.record.rerun import RerunError, format_rerun, run_rerun
+
+    def say(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+    echo = (lambda line: say("    " + line)) if args.verbose else None
+    try:
+        report = run_rerun(args.log, args.output, args.set, args.module, tolerance_m=args.tolerance,
+                           wall_timeout_s=args.wall_timeout, echo=echo, say=say)
+    except (LogError, RerunError) as e:
+        return _fail("rerun", e, 2)
+    except RuntimeError as e:
+        return _fail("rerun", e, 1)
+    print(json.dumps(report, indent=2) if args.json else format_rerun(report))
     return 0

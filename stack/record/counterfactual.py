@@ -2,7 +2,9 @@
 
 1. a recorder and the given modules start in a fresh namespace (so nothing of a live stack hears them);
 2. the player replays the selected input topics of LOG remapped into that namespace, driving the clock
-   (optionally in lockstep, so every tick waits for the modules: deterministic);
+   (optionally in lockstep, so every tick waits for the modules: deterministic); the catalog's command
+   inputs (the mission's goal) go with them unless asked not to, so a fresh controller plans toward
+   the goal the original one had;
 3. the modules and the recorder stop; the new log is compared with the original, topic by topic.
 """
 
@@ -18,6 +20,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from stack.msgs.catalog import command_inputs
 from stack.record.compare import compare
 from stack.record.patterns import key_robot
 from stack.record.playback import PlayOptions
@@ -34,6 +37,14 @@ def source_robot(path: str | Path) -> str:
         if robot:
             return robot
     raise LogError(f"'{path}' has no Bushwhack topics (bw/<robot>/...)")
+
+
+def with_command_inputs(inputs: list[str]) -> list[str]:
+    """The input patterns plus each catalog command input (mission/goal) they do not already cover."""
+    from stack.record.patterns import matches
+
+    extra = [path for path in command_inputs() if not any(matches(p, path) for p in inputs)]
+    return [*inputs, *extra]
 
 
 def _module_cmd(spec: str, namespace: str, lockstep: bool) -> list[str]:
@@ -57,9 +68,11 @@ def run_counterfactual(log: str | Path, output: str | Path, inputs: list[str], m
                        namespace: str | None = None, rate: float = 1.0, lockstep: bool = False,
                        allow_actuation: bool = False, settle_s: float = 1.0, compare_topics: list[str] | None = None,
                        start_s: float | None = None, end_s: float | None = None,
-                       progress: bool = True) -> dict[str, Any]:
+                       progress: bool = True, replay_command_inputs: bool = True) -> dict[str, Any]:
     """Run it end to end; returns the comparison report (plus where the module output went)."""
     log, output = Path(log), Path(output)
+    if replay_command_inputs:
+        inputs = with_command_inputs(inputs)
     original = source_robot(log)
     namespace = namespace or "cf" + uuid.uuid4().hex[:8]
     output.parent.mkdir(parents=True, exist_ok=True)

@@ -9,10 +9,26 @@ import numpy as np
 
 from stack.msgs.grid import msg_to_grid
 from stack.record.patterns import topic_path
-from stack.record.reading import decode, iter_messages
+from stack.record.reading import LogError, bushwhack_metadata, decode, iter_messages, open_log
 
 TRUE_POSE, EST_POSE, SPEED = "sim/ground_truth", "sim/odom", "sim/speed"
 MAPS = ("sim/truth_map", "mapping/semantic_map")  # first found wins
+
+
+def class_names(path: str | Path, maps: dict[str, Any]) -> list[str]:
+    """Terrain class names, index = label: the log's metadata (what the launch ran with), else the
+    `p_<class>` fields of the semantic map, in order."""
+    try:
+        with open_log(path) as reader:
+            names = bushwhack_metadata(reader).get("class_names")
+    except LogError:
+        names = None
+    if isinstance(names, list) and names and all(isinstance(n, str) for n in names):
+        return names
+    semantic = maps.get("mapping/semantic_map")
+    if semantic is not None:
+        return [f.name[2:] for f in semantic.fields if f.name.startswith("p_")]
+    return []
 
 
 def collect(path: str | Path, robot: str | None = None) -> dict[str, Any]:
@@ -47,7 +63,35 @@ def collect(path: str | Path, robot: str | None = None) -> dict[str, Any]:
                         "frame": maps[name].frame_id}
                 break
     return {"true": np.array(poses[TRUE_POSE]).reshape(-1, 2), "estimated": np.array(poses[EST_POSE]).reshape(-1, 2),
-            "speed": np.array(speed, dtype=float).reshape(-1, 3), "map": grid}
+            "speed": np.array(speed, dtype=float).reshape(-1, 3), "map": grid, "classes": class_names(path, maps)}
+
+
+def _draw_classes(ax, grid: dict[str, Any], names: list[str]) -> list[str]:
+    """The label grid in one colour per class, with a legend naming each class present; returns
+    the legend entries."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+
+    labels = np.asarray(grid["label"]).astype(int)
+    top = max(int(labels.max()) + 1 if labels.size else 0, len(names), 1)
+    palette = plt.get_cmap("tab10").colors
+    colours = [palette[i % len(palette)] for i in range(top)]
+    h, w = labels.shape
+    ox, oy = grid["origin"]
+    ext = [ox, ox + w * grid["resolution"], oy, oy + h * grid["resolution"]]
+    ax.imshow(np.ma.masked_less(labels, 0), origin="lower", extent=ext, interpolation="nearest", alpha=0.6,
+              cmap=ListedColormap(colours), norm=BoundaryNorm(np.arange(top + 1) - 0.5, top))
+    present = sorted(set(np.unique(labels[labels >= 0]).tolist()))
+    entries = [names[i] if i < len(names) else f"class {i}" for i in present]
+    handles = [Patch(facecolor=colours[i], alpha=0.6, label=entry) for i, entry in zip(present, entries)]
+    if (labels < 0).any():
+        handles.append(Patch(facecolor="white", edgecolor="0.6", label="unknown"))
+    if handles:
+        legend = ax.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.85,
+                           title=f"class ({grid['topic']}, {grid['frame'] or '?'})", title_fontsize=8)
+        ax.add_artist(legend)  # the trajectory legend comes on top of it, not instead of it
+    return entries
 
 
 def plot(path: str | Path, output: str | Path, robot: str | None = None) -> dict[str, Any]:
@@ -59,13 +103,7 @@ def plot(path: str | Path, output: str | Path, robot: str | None = None) -> dict
     data = collect(path, robot)
     fig, (ax_map, ax_speed) = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
     grid = data["map"]
-    if grid is not None:
-        label = np.ma.masked_less(grid["label"].astype(float), 0)
-        h, w = label.shape
-        ox, oy = grid["origin"]
-        ext = [ox, ox + w * grid["resolution"], oy, oy + h * grid["resolution"]]
-        im = ax_map.imshow(label, origin="lower", extent=ext, cmap="tab10", interpolation="nearest", alpha=0.6)
-        fig.colorbar(im, ax=ax_map, label=f"class ({grid['topic']}, frame {grid['frame'] or '?'})", shrink=0.8)
+    drawn_classes = _draw_classes(ax_map, grid, data["classes"]) if grid is not None else []
     for key, style, name in (("true", "k-", "true (sim/ground_truth, world)"),
                              ("estimated", "r--", "estimated (sim/odom, odom)")):
         xy = data[key]
@@ -74,7 +112,7 @@ def plot(path: str | Path, output: str | Path, robot: str | None = None) -> dict
             ax_map.plot(xy[0, 0], xy[0, 1], style[0] + "o")
     ax_map.set(xlabel="x [m]", ylabel="y [m]", title="trajectory over the semantic map", aspect="equal")
     if len(data["true"]) or len(data["estimated"]):
-        ax_map.legend(loc="best", fontsize=8)
+        ax_map.legend(loc="upper left", fontsize=8)
     else:
         ax_map.text(0.5, 0.5, "no pose messages", ha="center", transform=ax_map.transAxes)
     sp = data["speed"]
@@ -92,4 +130,4 @@ def plot(path: str | Path, output: str | Path, robot: str | None = None) -> dict
     fig.savefig(output, dpi=110)
     plt.close(fig)
     return {"output": str(output), "true_poses": len(data["true"]), "estimated_poses": len(data["estimated"]),
-            "speed_samples": len(sp), "map": grid["topic"] if grid else None}
+            "speed_samples": len(sp), "map": grid["topic"] if grid else None, "classes": drawn_classes}
