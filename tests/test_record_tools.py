@@ -115,3 +115,49 @@ def test_compare_matches_topics_across_namespaces(tmp_path):
     (row,) = report["topics"]
     assert row["topic"] == "sim/speed" and row["original"] == 100 and row["new"] == 50 and row["identical"] == 50
     assert row["fields"]["commanded_speed"]["delta"] < 0
+
+
+def _write(path, items, metadata=None) -> None:
+    items = sorted(items, key=lambda it: it[3])
+    w = LogWriter(path, metadata=metadata)
+    w.write_batch(items)
+    w.close()
+
+
+def _item(robot: str, topic: str, t: int, msg, seq: int) -> tuple:
+    return (f"bw/{robot}/{topic}", encoding_for(type(msg)), Header(t, seq, 3), t + 1000, msg.SerializeToString())
+
+
+def test_compare_reads_default_fields_as_values_and_pairs_stamps(tmp_path):
+    """A stopped controller (wheel commands 0, state "") against a driving one: zeros are means of 0,
+    not NaN; |Δ| over the stamps both logs have; a topic one side lacks says "no messages"."""
+    a, b = tmp_path / "driving.mcap", tmp_path / "idle.mcap"
+    drive, idle = [], []
+    for i in range(20):
+        t = T0 + i * 50_000_000
+        drive.append(_item("one", "control/wheel_cmd", t, bw.WheelCommand(stamp_ns=t, left=2.0 + i, right=3.0), i))
+        drive.append(_item("one", "control/state", t, bw.ControllerStatus(stamp_ns=t, state="driving"), i))
+        if i < 15:  # the idle run is shorter: 15 stamps in common
+            idle.append(_item("two", "control/wheel_cmd", t, bw.WheelCommand(stamp_ns=t), i))
+            idle.append(_item("two", "control/state", t, bw.ControllerStatus(stamp_ns=t, state="no_map"), i))
+    log_cls = message_class("foxglove.Log")
+    drive.append(_item("one", "control/log", T0, log_cls(level=3, message="slow"), 1))
+    _write(a, drive)
+    _write(b, idle)
+    rows = {r["topic"]: r for r in compare(a, b)["topics"]}
+    cmd = rows["control/wheel_cmd"]
+    assert (cmd["original"], cmd["new"], cmd["matched"], cmd["identical"]) == (20, 15, 15, 0)
+    assert cmd["fields"]["left"] == {"original": 11.5, "new": 0.0, "delta": -11.5}
+    assert cmd["fields"]["right"] == {"original": 3.0, "new": 0.0, "delta": -3.0}
+    assert cmd["mean_abs_diff"] == {"left": 9.0, "right": 3.0}  # mean of 2..16 over the 15 shared stamps
+    state = rows["control/state"]["labels"]["state"]
+    assert state == {"original": {"value": "driving", "share": 1.0}, "new": {"value": "no_map", "share": 1.0}}
+    log = rows["control/log"]
+    assert log["new"] == 0 and log["labels"]["level"] == {"original": {"value": "WARNING", "share": 1.0}, "new": None}
+    text = _cli("log", "compare", str(a), str(b))
+    assert text.returncode == 0, text.stderr
+    assert "nan" not in text.stdout.lower()
+    lines = {line.split()[0]: line for line in text.stdout.splitlines()[3:]}
+    assert "left 11.5→0 (|Δ| 9)" in lines["control/wheel_cmd"]
+    assert "state driving 100%→no_map 100%" in lines["control/state"]
+    assert "level WARNING 100%→no messages" in lines["control/log"]

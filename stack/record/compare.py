@@ -32,6 +32,7 @@ NUMERIC_TYPES = {FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT, FieldD
                  FieldDescriptor.TYPE_SINT32, FieldDescriptor.TYPE_SINT64, FieldDescriptor.TYPE_FIXED32,
                  FieldDescriptor.TYPE_FIXED64, FieldDescriptor.TYPE_SFIXED32, FieldDescriptor.TYPE_SFIXED64,
                  FieldDescriptor.TYPE_BOOL}
+GRID_MEMORY_MB = 512.0  # the original's grids kept for cell-by-cell differences; beyond it, grids go unpaired
 MAX_DEPTH = 3  # nested singular messages are flattened this deep (pose.position.x)
 
 
@@ -59,8 +60,14 @@ def _flatten(msg: Message, prefix: str, numbers: dict[str, float], labels: dict[
             labels[name] = value
 
 
+def known_cells(name: str, layer: np.ndarray) -> np.ndarray:
+    """Mask of the known cells of a grid layer: finite and not negative (the unknown marker)."""
+    return np.isfinite(layer) & (layer >= 0)
+
+
 def summarise_message(msg: Message) -> tuple[dict[str, float], dict[str, str]]:
-    """(numeric fields, string/enum fields) of one message; a grid gives the mean of each layer."""
+    """(numeric fields, string/enum fields) of one message, in declaration order; a grid gives the
+    mean of each layer over its known cells."""
     numbers: dict[str, float] = {}
     labels: dict[str, str] = {}
     if msg.DESCRIPTOR.full_name == "foxglove.Grid":
@@ -69,8 +76,7 @@ def summarise_message(msg: Message) -> tuple[dict[str, float], dict[str, str]]:
         except ValueError:
             return numbers, labels
         for name, a in fields.items():
-            a = a.astype(float)
-            known = a[a >= 0] if name == "label" else a[np.isfinite(a)]
+            known = a[known_cells(name, a)]
             numbers[f"mean({name})"] = float(known.mean()) if known.size else float("nan")
         return numbers, labels
     _flatten(msg, "", numbers, labels, 0)
@@ -97,13 +103,48 @@ class _Topic:
         self.numbers: dict[str, list[float]] = defaultdict(list)
         self.labels: dict[str, Counter] = defaultdict(Counter)
         self.by_stamp: dict[int, dict[str, float]] = {}   # the last message of each stamp, non-grid topics
-        self.grid = False
+        self.grids: dict[int, tuple] = {}                   # original's grids by stamp: (origin, res, layers)
+        self.grid_pairs = 0                                 # new's grids paired with an original one
+        self.grid_diff: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])  # layer → [Σ|Δ|, cells]
 
 
-def _load(path: str | Path, keep: TopicFilter) -> dict[str, _Topic]:
+class _Budget:
+    """Bytes of the original's grids kept in memory for cell-by-cell differences."""
+
+    def __init__(self, limit: int):
+        self.left = limit
+
+
+def _pair_grid(t: _Topic, ref: _Topic | None, stamp: int, origin, resolution: float,
+               fields: dict[str, np.ndarray]) -> None:
+    """Accumulate |new − original| over the cells known in both grids of one stamp (same geometry)."""
+    if ref is None or stamp not in ref.grids:
+        return
+    r_origin, r_res, r_fields = ref.grids[stamp]
+    if not (np.allclose(origin, r_origin) and np.isclose(resolution, r_res)):
+        return
+    paired = False
+    for name, b in fields.items():
+        a = r_fields.get(name)
+        if a is None or a.shape != b.shape:
+            continue
+        b = b.astype(np.float32)
+        both = known_cells(name, a) & known_cells(name, b)
+        acc = t.grid_diff[f"mean({name})"]
+        acc[0] += float(np.abs(b[both] - a[both]).sum())
+        acc[1] += int(both.sum())
+        paired = True
+    t.grid_pairs += paired
+
+
+def _load(path: str | Path, keep: TopicFilter, reference: dict[str, _Topic] | None = None,
+          budget: _Budget | None = None) -> dict[str, _Topic]:
+    """One log's topics. The original (`budget` given) keeps its grids by stamp; the new one
+    (`reference` = the original) pairs each grid with the original's of the same stamp."""
     topics: dict[str, _Topic] = defaultdict(_Topic)
     for schema, channel, message in iter_messages(path, keep):
-        t = topics[topic_path(channel.topic)]
+        path_ = topic_path(channel.topic)
+        t = topics[path_]
         msg = decode(schema, message)
         t.type = schema.name if schema else channel.message_encoding
         t.messages.append(_canonical(msg, message.data))
@@ -114,9 +155,21 @@ def _load(path: str | Path, keep: TopicFilter) -> dict[str, _Topic]:
             t.numbers[k].append(v)
         for k, v in labels.items():
             t.labels[k][v] += 1
-        t.grid = msg.DESCRIPTOR.full_name == "foxglove.Grid"
-        if not t.grid:
+        if msg.DESCRIPTOR.full_name != "foxglove.Grid":
             t.by_stamp[message.publish_time] = numbers
+            continue
+        try:
+            fields, origin, resolution = msg_to_grid(msg)
+        except ValueError:
+            continue
+        if reference is not None:
+            _pair_grid(t, reference.get(path_), message.publish_time, origin, resolution, fields)
+        elif budget is not None:
+            layers = {name: a.astype(np.float32) for name, a in fields.items()}
+            size = sum(a.nbytes for a in layers.values())
+            if size <= budget.left:
+                budget.left -= size
+                t.grids[message.publish_time] = (origin, resolution, layers)
     return topics
 
 
@@ -137,11 +190,15 @@ def _mode(counts: Counter | None) -> dict[str, Any] | None:
 
 
 def _matched_differences(ta: _Topic, tb: _Topic) -> tuple[int, dict[str, float]]:
-    """Pairs by stamp; mean |new − original| of each numeric field over the pairs (vectorised per field)."""
+    """Pairs by stamp; mean |new − original| of each numeric field over the pairs (vectorised per
+    field); for grids, of each layer over the cells known in both maps of a stamp."""
+    if tb.grid_pairs:
+        return tb.grid_pairs, {k: s / n for k, (s, n) in tb.grid_diff.items() if n}
     stamps = sorted(set(ta.by_stamp) & set(tb.by_stamp))
     if not stamps:
         return 0, {}
-    names = sorted(set.intersection(*(set(ta.by_stamp[s]) & set(tb.by_stamp[s]) for s in stamps)))
+    shared = set.intersection(*(set(ta.by_stamp[s]) & set(tb.by_stamp[s]) for s in stamps))
+    names = [k for k in ta.by_stamp[stamps[0]] if k in shared]
     out = {}
     for name in names:
         a = np.array([ta.by_stamp[s][name] for s in stamps])
@@ -153,21 +210,22 @@ def _matched_differences(ta: _Topic, tb: _Topic) -> tuple[int, dict[str, float]]
 
 
 def compare(original: str | Path, new: str | Path, include: list[str] | None = None,
-            exclude: list[str] | None = None) -> dict[str, Any]:
+            exclude: list[str] | None = None, grid_memory_mb: float = GRID_MEMORY_MB) -> dict[str, Any]:
     keep = TopicFilter(include or [], (exclude or []) + ["*/status", "*/ack", "recorder/*", "player/*"])
-    a, b = _load(original, keep), _load(new, keep)
+    a = _load(original, keep, budget=_Budget(int(grid_memory_mb * 1e6)))
+    b = _load(new, keep, reference=a)
     empty = _Topic()
     rows = []
     for topic in sorted(set(a) | set(b)):
         ta, tb = a.get(topic, empty), b.get(topic, empty)
         same = sum(x == y for x, y in zip(ta.messages, tb.messages))
         fields = {}
-        for k in sorted(set(ta.numbers) | set(tb.numbers)):
+        for k in dict.fromkeys([*ta.numbers, *tb.numbers]):  # declaration order
             va, vb = _mean(ta.numbers.get(k)), _mean(tb.numbers.get(k))
             fields[k] = {"original": va, "new": vb,
                          "delta": None if va is None or vb is None else vb - va}
         labels = {k: {"original": _mode(ta.labels.get(k)), "new": _mode(tb.labels.get(k))}
-                  for k in sorted(set(ta.labels) | set(tb.labels))}
+                  for k in dict.fromkeys([*ta.labels, *tb.labels])}
         matched, abs_diff = _matched_differences(ta, tb)
         rows.append({"topic": topic, "type": ta.type or tb.type, "original": len(ta.messages),
                      "new": len(tb.messages), "identical": same, "fields": fields, "labels": labels,

@@ -221,7 +221,8 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
     own = [f"recorder.output={output}", f"mission.result_file={result_file}", "mission.exit_when_done=true"]
     sets = [*restored, *changes, *own]
     try:
-        spec = load_launch(launch_file, sets)
+        # entry points are looked up only for swapped-in modules (finding sim.node imports pybullet)
+        spec = load_launch(launch_file, sets, check_modules=bool(swaps))
     except ConfigError as e:
         raise RerunError(f"{e}") from None
     for needed in ("recorder", "mission", "sim"):
