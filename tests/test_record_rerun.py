@@ -189,8 +189,9 @@ def test_counterfactual_inputs_take_the_goal_along_unless_covered():
 
 
 @pytest.mark.slow
-def test_counterfactual_controller_plans_toward_the_replayed_goal(nav_run):
-    """Only sensors and speed maps go in, yet the fresh controller drives: the goal is replayed too."""
+def test_counterfactual_controller_with_the_replayed_goal_repeats_the_original_commands(nav_run):
+    """Only sensors and speed maps go in, yet a fresh controller with the original parameters drives
+    exactly as the original did, tick by tick: the goal is replayed too, ahead of its tick."""
     out, _ = nav_run
     res = _cli("log", "counterfactual", str(out / "orig.mcap"), "-o", str(out / "cf.mcap"),
                "--inputs", "sim/*", "speedmap/speed_map", "--module", "stack.control.node --params mppi.yaml",
@@ -200,7 +201,6 @@ def test_counterfactual_controller_plans_toward_the_replayed_goal(nav_run):
     assert "mission/goal" in report["inputs"]
     rows = {r["topic"]: r for r in report["topics"]}
     cmd = rows["control/wheel_cmd"]
-    assert cmd["new"] > 10 and cmd["matched"] > 10
-    assert cmd["fields"]["left"]["original"] > 5.0 and cmd["fields"]["left"]["new"] > 5.0, cmd["fields"]
-    goal = rows["mission/goal"]
-    assert goal["new"] > 0 and goal["identical"] == goal["new"]  # heard as replayed
+    assert cmd["matched"] > 20 and cmd["fields"]["left"]["original"] > 5.0, cmd
+    assert cmd["identical"] == cmd["matched"] == cmd["original"], "every original command, in order"
+    assert cmd["mean_abs_diff"] == {"left": 0.0, "right": 0.0}

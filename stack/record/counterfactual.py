@@ -2,7 +2,8 @@
 
 1. a recorder and the given modules start in a fresh namespace (so nothing of a live stack hears them);
 2. the player replays the selected input topics of LOG remapped into that namespace, driving the clock
-   (optionally in lockstep, so every tick waits for the modules: deterministic); the catalog's command
+   (optionally in lockstep, so every tick waits for the modules, each after the one started before
+   it, and replayed messages stamped t go out before tick t: deterministic); the catalog's command
    inputs (the mission's goal) go with them unless asked not to, so a fresh controller plans toward
    the goal the original one had;
 3. the modules and the recorder stop; the new log is compared with the original, topic by topic.
@@ -17,13 +18,14 @@ import subprocess
 import sys
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from stack.msgs.catalog import command_inputs
 from stack.record.compare import compare
 from stack.record.patterns import key_robot
-from stack.record.playback import PlayOptions
+from stack.record.playback import Event, Playback, PlayOptions
 from stack.record.player import Player
 from stack.record.reading import LogError, open_log
 from stack.runtime.client import GraphClient
@@ -47,10 +49,66 @@ def with_command_inputs(inputs: list[str]) -> list[str]:
     return [*inputs, *extra]
 
 
-def _module_cmd(spec: str, namespace: str, lockstep: bool) -> list[str]:
+class TickOrdered(Playback):
+    """The replay with every message stamped t before the clock tick t. In a lockstep run the
+    mission's goal and the upstream modules' outputs of tick t are published while tick t is
+    handled, so they were recorded after its clock; but the original downstream modules had them
+    before they handled t (`after:`), and fresh ones replayed into must have them too."""
+
+    def events(self) -> Iterator[Event]:
+        clock: Event | None = None
+        moved: list[Event] = []   # stamped as the held tick
+        rest: list[Event] = []    # everything else after it, in order
+        for event in super().events():
+            if event.is_clock:
+                yield from ((*moved, clock, *rest) if clock is not None else rest)
+                clock, moved, rest = event, [], []
+            elif clock is not None and event.stamp_ns == clock.stamp_ns:
+                moved.append(event)
+            else:
+                rest.append(event)
+        yield from ((*moved, clock, *rest) if clock is not None else rest)
+
+
+def _module_cmd(spec: str, namespace: str, lockstep: bool, after: str | None = None) -> list[str]:
     module, *args = shlex.split(spec)
     cmd = [sys.executable, "-m", module, *args, "--robot", namespace]
-    return cmd + (["--lockstep"] if lockstep and "--lockstep" not in args else [])
+    if lockstep and "--lockstep" not in args:
+        cmd.append("--lockstep")
+    if lockstep and after and "--after" not in args:
+        cmd += ["--after", after]
+    return cmd
+
+
+def _start_modules(modules: list[str], procs: list[subprocess.Popen], namespace: str, lockstep: bool,
+                   recorder: subprocess.Popen, env: dict[str, str], sink: Any, module_log: Path,
+                   timeout_s: float = 60.0) -> None:
+    """Start the modules and wait until each is alive. In lockstep they start one at a time, each
+    handling a tick after the node started before it (as a launch file's `after:`), so the fresh
+    pipeline sees its inputs in the original's order, whatever the machine's speed; the node names
+    come from the liveliness tokens that appear. Started processes go into `procs` (the caller stops them)."""
+    with GraphClient(namespace) as client:
+        def wait_for(count: int) -> list[str]:
+            deadline = time.monotonic() + timeout_s
+            while len(names := client.alive(0.5)) < count:
+                dead = [p.args for p in [recorder, *procs] if p.poll() is not None]
+                if dead or time.monotonic() > deadline:
+                    raise RuntimeError(f"counterfactual: modules did not start ({dead or 'timeout'}); "
+                                       f"see {module_log}")
+                time.sleep(0.1)
+            return names
+        if not lockstep:
+            procs += [subprocess.Popen(_module_cmd(m, namespace, False), env=env, stdout=sink, stderr=sink)
+                      for m in modules]
+            wait_for(1 + len(procs))
+            return
+        known, previous = set(wait_for(1)), None
+        for spec in modules:
+            procs.append(subprocess.Popen(_module_cmd(spec, namespace, True, previous), env=env, stdout=sink,
+                                          stderr=sink))
+            names = set(wait_for(len(known) + 1))
+            previous = min(names - known) if names - known else previous
+            known = names
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float) -> int:
@@ -83,20 +141,13 @@ def run_counterfactual(log: str | Path, output: str | Path, inputs: list[str], m
         recorder = subprocess.Popen([sys.executable, "-m", "stack.record.recorder", "--robot", namespace,
                                      "--set", f"output={output}"], env=env, stdout=sink, stderr=sink)
         try:
-            procs = [subprocess.Popen(_module_cmd(m, namespace, lockstep), env=env, stdout=sink, stderr=sink)
-                     for m in modules]
-            with GraphClient(namespace) as client:
-                deadline = time.monotonic() + 60
-                while len(client.alive(0.5)) < 1 + len(procs):
-                    dead = [p.args for p in [recorder, *procs] if p.poll() is not None]
-                    if dead or time.monotonic() > deadline:
-                        raise RuntimeError(f"counterfactual: modules did not start ({dead or 'timeout'}); "
-                                           f"see {module_log}")
-                    time.sleep(0.1)
+            _start_modules(modules, procs, namespace, lockstep, recorder, env, sink, module_log)
             options = PlayOptions(rate=rate, include=inputs, remaps=[(f"bw/{original}/", f"bw/{namespace}/")],
                                   allow_actuation=allow_actuation, lockstep=lockstep, delay_s=1.0,
                                   start_s=start_s, end_s=end_s)
             player = Player(str(log), options, robot=namespace, progress=progress, keyboard=False)
+            if lockstep:
+                player.playback = TickOrdered(log, options)
             try:
                 player.run()
             finally:
