@@ -211,7 +211,8 @@ def _matched_differences(ta: _Topic, tb: _Topic) -> tuple[int, dict[str, float]]
 
 def compare(original: str | Path, new: str | Path, include: list[str] | None = None,
             exclude: list[str] | None = None, grid_memory_mb: float = GRID_MEMORY_MB) -> dict[str, Any]:
-    keep = TopicFilter(include or [], (exclude or []) + ["*/status", "*/ack", "recorder/*", "player/*"])
+    keep = TopicFilter(include or [], (exclude or []) + ["*/status", "*/ack", "*/node_event", "recorder/*",
+                                                         "player/*"])  # live-graph state, pids: not outputs
     a = _load(original, keep, budget=_Budget(int(grid_memory_mb * 1e6)))
     b = _load(new, keep, reference=a)
     empty = _Topic()
