@@ -42,9 +42,9 @@ def _log_with_metadata(path: Path, meta: dict | None, items: list | None = None)
     return path
 
 
-def _recorded_meta(sets: list[str]) -> dict[str, str]:
+def _recorded_meta(sets: list[str], launch_file: str = NAV) -> dict[str, str]:
     """What the launcher hands the recorder for `bushwhack launch nav.yaml --set ...`."""
-    prov = load_launch(NAV, sets, check_modules=False).provenance()
+    prov = load_launch(launch_file, sets, check_modules=False).provenance()
     return {"robot": "orig", "launch_file": prov["launch_file"], "configs": json.dumps(prov["configs"]),
             "seeds": json.dumps(prov["seeds"])}
 
@@ -84,9 +84,15 @@ def test_plan_puts_the_changes_after_the_recorded_parameters(tmp_path):
     ("recorded", ["--set", "beta=0.9"], "expected MODULE.PARAM=VALUE"),
     ("recorded", ["--set", "planner.beta=0.9"], "no module 'planner'"),
     ("recorded", ["--module", "control"], "expected ID=python.module"),
+    ("recorded", ["--set", "speedmap.beta=["], "the value is not valid YAML"),
+    ("collect", [], "launch file collect.yaml has no 'mission' module"),
 ])
 def test_rerun_refuses_bad_input_with_one_line(tmp_path, meta, args, reason):
-    log = _log_with_metadata(tmp_path / "run.mcap", _recorded_meta(RECORDED_SETS) if meta == "recorded" else meta)
+    if meta == "recorded":
+        meta = _recorded_meta(RECORDED_SETS)
+    elif meta == "collect":
+        meta = _recorded_meta(["sim.duration_s=10.0"], str(LAUNCH_DIR / "collect.yaml"))
+    log = _log_with_metadata(tmp_path / "run.mcap", meta)
     res = _cli("log", "rerun", str(log), "-o", str(tmp_path / "new.mcap"), *args)
     assert res.returncode == 2 and reason in res.stderr, res.stderr
     assert res.stderr.startswith("bushwhack log rerun: ") and "Traceback" not in res.stderr

@@ -210,6 +210,9 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
             key, _ = parse_override(text)
         except ConfigError as e:
             raise RerunError(f"--set {e}") from None
+        except yaml.YAMLError as e:
+            problem = getattr(e, "problem", None) or "not YAML"
+            raise RerunError(f"--set '{text}': the value is not valid YAML ({problem})") from None
         if "." not in key:
             raise RerunError(f"--set '{text}': expected MODULE.PARAM=VALUE, e.g. speedmap.beta=0.9")
     restored, notes = restore_overrides(scenario)
@@ -217,6 +220,14 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
     if swaps:
         output.parent.mkdir(parents=True, exist_ok=True)
         launch_file = module_swap_file(launch_file, swaps, output.with_suffix(".launch.yaml"))
+    try:
+        present = {m.id for m in load_launch(launch_file, check_modules=False).modules}
+    except ConfigError as e:
+        raise RerunError(f"{e}") from None
+    for needed in ("sim", "recorder", "mission"):
+        if needed not in present:
+            raise RerunError(f"'{log}': launch file {launch_file.name} has no '{needed}' module, so a "
+                             f"closed-loop re-run cannot drive, record and judge it")
     result_file = result_file or Path(tempfile.gettempdir()) / f"bw_rerun_{uuid.uuid4().hex[:8]}.json"
     own = [f"recorder.output={output}", f"mission.result_file={result_file}", "mission.exit_when_done=true"]
     sets = [*restored, *changes, *own]
@@ -225,10 +236,6 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
         spec = load_launch(launch_file, sets, check_modules=bool(swaps))
     except ConfigError as e:
         raise RerunError(f"{e}") from None
-    for needed in ("recorder", "mission", "sim"):
-        if needed not in {m.id for m in spec.modules}:
-            raise RerunError(f"'{log}': launch file {launch_file.name} has no '{needed}' module, "
-                             f"so a closed-loop re-run cannot record or judge it")
     mission_timeout = float(spec.provenance()["configs"]["mission"]["params"].get("timeout", 40.0) or 40.0)
     return {"scenario": scenario, "launch_file": launch_file, "restored": restored, "changes": list(changes),
             "swaps": list(swaps or []), "sets": sets, "notes": notes, "output": output,
@@ -262,8 +269,7 @@ def run_rerun(log: str | Path, output: str | Path, changes: list[str] | None = N
             echo(line)
         elif line.startswith("[mission]") or "failed" in line or "Traceback" in line:
             say("    " + line)
-    run = LaunchRun(str(plan["launch_file"]), plan["sets"], robot, str(output.parent / "rerun_launch"),
-                    show).start()
+    run = LaunchRun(str(plan["launch_file"]), plan["sets"], robot, str(output.parent), show).start()
     try:
         finished = run.wait_until(result_file.exists, timeout)
     finally:
