@@ -84,6 +84,7 @@ def test_plan_puts_the_changes_after_the_recorded_parameters(tmp_path):
     ("recorded", ["--set", "beta=0.9"], "expected MODULE.PARAM=VALUE"),
     ("recorded", ["--set", "planner.beta=0.9"], "no module 'planner'"),
     ("recorded", ["--module", "control"], "expected ID=python.module"),
+    ("recorded", ["--module", "planner=my.planner"], "nav.yaml has no module 'planner'"),
     ("recorded", ["--set", "speedmap.beta=["], "the value is not valid YAML"),
     ("collect", [], "launch file collect.yaml has no 'mission' module"),
 ])

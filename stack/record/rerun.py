@@ -12,6 +12,7 @@ sim/ground_truth) are reported side by side with the point where the true trajec
 from __future__ import annotations
 
 import math
+import shlex
 import tempfile
 import uuid
 from collections.abc import Callable
@@ -122,15 +123,18 @@ def restore_overrides(scenario: Scenario) -> tuple[list[str], list[str]]:
     return sets, notes
 
 
-def module_swap_file(launch_file: Path, swaps: list[str], path: Path) -> Path:
+def module_swap_file(launch_file: Path, swaps: list[str], path: Path, module_ids: set[str]) -> Path:
     """A launch file that includes the original and replaces modules' entry points ('ID=module args')."""
     entries = []
     for text in swaps:
         mid, sep, what = text.partition("=")
-        words = what.split()
+        words = shlex.split(what)
         if not sep or not mid.strip() or not words:
             raise RerunError(f"--module '{text}': expected ID=python.module [args], e.g. "
                              f"control=stack.control.node")
+        if mid.strip() not in module_ids:
+            raise RerunError(f"--module '{text}': {launch_file.name} has no module '{mid.strip()}' "
+                             f"(modules: {', '.join(sorted(module_ids))})")
         entries.append({"id": mid.strip(), "module": words[0], "args": words[1:]})
     path.write_text(yaml.safe_dump({"include": str(launch_file.resolve()),
                                     "description": f"re-run of {launch_file.name} with modules swapped",
@@ -205,6 +209,8 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
     output = Path(output)
     if output.resolve() == Path(log).resolve():
         raise RerunError(f"-o {output}: that is the log being re-run; give a new file")
+    if output.exists():
+        raise RerunError(f"-o {output}: the file exists (a re-run never overwrites a log)")
     for text in changes:
         try:
             key, _ = parse_override(text)
@@ -217,9 +223,6 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
             raise RerunError(f"--set '{text}': expected MODULE.PARAM=VALUE, e.g. speedmap.beta=0.9")
     restored, notes = restore_overrides(scenario)
     launch_file = scenario.launch_file
-    if swaps:
-        output.parent.mkdir(parents=True, exist_ok=True)
-        launch_file = module_swap_file(launch_file, swaps, output.with_suffix(".launch.yaml"))
     try:
         present = {m.id for m in load_launch(launch_file, check_modules=False).modules}
     except ConfigError as e:
@@ -228,6 +231,9 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
         if needed not in present:
             raise RerunError(f"'{log}': launch file {launch_file.name} has no '{needed}' module, so a "
                              f"closed-loop re-run cannot drive, record and judge it")
+    if swaps:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        launch_file = module_swap_file(launch_file, swaps, output.with_suffix(".launch.yaml"), present)
     result_file = result_file or Path(tempfile.gettempdir()) / f"bw_rerun_{uuid.uuid4().hex[:8]}.json"
     own = [f"recorder.output={output}", f"mission.result_file={result_file}", "mission.exit_when_done=true"]
     sets = [*restored, *changes, *own]
@@ -252,8 +258,6 @@ def run_rerun(log: str | Path, output: str | Path, changes: list[str] | None = N
 
     plan = plan_rerun(log, output, changes or [], swaps)
     output, result_file = plan["output"], plan["result_file"]
-    if output.exists():
-        raise RerunError(f"-o {output}: the file exists (a re-run never overwrites a log)")
     output.parent.mkdir(parents=True, exist_ok=True)
     original = run_outcome(log)
     say = say or (lambda _text: None)
