@@ -103,13 +103,19 @@ def test_a_replayed_file_without_channels_in_its_summary_reaches_a_subscriber(ro
 
 
 @pytest.mark.slow
-def test_cli_info_and_replay_on_all_416_files_end_without_a_traceback():
+def test_cli_info_and_replay_on_all_416_files_end_without_a_traceback(capsys):
+    """The command-line code itself (stack.cli.main, in this process: 832 interpreter starts would take
+    most of an hour on a busy machine); any exception escaping it would be a traceback."""
+    from stack.cli import main
+
     failures = {}
     for name, expected in EXPECTED.items():
-        info = _cli("log", "info", str(ROOT / name), "--json")
-        played = _cli("replay", str(ROOT / name), "--rate", "0", "--clock-hz", "0", "--delay", "0", "--no-keys")
-        if (info.returncode, played.returncode) != (0, 0) or "Traceback" in info.stderr + played.stderr:
-            failures[name] = (info.stderr + played.stderr)[-300:]
-        elif (json.loads(info.stdout)["messages"], _published(played.stderr)) != (expected["messages"],) * 2:
+        codes = (main(["log", "info", str(ROOT / name), "--json"]),)
+        info = capsys.readouterr()
+        codes += (main(["replay", str(ROOT / name), "--rate", "0", "--clock-hz", "0", "--delay", "0", "--no-keys"]),)
+        played = capsys.readouterr()
+        if codes != (0, 0):
+            failures[name] = (info.err + played.err)[-300:]
+        elif (json.loads(info.out)["messages"], _published(played.err)) != (expected["messages"],) * 2:
             failures[name] = "counts"
     assert not failures
