@@ -6,6 +6,14 @@ sim/patch, sim/tf) and then sim/clock; now and then the ground-truth map (sim/tr
 acknowledged the tick, as fast as the stack allows, reproducible), realtime (paced by the wall clock)
 and freerun (as fast as possible, no waiting: data collection). `reset` is a service; `--set gui=true`
 opens the pybullet window.
+
+Serving many trials (`hold: true`, lockstep): the simulator waits, not stepping, until `resume`; it
+pauses again by itself at the end of the tick on which the mission reports an ended goal
+(mission/nav_status), and `reset` (world, seed, start) pauses it too. Ticks and stamps keep counting up
+across trials (a reset moves the stamp epoch on, so every node sees time advance), while the physics
+restarts at t = 0, so a trial runs the same whether it is the first of a fresh stack or the fortieth
+of a reused one. `trial_stats` reports the trial since `resume`: ticks, sim and wall time, real-time
+factor, messages per topic and the per-module lockstep breakdown.
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ class SimParams:
     lockstep_timeout_s: float = 10.0     # a participant later than this is reported, then stepped past
     command_timeout_s: float = 0.5       # no wheel command for this long (sim time) → wheels stop
     truth_map_period_s: float = 5.0
+    hold: bool = False                   # serve trials: step only between `resume` and the mission's end
     realtime_rate: float = 1.0           # realtime mode: sim seconds per wall second
     gui: bool = False
 
@@ -57,6 +66,32 @@ class SimParams:
             raise ValueError("start: must be [x, y, yaw]")
         if self.duration_s < 0:
             raise ValueError("duration_s: must be >= 0")
+
+
+ENDED = (bw.NavStatus.SUCCEEDED, bw.NavStatus.FAILED_TIMEOUT, bw.NavStatus.ABORTED)
+
+
+@dataclass
+class TrialCounters:
+    """One trial of a held simulator, from `resume` to its pause: ticks, wall time, where it went."""
+
+    start_tick: int = 0
+    published: dict[str, int] = field(default_factory=dict)  # publisher counts at resume
+    end_tick: int | None = None
+    end_ns: int = 0          # sim time of the last step (simulator clock, before the epoch)
+    commands: int = 0        # wheel commands received
+    step_s: float = 0.0      # physics and sensors
+    publish_s: float = 0.0   # encoding and publishing the sensors
+    wait_s: float = 0.0      # clock out → every ack in (the coordinator)
+    inputs_s: float = 0.0    # handling what arrived (wheel command, services)
+    started: float = field(default_factory=time.perf_counter)
+    ended: float | None = None
+
+    def finish(self, tick: int) -> None:
+        self.end_tick, self.ended = tick, time.perf_counter()
+
+    def wall_s(self) -> float:
+        return (self.ended if self.ended is not None else time.perf_counter()) - self.started
 
 
 class SimNode(Node):
@@ -74,6 +109,7 @@ class SimNode(Node):
                              options=SimOptions(physics_rate_hz=p.physics_rate_hz, perception=p.perception, gui=p.gui))
         if p.start:
             self.sim.place(*p.start)
+        # added to every stamp: the wall clock's epoch in realtime; in lockstep 0, moved on by each reset
         self.wall_base_ns = time.time_ns() if self.mode == "realtime" else 0
         self.command = (0.0, 0.0)
         self.command_stamp = -math.inf
@@ -88,6 +124,14 @@ class SimNode(Node):
         self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.service("reset", self.on_reset)
         self.last_truth_ns = -10**18
+        self.hold = p.hold and self.mode == "lockstep"
+        self.counted = {**self.pubs, "clock": self.clock_pub}  # topics a trial's message counts cover
+        self.paused = self.hold
+        self.trial = TrialCounters()
+        if self.hold:
+            self.subscribe("mission/nav_status", self.on_nav_status)
+            self.service("resume", self.on_resume)
+            self.service("trial_stats", self.on_trial_stats)
 
     def _make_driver(self) -> DataCollectionDriver:
         c = self.sim.vehicle_config
@@ -102,6 +146,11 @@ class SimNode(Node):
     def on_wheel_cmd(self, msg: bw.WheelCommand, info: Received) -> None:
         self.command = (msg.left, msg.right)
         self.command_stamp = self.sim.time
+        self.trial.commands += 1
+
+    def on_nav_status(self, msg: bw.NavStatus, info: Received) -> None:
+        if msg.state in ENDED and not self.paused:
+            self.pause(f"mission {bw.NavStatus.State.Name(msg.state).lower()}")
 
     def on_reset(self, request: dict) -> dict:
         world = request.get("world")
@@ -112,12 +161,51 @@ class SimNode(Node):
                            None if not start else tuple(float(v) for v in start))
         except (ConfigError, ValueError, TypeError) as e:
             return {"ok": False, "error": str(e)}
+        if self.mode == "lockstep" and self.tick:
+            # time restarts at 0 inside the simulator; on the wire it goes on from the next whole second
+            end = self.wall_base_ns + self.trial.end_ns
+            self.wall_base_ns = (end // 10**9 + 1) * 10**9
+        self.trial.end_ns = 0
+        if self.hold:
+            self.pause("reset")
         self.command, self.command_stamp = (0.0, 0.0), -math.inf
         if self.driver is not None:
             self.driver = self._make_driver()
         self.last_truth_ns = -10**18
         self.log.info("reset: world %s, seed %d", self.sim.world.config.name, self.sim.seed)
-        return {"ok": True, "world": self.sim.world.config.name, "seed": self.sim.seed}
+        return {"ok": True, "world": self.sim.world.config.name, "seed": self.sim.seed, "tick": self.tick,
+                "epoch_ns": self.wall_base_ns}
+
+    # ----- serving trials (hold) ---------------------------------------------------------------------
+    def pause(self, why: str) -> None:
+        if not self.paused:
+            self.trial.finish(self.tick)
+            self.log.info("paused after tick %d (%s)", self.tick, why)
+        self.paused = True
+
+    def on_resume(self, request: dict) -> dict:
+        if not self.paused:
+            return {"ok": False, "error": "not paused: a trial is running"}
+        self.trial = TrialCounters(start_tick=self.tick, published={k: p.count for k, p in self.counted.items()})
+        if self.coordinator is not None:
+            self.coordinator.breakdown.reset()
+        self.paused = False
+        self.publish_outputs(self.sim.observe())  # the t = 0 samples, as at start
+        return {"ok": True, "tick": self.tick}
+
+    def on_trial_stats(self, request: dict) -> dict:
+        t = self.trial
+        ticks = (t.end_tick if t.end_tick is not None else self.tick) - t.start_tick
+        wall = t.wall_s()
+        sim_s = ticks * self.p.control_period_s
+        return {"ok": True, "paused": self.paused, "ticks": ticks, "sim_s": sim_s, "wall_s": wall,
+                "rtf": sim_s / wall if wall > 0 else None, "wheel_commands": t.commands,
+                "published": {k: p.count - t.published.get(k, 0) for k, p in sorted(self.counted.items())},
+                "sim_step_ms": 1e3 * t.step_s / ticks if ticks else None,
+                "sim_publish_ms": 1e3 * t.publish_s / ticks if ticks else None,
+                "sim_wait_ms": 1e3 * t.wait_s / ticks if ticks else None,
+                "sim_inputs_ms": 1e3 * t.inputs_s / ticks if ticks else None,
+                "modules": self.coordinator.breakdown.per_tick_ms() if self.coordinator else {}}
 
     # ----- stepping ------------------------------------------------------------------------------
     def current_command(self) -> tuple[float, float]:
@@ -165,13 +253,20 @@ class SimNode(Node):
         self.pubs["scene"].publish(update, stamp)
 
     def step_once(self) -> None:
+        t0 = time.perf_counter()
         out = self.sim.step(self.p.control_period_s, command=self.current_command())
+        t1 = time.perf_counter()
         self.tick += 1
         self.publish_outputs(out)
         stamp = self.wall_base_ns + self.sim.time_ns
+        self.trial.end_ns = self.sim.time_ns
+        t2 = time.perf_counter()
+        self.trial.step_s += t1 - t0
+        self.trial.publish_s += t2 - t1
         if self.coordinator is not None:
             late = self.coordinator.tick(self.tick, stamp)
             self.late_ticks += bool(late)
+            self.trial.wait_s += time.perf_counter() - t2
         else:
             self.clock_pub.publish(bw.Clock(stamp_ns=stamp, tick=self.tick, period_s=self.p.control_period_s,
                                             lockstep=False, published=self.published_seqs()), stamp)
@@ -184,17 +279,23 @@ class SimNode(Node):
                 self.log.warning("lockstep: starting without %s (not alive after %.0f s)", missing,
                                  self.p.participant_timeout_s)
 
-        self.publish_outputs(self.sim.observe())
+        if not self.hold:
+            self.publish_outputs(self.sim.observe())  # (held: on resume)
         pacer = RealtimePacer(self.p.realtime_rate) if self.mode == "realtime" else None
         wall_end = None if duration_s is None else time.monotonic() + duration_s
         while not self.stopping:
+            if self.paused:
+                self.spin_once(0.5)  # services only (reset, resume, parameters), until resumed
+                continue
             if self.p.duration_s and self.sim.time >= self.p.duration_s - 1e-9:
                 self.log.info("sim: duration %.1f s reached after %d ticks", self.p.duration_s, self.tick)
                 break
             if wall_end is not None and time.monotonic() >= wall_end:
                 break
             self.step_once()
+            t0 = time.perf_counter()
             self.process_pending()
+            self.trial.inputs_s += time.perf_counter() - t0
             if pacer is not None:
                 pacer.wait(self.sim.time)
 

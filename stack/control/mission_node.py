@@ -2,6 +2,10 @@
 mission/goal for the controller; success within the tolerance, failure at the timeout, judged on
 the TRUE pose (sim/ground_truth) so that a drifting estimate cannot fake a success; mission/nav_status
 with time to goal, distance travelled and average speed.
+
+Serving many trials: the `start` service begins a new mission (goals, timeout, result file) from the
+next tick on, exactly as a freshly started node would (its ticks count from 1 again); `result`
+returns the last mission's outcome once it has ended.
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from stack.control.config import MissionConfig
@@ -32,10 +37,16 @@ class MissionNode(Node):
         self.position: tuple[float, float] | None = None
         self.goal_id = 0
         self.last_state = self.mission.state
+        self.tick_base: int | None = None  # the tick before this mission's first (ticks count from 1)
+        self.tick_now = 0
+        self.result_file = self.p.result_file
+        self.result: dict | None = None
         self.goal_pub = self.publisher("goal")
         self.status_pub = self.publisher("nav_status")
         self.subscribe("sim/ground_truth", self.on_true_pose)
         self.service("goal", self.on_goal_request)
+        self.service("start", self.on_start)
+        self.service("result", lambda request: {"ok": self.result is not None, **(self.result or {"error": "running"})})
         if not self.lockstep:  # in lockstep the goal goes out on ticks, so runs are reproducible
             self.every(0.5, self.publish_goal)  # late joiners (a swapped controller) learn the goal too
             self.every(0.1, self.update)
@@ -61,6 +72,28 @@ class MissionNode(Node):
         self.log.info("new goals: %s", goals)
         self.publish_goal()
         return {"ok": True, "goals": goals}
+
+    def on_start(self, request: dict) -> dict:
+        """A new mission from the next tick on, as if the node had just started with these settings:
+        {"goals": [[x, y], ...], "timeout": s (default: the parameter), "result_file": path or ""}."""
+        goals = request.get("goals")
+        try:
+            goals = [(float(x), float(y)) for x, y in goals]
+            timeout = float(request.get("timeout", self.p.timeout))
+        except (TypeError, ValueError):
+            return {"ok": False, "error": "request needs goals: [[x, y], ...] and a numeric timeout"}
+        if not all(math.isfinite(c) and abs(c) <= MAX_COORD_M for g in goals for c in g):
+            return self.refuse(goals, f"goal coordinates must be finite and within ±{MAX_COORD_M:g} m")
+        if not (math.isfinite(timeout) and timeout > 0):
+            return {"ok": False, "error": f"timeout must be > 0, got {timeout}"}
+        self.mission = Mission(replace(self.p, goals=goals, timeout=timeout))
+        self.position = None
+        self.goal_id += 1
+        self.last_state = self.mission.state
+        self.tick_base = None
+        self.result = None
+        self.result_file = str(request.get("result_file", self.p.result_file))
+        return {"ok": True, "goal_id": self.goal_id * 1000}
 
     def refuse(self, goals: list, reason: str) -> dict:
         """A refused goal request: the reply says why, and so does mission/nav_status (for whoever watches
@@ -109,23 +142,29 @@ class MissionNode(Node):
                 self.finish(status)
 
     def finish(self, status) -> None:
-        """The mission has ended: write the results, and exit if configured to."""
-        if self.p.result_file:
-            results = [{"goal": list(r.goal), "outcome": str(r.outcome), "time_s": r.time, "distance_m": r.distance,
-                        "average_speed": r.average_speed} for r in status.results]
-            path = Path(self.p.result_file)
+        """The mission has ended: keep (and write) the results, and exit if configured to."""
+        results = [{"goal": list(r.goal), "outcome": str(r.outcome), "time_s": r.time, "distance_m": r.distance,
+                    "average_speed": r.average_speed} for r in status.results]
+        self.result = {"state": str(status.state), "message": status.message, "results": results,
+                       "final_position": list(self.position or ()),
+                       "ticks": None if self.tick_base is None else self.tick_now - self.tick_base}
+        if self.result_file:
+            path = Path(self.result_file)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(path.suffix + ".tmp")
-            tmp.write_text(json.dumps({"state": str(status.state), "message": status.message, "results": results,
-                                       "final_position": list(self.position or ())}, indent=2))
+            tmp.write_text(json.dumps(self.result, indent=2))
             tmp.replace(path)
         if self.p.exit_when_done:
             self.log.info("mission ended (%s): exiting", status.state)
             self.stop()
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
+        if self.tick_base is None:
+            self.tick_base = tick - 1
+        self.tick_now = tick
         self.update(stamp_ns)
-        if tick == 1 or tick % 10 == 0:  # from the first tick on, and again for late joiners
+        own = tick - self.tick_base  # this mission's tick count: the same for a fresh and a reused stack
+        if own == 1 or own % 10 == 0:  # from the first tick on, and again for late joiners
             self.publish_goal(stamp_ns)
 
 

@@ -3,6 +3,8 @@
 
 Thin adapter over the planners in stack/control (MPPI by default, A* + pure pursuit as a baseline).
 A stale pose or map stops the robot and the controller state says why; the goal reached → stop.
+The `reset` service forgets everything of the last run (planner warm start and random stream, goal,
+pose, map), so the next trial starts as from a fresh node.
 """
 
 from __future__ import annotations
@@ -35,12 +37,8 @@ class ControllerNode(Node):
         # one MPPI batch is too small to gain from threads (bench mppi), and trials run side by side
         torch.set_num_threads(int(os.environ.get("BW_TORCH_THREADS", "1")))
         self.geometry = load_vehicle_geometry()
-        self.controller = make_controller(self.p, self.geometry, seed=int.from_bytes(self.name.encode()[:4], "little"))
-        self.pose: tuple[float, float, float] | None = None
-        self.pose_stamp: float | None = None
-        self.map_stamp: float | None = None
+        self.reset_state()
         self.bad_maps = 0
-        self.last_visual = -1e18
         self.cmd_pub = self.publisher("wheel_cmd")
         self.state_pub = self.publisher("state")
         self.traj_pub = self.publisher("trajectory")
@@ -48,8 +46,21 @@ class ControllerNode(Node):
         self.subscribe("sim/odom", self.on_pose)
         self.subscribe("speedmap/speed_map", self.on_map)
         self.subscribe("mission/goal", self.on_goal)
+        self.service("reset", self.on_reset)
         if not self.lockstep:
             self.every(1.0 / self.p.rate_hz, self.control_step)
+
+    def reset_state(self) -> None:
+        """A new planner (seeded from the node name, as at start) and no pose, map or goal."""
+        self.controller = make_controller(self.p, self.geometry, seed=int.from_bytes(self.name.encode()[:4], "little"))
+        self.pose: tuple[float, float, float] | None = None
+        self.pose_stamp: float | None = None
+        self.map_stamp: float | None = None
+        self.last_visual = -1e18
+
+    def on_reset(self, request: dict) -> dict:
+        self.reset_state()
+        return {"ok": True}
 
     def on_pose(self, msg, info: Received) -> None:
         stamp = stamp_ns(msg.timestamp, "sim/odom timestamp")

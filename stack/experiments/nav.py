@@ -26,7 +26,7 @@ import json
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,7 +89,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--trials", type=int, default=None, help="simulator seeds per route (default 2, --quick 1)")
     p.add_argument("--routes", nargs="*", help="route names (default: every route of each world)")
-    p.add_argument("--jobs", type=int, default=2, help="trials in parallel (default 2 = cores here)")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="trials in parallel: stacks kept running (default 2 = cores here; ray: actors)")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local: a pool of stacks on this machine (default); ray: Ray actors, one stack each "
+                        "(pip install -e '.[cluster]')")
+    p.add_argument("--address", default=None,
+                   help="--executor ray: the cluster to join (e.g. 10.0.0.5:6379 or 'auto'); "
+                        "default: a local Ray on 127.0.0.1")
+    p.add_argument("--fresh-stacks", action="store_true",
+                   help="the old path: launch a new stack for every trial (for comparison)")
+    p.add_argument("--wall-timeout", type=float, default=300.0,
+                   help="wall seconds a trial may take before its stack counts as hung (restarted, retried once)")
     p.add_argument("--timeout", type=float, default=40.0, help="sim seconds per trial (default 40)")
     p.add_argument("--collect-s", type=float, default=180.0, help="data collection when no --model (sim s)")
     p.add_argument("--seed", type=int, default=0, help="first simulator seed")
@@ -276,9 +287,14 @@ def run(args: argparse.Namespace) -> int:
     if AUTO_BETA in betas:
         meta["online_beta"] = online_beta_settings(args.set)
 
+    executor = make_executor(args, out)
+    new: list[dict] = []
+
     def write(final: bool) -> dict:
         report = {**meta, "complete": final and len(results) == len(specs), "planned_trials": len(specs),
                   "finished_trials": len(results), "summary": summarise(results, betas, args.timeout),
+                  "throughput": throughput_summary(new, time.monotonic() - t0, args.timeout,
+                                                   {"jobs": args.jobs, **executor.stats()}),
                   "trials": sorted(results, key=lambda r: (r["world"], r["route"], r["seed"], beta_order(r["beta"]))),
                   "wall_s": time.monotonic() - t0}
         tmp = out / "results.json.tmp"
@@ -287,17 +303,19 @@ def run(args: argparse.Namespace) -> int:
         return report
 
     write(False)
-    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [pool.submit(run_trial, s) for s in pending]
-        for n, future in enumerate(as_completed(futures), 1):
-            r = future.result()
+    try:
+        for n, r in enumerate(executor.run(pending), 1):
             results.append(r)
+            new.append(r)
             write(False)
             eta = (time.monotonic() - t0) / n * (len(pending) - n)
             outcome = "success" if r["success"] else ("failure" if r["ok"] else f"ERROR {r['error']}")
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
+            retried = f" (retried: {r['retried_because']})" if r.get("retried_because") else ""
             _say(f"[{n}/{len(pending)}] β={fmt_beta(r['beta'], '<5')} {r['world']} {r['route']:<14} seed {r['seed']}: "
-                 f"{outcome}{took}   (eta {eta / 60:.1f} min)")
+                 f"{outcome}{took}{retried}   (eta {eta / 60:.1f} min)")
+    finally:
+        executor.close()
     report = write(True)
     summary = report["summary"]
     figure = plot_summary(summary, out / "nav_benchmark.png")
@@ -306,8 +324,74 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
     else:
         print(table(summary))
+        print(throughput_line(report["throughput"]))
         print(f"wrote {out / 'results.json'}, {figure}" + (f", {example_png}" if example_png else ""))
     return 0 if all(r["ok"] for r in results) else 1
+
+
+class FreshStackExecutor:
+    """The old path: a new `bushwhack launch` for every trial (trial.run_trial), `jobs` at a time."""
+
+    name = "fresh"
+
+    def __init__(self, jobs: int):
+        self.jobs = max(1, jobs)
+
+    def run(self, specs: list[TrialSpec]):
+        with ThreadPoolExecutor(max_workers=self.jobs) as pool:
+            yield from pool.map(run_trial, specs)
+
+    def stats(self) -> dict:
+        return {"executor": self.name}
+
+    def close(self) -> None:
+        pass
+
+
+def make_executor(args: argparse.Namespace, out: Path):
+    """The trial executor the arguments ask for; Ray is imported only when chosen."""
+    if args.fresh_stacks:
+        return FreshStackExecutor(args.jobs)
+    log_dir = str(out / "launch")
+    if args.executor == "ray":
+        from stack.experiments.ray_executor import RayExecutor
+
+        return RayExecutor(args.jobs, address=args.address, wall_timeout_s=args.wall_timeout, log_dir=log_dir)
+    from stack.experiments.stackpool import LocalExecutor
+
+    return LocalExecutor(args.jobs, wall_timeout_s=args.wall_timeout, log_dir=log_dir)
+
+
+def throughput_summary(records: list[dict], wall_s: float, timeout_s: float, executor: dict) -> dict:
+    """How fast the trials of this run went: aggregate real-time factor (simulated seconds of every trial
+    / wall seconds of the run, stack start-ups included) and trials per minute."""
+    sim_s = sum(trial_sim_s(r, timeout_s) for r in records)
+    overheads = [r["overhead_s"] for r in records if r.get("overhead_s") is not None]
+    return {**executor, "trials": len(records), "wall_s": wall_s, "sim_s": sim_s,
+            "aggregate_rtf": sim_s / wall_s if wall_s > 0 and records else None,
+            "trials_per_minute": 60.0 * len(records) / wall_s if wall_s > 0 and records else None,
+            "mean_overhead_s": float(np.mean(overheads)) if overheads else None,
+            "max_overhead_s": float(np.max(overheads)) if overheads else None,
+            "retried": sum(1 for r in records if r.get("retried_because")),
+            "errors": sum(1 for r in records if not r.get("ok"))}
+
+
+def trial_sim_s(record: dict, timeout_s: float) -> float:
+    """Simulated seconds of one trial: its lockstep ticks when known, else the mission's time (the timeout
+    for a failure), 0 for a trial that did not run."""
+    if record.get("sim_s") is not None:
+        return float(record["sim_s"])
+    if not record.get("ok"):
+        return 0.0
+    return float(record["time_s"]) if record.get("success") and record.get("time_s") is not None else timeout_s
+
+
+def throughput_line(t: dict) -> str:
+    def f(value, spec: str) -> str:
+        return "-" if value is None else format(value, spec)
+    return (f"throughput ({t.get('executor')}, {t.get('jobs')} jobs): {t['trials']} trials in {t['wall_s']:.0f} s, "
+            f"aggregate {f(t['aggregate_rtf'], '.1f')}x real time, {f(t['trials_per_minute'], '.1f')} trials/min, "
+            f"reset to first tick {f(t['mean_overhead_s'], '.2f')} s mean, {t['retried']} retried")
 
 
 def summarise_file(out: Path, as_json: bool) -> int:

@@ -35,9 +35,11 @@ class LaunchRun:
     echo: Callable[[str], None] | None = None
     lines: list[str] = field(default_factory=list)
     proc: subprocess.Popen | None = None
+    hub: str = ""   # Zenoh hub endpoint; default: a free port on loopback
 
     def start(self) -> LaunchRun:
-        env = {**os.environ, "BW_ZENOH_HUB": f"tcp/127.0.0.1:{free_port()}"}
+        self.hub = self.hub or f"tcp/127.0.0.1:{free_port()}"
+        env = {**os.environ, "BW_ZENOH_HUB": self.hub}
         cmd = [sys.executable, "-m", "stack.cli", "launch", self.launch_file, "--robot", self.robot, "--quiet",
                "--log-dir", self.log_dir]
         for s in self.sets:

@@ -3,7 +3,8 @@ semantic grid (mapping/semantic_map, foxglove.Grid with label and p_<class> fiel
 
 Thin adapter over stack.mapping.grid.SemanticGrid. Scans are fused with the estimated pose of the
 same stamp, so odometry drift reaches the map as on a real robot. In ground-truth mode the grid is
-filled from the simulator's truth map instead (to isolate planning from perception).
+filled from the simulator's truth map instead (to isolate planning from perception). The `reset`
+service empties the grid and forgets poses and scans (a new trial starts from an unknown map).
 """
 
 from __future__ import annotations
@@ -27,13 +28,9 @@ class MappingNode(Node):
     Params = MappingConfig
 
     def setup(self) -> None:
-        self.grid = SemanticGrid(self.p.grid, list(self.p.node.class_names))
-        self.poses: deque[tuple[int, tuple[float, float, float]]] = deque(maxlen=200)  # (stamp, odom pose)
-        self.scans: deque = deque(maxlen=8)        # scans waiting for their pose (lockstep)
-        self.true_pose: tuple[float, float, float] | None = None
-        self.truth: tuple | None = None
+        self.reset_state()
         self.bad_scans = 0
-        self.last_publish_ns = -1
+        self.service("reset", self.on_reset)
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
         self.subscribe("sim/odom", self.on_odom)
@@ -45,6 +42,18 @@ class MappingNode(Node):
             self.subscribe("sim/ground_truth", self.on_true_pose)
         if not self.lockstep:
             self.every(1.0 / self.p.node.rate_hz, self.publish_map)
+
+    def reset_state(self) -> None:
+        self.grid = SemanticGrid(self.p.grid, list(self.p.node.class_names))
+        self.poses: deque[tuple[int, tuple[float, float, float]]] = deque(maxlen=200)  # (stamp, odom pose)
+        self.scans: deque = deque(maxlen=8)        # scans waiting for their pose (lockstep)
+        self.true_pose: tuple[float, float, float] | None = None
+        self.truth: tuple | None = None
+        self.last_publish_ns = -1
+
+    def on_reset(self, request: dict) -> dict:
+        self.reset_state()
+        return {"ok": True}
 
     # ----- inputs --------------------------------------------------------------------------------
     def on_odom(self, msg, info: Received) -> None:

@@ -9,6 +9,8 @@ import json
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import zenoh
@@ -28,9 +30,10 @@ class ServiceError(RuntimeError):
 
 
 class GraphClient:
-    def __init__(self, robot: str = "warthog", zenoh_config: str | None = None):
+    def __init__(self, robot: str = "warthog", zenoh_config: str | None = None, hub: str | None = None):
         self.robot = robot
-        self.session = open_session(load_settings(zenoh_config), take_hub=False)
+        settings = load_settings(zenoh_config)
+        self.session = open_session(replace(settings, hub=hub) if hub else settings, take_hub=False)
 
     def close(self) -> None:
         self.session.close()
@@ -104,6 +107,19 @@ class GraphClient:
             rows.append({"topic": split[1] if split else key, "key": key, "type": s["type"], "count": s["count"],
                          "rate_hz": s["count"] / listen_s, "bytes_per_s": s["bytes"] / listen_s, "lost": s["lost"]})
         return rows
+
+    def subscribe(self, topic: str, callback: Callable[[str, Any, Any], None]) -> Callable[[], None]:
+        """Call `callback(key, header, decoded message)` on a Zenoh thread for every message on a topic
+        path or key (wildcards allowed); returns the function that ends the subscription."""
+        key = topic if topic.startswith("bw/") else self.key(topic)
+        sub = self.session.declare_subscriber(key, lambda sample: callback(*decode_sample(sample)))
+
+        def undeclare() -> None:
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                pass
+        return undeclare
 
     def echo(self, topic: str, count: int | None = None, timeout_s: float | None = None):
         """Yield (key, header, decoded message or raw bytes) for messages on a topic path or key."""

@@ -19,6 +19,41 @@ from stack.runtime.guards import node_of_ack_key
 from stack.runtime.node import LOCKSTEP, Node
 from stack.runtime.wire import unpack_header
 
+
+class TickBreakdown:
+    """Where the wall time of lockstep ticks goes, per participant, from its acknowledgements.
+
+    For each tick and participant (wall clock, one machine): transport = clock published → clock
+    received plus ack sent → ack received; waiting = clock received → its inputs and upstream acks in;
+    handler = its handlers' time since its previous ack (messages and on_tick)."""
+
+    FIELDS = ("response_s", "transport_s", "waiting_s", "handler_s")
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.ticks = 0
+        self.sums: dict[str, dict[str, float]] = {}
+        self.counts: dict[str, int] = {}
+
+    def add(self, name: str, clock_sent_ns: int, ack: bw.TickAck, ack_received_ns: int) -> None:
+        response = (ack_received_ns - clock_sent_ns) * 1e-9
+        waiting = max(0.0, (ack.ready_ns - ack.clock_received_ns) * 1e-9) if ack.ready_ns else 0.0
+        handler = ack.handler_s
+        s = self.sums.setdefault(name, dict.fromkeys(self.FIELDS, 0.0))
+        s["response_s"] += response
+        s["waiting_s"] += waiting
+        s["handler_s"] += handler
+        s["transport_s"] += max(0.0, response - waiting - handler)
+        self.counts[name] = self.counts.get(name, 0) + 1
+
+    def per_tick_ms(self) -> dict[str, dict[str, float]]:
+        """participant → mean per tick (ms) of response, transport, waiting and handler time."""
+        return {name: {k.replace("_s", "_ms"): 1e3 * v / self.counts[name] for k, v in s.items()}
+                for name, s in sorted(self.sums.items())}
+
+
 RESEND_S = 0.5  # re-publish a tick's clock if an acknowledgement is this late
 JOIN_SETTLE_S = 1.0  # a newly seen participant is waited for from this long after its token appeared
 
@@ -33,6 +68,8 @@ class LockstepCoordinator:
         self.late: dict[str, int] = {}   # participant → ticks it missed the timeout on
         self.rejected = 0                # acks refused: a tick not clocked yet, impossible sequence numbers
         self._current = 0                # the tick being waited for: no ack may be for a later one
+        self._clock_sent_ns = 0          # wall time the current tick's clock went out
+        self.breakdown = TickBreakdown()
         self.clock_pub = node.publisher("sim/clock")
         prefix = node.key(f"{LOCKSTEP}/")
         self._prefix = prefix
@@ -53,6 +90,7 @@ class LockstepCoordinator:
             self._cond.notify_all()
 
     def _on_ack(self, sample: zenoh.Sample) -> None:  # Zenoh thread; bookkeeping only
+        received_ns = time.time_ns()
         msg = bw.TickAck()
         try:
             msg.ParseFromString(sample.payload.to_bytes())
@@ -71,6 +109,8 @@ class LockstepCoordinator:
                 reason = None
             if reason is None and msg.tick > self._acked.get(name, (-1,))[0]:
                 self._acked[name] = (msg.tick, pid, list(msg.published))
+                if msg.tick == self._current and msg.tick > 0:
+                    self.breakdown.add(name, self._clock_sent_ns, msg, received_ns)
             self._cond.notify_all()
         if reason is not None:
             self.rejected += 1
@@ -130,6 +170,9 @@ class LockstepCoordinator:
             expected = {n for n in self._participants if now - self._joined.get(n, now) >= JOIN_SETTLE_S}
         clock = bw.Clock(stamp_ns=stamp_ns, tick=tick, period_s=self.period_s, lockstep=True,
                          published=self.node.published_seqs())
+        with self._cond:
+            self._clock_sent_ns = time.time_ns()
+            self.breakdown.ticks += 1
         self.clock_pub.publish(clock, stamp_ns)
         start = time.monotonic()
         deadline = start + self.timeout_s

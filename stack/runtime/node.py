@@ -295,7 +295,9 @@ class Node:
         self._stopping = False  # a plain flag: stop() runs in signal handlers, which must not take locks
         self._closed = False
         self._sim_ns = 0
-        self._tick_pending: deque = deque()
+        self._tick_pending: deque = deque()  # (tick, stamp, clock publisher, announced seqs, receipt wall ns)
+        self._handler_s = 0.0  # time in handlers since the last ack (see _run_ready_ticks)
+        self._item_t0 = time.perf_counter()  # when the running handler started
         self._last_tick_done = -1
         self._forced_ticks: set[int] = set()
         self._last_ack: bw.TickAck | None = None
@@ -462,7 +464,7 @@ class Node:
             return
         if not self._tick_pending:
             self._progress_at = time.monotonic()  # "stalled" counts from when a tick starts waiting
-        self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published)))
+        self._tick_pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published), info.receipt_ns))
         self._run_ready_ticks()
 
     def _on_dep_ack(self, msg: bw.TickAck, info: Received) -> None:
@@ -516,7 +518,7 @@ class Node:
 
     def _run_ready_ticks(self) -> None:
         while self._tick_pending:
-            tick, stamp, clock_pid, clock_published = self._tick_pending[0]
+            tick, stamp, clock_pid, clock_published, clock_received_ns = self._tick_pending[0]
             forced = tick in self._forced_ticks
             if not forced and not self.has_seen(clock_pid, clock_published):
                 return
@@ -526,6 +528,7 @@ class Node:
                     return
             self._tick_pending.popleft()
             self._forced_ticks.discard(tick)
+            ready_ns = time.time_ns()
             t0 = time.perf_counter()
             self._progress_at = time.monotonic()
             try:
@@ -533,8 +536,14 @@ class Node:
                     self.on_tick(tick, stamp)
             except Exception as e:
                 self._failure("on_tick", f"on_tick({tick}) failed", e)
-            self._last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name,
-                                        compute_s=time.perf_counter() - t0, published=self.published_seqs())
+            now = time.perf_counter()
+            # handler time since the previous ack: finished handlers plus the running one so far (the
+            # running one's remainder counts towards the next ack)
+            handler_s = self._handler_s + (now - self._item_t0)
+            self._handler_s = -(now - self._item_t0)
+            self._last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name, compute_s=now - t0,
+                                        published=self.published_seqs(), handler_s=handler_s,
+                                        clock_received_ns=clock_received_ns, ready_ns=ready_ns)
             self._last_tick_done = tick
             self._ack_pub.publish(self._last_ack, stamp)
 
@@ -637,6 +646,7 @@ class Node:
         item = self._next_item(timeout)
         if item is None:
             return False
+        self._item_t0 = t0 = time.perf_counter()
         try:
             if isinstance(item, Subscription):
                 receipt, sample, header = item.items.popleft()
@@ -646,6 +656,7 @@ class Node:
         except Exception as e:
             label = item.label if isinstance(item, Subscription) else getattr(item, "__name__", "job")
             self._failure(f"handler:{label}", f"handler for {label} failed", e)
+        self._handler_s += time.perf_counter() - t0
         return True
 
     def _failure(self, key: str, what: str, e: Exception) -> None:

@@ -83,6 +83,27 @@ class SpeedMapNode(Node):
         self.risk_pub = self.publisher("risk")
         self.subscribe("mapping/semantic_map", self.on_semantic_map)
         self.subscribe("sim/speed", self.on_speed_sample)
+        self.service("reset", self.on_reset)
+
+    TRIAL_PARAMS = ("model_path", "alpha", "beta", "online_beta.enabled")
+
+    def on_reset(self, request: dict) -> dict:
+        """A new trial: {model_path, alpha, beta, online_beta.enabled} where given (changed ones only,
+        as parameter events), then the online-β rule starts afresh from β and nothing pending is kept."""
+        unknown = sorted(set(request) - set(self.TRIAL_PARAMS))
+        if unknown:
+            return {"ok": False, "error": f"reset takes {list(self.TRIAL_PARAMS)}, not {unknown}"}
+        for name in self.TRIAL_PARAMS:
+            if name in request and request[name] != self.params.get(name):
+                ok, reason = self.set_param(name, request[name], source="trial")
+                if not ok:
+                    return {"ok": False, "error": reason}
+        self.online = OnlineBeta(self.p.online_beta, self.builder.pmf_table(), self.builder.edges,
+                                 self.builder.model.s_max, self.p.beta)
+        self.apply_ood_policy()
+        self.pending = None
+        self.samples.clear()
+        return {"ok": True, "beta": self.p.beta, "alpha": self.p.alpha}
 
     # ----- out-of-distribution policy --------------------------------------------------------------
     def apply_ood_policy(self) -> None:

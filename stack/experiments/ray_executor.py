@@ -1,0 +1,112 @@
+"""Run a benchmark's trials on a Ray cluster (`bushwhack experiment nav --executor ray [--address ADDR]`).
+
+Ray is the engine: `jobs` actors, each a `TrialWorker` that owns one navigation stack on the node Ray
+placed it on (its own robot namespace and its own Zenoh hub on that node's loopback, so nothing crosses
+the network but Ray's own traffic); an `ActorPool` hands each idle actor the next trial and returns the
+records as they finish. A trial whose stack hung or lost a module is retried once on a fresh stack by
+its worker; an actor that dies (its process or node lost) is restarted by Ray (`max_restarts`) and the
+trial it was running is retried (`max_task_retries`), on whichever node Ray chooses.
+
+Without `--address` a private Ray instance starts on 127.0.0.1 (no dashboard) with `jobs` CPUs. On a
+multi-node cluster every node needs this checkout installed at the same path (trial files and world
+files are read by path) — README, "Sweeps on a Ray cluster".
+
+This module imports Ray only when an executor is built: the default local executor never needs it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from stack.experiments.stackpool import TrialWorker, trial_record
+from stack.experiments.trial import TrialSpec
+
+CPUS_PER_STACK = 1.0   # one stack per CPU Ray offers (a stack is six light processes; one core here runs one)
+
+
+class StackActor:
+    """A Ray actor owning one `TrialWorker` (and so one stack at a time)."""
+
+    def __init__(self, robot: str, log_dir: str, wall_timeout_s: float):
+        os.environ.setdefault("BW_TORCH_THREADS", "1")
+        self.worker = TrialWorker(robot, log_dir, wall_timeout_s)
+
+    def run(self, spec: TrialSpec) -> dict:
+        import socket
+
+        record = self.worker.run(spec)
+        record["node"] = socket.gethostname()
+        return record
+
+    def close(self) -> bool:
+        self.worker.close()
+        return True
+
+
+class RayExecutor:
+    """`jobs` stack-owning actors on a Ray cluster; `run(specs)` yields trial records as they finish."""
+
+    name = "ray"
+
+    def __init__(self, jobs: int = 2, address: str | None = None, wall_timeout_s: float = 300.0,
+                 log_dir: str = "logs", robot_prefix: str = "ray"):
+        import ray
+
+        self.ray = ray
+        self.jobs = max(1, jobs)
+        self.own_cluster = not ray.is_initialized() and address is None
+        if not ray.is_initialized():
+            if address is None:  # a private instance: loopback only, no dashboard, one CPU per stack
+                ray.init(num_cpus=int(self.jobs * CPUS_PER_STACK), include_dashboard=False,
+                         _node_ip_address="127.0.0.1", log_to_driver=False, configure_logging=False)
+            else:
+                ray.init(address=address, log_to_driver=False, configure_logging=False)
+        actor = ray.remote(num_cpus=CPUS_PER_STACK, max_restarts=1, max_task_retries=1)(StackActor)
+        log_dir = str(Path(log_dir).resolve())
+        self.actors = [actor.remote(f"{robot_prefix}{i}", log_dir, wall_timeout_s) for i in range(self.jobs)]
+
+    def cluster_nodes(self) -> int:
+        return sum(1 for n in self.ray.nodes() if n.get("Alive"))
+
+    def run(self, specs: Iterable[TrialSpec]) -> Iterator[dict]:
+        """Hand each idle actor the next trial (as ray.util.ActorPool does, but knowing which trial a
+        failed call was running); yield records as they finish."""
+        from ray.exceptions import RayError
+
+        ray = self.ray
+        todo = deque(specs)
+        idle = list(self.actors)
+        running: dict = {}  # object ref → (actor, spec)
+        while todo or running:
+            while idle and todo:
+                actor, spec = idle.pop(), todo.popleft()
+                running[actor.run.remote(spec)] = (actor, spec)
+            ready, _ = ray.wait(list(running), num_returns=1)
+            actor, spec = running.pop(ready[0])
+            try:
+                record = ray.get(ready[0])
+            except RayError as e:  # the actor died again after Ray's restart and retry: an error record
+                text = str(e).strip().splitlines()
+                record = trial_record(spec, {"ok": False, "error": f"ray: {text[0] if text else type(e).__name__}"})
+            idle.append(actor)
+            yield record
+
+    def stats(self) -> dict:
+        return {"executor": self.name, "actors": len(self.actors)}
+
+    def close(self) -> None:
+        ray = self.ray
+        if not ray.is_initialized():
+            return
+        try:
+            ray.get([a.close.remote() for a in self.actors], timeout=60)
+        except Exception:  # an actor already gone has nothing to close
+            pass
+        for a in self.actors:
+            ray.kill(a)
+        self.actors = []
+        if self.own_cluster:
+            ray.shutdown()

@@ -1,0 +1,307 @@
+"""Stacks that serve many trials, and the executors that run a benchmark's trials on them.
+
+A `TrialStack` is one `bushwhack launch` of the navigation stack in lockstep with the simulator held
+(`sim.hold=true`): it starts once, then runs trial after trial through services, in this order —
+sim `reset` (world, seed, start; the simulator pauses), mapping `reset` (an empty grid), speedmap
+`reset` (β, α, model, online β; the rule starts afresh), control `reset` (a new planner: warm start,
+random stream, goal), mission `start` (the goal and timeout), sim `resume`. The simulator pauses by
+itself at the end of the tick on which the mission reports the goal ended, and `trial_stats` tells
+the trial's ticks, message counts and where the wall time went. Every piece of per-trial state is
+reset, so a (world, route, seed, β) trial gives the same trajectory whether it is the first trial
+of a fresh stack or the fortieth of a reused one (tests/test_experiments_stackpool.py).
+
+A `TrialWorker` owns at most one stack: it (re)starts the stack when needed (first trial, a trial
+with other launch settings, a broken stack) and retries a trial once on a new stack when its stack
+hung (no result within the wall timeout) or a module died (the launcher's EXITED/RESTARTING events);
+the record says so (`attempts`, `retried_because`).
+
+Executors run a list of `TrialSpec`s and yield the records as they finish: `LocalExecutor` (default)
+keeps `jobs` workers, each with its own stack, namespace and Zenoh hub on loopback;
+`stack.experiments.ray_executor.RayExecutor` does the same with Ray actors on a cluster.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec
+from stack.msgs import bushwhack_pb2 as bw
+
+STARTUP_TIMEOUT_S = 180.0      # a stack that is not serving within this long has failed to start
+SERVICE_TIMEOUT_S = 30.0       # one reset/start call (the sim's reset rebuilds the world)
+ENDED = (bw.NavStatus.SUCCEEDED, bw.NavStatus.FAILED_TIMEOUT, bw.NavStatus.ABORTED)
+BROKEN_EVENTS = {bw.NodeEvent.EXITED: "exited", bw.NodeEvent.RESTARTING: "restarting", bw.NodeEvent.FAILED: "failed"}
+DEFAULT_LAUNCH = "nav_bench.yaml"
+RECORD_LAUNCH = "nav.yaml"
+# launch settings of a serving stack: held simulator, a mission that stays up and writes no file
+SERVING_SETS = ("sim.hold=true", "mission.exit_when_done=false", "mission.result_file=")
+
+
+class StackFailure(RuntimeError):
+    """The stack could not run the trial (it hung, a module died, a service failed)."""
+
+
+@dataclass(frozen=True)
+class StackKey:
+    """What a stack is launched with; trials with another key need another stack."""
+
+    launch_file: str
+    sets: tuple[str, ...]
+
+
+def stack_key(spec: TrialSpec) -> StackKey:
+    """The launch file and launch-time settings a trial needs (its per-trial values go through services)."""
+    sets = [f"speedmap.model_path={spec.model}", *spec.extra_sets]
+    launch = spec.launch_file or (RECORD_LAUNCH if spec.record else DEFAULT_LAUNCH)
+    if spec.record:
+        sets.append(f"recorder.output={spec.record}")
+    return StackKey(launch, tuple(sets))
+
+
+def speedmap_request(spec: TrialSpec, start_beta: float | None = None) -> dict:
+    """The speed map's per-trial parameters: a fixed β with online β off, or online β from its start β."""
+    request = {"model_path": spec.model, "alpha": spec.alpha}
+    if spec.beta == AUTO_BETA:
+        request["online_beta.enabled"] = True
+        if start_beta is not None:
+            request["beta"] = start_beta
+    else:
+        request.update({"online_beta.enabled": False, "beta": float(spec.beta)})
+    return request
+
+
+class TrialStack:
+    """One running navigation stack that runs trials one after another (see the module docstring)."""
+
+    def __init__(self, key: StackKey, robot: str, log_dir: str, echo: Callable[[str], None] | None = None):
+        self.key, self.robot, self.log_dir, self.echo = key, robot, log_dir, echo
+        self.run_: LaunchRun | None = None
+        self.client = None
+        self.broken: str | None = None
+        self.trials = 0
+        self.startup_s: float | None = None
+        self.start_beta: float | None = None
+        self._ended = threading.Event()
+        self._goal_id = -1
+        self._unsubscribe: list[Callable[[], None]] = []
+
+    # ----- life ---------------------------------------------------------------------------------------
+    def start(self) -> TrialStack:
+        from stack.runtime.client import GraphClient, ServiceError
+
+        t0 = time.monotonic()
+        self.run_ = LaunchRun(self.key.launch_file, [*SERVING_SETS, *self.key.sets], self.robot, self.log_dir,
+                              self.echo).start()
+        self.client = GraphClient(self.robot, hub=self.run_.hub)
+        self._unsubscribe = [self.client.subscribe("mission/nav_status", self._on_status),
+                             self.client.subscribe("*/node_event", self._on_event)]
+        deadline = t0 + STARTUP_TIMEOUT_S
+        while True:  # the held simulator answers once every participant has joined (tick 0 done)
+            if self.run_.proc.poll() is not None:
+                raise StackFailure(f"stack {self.robot} exited while starting:\n" + "\n".join(self.run_.lines[-15:]))
+            try:
+                self.client.call("sim", "trial_stats", timeout_s=min(5.0, max(0.5, deadline - time.monotonic())))
+                break
+            except ServiceError:
+                if time.monotonic() >= deadline:
+                    raise StackFailure(f"stack {self.robot} not serving within {STARTUP_TIMEOUT_S:.0f} s:\n"
+                                       + "\n".join(self.run_.lines[-15:])) from None
+        params = self.client.param_get("speedmap", "beta", timeout_s=SERVICE_TIMEOUT_S)
+        self.start_beta = float(params["value"])  # the configured β: online-β trials start from it
+        self.startup_s = time.monotonic() - t0
+        return self
+
+    def close(self) -> None:
+        for undeclare in self._unsubscribe:
+            undeclare()
+        self._unsubscribe = []
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+        if self.run_ is not None:
+            self.run_.stop()
+
+    def pids(self) -> dict[str, int]:
+        """node → process id, from the nodes' status (for tests that kill a module)."""
+        return {name: status.pid for name, status in self.client.statuses().items()}
+
+    # ----- Zenoh threads ------------------------------------------------------------------------------
+    def _on_status(self, key: str, header, msg) -> None:
+        if isinstance(msg, bw.NavStatus) and msg.state in ENDED and msg.goal_id // 1000 == self._goal_id // 1000:
+            self._ended.set()
+
+    def _on_event(self, key: str, header, msg) -> None:
+        if isinstance(msg, bw.NodeEvent) and msg.kind in BROKEN_EVENTS and self.broken is None:
+            self.broken = f"{msg.node} {BROKEN_EVENTS[msg.kind]}: {msg.detail}"
+            self._ended.set()  # nothing more will come: wake the trial up
+
+    # ----- one trial ----------------------------------------------------------------------------------
+    def _call(self, node: str, service: str, request: dict | None = None) -> dict:
+        from stack.runtime.client import ServiceError
+
+        try:
+            reply = self.client.call(node, service, request or {}, timeout_s=SERVICE_TIMEOUT_S)
+        except ServiceError as e:
+            raise StackFailure(f"{node} {service}: {e}") from None
+        if not reply.get("ok"):
+            raise StackFailure(f"{node} {service}: {reply.get('error')}")
+        return reply
+
+    def run(self, spec: TrialSpec, wall_timeout_s: float = 300.0,
+            on_started: Callable[[TrialStack], None] | None = None) -> dict:
+        """Run one trial; returns the mission's result, the trial's counters and timings.
+        Raises StackFailure when the stack hung or a module died (the stack is then broken)."""
+        if self.broken:
+            raise StackFailure(self.broken)
+        t0 = time.monotonic()
+        self._call("sim", "reset", {"world": spec.world, "seed": spec.seed, "start": list(spec.start)})
+        self._call("mapping", "reset")
+        self._call("speedmap", "reset", speedmap_request(spec, self.start_beta))
+        self._call("control", "reset")
+        self._ended.clear()
+        self._goal_id = self._call("mission", "start", {"goals": [list(spec.goal)], "timeout": spec.timeout_s,
+                                                         "result_file": ""})["goal_id"]
+        self._call("sim", "resume")
+        overhead = time.monotonic() - t0  # reset to first tick
+        if on_started is not None:
+            on_started(self)
+        ended = self._ended.wait(wall_timeout_s)
+        if self.broken or not ended or self.run_.proc.poll() is not None:
+            self.broken = self.broken or (f"no result within {wall_timeout_s:.0f} s (stack hung)"
+                                          if self.run_.proc.poll() is None else "the launch exited")
+            raise StackFailure(self.broken)
+        result = self._call("mission", "result")
+        deadline = time.monotonic() + SERVICE_TIMEOUT_S
+        while not (stats := self._call("sim", "trial_stats"))["paused"]:  # pauses at the end of that tick
+            if time.monotonic() > deadline:
+                self.broken = "the simulator did not pause after the mission ended"
+                raise StackFailure(self.broken)
+            time.sleep(0.01)
+        if self.broken:  # a module died while the trial ended: its counts cannot be trusted
+            raise StackFailure(self.broken)
+        self.trials += 1
+        result.update(ok=True, wall_s=time.monotonic() - t0, overhead_s=overhead, stats=stats,
+                      stack_trial=self.trials)
+        return result
+
+
+def trial_record(spec: TrialSpec, res: dict) -> dict:
+    """A trial's record in results.json (the same keys as `trial.run_trial`, plus the stack's counters)."""
+    final = res.get("results", [{}])[-1] if res.get("results") else {}
+    stats = res.get("stats") or {}
+    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed, "beta": spec.beta,
+            "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
+            "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
+            "reference_time_s": spec.reference_time_s, "final_position": res.get("final_position"),
+            "wall_s": res.get("wall_s"), "error": res.get("error"),
+            "ticks": stats.get("ticks"), "sim_s": stats.get("sim_s"), "messages": stats.get("published"),
+            "wheel_commands": stats.get("wheel_commands"), "overhead_s": res.get("overhead_s"),
+            "stack_trial": res.get("stack_trial"), "attempts": res.get("attempts", 1),
+            "retried_because": res.get("retried_because")}
+
+
+class TrialWorker:
+    """Runs trials on one stack of its own, restarting it when needed and retrying a failed trial once."""
+
+    def __init__(self, robot: str, log_dir: str, wall_timeout_s: float = 300.0,
+                 echo: Callable[[str], None] | None = None):
+        self.robot, self.log_dir, self.wall_timeout_s, self.echo = robot, log_dir, wall_timeout_s, echo
+        self.stack: TrialStack | None = None
+        self.starts = 0
+        self.startup_s = 0.0
+        self.on_started: Callable[[TrialStack], None] | None = None  # test hook: called once a trial runs
+
+    def _stack_for(self, key: StackKey) -> TrialStack:
+        if self.stack is not None and (self.stack.key != key or self.stack.broken):
+            self.stack.close()
+            self.stack = None
+        if self.stack is None:
+            self.starts += 1
+            Path(self.log_dir).mkdir(parents=True, exist_ok=True)
+            stack = TrialStack(key, f"{self.robot}s{self.starts}", self.log_dir, self.echo)
+            try:
+                stack.start()
+            except BaseException:
+                stack.close()
+                raise
+            self.stack = stack
+            self.startup_s += stack.startup_s or 0.0
+        return self.stack
+
+    def run(self, spec: TrialSpec) -> dict:
+        """The trial's record; a trial whose stack failed runs once more on a fresh stack."""
+        failures: list[str] = []
+        for attempt in (1, 2):
+            try:
+                stack = self._stack_for(stack_key(spec))
+                hook, self.on_started = self.on_started, None
+                res = stack.run(spec, self.wall_timeout_s, hook)
+            except StackFailure as e:
+                failures.append(str(e))
+                if self.stack is not None:
+                    self.stack.broken = self.stack.broken or str(e)
+                continue
+            res.update(attempts=attempt, retried_because=failures[0] if failures else None)
+            record = trial_record(spec, res)
+            if spec.record:  # the recorder's file is complete only once the stack has stopped
+                self.close()
+            return record
+        return trial_record(spec, {"ok": False, "error": f"failed twice: {failures[-1]}", "attempts": 2,
+                                   "retried_because": failures[0]})
+
+    def close(self) -> None:
+        if self.stack is not None:
+            self.stack.close()
+            self.stack = None
+
+
+class LocalExecutor:
+    """`jobs` workers on this machine, each with its own stack (own namespace, own Zenoh hub)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int = 2, wall_timeout_s: float = 300.0, robot_prefix: str = "nav", log_dir: str = "logs"):
+        self.workers = [TrialWorker(f"{robot_prefix}{i}", log_dir, wall_timeout_s) for i in range(max(1, jobs))]
+
+    def run(self, specs: Iterable[TrialSpec]) -> Iterator[dict]:
+        """Yield each trial's record as it finishes (any order)."""
+        todo: queue.SimpleQueue = queue.SimpleQueue()
+        specs = list(specs)
+        for spec in specs:
+            todo.put(spec)
+        done: queue.SimpleQueue = queue.SimpleQueue()
+
+        def work(worker: TrialWorker) -> None:
+            try:
+                while True:
+                    try:
+                        spec = todo.get_nowait()
+                    except queue.Empty:
+                        return
+                    try:
+                        done.put(worker.run(spec))
+                    except Exception as e:  # the stack would not even start: the trial is an error
+                        done.put(trial_record(spec, {"ok": False, "error": f"stack failed to start: {e}"}))
+            finally:
+                worker.close()
+
+        threads = [threading.Thread(target=work, args=(w,), daemon=True) for w in self.workers]
+        for t in threads:
+            t.start()
+        for _ in specs:
+            yield done.get()
+        for t in threads:
+            t.join()
+
+    def stats(self) -> dict:
+        return {"executor": self.name, "stacks_started": sum(w.starts for w in self.workers),
+                "stack_startup_s": sum(w.startup_s for w in self.workers)}
+
+    def close(self) -> None:
+        for w in self.workers:
+            w.close()

@@ -1,0 +1,120 @@
+"""Stacks that serve many trials: a trial in a reused stack runs exactly as in a fresh one, a trial whose
+module was killed is retried once on a new stack, and the Ray executor gives the local executor's results."""
+
+import os
+import signal
+import sys
+import threading
+
+import pytest
+
+from stack.experiments.stackpool import LocalExecutor, TrialWorker
+from stack.experiments.trial import TrialSpec
+from stack.speedmap.model import SpeedModel
+
+WORLD = "worlds/default.yaml"
+
+
+def _spec(tmp, model, name, start, goal, seed, beta, timeout_s=4.0):
+    return TrialSpec(world=WORLD, world_name="default", route=name, start=start, goal=goal, seed=seed, beta=beta,
+                     alpha=0.1, model=str(model), robot=name, out_dir=str(tmp), timeout_s=timeout_s)
+
+
+@pytest.fixture(scope="module")
+def trials(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stackpool")
+    model = SpeedModel(["dirt", "vegetation"], seed=1).save(tmp / "model.pt")  # untrained: plumbing, not skill
+    x = _spec(tmp, model, "x", (66.0, 8.0, 0.679), (92.0, 29.0), seed=3, beta=0.6)
+    y = _spec(tmp, model, "y", (70.0, 12.0, 0.2), (80.0, 14.0), seed=5, beta=0.0)  # short: reaches its goal
+    return tmp, x, y
+
+
+@pytest.fixture(scope="module")
+def local_runs(trials):
+    """x first in a fresh stack, then y, then x again in the same (reused) stack."""
+    tmp, x, y = trials
+    worker = TrialWorker("sp", str(tmp / "launch"), wall_timeout_s=120.0)
+    try:
+        records = [worker.run(x), worker.run(y), worker.run(x)]
+        starts = worker.starts
+        worker.on_started = None
+    finally:
+        worker.close()
+    return records, starts
+
+
+def test_a_trial_in_a_reused_stack_runs_as_in_a_fresh_one(local_runs):
+    (first, other, again), starts = local_runs
+    assert starts == 1  # one stack served all three
+    for r in (first, other, again):
+        assert r["ok"], r["error"]
+        assert r["attempts"] == 1 and r["retried_because"] is None
+    assert (first["stack_trial"], again["stack_trial"]) == (1, 3)
+    assert first["ticks"] > 20 and first["messages"]["odom"] > 0 and first["wheel_commands"] > 0
+    assert first["final_position"] != other["final_position"]  # different trials do differ
+    # the same trial, fresh and fortieth alike: same pose (bit for bit), ticks and message counts
+    for k in ("final_position", "ticks", "messages", "wheel_commands", "success", "time_s", "distance_m"):
+        assert again[k] == first[k], k
+    assert other["success"] and not first["success"]  # y is short enough to reach; x times out at 4 s
+
+
+def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local_runs):
+    tmp, x, _ = trials
+    (clean, _, _), _ = local_runs
+    worker = TrialWorker("rk", str(tmp / "launch-kill"), wall_timeout_s=120.0)
+    killed = []
+
+    def kill_speedmap(stack):
+        pid = stack.pids()["speedmap"]
+        os.kill(pid, signal.SIGKILL)  # a process of the stack this test launched
+        killed.append(pid)
+    worker.on_started = kill_speedmap
+    try:
+        record = worker.run(x)
+    finally:
+        worker.close()
+    assert killed
+    assert record["ok"], record["error"]
+    assert record["attempts"] == 2 and "speedmap" in record["retried_because"]
+    assert worker.starts == 2
+    assert record["final_position"] == clean["final_position"] and record["messages"] == clean["messages"]
+
+
+def test_the_local_executor_runs_trials_side_by_side(trials, local_runs):
+    tmp, x, y = trials
+    (first, other, _), _ = local_runs
+    executor = LocalExecutor(jobs=2, wall_timeout_s=120.0, robot_prefix="lx", log_dir=str(tmp / "launch-local"))
+    records = {r["route"]: r for r in executor.run([x, y])}
+    assert executor.stats()["stacks_started"] == 2
+    for r, expected in ((records["x"], first), (records["y"], other)):
+        assert r["final_position"] == expected["final_position"] and r["messages"] == expected["messages"]
+
+
+def test_ray_is_not_imported_unless_chosen():
+    import subprocess
+
+    code = ("import sys, argparse; from stack.experiments import nav; "
+            "p = argparse.ArgumentParser(); nav.add_arguments(p); a = p.parse_args([]); "
+            "nav.make_executor(a, __import__('pathlib').Path('.')); print('ray' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "False", out.stderr
+
+
+def test_ray_executor_on_a_local_cluster_gives_the_local_results(trials, local_runs):
+    pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]'")
+    from stack.experiments.ray_executor import RayExecutor
+
+    tmp, x, y = trials
+    (first, other, _), _ = local_runs
+    executor = RayExecutor(jobs=2, wall_timeout_s=120.0, log_dir=str(tmp / "launch-ray"))
+    try:
+        assert executor.cluster_nodes() == 1 and executor.stats()["actors"] == 2
+        records = {r["route"]: r for r in executor.run([x, y])}
+    finally:
+        executor.close()
+    assert set(records) == {"x", "y"}
+    for r, expected in ((records["x"], first), (records["y"], other)):
+        assert r["ok"], r["error"]
+        for k in ("final_position", "ticks", "messages", "success", "time_s"):
+            assert r[k] == expected[k], k
+    assert threading.active_count() < 50
