@@ -24,10 +24,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
-from sim.config import SimOptions
+from sim.config import SimOptions, load_world_config
 from sim.driver import DataCollectionDriver
 from sim.pacing import RealtimePacer
 from sim.simulator import Simulator
+from sim.world import World
 from stack.config import ConfigError
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg, tf_tree
@@ -68,6 +69,7 @@ class SimParams:
             raise ValueError("duration_s: must be >= 0")
 
 
+WORLD_CACHE = 4  # worlds kept built for resets (a benchmark stack cycles through a few)
 ENDED = (bw.NavStatus.SUCCEEDED, bw.NavStatus.FAILED_TIMEOUT, bw.NavStatus.ABORTED)
 
 
@@ -124,8 +126,9 @@ class SimNode(Node):
         self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.service("reset", self.on_reset)
         self.last_truth_ns = -10**18
+        self.worlds: dict[tuple[str, int], World] = {}
         self.hold = p.hold and self.mode == "lockstep"
-        self.counted = {**self.pubs, "clock": self.clock_pub}  # topics a trial's message counts cover
+        self.counted = self.pubs  # a trial's message counts (clocks are not: a late ack makes one re-sent)
         self.paused = self.hold
         self.trial = TrialCounters()
         if self.hold:
@@ -157,8 +160,9 @@ class SimNode(Node):
         seed = request.get("seed")
         start = request.get("start")
         try:
-            self.sim.reset(world, None if seed is None else int(seed),
-                           None if not start else tuple(float(v) for v in start))
+            seed = self.sim.seed if seed is None else int(seed)
+            world = None if world is None else self.world_for(str(world), seed)
+            self.sim.reset(world, seed, None if not start else tuple(float(v) for v in start))
         except (ConfigError, ValueError, TypeError) as e:
             return {"ok": False, "error": str(e)}
         if self.mode == "lockstep" and self.tick:
@@ -175,6 +179,19 @@ class SimNode(Node):
         self.log.info("reset: world %s, seed %d", self.sim.world.config.name, self.sim.seed)
         return {"ok": True, "world": self.sim.world.config.name, "seed": self.sim.seed, "tick": self.tick,
                 "epoch_ns": self.wall_base_ns}
+
+    def world_for(self, path: str, seed: int) -> World:
+        """The world of (file, seed), built once: a World is fixed by its config and seed (nothing in it
+        changes while the simulator runs), and building one (YAML, terrain, bush layout) is most of a
+        reset's cost. Kept for the last few (file, seed) pairs."""
+        key = (path, seed)
+        world = self.worlds.pop(key, None)
+        if world is None:
+            world = World(load_world_config(path), seed)
+        self.worlds[key] = world
+        while len(self.worlds) > WORLD_CACHE:
+            self.worlds.pop(next(iter(self.worlds)))
+        return world
 
     # ----- serving trials (hold) ---------------------------------------------------------------------
     def pause(self, why: str) -> None:

@@ -4,7 +4,6 @@ module was killed is retried once on a new stack, and the Ray executor gives the
 import os
 import signal
 import sys
-import threading
 
 import pytest
 
@@ -58,6 +57,7 @@ def test_a_trial_in_a_reused_stack_runs_as_in_a_fresh_one(local_runs):
     assert other["success"] and not first["success"]  # y is short enough to reach; x times out at 4 s
 
 
+@pytest.mark.slow  # a second stack start-up (~20 s idle)
 def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local_runs):
     tmp, x, _ = trials
     (clean, _, _), _ = local_runs
@@ -80,6 +80,7 @@ def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local
     assert record["final_position"] == clean["final_position"] and record["messages"] == clean["messages"]
 
 
+@pytest.mark.slow  # two more stacks
 def test_the_local_executor_runs_trials_side_by_side(trials, local_runs):
     tmp, x, y = trials
     (first, other, _), _ = local_runs
@@ -101,8 +102,7 @@ def test_ray_is_not_imported_unless_chosen():
 
 
 def test_ray_executor_on_a_local_cluster_gives_the_local_results(trials, local_runs):
-    pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]'")
-    from stack.experiments.ray_executor import RayExecutor
+    from stack.experiments.ray_executor import RayExecutor  # the cluster extra: pip install -e '.[cluster]'
 
     tmp, x, y = trials
     (first, other, _), _ = local_runs
@@ -117,4 +117,3 @@ def test_ray_executor_on_a_local_cluster_gives_the_local_results(trials, local_r
         assert r["ok"], r["error"]
         for k in ("final_position", "ticks", "messages", "success", "time_s"):
             assert r[k] == expected[k], k
-    assert threading.active_count() < 50

@@ -120,15 +120,16 @@ class ControllerConfig:
 
     planner: Literal["mppi", "astar"] = "mppi"
     rate_hz: float = 20.0            # control rate (realtime); lockstep runs once per tick
-    visual_rate_hz: float = 2.0      # rate of the trajectory/rollout visualisation
+    visual_rate_hz: float = 2.0      # rate of the trajectory/rollout visualisation; 0 = none (benchmark trials)
     stale: StaleConfig = field(default_factory=StaleConfig)
     mppi: MppiConfig = field(default_factory=MppiConfig)
     astar: AStarConfig = field(default_factory=AStarConfig)
 
     def validate(self) -> None:
-        for name in ("rate_hz", "visual_rate_hz"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0")
+        if not self.rate_hz > 0:
+            raise ValueError("rate_hz: must be > 0")
+        if not self.visual_rate_hz >= 0:
+            raise ValueError("visual_rate_hz: must be >= 0 (0: no visualisation)")
 
 
 @dataclass

@@ -103,7 +103,7 @@ class ControllerNode(Node):
         self.state_pub.publish(bw.ControllerStatus(stamp_ns=stamp, state="driving" if moving else str(command.status),
                                                    reason=command.reason,
                                                    compute_ms=(time.perf_counter() - t0) * 1e3), stamp)
-        if stamp - self.last_visual >= 1e9 / self.p.visual_rate_hz:
+        if self.p.visual_rate_hz > 0 and stamp - self.last_visual >= 1e9 / self.p.visual_rate_hz:
             self.last_visual = stamp
             self.publish_visuals(stamp)
 

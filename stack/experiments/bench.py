@@ -14,6 +14,7 @@ BENCHMARKS = {
     "mppi": "one MPPI iteration vs pytorch_mppi on the same problem",
     "record": "recorder throughput under load, lost sequence numbers",
     "sim": "simulator realtime factor with the semantic patch and with the lidar",
+    "stack": "one full stack in lockstep: real-time factor, reset overhead, per-module tick breakdown",
 }
 
 

@@ -216,7 +216,7 @@ class TrialWorker:
         self.startup_s = 0.0
         self.on_started: Callable[[TrialStack], None] | None = None  # test hook: called once a trial runs
 
-    def _stack_for(self, key: StackKey) -> TrialStack:
+    def stack_for(self, key: StackKey) -> TrialStack:
         if self.stack is not None and (self.stack.key != key or self.stack.broken):
             self.stack.close()
             self.stack = None
@@ -238,7 +238,7 @@ class TrialWorker:
         failures: list[str] = []
         for attempt in (1, 2):
             try:
-                stack = self._stack_for(stack_key(spec))
+                stack = self.stack_for(stack_key(spec))
                 hook, self.on_started = self.on_started, None
                 res = stack.run(spec, self.wall_timeout_s, hook)
             except StackFailure as e:

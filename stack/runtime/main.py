@@ -2,7 +2,8 @@
 
 The launcher passes the robot namespace, zenoh config, time mode and lockstep settings through the
 environment (BW_ROBOT, BW_ZENOH_CONFIG, BW_TIME, BW_LOCKSTEP, BW_AFTER, BW_NODE), so a module also
-runs by hand with the same flags.
+runs by hand with the same flags. BW_PROFILE=DIR profiles each node's worker thread with cProfile
+into DIR/<robot>.<node>.prof (how `bushwhack bench stack` figures were traced).
 """
 
 from __future__ import annotations
@@ -46,9 +47,20 @@ def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: 
         return 2
     install_signal_handlers(node)
     logging.getLogger().addHandler(node.log.handlers[0])  # library logs reach the log topic too
+    profile_dir = os.environ.get("BW_PROFILE")  # a folder: profile the worker (cProfile), one file per node
+    profiler = None
+    if profile_dir:
+        import cProfile
+
+        profiler = cProfile.Profile()
+        profiler.enable()
     try:
         node.run()
     finally:
         node.close()
+        if profiler is not None:
+            profiler.disable()
+            os.makedirs(profile_dir, exist_ok=True)
+            profiler.dump_stats(os.path.join(profile_dir, f"{node.robot}.{node.name}.prof"))
     sys.stdout.flush()
     os._exit(0)  # no lingering non-daemon threads after a clean close
