@@ -64,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         for k in range(max(1, args.trials)):
             res = stack.run(spec, wall_timeout_s=600.0)
             stats = res["stats"]
-            trials.append({"trial": k + 1, "overhead_s": res["overhead_s"], "wall_s": res["wall_s"],
+            trials.append({"trial": k + 1, "overhead_s": res["overhead_s"], "overhead_parts_s": res["overhead_parts_s"],
+                           "wall_s": res["wall_s"],
                            "sim_s": stats["sim_s"], "ticks": stats["ticks"], "rtf": stats["rtf"],
                            "tick_ms": 1e3 * stats["wall_s"] / stats["ticks"] if stats["ticks"] else None,
                            "sim": {k2.removeprefix("sim_"): stats[k2] for k2 in

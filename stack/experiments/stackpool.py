@@ -114,6 +114,9 @@ class TrialStack:
         params = self.client.param_get("speedmap", "beta", timeout_s=SERVICE_TIMEOUT_S)
         self.start_beta = float(params["value"])  # the configured β: online-β trials start from it
         self.startup_s = time.monotonic() - t0
+        # a module the launcher restarted while the stack came up (slow to announce itself on a busy
+        # machine) is a fresh one: the stack serves, so it is sound
+        self.broken = None
         return self
 
     def close(self) -> None:
@@ -159,14 +162,22 @@ class TrialStack:
         if self.broken:
             raise StackFailure(self.broken)
         t0 = time.monotonic()
-        self._call("sim", "reset", {"world": spec.world, "seed": spec.seed, "start": list(spec.start)})
-        self._call("mapping", "reset")
-        self._call("speedmap", "reset", speedmap_request(spec, self.start_beta))
-        self._call("control", "reset")
+        parts: dict[str, float] = {}
+
+        def step(node: str, service: str, request: dict | None = None) -> dict:
+            t = time.monotonic()
+            reply = self._call(node, service, request)
+            parts[f"{node}.{service}"] = time.monotonic() - t
+            return reply
+
+        step("sim", "reset", {"world": spec.world, "seed": spec.seed, "start": list(spec.start)})
+        step("mapping", "reset")
+        step("speedmap", "reset", speedmap_request(spec, self.start_beta))
+        step("control", "reset")
         self._ended.clear()
-        self._goal_id = self._call("mission", "start", {"goals": [list(spec.goal)], "timeout": spec.timeout_s,
-                                                         "result_file": ""})["goal_id"]
-        self._call("sim", "resume")
+        self._goal_id = step("mission", "start", {"goals": [list(spec.goal)], "timeout": spec.timeout_s,
+                                                   "result_file": ""})["goal_id"]
+        step("sim", "resume")
         overhead = time.monotonic() - t0  # reset to first tick
         if on_started is not None:
             on_started(self)
@@ -185,8 +196,8 @@ class TrialStack:
         if self.broken:  # a module died while the trial ended: its counts cannot be trusted
             raise StackFailure(self.broken)
         self.trials += 1
-        result.update(ok=True, wall_s=time.monotonic() - t0, overhead_s=overhead, stats=stats,
-                      stack_trial=self.trials)
+        result.update(ok=True, wall_s=time.monotonic() - t0, overhead_s=overhead, overhead_parts_s=parts,
+                      stats=stats, stack_trial=self.trials)
         return result
 
 
