@@ -117,3 +117,47 @@ def test_ray_executor_on_a_local_cluster_gives_the_local_results(trials, local_r
         assert r["ok"], r["error"]
         for k in ("final_position", "ticks", "messages", "success", "time_s"):
             assert r[k] == expected[k], k
+
+
+def test_tick_breakdown_splits_clock_to_ack_into_handler_waiting_and_transport():
+    from stack.msgs import bushwhack_pb2 as bw
+    from stack.runtime.lockstep import TickBreakdown
+
+    b = TickBreakdown()
+    ms = 1_000_000
+    # clock out at 0; the node got it at 1 ms, its inputs were in at 4 ms, 2 ms of handlers, ack back at 8 ms
+    b.add("control", 0, bw.TickAck(tick=1, clock_received_ns=1 * ms, ready_ns=4 * ms, handler_s=0.002), 8 * ms)
+    b.add("control", 100 * ms, bw.TickAck(tick=2, clock_received_ns=101 * ms, ready_ns=101 * ms, handler_s=0.004),
+          106 * ms)
+    row = b.per_tick_ms()["control"]
+    assert row == pytest.approx({"response_ms": 7.0, "waiting_ms": 1.5, "handler_ms": 3.0, "transport_ms": 2.5})
+
+
+def test_throughput_counts_simulated_seconds_over_the_run_wall_time():
+    from stack.experiments.nav import throughput_summary
+
+    records = [{"ok": True, "success": True, "time_s": 12.0, "sim_s": 12.05, "overhead_s": 0.4},
+               {"ok": True, "success": False, "time_s": 40.0, "sim_s": None},  # old path: the timeout
+               {"ok": False, "success": False, "time_s": None, "error": "boom", "retried_because": "hung"}]
+    t = throughput_summary(records, wall_s=30.0, timeout_s=40.0, executor={"executor": "local", "jobs": 2})
+    assert t["sim_s"] == pytest.approx(52.05)
+    assert t["aggregate_rtf"] == pytest.approx(52.05 / 30.0)
+    assert t["trials_per_minute"] == pytest.approx(6.0)
+    assert (t["retried"], t["errors"], t["mean_overhead_s"]) == (1, 1, 0.4)
+
+
+def test_trial_parameters_go_to_the_speed_map_and_launch_settings_pick_the_stack(tmp_path):
+    from stack.experiments.stackpool import speedmap_request, stack_key
+
+    fixed = _spec(tmp_path, "m.pt", "a", (0.0, 0.0, 0.0), (1.0, 1.0), seed=0, beta=0.3)
+    assert speedmap_request(fixed) == {"model_path": "m.pt", "alpha": 0.1, "online_beta.enabled": False, "beta": 0.3}
+    auto = _spec(tmp_path, "m.pt", "a", (0.0, 0.0, 0.0), (1.0, 1.0), seed=0, beta="auto")
+    assert speedmap_request(auto, start_beta=0.5) == {"model_path": "m.pt", "alpha": 0.1,
+                                                      "online_beta.enabled": True, "beta": 0.5}
+    # β, seed, route differ per trial (services); the model and launch overrides need their own stack
+    other = _spec(tmp_path, "m.pt", "b", (5.0, 0.0, 0.0), (9.0, 1.0), seed=4, beta=1.0)
+    assert stack_key(fixed) == stack_key(other) == stack_key(auto)
+    assert stack_key(fixed).launch_file == "nav_bench.yaml"
+    from dataclasses import replace
+    recorded = replace(fixed, record=str(tmp_path / "x.mcap"))
+    assert stack_key(recorded).launch_file == "nav.yaml" and stack_key(recorded) != stack_key(fixed)

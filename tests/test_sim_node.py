@@ -93,7 +93,10 @@ def test_nan_wheel_commands_are_clamped_and_reset_service_works(robot):
     try:
         with GraphClient(robot + "r") as c:
             reply = c.call("sim", "reset", {"seed": 5, "start": [30.0, 30.0, 1.0]})
-            assert reply == {"ok": True, "world": sim.sim.world.config.name, "seed": 5}
+            tick = reply.pop("tick")
+            assert 0 <= tick <= sim.tick
+            # freerun: stamps are the simulator's own time (lockstep moves the epoch on; stackpool tests)
+            assert reply == {"ok": True, "world": sim.sim.world.config.name, "seed": 5, "epoch_ns": 0}
             bad = c.call("sim", "reset", {"world": "worlds/nope.yaml"})
             assert not bad["ok"] and "nope.yaml" in bad["error"]
     finally:
