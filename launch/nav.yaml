@@ -6,6 +6,8 @@
 include: stack.yaml
 description: navigation run (lockstep, recorded)
 remove: [viewer]               # runs side by side (benchmark, tests) must not share a port; see nav_view.yaml
+defaults:
+  alive_timeout_s: 60          # runs side by side (benchmark trials) on a busy machine: torch is slow to import
 modules:
   - id: sim
     params: sim.yaml

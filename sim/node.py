@@ -210,12 +210,18 @@ class SimNode(Node):
         self.publish_outputs(self.sim.observe())  # the t = 0 samples, as at start
         return {"ok": True, "tick": self.tick}
 
+    def missing_participants(self) -> list[str]:
+        """Configured participants not (yet) taking part: a stack is ready to serve when this is empty."""
+        joined = self.coordinator.participants() if self.coordinator else set()
+        return sorted(set(self.p.participants) - joined)
+
     def on_trial_stats(self, request: dict) -> dict:
         t = self.trial
         ticks = (t.end_tick if t.end_tick is not None else self.tick) - t.start_tick
         wall = t.wall_s()
         sim_s = ticks * self.p.control_period_s
-        return {"ok": True, "paused": self.paused, "ticks": ticks, "sim_s": sim_s, "wall_s": wall,
+        return {"ok": True, "paused": self.paused, "ticks": ticks, "missing": self.missing_participants(),
+                "sim_s": sim_s, "wall_s": wall,
                 "rtf": sim_s / wall if wall > 0 else None, "wheel_commands": t.commands,
                 "published": {k: p.count - t.published.get(k, 0) for k, p in sorted(self.counted.items())},
                 "sim_step_ms": 1e3 * t.step_s / ticks if ticks else None,

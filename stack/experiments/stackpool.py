@@ -31,6 +31,7 @@ from pathlib import Path
 
 from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec
 from stack.msgs import bushwhack_pb2 as bw
+from stack.runtime.lockstep import JOIN_SETTLE_S
 
 STARTUP_TIMEOUT_S = 180.0      # a stack that is not serving within this long has failed to start
 SERVICE_TIMEOUT_S = 30.0       # one reset/start call (the sim's reset rebuilds the world)
@@ -105,14 +106,23 @@ class TrialStack:
             if self.run_.proc.poll() is not None:
                 raise StackFailure(f"stack {self.robot} exited while starting:\n" + "\n".join(self.run_.lines[-15:]))
             try:
-                self.client.call("sim", "trial_stats", timeout_s=min(5.0, max(0.5, deadline - time.monotonic())))
-                break
+                wait = min(5.0, max(0.5, deadline - time.monotonic()))
+                stats = self.client.call("sim", "trial_stats", timeout_s=wait)
+                if not stats["missing"]:  # (a simulator that gave up waiting starts without the late ones)
+                    break
+                missing = stats["missing"]
             except ServiceError:
-                if time.monotonic() >= deadline:
-                    raise StackFailure(f"stack {self.robot} not serving within {STARTUP_TIMEOUT_S:.0f} s:\n"
-                                       + "\n".join(self.run_.lines[-15:])) from None
-        params = self.client.param_get("speedmap", "beta", timeout_s=SERVICE_TIMEOUT_S)
+                missing = ["sim"]
+            if time.monotonic() >= deadline:
+                raise StackFailure(f"stack {self.robot} not serving within {STARTUP_TIMEOUT_S:.0f} s (missing "
+                                   f"{missing}):\n" + "\n".join(self.run_.lines[-15:]))
+            time.sleep(0.2)
+        try:
+            params = self.client.param_get("speedmap", "beta", timeout_s=SERVICE_TIMEOUT_S)
+        except ServiceError as e:
+            raise StackFailure(f"stack {self.robot}: {e}") from None
         self.start_beta = float(params["value"])  # the configured β: online-β trials start from it
+        time.sleep(JOIN_SETTLE_S)  # late joiners are waited for from JOIN_SETTLE_S after they appeared
         self.startup_s = time.monotonic() - t0
         # a module the launcher restarted while the stack came up (slow to announce itself on a busy
         # machine) is a fresh one: the stack serves, so it is sound
@@ -234,13 +244,13 @@ class TrialWorker:
         if self.stack is None:
             self.starts += 1
             Path(self.log_dir).mkdir(parents=True, exist_ok=True)
-            stack = TrialStack(key, f"{self.robot}s{self.starts}", self.log_dir, self.echo)
-            try:
+            stack = self.stack = TrialStack(key, f"{self.robot}s{self.starts}", self.log_dir, self.echo)
+            try:  # (self.stack is set first: close() from another thread must stop a stack still starting)
                 stack.start()
             except BaseException:
                 stack.close()
+                self.stack = None
                 raise
-            self.stack = stack
             self.startup_s += stack.startup_s or 0.0
         return self.stack
 
