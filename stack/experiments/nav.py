@@ -5,8 +5,11 @@ Default (the headline sweep): 10 worlds generated at run time from the evaluatio
 vegetation, 2 simulator seeds per route (bushes and sensor noise differ per seed), β in
 {0, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0}, α = 0.1, goal tolerance 3 m, timeout 40 s: 160 paired trials per β.
 Paired: every β runs the same (world, route, seed) triples. Each trial is the full multi-process stack
-(launch/nav_bench.yaml) in lockstep, in its own namespace and Zenoh hub, using the speed model learned
-from a training-area log and the drifting odometry estimate; success is judged on the true pose.
+(launch/nav_bench.yaml) in lockstep, using the speed model learned from a training-area log and the
+drifting odometry estimate; success is judged on the true pose. Each job keeps one stack running (own
+namespace and Zenoh hub) and runs trial after trial through it (stack/experiments/stackpool.py; the
+same trial gives the same result on a fresh or a reused stack); `--executor ray` runs the jobs as Ray
+actors (stack/experiments/ray_executor.py); `--fresh-stacks` launches a stack per trial (the old path).
 
 results.json is rewritten after every trial (every trial record, and the summary over the triples that
 are complete for every β), so a sweep stopped early is still readable; `--resume` reuses the records of
@@ -287,7 +290,13 @@ def run(args: argparse.Namespace) -> int:
     if AUTO_BETA in betas:
         meta["online_beta"] = online_beta_settings(args.set)
 
-    executor = make_executor(args, out)
+    from stack.experiments.stackpool import ExecutorError
+
+    try:
+        executor = make_executor(args, out)
+    except ExecutorError as e:
+        _say(f"bushwhack experiment nav: {e}")
+        return 2
     new: list[dict] = []
 
     def write(final: bool) -> dict:

@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from stack.experiments.stackpool import TrialWorker, trial_record
+from stack.experiments.stackpool import ExecutorError, TrialWorker, trial_record
 from stack.experiments.trial import TrialSpec
 
 CPUS_PER_STACK = 1.0   # one stack per CPU Ray offers (a stack is six light processes; one core here runs one)
@@ -53,17 +53,23 @@ class RayExecutor:
 
     def __init__(self, jobs: int = 2, address: str | None = None, wall_timeout_s: float = 300.0,
                  log_dir: str = "logs", robot_prefix: str = "ray"):
-        import ray
-
+        try:
+            import ray
+        except ImportError:
+            raise ExecutorError("--executor ray needs Ray: pip install -e '.[cluster]'") from None
         self.ray = ray
         self.jobs = max(1, jobs)
         self.own_cluster = not ray.is_initialized() and address is None
         if not ray.is_initialized():
-            if address is None:  # a private instance: loopback only, no dashboard, one CPU per stack
-                ray.init(num_cpus=int(self.jobs * CPUS_PER_STACK), include_dashboard=False,
-                         _node_ip_address="127.0.0.1", log_to_driver=False, configure_logging=False)
-            else:
-                ray.init(address=address, log_to_driver=False, configure_logging=False)
+            try:
+                if address is None:  # a private instance: loopback only, no dashboard, one CPU per stack
+                    ray.init(num_cpus=int(self.jobs * CPUS_PER_STACK), include_dashboard=False,
+                             _node_ip_address="127.0.0.1", log_to_driver=False, configure_logging=False)
+                else:
+                    ray.init(address=address, log_to_driver=False, configure_logging=False)
+            except (ConnectionError, RuntimeError, ValueError) as e:
+                where = f"the Ray cluster at {address}" if address else "a local Ray"
+                raise ExecutorError(f"cannot start or join {where}: {str(e).strip().splitlines()[0]}") from None
         actor = ray.remote(num_cpus=CPUS_PER_STACK, max_restarts=1, max_task_retries=1)(StackActor)
         log_dir = str(Path(log_dir).resolve())
         self.actors = [actor.remote(f"{robot_prefix}{i}", log_dir, wall_timeout_s) for i in range(self.jobs)]

@@ -43,6 +43,10 @@ RECORD_LAUNCH = "nav.yaml"
 SERVING_SETS = ("sim.hold=true", "mission.exit_when_done=false", "mission.result_file=")
 
 
+class ExecutorError(RuntimeError):
+    """An executor cannot be built (Ray missing, a cluster that does not answer): a one-line reason."""
+
+
 class StackFailure(RuntimeError):
     """The stack could not run the trial (it hung, a module died, a service failed)."""
 
