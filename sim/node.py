@@ -82,6 +82,7 @@ class TrialCounters:
     end_tick: int | None = None
     end_ns: int = 0          # sim time of the last step (simulator clock, before the epoch)
     commands: int = 0        # wheel commands received
+    late_ticks: int = 0      # ticks stepped past a participant that did not answer in time
     step_s: float = 0.0      # physics and sensors
     publish_s: float = 0.0   # encoding and publishing the sensors
     wait_s: float = 0.0      # clock out → every ack in (the coordinator)
@@ -222,7 +223,7 @@ class SimNode(Node):
         sim_s = ticks * self.p.control_period_s
         return {"ok": True, "paused": self.paused, "ticks": ticks, "missing": self.missing_participants(),
                 "sim_s": sim_s, "wall_s": wall,
-                "rtf": sim_s / wall if wall > 0 else None, "wheel_commands": t.commands,
+                "rtf": sim_s / wall if wall > 0 else None, "wheel_commands": t.commands, "late_ticks": t.late_ticks,
                 "published": {k: p.count - t.published.get(k, 0) for k, p in sorted(self.counted.items())},
                 "sim_step_ms": 1e3 * t.step_s / ticks if ticks else None,
                 "sim_publish_ms": 1e3 * t.publish_s / ticks if ticks else None,
@@ -289,6 +290,7 @@ class SimNode(Node):
         if self.coordinator is not None:
             late = self.coordinator.tick(self.tick, stamp)
             self.late_ticks += bool(late)
+            self.trial.late_ticks += bool(late)
             self.trial.wait_s += time.perf_counter() - t2
         else:
             self.clock_pub.publish(bw.Clock(stamp_ns=stamp, tick=self.tick, period_s=self.p.control_period_s,

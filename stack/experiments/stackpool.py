@@ -39,8 +39,10 @@ ENDED = (bw.NavStatus.SUCCEEDED, bw.NavStatus.FAILED_TIMEOUT, bw.NavStatus.ABORT
 BROKEN_EVENTS = {bw.NodeEvent.EXITED: "exited", bw.NodeEvent.RESTARTING: "restarting", bw.NodeEvent.FAILED: "failed"}
 DEFAULT_LAUNCH = "nav_bench.yaml"
 RECORD_LAUNCH = "nav.yaml"
-# launch settings of a serving stack: held simulator, a mission that stays up and writes no file
-SERVING_SETS = ("sim.hold=true", "mission.exit_when_done=false", "mission.result_file=")
+# launch settings of a serving stack: held simulator, a mission that stays up and writes no file, and
+# patient lockstep (a busy machine must slow a trial down, never let the simulator step past a module)
+SERVING_SETS = ("sim.hold=true", "mission.exit_when_done=false", "mission.result_file=",
+                "sim.participant_timeout_s=300", "sim.lockstep_timeout_s=120")
 
 
 class ExecutorError(RuntimeError):
@@ -209,6 +211,8 @@ class TrialStack:
             time.sleep(0.01)
         if self.broken:  # a module died while the trial ended: its counts cannot be trusted
             raise StackFailure(self.broken)
+        if stats.get("late_ticks"):  # stepped past a participant: not the reproducible trial
+            raise StackFailure(f"not a clean lockstep run: {stats['late_ticks']} tick(s) stepped past a late module")
         self.trials += 1
         result.update(ok=True, wall_s=time.monotonic() - t0, overhead_s=overhead, overhead_parts_s=parts,
                       stats=stats, stack_trial=self.trials)
