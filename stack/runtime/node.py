@@ -31,6 +31,7 @@ from stack.msgs.checks import InsaneMessage
 from stack.runtime.guards import Bounds, ClockGuard, Rejected, SeqGuard, check_ack, node_of_ack_key
 from stack.runtime.params import NoParams, ParamSet, to_json
 from stack.runtime.session import ZenohSettings, load_settings, open_session
+from stack.runtime.unique import DuplicateNode, ensure_unique
 from stack.runtime.wire import HEADER_SIZE, Header, pack_header, unpack_header
 
 ALIVE = "@alive"
@@ -261,7 +262,7 @@ class Node:
     Params: type = NoParams
     params_section: str | None = None  # read only this top-level section of the parameter file
     drives_clock: bool = False  # the simulator / player: publishes sim/clock, never acknowledges it
-    stall_s: float = STALL_S  # see state()
+    stall_s: float = STALL_S  # see reported_state()
 
     def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
                  overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
@@ -313,6 +314,12 @@ class Node:
         self._zobjects: list[Any] = []
         self._last_status = time.monotonic()
         self.session = open_session(zenoh_settings or load_settings(zenoh_config))
+        try:
+            ensure_unique(self.session, self.key(f"{ALIVE}/{self.name}"), f"node '{self.name}' in namespace "
+                          f"'{self.robot}'", time.monotonic())
+        except DuplicateNode:
+            self.session.close()
+            raise
         self._log_pub = self.publisher(f"{self.name}/log")
         self._status_pub = self.publisher(f"{self.name}/status")
         self._param_pub = self.publisher(f"{self.name}/param_event")
@@ -324,6 +331,9 @@ class Node:
             self.subscribe("sim/clock", self._on_clock, queue="fifo", depth=4096)
         for dep in self.after:
             self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
+        self._deps_gone: set[str] = set()  # `after` nodes whose lockstep token went away (exited): not waited for
+        if self.after and self.lockstep:
+            self.watch_alive(self._on_dep_token, LOCKSTEP)
         self._zobjects.append(self.session.declare_queryable(self.key(f"{self.name}/{PARAM}"), self._on_param_query))
         self.every(STATUS_PERIOD_S, self._publish_status)
         self._token = self._lock_token = None
@@ -479,6 +489,16 @@ class Node:
             self._acked[dep] = (msg.tick, pid, list(msg.published))
         self._run_ready_ticks()
 
+    def _on_dep_token(self, name: str, alive: bool) -> None:
+        if name not in self.after:
+            return
+        if alive:
+            self._deps_gone.discard(name)
+        else:  # e.g. the mission exited when done: waiting for its acks would hold every later tick
+            self._deps_gone.add(name)
+            self.log.info("lockstep: '%s' has left; ticks no longer wait for it", name)
+            self._run_ready_ticks()
+
     def has_seen(self, publisher_id: int, published: list, table: dict | None = None) -> bool:
         """True when every listed (key, seq) this node subscribes to has reached `table`
         (default: handled). Keys the node does not subscribe are ignored."""
@@ -523,6 +543,8 @@ class Node:
             if not forced and not self.has_seen(clock_pid, clock_published):
                 return
             for dep in self.after:
+                if dep in self._deps_gone:
+                    continue
                 dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
                 if dep_tick < tick or not (forced or self.has_seen(dep_pid, dep_published)):
                     return
@@ -563,7 +585,7 @@ class Node:
         try:
             new, old = self.params.propose(name, value)
         except (KeyError, ValueError) as e:
-            return False, str(e).strip("'\"")
+            return False, _reason(e)
         previous = self.params.values
         self.params.commit(new)
         new_value = self.params.get(name)
@@ -587,7 +609,7 @@ class Node:
                         {"ok": True, "node": self.name, "name": params.get("name", ""),
                          "value": self.params.get(params.get("name", ""))})
             except KeyError as e:
-                body = {"ok": False, "error": str(e).strip("'\"")}
+                body = {"ok": False, "error": _reason(e)}
             _reply_json(query, body)
             return
 
@@ -697,13 +719,13 @@ class Node:
     def _publish_status(self) -> None:
         now = time.monotonic()
         dt, self._last_status = now - self._last_status, now
-        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.state(),
+        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.reported_state(),
                             pid=os.getpid(), uptime_s=now - self.started_wall)
         msg.topics.extend([s.stats(dt) for s in self._subs] +
                           [p.stats(dt) for p in self._pubs.values() if p is not self._status_pub])
         self._status_pub.publish(msg)
 
-    def state(self) -> str:
+    def reported_state(self) -> str:
         """The lifecycle state, or "stalled": a lockstep tick has waited STALL_S without being handled."""
         stalled = (self.lifecycle == "running" and bool(self._tick_pending)
                    and time.monotonic() - self._progress_at > self.stall_s)
@@ -760,6 +782,12 @@ class Node:
     def __exit__(self, *exc: object) -> None:
         self.stop()
         self.close()
+
+
+def _reason(e: Exception) -> str:
+    """The text of an error; a KeyError's str() is the repr of its message (quotes added), so take the
+    message itself rather than stripping quotes (that ate the closing quote of "got 'NaN'")."""
+    return str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)
 
 
 def _env_bool(name: str) -> bool:
