@@ -241,12 +241,12 @@ def run(args: argparse.Namespace) -> int:
         trial_launch, record_sets = OOD_LAUNCH, variant_sets(OOD_LAUNCH)
     seeds = [args.seed + k for k in range(trials_per_route)]
     # triples outer, β inner: the trials of one triple finish close together, so a partial sweep is paired;
-    # triples interleaved over worlds (route k of every world, then route k + 1), so it covers every world
+    # triples in a fixed random order (seed 0), so a sweep stopped early is a random sample of them
     specs: list[TrialSpec] = []
-    example = (worlds[0].name, routes[worlds[0].name][0].name, seeds[0]) if routes[worlds[0].name] else None
     world_cache: dict[tuple[str, int], World] = {}
-    triples = [(w, route, seed) for seed in seeds for k in range(max(len(r) for r in routes.values()))
-               for w in worlds for route in routes[w.name][k:k + 1]]
+    triples = [(w, route, seed) for w in worlds for route in routes[w.name] for seed in seeds]
+    triples = [triples[i] for i in np.random.default_rng(0).permutation(len(triples))]
+    example = (triples[0][0].name, triples[0][1].name, triples[0][2]) if triples else None
     for w, route, seed in triples:
         extra = tuple([*world_class_sets(configs[w.name].classes), *args.set])
         world = world_cache.setdefault((w.name, seed), World(configs[w.name], seed))
@@ -339,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 class FreshStackExecutor:
-    """The old path: a new `bushwhack launch` for every trial (trial.run_trial), `jobs` at a time."""
+    """The old path: a new `bushwhack launch` for every trial (run_trial_retrying), `jobs` at a time."""
 
     name = "fresh"
 
@@ -348,7 +348,7 @@ class FreshStackExecutor:
 
     def run(self, specs: list[TrialSpec]):
         with ThreadPoolExecutor(max_workers=self.jobs) as pool:
-            yield from pool.map(run_trial, specs)
+            yield from pool.map(run_trial_retrying, specs)
 
     def stats(self) -> dict:
         return {"executor": self.name}
@@ -401,6 +401,23 @@ def throughput_line(t: dict) -> str:
     return (f"throughput ({t.get('executor')}, {t.get('jobs')} jobs): {t['trials']} trials in {t['wall_s']:.0f} s, "
             f"aggregate {f(t['aggregate_rtf'], '.1f')}x real time, {f(t['trials_per_minute'], '.1f')} trials/min, "
             f"reset to first tick {f(t['mean_overhead_s'], '.2f')} s mean, {t['retried']} retried")
+
+
+def run_trial_retrying(spec: TrialSpec, attempts: int = 2) -> dict:
+    """run_trial, once more when the run itself failed (a module that did not start in time on a busy
+    machine): a lockstep trial is deterministic, so a rerun is the same trial. Navigation failures are
+    results, never retried."""
+    first_error = None
+    for attempt in range(attempts):
+        record = run_trial(spec)
+        if record["ok"]:
+            break
+        first_error = first_error or record["error"]
+        _say(f"trial {spec.world_name} {spec.route} seed {spec.seed} β={spec.beta}: {record['error']}"
+             + ("; retrying" if attempt + 1 < attempts else ""))
+    record["attempts"] = attempt + 1
+    record["retried_because"] = first_error if attempt else None
+    return record
 
 
 def summarise_file(out: Path, as_json: bool) -> int:
