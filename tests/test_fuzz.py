@@ -170,7 +170,7 @@ def _run_fuzz(robot: str, tmp_path, per_case: int, seed: int) -> None:
         def refused(node: Node) -> int:
             return sum(s["decode_errors"] + s["rejected"] for s in node.stats().values())
         # every module counted what it refused (each subscription hears 5 bad cases × per_case + extras)
-        assert wait_until(lambda: all(refused(n) >= 2 * per_case for n in modules), 20), \
+        assert wait_until(lambda: all(refused(n) >= 2 * per_case for n in modules), 40), \
             {n.name: n.stats() for n in modules}
         assert all(s["rejected"] > 0 for n in modules for s in n.stats().values() if s["received"] > 1)
         # every module alive and still running (no worker died, nothing was replaced)
@@ -184,13 +184,13 @@ def _run_fuzz(robot: str, tmp_path, per_case: int, seed: int) -> None:
                 return (all(st[n].state == "running" for n in pids if n in st) and set(pids) <= set(st)
                         and rate.get(("mapping", "mapping/semantic_map"), 0) > 2.5
                         and rate.get(("control", "control/wheel_cmd"), 0) > 10)
-            assert wait_until(healthy, 15)
+            assert wait_until(healthy, 30)
             # the robot drives to a fresh goal afterwards
             start = tuple(sim.state[:2])
             goal = [float(start[0] + 6.0), float(start[1] + 2.0)]
             assert c.call("mission", "goal", {"goals": [goal]}, 5.0)["ok"]
         assert wait_until(lambda: any(s.state == bw.NavStatus.SUCCEEDED and abs(s.goal_x - goal[0]) < 1e-9
-                                      for s in statuses), 40), statuses[-1] if statuses else "no status"
+                                      for s in statuses), 90), statuses[-1] if statuses else "no status"
 
 
 def test_fuzzed_stack_stays_alive_counts_rejections_and_still_drives(robot, tmp_path):

@@ -128,5 +128,7 @@ def test_module_nodes_count_insane_input_and_keep_working(robot, tmp_path):
                           and control.controller.goal == (5.0, 1.0), 10)
     rejection_lines = [m for m in logs if "rejected message on" in m]
     assert rejection_lines and len(rejection_lines) <= 12  # one per topic per node per period, not one per message
-    assert any("speed map has 400" in m for m in rejection_lines)
+    # newest-wins queues may drop some of them: whichever was handled first is the one logged
+    assert any(("speed map has 400" in m or "exceeds the layers' s_max" in m or "cell_size = inf" in m)
+               for m in rejection_lines)
     assert not any("Traceback" in m for m in logs)

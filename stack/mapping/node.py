@@ -8,6 +8,7 @@ filled from the simulator's truth map instead (to isolate planning from percepti
 
 from __future__ import annotations
 
+import math
 import sys
 from collections import deque
 
@@ -15,7 +16,7 @@ from stack.mapping.config import MappingConfig
 from stack.mapping.grid import SemanticGrid
 from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs import bushwhack_pb2 as bw
-from stack.msgs.checks import stamp_ns
+from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
 from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
 from stack.msgs.grid import msg_to_grid
 from stack.runtime.main import node_main
@@ -64,7 +65,10 @@ class MappingNode(Node):
             self.fuse_ready_scans()
 
     def on_true_pose(self, msg, info: Received) -> None:
-        self.true_pose = pose_from_msg(msg)
+        x, y, yaw = pose_from_msg(msg)
+        if not math.isfinite(yaw):
+            raise InsaneMessage(f"true pose yaw {yaw} is not finite")
+        self.true_pose = (finite_coord(x, "true pose x"), finite_coord(y, "true pose y"), yaw)
 
     def on_truth_map(self, msg, info: Received) -> None:
         fields, origin, resolution = msg_to_grid(msg)
