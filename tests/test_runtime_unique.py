@@ -25,6 +25,7 @@ def test_a_second_node_with_a_live_id_refuses_to_start(robot):
     Node("talker", robot=robot).close()  # the first one has left: the id is free again
 
 
+@pytest.mark.slow  # a launch and two more processes: ~20 s on this machine
 def test_second_process_and_second_launch_exit_2_naming_the_clash(tmp_path, robot, spawn):
     body = f"""\
     modules:

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.demo_nodes import Talker
 from stack.runtime.lockstep import LockstepCoordinator
@@ -22,6 +24,7 @@ def test_refused_parameter_keeps_its_quotes(robot):
         assert not ok and reason.endswith("got 'NaN'"), reason
 
 
+@pytest.mark.slow  # three processes that import every module of the launch
 def test_launch_check_types_set_values_and_errors_name_the_module_id(tmp_path, robot):
     launch = tmp_path / "bad.yaml"
     launch.write_text(textwrap.dedent("""\
