@@ -20,7 +20,7 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for, message_class
 from stack.record.counterfactual import with_command_inputs
 from stack.record.reading import bushwhack_metadata, open_log
-from stack.record.rerun import RerunError, divergence, load_scenario, plan_rerun, restore_overrides, run_outcome
+from stack.record.rerun import PATIENT_SIM, RerunError, divergence, load_scenario, plan_rerun, restore_overrides, run_outcome
 from stack.record.writer import LogWriter
 from stack.runtime.wire import Header
 from stack.speedmap.model import SpeedModel
@@ -117,10 +117,13 @@ def test_outcome_is_the_last_nav_status_and_the_true_pose_at_its_stamp(tmp_path)
     items.append(_item("mission/nav_status", 20 * 50_000_000, bw.NavStatus(
         state=bw.NavStatus.SUCCEEDED, elapsed_s=1.0, time_to_goal_s=1.0, distance_travelled_m=2.0, average_speed=2.0,
         message="reached"), 20))
+    items.append(_item("sim/log", 5 * 50_000_000, message_class("foxglove.Log")(
+        level=3, message="lockstep: no ack from 'control' for tick 5 within 10.0 s"), 1))
     out = run_outcome(_log_with_metadata(tmp_path / "run.mcap", {"robot": "r"}, items))
     assert out["state"] == "succeeded" and out["success"] and out["time_s"] == 1.0 and out["distance_m"] == 2.0
     assert out["final_position"] == [2.0, 1.0], "the pose of the final status's stamp, not the last one recorded"
     assert len(out["trajectory"]["xy"]) == 21
+    assert out["lockstep_warnings"] == 1, "a late module stepped past: the run depended on machine speed"
     with pytest.raises(RerunError, match="no mission/nav_status"):
         run_outcome(_log_with_metadata(tmp_path / "none.mcap", {"robot": "r"}, items[:30]))
 
@@ -146,7 +149,7 @@ def nav_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     model = SpeedModel(["dirt", "vegetation"], seed=1).save(out / "model.pt")
     result = run_navigation(model=model.resolve(), start=[66.0, 30.0, 0.0], goal=[74.0, 30.0], beta=0.6, alpha=0.1,
                             seed=0, robot="rerunorig", result_file=out / "orig.json", record=out / "orig.mcap",
-                            timeout_s=15.0, log_dir=str(out / "launch"))
+                            timeout_s=15.0, log_dir=str(out / "launch"), extra_sets=PATIENT_SIM)
     assert result["ok"], result
     return out, result
 
@@ -162,6 +165,7 @@ def test_rerun_without_changes_reproduces_the_outcome_exactly(nav_run):
     for key in ("state", "time_s", "distance_m", "average_speed", "final_position", "end_stamp_ns"):
         assert b[key] == a[key], key
     assert report["same_outcome"] and report["changes"] == []
+    assert a["lockstep_warnings"] == b["lockstep_warnings"] == 0
     assert report["divergence"]["diverged"] is False and report["divergence"]["max_separation_m"] == 0.0
     assert report["divergence"]["matched"] > 20
     with open_log(out / "same.mcap") as reader:

@@ -29,7 +29,11 @@ from stack.record.reading import bushwhack_metadata, decode, iter_messages, open
 
 # Per-run plumbing the re-run sets itself; restoring the original's would overwrite its files.
 RUN_OWN_KEYS = {("recorder", "output"), ("mission", "result_file"), ("mission", "exit_when_done")}
-STATUS, TRUE_POSE = "mission/nav_status", "sim/ground_truth"
+STATUS, TRUE_POSE, SIM_LOG = "mission/nav_status", "sim/ground_truth", "sim/log"
+# A late module is stepped past after these (configs/sim.yaml): the run is then no longer reproducible.
+# The re-run waits longer, so a loaded machine slows it down instead of changing it.
+PATIENT_SIM = ["sim.participant_timeout_s=600.0", "sim.lockstep_timeout_s=300.0"]
+LOCKSTEP_TROUBLE = ("lockstep: no ack from", "lockstep: starting without")
 DIVERGENCE_M = 0.05
 _STATES = {0: "idle", 1: "active", 2: "succeeded", 3: "failed_timeout", 4: "aborted"}
 
@@ -149,13 +153,17 @@ def run_outcome(log: str | Path) -> dict[str, Any]:
     status, status_stamp = None, None
     stamps, xy = [], []
 
+    late = 0
+
     def wanted(topic: str) -> bool:
-        return topic_path(topic) in (STATUS, TRUE_POSE)
+        return topic_path(topic) in (STATUS, TRUE_POSE, SIM_LOG)
     for schema, channel, message in iter_messages(log, wanted):
         msg = decode(schema, message)
         if msg is None:
             continue
-        if topic_path(channel.topic) == STATUS:
+        if topic_path(channel.topic) == SIM_LOG:
+            late += any(text in msg.message for text in LOCKSTEP_TROUBLE)
+        elif topic_path(channel.topic) == STATUS:
             status, status_stamp = msg, message.publish_time
         else:
             stamps.append(message.publish_time)
@@ -173,6 +181,7 @@ def run_outcome(log: str | Path) -> dict[str, Any]:
             "time_s": status.time_to_goal_s if state == "succeeded" else status.elapsed_s,
             "distance_m": status.distance_travelled_m, "average_speed": status.average_speed,
             "final_position": p[-1].tolist() if len(p) else None, "end_stamp_ns": int(status_stamp),
+            "lockstep_warnings": late,
             "trajectory": {"stamps_ns": t, "xy": p}}
 
 
@@ -235,7 +244,8 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
         output.parent.mkdir(parents=True, exist_ok=True)
         launch_file = module_swap_file(launch_file, swaps, output.with_suffix(".launch.yaml"), present)
     result_file = result_file or Path(tempfile.gettempdir()) / f"bw_rerun_{uuid.uuid4().hex[:8]}.json"
-    own = [f"recorder.output={output}", f"mission.result_file={result_file}", "mission.exit_when_done=true"]
+    own = [f"recorder.output={output}", f"mission.result_file={result_file}", "mission.exit_when_done=true",
+           *PATIENT_SIM]
     sets = [*restored, *changes, *own]
     try:
         # entry points are looked up only for swapped-in modules (finding sim.node imports pybullet)
@@ -319,4 +329,8 @@ def format_rerun(report: dict[str, Any]) -> str:
                      f"(largest separation {d['max_separation_m']:.3g} m)")
     if report["same_outcome"]:
         lines.append("same outcome and final position as the original")
+    for side, name in ((a, "original"), (b, "re-run")):
+        if side.get("lockstep_warnings"):
+            lines.append(f"note: the {name} stepped past a late module {side['lockstep_warnings']} times "
+                         f"(sim/log): that run depended on machine speed")
     return "\n".join(lines)
