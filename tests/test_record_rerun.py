@@ -20,7 +20,15 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for, message_class
 from stack.record.counterfactual import with_command_inputs
 from stack.record.reading import bushwhack_metadata, open_log
-from stack.record.rerun import PATIENT_SIM, RerunError, divergence, load_scenario, plan_rerun, restore_overrides, run_outcome
+from stack.record.rerun import (
+    PATIENT_SIM,
+    RerunError,
+    divergence,
+    load_scenario,
+    plan_rerun,
+    restore_overrides,
+    run_outcome,
+)
 from stack.record.writer import LogWriter
 from stack.runtime.wire import Header
 from stack.speedmap.model import SpeedModel
