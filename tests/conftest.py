@@ -15,6 +15,11 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+import torch
+
+# One intra-op thread, as the controller node uses: on a 2-core machine shared with the stack's own
+# processes, torch's thread pool oversubscribes the cores and an in-process MPPI test slows many-fold.
+torch.set_num_threads(1)
 
 
 def free_port() -> int:
