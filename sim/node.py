@@ -22,6 +22,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 from sim.config import SimOptions, load_world_config
@@ -57,6 +58,7 @@ class SimParams:
     command_timeout_s: float = 0.5       # no wheel command for this long (sim time) → wheels stop
     truth_map_period_s: float = 5.0
     hold: bool = False                   # serve trials: step only between `resume` and the mission's end
+    reset_world_dirs: list[str] = field(default_factory=list)  # `reset` may also load worlds from these
     realtime_rate: float = 1.0           # realtime mode: sim seconds per wall second
     gui: bool = False
 
@@ -161,8 +163,9 @@ class SimNode(Node):
         seed = request.get("seed")
         start = request.get("start")
         # The request comes from the network: a world is a file under configs/worlds/, a pose 3 finite numbers.
-        if world is not None and not (isinstance(world, str) and _world_file_ok(world)):
-            return {"ok": False, "error": f"world: {world!r} must name a YAML file under configs/worlds/"}
+        if world is not None and not (isinstance(world, str) and _world_file_ok(world, self.p.reset_world_dirs)):
+            return {"ok": False, "error": f"world: {world!r} must name a YAML file under configs/worlds/ "
+                                          "or reset_world_dirs"}
         if start and not (isinstance(start, list) and len(start) == 3 and all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in start)):
             return {"ok": False, "error": f"start: expected [x, y, yaw] (finite numbers), got {start!r}"}
@@ -334,6 +337,16 @@ class SimNode(Node):
         self.sim.close()
 
 
+def _world_file_ok(world: str, extra_dirs: list[str]) -> bool:
+    """A reset request's world must be a YAML file under configs/worlds/ or under a directory the launch
+    named (`reset_world_dirs`, e.g. a benchmark's generated worlds): never any file the network names."""
+    from stack.config import CONFIG_DIR, resolve_config_path
+
+    path = resolve_config_path(world).resolve()
+    roots = [(CONFIG_DIR / "worlds").resolve(), *(Path(d).resolve() for d in extra_dirs)]
+    return path.suffix in (".yaml", ".yml") and any(path.is_relative_to(root) for root in roots)
+
+
 if __name__ == "__main__":
     # `--gui` is short for `--set gui=true` (the pybullet window, for watching; needs a display)
     argv = []
@@ -341,9 +354,3 @@ if __name__ == "__main__":
         argv += ["--set", "gui=true"] if arg == "--gui" else [arg]
     sys.exit(node_main(SimNode, argv))
 
-
-def _world_file_ok(world: str) -> bool:
-    from stack.config import CONFIG_DIR, resolve_config_path
-
-    path = resolve_config_path(world).resolve()
-    return path.suffix in (".yaml", ".yml") and path.is_relative_to((CONFIG_DIR / "worlds").resolve())

@@ -103,3 +103,16 @@ def test_nan_wheel_commands_are_clamped_and_reset_service_works(robot):
         sim.stop()
         thread.join(5)
         sim.close()
+
+
+def test_reset_loads_worlds_only_from_configs_worlds_and_the_launch_named_folders(tmp_path):
+    from sim.node import _world_file_ok
+
+    generated = tmp_path / "worlds" / "w7.yaml"
+    generated.parent.mkdir()
+    generated.write_text("name: w7\n")
+    assert _world_file_ok("worlds/default.yaml", [])
+    assert not _world_file_ok(str(generated), [])
+    assert _world_file_ok(str(generated), [str(generated.parent)])
+    assert not _world_file_ok("worlds/../sim.yaml", [str(generated.parent)])   # out of configs/worlds
+    assert not _world_file_ok(str(tmp_path / "worlds" / "w7.txt"), [str(generated.parent)])

@@ -29,7 +29,8 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec
+from stack.config import resolve_config_path
+from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, yaml_value
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.lockstep import JOIN_SETTLE_S
 
@@ -67,6 +68,9 @@ def stack_key(spec: TrialSpec) -> StackKey:
     launch = spec.launch_file or (RECORD_LAUNCH if spec.record else DEFAULT_LAUNCH)
     if spec.record:
         sets.append(f"recorder.output={spec.record}")
+    # the simulator's reset loads worlds only from configs/worlds/ and the folders its launch names
+    world_dir = resolve_config_path(spec.world).resolve().parent
+    sets.append(f"sim.reset_world_dirs={yaml_value([str(world_dir)])}")
     return StackKey(launch, tuple(sets))
 
 
