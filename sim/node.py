@@ -118,6 +118,7 @@ class SimNode(Node):
         self.wall_base_ns = time.time_ns() if self.mode == "realtime" else 0
         self.command = (0.0, 0.0)
         self.command_stamp = -math.inf
+        self.command_unapplied = False
         self.tick = 0
         self.late_ticks = 0
         self.driver = self._make_driver() if p.driver else None
@@ -152,7 +153,7 @@ class SimNode(Node):
     def on_wheel_cmd(self, msg: bw.WheelCommand, info: Received) -> None:
         self.command = (msg.left, msg.right)
         self.command_stamp = self.sim.time
-        self.trial.commands += 1
+        self.command_unapplied = True
 
     def on_nav_status(self, msg: bw.NavStatus, info: Received) -> None:
         if msg.state in ENDED and not self.paused:
@@ -182,7 +183,7 @@ class SimNode(Node):
         self.trial.end_ns = 0
         if self.hold:
             self.pause("reset")
-        self.command, self.command_stamp = (0.0, 0.0), -math.inf
+        self.command, self.command_stamp, self.command_unapplied = (0.0, 0.0), -math.inf, False
         if self.driver is not None:
             self.driver = self._make_driver()
         self.last_truth_ns = -10**18
@@ -288,6 +289,10 @@ class SimNode(Node):
     def step_once(self) -> None:
         t0 = time.perf_counter()
         out = self.sim.step(self.p.control_period_s, command=self.current_command())
+        # Counted when a step applies it, not on arrival: the last tick's command races the mission's end
+        # (which pauses the simulator), so counting arrivals would make a trial's count vary by one.
+        self.trial.commands += self.command_unapplied
+        self.command_unapplied = False
         t1 = time.perf_counter()
         self.tick += 1
         self.publish_outputs(out)
