@@ -182,6 +182,8 @@ def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_p
         typical = float(risk.mean(pmf, EDGES))
         sim.send(10.0, 8.0, lambda: typical)  # the model's expected speed: no surprise, relax
         assert wait_until(lambda: node.p.beta == 0.3, 10)
+        # the node sets β before its event reaches the subscriber: wait for the event of the bound too
+        assert wait_until(lambda: sim.events[-1].new_value_json in ("0.3", "0.30"), 5), sim.events[-1]
         relaxing = [float(e.new_value_json) for e in sim.events[count:] if e.source == "auto"]
         assert relaxing and relaxing == sorted(relaxing, reverse=True) and relaxing[-1] == 0.3
 
