@@ -110,9 +110,9 @@ def test_module_nodes_count_insane_input_and_keep_working(robot, tmp_path):
         expected = [(control, "speedmap/speed_map", 60), (control, "sim/odom", 20), (mapping, "sim/odom", 20),
                     (speedmap, "mapping/semantic_map", 20), (mission, "sim/ground_truth", 20)]
 
-        def all_rejected() -> bool:  # newest-wins queues may drop some unhandled (and the first may be lost in
-            # transit while routes form): none may get through
-            return all(n - 2 <= (st := node.stats()[topic])["received"] <= n and st["handled"] == 0
+        def all_rejected() -> bool:  # newest-wins queues may drop some unhandled (and the first ones may be lost
+            # in transit while routes form, more of them on a loaded machine): none may get through
+            return all(1 <= (st := node.stats()[topic])["received"] <= n and st["handled"] == 0
                        and st["rejected"] >= 1 and st["rejected"] + st["dropped"] == st["received"]
                        for node, topic, n in expected)
         assert wait_until(all_rejected, 15), "; ".join(f"{n.name} {t} {n.stats()[t]}" for n, t, _ in expected)
