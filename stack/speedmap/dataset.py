@@ -297,16 +297,22 @@ def load_dataset(paths: Iterable[str | Path], class_names: Sequence[str] | None 
         raise DatasetError(f"no terrain class names in {[r.source for r in raw]} (no metadata, no "
                            "terrain_name values); pass the class names explicitly")
     parts = [extract(r, names, config) for r in raw]
+    dataset = join_parts(parts, names, [r.source for r in raw], asdict(config))
+    stats = dataset.stats
+    log.info("data set: %d samples from %d logs (%s)", len(dataset), len(raw), asdict(stats))
+    return dataset
+
+
+def join_parts(parts: Sequence[tuple], names: Sequence[str], sources: list[str], rules: dict) -> SpeedDataset:
+    """One data set from per-log (commanded, class, realized, stats) parts, the statistics summed."""
     stats = ExtractionStats()
     for _, _, _, s in parts:
         stats.add(s)
-    dataset = SpeedDataset(
+    return SpeedDataset(
         commanded_speed=np.concatenate([p[0] for p in parts]).astype(np.float32),
         class_index=np.concatenate([p[1] for p in parts]).astype(np.int64),
         realized_speed=np.concatenate([p[2] for p in parts]).astype(np.float32),
-        class_names=tuple(names), sources=[r.source for r in raw], stats=stats, rules=asdict(config))
-    log.info("data set: %d samples from %d logs (%s)", len(dataset), len(raw), asdict(stats))
-    return dataset
+        class_names=tuple(names), sources=sources, stats=stats, rules=rules)
 
 
 def synthetic_dataset(rng: np.random.Generator, num_samples: int, class_names: Sequence[str],

@@ -53,6 +53,7 @@ from stack.speedmap.dataset import (
     SpeedDataset,
     SpeedSamples,
     extract,
+    join_parts,
 )
 
 log = logging.getLogger(__name__)
@@ -580,15 +581,8 @@ def load_ros_dataset(paths: Iterable[str | Path], topics: RosTopicsConfig, class
     if not sum(p[0].shape[0] for p in parts):
         problems = "; ".join(report.problems()) or "every sample was a stop, a transient or of unknown terrain"
         raise DatasetError(f"no usable samples in {[r.source for r in raw]}: {problems}")
-    stats = ExtractionStats()
-    for _, _, _, s in parts:
-        stats.add(s)
-    dataset = SpeedDataset(
-        commanded_speed=np.concatenate([p[0] for p in parts]).astype(np.float32),
-        class_index=np.concatenate([p[1] for p in parts]).astype(np.int64),
-        realized_speed=np.concatenate([p[2] for p in parts]).astype(np.float32),
-        class_names=tuple(names), sources=[r.source for r in raw], stats=stats,
-        rules={**asdict(config), "ros": ros_rules(topics), "ros_report": asdict(report)})
+    dataset = join_parts(parts, names, [r.source for r in raw],
+                         {**asdict(config), "ros": ros_rules(topics), "ros_report": asdict(report)})
     return dataset, report
 
 
