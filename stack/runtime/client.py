@@ -64,11 +64,8 @@ class GraphClient:
     def lockstep_participants(self, timeout_s: float = 1.0) -> list[str]:
         return self.alive(timeout_s, LOCKSTEP)
 
-    def statuses(self, listen_s: float = 1.3) -> dict[str, bw.NodeStatus]:
-        """Latest NodeStatus of every node heard within `listen_s` (status is published every second)."""
-        out: dict[str, bw.NodeStatus] = {}
-        lock = threading.Lock()
-
+    def _collect_statuses(self, out: dict[str, bw.NodeStatus], lock: threading.Lock) -> Any:
+        """Subscribe to every node's status, keeping the latest per node in `out` (under `lock`)."""
         def on(sample: zenoh.Sample) -> None:
             msg = bw.NodeStatus()
             try:
@@ -77,7 +74,13 @@ class GraphClient:
                 return
             with lock:
                 out[msg.node] = msg
-        sub = self.session.declare_subscriber(self.key("*/status"), on)
+        return self.session.declare_subscriber(self.key("*/status"), on)
+
+    def statuses(self, listen_s: float = 1.3) -> dict[str, bw.NodeStatus]:
+        """Latest NodeStatus of every node heard within `listen_s` (status is published every second)."""
+        out: dict[str, bw.NodeStatus] = {}
+        lock = threading.Lock()
+        sub = self._collect_statuses(out, lock)
         time.sleep(listen_s)
         sub.undeclare()
         return out
@@ -88,16 +91,7 @@ class GraphClient:
         until every node found has reported its status (or `max_wait_s`)."""
         out: dict[str, bw.NodeStatus] = {}
         lock = threading.Lock()
-
-        def on(sample: zenoh.Sample) -> None:
-            msg = bw.NodeStatus()
-            try:
-                msg.ParseFromString(sample.payload.to_bytes())
-            except DecodeError:
-                return
-            with lock:
-                out[msg.node] = msg
-        sub = self.session.declare_subscriber(self.key("*/status"), on)
+        sub = self._collect_statuses(out, lock)
         start = time.monotonic()
         names: set[str] = set()
         try:
