@@ -124,10 +124,11 @@ class SimNode(Node):
         self.driver = self._make_driver() if p.driver else None
         self.pubs = {name: self.publisher(name) for name in
                      ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene")}
+        # before the coordinator's ack subscription: a node whose ack reaches us knows this one too
+        self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.coordinator = (LockstepCoordinator(self, p.lockstep_timeout_s, p.control_period_s)
                             if self.mode == "lockstep" else None)
         self.clock_pub = self.coordinator.clock_pub if self.coordinator else self.publisher("clock")
-        self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.service("reset", self.on_reset)
         self.last_truth_ns = -10**18
         self.worlds: dict[tuple[str, int], World] = {}

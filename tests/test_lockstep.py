@@ -6,8 +6,9 @@ import threading
 import time
 
 from stack.msgs import bushwhack_pb2 as bw
-from stack.runtime.lockstep import LockstepCoordinator
+from stack.runtime.lockstep import RESEND_S, LockstepCoordinator
 from stack.runtime.node import Node
+from tests.conftest import Spinning
 
 
 class Upstream(Node):
@@ -66,6 +67,26 @@ def test_ticks_wait_for_all_participants_and_respect_after(robot):
             t.join(5)
         for n in (up, down, sim):
             n.close()
+
+
+def test_a_slow_upstream_is_waited_for_not_handled_without(robot, caplog):
+    """The clock of a tick is re-sent while the upstream is still busy with it: the downstream must keep
+    waiting for the upstream's output, not take the re-send for a lost input (issue 22: a re-run drifted
+    by a few ticks when an early tick of a fresh stack was slow)."""
+    up = Upstream("mapping", robot=robot, lockstep=True)
+    down = Downstream("speedmap", robot=robot, lockstep=True, after=["mapping"])
+    sim = Sim("sim", robot=robot)
+    with Spinning(up, down):
+        try:
+            coord = LockstepCoordinator(sim, timeout_s=30.0)
+            assert coord.wait_for_participants(["mapping", "speedmap"], 10.0) == []
+            for tick in range(1, 4):
+                up.delay_s = 3 * RESEND_S if tick == 2 else 0.0  # the clock of tick 2 goes out again twice
+                assert coord.tick(tick, tick * 50_000_000) == []
+            assert down.ticks_with_input == [(1, "1"), (2, "2"), (3, "3")]
+            assert not [r.getMessage() for r in caplog.records if "did not arrive" in r.getMessage()]
+        finally:
+            sim.close()
 
 
 def test_late_participant_holds_the_clock_back_then_is_reported(robot):

@@ -16,7 +16,7 @@ import zenoh
 
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.guards import node_of_ack_key
-from stack.runtime.node import LOCKSTEP, Node
+from stack.runtime.node import LOCKSTEP, LOST_INPUT_S, Node
 from stack.runtime.wire import unpack_header
 
 
@@ -191,9 +191,10 @@ class LockstepCoordinator:
                     next_resend = now + RESEND_S
                 self._cond.wait(min(deadline, next_resend) - now)
             acks = [self._acked[n] for n in expected if n not in missing]
-        # acks can overtake the outputs published before them: wait until those are queued here
-        for _, pid, published in acks:  # an output not here within RESEND_S of its ack was lost in transit
-            if not self.node.wait_enqueued(pid, published, RESEND_S):
+        # acks can overtake the outputs published before them (another callback thread): wait until those
+        # are queued here; one not here LOST_INPUT_S after its ack was lost in transit
+        for _, pid, published in acks:
+            if not self.node.wait_enqueued(pid, published, LOST_INPUT_S):
                 self.node._warn.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
         for name in missing:
             self.late[name] = self.late.get(name, 0) + 1

@@ -41,6 +41,10 @@ PARAM_SET = "@param/set"
 SERVICE = "@srv"
 STATUS_PERIOD_S = 1.0
 STALL_S = 5.0  # a lockstep tick pending this long without being handled: the node reports "stalled"
+# Lockstep: an input counts as lost only when every announcement of its tick (the clock, the upstream acks)
+# has been here this long without it. Outputs go out before the announcement naming them, so only thread
+# scheduling separates their arrival; a slow upstream (its ack not in yet) is waited for, never "lost".
+LOST_INPUT_S = 5.0
 
 
 class RateLimitedWarning:
@@ -302,6 +306,7 @@ class Node:
         self._item_t0 = time.perf_counter()  # when the running handler started
         self._last_tick_done = -1
         self._forced_ticks: set[int] = set()
+        self._announced: tuple[int, float] = (-1, 0.0)  # (tick, when its last announcement came in)
         self._last_ack: bw.TickAck | None = None
         self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
         self.bounds = Bounds()
@@ -328,10 +333,6 @@ class Node:
         self._ack_pub = self.publisher(f"{self.name}/ack") if self.lockstep else None
         self.log.addHandler(_ZenohLogHandler(self))
         self.log.setLevel(logging.INFO)
-        if (self.time_source == "sim" or self.lockstep) and not self.drives_clock:
-            self.subscribe("sim/clock", self._on_clock, queue="fifo", depth=4096)
-        for dep in self.after:
-            self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
         self._deps_gone: set[str] = set()  # `after` nodes whose lockstep token went away (exited): not waited for
         if self.after and self.lockstep:
             self.watch_alive(self._on_dep_token, LOCKSTEP)
@@ -348,6 +349,13 @@ class Node:
             self._closed = True
             self._release()
             raise
+        # Clock and upstream acks are subscribed after setup()'s data subscriptions: Zenoh passes one
+        # session's declarations on in order, so a publisher that reaches us with tick 0's clock (or ack)
+        # also knows our data subscriptions, and the tick-0 handshake proves those routes too.
+        if (self.time_source == "sim" or self.lockstep) and not self.drives_clock:
+            self.subscribe("sim/clock", self._on_clock, queue="fifo", depth=4096)
+        for dep in self.after:
+            self.subscribe(f"{dep}/ack", self._on_dep_ack, queue="fifo", depth=4096)
         self._token = self.session.liveliness().declare_token(self.key(f"{ALIVE}/{self.name}"))
         self._lock_token = (self.session.liveliness().declare_token(self.key(f"{LOCKSTEP}/{self.name}"))
                             if self.lockstep else None)
@@ -466,10 +474,12 @@ class Node:
                 self._ack_pub.publish(self._last_ack, self._last_ack.stamp_ns)
             return
         if any(t == msg.tick for t, *_ in self._tick_pending):
-            # Re-sent: the coordinator has waited RESEND_S for our ack, so an input the tick is held for
-            # was lost in transit (Zenoh drops messages sent before a new peer's routes exist). Waiting
-            # longer cannot bring it back: handle the tick with what arrived.
-            if self._tick_pending[0][0] == msg.tick and msg.tick not in self._forced_ticks:
+            # Re-sent: the coordinator is still waiting for someone, most often a slow upstream node (its
+            # ack not in yet), which is simply waited for. Only an input still missing LOST_INPUT_S after
+            # every announcement of the tick came in was lost: handle the tick without it (and warn).
+            tick, since = self._announced
+            if (self._tick_pending[0][0] == msg.tick == tick and msg.tick not in self._forced_ticks
+                    and time.monotonic() - since >= LOST_INPUT_S):
                 self._forced_ticks.add(msg.tick)
                 self._warn.warn("lost-input", f"lockstep: inputs announced for tick {msg.tick} did not arrive; "
                                 "handling it without them")
@@ -543,14 +553,14 @@ class Node:
         while self._tick_pending:
             tick, stamp, clock_pid, clock_published, clock_received_ns = self._tick_pending[0]
             forced = tick in self._forced_ticks
-            if not forced and not self.has_seen(clock_pid, clock_published):
+            deps = [self._acked.get(d, (-1, 0, [])) for d in self.after if d not in self._deps_gone]
+            if any(dep_tick < tick for dep_tick, _, _ in deps):
+                return  # an upstream node has not finished this tick: wait for it, however long it takes
+            if not forced and not (self.has_seen(clock_pid, clock_published)
+                                   and all(self.has_seen(pid, published) for _, pid, published in deps)):
+                if self._announced[0] != tick:  # all announced; what they name is on its way (see LOST_INPUT_S)
+                    self._announced = (tick, time.monotonic())
                 return
-            for dep in self.after:
-                if dep in self._deps_gone:
-                    continue
-                dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
-                if dep_tick < tick or not (forced or self.has_seen(dep_pid, dep_published)):
-                    return
             self._tick_pending.popleft()
             self._forced_ticks.discard(tick)
             ready_ns = time.time_ns()
