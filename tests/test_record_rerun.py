@@ -162,11 +162,9 @@ def nav_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return out, result
 
 
-# Slow, and known to flake: on the CI run of the merged main it once ended 4 ticks later (time 1.65 vs
-# 1.45 s) — the re-run is not yet reproducible in every scheduling (an input lost in the first ticks?).
-@pytest.mark.slow
 def test_rerun_without_changes_reproduces_the_outcome_exactly(nav_run):
     out, original = nav_run
+    assert original["early_lost_inputs"] == 0, "no tick of a fresh stack is handled without its inputs"
     res = _cli("log", "rerun", str(out / "orig.mcap"), "-o", str(out / "same.mcap"), "--json", timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     report = json.loads(res.stdout)

@@ -104,9 +104,6 @@ def beta_sets(beta: float | str) -> list[str]:
     return ["speedmap.online_beta.enabled=true"] if beta == AUTO_BETA else [f"speedmap.beta={beta}"]
 
 
-EARLY_TICKS = 5  # ticks (0.25 s) in which Zenoh may still be setting up routes between new processes
-
-
 def lost_input_tick(line: str) -> int | None:
     """The tick of a 'lockstep: inputs announced for tick N did not arrive' warning, else None."""
     match = re.search(r"announced for tick (\d+) did not arrive", line)
@@ -115,13 +112,11 @@ def lost_input_tick(line: str) -> int | None:
 
 def unclean_line(line: str) -> bool:
     """A launch output line saying the lockstep run was not the reproducible one: the simulator stepped
-    on without a participant, a module was restarted mid-run, or a node handled a tick past the first
-    EARLY_TICKS without inputs it was told of. (Inputs of the first ticks are sometimes lost to Zenoh
-    route set-up between fresh processes and handled without, before the robot has moved: tolerated,
-    and counted in the trial record as `early_lost_inputs`.)"""
+    on without a participant, a module was restarted mid-run, or a node handled a tick without an input
+    it was told of (at any tick: the tick-0 handshake proves every route lockstep uses, and a slow
+    module is waited for, so an input is lost only when something is wrong)."""
     if "WARNING" in line and "lockstep: " in line:
-        tick = lost_input_tick(line)
-        return tick is None or tick > EARLY_TICKS
+        return True
     return "restart " in line and "/" in line and " in " in line
 
 
@@ -154,8 +149,7 @@ def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: 
     result = json.loads(result_file.read_text())
     result.update(ok=True, wall_s=wall, launch_exit=code,
                   lockstep_warnings=[line for line in run.lines if unclean_line(line)],
-                  early_lost_inputs=sum(1 for line in run.lines if lost_input_tick(line) is not None
-                                        and not unclean_line(line)))
+                  early_lost_inputs=sum(1 for line in run.lines if lost_input_tick(line) is not None))
     return result
 
 

@@ -29,11 +29,12 @@ from stack.record.reading import bushwhack_metadata, decode, iter_messages, open
 
 # Per-run plumbing the re-run sets itself; restoring the original's would overwrite its files.
 RUN_OWN_KEYS = {("recorder", "output"), ("mission", "result_file"), ("mission", "exit_when_done")}
-STATUS, TRUE_POSE, SIM_LOG = "mission/nav_status", "sim/ground_truth", "sim/log"
-# A late module is stepped past after these (configs/sim.yaml): the run is then no longer reproducible.
+STATUS, TRUE_POSE = "mission/nav_status", "sim/ground_truth"
+# A late module is stepped past after these (configs/sim.yaml), or a node handled a tick without an input
+# it was told of (stack/runtime/node.py LOST_INPUT_S): the run is then no longer reproducible.
 # The re-run waits longer, so a loaded machine slows it down instead of changing it.
 PATIENT_SIM = ["sim.participant_timeout_s=600.0", "sim.lockstep_timeout_s=300.0"]
-LOCKSTEP_TROUBLE = ("lockstep: no ack from", "lockstep: starting without")
+LOCKSTEP_TROUBLE = ("lockstep: no ack from", "lockstep: starting without", "did not arrive")
 DIVERGENCE_M = 0.05
 _STATES = {0: "idle", 1: "active", 2: "succeeded", 3: "failed_timeout", 4: "aborted"}
 
@@ -156,13 +157,13 @@ def run_outcome(log: str | Path) -> dict[str, Any]:
     late = 0
 
     def wanted(topic: str) -> bool:
-        return topic_path(topic) in (STATUS, TRUE_POSE, SIM_LOG)
+        return topic_path(topic) in (STATUS, TRUE_POSE) or topic_path(topic).endswith("/log")
     for schema, channel, message in iter_messages(log, wanted):
         msg = decode(schema, message)
         if msg is None:
             continue
-        if topic_path(channel.topic) == SIM_LOG:
-            late += any(text in msg.message for text in LOCKSTEP_TROUBLE)
+        if topic_path(channel.topic).endswith("/log"):
+            late += any(text in getattr(msg, "message", "") for text in LOCKSTEP_TROUBLE)
         elif topic_path(channel.topic) == STATUS:
             status, status_stamp = msg, message.publish_time
         else:
@@ -331,6 +332,6 @@ def format_rerun(report: dict[str, Any]) -> str:
         lines.append("same outcome and final position as the original")
     for side, name in ((a, "original"), (b, "re-run")):
         if side.get("lockstep_warnings"):
-            lines.append(f"note: the {name} stepped past a late module {side['lockstep_warnings']} times "
-                         f"(sim/log): that run depended on machine speed")
+            lines.append(f"note: the {name} logged {side['lockstep_warnings']} lockstep warnings (a late module "
+                         f"stepped past, or an input lost): that run depended on machine speed")
     return "\n".join(lines)
