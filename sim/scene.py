@@ -31,7 +31,7 @@ class SceneBodies:
     """Body ids of the built scene and a lookup from pybullet body id to bush index (-1: not a bush)."""
 
     terrain_id: int
-    bush_ids: np.ndarray      # (N,) body id of each bush
+    bush_ids: np.ndarray      # (N,) body id of each bush (-1: not built, see build_scene)
     body_to_bush: np.ndarray  # (max_id + 1,) bush index per body id, -1 otherwise
 
 
@@ -71,12 +71,15 @@ def build_terrain_mesh(client: int, world: World) -> int:
     return body
 
 
-def build_bushes(client: int, world: World, gui: bool = False) -> np.ndarray:
-    """One static cylinder per bush (creation-time loop; a few ms for hundreds of bushes)."""
+def build_bushes(client: int, world: World, gui: bool = False, soft: bool = True) -> np.ndarray:
+    """One static cylinder per bush (creation-time loop; a few ms for hundreds of bushes); with
+    soft=False only the rigid ones (soft bushes then have body id -1)."""
     b = world.bushes
-    ids = np.empty(len(b), dtype=np.int64)
+    ids = np.full(len(b), -1, dtype=np.int64)
     shapes: dict[tuple[float, float], int] = {}
     for i in range(len(b)):
+        if not (soft or b.rigid[i]):
+            continue
         key = (round(float(b.radius[i]), 3), round(float(b.height[i]), 3))
         shape = shapes.get(key)
         if shape is None:
@@ -101,11 +104,17 @@ def build_bushes(client: int, world: World, gui: bool = False) -> np.ndarray:
     return ids
 
 
-def build_scene(client: int, world: World, gui: bool = False) -> SceneBodies:
-    """Terrain + bushes, plus the body-id → bush-index lookup used to label lidar hits."""
+def build_scene(client: int, world: World, gui: bool = False, soft_bodies: bool = True) -> SceneBodies:
+    """Terrain + bushes, plus the body-id → bush-index lookup used to label lidar hits.
+
+    soft_bodies=False leaves the soft bushes out: they never touch the robot (their drag is computed
+    from the bush arrays) and the fast lidar tests rays against the arrays, yet as static multibodies
+    they cost Bullet more per physics step than everything else in the scene (measured: 0.45 → 0.18 ms
+    per step with the 190 bushes of worlds/default.yaml)."""
     terrain = build_terrain(client, world, gui)
-    bush_ids = build_bushes(client, world, gui)
+    bush_ids = build_bushes(client, world, gui, soft=soft_bodies)
     top = int(max(terrain, int(bush_ids.max()) if bush_ids.size else 0))
     lookup = np.full(top + 2, -1, dtype=np.int64)
-    lookup[bush_ids] = np.arange(bush_ids.size)
+    built = bush_ids >= 0
+    lookup[bush_ids[built]] = np.flatnonzero(built)
     return SceneBodies(terrain, bush_ids, lookup)

@@ -87,14 +87,16 @@ class Simulator:
         p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0,
                                     numSolverIterations=self.options.solver_iterations,
                                     deterministicOverlappingPairs=1, enableConeFriction=0, physicsClientId=cid)
-        self.scene = build_scene(cid, world, self.options.gui)
+        # soft bushes as bodies only where something looks at them: the window, Bullet's own lidar rays
+        s = self.vehicle_config.sensors
+        self.scene = build_scene(cid, world, self.options.gui,
+                                 soft_bodies=self.options.gui or s.lidar.backend == "bullet")
         self.vehicle = SkidSteerVehicle(cid, self.vehicle_config, self.options.gui)
         if self.options.gui:
             p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1, physicsClientId=cid)
         # per-run random streams, independent of the world's
         seq = np.random.SeedSequence([self.seed, 0x51A])
         sensor_rng = np.random.default_rng(seq)
-        s = self.vehicle_config.sensors
         self.odometry_model = WheelOdometry(self.vehicle_config.wheel_radius, sensor_rng, s.gyro_noise_std,
                                             s.gyro_bias_std, self.dt)
         p.resetSimulation(physicsClientId=self.ray_client)

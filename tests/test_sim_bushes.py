@@ -62,3 +62,26 @@ def test_vegetation_speed_is_bimodal(trials):
     assert stuck.sum() >= 4 and through.sum() >= 8
     assert (stuck | through).all()  # nothing in between: two separate modes
     assert 0.15 < stuck.mean() < 0.5
+
+
+def test_soft_bushes_left_out_of_the_physics_change_nothing():
+    """Without the window or Bullet's lidar the soft bushes are not built as bodies (a large share of
+    each physics step): trajectories through soft bushes stay bit for bit those with them built."""
+    import pybullet as p
+
+    from sim.config import load_vehicle_config, replace
+
+    cfg = load_vehicle_config("vehicle/warthog.yaml")
+    with_bodies = replace(cfg, sensors=replace(cfg.sensors, lidar=replace(cfg.sensors.lidar, backend="bullet")))
+    runs = []
+    for vehicle in (with_bodies, cfg):
+        sim = Simulator("worlds/bush_field.yaml", vehicle, seed=0, perception="none")
+        soft = [int(i) for i in isolated_bushes(sim.world, clearance=5.0) if not sim.world.bushes.rigid[i]][:3]
+        trials = [bush_trial(sim, i, SPEED) for i in soft]
+        runs.append((p.getNumBodies(physicsClientId=sim.client), [(t.contact_speed, t.true_distance, t.odometry_drift)
+                                                                 for t in trials]))
+        sim.close()
+    (bodies_with, a), (bodies_without, b) = runs
+    assert bodies_with - bodies_without == int((~sim.world.bushes.rigid.astype(bool)).sum()) > 0
+    assert all(np.isfinite(t[0]) and t[0] < SPEED for t in a), a  # they did drive through soft bushes
+    assert a == b

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stack.config import resolve_config_path
-from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, yaml_value
+from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, unclean_line, yaml_value
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.lockstep import JOIN_SETTLE_S
 
@@ -183,6 +183,7 @@ class TrialStack:
             raise StackFailure(self.broken)
         t0 = time.monotonic()
         parts: dict[str, float] = {}
+        lines_before = len(self.run_.lines)  # this trial's launch output starts here
 
         def step(node: str, service: str, request: dict | None = None) -> dict:
             t = time.monotonic()
@@ -217,6 +218,9 @@ class TrialStack:
             raise StackFailure(self.broken)
         if stats.get("late_ticks"):  # stepped past a participant: not the reproducible trial
             raise StackFailure(f"not a clean lockstep run: {stats['late_ticks']} tick(s) stepped past a late module")
+        unclean = [line for line in self.run_.lines[lines_before:] if unclean_line(line)]
+        if unclean:  # e.g. a node handled a tick without an input it was told of
+            raise StackFailure(f"not a clean lockstep run: {unclean[0].strip()}")
         self.trials += 1
         result.update(ok=True, wall_s=time.monotonic() - t0, overhead_s=overhead, overhead_parts_s=parts,
                       stats=stats, stack_trial=self.trials)
