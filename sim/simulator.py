@@ -60,7 +60,8 @@ class Simulator:
 
     def reset(self, world: str | Path | WorldConfig | World | None = None, seed: int | None = None,
               pose: tuple[float, float, float] | None = None) -> StepOutput:
-        """Rebuild everything for a (new) world and/or seed; time restarts at 0. Returns the t=0 samples.
+        """Start over in a (new) world and/or seed; time restarts at 0. Returns the t=0 samples. The same
+        World object again (the sim node caches them) keeps terrain and bushes and makes only the vehicle anew.
 
         `world` None keeps the current world config; `seed` None keeps the current seed; `pose`
         (x, y, yaw) defaults to the world's spawn pose.
@@ -75,32 +76,20 @@ class Simulator:
         else:
             cfg = world if isinstance(world, WorldConfig) else load_world_config(world)
             world = World(cfg, seed)
+        same_scene = getattr(self, "world", None) is world and getattr(self, "vehicle", None) is not None
         self.world: World = world
         self.seed = int(seed)
         cid = self.client
-        p.resetSimulation(physicsClientId=cid)
-        if self.options.gui:
-            p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0, physicsClientId=cid)
-        p.setGravity(0, 0, -9.81, physicsClientId=cid)
-        # Pyramid friction: with the implicit cone, Bullet's multibody contacts gave a heading-dependent
-        # (4-fold, world-aligned) turning resistance; the pyramid behaves the same at every heading.
-        p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0,
-                                    numSolverIterations=self.options.solver_iterations,
-                                    deterministicOverlappingPairs=1, enableConeFriction=0, physicsClientId=cid)
-        # soft bushes as bodies only where something looks at them: the window, Bullet's own lidar rays
-        s = self.vehicle_config.sensors
-        self.scene = build_scene(cid, world, self.options.gui,
-                                 soft_bodies=self.options.gui or s.lidar.backend == "bullet")
-        self.vehicle = SkidSteerVehicle(cid, self.vehicle_config, self.options.gui)
-        if self.options.gui:
-            p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1, physicsClientId=cid)
+        if same_scene:
+            self._rebuild_vehicle()
+        else:
+            self._build(world)
         # per-run random streams, independent of the world's
         seq = np.random.SeedSequence([self.seed, 0x51A])
         sensor_rng = np.random.default_rng(seq)
+        s = self.vehicle_config.sensors
         self.odometry_model = WheelOdometry(self.vehicle_config.wheel_radius, sensor_rng, s.gyro_noise_std,
                                             s.gyro_bias_std, self.dt)
-        p.resetSimulation(physicsClientId=self.ray_client)
-        build_terrain_mesh(self.ray_client, world)
         ray_client = self.ray_client if s.lidar.backend == "fast" else cid
         self.lidar = SemanticLidar(cid, s.lidar, world, self.scene, ray_client=ray_client)
         perception = self.options.perception
@@ -118,6 +107,35 @@ class Simulator:
         self._steps = 0
         self.place(*(pose if pose is not None else world.config.spawn), settle=True)
         return self.observe()
+
+    def _build(self, world: World) -> None:
+        """A fresh pybullet world: terrain, bushes, the vehicle; the ray client's terrain mesh."""
+        cid = self.client
+        p.resetSimulation(physicsClientId=cid)
+        if self.options.gui:
+            p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0, physicsClientId=cid)
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        # Pyramid friction: with the implicit cone, Bullet's multibody contacts gave a heading-dependent
+        # (4-fold, world-aligned) turning resistance; the pyramid behaves the same at every heading.
+        p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0,
+                                    numSolverIterations=self.options.solver_iterations,
+                                    deterministicOverlappingPairs=1, enableConeFriction=0, physicsClientId=cid)
+        # soft bushes as bodies only where something looks at them: the window, Bullet's own lidar rays
+        s = self.vehicle_config.sensors
+        self.scene = build_scene(cid, world, self.options.gui,
+                                 soft_bodies=self.options.gui or s.lidar.backend == "bullet")
+        self.vehicle = SkidSteerVehicle(cid, self.vehicle_config, self.options.gui)
+        if self.options.gui:
+            p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1, physicsClientId=cid)
+        p.resetSimulation(physicsClientId=self.ray_client)
+        build_terrain_mesh(self.ray_client, world)
+
+    def _rebuild_vehicle(self) -> None:
+        """Same world again (a served trial's reset): terrain and bushes are static and keep no state, so
+        only the vehicle is made anew (its contacts and solver caches go with the old body). Cheaper than
+        rebuilding the scene, and the trajectory is bit for bit a fresh simulator's (tests/test_sim_determinism.py)."""
+        p.removeBody(self.vehicle.body, physicsClientId=self.client)
+        self.vehicle = SkidSteerVehicle(self.client, self.vehicle_config, self.options.gui)
 
     def close(self) -> None:
         """Disconnect from pybullet."""

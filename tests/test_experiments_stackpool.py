@@ -30,11 +30,12 @@ def trials(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def local_runs(trials):
-    """x first in a fresh stack, then y, then x again in the same (reused) stack."""
+    """x first in a fresh stack, then y, then x again in the same (reused) stack, and x once more (the
+    simulator's reset then keeps the scene of the same world and only makes the vehicle anew)."""
     tmp, x, y = trials
     worker = TrialWorker("sp", str(tmp / "launch"), wall_timeout_s=120.0)
     try:
-        records = [worker.run(x), worker.run(y), worker.run(x)]
+        records = [worker.run(x), worker.run(y), worker.run(x), worker.run(x)]
         starts = worker.starts
         worker.on_started = None
     finally:
@@ -43,24 +44,24 @@ def local_runs(trials):
 
 
 def test_a_trial_in_a_reused_stack_runs_as_in_a_fresh_one(local_runs):
-    (first, other, again), starts = local_runs
+    (first, other, again, same_world), starts = local_runs
     assert starts == 1  # one stack served all three
-    for r in (first, other, again):
+    for r in (first, other, again, same_world):
         assert r["ok"], r["error"]
         assert r["attempts"] == 1 and r["retried_because"] is None
-    assert (first["stack_trial"], again["stack_trial"]) == (1, 3)
+    assert (first["stack_trial"], again["stack_trial"], same_world["stack_trial"]) == (1, 3, 4)
     assert first["ticks"] > 20 and first["messages"]["odom"] > 0 and first["wheel_commands"] > 0
     assert first["final_position"] != other["final_position"]  # different trials do differ
     # the same trial, fresh and fortieth alike: same pose (bit for bit), ticks and message counts
     for k in ("final_position", "ticks", "messages", "wheel_commands", "success", "time_s", "distance_m"):
-        assert again[k] == first[k], k
+        assert again[k] == first[k] == same_world[k], k
     assert other["success"] and not first["success"]  # y is short enough to reach; x times out at 4 s
 
 
 @pytest.mark.slow  # a second stack start-up (~20 s idle)
 def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local_runs):
     tmp, x, _ = trials
-    (clean, _, _), _ = local_runs
+    (clean, *_), _ = local_runs
     worker = TrialWorker("rk", str(tmp / "launch-kill"), wall_timeout_s=120.0)
     killed = []
 
@@ -83,7 +84,7 @@ def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local
 @pytest.mark.slow  # two more stacks
 def test_the_local_executor_runs_trials_side_by_side(trials, local_runs):
     tmp, x, y = trials
-    (first, other, _), _ = local_runs
+    (first, other, *_), _ = local_runs
     executor = LocalExecutor(jobs=2, wall_timeout_s=120.0, robot_prefix="lx", log_dir=str(tmp / "launch-local"))
     records = {r["route"]: r for r in executor.run([x, y])}
     assert executor.stats()["stacks_started"] == 2
@@ -105,7 +106,7 @@ def test_ray_executor_on_a_local_cluster_gives_the_local_results(trials, local_r
     from stack.experiments.ray_executor import RayExecutor  # the cluster extra: pip install -e '.[cluster]'
 
     tmp, x, y = trials
-    (first, other, _), _ = local_runs
+    (first, other, *_), _ = local_runs
     executor = RayExecutor(jobs=2, wall_timeout_s=120.0, log_dir=str(tmp / "launch-ray"))
     try:
         assert executor.cluster_nodes() == 1 and executor.stats()["actors"] == 2

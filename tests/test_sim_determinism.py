@@ -36,6 +36,20 @@ def test_reset_reproduces_a_fresh_run():
     sim.close()
 
 
+def test_reset_in_the_same_world_keeps_the_scene_and_reproduces_a_fresh_run():
+    """A served trial's reset into the world it is in (the same World object) rebuilds only the vehicle."""
+    import pybullet as p
+
+    sim = Simulator("worlds/default.yaml", seed=5, perception="lidar")
+    terrain, bodies = sim.scene.terrain_id, p.getNumBodies(physicsClientId=sim.client)
+    sim.step(3.0, command=(16.0, 9.0))  # drive off first: contacts, wheel spin, odometry all in use
+    sim.reset(sim.world)
+    assert sim.scene.terrain_id == terrain and p.getNumBodies(physicsClientId=sim.client) == bodies
+    assert sim.time_ns == 0
+    assert np.array_equal(run(5, sim), run(5))
+    sim.close()
+
+
 def test_different_seed_different_world_and_run():
     a = Simulator("worlds/default.yaml", seed=1, perception="none")
     b = Simulator("worlds/default.yaml", seed=2, perception="none")
