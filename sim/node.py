@@ -33,7 +33,7 @@ from sim.world import World
 from stack.config import ConfigError
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg, tf_tree
-from stack.msgs.grid import grid_to_msg
+from stack.msgs.layers import label_grid_to_msg
 from stack.msgs.scene import discs_update
 from stack.runtime.lockstep import LockstepCoordinator
 from stack.runtime.main import node_main
@@ -276,8 +276,8 @@ class SimNode(Node):
 
     def publish_world(self, stamp: int) -> None:
         grid = self.sim.world.semantic_grid()
-        self.pubs["truth_map"].publish(grid_to_msg({"label": grid.labels}, grid.origin, grid.resolution, "world",
-                                                   stamp), stamp)
+        self.pubs["truth_map"].publish(label_grid_to_msg(grid.labels, grid.origin, grid.resolution, "world", stamp),
+                                       stamp)
         bushes = self.sim.world.bushes
         rigid = bushes.rigid.astype(bool)
         update = discs_update("bushes_soft", "world", bushes.position[~rigid], bushes.radius[~rigid], stamp,

@@ -13,9 +13,9 @@ from stack.control.node import ControllerNode
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.geometry import pose_msg
 from stack.msgs.grid import grid_to_msg
+from stack.msgs.layers import layer_field_names
 from stack.runtime.client import GraphClient
 from stack.runtime.node import Node
-from stack.speedmap.node import layer_field_names
 from tests.conftest import Spinning, wait_until
 
 

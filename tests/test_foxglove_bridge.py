@@ -22,10 +22,10 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
-from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for
 from stack.msgs.grid import msg_to_grid
+from stack.msgs.layers import semantic_grid_to_msg
 from stack.record.foxglove_bridge import FoxgloveBridge
 from stack.record.foxglove_markers import GOAL_ENTITY, goal_marker
 from stack.record.foxglove_params import coerce_like, flatten, split_name

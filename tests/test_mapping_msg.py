@@ -1,4 +1,4 @@
-"""foxglove.Grid encoding: generic layers (stack/msgs/grid.py), semantic grid (stack/mapping/gridmsg.py)."""
+"""foxglove.Grid encoding: generic layers (stack/msgs/grid.py), semantic grid (stack/msgs/layers.py)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from stack.experiments import bench_mapping
 from stack.mapping.config import GridConfig
 from stack.mapping.grid import SemanticGrid
-from stack.mapping.gridmsg import msg_to_semantic_grid, semantic_grid_to_msg
 from stack.msgs.grid import grid_to_msg, msg_to_grid
+from stack.msgs.layers import msg_to_semantic_grid, semantic_grid_to_msg
 
 CLASSES = ("dirt", "grass", "bush")
 

@@ -7,9 +7,9 @@ import threading
 
 import numpy as np
 
-from stack.mapping.gridmsg import msg_to_semantic_grid
 from stack.mapping.node import MappingNode
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg
+from stack.msgs.layers import msg_to_semantic_grid
 from stack.runtime.node import Node
 from tests.conftest import wait_until
 

@@ -14,10 +14,11 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_speed_layers, stamp_ns
 from stack.msgs.geometry import pose_msg
 from stack.msgs.grid import grid_to_msg, msg_to_grid
+from stack.msgs.layers import layer_field_names
 from stack.runtime.client import GraphClient
 from stack.runtime.node import Node
 from stack.speedmap.model import SpeedModel
-from stack.speedmap.node import SpeedMapNode, layer_field_names
+from stack.speedmap.node import SpeedMapNode
 from tests.conftest import Spinning, wait_until
 
 

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from stack.config import ConfigError
-from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs.grid import msg_to_grid
+from stack.msgs.layers import parse_layer_fields, semantic_grid_to_msg
 from stack.runtime.client import GraphClient
 from stack.runtime.node import Node
 from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import SpeedModel
-from stack.speedmap.node import SpeedMapNode, parse_layer_fields
+from stack.speedmap.node import SpeedMapNode
 from tests.conftest import Spinning, wait_until
 
 

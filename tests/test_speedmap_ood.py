@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from stack.config import ConfigError
-from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs.grid import msg_to_grid
+from stack.msgs.layers import OOD_FIELD, parse_layer_fields, semantic_grid_to_msg, speed_layer_names
 from stack.runtime.client import GraphClient
 from stack.runtime.node import Node
 from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import SpeedModel, TrainingSummary, layer_speeds
-from stack.speedmap.node import OOD_FIELD, SpeedMapNode, parse_layer_fields, speed_layer_names
+from stack.speedmap.node import SpeedMapNode
 from stack.speedmap.ood import (
     OOD_CLASS,
     OOD_NONE,

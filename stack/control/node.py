@@ -22,11 +22,10 @@ from stack.control.config import ControllerConfig
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_speed_layers, finite_coord, stamp_ns
 from stack.msgs.geometry import pose_from_msg
-from stack.msgs.grid import msg_to_grid
+from stack.msgs.layers import msg_to_speed_map
 from stack.msgs.scene import lines_update
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
-from stack.speedmap.node import parse_layer_fields, speed_layer_names
 
 
 class ControllerNode(Node):
@@ -73,9 +72,7 @@ class ControllerNode(Node):
     def on_map(self, msg, info: Received) -> None:
         try:
             stamp = stamp_ns(msg.timestamp, "speed map timestamp")
-            fields, origin, resolution = msg_to_grid(msg)
-            s_max = parse_layer_fields(list(fields))
-            layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32)  # not 'ood'
+            layers, s_max, origin, resolution, _ood = msg_to_speed_map(msg)  # the planner ignores 'ood'
             check_speed_layers(layers, s_max)
         except ValueError:
             self.bad_maps += 1

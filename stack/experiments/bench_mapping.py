@@ -16,7 +16,7 @@ import numpy as np
 
 from stack.mapping.config import load_mapping_config
 from stack.mapping.grid import SemanticGrid
-from stack.mapping.gridmsg import semantic_grid_to_msg
+from stack.msgs.layers import semantic_grid_to_msg
 
 BUDGET_MS = 5.0
 DEFAULT_CLASSES = ("dirt", "grass", "bush", "tree")

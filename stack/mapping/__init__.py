@@ -1,8 +1,7 @@
-"""Semantic mapping: pure rolling-grid fusion core (no middleware) and its foxglove.Grid encoding."""
+"""Semantic mapping: pure rolling-grid fusion core (no middleware); its message contract is stack.msgs.layers."""
 
 from stack.mapping.config import GridConfig, MappingConfig, MappingNodeConfig, load_mapping_config
 from stack.mapping.grid import FuseStats, MappingCounters, SemanticGrid
-from stack.mapping.gridmsg import msg_to_semantic_grid, semantic_grid_to_msg
 
 __all__ = [
     "FuseStats",
@@ -12,6 +11,4 @@ __all__ = [
     "MappingNodeConfig",
     "SemanticGrid",
     "load_mapping_config",
-    "msg_to_semantic_grid",
-    "semantic_grid_to_msg",
 ]

@@ -15,11 +15,10 @@ from collections import deque
 
 from stack.mapping.config import MappingConfig
 from stack.mapping.grid import SemanticGrid
-from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
 from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
-from stack.msgs.grid import msg_to_grid
+from stack.msgs.layers import msg_to_label_grid, semantic_grid_to_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
@@ -80,8 +79,7 @@ class MappingNode(Node):
         self.true_pose = (finite_coord(x, "true pose x"), finite_coord(y, "true pose y"), yaw)
 
     def on_truth_map(self, msg, info: Received) -> None:
-        fields, origin, resolution = msg_to_grid(msg)
-        self.truth = (fields["label"], origin, resolution)
+        self.truth = msg_to_label_grid(msg)
 
     def pose_at(self, stamp_ns: int) -> tuple[float, float, float] | None:
         """The estimated pose with this stamp, else the newest one before it; None until the pose

@@ -28,8 +28,8 @@ from typing import Any
 
 from stack.config import CONFIG_DIR, load_yaml
 from stack.msgs.catalog import key_expr
+from stack.msgs.layers import layer_field_names
 from stack.record.foxglove_bridge import GOAL_MARKER_TOPIC, FoxgloveBridge
-from stack.speedmap.node import layer_field_names
 
 LAYOUT_PATH = CONFIG_DIR / "foxglove" / "bushwhack_layout.json"
 SLOW_RGBA, FAST_RGBA = "#d7301fff", "#1a9850ff"   # speed map: red = 0 m/s (and unknown), green = s_max

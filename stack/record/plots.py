@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from stack.msgs.grid import msg_to_grid
+from stack.msgs.layers import LABEL_FIELD, class_names_of
 from stack.record.patterns import topic_path
 from stack.record.reading import LogError, bushwhack_metadata, decode, iter_messages, open_log
 
@@ -27,7 +28,7 @@ def class_names(path: str | Path, maps: dict[str, Any]) -> list[str]:
         return names
     semantic = maps.get("mapping/semantic_map")
     if semantic is not None:
-        return [f.name[2:] for f in semantic.fields if f.name.startswith("p_")]
+        return class_names_of([f.name for f in semantic.fields])
     return []
 
 
@@ -58,8 +59,8 @@ def collect(path: str | Path, robot: str | None = None) -> dict[str, Any]:
                 fields, origin, res = msg_to_grid(maps[name])
             except ValueError:
                 continue
-            if "label" in fields:
-                grid = {"topic": name, "label": fields["label"], "origin": origin, "resolution": res,
+            if LABEL_FIELD in fields:
+                grid = {"topic": name, "label": fields[LABEL_FIELD], "origin": origin, "resolution": res,
                         "frame": maps[name].frame_id}
                 break
     return {"true": np.array(poses[TRUE_POSE]).reshape(-1, 2), "estimated": np.array(poses[EST_POSE]).reshape(-1, 2),

@@ -19,10 +19,9 @@ import sys
 import numpy as np
 
 from stack.config import ConfigError
-from stack.mapping.gridmsg import msg_to_semantic_grid
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
-from stack.msgs.grid import grid_to_msg
+from stack.msgs.layers import msg_to_semantic_grid, speed_map_to_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 from stack.speedmap.config import MapConfig
@@ -30,28 +29,6 @@ from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import ModelFileError, SpeedModel
 from stack.speedmap.online_beta import OnlineBeta
 from stack.speedmap.ood import ClassMapping, fallback_layers, low_support, map_classes, unseen_classes
-
-LAYER_PREFIX = "speed@"
-OOD_FIELD = "ood"
-
-
-def layer_field_names(num_layers: int, s_max: float) -> list[str]:
-    """'speed@0.00-0.50' …: each layer's commanded-speed range, so the map describes itself."""
-    edges = np.linspace(0.0, s_max, num_layers + 1)
-    return [f"{LAYER_PREFIX}{lo:.2f}-{hi:.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
-
-
-def speed_layer_names(names: list[str]) -> list[str]:
-    """The layer fields among a speed map's fields (others, e.g. 'ood', are annotations)."""
-    return [n for n in names if n.startswith(LAYER_PREFIX)]
-
-
-def parse_layer_fields(names: list[str]) -> float:
-    """s_max from the layer field names written by layer_field_names (ValueError if there are none)."""
-    layers = speed_layer_names(names)
-    if not layers:
-        raise ValueError(f"fields {names} have no speed-map layers 'speed@LO-HI'")
-    return float(layers[-1].split("-")[-1])
 
 
 class SpeedMapNode(Node):
@@ -68,7 +45,6 @@ class SpeedMapNode(Node):
         except ModelFileError as e:
             raise ConfigError(str(e), field="map.model_path") from None
         self.builder = SpeedMapBuilder(model, self.p.alpha, self.p.beta, self.p.num_layers, self.p.unknown_value)
-        self.fields = layer_field_names(self.p.num_layers, model.s_max)
         self.online = OnlineBeta(self.p.online_beta, self.builder.pmf_table(), self.builder.edges, model.s_max,
                                  self.p.beta)
         try:
@@ -223,10 +199,9 @@ class SpeedMapNode(Node):
         self.pending = None
         result = self.builder.build_from_labels(labels, with_distribution=self.p.publish_distribution,
                                                 class_lut=mapping.lut)
-        fields = {name: result.risk_map[k] for k, name in enumerate(self.fields)}
-        if self.ood_field_wanted(mapping):
-            fields[OOD_FIELD] = result.ood
-        self.map_pub.publish(grid_to_msg(fields, origin, resolution, frame_id="odom", stamp_ns=stamp), stamp)
+        ood = result.ood if self.ood_field_wanted(mapping) else None
+        self.map_pub.publish(speed_map_to_msg(result.risk_map, self.builder.model.s_max, origin, resolution, ood,
+                                              stamp_ns=stamp, frame_id="odom"), stamp)
         self.risk_pub.publish(bw.RiskParams(stamp_ns=stamp, alpha=self.builder.alpha, beta=self.builder.beta), stamp)
         if self.p.publish_distribution and result.distribution is not None:
             k, h, w, b = result.distribution.shape
@@ -251,10 +226,9 @@ class SpeedMapNode(Node):
             self.apply_ood_policy()  # a bad ood.unseen_as raises ValueError before changing anything
         elif name == "model_path":
             try:
-                model = self.builder.load_model(new, expected_class_names=list(self.builder.class_names))
+                self.builder.load_model(new, expected_class_names=list(self.builder.class_names))
             except ModelFileError as e:
                 raise ValueError(f"model_path: {e}") from None
-            self.fields = layer_field_names(self.p.num_layers, model.s_max)
             self.apply_ood_policy()
         elif name == "num_layers":
             raise ValueError("num_layers cannot change while running (restart the module with --set)")

@@ -42,6 +42,7 @@ import numpy as np
 from stack.config import ConfigError, VehicleGeometry, load_vehicle_geometry
 from stack.msgs.catalog import split_key
 from stack.msgs.grid import msg_to_grid
+from stack.msgs.layers import LABEL_FIELD
 from stack.msgs.ros_types import GRID_MAP, header_msg, new_message, ros2_typestore, time_msg
 from stack.record.reading import bushwhack_metadata, decode, iter_messages, open_log, type_name
 
@@ -325,10 +326,10 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
             yield ros_name(robot, name), POINT_CLOUD2, point_cloud2(S, msg)
         elif kind == "foxglove.Grid":
             layers, origin, resolution = msg_to_grid(msg)
-            if "label" in layers:
-                yield ros_name(robot, name), OCCUPANCY_GRID, occupancy_grid(S, msg, layers["label"], origin,
+            if LABEL_FIELD in layers:
+                yield ros_name(robot, name), OCCUPANCY_GRID, occupancy_grid(S, msg, layers[LABEL_FIELD], origin,
                                                                             resolution)
-            if len(layers) > 1 or "label" not in layers:
+            if len(layers) > 1 or LABEL_FIELD not in layers:
                 yield ros_name(robot, f"{name}/grid_map"), GRID_MAP, grid_map(S, msg, layers, origin, resolution)
         elif kind == "foxglove.Log":
             yield "/rosout", LOG, rosout(S, msg)

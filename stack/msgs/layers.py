@@ -1,0 +1,113 @@
+"""Map-layer contracts: which named fields each map topic's foxglove.Grid carries, and their encode/decode.
+
+Producers and consumers both import from here, so neither depends on the other's node.
+
+- Semantic grid (mapping/semantic_map, sim/truth_map): field "label" (INT8, −1 unknown), then one
+  "p_<class>" (FLOAT32) per class, in class order. Cell layout (packed, little-endian): offset 0
+  label:int8, offset 1 + 4k p_<class_names[k]>:float32; cell_stride = 1 + 4C.
+- Speed map (speedmap/speed_map): one FLOAT32 field per commanded-speed layer, named by its range
+  "speed@LO-HI" (m/s, two decimals) so the map describes itself and s_max is the last HI; optionally
+  a UINT8 "ood" annotation field (values in stack/speedmap/ood.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+
+from stack.msgs.grid import grid_to_msg, msg_to_grid
+
+LABEL_FIELD = "label"
+PROB_PREFIX = "p_"
+LAYER_PREFIX = "speed@"
+OOD_FIELD = "ood"
+
+
+# ----- semantic grid ---------------------------------------------------------------------------------
+def class_names_of(field_names: Sequence[str]) -> list[str]:
+    """The class names of a semantic grid's "p_<class>" fields, in field order."""
+    return [name[len(PROB_PREFIX):] for name in field_names if name.startswith(PROB_PREFIX)]
+
+
+def semantic_grid_to_msg(labels: np.ndarray, probs: np.ndarray, class_names: Sequence[str],
+                         origin: tuple[float, float], resolution: float, stamp_ns: int = 0,
+                         frame_id: str = "odom") -> Grid:
+    """H×W int8 labels + C×H×W probabilities → foxglove.Grid."""
+    if probs.shape[0] != len(class_names) or probs.shape[1:] != labels.shape:
+        raise ValueError(f"probabilities {probs.shape} do not match labels {labels.shape} "
+                         f"and {len(class_names)} classes")
+    fields: dict[str, np.ndarray] = {LABEL_FIELD: labels.astype(np.int8, copy=False)}
+    for k, name in enumerate(class_names):
+        fields[PROB_PREFIX + name] = probs[k].astype(np.float32, copy=False)
+    return grid_to_msg(fields, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
+
+
+def msg_to_semantic_grid(msg: Grid) -> tuple[np.ndarray, np.ndarray, list[str], tuple[float, float], float]:
+    """foxglove.Grid → (labels H×W int8, probs C×H×W float32, class_names, origin, resolution)."""
+    fields, origin, resolution = msg_to_grid(msg)
+    if LABEL_FIELD not in fields:
+        raise ValueError(f"semantic grid has no '{LABEL_FIELD}' field (fields: {', '.join(fields)})")
+    class_names = class_names_of(list(fields))
+    labels = fields[LABEL_FIELD].astype(np.int8, copy=False)
+    if class_names:
+        probs = np.stack([fields[PROB_PREFIX + name].astype(np.float32, copy=False) for name in class_names])
+    else:
+        probs = np.zeros((0, *labels.shape), dtype=np.float32)
+    return labels, probs, class_names, origin, resolution
+
+
+def label_grid_to_msg(labels: np.ndarray, origin: tuple[float, float], resolution: float, frame_id: str = "world",
+                      stamp_ns: int = 0) -> Grid:
+    """H×W class indices alone (sim/truth_map: the world's ground truth, no probabilities) → foxglove.Grid."""
+    return grid_to_msg({LABEL_FIELD: np.asarray(labels, dtype=np.int8)}, origin, resolution, frame_id=frame_id,
+                       stamp_ns=stamp_ns)
+
+
+def msg_to_label_grid(msg: Grid) -> tuple[np.ndarray, tuple[float, float], float]:
+    """foxglove.Grid with a "label" field → (labels H×W int8, origin, resolution); ValueError without one."""
+    fields, origin, resolution = msg_to_grid(msg)
+    if LABEL_FIELD not in fields:
+        raise ValueError(f"grid has no '{LABEL_FIELD}' field (fields: {', '.join(fields)})")
+    return fields[LABEL_FIELD].astype(np.int8, copy=False), origin, resolution
+
+
+# ----- speed map -------------------------------------------------------------------------------------
+def layer_field_names(num_layers: int, s_max: float) -> list[str]:
+    """'speed@0.00-0.50' …: each layer's commanded-speed range, so the map describes itself."""
+    edges = np.linspace(0.0, s_max, num_layers + 1)
+    return [f"{LAYER_PREFIX}{lo:.2f}-{hi:.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def speed_layer_names(names: Sequence[str]) -> list[str]:
+    """The layer fields among a speed map's fields (others, e.g. 'ood', are annotations)."""
+    return [n for n in names if n.startswith(LAYER_PREFIX)]
+
+
+def parse_layer_fields(names: Sequence[str]) -> float:
+    """s_max from the layer field names written by layer_field_names (ValueError if there are none)."""
+    layers = speed_layer_names(names)
+    if not layers:
+        raise ValueError(f"fields {list(names)} have no speed-map layers 'speed@LO-HI'")
+    return float(layers[-1].split("-")[-1])
+
+
+def speed_map_to_msg(layers: np.ndarray, s_max: float, origin: tuple[float, float], resolution: float,
+                     ood: np.ndarray | None = None, stamp_ns: int = 0, frame_id: str = "odom") -> Grid:
+    """K×H×W risk-adjusted speeds (m/s) [+ H×W uint8 OOD annotation] → foxglove.Grid."""
+    fields: dict[str, np.ndarray] = {name: np.asarray(layers[k], dtype=np.float32)
+                                     for k, name in enumerate(layer_field_names(len(layers), s_max))}
+    if ood is not None:
+        fields[OOD_FIELD] = np.asarray(ood, dtype=np.uint8)
+    return grid_to_msg(fields, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
+
+
+def msg_to_speed_map(msg: Grid) -> tuple[np.ndarray, float, tuple[float, float], float, np.ndarray | None]:
+    """foxglove.Grid → (layers K×H×W float32, s_max, origin, resolution, ood H×W or None).
+
+    ValueError when the grid has no 'speed@LO-HI' layers (or is malformed, see msg_to_grid)."""
+    fields, origin, resolution = msg_to_grid(msg)
+    s_max = parse_layer_fields(list(fields))
+    layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32, copy=False)
+    return layers, s_max, origin, resolution, fields.get(OOD_FIELD)
