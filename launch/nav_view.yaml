@@ -6,7 +6,7 @@ include: nav.yaml
 description: navigation run, recorded, with the Foxglove bridge
 modules:
   - id: viewer
-    module: stack.record.foxglove_bridge
+    module: stack.foxglove.bridge
     params: foxglove/bridge.yaml
     required: false
     restart: on-failure

@@ -40,7 +40,7 @@ modules:
     params: mission.yaml
     depends_on: [control]
   - id: viewer                 # Foxglove bridge on ws://127.0.0.1:8765 (configs/foxglove/bushwhack_layout.json)
-    module: stack.record.foxglove_bridge
+    module: stack.foxglove.bridge
     params: foxglove/bridge.yaml
     required: false            # a viewer that dies never stops the stack
     restart: on-failure

@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "world": ("sim.world_cli:add_world", "generate test worlds, show what a world contains, measure the physics"),
     "experiment": ("stack.experiments.cli:add_experiment", "paper experiments (gridworld, nav)"),
     "demo": ("stack.experiments.demo:add_demo", "collect, train, navigate, report: the whole story"),
-    "view": ("stack.record.foxglove_bridge:add_view", "serve the live stack to Foxglove"),
+    "view": ("stack.foxglove.bridge:add_view", "serve the live stack to Foxglove"),
     "security": ("stack.security.cli:add_security", "identities, certificates, access-control policy, check"),
 }
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from stack.record.foxglove_layout import layout_for_log, layout_topics
+from stack.foxglove.layout import layout_for_log, layout_topics
 from stack.speedmap.model import SpeedModel, layer_speeds
 
 

@@ -22,13 +22,13 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
+from stack.foxglove.bridge import FoxgloveBridge
+from stack.foxglove.markers import GOAL_ENTITY, goal_marker
+from stack.foxglove.params import coerce_like, flatten, split_name
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for
 from stack.msgs.grid import msg_to_grid
 from stack.msgs.layers import semantic_grid_to_msg
-from stack.record.foxglove_bridge import FoxgloveBridge
-from stack.record.foxglove_markers import GOAL_ENTITY, goal_marker
-from stack.record.foxglove_params import coerce_like, flatten, split_name
 from stack.runtime.node import Node
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
@@ -174,7 +174,7 @@ class SimClockAndGoal(Node):
 
 def _spawn_bridge(spawn, robot: str) -> int:
     port = free_port()
-    spawn("stack.record.foxglove_bridge", "--robot", robot, "--port", str(port), "--set", "param_refresh_s=0.5")
+    spawn("stack.foxglove.bridge", "--robot", robot, "--port", str(port), "--set", "param_refresh_s=0.5")
     return port
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from stack.record.foxglove_protocols import choose, offered
+from stack.foxglove.protocols import choose, offered
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
 from tests.conftest import Spinning, wait_until

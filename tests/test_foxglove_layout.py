@@ -15,7 +15,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from stack.record.foxglove_layout import LAYOUT_PATH, build_layout, layout_topics, render
+from stack.foxglove.layout import LAYOUT_PATH, build_layout, layout_topics, render
 from stack.speedmap.model import SpeedModel
 from tests.conftest import free_port, wait_until
 from tests.test_foxglove_bridge import FoxgloveClient, class_from_schema
@@ -25,7 +25,7 @@ THREE_D_TYPES = {"foxglove.Grid", "foxglove.SceneUpdate", "foxglove.PoseInFrame"
 
 def test_layout_file_is_the_generated_one():
     assert LAYOUT_PATH.read_text() == render("warthog"), \
-        "configs/foxglove/bushwhack_layout.json is stale: run python -m stack.record.foxglove_layout"
+        "configs/foxglove/bushwhack_layout.json is stale: run python -m stack.foxglove.layout"
     layout = json.loads(LAYOUT_PATH.read_text())
     panels = {panel_id.split("!")[0] for panel_id in layout["configById"]}
     assert {"3D", "Plot", "RawMessages", "Parameters"} <= panels
@@ -66,7 +66,7 @@ def test_layout_opens_a_recorded_run_and_the_live_bridge_serves_the_same_topics(
     log = tmp_path / "run.mcap"
     port = free_port()
     rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={log}")
-    spawn("stack.record.foxglove_bridge", "--robot", robot, "--port", str(port))
+    spawn("stack.foxglove.bridge", "--robot", robot, "--port", str(port))
     spawn("sim.node", "--robot", robot, "--set", "mode=realtime", "--set", "perception=both",
           "--set", "start=[62.0, 30.0, 0.0]", "--set", "truth_map_period_s=1.0")
     spawn("stack.mapping.node", "--robot", robot, "--params", "mapping.yaml")
@@ -125,9 +125,9 @@ def _b64(data: bytes) -> str:
 
 
 def test_log_layout_picks_the_namespace_in_the_log_and_says_what_is_missing(tmp_path):
+    from stack.foxglove.layout import layout_for_log, panel_topics
     from stack.msgs import bushwhack_pb2 as bw
     from stack.msgs import encoding_for
-    from stack.record.foxglove_layout import layout_for_log, panel_topics
     from stack.record.writer import LogWriter
     from stack.runtime.wire import Header
 

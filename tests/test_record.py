@@ -13,7 +13,7 @@ from collections import defaultdict
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from stack.record.loadgen import RAW_ENCODING
+from stack.experiments.loadgen import RAW_ENCODING
 from stack.runtime.client import GraphClient
 from tests.conftest import wait_until
 
@@ -41,7 +41,7 @@ def test_file_from_running_nodes_reads_back_with_the_mcap_reader(robot, spawn, t
     rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={out}")
     assert _alive(robot, "recorder")
     talker = spawn("stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=20")
-    gen = spawn("stack.record.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "400",
+    gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "400",
                 "--grid-rate", "10", "--grid-kb", "50", "--raw-rate", "10", "--delay", "1.0")
     with GraphClient(robot) as c:
         assert wait_until(lambda: "control" in c.alive(0.3), 15, 0.1)
@@ -96,7 +96,7 @@ def test_include_exclude_patterns_and_split(robot, spawn, tmp_path):
     rec = spawn("stack.cli", "record", "sim/*", "mapping/*", "--exclude", "mapping/semantic_map", "-o", str(out),
                 "--robot", robot, "--split-duration", "0.6", "-q")
     assert _alive(robot, "recorder")
-    gen = spawn("stack.record.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "200",
+    gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "200",
                 "--grid-rate", "5", "--grid-kb", "5", "--raw-rate", "10", "--delay", "1.0")
     sent = json.loads(gen.communicate(timeout=30)[0].strip().splitlines()[-1])
     time.sleep(0.3)
@@ -131,7 +131,7 @@ def test_sigkill_leaves_a_file_that_recover_reads_back(robot, spawn, tmp_path):
     out = tmp_path / "killed.mcap"
     rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={out}", "--set", "flush_period_s=0.3")
     assert _alive(robot, "recorder")
-    gen = spawn("stack.record.loadgen", "--robot", robot, "--duration", "4", "--small-rate", "500",
+    gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "4", "--small-rate", "500",
                 "--grid-rate", "5", "--grid-kb", "20", "--delay", "0.2")
     assert wait_until(lambda: out.stat().st_size > 200_000, 15)
     time.sleep(1.0)

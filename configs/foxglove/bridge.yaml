@@ -1,4 +1,4 @@
-# Foxglove bridge (stack/record/foxglove_bridge.py, `bushwhack view`): the live stack in Foxglove.
+# Foxglove bridge (stack/foxglove/bridge.py, `bushwhack view`): the live stack in Foxglove.
 host: 127.0.0.1          # listen address: loopback = this machine only; 0.0.0.0 exposes it to the network
 port: 8765               # Foxglove's default; 0 = any free port (the bridge logs which)
 exclude: []              # topic patterns not relayed (recorder syntax: sim/lidar, */ack, bw/*/sim/*)

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         rec_cmd += ["--set", s]
     recorder = subprocess.Popen(rec_cmd, env=env, stderr=subprocess.PIPE, text=True)
     try:
-        gen = subprocess.Popen([sys.executable, "-m", "stack.record.loadgen", "--robot", robot,
+        gen = subprocess.Popen([sys.executable, "-m", "stack.experiments.loadgen", "--robot", robot,
                                 "--duration", str(args.duration), "--small-rate", str(args.small_rate),
                                 "--grid-rate", str(args.grid_rate), "--grid-kb", str(args.grid_kb),
                                 "--wait-for", "recorder", "--delay", "1.0"],

@@ -121,7 +121,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def _write_layout(log: Path) -> str | None:
     """The Foxglove layout fitted to the log's namespace (demo{seed}c, demo{seed}n{i}), beside it."""
-    from stack.record.foxglove_layout import write_layout_beside
+    from stack.foxglove.layout import write_layout_beside
     path = write_layout_beside(log)
     if path is None:
         _say(f"      no Foxglove layout for {log} (no Bushwhack topics in it?)")

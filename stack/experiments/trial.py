@@ -200,7 +200,7 @@ def run_trial(spec: TrialSpec) -> dict:
                          extra_sets=[*PATIENT_LOCKSTEP_SETS, *spec.extra_sets], log_dir=str(out / "launch"),
                          launch_file=spec.launch_file)
     if spec.record and Path(spec.record).exists():  # Foxglove: the layout for this trial's namespace
-        from stack.record.foxglove_layout import write_layout_beside
+        from stack.foxglove.layout import write_layout_beside
         write_layout_beside(spec.record)
     if res.get("ok") and res.get("lockstep_warnings"):
         res.update(ok=False, error=f"not a clean lockstep run: {res['lockstep_warnings'][0].strip()}")

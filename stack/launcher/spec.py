@@ -1,6 +1,6 @@
 """Launch files: parse, merge includes, validate everything before anything starts.
 
-A launch file is YAML (see stack/launcher/README_SECTION.md for the format). Every error names the
+A launch file is YAML (README "Launching the stack" describes the format). Every error names the
 file and line of the offending key and the reason, as a `stack.config.ConfigError`.
 """
 

@@ -318,7 +318,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_layout(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from stack.record.foxglove_layout import format_fit, write_log_layout
+    from stack.foxglove.layout import format_fit, write_log_layout
     output = args.output or str(Path(args.log).with_suffix(".layout.json"))
     try:
         report = write_log_layout(args.log, output, args.robot)

@@ -45,7 +45,7 @@ PATH_PATTERN = re.compile(r"^(\*\*|\*|@?[A-Za-z0-9_\-]+)(/(\*\*|\*|@?[A-Za-z0-9_
 ENTRY_ROLES = {
     "sim.node": "sim", "stack.mapping.node": "mapping", "stack.speedmap.node": "speedmap",
     "stack.control.node": "control", "stack.control.mission_node": "mission",
-    "stack.record.recorder": "recorder", "stack.record.foxglove_bridge": "viewer", "stack.record.player": "player",
+    "stack.record.recorder": "recorder", "stack.foxglove.bridge": "viewer", "stack.record.player": "player",
 }
 # What each role reads (its subscriptions); roles not listed (recorder, viewer, player, operator, and
 # modules the catalog does not know) may subscribe to the whole namespace.

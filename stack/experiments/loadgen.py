@@ -1,4 +1,4 @@
-"""A load generator for the recorder benchmark and tests (`python -m stack.record.loadgen`).
+"""A load generator for the recorder benchmark and tests (`python -m stack.experiments.loadgen`).
 
 Publishes, paced by the wall clock, small bushwhack.SpeedSample messages on sim/speed, large
 foxglove.Grid messages on mapping/semantic_map and, optionally, raw payloads of an unknown type;

@@ -7,14 +7,14 @@ first time its key is heard, one per topic: in the type the topic catalog gives 
 type heard); a message in another encoding is not relayed (reported once per key and encoding), so
 a stray publisher can neither multiply the channels nor flip a topic's type under the viewer.
 Every Foxglove-family viewer connects: the public port negotiates `foxglove.websocket.v1` as well
-as the SDK's own `foxglove.sdk.v1`/`v1.1` (foxglove_protocols.ProtocolFront). The sim clock is
+as the SDK's own `foxglove.sdk.v1`/`v1.1` (stack.foxglove.protocols.ProtocolFront). The sim clock is
 broadcast as the server time (Foxglove's timeline follows sim time in lockstep); every node's
 parameters are listed and settable from Foxglove's parameter panel through the runtime's parameter
 service; the mission goal is added as a scene entity (`bw/<robot>/<bridge>/goal_marker`, published
 on Zenoh too, so the recorder keeps it).
 
     bushwhack view [--robot R] [--host 127.0.0.1] [--port 8765]
-    python -m stack.record.foxglove_bridge [--robot R] [--host H] [--port P] [--set name=value ...]
+    python -m stack.foxglove.bridge [--robot R] [--host H] [--port P] [--set name=value ...]
 
 The SDK serves clients on threads of its own; parameter queries run on the ParamRelay thread, so
 the node's worker only hands bytes to the SDK and never waits on the network.
@@ -35,12 +35,12 @@ from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from google.protobuf.message import DecodeError, Message
 
 from stack.config import ConfigError
+from stack.foxglove.markers import goal_marker
+from stack.foxglove.params import ParamRelay
+from stack.foxglove.protocols import PREFERENCE, ProtocolFront
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for, file_descriptor_set, message_class, type_from_encoding
 from stack.msgs.catalog import lookup_topic, split_key
-from stack.record.foxglove_markers import goal_marker
-from stack.record.foxglove_params import ParamRelay
-from stack.record.foxglove_protocols import PREFERENCE, ProtocolFront
 from stack.record.patterns import TopicFilter
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
@@ -344,7 +344,7 @@ def _node_argv(args: argparse.Namespace, rest: Sequence[str] = ()) -> list[str]:
 def run_view(args: argparse.Namespace) -> int:
     """`bushwhack view`: serve until Ctrl-C (or write the layout for the namespace and exit)."""
     if args.write_layout:
-        from stack.record.foxglove_layout import write_layout
+        from stack.foxglove.layout import write_layout
 
         path = write_layout(args.write_layout, args.robot or "warthog")
         print(f"layout for robot '{args.robot or 'warthog'}' written to {path}")
@@ -374,7 +374,7 @@ def add_view(subparsers: argparse._SubParsersAction) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m stack.record.foxglove_bridge`: the node flags of every module plus --host/--port."""
+    """`python -m stack.foxglove.bridge`: the node flags of every module plus --host/--port."""
     ap = argparse.ArgumentParser(add_help=False)
     ap.add_argument("--host")
     ap.add_argument("--port", type=int)

@@ -5,7 +5,7 @@ them, so the same layout opens a recorded log and a live run. The file is genera
 (a test fails when it is stale); for another robot namespace write your own copy:
 
     bushwhack view --robot other --write-layout other_layout.json
-    python -m stack.record.foxglove_layout --robot other -o other_layout.json
+    python -m stack.foxglove.layout --robot other -o other_layout.json
     bushwhack log layout logs/demo/nav_corridor.mcap -o nav_corridor.layout.json   # fitted to a log
 
 `bushwhack demo` and the benchmark run each stack in a namespace of its own (`demo0n0`, `nav3`), so
@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 from stack.config import CONFIG_DIR, load_yaml
+from stack.foxglove.bridge import GOAL_MARKER_TOPIC, FoxgloveBridge
 from stack.msgs.catalog import key_expr
 from stack.msgs.layers import layer_field_names
-from stack.record.foxglove_bridge import GOAL_MARKER_TOPIC, FoxgloveBridge
 
 LAYOUT_PATH = CONFIG_DIR / "foxglove" / "bushwhack_layout.json"
 SLOW_RGBA, FAST_RGBA = "#d7301fff", "#1a9850ff"   # speed map: red = 0 m/s (and unknown), green = s_max
@@ -243,7 +243,7 @@ def write_layout(path: str | Path = LAYOUT_PATH, robot: str = "warthog") -> Path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m stack.record.foxglove_layout",
+    ap = argparse.ArgumentParser(prog="python -m stack.foxglove.layout",
                                  description="write the Foxglove layout for a robot namespace")
     ap.add_argument("--robot", default="warthog")
     ap.add_argument("-o", "--output", default=str(LAYOUT_PATH))
