@@ -2,64 +2,13 @@
 
 from __future__ import annotations
 
-import time
-
-import numpy as np
-
 from stack.config import load_vehicle_geometry
-from stack.control.dynamics import integrate_exact
 from stack.control.mission_node import MissionNode
 from stack.control.node import ControllerNode
 from stack.msgs import bushwhack_pb2 as bw
-from stack.msgs.geometry import pose_msg
-from stack.msgs.grid import grid_to_msg
-from stack.msgs.layers import layer_field_names
 from stack.runtime.client import GraphClient
-from stack.runtime.node import Node
 from tests.conftest import Spinning, wait_until
-
-
-class KinematicSim(Node):
-    """Integrates the wheel commands with the diff-drive model and publishes the pose at 50 Hz."""
-
-    module = "sim"
-
-    def setup(self) -> None:
-        self.state = np.zeros(3)
-        self.wheels = (0.0, 0.0)
-        self.max_wheel = 0.0
-        self.publishing = True
-        self.geometry = load_vehicle_geometry()
-        self.odom = self.publisher("odom")
-        self.truth = self.publisher("ground_truth")
-        self.subscribe("control/wheel_cmd", self.on_cmd)
-        self.every(0.02, self.step)
-
-    def on_cmd(self, msg: bw.WheelCommand, _) -> None:
-        self.wheels = (msg.left, msg.right)
-        self.max_wheel = max(self.max_wheel, abs(msg.left), abs(msg.right))
-
-    def step(self) -> None:
-        self.state = integrate_exact(self.state, self.wheels, 0.02, self.geometry)
-        if self.publishing:
-            stamp = self.now_ns()
-            self.odom.publish(pose_msg(*self.state, "odom", stamp), stamp)
-            self.truth.publish(pose_msg(*self.state, "world", stamp), stamp)
-
-
-class DirtMap(Node):
-    module = "speedmap"
-
-    def setup(self) -> None:
-        self.pub = self.publisher("speed_map")
-        self.every(0.2, self.publish)
-
-    def publish(self) -> None:
-        names = layer_field_names(10, 5.0)
-        layer_speeds = (np.arange(10) + 0.5) * 0.5 * 0.9
-        fields = {n: np.full((100, 100), v, np.float32) for n, v in zip(names, layer_speeds)}
-        stamp = self.now_ns()
-        self.pub.publish(grid_to_msg(fields, (-20.0, -20.0), 0.4, "odom", stamp), stamp)
+from tests.fakes import DirtMap, KinematicSim
 
 
 def test_closed_loop_reaches_goal_then_stale_pose_stops(robot):
@@ -84,10 +33,9 @@ def test_closed_loop_reaches_goal_then_stale_pose_stops(robot):
         with GraphClient(robot) as c:
             assert c.call("mission", "goal", {"goals": [[-6.0, 8.0]]})["ok"]
         assert wait_until(lambda: states[-1].state == "driving", 5)
-        sim.publishing = False
-        t0 = time.monotonic()
-        assert wait_until(lambda: states[-1].state == "stale_pose", 3), states[-1]
-        assert time.monotonic() - t0 < 1.5 and "timeout" in states[-1].reason
+        sim.publishing = False  # (how soon it stops is tested on simulated time in test_control_mppi.py)
+        assert wait_until(lambda: states[-1].state == "stale_pose", 10), states[-1]
+        assert "(timeout 0.50 s)" in states[-1].reason  # configs/mppi.yaml stale.pose_timeout
         assert wait_until(lambda: sim.wheels == (0.0, 0.0), 2)
 
 

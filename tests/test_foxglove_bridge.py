@@ -1,25 +1,19 @@
 """The Foxglove bridge over real Zenoh and a real WebSocket: what Foxglove sees of a live stack.
 
-FoxgloveClient below is a small client of the Foxglove WebSocket protocol (serverInfo, advertise,
+FoxgloveClient (tests/fakes.py) is a small client of the Foxglove WebSocket protocol (serverInfo, advertise,
 subscribe, binary message/time frames, parameters, status), decoding every payload with classes
 built from the advertised schema alone — as Foxglove does, without the stack's generated code.
 """
 
 from __future__ import annotations
 
-import base64
-import contextlib
-import itertools
 import json
-import struct
-import threading
 import time
 from typing import Any
 
 import numpy as np
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from websockets.exceptions import ConnectionClosed, InvalidStatus
-from websockets.sync.client import ClientConnection, connect
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
 from websockets.typing import Subprotocol
 
 from stack.foxglove.bridge import FoxgloveBridge
@@ -28,126 +22,11 @@ from stack.foxglove.params import coerce_like, flatten, split_name
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for
 from stack.msgs.grid import msg_to_grid
-from stack.msgs.layers import semantic_grid_to_msg
 from stack.runtime.node import Node
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
-from tests.conftest import Spinning, free_port, wait_until
-
-SUBPROTOCOLS = [Subprotocol("foxglove.sdk.v1"), Subprotocol("foxglove.websocket.v1")]
-OP_MESSAGE_DATA, OP_TIME = 0x01, 0x02
-
-
-def class_from_schema(schema_name: str, schema_b64: str) -> type:
-    """A message class from an advertised protobuf schema (base64 FileDescriptorSet), in a pool of its own."""
-    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
-    pool = descriptor_pool.DescriptorPool()
-    for file in fds.file:
-        pool.Add(file)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
-
-
-class FoxgloveClient:
-    """Connects, records advertisements, decodes subscribed messages and time, gets/sets parameters."""
-
-    def __init__(self, port: int, timeout_s: float = 40.0):
-        self._exit = contextlib.ExitStack()
-        self.ws = self._exit.enter_context(self._connect(port, timeout_s))
-        self.server_info: dict | None = None
-        self.channels: dict[int, dict] = {}
-        self.classes: dict[int, type] = {}
-        self.subscriptions: dict[int, int] = {}  # subscription id → channel id
-        self.messages: dict[str, list[tuple[int, Any]]] = {}  # topic → [(log time, decoded)]
-        self.times: list[int] = []
-        self.params: dict[str, Any] = {}
-        self.statuses: list[dict] = []
-        self._ids = itertools.count(1)
-        self._lock = threading.Lock()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    @staticmethod
-    def _connect(port: int, timeout_s: float) -> ClientConnection:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                return connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, open_timeout=2, proxy=None)
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.1)
-
-    def close(self) -> None:
-        self._exit.close()
-        self._reader.join(5)
-
-    def __enter__(self) -> FoxgloveClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # ----- receiving ----------------------------------------------------------------------------------
-    def _read(self) -> None:
-        while True:
-            try:
-                frame = self.ws.recv()
-            except ConnectionClosed:
-                return
-            if isinstance(frame, str):
-                self._on_json(json.loads(frame))
-            else:
-                self._on_binary(frame)
-
-    def _on_json(self, msg: dict) -> None:
-        op = msg["op"]
-        with self._lock:
-            if op == "serverInfo":
-                self.server_info = msg
-            elif op == "advertise":
-                for channel in msg["channels"]:
-                    self.channels[channel["id"]] = channel
-            elif op == "parameterValues":
-                self.params.update({p["name"]: p.get("value") for p in msg["parameters"]})
-            elif op == "status":
-                self.statuses.append(msg)
-
-    def _on_binary(self, frame: bytes) -> None:
-        if frame[0] == OP_TIME:
-            self.times.append(struct.unpack_from("<Q", frame, 1)[0])
-        elif frame[0] == OP_MESSAGE_DATA:
-            sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
-            channel_id = self.subscriptions[sub_id]
-            msg = self.classes[channel_id].FromString(frame[13:])
-            with self._lock:
-                self.messages.setdefault(self.channels[channel_id]["topic"], []).append((log_time, msg))
-
-    # ----- asking ---------------------------------------------------------------------------------------
-    def channel(self, topic: str) -> dict | None:
-        with self._lock:
-            return next((c for c in self.channels.values() if c["topic"] == topic), None)
-
-    def subscribe(self, topic: str) -> None:
-        channel = self.channel(topic)
-        assert channel is not None, f"{topic} not advertised"
-        self.classes[channel["id"]] = class_from_schema(channel["schemaName"], channel["schema"])
-        sub_id = next(self._ids)
-        self.subscriptions[sub_id] = channel["id"]
-        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": channel["id"]}]}))
-
-    def received(self, topic: str) -> list[tuple[int, Any]]:
-        with self._lock:
-            return list(self.messages.get(topic, []))
-
-    def get_parameters(self, names: list[str] | None = None) -> None:
-        self.ws.send(json.dumps({"op": "getParameters", "parameterNames": names or [], "id": f"get{next(self._ids)}"}))
-
-    def subscribe_parameter_updates(self, names: list[str]) -> None:
-        self.ws.send(json.dumps({"op": "subscribeParameterUpdates", "parameterNames": names}))
-
-    def set_parameters(self, values: dict[str, Any]) -> None:
-        params = [{"name": n, "value": v} for n, v in values.items()]
-        self.ws.send(json.dumps({"op": "setParameters", "parameters": params, "id": f"set{next(self._ids)}"}))
+from tests.conftest import Spinning, wait_until
+from tests.fakes import FoxgloveClient, RepeatingMapping, spawn_bridge
 
 
 class SimClockAndGoal(Node):
@@ -172,14 +51,8 @@ class SimClockAndGoal(Node):
             self.goal_pub.publish(self.goal, stamp)
 
 
-def _spawn_bridge(spawn, robot: str) -> int:
-    port = free_port()
-    spawn("stack.foxglove.bridge", "--robot", robot, "--port", str(port), "--set", "param_refresh_s=0.5")
-    return port
-
-
 def test_live_topics_arrive_with_loadable_schemas_and_the_timeline_follows_the_sim_clock(robot, spawn):
-    port = _spawn_bridge(spawn, robot)
+    port = spawn_bridge(spawn, robot)
     spawn("stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=50", "--set", "left=0.75")
     cmd_topic = f"bw/{robot}/control/wheel_cmd"
     with FoxgloveClient(port) as client:
@@ -222,25 +95,6 @@ def test_live_topics_arrive_with_loadable_schemas_and_the_timeline_follows_the_s
             assert sim_range[0] < log_time < sim_range[1]
 
 
-class FakeMapping(Node):
-    """Publishes one semantic map (half dirt, half vegetation, an unknown corner) five times a second."""
-
-    module = "mapping"
-
-    def setup(self) -> None:
-        self.labels = np.zeros((20, 30), dtype=np.int8)
-        self.labels[:, 15:] = 1
-        self.labels[:3, :3] = -1
-        self.grid_pub = self.publisher("semantic_map")
-        self.every(0.2, self.publish)
-
-    def publish(self) -> None:
-        probs = np.stack([(self.labels == 0), (self.labels == 1)]).astype(np.float32)
-        stamp = self.now_ns()
-        self.grid_pub.publish(semantic_grid_to_msg(self.labels, probs, ["dirt", "vegetation"], (-6.0, -4.0), 0.4,
-                                                   stamp_ns=stamp), stamp)
-
-
 def _layers(grid_msg: Any) -> np.ndarray:
     return np.stack(list(msg_to_grid(grid_msg)[0].values()))
 
@@ -250,8 +104,8 @@ def test_setting_beta_from_the_parameter_panel_changes_the_speed_map(robot, spaw
     SpeedModel(["dirt", "vegetation"], seed=1).save(model_path)
     speedmap = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.0, "alpha": 0.1})
     map_topic, event_topic = f"bw/{robot}/speedmap/speed_map", f"bw/{robot}/speedmap/param_event"
-    with Spinning(speedmap, FakeMapping(robot=robot)):
-        port = _spawn_bridge(spawn, robot)
+    with Spinning(speedmap, RepeatingMapping(robot=robot)):
+        port = spawn_bridge(spawn, robot)
         with FoxgloveClient(port) as client:
             assert wait_until(lambda: client.channel(map_topic), 15)
             client.subscribe(map_topic)
@@ -343,7 +197,7 @@ class RawTalker(Node):
 
 
 def test_one_channel_per_topic_whatever_encodings_arrive_and_v1_v1_1_clients_connect(robot, spawn):
-    port = _spawn_bridge(spawn, robot)
+    port = spawn_bridge(spawn, robot)
     speed, custom = f"bw/{robot}/sim/speed", f"bw/{robot}/stray/custom"
     sample, cmd = bw.SpeedSample(commanded_speed=2.0).SerializeToString(), bw.WheelCommand(left=1).SerializeToString()
     first = [RawTalker("sim/speed", encoding_for("bushwhack.SpeedSample"), sample, "right", robot=robot),

@@ -25,7 +25,7 @@ from stack.foxglove.protocols import choose, offered
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
 from tests.conftest import Spinning, wait_until
-from tests.test_foxglove_bridge import FakeMapping, _spawn_bridge
+from tests.fakes import RepeatingMapping, spawn_bridge
 
 CLIENT_DIR = Path(__file__).parent / "foxglove_client"
 INSTALL_DIR = Path(__file__).parent.parent / "build" / "foxglove-npm-client"
@@ -86,8 +86,8 @@ def test_npm_clients_with_each_subprotocol_decode_a_grid_and_set_beta(robot, spa
     SpeedModel(["dirt", "vegetation"], seed=1).save(model_path)
     speedmap = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.0, "alpha": 0.1})
     map_topic = f"bw/{robot}/speedmap/speed_map"
-    with Spinning(speedmap, FakeMapping(robot=robot)):
-        port = _spawn_bridge(spawn, robot)
+    with Spinning(speedmap, RepeatingMapping(robot=robot)):
+        port = spawn_bridge(spawn, robot)
         assert wait_until(lambda: _listening(port), 20, 0.1)
         for subprotocol, negotiated, beta in (("default", "foxglove.websocket.v1", 1.0),
                                               ("foxglove.sdk.v1", "foxglove.sdk.v1", 0.5),

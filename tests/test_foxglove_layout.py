@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from stack.foxglove.layout import LAYOUT_PATH, build_layout, layout_topics, render
 from stack.speedmap.model import SpeedModel
 from tests.conftest import free_port, wait_until
-from tests.test_foxglove_bridge import FoxgloveClient, class_from_schema
+from tests.fakes import FoxgloveClient, class_from_schema
 
 THREE_D_TYPES = {"foxglove.Grid", "foxglove.SceneUpdate", "foxglove.PoseInFrame", "foxglove.PointCloud"}
 

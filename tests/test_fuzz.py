@@ -28,7 +28,7 @@ from stack.runtime.wire import pack_header
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
 from tests.conftest import Spinning, wait_until
-from tests.test_control_nodes import KinematicSim
+from tests.fakes import TruthSim
 
 DOUBLES = [math.nan, math.inf, -math.inf, 1e30, -1e300, 5e-324, 0.0, 1.0]
 INTS = {FD.TYPE_INT64: [2**63 - 1, -2**63, 0, 1 << 40], FD.TYPE_SINT64: [2**63 - 1, -2**63],
@@ -119,26 +119,6 @@ class Fuzzer:
             self.put(key, good, enc, pack_header(0, 1 << 60, rng.randrange(1 << 32)))        # impossible seq
         for msg in extra:
             self.put(key, msg.SerializeToString(), enc, self.header(key))
-
-
-class TruthSim(KinematicSim):
-    """The kinematic stand-in plus an all-dirt truth map, so the real mapping and speed map run."""
-
-    def setup(self) -> None:
-        super().setup()
-        self.truth_map = self.publisher("truth_map")
-        self.every(0.5, self.publish_truth)
-
-    def on_cmd(self, msg: bw.WheelCommand, info) -> None:
-        if math.isfinite(msg.left) and math.isfinite(msg.right):  # the real simulator clamps; so does this one
-            limit = self.geometry.max_wheel_speed
-            super().on_cmd(bw.WheelCommand(left=float(np.clip(msg.left, -limit, limit)),
-                                           right=float(np.clip(msg.right, -limit, limit))), info)
-
-    def publish_truth(self) -> None:
-        stamp = self.now_ns()
-        self.truth_map.publish(grid_to_msg({"label": np.zeros((200, 200), np.int8)}, (-40.0, -40.0), 0.4, "world",
-                                           stamp), stamp)
 
 
 def _run_fuzz(robot: str, tmp_path, per_case: int, seed: int) -> None:

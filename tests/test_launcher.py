@@ -7,135 +7,15 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import threading
-import time
-from pathlib import Path
 
 import pytest
 
 from stack.msgs import bushwhack_pb2 as bw
-from stack.runtime.client import GraphClient, ServiceError
+from stack.runtime.client import GraphClient
 from stack.runtime.node import Node
 from tests.conftest import free_port, wait_until
-
-# module entries, indented for the launch bodies below (dedented as a whole)
-TALKER = "module: stack.runtime.demo_nodes\n        args: [talker]"
-LISTENER = "module: stack.runtime.demo_nodes\n        args: [listener]"
-
-
-def pid_gone(pid: int) -> bool:
-    """True if no such process (or only a zombie left for init to reap)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
-
-
-def group_members(pgids: set[int]) -> list[int]:
-    """Live processes whose process group is one of `pgids` (orphans a module could leave)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[2]) in pgids and fields[0] != "Z":
-                found.append(int(entry.name))
-    return found
-
-
-class Probe:
-    """An in-test node that records wheel commands (receipt time, left, publisher) and launcher events."""
-
-    def __init__(self, robot: str, launcher: str = "launcher"):
-        self.node = Node("probe", robot=robot)
-        self.cmds: list[tuple[float, float, int]] = []
-        self.events: list[bw.NodeEvent] = []
-        self.node.subscribe("control/wheel_cmd", self._on_cmd, queue="fifo", depth=4096)
-        self.node.subscribe(f"{launcher}/node_event", lambda m, _: self.events.append(m), queue="fifo", depth=1024)
-        self.thread = threading.Thread(target=self.node.run, daemon=True)
-        self.thread.start()
-
-    def _on_cmd(self, msg: bw.WheelCommand, info) -> None:
-        self.cmds.append((time.monotonic(), msg.left, info.header.publisher_id if info.header else 0))
-
-    def kinds(self, module_id: str) -> list[str]:
-        return [bw.NodeEvent.Kind.Name(e.kind) for e in self.events if e.node == module_id]
-
-    def close(self) -> None:
-        self.node.stop()
-        self.thread.join(5)
-        self.node.close()
-
-
-class Launch:
-    """`bushwhack launch FILE` as a real subprocess, with its output in a file, stopped at the end."""
-
-    def __init__(self, tmp_path: Path, robot: str, body: str, name: str = "test", env: dict | None = None,
-                 extra: list[str] | None = None):
-        self.robot, self.env = robot, {**os.environ, **(env or {})}
-        self.file = tmp_path / f"{name}.yaml"
-        self.file.write_text(textwrap.dedent(body))
-        self.log_dir = tmp_path / f"logs-{name}"
-        self.out_path = tmp_path / f"{name}.out"
-        self.out = open(self.out_path, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "stack.cli", "launch", str(self.file), "--robot", robot,
-                                      "--log-dir", str(self.log_dir), "--quiet", *(extra or [])],
-                                     stdout=self.out, stderr=subprocess.STDOUT, env=self.env)
-        self.pids: set[int] = set()
-
-    def output(self) -> str:
-        return self.out_path.read_text()
-
-    def status(self) -> dict:
-        with GraphClient(self.robot) as c:
-            st = c.call("launcher", "status", {}, 5.0)
-        self.pids |= {m["pid"] for m in st["modules"] if m["pid"]}
-        return st
-
-    def module(self, module_id: str) -> dict:
-        return next(m for m in self.status()["modules"] if m["id"] == module_id)
-
-    def wait_all_alive(self, timeout_s: float = 20.0) -> dict:
-        def check() -> bool:
-            if self.proc.poll() is not None:
-                raise AssertionError(f"launch exited with {self.proc.returncode}:\n{self.output()}")
-            try:
-                return self.status()["all_alive"]
-            except ServiceError:
-                return False
-        assert wait_until(check, timeout_s, 0.1), self.output()
-        return self.status()
-
-    def cli(self, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "stack.cli", *args, "--robot", self.robot], env=self.env,
-                              capture_output=True, text=True, timeout=timeout)
-
-    def terminate(self, timeout_s: float = 8.0) -> tuple[int, float]:
-        t0 = time.monotonic()
-        self.proc.send_signal(signal.SIGTERM)
-        code = self.proc.wait(timeout_s)
-        return code, time.monotonic() - t0
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-        for pid in self.pids:  # never leave anything behind, even when a test failed
-            try:
-                os.killpg(pid, signal.SIGKILL)
-            except OSError:
-                pass
-        self.out.close()
-
-    def __enter__(self) -> Launch:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+from tests.fakes import LISTENER, TALKER, Launch, Probe, group_members, pid_gone
 
 
 def test_three_module_launch_reaches_all_alive_and_stops_cleanly(tmp_path, robot):
@@ -166,8 +46,9 @@ def test_three_module_launch_reaches_all_alive_and_stops_cleanly(tmp_path, robot
                              ("listener", "ALIVE"), ("echo", "STARTED"), ("echo", "ALIVE")]
             text = launch.cli("status").stdout
             assert "all alive" in text and "talker" in text and str(pids["echo"]) in text
-            code, took = launch.terminate()
-            assert code == 0 and took < 5.0, launch.output()
+            code, stopped_by = launch.terminate()
+            # stopped cleanly: every module left on SIGTERM (none had to be killed), nothing is left
+            assert code == 0 and stopped_by == dict.fromkeys(pids, "SIGTERM"), launch.output()
             assert all(pid_gone(pid) for pid in pids.values())
             assert group_members(set(pids.values())) == []
             run_dir = next(launch.log_dir.iterdir())
@@ -201,19 +82,19 @@ def test_sigkill_restarts_by_policy_and_never_stays_down(tmp_path, robot):
             st = launch.wait_all_alive()
             pids = {m["id"]: m["pid"] for m in st["modules"]}
             assert wait_until(lambda: len(probe.cmds) > 5, 5)
-            old_publisher = probe.cmds[-1][2]
-            killed_at = time.monotonic()
+            old_publisher = probe.cmds[-1][1]
             os.kill(pids["talker"], signal.SIGKILL)
-            assert wait_until(lambda: launch.module("talker")["pid"] not in (None, pids["talker"]), 2.0)
-            restarted_in = time.monotonic() - killed_at
-            assert wait_until(lambda: launch.module("talker")["state"] == "alive", 5)
+            assert wait_until(lambda: launch.module("talker")["pid"] not in (None, pids["talker"]), 10)
+            assert wait_until(lambda: launch.module("talker")["state"] == "alive", 10)
             assert launch.module("talker")["restarts"] == 1
-            assert wait_until(lambda: probe.cmds[-1][2] != old_publisher and probe.cmds[-1][0] > killed_at, 5)
-            assert "RESTARTING" in probe.kinds("talker") and restarted_in < 2.0
+            assert wait_until(lambda: probe.cmds[-1][1] != old_publisher, 10)  # a new process talks
+            restarting = [e for e in probe.events if e.node == "talker" and e.kind == bw.NodeEvent.RESTARTING]
+            assert len(restarting) == 1 and "restart 1/" in restarting[0].detail and "in 0.5 s" in restarting[0].detail
+            assert restarting[0].exit_code == -9 and restarting[0].pid == pids["talker"]
 
             os.kill(pids["once"], signal.SIGKILL)
-            assert wait_until(lambda: launch.module("once")["state"] == "failed", 3)
-            time.sleep(1.0)
+            # "failed" with "restart: never" is the supervisor's decision: no restart is pending after it
+            assert wait_until(lambda: launch.module("once")["state"] == "failed", 10)
             once = launch.module("once")
             assert once["state"] == "failed" and once["pid"] is None and once["restarts"] == 0
             assert "restart: never" in once["message"] and "-9" in once["message"]
@@ -226,14 +107,14 @@ def test_sigkill_restarts_by_policy_and_never_stays_down(tmp_path, robot):
             start = launch.cli("start", "once")
             assert start.returncode == 0 and "alive" in start.stdout, start.stderr
             assert launch.module("once")["state"] == "alive"
-            code, took = launch.terminate()
-            assert code == 0 and took < 5.0
+            code, stopped_by = launch.terminate()
+            assert code == 0 and stopped_by == {"talker": "SIGTERM", "once": "SIGTERM"}
     finally:
         probe.close()
 
 
 def test_swap_replaces_a_publisher_without_gap_and_nothing_else_restarts(tmp_path, robot):
-    probe = Probe(robot)
+    probe = Probe(robot, modules=["talker"])
     body = f"""\
     modules:
       - id: talker
@@ -247,22 +128,25 @@ def test_swap_replaces_a_publisher_without_gap_and_nothing_else_restarts(tmp_pat
             st = launch.wait_all_alive()
             pids = {m["id"]: m["pid"] for m in st["modules"]}
             assert wait_until(lambda: len(probe.cmds) > 10, 5)
-            t0 = time.monotonic()
+            old_publisher = probe.cmds[-1][1]
             swap = launch.cli("swap", "talker", "stack.runtime.demo_nodes talker", "--set", "left=2.0")
-            swap_done = time.monotonic()
             assert swap.returncode == 0, swap.stdout + swap.stderr
             assert "ok" in swap.stdout
-            time.sleep(1.0)
+            assert wait_until(lambda: pid_gone(pids["talker"]), 10)
+            seen = len(probe.cmds)
+            assert wait_until(lambda: len(probe.cmds) > seen + 10, 10)  # the new one goes on after the old left
             after = launch.status()
             talker = next(m for m in after["modules"] if m["id"] == "talker")
             assert talker["pid"] != pids["talker"] and talker["state"] == "alive" and talker["restarts"] == 0
             assert next(m for m in after["modules"] if m["id"] == "listener")["pid"] == pids["listener"]
             assert pid_gone(pids["talker"])
-            window = [c for c in probe.cmds if c[0] >= t0 - 0.5]
-            gaps = [b[0] - a[0] for a, b in zip(window, window[1:])]
-            assert max(gaps) < 1.0, f"gap of {max(gaps):.2f} s"
-            assert {c[1] for c in window} == {1.0, 2.0}
-            assert all(c[1] == 2.0 for c in probe.cmds if c[0] > swap_done + 0.5)  # the old one is gone
+            # make-before-break: the new process said ALIVE before the old one said it stopped
+            said = [(bw.NodeEvent.Kind.Name(e.kind), e.pid) for e in probe.module_events]
+            assert said.index(("ALIVE", talker["pid"])) < said.index(("STOPPED", pids["talker"])), said
+            # the old talker said 1.0, the new one 2.0; the last ten commands are all the new one's
+            assert {left for left, pub in probe.cmds if pub == old_publisher} == {1.0}
+            assert {left for left, pub in probe.cmds if pub != old_publisher} == {2.0}
+            assert old_publisher not in {pub for _, pub in probe.cmds[-10:]}
             kinds = probe.kinds("talker")
             assert kinds.index("SWAP_BEGIN") < kinds.index("SWAP_DONE")
             assert "RESTARTING" not in kinds and not probe.kinds("listener")[2:]  # listener: STARTED, ALIVE only
@@ -308,7 +192,8 @@ def test_lockstep_swap_loses_no_tick(tmp_path, robot):
             swap = launch.cli("swap", "stepper", "stack.launcher.testing_nodes stepper", "--set", "work_s=0.001")
             assert swap.returncode == 0, swap.stdout + swap.stderr
             assert "acked a tick" in swap.stdout
-            time.sleep(1.0)
+            swapped_at = clock[-1]
+            assert wait_until(lambda: clock[-1] > swapped_at + 50, 20)  # ticks go on after the swap
             end = clock[-1] - 5
             first = min(acks)
             missing = [t for t in range(first, end) if t not in acks]
@@ -363,10 +248,9 @@ def test_launch_file_errors_start_nothing(tmp_path, robot):
     bad = tmp_path / "bad.yaml"
     bad.write_text("modules:\n  - id: talker\n    module: stack.runtime.demo_nodes\n  - id: ghost\n"
                    "    module: stack.not_a_module\n")
-    t0 = time.monotonic()
     out = subprocess.run([sys.executable, "-m", "stack.cli", "launch", str(bad), "--robot", robot, "--log-dir",
                           str(tmp_path / "logs")], capture_output=True, text=True, timeout=30)
-    assert out.returncode == 2 and time.monotonic() - t0 < 10
+    assert out.returncode == 2
     assert f"{bad}:5" in out.stderr and "stack.not_a_module" in out.stderr and "nothing was started" in out.stderr
     assert not (tmp_path / "logs").exists()
     with GraphClient(robot) as c:

@@ -10,16 +10,8 @@ import numpy as np
 from stack.mapping.node import MappingNode
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg
 from stack.msgs.layers import msg_to_semantic_grid
-from stack.runtime.node import Node
 from tests.conftest import wait_until
-
-
-class FakeSim(Node):
-    module = "sim"
-
-    def setup(self) -> None:
-        self.odom = self.publisher("odom")
-        self.lidar = self.publisher("lidar")
+from tests.fakes import FakeSim
 
 
 def _ground_scan(label_left: int, label_right: int) -> tuple[np.ndarray, np.ndarray]:

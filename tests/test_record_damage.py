@@ -23,7 +23,7 @@ from stack.record.scan import walk
 from stack.record.verify import verify
 from stack.record.writer import LogWriter, WriterOptions
 from stack.runtime.wire import Header
-from tests.test_record_replay import write_synthetic_log
+from tests.fakes import write_synthetic_log
 
 
 @pytest.fixture(scope="module")

@@ -13,64 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from stack.msgs import bushwhack_pb2 as bw
-from stack.msgs import encoding_for
-from stack.msgs.grid import grid_to_msg
-from stack.record.writer import LogWriter
 from stack.runtime.client import GraphClient
-from stack.runtime.node import Node, Received
-from stack.runtime.wire import Header
 from tests.conftest import Spinning, wait_until
+from tests.fakes import SOURCE, T0, Sink, write_synthetic_log
 
-T0 = 1_700_000_000_000_000_000
-SOURCE = "orig"
 TOLERANCE_S = 0.1  # s: replay timing error allowed, generous so a loaded 2-core machine passes
-
-
-def write_synthetic_log(path: Path, robot: str = SOURCE, seconds: float = 2.0) -> list[tuple[str, int, bytes]]:
-    """sim/speed 50 Hz, control/wheel_cmd 20 Hz (actuator), mapping/semantic_info 5 Hz, a grid, poses;
-    returns (key, log_time, payload) in log order."""
-    items = []
-    pid = 42
-
-    def add(path_: str, t_ns: int, msg, seq: int) -> None:
-        key = f"bw/{robot}/{path_}"
-        items.append((key, encoding_for(type(msg)), Header(t_ns, seq, pid), t_ns, msg.SerializeToString()))
-    n = int(seconds * 50)
-    for i in range(n):
-        t = T0 + i * 20_000_000
-        add("sim/speed", t, bw.SpeedSample(stamp_ns=t, commanded_speed=1.0 + i * 0.01, realized_speed=0.9), i + 1)
-        if i % 5 == 2:
-            add("control/wheel_cmd", t + 1_000_000, bw.WheelCommand(stamp_ns=t, left=float(i), right=-1.0), i // 5 + 1)
-        if i % 10 == 7:
-            add("mapping/semantic_info", t + 2_000_000, bw.SemanticMapInfo(stamp_ns=t), i // 10 + 1)
-    labels = np.zeros((10, 12), dtype=np.int8)
-    labels[:, 6:] = 1
-    labels[0, 0] = -1
-    grid = grid_to_msg({"label": labels}, (-2.0, -2.0), 0.5, frame_id="world", stamp_ns=T0)
-    add("sim/truth_map", T0 + 3_000_000, grid, 1)
-    items.sort(key=lambda it: it[3])
-    writer = LogWriter(path)
-    writer.write_batch(items)
-    writer.close()
-    return [(k, t, p) for k, _, _, t, p in items]
-
-
-class Sink(Node):
-    """Records what arrives under the namespace (except the player's own node topics)."""
-
-    module = "sink"
-
-    def setup(self) -> None:
-        self.got: list[tuple[str, int, bytes, int, float]] = []
-        self.subscribe(f"bw/{self.robot}/**", self.on_msg, raw=True, queue="fifo", depth=100_000)
-
-    def on_msg(self, payload: bytes, info: Received) -> None:
-        path = info.key.split("/", 2)[2]
-        if not path.startswith(("player/", "sink/")):
-            self.got.append((path, info.header.stamp_ns, payload, info.header.seq, time.monotonic()))
-
-    def paths(self) -> list[str]:
-        return [g[0] for g in self.got]
 
 
 def replay(log: Path, robot: str, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:

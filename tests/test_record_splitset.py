@@ -116,7 +116,7 @@ def test_sigkilled_recorder_restarts_into_the_set_and_loses_nothing_before_the_k
 
     from stack.runtime.node import Node
     from tests.conftest import wait_until
-    from tests.test_launcher import Launch
+    from tests.fakes import Launch
 
     out = tmp_path / "run.mcap"
     acks: dict[int, list[int]] = {}  # recorder publisher id → ticks it acknowledged

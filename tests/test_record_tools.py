@@ -14,7 +14,7 @@ from stack.record.compare import compare
 from stack.record.recover import recover
 from stack.record.writer import LogWriter, WriterOptions
 from stack.runtime.wire import Header
-from tests.test_record_replay import T0, write_synthetic_log
+from tests.fakes import T0, write_synthetic_log
 
 ENC = encoding_for("bushwhack.SpeedSample")
 

@@ -153,7 +153,7 @@ def test_usrpwd_admits_only_password_holders(tmp_path, robot, monkeypatch):
 @pytest.mark.parametrize("allow_params", [False, True])
 def test_foxglove_bridge_is_read_only_under_security_unless_allowed(tmp_path, robot, monkeypatch, spawn,
                                                                     allow_params):
-    from tests.test_foxglove_bridge import FoxgloveClient
+    from tests.fakes import FoxgloveClient
 
     modules = [pol.Module("control", "control"), pol.Module("viewer", "viewer", allow_params=allow_params)]
     keys = keystore.init(tmp_path / "keys", modules).root

@@ -16,7 +16,7 @@ from stack.runtime.client import GraphClient, ServiceError
 from stack.security.layout import Keystore
 from stack.speedmap.model import SpeedModel
 from tests.conftest import free_port, wait_until
-from tests.test_launcher import LISTENER, TALKER, Launch, Probe
+from tests.fakes import LISTENER, TALKER, Launch, Probe
 
 
 def test_swap_over_zenoh_refuses_a_command_line_and_starts_nothing(tmp_path, robot):

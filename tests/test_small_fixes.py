@@ -14,8 +14,8 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.demo_nodes import Talker
 from stack.runtime.lockstep import LockstepCoordinator
 from tests.conftest import Spinning, wait_until
+from tests.fakes import SOURCE, Sink, write_synthetic_log
 from tests.test_lockstep import Downstream, Sim, Upstream
-from tests.test_record_replay import SOURCE, Sink, write_synthetic_log
 
 
 def test_refused_parameter_keeps_its_quotes(robot):

@@ -8,33 +8,13 @@ import pytest
 
 from stack.config import ConfigError
 from stack.msgs.grid import msg_to_grid
-from stack.msgs.layers import parse_layer_fields, semantic_grid_to_msg
+from stack.msgs.layers import parse_layer_fields
 from stack.runtime.client import GraphClient
-from stack.runtime.node import Node
 from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
 from tests.conftest import Spinning, wait_until
-
-
-class FakeMapping(Node):
-    module = "mapping"
-
-    def setup(self) -> None:
-        self.grid_pub = self.publisher("semantic_map")
-
-
-def _labels() -> np.ndarray:
-    labels = np.zeros((20, 30), dtype=np.int8)
-    labels[:, 15:] = 1
-    labels[:3, :3] = -1
-    return labels
-
-
-def _publish(fake: FakeMapping, labels: np.ndarray, stamp: int) -> None:
-    probs = np.stack([(labels == 0), (labels == 1)]).astype(np.float32)
-    fake.grid_pub.publish(semantic_grid_to_msg(labels, probs, ["dirt", "vegetation"], (-6.0, -4.0), 0.4,
-                                               stamp_ns=stamp), stamp)
+from tests.fakes import TWO_CLASSES, FakeMapping, half_dirt_labels
 
 
 def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
@@ -45,9 +25,9 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
     fake = FakeMapping(robot=robot)
     fake.subscribe("speedmap/speed_map", lambda m, _: maps.append(m))
     with Spinning(node, fake):
-        labels = _labels()
+        labels = half_dirt_labels()
         # the first map is re-sent until the new peers' routes carry it (Zenoh drops what goes out before)
-        assert wait_until(lambda: maps or _publish(fake, labels, 1), 10, 0.3)
+        assert wait_until(lambda: maps or fake.send(labels, TWO_CLASSES, 1), 10, 0.3)
         fields, origin, res = msg_to_grid(maps[-1])
         assert origin == (-6.0, -4.0) and res == 0.4 and len(fields) == 10
         assert parse_layer_fields(list(fields)) == 5.0
@@ -57,7 +37,7 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
         assert (layers[:, :3, :3] < 0).all() and (layers[:, 5:, 5:] >= 0).all()
         with GraphClient(robot) as c:
             assert c.param_set("speedmap", "beta", 1.0)["ok"]
-            _publish(fake, labels, 2)
+            fake.send(labels, TWO_CLASSES, 2)
             assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 2, 5)
             cvar_layers = np.stack(list(msg_to_grid(maps[-1])[0].values()))
             known = layers >= 0
@@ -69,7 +49,7 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
             other = tmp_path / "other.pt"
             SpeedModel(["dirt", "vegetation"], seed=7).save(other)
             assert c.param_set("speedmap", "model_path", str(other))["ok"]
-            _publish(fake, labels, 3)
+            fake.send(labels, TWO_CLASSES, 3)
             assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 3, 5)
             swapped = np.stack(list(msg_to_grid(maps[-1])[0].values()))
             assert not np.allclose(swapped, cvar_layers)

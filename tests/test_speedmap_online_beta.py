@@ -3,13 +3,10 @@ Zenoh turning β changes into ParamEvents with source "auto"."""
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 
 from stack.msgs import bushwhack_pb2 as bw
-from stack.runtime.node import Node
 from stack.speedmap import risk
 from stack.speedmap.config import OnlineBetaConfig
 from stack.speedmap.mapbuilder import SpeedMapBuilder
@@ -17,6 +14,7 @@ from stack.speedmap.model import SpeedModel, bin_edges, layer_speeds
 from stack.speedmap.node import SpeedMapNode
 from stack.speedmap.online_beta import OnlineBeta, first_order, predicted_cdf, tail_probability
 from tests.conftest import Spinning, wait_until
+from tests.fakes import FakeSim
 
 S_MAX, K, B = 5.0, 10, 10
 EDGES = bin_edges(S_MAX, B)
@@ -144,23 +142,6 @@ def test_the_acceleration_transient_from_standstill_is_not_surprise():
 
 
 # ----- through the node, over real Zenoh ------------------------------------------------------------
-class FakeSim(Node):
-    module = "sim"
-
-    def setup(self) -> None:
-        self.speed_pub = self.publisher("speed")
-        self.events: list[bw.ParamEvent] = []
-        self.subscribe("speedmap/param_event", lambda m, _: self.events.append(m))
-
-    def send(self, t0: float, seconds: float, realized, cmd: float = 3.0, name: str = "dirt") -> None:
-        for i in range(int(seconds * 100)):
-            stamp = int(round((t0 + i / 100.0) * 1e9))
-            self.speed_pub.publish(bw.SpeedSample(stamp_ns=stamp, commanded_speed=cmd, realized_speed=realized(),
-                                                  terrain_class=0, terrain_name=name), stamp)
-            if i % 20 == 19:
-                threading.Event().wait(0.005)  # let the subscriber's FIFO drain
-
-
 def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_path):
     model_path = tmp_path / "model.pt"
     model = SpeedModel(["dirt", "vegetation"], seed=1)
@@ -169,22 +150,26 @@ def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_p
     node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.3,
                                                "online_beta.enabled": True, "online_beta.relax_rate": 1.0})
     sim = FakeSim(robot=robot)
+    events: list[bw.ParamEvent] = []
+    sim.subscribe("speedmap/param_event", lambda m, _: events.append(m))
     with Spinning(node, sim):
-        threading.Event().wait(0.3)  # routes settle
-        sim.send(0.0, 6.0, lambda: 0.0)  # stopped dead at 3 m/s commanded: the world is worse than the model
+        # the route is there once a sample arrives; an 'unknown' terrain sample is never compared
+        assert wait_until(lambda: node.stats()["sim/speed"]["received"] > 0
+                          or sim.send_speeds(0.0, 0.01, lambda: 0.0, name="unknown"), 10)
+        sim.send_speeds(0.0, 6.0, lambda: 0.0)  # stopped dead at 3 m/s commanded: the world is worse than the model
         assert wait_until(lambda: node.p.beta == 1.0, 10)
-        assert wait_until(lambda: sim.events and sim.events[-1].new_value_json == "1.0", 5)
-        rising = [e for e in sim.events if e.source == "auto" and e.name == "beta"]
+        assert wait_until(lambda: events and events[-1].new_value_json == "1.0", 5)
+        rising = [e for e in events if e.source == "auto" and e.name == "beta"]
         values = [float(e.new_value_json) for e in rising]
         assert len(rising) >= 3 and values == sorted(values) and values[-1] == 1.0
         assert all(e.node == "speedmap" for e in rising)
-        count = len(sim.events)
+        count = len(events)
         typical = float(risk.mean(pmf, EDGES))
-        sim.send(10.0, 8.0, lambda: typical)  # the model's expected speed: no surprise, relax
+        sim.send_speeds(10.0, 8.0, lambda: typical)  # the model's expected speed: no surprise, relax
         assert wait_until(lambda: node.p.beta == 0.3, 10)
         # the node sets β before its event reaches the subscriber: wait for the event of the bound too
-        assert wait_until(lambda: sim.events[-1].new_value_json in ("0.3", "0.30"), 5), sim.events[-1]
-        relaxing = [float(e.new_value_json) for e in sim.events[count:] if e.source == "auto"]
+        assert wait_until(lambda: events[-1].new_value_json in ("0.3", "0.30"), 5), events[-1]
+        relaxing = [float(e.new_value_json) for e in events[count:] if e.source == "auto"]
         assert relaxing and relaxing == sorted(relaxing, reverse=True) and relaxing[-1] == 0.3
 
 

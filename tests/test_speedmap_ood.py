@@ -8,9 +8,8 @@ import pytest
 
 from stack.config import ConfigError
 from stack.msgs.grid import msg_to_grid
-from stack.msgs.layers import OOD_FIELD, parse_layer_fields, semantic_grid_to_msg, speed_layer_names
+from stack.msgs.layers import OOD_FIELD, parse_layer_fields, speed_layer_names
 from stack.runtime.client import GraphClient
-from stack.runtime.node import Node
 from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import SpeedModel, TrainingSummary, layer_speeds
 from stack.speedmap.node import SpeedMapNode
@@ -24,6 +23,7 @@ from stack.speedmap.ood import (
     map_classes,
 )
 from tests.conftest import Spinning, wait_until
+from tests.fakes import FakeMapping
 
 EDGES = [float(e) for e in np.linspace(0.0, 5.0, 11)]
 # dirt: well supported everywhere but the top commanded-speed bin; vegetation: thin above 3.5 m/s
@@ -113,17 +113,6 @@ def test_speed_map_layers_ignore_annotation_fields():
 
 
 # ----- through the node, over real Zenoh ------------------------------------------------------------
-class FakeMapping(Node):
-    module = "mapping"
-
-    def setup(self) -> None:
-        self.grid_pub = self.publisher("semantic_map")
-
-    def send(self, labels: np.ndarray, names: list[str], stamp: int) -> None:
-        probs = np.stack([(labels == k) for k in range(len(names))]).astype(np.float32)
-        self.grid_pub.publish(semantic_grid_to_msg(labels, probs, names, (0.0, 0.0), 0.4, stamp_ns=stamp), stamp)
-
-
 def test_node_maps_classes_by_name_and_marks_ood_cells(robot, tmp_path):
     model_path = tmp_path / "model.pt"
     model = _model()
