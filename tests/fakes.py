@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.records import Channel, Message
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
@@ -39,6 +40,7 @@ from stack.msgs import encoding_for
 from stack.msgs.geometry import pose_msg
 from stack.msgs.grid import grid_to_msg
 from stack.msgs.layers import label_grid_to_msg, layer_field_names, semantic_grid_to_msg
+from stack.record.scan import walk
 from stack.record.writer import LogWriter
 from stack.runtime.client import GraphClient, ServiceError
 from stack.runtime.node import Node, Received
@@ -200,21 +202,42 @@ def write_synthetic_log(path: Path, robot: str = SOURCE, seconds: float = 2.0) -
 
 
 class Sink(Node):
-    """Records what arrives under the namespace (except the player's own node topics)."""
+    """Records what arrives under the namespace (except the player's own node topics), in arrival order:
+    (path, header stamp, payload, header seq). `player_stopped` turns true when the player's STOPPED
+    event arrives: the player's session keeps its messages in order, so everything it sent is in."""
 
     module = "sink"
 
     def setup(self) -> None:
-        self.got: list[tuple[str, int, bytes, int, float]] = []
+        self.got: list[tuple[str, int, bytes, int]] = []
+        self.player_stopped = False
         self.subscribe(f"bw/{self.robot}/**", self.on_msg, raw=True, queue="fifo", depth=100_000)
 
     def on_msg(self, payload: bytes, info: Received) -> None:
         path = info.key.split("/", 2)[2]
-        if not path.startswith(("player/", "sink/")):
-            self.got.append((path, info.header.stamp_ns, payload, info.header.seq, time.monotonic()))
+        if path == "player/node_event":
+            self.player_stopped |= bw.NodeEvent.FromString(payload).kind == bw.NodeEvent.STOPPED
+        elif not path.startswith(("player/", "sink/")):
+            self.got.append((path, info.header.stamp_ns, payload, info.header.seq))
 
     def paths(self) -> list[str]:
         return [g[0] for g in self.got]
+
+
+def recorded_so_far(*paths: Path) -> dict[str, list[bytes]]:
+    """{topic: [payload, ...]} of the messages already on disk in MCAP files a recorder may still be
+    writing (intact chunks only), so a test waits for what it needs to see recorded instead of sleeping."""
+    out: dict[str, list[bytes]] = {}
+    for path in paths:
+        buf = path.read_bytes() if path.exists() else b""
+        topics: dict[int, str] = {}
+        for piece in walk(buf):
+            for record in piece.inner if piece.inner is not None else [piece.record]:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    out.setdefault(topics.get(record.channel_id, "?"), []).append(record.data)
+    return out
 
 
 # ----- Foxglove --------------------------------------------------------------------------------------

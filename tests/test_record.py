@@ -7,15 +7,16 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections import defaultdict
 
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from stack.experiments.loadgen import RAW_ENCODING
+from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.client import GraphClient
 from tests.conftest import wait_until
+from tests.fakes import recorded_so_far
 
 
 def _alive(robot: str, name: str, timeout_s: float = 15.0) -> bool:
@@ -38,21 +39,26 @@ def _read(path):
 
 def test_file_from_running_nodes_reads_back_with_the_mcap_reader(robot, spawn, tmp_path):
     out = tmp_path / "run.mcap"
-    rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={out}")
+    rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={out}", "--set", "flush_period_s=0.2")
     assert _alive(robot, "recorder")
     talker = spawn("stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=20")
     gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "400",
                 "--grid-rate", "10", "--grid-kb", "50", "--raw-rate", "10", "--delay", "1.0")
+    cmd_key, event_key = f"bw/{robot}/control/wheel_cmd", f"bw/{robot}/control/node_event"
+    # the recorder hears the talker (so its parameter events will reach it too) before the change
+    assert wait_until(lambda: recorded_so_far(out).get(cmd_key), 20, 0.1)
     with GraphClient(robot) as c:
-        assert wait_until(lambda: "control" in c.alive(0.3), 15, 0.1)
-        time.sleep(0.5)
         assert c.param_set("control", "left", 2.0)["ok"]
     out_text, _ = gen.communicate(timeout=30)
     sent = json.loads(out_text.strip().splitlines()[-1])
-    time.sleep(0.5)
+    assert wait_until(lambda: all(len(recorded_so_far(out).get(k, [])) >= n for k, n in sent.items()), 20, 0.1)
     talker.send_signal(signal.SIGINT)
     talker.wait(10)
-    time.sleep(0.3)
+
+    def talker_stopped() -> bool:
+        events = [bw.NodeEvent.FromString(p) for p in recorded_so_far(out).get(event_key, [])]
+        return any(e.kind == bw.NodeEvent.STOPPED for e in events)
+    assert wait_until(talker_stopped, 20, 0.1)
     rec.send_signal(signal.SIGINT)
     assert rec.wait(15) == 0, rec.stdout.read()
 
@@ -99,7 +105,9 @@ def test_include_exclude_patterns_and_split(robot, spawn, tmp_path):
     gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "200",
                 "--grid-rate", "5", "--grid-kb", "5", "--raw-rate", "10", "--delay", "1.0")
     sent = json.loads(gen.communicate(timeout=30)[0].strip().splitlines()[-1])
-    time.sleep(0.3)
+    speed_key = f"bw/{robot}/sim/speed"
+    assert wait_until(lambda: len(recorded_so_far(*tmp_path.glob("part_*.mcap")).get(speed_key, [])) >= sent[speed_key],
+                      20, 0.1)
     rec.send_signal(signal.SIGINT)
     assert rec.wait(15) == 0
     files = sorted(tmp_path.glob("part_*.mcap"))
@@ -133,9 +141,11 @@ def test_sigkill_leaves_a_file_that_recover_reads_back(robot, spawn, tmp_path):
     assert _alive(robot, "recorder")
     gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "4", "--small-rate", "500",
                 "--grid-rate", "5", "--grid-kb", "20", "--delay", "0.2")
+    speed_key = f"bw/{robot}/sim/speed"
     assert wait_until(lambda: out.stat().st_size > 200_000, 15)
-    time.sleep(1.0)
-    kill_ns = time.time_ns()
+    on_disk = len(recorded_so_far(out).get(speed_key, []))
+    assert wait_until(lambda: len(recorded_so_far(out).get(speed_key, [])) > on_disk, 15, 0.1)  # a flush more
+    on_disk = len(recorded_so_far(out).get(speed_key, []))
     rec.send_signal(signal.SIGKILL)
     rec.wait(5)
     gen.wait(30)
@@ -153,5 +163,4 @@ def test_sigkill_leaves_a_file_that_recover_reads_back(robot, spawn, tmp_path):
     assert len(speed) == report["messages"] - sum(not c.topic.endswith("/sim/speed") for _, c, _, _ in msgs)
     seqs = sorted(m.sequence for m in speed)
     assert seqs == list(range(1, len(seqs) + 1)), "everything up to the last complete chunk, no holes"
-    lag_s = (kill_ns - max(m.log_time for m in speed)) * 1e-9
-    assert lag_s < 1.0, f"{lag_s:.2f} s of data lost (flush period 0.3 s)"
+    assert len(speed) >= on_disk, "what was on disk before the kill is all recovered"

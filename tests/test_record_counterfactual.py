@@ -7,25 +7,30 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap.reader import make_reader
 
 from stack.runtime.client import GraphClient
 from tests.conftest import wait_until
+from tests.fakes import recorded_so_far
 
 
 def test_counterfactual_replays_inputs_into_fresh_modules_and_compares(robot, spawn, tmp_path):
     orig = tmp_path / "orig.mcap"
-    rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={orig}")
+    rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={orig}", "--set", "flush_period_s=0.2")
     listener = spawn("stack.runtime.demo_nodes", "listener", "--robot", robot)
     with GraphClient(robot) as c:
         assert wait_until(lambda: {"recorder", "listener"} <= set(c.alive(0.3)), 15, 0.1)
-        time.sleep(1.0)
-        talker = spawn("stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=20",
-                       "--set", "left=1.5")
-        assert wait_until(lambda: "control" in c.alive(0.3), 15, 0.1)
-        time.sleep(1.5)
+    # the recorder hears the listener (its periodic status) before the talker starts
+    assert wait_until(lambda: any(k.startswith(f"bw/{robot}/listener/") for k in recorded_so_far(orig)), 20, 0.1)
+    talker = spawn("stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=20", "--set", "left=1.5")
+
+    def recorded_enough() -> bool:
+        got = recorded_so_far(orig)
+        logs = [Log.FromString(p).message for p in got.get(f"bw/{robot}/listener/log", [])]
+        return len(got.get(f"bw/{robot}/control/wheel_cmd", [])) > 20 and any("first wheel command" in m for m in logs)
+    assert wait_until(recorded_enough, 30, 0.1)
     for p in (talker, listener, rec):
         p.send_signal(signal.SIGINT)
         assert p.wait(15) == 0

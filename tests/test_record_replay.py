@@ -1,23 +1,21 @@
 """Player over real Zenoh: a synthetic MCAP log (known timing) replayed by a real `bushwhack replay`
-process into a listening node. Timing tolerance: each message within 30 ms of its scheduled
-(log-time / rate) offset from the first message."""
+process into a listening node: order, content, stamps, filters, remapping and pause/step/resume.
+When a message is due at a given rate is the pure `due_s`, tested on numbers (no stopwatch)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import numpy as np
+import pytest
 
 from stack.msgs import bushwhack_pb2 as bw
+from stack.record.playback import due_s
 from stack.runtime.client import GraphClient
 from tests.conftest import Spinning, wait_until
 from tests.fakes import SOURCE, T0, Sink, write_synthetic_log
-
-TOLERANCE_S = 0.1  # s: replay timing error allowed, generous so a loaded 2-core machine passes
 
 
 def replay(log: Path, robot: str, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:
@@ -31,16 +29,13 @@ def test_rate_2_reproduces_order_content_and_timing_and_remap_moves_topics(robot
     with Spinning(Sink(robot=robot)) as sink:
         res = replay(log, robot, "--rate", "2")
         assert res.returncode == 0, res.stderr
-        assert wait_until(lambda: "sim/clock" in sink.paths(), 2)
+        assert wait_until(lambda: sink.player_stopped, 10)  # everything the player sent is in
     assert "replay" in res.stderr and "not replaying actuator topics" in res.stderr  # progress + the warning
     data = [g for g in sink.got if g[0] != "sim/clock"]
     want = [(k.split("/", 2)[2], t, p) for k, t, p in expected if not k.endswith("/control/wheel_cmd")]
     assert [(g[0], g[2]) for g in data] == [(k, p) for k, _, p in want], "order and content"
     assert [g[1] for g in data] == [t for _, t, _ in want], "original stamps"
     assert "control/wheel_cmd" not in sink.paths(), "no actuation without --allow-actuation"
-    got_t = np.array([g[4] for g in data]) - data[0][4]
-    want_t = (np.array([t for _, t, _ in want]) - want[0][1]) * 1e-9 / 2.0
-    assert np.max(np.abs(got_t - want_t)) < TOLERANCE_S, np.max(np.abs(got_t - want_t))
     clocks = [bw.Clock.FromString(g[2]) for g in sink.got if g[0] == "sim/clock"]
     assert [c.tick for c in clocks] == list(range(len(clocks))) and len(clocks) >= 39  # 20 Hz over 1.98 s
     assert clocks[0].stamp_ns == T0 and clocks[1].stamp_ns - clocks[0].stamp_ns == 50_000_000
@@ -57,8 +52,7 @@ def test_start_end_topic_filters_and_allow_actuation(robot, tmp_path):
         assert res.returncode == 0, res.stderr
         want = [(k.split("/", 2)[2], p) for k, t, p in expected
                 if T0 + 0.5e9 <= t <= T0 + 1.5e9 and k.endswith(("/sim/speed", "/control/wheel_cmd"))]
-        assert wait_until(lambda: len(sink.got) >= len(want), 3)
-        time.sleep(0.2)
+        assert wait_until(lambda: sink.player_stopped, 10)  # everything the player sent is in
     assert [(g[0], g[2]) for g in sink.got] == want
     assert {g[0] for g in sink.got} == {"sim/speed", "control/wheel_cmd"}
     stamps = [g[1] for g in sink.got]
@@ -82,22 +76,30 @@ def test_exclude_and_pause_resume_step_from_the_cli(robot, tmp_path):
                 assert r.returncode == 0, r.stderr
                 return json.loads(r.stdout)
             assert control("pause")["paused"]
-            time.sleep(0.3)
-            n = len(sink.got)
-            time.sleep(0.5)
-            assert len(sink.got) == n, "paused: nothing published"
+            # the paused loop serves the status: its count stands until a step or resume
+            n = control("status")["published"]
+            assert wait_until(lambda: len(sink.got) >= n, 10)
+            assert len(sink.got) == n and control("status")["published"] == n, "paused: nothing more published"
             control("step")
-            assert wait_until(lambda: len(sink.got) > n, 3)
-            time.sleep(0.3)
+            stepped_to = control("status")["published"]  # served once the step (up to its clock) is out
+            assert wait_until(lambda: len(sink.got) >= stepped_to, 10)
             stepped = sink.got[n:]
             assert stepped[-1][0] == "sim/clock" and sum(g[0] == "sim/clock" for g in stepped) == 1
             assert len(sink.got) == n + len(stepped)
             status = control("resume")
             assert not status["paused"]
-            assert wait_until(lambda: len(sink.got) > n + len(stepped), 3)
+            assert wait_until(lambda: len(sink.got) > n + len(stepped), 10)
             control("quit")
             assert player.wait(10) == 0
         finally:
             if player.poll() is None:
                 player.kill()
     assert not any(g[0].startswith("mapping/") or g[0] == "sim/truth_map" for g in sink.got)
+
+
+def test_due_time_follows_log_time_over_the_rate():
+    anchor_log = T0 + 500_000_000
+    assert due_s(100.0, anchor_log, anchor_log, 2.0) == 100.0
+    assert due_s(100.0, anchor_log, anchor_log + 1_000_000_000, 2.0) == pytest.approx(100.5)  # 1 s of log at 2×
+    assert due_s(100.0, anchor_log, anchor_log + 1_000_000_000, 0.5) == pytest.approx(102.0)
+    assert due_s(7.0, anchor_log, anchor_log + 20_000_000, 1.0) == pytest.approx(7.02)

@@ -25,6 +25,7 @@ class ConstantDriver(Node):
         self.delay_s = 0.0
         self.poses: list[tuple[int, tuple[float, float, float]]] = []
         self.patches = 0
+        self.newest_pose_at_tick: list[tuple[int, int | None]] = []
         self.cmd = self.publisher("wheel_cmd")
         self.subscribe("sim/ground_truth", lambda m, _: self.poses.append((m.timestamp.ToNanoseconds(),
                                                                            pose_from_msg(m))), depth=10000,
@@ -37,7 +38,9 @@ class ConstantDriver(Node):
         self.patches += 1
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
-        time.sleep(self.delay_s)
+        # what the simulator had published when this tick was handed over: nothing past the tick
+        self.newest_pose_at_tick.append((stamp_ns, self.poses[-1][0] if self.poses else None))
+        time.sleep(self.delay_s)  # a participant that is slow at its work (not a wait for anything)
         self.ticks.append(tick)
         self.cmd.publish(bw.WheelCommand(stamp_ns=stamp_ns, left=self.wheels[0], right=self.wheels[1]), stamp_ns)
 
@@ -49,12 +52,9 @@ def _lockstep_run(robot: str, seed: int, duration: float, wheels=(6.0, 6.0), del
     thread.start()
     sim = SimNode(robot=robot, lockstep=True, overrides={"seed": seed, "duration_s": duration,
                                                          "participants": ["control"], "start": [20.0, 10.0, 0.0]})
-    t0 = time.monotonic()
     try:
         sim.run()
-        wall = time.monotonic() - t0
-        time.sleep(0.2)
-        return driver.ticks, list(driver.poses), wall, sim.late_ticks, driver.patches
+        return driver.ticks, list(driver.poses), driver.newest_pose_at_tick, sim.late_ticks, driver.patches
     finally:
         driver.stop()
         thread.join(5)
@@ -78,9 +78,11 @@ def test_lockstep_every_tick_is_acknowledged_and_runs_are_reproducible(robot):
 
 
 def test_slow_participant_holds_the_simulator_back(robot):
-    ticks, _, wall, late, _ = _lockstep_run(robot, 0, 0.5, delay=0.05)
+    ticks, _, newest_pose_at_tick, late, _ = _lockstep_run(robot, 0, 0.5, delay=0.05)
     assert ticks == list(range(1, 11)) and late == 0
-    assert wall >= 10 * 0.05
+    # the simulator waited for each acknowledgement: at every tick, no pose of a later tick had come
+    assert len(newest_pose_at_tick) == 10
+    assert all(pose_ns is not None and pose_ns <= tick_ns for tick_ns, pose_ns in newest_pose_at_tick)
 
 
 def test_nan_wheel_commands_are_clamped_and_reset_service_works(robot):

@@ -61,6 +61,12 @@ class Event:
     tick: int = 0
 
 
+def due_s(anchor_s: float, anchor_log_ns: int, log_time_ns: int, rate: float) -> float:
+    """When (on the clock that read `anchor_s` at log time `anchor_log_ns`) a message logged at
+    `log_time_ns` is due at `rate` × recorded speed (rate > 0)."""
+    return anchor_s + (log_time_ns - anchor_log_ns) * 1e-9 / rate
+
+
 def is_actuator(key: str) -> bool:
     try:
         return lookup_topic(topic_path(key)).actuator

@@ -24,7 +24,7 @@ from google.protobuf.message import DecodeError
 
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for
-from stack.record.playback import CLOCK_PATH, Event, PlayOptions, open_playback
+from stack.record.playback import CLOCK_PATH, Event, PlayOptions, due_s, open_playback
 from stack.runtime.lockstep import LockstepCoordinator
 from stack.runtime.node import Node
 
@@ -182,7 +182,7 @@ class Player(Node):
             if rate <= 0:
                 self.process_pending()
                 return True
-            due = self._anchor_wall + (event.log_time - self._anchor_log) * 1e-9 / rate
+            due = due_s(self._anchor_wall, self._anchor_log, event.log_time, rate)
             remaining = due - time.monotonic()
             if remaining <= 0:
                 self.process_pending()
