@@ -83,3 +83,20 @@ def test_no_module_imports_another_packages_node():
 def test_only_the_runtime_imports_zenoh():
     violations = [v for p in SOURCES for v in zenoh_import_violations(p.read_text(), module_name(p))]
     assert violations == []
+
+
+# Imports of one test file from another that the runtime rework (issue 21, part 1) moves into tests/fakes.py.
+PENDING_TEST_IMPORTS = {("tests.test_runtime_guards", "tests.test_lockstep"),
+                        ("tests.test_small_fixes", "tests.test_lockstep"),
+                        ("tests.test_runtime_unique", "tests.test_launcher")}
+
+
+def test_tests_share_helpers_through_fakes_not_through_each_other():
+    tests_dir = ROOT / "tests"
+    found = set()
+    for path in sorted(tests_dir.glob("*.py")):
+        importer = module_name(path)
+        for _, name in imported_modules(path.read_text(), importer):
+            if name.startswith("tests.test_") and name.count(".") == 1:
+                found.add((importer, name))
+    assert found - PENDING_TEST_IMPORTS == set()
