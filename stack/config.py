@@ -1,7 +1,15 @@
 """Typed configuration: YAML files → dataclasses, with errors that name the file, field and reason.
 
-Pure (no middleware). Nodes, the simulator, the controller and the launcher all load their
-parameters through here so that a bad file or value fails the same clear way everywhere.
+Pure (no middleware). Node parameters, world and vehicle files and launch files all load through
+here, so a bad file or value fails the same clear way everywhere: `file[:line], field 'a.b': reason`.
+
+A field declares its constraints in its type, checked by the one loader (`from_dict`):
+
+    num_rollouts: Annotated[int, ge(1)] = 500        # or the aliases: PosInt, PosFloat, NonNegFloat, …
+    tail: Annotated[float, in_range(0, 1, open_lo=True, open_hi=True)] = 0.1
+
+Only relations between fields (beta_min <= beta_max) are left to a dataclass's `validate()`, which
+raises ValueError("<field>: reason").
 """
 
 from __future__ import annotations
@@ -10,8 +18,9 @@ import dataclasses
 import math
 import types
 import typing
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import yaml
 
@@ -33,6 +42,101 @@ class ConfigError(ValueError):
         if field:
             where.append(f"field '{field}'")
         super().__init__((": ".join([", ".join(where), reason])) if where else reason)
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """A declared constraint on a configuration field (`Annotated[T, Check]`); None values pass."""
+
+    ok: Callable[[Any], bool]
+    reason: str                     # what a value must be: "must be > 0"
+
+    def problem(self, value: Any) -> str | None:
+        """None if `value` passes, else the reason with the value."""
+        return None if value is None or self.ok(value) else f"{self.reason}, got {value!r}"
+
+
+def gt(bound: float) -> Check:
+    return Check(lambda v: v > bound, f"must be > {bound}")
+
+
+def ge(bound: float) -> Check:
+    return Check(lambda v: v >= bound, f"must be >= {bound}")
+
+
+def le(bound: float) -> Check:
+    return Check(lambda v: v <= bound, f"must be <= {bound}")
+
+
+def in_range(lo: float, hi: float, *, open_lo: bool = False, open_hi: bool = False) -> Check:
+    """lo <= v <= hi (a bound is excluded when open): "must be in (0, 1]"."""
+    return Check(lambda v: (lo < v if open_lo else lo <= v) and (v < hi if open_hi else v <= hi),
+                 f"must be in {'(' if open_lo else '['}{lo}, {hi}{')' if open_hi else ']'}")
+
+
+def each(check: Check) -> Check:
+    """`check` on every item of a list/tuple (and on every value of a mapping)."""
+    def ok(v: Any) -> bool:
+        items = v.values() if isinstance(v, dict) else v
+        return all(x is None or check.ok(x) for x in items)
+    return Check(ok, f"every item {check.reason}")
+
+
+def non_empty() -> Check:
+    return Check(lambda v: len(v) > 0, "must not be empty")
+
+
+def matches(predicate: Callable[[Any], bool], reason: str) -> Check:
+    """Any other single-field rule, with the reason it states."""
+    return Check(predicate, reason)
+
+
+PosFloat = Annotated[float, gt(0)]
+NonNegFloat = Annotated[float, ge(0)]
+PosInt = Annotated[int, ge(1)]
+NonNegInt = Annotated[int, ge(0)]
+Fraction = Annotated[float, in_range(0, 1)]      # a probability or share, [0, 1]
+
+
+def field_checks(cls: type) -> dict[str, list[Check]]:
+    """{field name: its declared Checks} of dataclass `cls` (cached on the class)."""
+    cached = cls.__dict__.get("_bw_field_checks")
+    if cached is None:
+        hints = typing.get_type_hints(cls, include_extras=True)
+        cached = {name: [m for m in getattr(hint, "__metadata__", ()) if isinstance(m, Check)]
+                  for name, hint in hints.items()}
+        cached = {name: checks for name, checks in cached.items() if checks}
+        try:
+            cls._bw_field_checks = cached  # type: ignore[attr-defined]
+        except (AttributeError, TypeError):
+            pass
+    return cached
+
+
+def check_config(obj: Any, file: Any = None, prefix: str = "") -> None:
+    """The declared field constraints of dataclass `obj` (and of the dataclasses inside it), then its
+    cross-field `validate()`; the first problem is a ConfigError naming file, field and reason."""
+    fields = {f.name for f in dataclasses.fields(obj)}
+    for name, checks in field_checks(type(obj)).items():
+        value = getattr(obj, name)
+        for check in checks:
+            problem = check.problem(value)
+            if problem is not None:
+                raise ConfigError(problem, file=file, field=prefix + name)
+    for name in fields:
+        value = getattr(obj, name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            check_config(value, file, f"{prefix}{name}.")
+    check = getattr(obj, "validate", None)
+    if callable(check):
+        try:
+            check()
+        except ValueError as e:
+            msg = str(e)
+            name, sep, reason = msg.partition(":")
+            if sep and name.strip() in fields:
+                raise ConfigError(reason.strip(), file=file, field=prefix + name.strip()) from None
+            raise ConfigError(msg, file=file, field=prefix[:-1] or None) from None
 
 
 def resolve_config_path(path: str | Path) -> Path:
@@ -70,6 +174,8 @@ def parse_override(text: str) -> tuple[str, Any]:
 def _coerce(tp: Any, value: Any, field: str, file: Any) -> Any:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
+    if origin is Annotated:  # constraints are checked on the built dataclass (check_config)
+        return _coerce(args[0], value, field, file)
     if tp is Any:
         return value
     if origin in (typing.Union, types.UnionType):
@@ -131,10 +237,9 @@ def _coerce(tp: Any, value: Any, field: str, file: Any) -> Any:
 
 
 def from_dict(cls: type[T], data: dict | None, file: Any = None, prefix: str = "") -> T:
-    """Build dataclass `cls` from a mapping: unknown keys and wrong types raise ConfigError.
-
-    A dataclass may define `validate(self)` raising ValueError for range checks; its message is
-    reported as the reason (and names the field if the message starts with '<field>:').
+    """Build dataclass `cls` from a mapping: unknown keys, wrong types and values that break a
+    declared constraint raise ConfigError; so does a ValueError from the dataclass's cross-field
+    `validate(self)` (naming the field if its message starts with '<field>:').
     """
     data = data or {}
     if not isinstance(data, dict):
@@ -150,16 +255,7 @@ def from_dict(cls: type[T], data: dict | None, file: Any = None, prefix: str = "
         obj = cls(**kwargs)
     except TypeError as e:
         raise ConfigError(str(e), file=file, field=prefix[:-1] or None) from None
-    check = getattr(obj, "validate", None)
-    if callable(check):
-        try:
-            check()
-        except ValueError as e:
-            msg = str(e)
-            name, sep, reason = msg.partition(":")
-            if sep and name.strip() in fields:
-                raise ConfigError(reason.strip(), file=file, field=prefix + name.strip()) from None
-            raise ConfigError(msg, file=file, field=prefix[:-1] or None) from None
+    check_config(obj, file, prefix)
     return obj
 
 
