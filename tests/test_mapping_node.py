@@ -7,19 +7,11 @@ import threading
 
 import numpy as np
 
-from stack.mapping.gridmsg import msg_to_semantic_grid
 from stack.mapping.node import MappingNode
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg
-from stack.runtime.node import Node
+from stack.msgs.layers import msg_to_semantic_grid
 from tests.conftest import wait_until
-
-
-class FakeSim(Node):
-    module = "sim"
-
-    def setup(self) -> None:
-        self.odom = self.publisher("odom")
-        self.lidar = self.publisher("lidar")
+from tests.fakes import FakeSim
 
 
 def _ground_scan(label_left: int, label_right: int) -> tuple[np.ndarray, np.ndarray]:
