@@ -131,7 +131,8 @@ class SimNode(Node):
         self.clock_pub = self.coordinator.clock_pub if self.coordinator else self.publisher("clock")
         self.service("reset", self.on_reset)
         self.last_truth_ns = -10**18
-        self.worlds: dict[tuple[str, int], World] = {}
+        # the world it started in too: a reset into it keeps the scene (Simulator.reset)
+        self.worlds: dict[tuple[str, int], World] = {(p.world, p.seed): self.sim.world}
         self.hold = p.hold and self.mode == "lockstep"
         self.counted = self.pubs  # a trial's message counts (clocks are not: a late ack makes one re-sent)
         self.paused = self.hold
