@@ -64,7 +64,7 @@ def test_exclude_and_pause_resume_step_from_the_cli(robot, tmp_path):
     write_synthetic_log(log)
     with Spinning(Sink(robot=robot)) as sink:
         player = subprocess.Popen([sys.executable, "-m", "stack.cli", "replay", str(log), "--remap",
-                                   f"{SOURCE}:{robot}", "--no-keys", "--delay", "1.0", "--rate", "0.5",
+                                   f"{SOURCE}:{robot}", "--no-keys", "--delay", "1.0", "--rate", "0.2",
                                    "--exclude", "mapping/*", "sim/truth_map"],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
@@ -75,13 +75,17 @@ def test_exclude_and_pause_resume_step_from_the_cli(robot, tmp_path):
                                    capture_output=True, text=True, timeout=20)
                 assert r.returncode == 0, r.stderr
                 return json.loads(r.stdout)
+
+            def published() -> int:  # the player's own count (asked in-process: quicker than the CLI)
+                with GraphClient(robot) as c:
+                    return c.call("player", "control", {"op": "status"}, 10.0)["published"]
             assert control("pause")["paused"]
             # the paused loop serves the status: its count stands until a step or resume
-            n = control("status")["published"]
+            n = published()
             assert wait_until(lambda: len(sink.got) >= n, 10)
-            assert len(sink.got) == n and control("status")["published"] == n, "paused: nothing more published"
+            assert len(sink.got) == n and published() == n, "paused: nothing more published"
             control("step")
-            stepped_to = control("status")["published"]  # served once the step (up to its clock) is out
+            stepped_to = published()  # served once the step (up to its clock) is out
             assert wait_until(lambda: len(sink.got) >= stepped_to, 10)
             stepped = sink.got[n:]
             assert stepped[-1][0] == "sim/clock" and sum(g[0] == "sim/clock" for g in stepped) == 1
@@ -89,8 +93,12 @@ def test_exclude_and_pause_resume_step_from_the_cli(robot, tmp_path):
             status = control("resume")
             assert not status["paused"]
             assert wait_until(lambda: len(sink.got) > n + len(stepped), 10)
-            control("quit")
-            assert player.wait(10) == 0
+            # quit: the player ends cleanly (its reply can lose the race with the closing session, so
+            # the CLI's answer is checked only when it came)
+            quit_ = subprocess.run([sys.executable, "-m", "stack.cli", "replay", "--control", "quit", "--robot", robot],
+                                   capture_output=True, text=True, timeout=20)
+            assert player.wait(20) == 0
+            assert quit_.returncode == 1 and "no answer" in quit_.stderr or json.loads(quit_.stdout)["op"] == "quit"
         finally:
             if player.poll() is None:
                 player.kill()

@@ -27,14 +27,14 @@ import dataclasses
 import sys
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Annotated, Any
 
 import foxglove
 from foxglove import Parameter, Schema, StatusLevel
 from foxglove.websocket import Capability, ChannelView, Client, ServerListener
 from google.protobuf.message import DecodeError, Message
 
-from stack.config import ConfigError
+from stack.config import ConfigError, PosFloat, PosInt, ge, in_range, non_empty
 from stack.foxglove.markers import goal_marker
 from stack.foxglove.params import ParamRelay
 from stack.foxglove.protocols import PREFERENCE, ProtocolFront
@@ -54,26 +54,16 @@ OTHER_TIME_BASE_NS = 10 * 10**9  # a stamp this far from the sim clock is wall t
 
 @dataclasses.dataclass
 class BridgeParams:
-    host: str = "127.0.0.1"             # listen address; loopback unless a config says otherwise
-    port: int = 8765                    # 0 = any free port (logged)
+    host: Annotated[str, non_empty()] = "127.0.0.1"  # listen address; loopback unless a config says otherwise
+    port: Annotated[int, in_range(0, 65535)] = 8765  # 0 = any free port (logged)
     exclude: list[str] = dataclasses.field(default_factory=list)  # topic patterns not relayed
     goal_marker: bool = True            # add mission/goal as a SceneUpdate (bw/<robot>/<bridge>/goal_marker)
-    param_refresh_s: float = 3.0        # how often the parameter list of every node is re-read
-    param_timeout_s: float = 2.0        # one parameter query to a node
-    message_backlog: int = 1024         # per Foxglove client: oldest messages dropped past this
-    queue_depth: int = 8192             # messages the subscription may hold for the worker
+    param_refresh_s: PosFloat = 3.0     # how often the parameter list of every node is re-read
+    param_timeout_s: PosFloat = 2.0     # one parameter query to a node
+    message_backlog: PosInt = 1024      # per Foxglove client: oldest messages dropped past this
+    queue_depth: Annotated[int, ge(16)] = 8192  # messages the subscription may hold for the worker
     progress_period_s: float = 10.0     # a progress line in the log this often; 0 = never
     allow_params: bool = False          # secured stack: Foxglove may set parameters only with this (--allow-params)
-
-    def validate(self) -> None:
-        if not self.host:
-            raise ValueError("host: must name an address (127.0.0.1 = this machine only)")
-        if not 0 <= self.port <= 65535:
-            raise ValueError("port: must be in [0, 65535]")
-        if self.param_refresh_s <= 0 or self.param_timeout_s <= 0:
-            raise ValueError("param_refresh_s: must be > 0 (param_timeout_s too)")
-        if self.message_backlog < 1 or self.queue_depth < 16:
-            raise ValueError("message_backlog: must be >= 1 (queue_depth >= 16)")
 
 
 def to_parameter(name: str, value: Any) -> Parameter:

@@ -11,6 +11,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from stack.config import PosFloat
 from stack.runtime.lockstep import LockstepCoordinator
 from stack.runtime.main import node_main
 from stack.runtime.node import Node
@@ -18,12 +19,8 @@ from stack.runtime.node import Node
 
 @dataclass
 class TickerParams:
-    period_s: float = 0.02     # wall time between ticks (the sim would step physics here)
-    timeout_s: float = 2.0     # how long a tick waits for acknowledgements
-
-    def validate(self) -> None:
-        if self.period_s <= 0 or self.timeout_s <= 0:
-            raise ValueError("period_s: period_s and timeout_s must be > 0")
+    period_s: PosFloat = 0.02  # wall time between ticks (the sim would step physics here)
+    timeout_s: PosFloat = 2.0  # how long a tick waits for acknowledgements
 
 
 class Ticker(Node):

@@ -5,42 +5,31 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from stack.config import load_dataclass
+from stack.config import NonNegFloat, PosFloat, PosInt, in_range, load_dataclass
 
 
 @dataclass(frozen=True)
 class GridConfig:
     """The rolling semantic grid (section `grid`)."""
 
-    width: int = 100                 # cells along x (columns)
-    height: int = 100                # cells along y (rows)
-    resolution: float = 0.4          # m per cell
-    max_range: float = 20.0          # m, horizontal hit distance from the robot beyond which hits are ignored
-    min_range: float = 0.0           # m, hits closer than this (e.g. the robot's own body) are ignored
+    width: PosInt = 100              # cells along x (columns)
+    height: PosInt = 100             # cells along y (rows)
+    resolution: PosFloat = 0.4       # m per cell
+    max_range: PosFloat = 20.0       # m, horizontal hit distance from the robot beyond which hits are ignored
+    min_range: NonNegFloat = 0.0     # m, hits closer than this (e.g. the robot's own body) are ignored
     follow_robot: bool = True        # fuse() recentres the grid on the scan's pose before fusing
-    hit_weight: float = 1.0          # evidence added per labelled hit
-    dirichlet_prior: float = 0.0     # pseudo-count per class added when turning evidence into probabilities
-    decay_half_life_s: float = 0.0   # half-life of old evidence (s); 0 disables decay
-    forget_below: float = 0.05       # a cell whose total evidence decays below this becomes unknown again
-    unknown_label: int = -1          # label of never-observed cells (negative, as in the paper)
+    hit_weight: PosFloat = 1.0       # evidence added per labelled hit
+    dirichlet_prior: NonNegFloat = 0.0  # pseudo-count per class added when turning evidence into probabilities
+    decay_half_life_s: NonNegFloat = 0.0  # half-life of old evidence (s); 0 disables decay
+    forget_below: NonNegFloat = 0.05  # a cell whose total evidence decays below this becomes unknown again
+    unknown_label: Annotated[int, in_range(-128, -1)] = -1  # label of never-observed cells (a negative int8,
+    #                                                        as in the paper)
 
     def validate(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"width: grid must have positive size, got {self.width}×{self.height}")
-        if not self.resolution > 0:
-            raise ValueError(f"resolution: must be > 0, got {self.resolution}")
-        if not 0 <= self.min_range < self.max_range:
-            raise ValueError(f"max_range: need 0 ≤ min_range < max_range, "
-                             f"got {self.min_range}, {self.max_range}")
-        if not self.hit_weight > 0:
-            raise ValueError(f"hit_weight: must be > 0, got {self.hit_weight}")
-        for name in ("dirichlet_prior", "decay_half_life_s", "forget_below"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be ≥ 0, got {getattr(self, name)}")
-        if not -128 <= self.unknown_label < 0:
-            raise ValueError(f"unknown_label: must be a negative int8, got {self.unknown_label}")
+        if self.min_range >= self.max_range:
+            raise ValueError(f"max_range: must be > min_range, got {self.max_range} <= {self.min_range}")
 
     @property
     def extent(self) -> tuple[float, float]:
@@ -56,14 +45,10 @@ class GridConfig:
 class MappingNodeConfig:
     """The mapping node's own parameters (section `node`); the node builds on the pure grid core."""
 
-    rate_hz: float = 10.0                                          # semantic grid publishing rate
+    rate_hz: PosFloat = 10.0                                       # semantic grid publishing rate
     source: Literal["lidar", "patch", "ground_truth"] = "lidar"   # what fills the grid
     frame_id: str = "odom"
     class_names: tuple[str, ...] = ("dirt", "vegetation")             # the sim world's ground classes, in order
-
-    def validate(self) -> None:
-        if not self.rate_hz > 0:
-            raise ValueError(f"rate_hz: must be > 0, got {self.rate_hz}")
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from typing import Any
 
 from google.protobuf.message import DecodeError
 
+from stack.config import NonNegFloat
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for
 from stack.record.playback import CLOCK_PATH, Event, PlayOptions, due_s, open_playback
@@ -34,11 +35,7 @@ SLICE_S = 0.05
 
 @dataclasses.dataclass
 class PlayerParams:
-    rate: float = 1.0
-
-    def validate(self) -> None:
-        if self.rate < 0:
-            raise ValueError("rate: must be >= 0 (0 = as fast as possible)")
+    rate: NonNegFloat = 1.0   # × recorded speed; 0 = as fast as possible
 
 
 class Player(Node):

@@ -14,9 +14,9 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from stack.config import ConfigError, parse_override, to_dict
+from stack.config import ConfigError, NonNegFloat, ge, in_range, non_empty, parse_override, to_dict
 from stack.record.metadata import METADATA_NAME, build_metadata
 from stack.record.patterns import TopicFilter
 from stack.record.splitset import continuation, new_set_id
@@ -30,41 +30,23 @@ LIVE_PARAMS = ("include", "exclude")
 
 
 @dataclasses.dataclass
-class RecorderParams:
-    output: str = "logs/{robot}_{time}.mcap"
+class RecorderParams(WriterOptions):
+    """The writer's options (chunking, compression, flushing, splitting) plus what to record and how."""
+
+    output: Annotated[str, non_empty()] = "logs/{robot}_{time}.mcap"
     include: list[str] = dataclasses.field(default_factory=list)
     exclude: list[str] = dataclasses.field(default_factory=list)
     key_expr: str = ""
-    chunk_size: int = 1 << 20
-    compression: str = "zstd"
-    flush_period_s: float = 0.5
-    split_size_mb: float = 0.0
-    split_duration_s: float = 0.0
-    fsync: bool = False
-    batch_period_s: float = 0.05
-    queue_depth: int = 500_000
-    duration_s: float = 0.0
+    batch_period_s: Annotated[float, in_range(0, 5, open_lo=True)] = 0.05
+    queue_depth: Annotated[int, ge(1000)] = 500_000
+    duration_s: NonNegFloat = 0.0
     launch_file: str = ""
     configs: dict[str, Any] = dataclasses.field(default_factory=dict)
     seeds: dict[str, Any] = dataclasses.field(default_factory=dict)
     class_names: list[str] = dataclasses.field(default_factory=list)
 
-    def validate(self) -> None:
-        if not self.output:
-            raise ValueError("output: must name a file")
-        if self.compression not in ("zstd", "lz4", "none"):
-            raise ValueError("compression: must be zstd, lz4 or none")
-        if self.chunk_size < 1024:
-            raise ValueError("chunk_size: must be at least 1024 bytes")
-        if not 0 < self.flush_period_s <= 60 or not 0 < self.batch_period_s <= 5:
-            raise ValueError("flush_period_s: must be in (0, 60] (batch_period_s in (0, 5])")
-        if self.queue_depth < 1000:
-            raise ValueError("queue_depth: must be at least 1000")
-
     def writer_options(self) -> WriterOptions:
-        return WriterOptions(chunk_size=self.chunk_size, compression=self.compression,
-                             flush_period_s=self.flush_period_s, split_size_mb=self.split_size_mb,
-                             split_duration_s=self.split_duration_s, fsync=self.fsync)
+        return WriterOptions(**{f.name: getattr(self, f.name) for f in dataclasses.fields(WriterOptions)})
 
 
 def output_path(template: str, robot: str, node: str) -> Path:

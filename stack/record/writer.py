@@ -17,10 +17,11 @@ import os
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import IO
+from typing import IO, Annotated, Literal
 
 from mcap.writer import CompressionType, Writer
 
+from stack.config import NonNegFloat, ge, in_range
 from stack.msgs import file_descriptor_set, message_class, type_from_encoding
 from stack.record.splitset import SPLIT_METADATA, new_set_id, next_free_index, numbered_path, split_record
 from stack.runtime.wire import Header
@@ -35,11 +36,12 @@ class RecordError(RuntimeError):
 
 @dataclasses.dataclass
 class WriterOptions:
-    chunk_size: int = 1 << 20          # bytes of uncompressed messages per chunk
-    compression: str = "zstd"          # zstd | lz4 | none
-    flush_period_s: float = 0.5        # close the open chunk and flush at least this often
-    split_size_mb: float = 0.0         # start a new file past this size (0 = never)
-    split_duration_s: float = 0.0      # start a new file past this much log time (0 = never)
+    chunk_size: Annotated[int, ge(1024)] = 1 << 20  # bytes of uncompressed messages per chunk
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    flush_period_s: Annotated[float, in_range(0, 60, open_lo=True)] = 0.5  # close the open chunk and flush
+    #                                  at least this often
+    split_size_mb: NonNegFloat = 0.0   # start a new file past this size (0 = never)
+    split_duration_s: NonNegFloat = 0.0  # start a new file past this much log time (0 = never)
     fsync: bool = False                # also fsync at each flush (survives power loss, costs I/O)
 
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from typing import Annotated
 
+from stack.config import in_range
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
@@ -12,12 +14,8 @@ from stack.runtime.node import Node, Received
 
 @dataclass
 class TalkerParams:
-    rate_hz: float = 10.0
+    rate_hz: Annotated[float, in_range(0, 10000, open_lo=True)] = 10.0
     left: float = 1.0
-
-    def validate(self) -> None:
-        if not 0 < self.rate_hz <= 10000:
-            raise ValueError("rate_hz: must be in (0, 10000]")
 
 
 class Talker(Node):

@@ -16,11 +16,11 @@ import json
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import zenoh
 
-from stack.config import ConfigError, load_dataclass
+from stack.config import ConfigError, each, load_dataclass, matches
 from stack.security.layout import ENV_IDENTITY, OPERATOR, Keystore, keystore_from_env
 
 DEFAULT_CONFIG = "zenoh/default.yaml"
@@ -30,12 +30,15 @@ ENV_CONNECT = "BW_ZENOH_CONNECT"  # comma-separated extra endpoints to connect t
 ENV_LISTEN = "BW_ZENOH_LISTEN"   # comma-separated listen endpoints
 
 
+ENDPOINT = matches(lambda ep: "/" in ep, "must look like tcp/HOST:PORT")
+
+
 @dataclass
 class ZenohSettings:
     mode: Literal["peer", "client", "router"] = "peer"
-    hub: str | None = "tcp/127.0.0.1:7447"
-    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
-    connect: list[str] = field(default_factory=list)
+    hub: Annotated[str | None, ENDPOINT] = "tcp/127.0.0.1:7447"
+    listen: Annotated[list[str], each(ENDPOINT)] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    connect: Annotated[list[str], each(ENDPOINT)] = field(default_factory=list)
     multicast_scouting: bool = False
     zenoh: dict[str, Any] = field(default_factory=dict)  # raw json5 key → value passthrough
     security: Security | None = None  # from $BW_SECURITY_DIR / $BW_IDENTITY, never from the file
@@ -43,9 +46,6 @@ class ZenohSettings:
     def validate(self) -> None:
         if self.security is not None:
             raise ValueError("security: comes from $BW_SECURITY_DIR or a launch file's `security:`, not a zenoh file")
-        for ep in [*self.listen, *self.connect, *([self.hub] if self.hub else [])]:
-            if "/" not in ep:
-                raise ValueError(f"listen: endpoint '{ep}' must look like tcp/HOST:PORT")
 
 
 @dataclass(frozen=True)
