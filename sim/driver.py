@@ -11,39 +11,33 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
-from sim.config import Bounds
+from sim.config import POSITIVE_RANGE, Bounds
+from stack.config import PosFloat, check_config
 
 
 @dataclass(frozen=True)
 class DriverConfig:
     """Tuning of the data-collection driver (SI units)."""
 
-    max_speed: float = 5.4              # m/s, targets drawn in [0, max_speed] (wheel limit caps at 5)
-    speed_hold: tuple[float, float] = (1.5, 4.0)  # s a target speed is held (uniform)
-    acceleration: float = 2.0           # m/s^2 ramp toward the target speed
+    max_speed: PosFloat = 5.4              # m/s, targets drawn in [0, max_speed] (wheel limit caps at 5)
+    speed_hold: Annotated[tuple[float, float], POSITIVE_RANGE] = (1.5, 4.0)  # s a target speed is held (uniform)
+    acceleration: PosFloat = 2.0           # m/s^2 ramp toward the target speed
     curvature_std: float = 0.2          # 1/m, stationary std of the curvature random walk
-    curvature_tau: float = 2.0          # s, correlation time of the curvature
-    max_curvature: float = 0.5          # 1/m
+    curvature_tau: PosFloat = 2.0          # s, correlation time of the curvature
+    max_curvature: PosFloat = 0.5          # 1/m
     margin: float = 10.0                # m from the area edge where the driver turns back
     return_speed: float = 2.0           # m/s cap while turning back toward the centre
-    stuck_time: float = 3.0             # s without progress (while commanding > 0.5 m/s) = stuck; an operator
+    stuck_time: PosFloat = 3.0             # s without progress (while commanding > 0.5 m/s) = stuck; an operator
                                         # keeps pushing a while, and those samples are the stuck mode
     stuck_distance: float = 0.4         # m
-    reverse_time: float = 1.2           # s backing out
+    reverse_time: PosFloat = 1.2           # s backing out
     reverse_speed: float = 1.0          # m/s
     turn_time: float = 1.2              # s turning in place after backing out (random direction)
     turn_wheel_speed: float = 5.0       # rad/s per wheel while turning in place
-
-    def validate(self) -> None:
-        for name in ("max_speed", "acceleration", "curvature_tau", "max_curvature", "stuck_time",
-                     "reverse_time"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
-        if self.speed_hold[0] <= 0 or self.speed_hold[0] > self.speed_hold[1]:
-            raise ValueError(f"speed_hold: expected 0 < low <= high, got {list(self.speed_hold)}")
 
 
 class DataCollectionDriver:
@@ -54,7 +48,7 @@ class DataCollectionDriver:
         self.area = tuple(float(v) for v in area)
         self.wheel_radius, self.track_width, self.max_wheel_speed = wheel_radius, track_width, max_wheel_speed
         self.config = config or DriverConfig()
-        self.config.validate()
+        check_config(self.config)
         self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD21E]))
         self.speed = 0.0
         self.target = 0.0

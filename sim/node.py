@@ -23,14 +23,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from sim.config import SimOptions, load_world_config
 from sim.driver import DataCollectionDriver
 from sim.pacing import RealtimePacer
 from sim.simulator import Simulator
 from sim.world import World
-from stack.config import ConfigError
+from stack.config import ConfigError, NonNegFloat, PosFloat, matches
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg, tf_tree
 from stack.msgs.layers import label_grid_to_msg
@@ -46,12 +46,13 @@ class SimParams:
     vehicle: str = "vehicle/warthog.yaml"
     seed: int = 0
     mode: Literal["auto", "lockstep", "realtime", "freerun"] = "auto"  # auto: lockstep if launched so
-    control_period_s: float = 0.05       # one tick (20 Hz, the controller's rate)
+    control_period_s: PosFloat = 0.05    # one tick (20 Hz, the controller's rate)
     physics_rate_hz: float = 200.0
     perception: Literal["lidar", "patch", "both", "none"] = "patch"
-    start: list[float] = field(default_factory=list)   # [x, y, yaw]; empty = the world's spawn pose
+    start: Annotated[list[float], matches(lambda v: len(v) in (0, 3), "must be [x, y, yaw] (or empty)")] = field(
+        default_factory=list)            # [x, y, yaw]; empty = the world's spawn pose
     driver: bool = False                 # drive with the data-collection driver (wheel commands ignored)
-    duration_s: float = 0.0              # stop (and exit) after this much sim time; 0 = run until stopped
+    duration_s: NonNegFloat = 0.0        # stop (and exit) after this much sim time; 0 = run until stopped
     participants: list[str] = field(default_factory=list)  # lockstep: wait for these before tick 1
     participant_timeout_s: float = 60.0
     lockstep_timeout_s: float = 10.0     # a participant later than this is reported, then stepped past
@@ -61,14 +62,6 @@ class SimParams:
     reset_world_dirs: list[str] = field(default_factory=list)  # `reset` may also load worlds from these
     realtime_rate: float = 1.0           # realtime mode: sim seconds per wall second
     gui: bool = False
-
-    def validate(self) -> None:
-        if not self.control_period_s > 0:
-            raise ValueError("control_period_s: must be > 0")
-        if self.start and len(self.start) != 3:
-            raise ValueError("start: must be [x, y, yaw]")
-        if self.duration_s < 0:
-            raise ValueError("duration_s: must be >= 0")
 
 
 WORLD_CACHE = 4  # worlds kept built for resets (a benchmark stack cycles through a few)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 
 import pybullet as p
 
@@ -25,17 +26,19 @@ LEFT, RIGHT = (0, 1), (2, 3)
 
 
 class RateLimitedWarning:
-    """Emit a logging warning at most once per `interval` seconds (wall clock), counting the rest."""
+    """Emit a logging warning at most once per `interval` seconds of `clock` (wall clock by default),
+    counting the rest."""
 
-    def __init__(self, logger: logging.Logger, interval: float = 1.0):
-        self.logger, self.interval = logger, interval
+    def __init__(self, logger: logging.Logger, interval: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic):
+        self.logger, self.interval, self.clock = logger, interval, clock
         self._last = -math.inf
         self.suppressed = 0
         self.count = 0
 
     def warn(self, msg: str, *args: object) -> None:
         self.count += 1
-        now = time.monotonic()
+        now = self.clock()
         if now - self._last >= self.interval:
             extra = f" ({self.suppressed} similar warnings suppressed)" if self.suppressed else ""
             self.logger.warning(msg + extra, *args)

@@ -39,13 +39,13 @@ def _generate(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
     from sim.worldgen import STYLES, RouteCriteria, generate_world, write_world
-    from stack.config import ConfigError
+    from stack.config import ConfigError, check_config
 
     if args.style not in STYLES:
         return _fail(f"--style: unknown style '{args.style}' (styles: {', '.join(sorted(STYLES))})")
     try:
         criteria = RouteCriteria(count=args.routes, goal_in_vegetation=args.goals_in_vegetation)
-        criteria.validate()
+        check_config(criteria)
         world = generate_world(args.seed, args.style, criteria)
         stats = write_world(world, args.output)
     except (ValueError, ConfigError, OSError) as e:

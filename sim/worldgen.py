@@ -33,12 +33,14 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import yaml
 
 from sim.config import RegionConfig, RouteConfig, WorldConfig, check_world_config, load_world_config
 from sim.world import World
+from stack.config import Fraction, PosInt, check_config, matches
 
 BASE_WORLD = "worlds/default.yaml"
 DEV_SEEDS = range(0, 10_000)       # generator seeds for development: look, tune, debug here
@@ -70,24 +72,15 @@ STYLES: dict[str, Style] = {
 class RouteCriteria:
     """What a route must satisfy (module docstring)."""
 
-    count: int = 8
-    length: tuple[float, float] = (20.0, 40.0)
-    goal_in_vegetation: float = 1.0
+    count: PosInt = 8
+    length: Annotated[tuple[float, float], matches(lambda r: 0 < r[0] < r[1], "expected 0 < min < max")] = (
+        20.0, 40.0)
+    goal_in_vegetation: Fraction = 1.0
     goal_depth: tuple[float, float] = (3.0, 10.0)
     start_clearance: float = 2.0
     exposure_bands: tuple[tuple[float, float], ...] = ((0.1, 0.4), (0.4, 0.7), (0.7, 1.0))
-    detour_share: float = 0.75
+    detour_share: Fraction = 0.75
     goal_tolerance: float = 3.0     # the mission's success radius (the detour must reach this disc)
-
-    def validate(self) -> None:
-        if self.count < 1:
-            raise ValueError(f"count: must be >= 1, got {self.count}")
-        if not 0.0 <= self.goal_in_vegetation <= 1.0:
-            raise ValueError(f"goal_in_vegetation: must be in [0, 1], got {self.goal_in_vegetation}")
-        if not 0.0 <= self.detour_share <= 1.0:
-            raise ValueError(f"detour_share: must be in [0, 1], got {self.detour_share}")
-        if not 0 < self.length[0] < self.length[1]:
-            raise ValueError(f"length: expected 0 < min < max, got {list(self.length)}")
 
 
 @dataclass(frozen=True)
@@ -266,7 +259,7 @@ def generate_world(seed: int, style: str = "mixed", criteria: RouteCriteria | No
     if style not in STYLES:
         raise ValueError(f"unknown style '{style}' (styles: {sorted(STYLES)})")
     criteria = criteria or RouteCriteria()
-    criteria.validate()
+    check_config(criteria)
     base_config = load_world_config(base)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x3A7E]))
     train_regions = [r for r in base_config.ground.regions if r.area == "train"]

@@ -90,7 +90,7 @@ def test_nan_wheel_commands_are_clamped_and_reset_service_works(robot):
     assert ticks == list(range(1, 11))
     assert all(np.isfinite(p).all() for _, p in poses)
     sim = SimNode(robot=robot + "r", overrides={"mode": "freerun"})
-    thread = threading.Thread(target=sim.run, args=(3.0,), daemon=True)
+    thread = threading.Thread(target=sim.run, daemon=True)  # until stopped: the calls take what they take
     thread.start()
     try:
         with GraphClient(robot + "r") as c:

@@ -8,7 +8,7 @@ import pytest
 
 from sim.simulator import Simulator
 from sim.trials import straight_run, turn_in_place
-from sim.vehicle import clamp_wheel_command
+from sim.vehicle import RateLimitedWarning, clamp_wheel_command
 
 # On dirt in the default world: the dirt buffer between the training and the test area.
 DIRT_X = 59.5
@@ -54,7 +54,7 @@ def test_bad_wheel_commands_are_clamped(sim, caplog):
             assert abs(left) <= limit and abs(right) <= limit
             assert all(np.isfinite(g.position).all() for g in out.ground_truth)
     warnings = [r for r in caplog.records if "clamped" in r.getMessage()]
-    assert 1 <= len(warnings) <= 3  # rate-limited: 60 bad commands within well under a second of wall time
+    assert 1 <= len(warnings) < 60  # rate-limited (how often: test_bad_command_warnings_are_rate_limited)
     assert sim.vehicle.bad_command_count == 60
     assert abs(sim.ground_truth().forward_speed) <= sim.vehicle_config.max_speed * 1.05
 
@@ -66,3 +66,15 @@ def test_step_rejects_partial_physics_steps(sim):
     out = sim.step(0.05)
     assert out.time_ns == sim.time_ns == t0 + 50_000_000
     assert isinstance(sim.time, float)
+
+
+def test_bad_command_warnings_are_rate_limited(caplog):
+    now = [100.0]
+    limiter = RateLimitedWarning(logging.getLogger("sim.vehicle"), interval=1.0, clock=lambda: now[0])
+    with caplog.at_level(logging.WARNING, logger="sim.vehicle"):
+        for _ in range(5):
+            limiter.warn("bad %d", 1)
+            now[0] += 0.3           # five warnings over 1.5 s: the first, then the one 1.2 s on
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages == ["bad 1", "bad 1 (3 similar warnings suppressed)"]
+    assert limiter.count == 5 and limiter.suppressed == 0

@@ -25,10 +25,11 @@ import heapq
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 
-from stack.config import load_dataclass
+from stack.config import Fraction, PosInt, each, ge, in_range, load_dataclass
 from stack.speedmap import risk
 
 CLASS_NAMES = ("dirt", "vegetation")
@@ -57,34 +58,24 @@ class GridWorldConfig:
 
     commanded_speed: float = 1.0
     s_max: float = 1.0               # speed bins cover [0, s_max]
-    bins: int = 20                   # B speed bins (0.05 m/s wide by default)
+    bins: Annotated[int, ge(2)] = 20  # B speed bins (0.05 m/s wide by default)
     cell_size: float = 1.0           # m
     dirt_mean: float = 0.6           # dirt: one mode, steady
     dirt_std: float = 0.08
-    vegetation_stuck_probability: float = 0.15   # vegetation: stuck mode ...
+    vegetation_stuck_probability: Fraction = 0.15   # vegetation: stuck mode ...
     vegetation_stuck_mean: float = 0.02
     vegetation_stuck_std: float = 0.03
     vegetation_through_mean: float = 0.85        # ... or pushing through
     vegetation_through_std: float = 0.06
-    alpha: float = 0.1
-    betas: tuple[float, ...] = (0.0, 0.5, 1.0)
-    trials: int = 1000
+    alpha: Annotated[float, in_range(0, 1, open_lo=True)] = 0.1
+    betas: Annotated[tuple[float, ...], each(in_range(0, 1))] = (0.0, 0.5, 1.0)
+    trials: PosInt = 1000
     speed_floor: float = 0.05        # m/s: a stuck cell costs at most cell_size / speed_floor seconds
     map_text: str = DEFAULT_MAP
 
     def validate(self) -> None:
         if not 0 < self.speed_floor < self.s_max:
             raise ValueError(f"speed_floor: must be in (0, s_max), got {self.speed_floor}")
-        if self.bins < 2:
-            raise ValueError(f"bins: need at least 2, got {self.bins}")
-        if self.trials < 1:
-            raise ValueError(f"trials: need at least 1, got {self.trials}")
-        if not 0 <= self.vegetation_stuck_probability <= 1:
-            raise ValueError(f"vegetation_stuck_probability: must be in [0, 1], got "
-                             f"{self.vegetation_stuck_probability}")
-        risk.check_alpha(self.alpha)
-        for beta in self.betas:
-            risk.check_beta(beta)
 
 
 @dataclass(frozen=True)

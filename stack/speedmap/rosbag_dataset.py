@@ -45,7 +45,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from stack.config import ConfigError, from_dict, load_yaml, resolve_config_path
+from stack.config import ConfigError, NonNegFloat, PosFloat, from_dict, load_yaml, resolve_config_path
 from stack.speedmap.config import DatasetConfig
 from stack.speedmap.dataset import (
     DatasetError,
@@ -83,15 +83,13 @@ CLASS_TYPES = (STRING, *sorted(INTEGER_TYPES))
 class CommandTopic:
     topic: str = ""
     type: str = ""          # optional; when given, the bag's type must match
-    hold_s: float = 0.5     # a command stays in effect this long without a new one
+    hold_s: PosFloat = 0.5  # a command stays in effect this long without a new one
 
     def validate(self) -> None:
         if not self.topic:
             raise ValueError("topic: required (the commanded-speed topic, e.g. /cmd_vel)")
         if self.type and _normal_type(self.type) not in COMMAND_TYPES:
             raise ValueError(f"type: must be one of {list(COMMAND_TYPES)}, got {self.type!r}")
-        if not self.hold_s > 0:
-            raise ValueError(f"hold_s: must be > 0, got {self.hold_s}")
 
 
 @dataclass(frozen=True)
@@ -120,7 +118,7 @@ class TerrainSource:
     origin: list[float] = field(default_factory=lambda: [0.0, 0.0])  # raster: (x, y) of the lower-left corner
     frame_id: str = ""              # raster: its frame; checked against the pose's frame when both are set
     unknown_value: int = 255        # raster: cell value for unknown terrain
-    max_map_age_s: float = 30.0     # map: a map older than this at the sample's stamp is not used
+    max_map_age_s: PosFloat = 30.0  # map: a map older than this at the sample's stamp is not used
 
     def validate(self) -> None:
         if self.source in ("topic", "map") and not self.topic:
@@ -135,8 +133,6 @@ class TerrainSource:
                 raise ValueError(f"resolution: must be > 0 for source 'raster', got {self.resolution}")
             if len(self.origin) != 2:
                 raise ValueError(f"origin: must be [x, y], got {self.origin}")
-        if not self.max_map_age_s > 0:
-            raise ValueError(f"max_map_age_s: must be > 0, got {self.max_map_age_s}")
 
 
 @dataclass(frozen=True)
@@ -148,14 +144,12 @@ class RosTopicsConfig:
     terrain: TerrainSource = field(default_factory=TerrainSource)
     classes: list[str] = field(default_factory=list)          # class names, in index order
     unknown_names: list[str] = field(default_factory=lambda: ["", "unknown"])  # class names meaning unknown
-    tolerance_s: float = 0.05        # class message / pose within this of the sample's stamp
+    tolerance_s: NonNegFloat = 0.05  # class message / pose within this of the sample's stamp
     stamps: Literal["header", "bag"] = "header"   # header stamps (bag time when none), or the bag's record time
     dataset: dict[str, Any] = field(default_factory=dict)   # overrides of configs/speedmap.yaml `dataset:`
     base_dir: str = ""               # set on load: the topic file's folder (relative raster paths)
 
     def validate(self) -> None:
-        if not self.tolerance_s >= 0:
-            raise ValueError(f"tolerance_s: must be >= 0, got {self.tolerance_s}")
         if len(set(self.classes)) != len(self.classes):
             raise ValueError(f"classes: names must be unique, got {self.classes}")
         if self.terrain.source != "topic" and not self.classes:
