@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from stack.config import load_dataclass
+from stack.config import NonNegFloat, NonNegInt, PosFloat, PosInt, load_dataclass
 
 DEFAULT_CRITICS: dict[str, float] = {"stage_time": 1.0, "time_to_go": 1.0}
 
@@ -20,46 +20,34 @@ DEFAULT_CRITICS: dict[str, float] = {"stage_time": 1.0, "time_to_go": 1.0}
 class MppiConfig:
     """MPPI min-time planner (Williams et al. 2017, Alg. 2) with the paper's cost; defaults from the paper."""
 
-    num_rollouts: int = 500          # K sampled control sequences per iteration
-    horizon_steps: int = 100         # T steps (5 s at 20 Hz)
-    dt: float = 0.05                 # s, Δ: step length of the rollouts (and the control period)
-    noise_std: float = 5.0           # rad/s, std of the Gaussian noise on each wheel speed
-    noise_hold_steps: int = 10       # each noise draw is held this many steps (1 = white noise per step)
-    temperature: float = 0.3         # λ, s: lower = greedier weighting of the best rollouts
-    control_cost_weight: float = 0.0  # γ/λ: weight of Alg. 2's λ·uᵀΣ⁻¹ε term (0 = off, 1 = textbook)
-    s_default: float = 0.5           # m/s, speed assumed for the time-to-go estimate φ
-    goal_tolerance: float = 1.0      # m, a rollout state this close to the goal counts as "done"
-    unknown_speed: float = 0.0       # m/s used for unknown (negative) and out-of-map cells; >0 = optimistic
-    speed_eps: float = 0.001         # m/s, floor on S in q = s·Δ/max(S, eps): large but finite cost
+    num_rollouts: PosInt = 500       # K sampled control sequences per iteration
+    horizon_steps: PosInt = 100      # T steps (5 s at 20 Hz)
+    dt: PosFloat = 0.05              # s, Δ: step length of the rollouts (and the control period)
+    noise_std: PosFloat = 5.0        # rad/s, std of the Gaussian noise on each wheel speed
+    noise_hold_steps: PosInt = 10    # each noise draw is held this many steps (1 = white noise per step)
+    temperature: PosFloat = 0.3      # λ, s: lower = greedier weighting of the best rollouts
+    control_cost_weight: NonNegFloat = 0.0  # γ/λ: weight of Alg. 2's λ·uᵀΣ⁻¹ε term (0 = off, 1 = textbook)
+    s_default: PosFloat = 0.5        # m/s, speed assumed for the time-to-go estimate φ
+    goal_tolerance: PosFloat = 1.0   # m, a rollout state this close to the goal counts as "done"
+    unknown_speed: NonNegFloat = 0.0  # m/s used for unknown (negative) and out-of-map cells; >0 = optimistic
+    speed_eps: PosFloat = 0.001      # m/s, floor on S in q = s·Δ/max(S, eps): large but finite cost
     wheel_speed_min: float | None = None  # rad/s; None = -max_wheel_speed (reverse allowed); 0 = no reverse
     wheel_speed_max: float | None = None  # rad/s; None = the vehicle's max_wheel_speed
     warm_start_fill: Literal["last", "zero"] = "last"  # the new last control after shifting the solution
     include_nominal_rollout: bool = False  # rollout 0 is the noise-free nominal sequence
     include_stop_rollout: bool = False # one rollout stands still: when every motion is bad, stopping wins
     time_to_go_coarsening: int = 2   # map_time_to_go critic: field on cells this many times coarser
-    primitive_grid: int = 6          # P: P² rollouts hold constant wheel pairs on a P×P grid (0 = off)
-    iterations_per_step: int = 1     # MPPI refinements per control step
-    num_visual_rollouts: int = 20    # rollouts kept for visualisation (lowest cost first)
+    primitive_grid: NonNegInt = 6    # P: P² rollouts hold constant wheel pairs on a P×P grid (0 = off)
+    iterations_per_step: PosInt = 1  # MPPI refinements per control step
+    num_visual_rollouts: NonNegInt = 20  # rollouts kept for visualisation (lowest cost first)
     critics: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_CRITICS))  # name → weight
     dtype: Literal["float32", "float64"] = "float32"
     device: str = "cpu"
 
     def validate(self) -> None:
-        """Range checks; messages start with the field name."""
-        for name in ("num_rollouts", "horizon_steps", "iterations_per_step", "noise_hold_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: must be >= 1")
-        for name in ("dt", "noise_std", "temperature", "s_default", "goal_tolerance", "speed_eps"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0")
-        if self.control_cost_weight < 0:
-            raise ValueError("control_cost_weight: must be >= 0")
-        if self.unknown_speed < 0:
-            raise ValueError("unknown_speed: must be >= 0")
-        if self.primitive_grid < 0 or self.primitive_grid ** 2 + 2 > self.num_rollouts:
-            raise ValueError("primitive_grid: must be >= 0 with primitive_grid² < num_rollouts")
-        if self.num_visual_rollouts < 0:
-            raise ValueError("num_visual_rollouts: must be >= 0")
+        """Relations between fields, and the critics by name."""
+        if self.primitive_grid ** 2 + 2 > self.num_rollouts:
+            raise ValueError("primitive_grid: must have primitive_grid² + 2 <= num_rollouts")
         if (self.wheel_speed_min is not None and self.wheel_speed_max is not None
                 and self.wheel_speed_min >= self.wheel_speed_max):
             raise ValueError("wheel_speed_min: must be < wheel_speed_max")
@@ -76,38 +64,22 @@ class MppiConfig:
 class AStarConfig:
     """Classic baseline: A* (8-connected) on the risk-adjusted map + pure-pursuit path follower."""
 
-    lookahead: float = 2.0           # m, pure-pursuit lookahead distance
-    max_speed: float = 5.0           # m/s, cap on the cruise speed
-    min_passable_speed: float = 0.1  # m/s, cells slower than this are obstacles
-    inflation_radius: float = 1.5    # m, cells this close to an obstacle are avoided (half width + margin)
-    replan_period: float = 1.0       # s, replan at least this often (and on every new map or goal)
-    turn_in_place_angle: float = 1.2  # rad, heading error beyond which the vehicle turns on the spot
-    goal_tolerance: float = 1.0      # m, stop within this distance of the goal
-    unknown_speed: float = 0.0       # m/s for unknown/out-of-map cells (0 = obstacle)
-
-    def validate(self) -> None:
-        """Range checks; messages start with the field name."""
-        for name in ("lookahead", "max_speed", "min_passable_speed", "replan_period",
-                     "turn_in_place_angle", "goal_tolerance"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0")
-        if self.unknown_speed < 0:
-            raise ValueError("unknown_speed: must be >= 0")
-        if self.inflation_radius < 0:
-            raise ValueError("inflation_radius: must be >= 0")
+    lookahead: PosFloat = 2.0        # m, pure-pursuit lookahead distance
+    max_speed: PosFloat = 5.0        # m/s, cap on the cruise speed
+    min_passable_speed: PosFloat = 0.1  # m/s, cells slower than this are obstacles
+    inflation_radius: NonNegFloat = 1.5  # m, cells this close to an obstacle are avoided (half width + margin)
+    replan_period: PosFloat = 1.0    # s, replan at least this often (and on every new map or goal)
+    turn_in_place_angle: PosFloat = 1.2  # rad, heading error beyond which the vehicle turns on the spot
+    goal_tolerance: PosFloat = 1.0   # m, stop within this distance of the goal
+    unknown_speed: NonNegFloat = 0.0  # m/s for unknown/out-of-map cells (0 = obstacle)
 
 
 @dataclass
 class StaleConfig:
     """Input freshness limits: past them the controller commands zero and says why."""
 
-    pose_timeout: float = 0.5        # s
-    map_timeout: float = 2.0         # s (the paper's map arrives at 2 Hz)
-
-    def validate(self) -> None:
-        for name in ("pose_timeout", "map_timeout"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0")
+    pose_timeout: PosFloat = 0.5     # s
+    map_timeout: PosFloat = 2.0      # s (the paper's map arrives at 2 Hz)
 
 
 @dataclass
@@ -119,17 +91,11 @@ class ControllerConfig:
     """
 
     planner: Literal["mppi", "astar"] = "mppi"
-    rate_hz: float = 20.0            # control rate (realtime); lockstep runs once per tick
-    visual_rate_hz: float = 2.0      # rate of the trajectory/rollout visualisation; 0 = none (benchmark trials)
+    rate_hz: PosFloat = 20.0         # control rate (realtime); lockstep runs once per tick
+    visual_rate_hz: NonNegFloat = 2.0  # rate of the trajectory/rollout visualisation; 0 = none (benchmark trials)
     stale: StaleConfig = field(default_factory=StaleConfig)
     mppi: MppiConfig = field(default_factory=MppiConfig)
     astar: AStarConfig = field(default_factory=AStarConfig)
-
-    def validate(self) -> None:
-        if not self.rate_hz > 0:
-            raise ValueError("rate_hz: must be > 0")
-        if not self.visual_rate_hz >= 0:
-            raise ValueError("visual_rate_hz: must be >= 0 (0: no visualisation)")
 
 
 @dataclass
@@ -137,16 +103,13 @@ class MissionConfig:
     """configs/mission.yaml: the goals to visit in order, and what counts as success or failure."""
 
     goals: list[tuple[float, float]] = field(default_factory=list)  # world/odom xy, m
-    goal_tolerance: float = 3.0      # m, success radius
-    timeout: float = 40.0            # s per goal, from the moment it becomes active
+    goal_tolerance: PosFloat = 3.0   # m, success radius
+    timeout: PosFloat = 40.0         # s per goal, from the moment it becomes active
     stop_on_failure: bool = True     # False: a timed-out goal is skipped and the next one starts
     exit_when_done: bool = False     # the mission node exits (code 0) once the mission has ended
     result_file: str = ""            # write the final status and per-goal results here (JSON)
 
     def validate(self) -> None:
-        for name in ("goal_tolerance", "timeout"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0")
         for i, goal in enumerate(self.goals):
             if not all(math.isfinite(c) for c in goal):
                 raise ValueError(f"goals: goal {i} must be finite")
