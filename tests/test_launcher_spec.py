@@ -133,7 +133,7 @@ def test_error_in_an_overriding_file_names_that_file_and_line(tmp_path):
      "  - id: b\n    module: stack.runtime.demo_nodes\n    depends_on: [a]\n", 2, ["dependency cycle"]),
     ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n  - id: b\n    module: stack.runtime.demo_nodes\n"
      "    lockstep: true\n    after: [a]\n", 7, ["'a' does not take part in lockstep"]),
-    ("time: sometimes\nmodules: []\n", 1, ["time: must be one of realtime, lockstep"]),
+    ("time: sometimes\nmodules: []\n", 1, ["time: must be one of ['realtime', 'lockstep'], got 'sometimes'"]),
     ("zenoh_endpoints:\n  listen: [tcp/127.0.0.1:7000]\n  conect: []\nmodules: []\n", 3, ["unknown key 'conect'"]),
     ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    command: [ls]\n", 2, ["exactly one of"]),
     ("robot: r\nrobot: s\n", 2, ["duplicate key 'robot'"]),

@@ -1,7 +1,10 @@
 """Launch files: parse, merge includes, validate everything before anything starts.
 
 A launch file is YAML (README "Launching the stack" describes the format). Every error names the
-file and line of the offending key and the reason, as a `stack.config.ConfigError`.
+file and line of the offending key and the reason, as a `stack.config.ConfigError`. The plain
+settings of a launch and of each module are dataclasses with declared constraints, built by the one
+configuration loader (`stack.config.from_dict`); this module adds what only a launch file has:
+includes, defaults, line numbers, entry points, and the relations between modules.
 """
 
 from __future__ import annotations
@@ -17,18 +20,29 @@ import sys
 import uuid
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import yaml
 
-from stack.config import REPO_ROOT, ConfigError, load_yaml, parse_override, resolve_config_path, set_dotted
+from stack.config import (
+    REPO_ROOT,
+    ConfigError,
+    NonNegFloat,
+    NonNegInt,
+    PosFloat,
+    from_dict,
+    load_yaml,
+    matches,
+    parse_override,
+    resolve_config_path,
+    set_dotted,
+)
 from stack.launcher.source import Location, LocDict, LocList, error, load_located, plain
 
 LAUNCH_DIR = REPO_ROOT / "launch"
-RESTART_POLICIES = ("never", "on-failure", "always")
-TIME_MODES = ("realtime", "lockstep")
-ALIVE_CHECKS = ("token", "process")
 ID_PATTERN = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
+NAME = matches(lambda v: bool(ID_PATTERN.match(v)), "must be letters, digits, '_' or '-' starting with a letter")
+ROBOT = matches(lambda v: bool(re.match(r"^[A-Za-z0-9_\-]+$", v)), "must be letters, digits, '_' or '-'")
 RESERVED_IDS = {"launcher", "sim_clock"}
 
 LAUNCH_KEYS = {"include", "remove", "name", "description", "robot", "zenoh", "zenoh_endpoints", "time",
@@ -61,16 +75,16 @@ class ModuleSpec:
     params: str | None = None
     set: dict[str, Any] = field(default_factory=dict)
     env: dict[str, str] = field(default_factory=dict)
-    restart: str = "on-failure"
-    max_restarts: int = 5
-    restart_delay_s: float = 0.5
-    restart_max_delay_s: float = 8.0
+    restart: Literal["never", "on-failure", "always"] = "on-failure"
+    max_restarts: NonNegInt = 5
+    restart_delay_s: NonNegFloat = 0.5
+    restart_max_delay_s: NonNegFloat = 8.0
     lockstep: bool = False
     after: list[str] = field(default_factory=list)
     depends_on: list[str] = field(default_factory=list)
     required: bool = True
-    alive_timeout_s: float = 10.0
-    alive_check: str = "token"
+    alive_timeout_s: PosFloat = 10.0
+    alive_check: Literal["token", "process"] = "token"
     description: str = ""
 
     @property
@@ -98,6 +112,20 @@ class ModuleSpec:
     def delay_for(self, streak: int) -> float:
         """Growing restart delay: restart_delay_s doubling per consecutive restart, capped."""
         return min(self.restart_delay_s * 2 ** max(0, streak - 1), self.restart_max_delay_s)
+
+
+@dataclass
+class LaunchSettings:
+    """The plain launch-level keys of a launch file, as declared constraints."""
+
+    name: Annotated[str, NAME] = "launcher"
+    description: str = ""
+    robot: Annotated[str, ROBOT] = "warthog"
+    time: Literal["realtime", "lockstep"] = "realtime"
+    log_dir: str = "logs"
+    stop_timeout_s: PosFloat = 5.0
+    zenoh: str | None = None
+    security: str | None = None
 
 
 @dataclass
@@ -330,7 +358,25 @@ def _close(key: str, known: set[str]) -> str | None:
     return match[0] if match else None
 
 
-def _get(d: LocDict, key: str, kind: type | tuple[type, ...], default: Any, what: str) -> Any:
+def _typed(cls: type, data: dict[str, Any], d: LocDict, what: str | None) -> Any:
+    """`cls` from `data` through the one config loader; its error gets the line of the key in `d`."""
+    try:
+        return from_dict(cls, data)
+    except ConfigError as e:
+        key = (e.field or "").split(".")[0].split("[")[0]
+        raise error(f"{e.field}: {e.reason}" if e.field else e.reason, d.loc(key) if key in d else d.where,
+                    what) from None
+
+
+def _plain_keys(d: LocDict, keys: set[str]) -> dict[str, Any]:
+    return {k: plain(d[k]) for k in d if k in keys and d[k] is not None}
+
+
+MODULE_PLAIN_KEYS = {"module", "params", "description", "restart", "max_restarts", "restart_delay_s",
+                     "restart_max_delay_s", "lockstep", "required", "alive_timeout_s", "alive_check"}
+
+
+def _get(d: LocDict, key: str, kind: type | tuple[type, ...], default: Any, what: str | None) -> Any:
     if key not in d or d[key] is None:
         return default
     value = d[key]
@@ -360,20 +406,6 @@ def _str_map(d: LocDict, key: str, what: str) -> dict[str, str]:
             raise error(f"{key}.{k}: expected a scalar, got {v!r}", value.loc(k), what)
         out[str(k)] = ("true" if v else "false") if isinstance(v, bool) else str(v)
     return out
-
-
-def _choice(d: LocDict, key: str, choices: tuple[str, ...], default: str, what: str) -> str:
-    value = _get(d, key, str, default, what)
-    if value not in choices:
-        raise error(f"{key}: must be one of {', '.join(choices)}, got {value!r}", d.loc(key), what)
-    return value
-
-
-def _positive(d: LocDict, key: str, default: float, what: str, allow_zero: bool = False) -> float:
-    value = _get(d, key, (int, float), default, what)
-    if value < 0 or (value == 0 and not allow_zero):
-        raise error(f"{key}: must be {'>= 0' if allow_zero else '> 0'}, got {value!r}", d.loc(key), what)
-    return float(value)
 
 
 def check_module_target(module: ModuleSpec, where: Location) -> None:
@@ -437,21 +469,11 @@ def _module(entry: Any, where: Location, defaults: LocDict, check_modules: bool)
         command = parse_command(raw)
         if not command:
             raise error("command: must not be empty", merged.loc("command"), what)
-    module_name = _get(merged, "module", str, None, what)
-    spec = ModuleSpec(
-        id=module_id, module=module_name, command=command, args=_str_list(merged, "args", what),
-        params=_get(merged, "params", str, None, what), set=plain(_get(merged, "set", dict, {}, what)),
-        env=_str_map(merged, "env", what), restart=_choice(merged, "restart", RESTART_POLICIES, "on-failure", what),
-        max_restarts=int(_get(merged, "max_restarts", int, 5, what)),
-        restart_delay_s=_positive(merged, "restart_delay_s", 0.5, what, allow_zero=True),
-        restart_max_delay_s=_positive(merged, "restart_max_delay_s", 8.0, what, allow_zero=True),
-        lockstep=_get(merged, "lockstep", bool, False, what), after=_str_list(merged, "after", what),
-        depends_on=_str_list(merged, "depends_on", what), required=_get(merged, "required", bool, True, what),
-        alive_timeout_s=_positive(merged, "alive_timeout_s", 10.0, what),
-        alive_check=_choice(merged, "alive_check", ALIVE_CHECKS, "token", what),
-        description=_get(merged, "description", str, "", what))
-    if spec.max_restarts < 0:
-        raise error(f"max_restarts: must be >= 0, got {spec.max_restarts}", merged.loc("max_restarts"), what)
+    data = {**_plain_keys(merged, MODULE_PLAIN_KEYS), "id": module_id, "command": command,
+            "args": _str_list(merged, "args", what), "set": plain(_get(merged, "set", dict, {}, what)),
+            "env": _str_map(merged, "env", what), "after": _str_list(merged, "after", what),
+            "depends_on": _str_list(merged, "depends_on", what)}
+    spec: ModuleSpec = _typed(ModuleSpec, data, merged, what)
     if check_modules:
         check_module_target(spec, merged.loc("module" if has_module else "command"))
     if spec.params is not None:
@@ -466,18 +488,13 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
         if key not in DEFAULTABLE_KEYS:
             raise error(f"defaults: '{key}' cannot have a launch-wide default (allowed: "
                         f"{', '.join(sorted(DEFAULTABLE_KEYS))})", defaults.loc(key))
-    spec = LaunchSpec(file=file, name=_get(doc, "name", str, "launcher", what),
-                      description=_get(doc, "description", str, "", what),
-                      robot=_get(doc, "robot", str, "warthog", what), time=_choice(doc, "time", TIME_MODES,
-                                                                                   "realtime", what),
-                      log_dir=Path(_get(doc, "log_dir", str, "logs", what)), env=_str_map(doc, "env", what),
-                      stop_timeout_s=_positive(doc, "stop_timeout_s", 5.0, what))
-    if not ID_PATTERN.match(spec.name):
-        raise error(f"name: {spec.name!r} must be letters, digits, '_' or '-'", doc.loc("name"))
-    if not re.match(r"^[A-Za-z0-9_\-]+$", spec.robot):
-        raise error(f"robot: {spec.robot!r} must be letters, digits, '_' or '-'", doc.loc("robot"))
-    if doc.get("zenoh") is not None:
-        zenoh_file = resolve_config_path(_get(doc, "zenoh", str, None, what))
+    settings: LaunchSettings = _typed(LaunchSettings, _plain_keys(doc, set(LaunchSettings.__dataclass_fields__)),
+                                      doc, what)
+    spec = LaunchSpec(file=file, name=settings.name, description=settings.description, robot=settings.robot,
+                      time=settings.time, log_dir=Path(settings.log_dir), env=_str_map(doc, "env", what),
+                      stop_timeout_s=settings.stop_timeout_s)
+    if settings.zenoh is not None:
+        zenoh_file = resolve_config_path(settings.zenoh)
         if not zenoh_file.is_file():
             raise error(f"zenoh: config file '{doc['zenoh']}' not found (also looked in configs/)", doc.loc("zenoh"))
         spec.zenoh = str(zenoh_file)
@@ -492,10 +509,10 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
                 if not re.match(r"^[a-z\-]+/.+", endpoint):
                     raise error(f"{key}[{i}]: endpoint {endpoint!r} must look like tcp/HOST:PORT",
                                 ep[key].loc(i), "zenoh_endpoints")
-    if doc.get("security") is not None:
+    if settings.security is not None:
         # As given (absolute or from the working directory), else next to the launch file. Whether it
         # holds a keystore is checked when launching (`bushwhack security init` reads this file first).
-        folder = Path(_get(doc, "security", str, None, what))
+        folder = Path(settings.security)
         candidates = [folder] if folder.is_absolute() else [folder, file.parent / folder]
         spec.security = str(next((c for c in candidates if c.exists()), file.parent / folder).resolve())
     spec.swap_allow = _str_list(doc, "swap_allow", what)
