@@ -1,0 +1,116 @@
+"""The Zenoh implementation of the transport port (stack/runtime/transport.py).
+
+Thin on purpose: publishers are zenoh's own (no extra call on the publish path), and a received
+sample is wrapped in a two-slot object whose fields convert lazily, so a newest-wins queue that
+overwrites a message never copies its payload.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from stack.runtime.session import ZenohSettings, load_settings, open_session
+from stack.runtime.transport import Handle, Publisher, Query, Sample, TransportError
+from stack.runtime.unique import DISCOVERY_S
+
+
+class ZenohSample:
+    __slots__ = ("_sample",)
+
+    def __init__(self, sample: zenoh.Sample):
+        self._sample = sample
+
+    @property
+    def key(self) -> str:
+        return str(self._sample.key_expr)
+
+    @property
+    def payload(self) -> bytes:
+        return self._sample.payload.to_bytes()
+
+    @property
+    def encoding(self) -> str:
+        return str(self._sample.encoding)
+
+    @property
+    def attachment(self) -> bytes | None:
+        att = self._sample.attachment
+        return att.to_bytes() if att is not None else None
+
+
+class ZenohQuery:
+    __slots__ = ("_query",)
+
+    def __init__(self, query: zenoh.Query):
+        self._query = query
+
+    @property
+    def key(self) -> str:
+        return str(self._query.key_expr)
+
+    @property
+    def parameters(self) -> dict[str, str]:
+        return dict(self._query.parameters)
+
+    @property
+    def payload(self) -> bytes | None:
+        p = self._query.payload
+        return p.to_bytes() if p is not None else None
+
+    def reply(self, payload: bytes, encoding: str) -> None:
+        self._query.reply(self._query.key_expr, payload, encoding=zenoh.Encoding(encoding))
+
+    def finish(self) -> None:
+        self._query.drop()
+
+
+class ZenohTransport:
+    """A Zenoh session as a Transport. `session` is the zenoh.Session itself (tests forge traffic with it)."""
+
+    discovery_s = DISCOVERY_S
+
+    def __init__(self, session: zenoh.Session):
+        self.session = session
+
+    @classmethod
+    def open(cls, settings: ZenohSettings | None = None, zenoh_config: str | None = None,
+             identity: str | None = None) -> ZenohTransport:
+        return cls(open_session(settings or load_settings(zenoh_config, identity=identity)))
+
+    def publisher(self, key: str, encoding: str) -> Publisher:
+        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding))
+
+    def subscribe(self, key: str, callback: Callable[[Sample], None]) -> Handle:
+        return self.session.declare_subscriber(key, lambda sample: callback(ZenohSample(sample)))
+
+    def queryable(self, key: str, callback: Callable[[Query], None]) -> Handle:
+        return self.session.declare_queryable(key, lambda query: callback(ZenohQuery(query)))
+
+    def token(self, key: str) -> Handle:
+        return self.session.liveliness().declare_token(key)
+
+    def watch_tokens(self, key: str, callback: Callable[[str, bool], None]) -> Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        return self.session.liveliness().declare_subscriber(key, on_sample, history=True)
+
+    def tokens(self, key: str, timeout_s: float) -> list[str]:
+        return [str(r.ok.key_expr) for r in self.session.liveliness().get(key, timeout=timeout_s) if r.ok is not None]
+
+    def query(self, selector: str, payload: bytes | None, timeout_s: float) -> list[bytes]:
+        out = []
+        for reply in self.session.get(selector, payload=payload, timeout=timeout_s):
+            if reply.ok is None:
+                raise TransportError(f"{selector}: {reply.err.payload.to_string()}")
+            out.append(reply.ok.payload.to_bytes())
+        return out
+
+    def intersects(self, pattern: str, key: str) -> bool:
+        return zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(key))
+
+    def close(self) -> None:
+        time.sleep(0.05)  # let the last puts leave: closing the session at once can drop them
+        self.session.close()
