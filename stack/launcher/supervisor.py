@@ -124,15 +124,14 @@ class Launcher(Node):
             self.service(name, handler)
         self.every(SUPERVISE_PERIOD_S, self._supervise)
         # arbitrary command lines only from this machine's user (stack/launcher/local.py)
-        self.local = LocalControl(lambda request: self.srv_swap(request, local=True), self._submit)
+        self.local = LocalControl(lambda request: self.srv_swap(request, local=True), self.submit)
         if self.console.show_table:
             self.every(1.0 if self.console.tty else self.status_period_s, self.show_table)
 
     def announce(self, run: ModuleRun, kind: int, detail: str, pid: int = 0, exit_code: int = 0,
                  spec: ModuleSpec | None = None) -> None:
         """A lifecycle NodeEvent on launcher/node_event, about module `run`."""
-        self._event_pub.publish(bw.NodeEvent(stamp_ns=self.now_ns(), node=run.id, kind=kind, detail=detail, pid=pid,
-                                             spec=(spec or run.spec).describe(), exit_code=exit_code))
+        self.event(kind, detail, about=run.id, pid=pid, spec=(spec or run.spec).describe(), exit_code=exit_code)
 
     def _instances(self, run: ModuleRun) -> list[Instance]:
         swap = self.swaps.get(run.id)

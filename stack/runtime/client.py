@@ -20,7 +20,7 @@ from google.protobuf.message import DecodeError
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import key_expr, message_class, type_from_encoding
 from stack.msgs.catalog import split_key
-from stack.runtime.node import ALIVE, LOCKSTEP, PARAM, PARAM_SET, SERVICE
+from stack.runtime.keys import ALIVE, LOCKSTEP, PARAM, PARAM_SET, SERVICE
 from stack.runtime.session import load_settings, open_session
 from stack.runtime.wire import unpack_header
 

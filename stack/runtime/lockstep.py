@@ -1,23 +1,39 @@
-"""The simulator's side of lockstep (see DESIGN.md, "Time").
+"""Lockstep (see DESIGN.md, "Time"): the participant's side and the simulator's.
 
-Participants announce themselves with the liveliness token bw/<robot>/@lockstep/<node> and
-acknowledge each tick on <node>/ack after publishing their outputs for it (the Node base does that).
-The coordinator publishes the clock for tick t, then waits until every participant known at that
-moment has acknowledged t, has left, or the timeout passed (reported, not waited on forever).
-Participants joining mid-tick take part from the next tick, so a make-before-break swap loses none.
+`LockstepParticipant` is every node's side of sim time: it follows sim/clock (rejecting forged or
+impossible clocks), and in lockstep handles tick t only once the messages announced for t and the
+acknowledgements of its `after` nodes for t have been handled, then acknowledges t on <node>/ack
+with the sequence numbers it has published. Participants announce themselves with the liveliness
+token bw/<robot>/@lockstep/<node>.
+
+`LockstepCoordinator` is the simulator's (or player's) side: it publishes the clock for tick t, then
+waits until every participant known at that moment has acknowledged t, has left, or the timeout
+passed (reported, not waited on forever). Participants joining mid-tick take part from the next
+tick, so a make-before-break swap loses none.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
-
-import zenoh
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from stack.msgs import bushwhack_pb2 as bw
-from stack.runtime.guards import node_of_ack_key
-from stack.runtime.node import LOCKSTEP, Node
+from stack.runtime.arrivals import Arrivals
+from stack.runtime.guards import ClockGuard, Rejected, check_ack, node_of_ack_key
+from stack.runtime.keys import LOCKSTEP
+from stack.runtime.status import FailureLog, RateLimitedWarning
+from stack.runtime.transport import Sample
 from stack.runtime.wire import unpack_header
+
+if TYPE_CHECKING:
+    from stack.runtime.node import Node
+    from stack.runtime.pubsub import Received
+
+STALL_S = 5.0  # a lockstep tick pending this long without being handled: the node reports "stalled"
 
 
 class TickBreakdown:
@@ -54,11 +70,144 @@ class TickBreakdown:
                 for name, s in sorted(self.sums.items())}
 
 
+class LockstepParticipant:
+    """A node's side of sim time and lockstep (pure bookkeeping: it publishes through `ack`).
+
+    Its handlers `on_clock` and `on_dep_ack` take sim/clock and the `after` nodes' acks; `after_delivery`
+    runs after every other message (an input a pending tick was waiting for). A clock driver (the
+    simulator) has none: it makes the clock."""
+
+    def __init__(self, name: str, *, lockstep: bool, after: list[str], clock_guard: ClockGuard, arrivals: Arrivals,
+                 on_tick: Callable[[int, int], None], ack: Callable[[bw.TickAck, int], Any] | None,
+                 published_seqs: Callable[[], list], handler_time: Callable[[], float], failures: FailureLog,
+                 warnings: RateLimitedWarning, log: logging.Logger, clock: Callable[[], float] = time.monotonic):
+        self.name, self.lockstep, self.after = name, lockstep, list(after)
+        self.clock_guard, self.arrivals, self.on_tick, self.ack = clock_guard, arrivals, on_tick, ack
+        self.published_seqs, self.handler_time = published_seqs, handler_time
+        self.failures, self.warnings, self.log, self.clock = failures, warnings, log, clock
+        self.sim_ns = 0  # newest accepted clock stamp
+        self.last_tick_done = -1
+        self.last_ack: bw.TickAck | None = None
+        self._pending: deque = deque()  # (tick, stamp, clock publisher, announced seqs, receipt wall ns)
+        self._forced: set[int] = set()
+        self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
+        self._deps_gone: set[str] = set()  # `after` nodes whose lockstep token went away: not waited for
+        self._progress_at = clock()  # last tick handled, or when the pending one started waiting
+        self._stalled_reported = False
+
+    @property
+    def pending_tick(self) -> int | None:
+        """The oldest tick received and not handled yet."""
+        return self._pending[0][0] if self._pending else None
+
+    def on_clock(self, msg: bw.Clock, info: Received) -> None:
+        pid = info.header.publisher_id if info.header else 0
+        jumps = self.clock_guard.reanchored
+        reason = self.clock_guard.check(msg.tick, msg.stamp_ns, pid)
+        if reason is None and msg.tick > self.last_tick_done:
+            reason = self.arrivals.seq_guard.check_published(pid, msg.published)
+        if reason is not None:
+            raise Rejected(f"clock {reason}")
+        if self.clock_guard.reanchored != jumps:
+            self.log.warning("clock jumped to tick %d (stamp %d ns), %d clocks in a row from one publisher: "
+                             "following it", msg.tick, msg.stamp_ns, self.clock_guard.bounds.reanchor_after)
+        self.sim_ns = max(self.sim_ns, msg.stamp_ns)
+        if not self.lockstep:
+            return
+        if msg.tick <= self.last_tick_done:
+            # the coordinator re-sends a clock whose ack it missed: acknowledge again, don't redo the work
+            if msg.tick == self.last_tick_done and self.last_ack is not None and self.ack is not None:
+                self.ack(self.last_ack, self.last_ack.stamp_ns)
+            return
+        if any(t == msg.tick for t, *_ in self._pending):
+            # Re-sent: the coordinator has waited RESEND_S for our ack, so an input the tick is held for
+            # was lost in transit (Zenoh drops messages sent before a new peer's routes exist). Waiting
+            # longer cannot bring it back: handle the tick with what arrived.
+            if self._pending[0][0] == msg.tick and msg.tick not in self._forced:
+                self._forced.add(msg.tick)
+                self.warnings.warn("lost-input", f"lockstep: inputs announced for tick {msg.tick} did not arrive; "
+                                   "handling it without them")
+                self.run_ready_ticks()
+            return
+        if not self._pending:
+            self._progress_at = self.clock()  # "stalled" counts from when a tick starts waiting
+        self._pending.append((msg.tick, msg.stamp_ns, pid, list(msg.published), info.receipt_ns))
+        self.run_ready_ticks()
+
+    def on_dep_ack(self, msg: bw.TickAck, info: Received) -> None:
+        dep = node_of_ack_key(info.key)  # the key it came on says whose it is, not the body
+        pid = info.header.publisher_id if info.header else 0
+        reason = check_ack(msg.tick, self.clock_guard.tick, self.clock_guard.bounds)
+        if reason is None and msg.tick > self._acked.get(dep, (-1,))[0]:
+            reason = self.arrivals.seq_guard.check_published(pid, msg.published)
+        if reason is not None:
+            raise Rejected(f"ack {reason}")
+        if msg.tick > self._acked.get(dep, (-1,))[0]:
+            self._acked[dep] = (msg.tick, pid, list(msg.published))
+        self.run_ready_ticks()
+
+    def on_dep_token(self, name: str, alive: bool) -> None:
+        if name not in self.after:
+            return
+        if alive:
+            self._deps_gone.discard(name)
+        else:  # e.g. the mission exited when done: waiting for its acks would hold every later tick
+            self._deps_gone.add(name)
+            self.log.info("lockstep: '%s' has left; ticks no longer wait for it", name)
+            self.run_ready_ticks()
+
+    def after_delivery(self, inbox: Any) -> None:
+        """After a message was handled: a tick may have been waiting for exactly this one."""
+        if self._pending and inbox.handler not in (self.on_clock, self.on_dep_ack):
+            self.run_ready_ticks()
+
+    def run_ready_ticks(self) -> None:
+        while self._pending:
+            tick, stamp, clock_pid, clock_published, clock_received_ns = self._pending[0]
+            forced = tick in self._forced
+            if not forced and not self.arrivals.has_seen(clock_pid, clock_published):
+                return
+            for dep in self.after:
+                if dep in self._deps_gone:
+                    continue
+                dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
+                if dep_tick < tick or not (forced or self.arrivals.has_seen(dep_pid, dep_published)):
+                    return
+            self._pending.popleft()
+            self._forced.discard(tick)
+            ready_ns = time.time_ns()
+            t0 = time.perf_counter()
+            self._progress_at = self.clock()
+            try:
+                if tick > 0:  # tick 0 is the coordinator's handshake: acknowledged, not handled
+                    self.on_tick(tick, stamp)
+            except Exception as e:
+                self.failures.report("on_tick", f"on_tick({tick}) failed", e)
+            compute_s = time.perf_counter() - t0
+            self.last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name, compute_s=compute_s,
+                                       published=self.published_seqs(), handler_s=self.handler_time(),
+                                       clock_received_ns=clock_received_ns, ready_ns=ready_ns)
+            self.last_tick_done = tick
+            if self.ack is not None:
+                self.ack(self.last_ack, stamp)
+
+    def stalled(self, stall_s: float) -> bool:
+        """Whether a tick has waited more than `stall_s` without being handled (logged once per stall)."""
+        stalled = bool(self._pending) and self.clock() - self._progress_at > stall_s
+        if stalled and not self._stalled_reported:
+            self.log.warning("stalled: tick %d waiting for its inputs for more than %.0f s", self._pending[0][0],
+                             stall_s)
+        self._stalled_reported = stalled
+        return stalled
+
+
 RESEND_S = 0.5  # re-publish a tick's clock if an acknowledgement is this late
 JOIN_SETTLE_S = 1.0  # a newly seen participant is waited for from this long after its token appeared
 
 
 class LockstepCoordinator:
+    """The clock driver's side: publishes sim/clock and waits for every participant's acknowledgement."""
+
     def __init__(self, node: Node, timeout_s: float = 10.0, period_s: float = 0.05):
         self.node, self.timeout_s, self.period_s = node, timeout_s, period_s
         self._cond = threading.Condition()
@@ -73,15 +222,13 @@ class LockstepCoordinator:
         self.clock_pub = node.publisher("sim/clock")
         prefix = node.key(f"{LOCKSTEP}/")
         self._prefix = prefix
-        live = node.session.liveliness()
-        self._live_sub = live.declare_subscriber(prefix + "*", self._on_token, history=True)
-        self._ack_sub = node.session.declare_subscriber(node.key("*/ack"), self._on_ack)
-        node._zobjects.extend([self._live_sub, self._ack_sub])
+        node.own(node.transport.watch_tokens(prefix + "*", self._on_token))
+        node.own(node.transport.subscribe(node.key("*/ack"), self._on_ack))
 
-    def _on_token(self, sample: zenoh.Sample) -> None:  # Zenoh thread; bookkeeping only
-        name = str(sample.key_expr)[len(self._prefix):]
+    def _on_token(self, key: str, alive: bool) -> None:  # transport thread; bookkeeping only
+        name = key[len(self._prefix):]
         with self._cond:
-            if sample.kind == zenoh.SampleKind.PUT:
+            if alive:
                 self._participants.add(name)
                 self._joined[name] = time.monotonic()
             else:
@@ -89,17 +236,16 @@ class LockstepCoordinator:
                 self._joined.pop(name, None)
             self._cond.notify_all()
 
-    def _on_ack(self, sample: zenoh.Sample) -> None:  # Zenoh thread; bookkeeping only
+    def _on_ack(self, sample: Sample) -> None:  # transport thread; bookkeeping only
         received_ns = time.time_ns()
         msg = bw.TickAck()
         try:
-            msg.ParseFromString(sample.payload.to_bytes())
+            msg.ParseFromString(sample.payload)
         except Exception:
             return
-        att = sample.attachment
-        header = unpack_header(att.to_bytes()) if att is not None else None
+        header = unpack_header(sample.attachment)
         pid = header.publisher_id if header else 0
-        name = node_of_ack_key(str(sample.key_expr))  # an ack speaks for the key it came on, whatever its body says
+        name = node_of_ack_key(sample.key)  # an ack speaks for the key it came on, whatever its body says
         with self._cond:
             if msg.tick > self._current:
                 reason = f"acknowledges tick {msg.tick} before it was clocked (clock at {self._current})"
@@ -114,8 +260,9 @@ class LockstepCoordinator:
             self._cond.notify_all()
         if reason is not None:
             self.rejected += 1
-            self.node._submit(lambda: self.node._warn.warn(
-                f"ack:{name}", f"lockstep: rejected ack on '{sample.key_expr}': {reason} ({self.rejected} rejected)"))
+            key = sample.key
+            self.node.submit(lambda: self.node.warn(
+                f"ack:{name}", f"lockstep: rejected ack on '{key}': {reason} ({self.rejected} rejected)"))
 
     def participants(self) -> set[str]:
         with self._cond:
@@ -194,9 +341,9 @@ class LockstepCoordinator:
         # acks can overtake the outputs published before them: wait until those are queued here
         for _, pid, published in acks:  # an output not here within RESEND_S of its ack was lost in transit
             if not self.node.wait_enqueued(pid, published, RESEND_S):
-                self.node._warn.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
+                self.node.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
         for name in missing:
             self.late[name] = self.late.get(name, 0) + 1
-            self.node._warn.warn(f"late:{name}", f"lockstep: no ack from '{name}' for tick {tick} within "
+            self.node.warn(f"late:{name}", f"lockstep: no ack from '{name}' for tick {tick} within "
                                  f"{self.timeout_s:.1f} s; stepping on")
         return missing

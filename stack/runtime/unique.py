@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import time
 
-import zenoh
+from stack.runtime.transport import Transport
 
 DUPLICATE_WAIT_S = 2.0
 DISCOVERY_S = 0.25
@@ -25,12 +25,7 @@ class DuplicateNode(RuntimeError):
     """Another node with this id is alive in this namespace (exit code 2, the message names it)."""
 
 
-def holders(session: zenoh.Session, key: str, timeout_s: float = 0.5) -> list[str]:
-    """Liveliness tokens currently declared on `key`."""
-    return [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=timeout_s) if r.ok is not None]
-
-
-def ensure_unique(session: zenoh.Session, key: str, what: str, opened_at: float,
+def ensure_unique(transport: Transport, key: str, what: str, opened_at: float,
                   wait_s: float = DUPLICATE_WAIT_S) -> None:
     """Raise DuplicateNode if `key` is taken and stays so for `wait_s` (unless this process replaces the
     holder); `opened_at` (monotonic) is when the session opened (see DISCOVERY_S)."""
@@ -39,13 +34,13 @@ def ensure_unique(session: zenoh.Session, key: str, what: str, opened_at: float,
     first_seen = None
     while True:
         now = time.monotonic()
-        if holders(session, key, 0.3):
+        if transport.tokens(key, 0.3):
             first_seen = now if first_seen is None else first_seen
             if now - first_seen >= wait_s:
                 raise DuplicateNode(f"{what} is already alive ({key}): refusing to start a second one "
                                     "(stop it, or choose another --name or --robot)")
             time.sleep(0.2)
-        elif now - opened_at >= DISCOVERY_S:
+        elif now - opened_at >= transport.discovery_s:
             return
         else:
             time.sleep(0.05)

@@ -116,7 +116,7 @@ class SpeedMapNode(Node):
             never = unseen_classes(model.training, model.class_names)
             low = low_support(model.training, c, k, model.s_max, cfg.min_samples)
             if cfg.min_samples > 0 and low is None:
-                self._warn.warn("support", f"model {self.p.model_path} has no training summary: "
+                self.warn("support", f"model {self.p.model_path} has no training summary: "
                                 "support check off (unseen classes are still OOD)")
             if never:
                 unused = np.isin(np.array(model.class_names), never)[None, :].repeat(k, 0)
@@ -213,7 +213,7 @@ class SpeedMapNode(Node):
         if abs(new - current) >= cfg.step or (at_bound and new != current):
             ok, reason = self.set_param("beta", new, source="auto")
             if not ok:
-                self._warn.warn("online_beta", f"online beta: could not set beta {new}: {reason}")
+                self.warn("online_beta", f"online beta: could not set beta {new}: {reason}")
 
     # ----- output ------------------------------------------------------------------------------------
     def publish_pending(self) -> None:
