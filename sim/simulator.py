@@ -117,6 +117,11 @@ class Simulator:
         self.place(*(pose if pose is not None else world.config.spawn), settle=True)
         return self.observe()
 
+    @property
+    def half_footprint(self) -> tuple[float, float]:
+        """Half length and half width (m) of the box bushes are tested against (wheels included)."""
+        return self._foot
+
     def close(self) -> None:
         """Disconnect from pybullet."""
         for attr in ("ray_client", "client"):

@@ -44,7 +44,7 @@ def isolated_bushes(world: World, clearance: float = 6.0, approach: float = 5.0)
 
 
 def _footprint_gap(sim: Simulator, position: np.ndarray, yaw: float, centre: np.ndarray, radius: float) -> float:
-    hx, hy = sim._foot
+    hx, hy = sim.half_footprint
     dx, dy = centre[0] - position[0], centre[1] - position[1]
     c, s = math.cos(yaw), math.sin(yaw)
     lx = abs(c * dx + s * dy) - hx
@@ -61,7 +61,7 @@ def bush_trial(sim: Simulator, bush: int, speed: float = 3.0, approach: float = 
     """
     b = sim.world.bushes
     centre = b.position[bush]
-    start_x = float(centre[0] - b.radius[bush] - sim._foot[0] - approach)
+    start_x = float(centre[0] - b.radius[bush] - sim.half_footprint[0] - approach)
     sim.place(start_x, float(centre[1]), 0.0)
     w = speed / sim.vehicle_config.wheel_radius
     out = sim.step(duration, command=(w, w))
