@@ -95,6 +95,25 @@ class LockstepParticipant:
         self._progress_at = clock()  # last tick handled, or when the pending one started waiting
         self._stalled_reported = False
 
+    @classmethod
+    def for_node(cls, node: Node, clock: Callable[[], float] = time.monotonic) -> LockstepParticipant:
+        """The participant of `node`: it hears sim/clock when the node runs on sim time, acks on <node>/ack
+        in lockstep, and waits for the node's `after` nodes (their acks, their lockstep tokens)."""
+        ack = node.publisher(f"{node.name}/ack").publish if node.lockstep else None
+        part = cls(node.name, lockstep=node.lockstep, after=node.after, clock_guard=node.clock_guard,
+                   arrivals=node.arrivals, on_tick=node.on_tick, ack=ack, published_seqs=node.published_seqs,
+                   handler_time=node.worker.take_handler_time, failures=node.failures, warnings=node.warnings,
+                   log=node.log, clock=clock)
+        if node.lockstep:
+            node.worker.after_delivery = part.after_delivery
+        if (node.time_source == "sim" or node.lockstep) and not node.drives_clock:
+            node.subscribe("sim/clock", part.on_clock, queue="fifo", depth=4096)
+        for dep in node.after:
+            node.subscribe(f"{dep}/ack", part.on_dep_ack, queue="fifo", depth=4096)
+        if node.after and node.lockstep:
+            node.watch_alive(part.on_dep_token, LOCKSTEP)
+        return part
+
     @property
     def pending_tick(self) -> int | None:
         """The oldest tick received and not handled yet."""
@@ -340,7 +359,7 @@ class LockstepCoordinator:
             acks = [self._acked[n] for n in expected if n not in missing]
         # acks can overtake the outputs published before them: wait until those are queued here
         for _, pid, published in acks:  # an output not here within RESEND_S of its ack was lost in transit
-            if not self.node.wait_enqueued(pid, published, RESEND_S):
+            if not self.node.arrivals.wait_enqueued(pid, published, RESEND_S):
                 self.node.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
         for name in missing:
             self.late[name] = self.late.get(name, 0) + 1

@@ -11,12 +11,15 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.keys import PARAM, PARAM_SET
 from stack.runtime.params import ParamSet, to_json
 from stack.runtime.transport import Handle, Query, Transport, reply_json
+
+if TYPE_CHECKING:
+    from stack.runtime.node import Node
 
 
 def reason_of(e: Exception) -> str:
@@ -31,6 +34,15 @@ class ParamServer:
         """`on_change(name, old, new)` may raise ValueError to refuse a change."""
         self.params, self.node, self.publish_event = params, node, publish_event
         self.now_ns, self.on_change, self.log = now_ns, on_change, log
+
+    @classmethod
+    def for_node(cls, node: Node) -> ParamServer:
+        """`node`'s parameter server: its ParamSet and on_param_change hook, served on its transport."""
+        server = cls(node.params, node.name, publish_event=node.publisher(f"{node.name}/param_event").publish,
+                     now_ns=node.now_ns, on_change=node.on_param_change, log=node.log)
+        for handle in server.serve(node.transport, node.key, node.submit):
+            node.own(handle)
+        return server
 
     def serve(self, transport: Transport, key: Callable[[str], str],
               submit: Callable[[Callable[[], None]], None]) -> list[Handle]:

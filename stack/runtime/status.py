@@ -11,10 +11,13 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import message_class
+
+if TYPE_CHECKING:
+    from stack.runtime.node import Node
 
 
 class RateLimitedWarning:
@@ -87,6 +90,17 @@ class StatusReporter:
         self.name, self.module, self.publish, self.now_ns = name, module, publish, now_ns
         self.state, self.topics, self.clock = state, topics, clock
         self.started = self._last = clock()
+
+    @classmethod
+    def for_node(cls, node: Node, period_s: float, clock: Callable[[], float] = time.monotonic) -> StatusReporter:
+        """`node`'s status every `period_s` on <node>/status, and its log records on <node>/log."""
+        status_pub, log_pub = node.publisher(f"{node.name}/status"), node.publisher(f"{node.name}/log")
+        reporter = cls(node.name, node.module, status_pub.publish, node.now_ns, node.reported_state,
+                       lambda: node.endpoints.topics(status_pub), clock)
+        node.log.addHandler(TopicLogHandler(node.name, log_pub.publish, node.now_ns, lambda: not node.closed))
+        node.log.setLevel(logging.INFO)
+        node.every(period_s, reporter.report)
+        return reporter
 
     def report(self) -> bw.NodeStatus:
         """Publish one status (rates over the time since the previous one) and return it."""

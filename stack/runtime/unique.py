@@ -44,3 +44,13 @@ def ensure_unique(transport: Transport, key: str, what: str, opened_at: float,
             return
         else:
             time.sleep(0.05)
+
+
+def claim_id(transport: Transport, key: str, what: str) -> None:
+    """ensure_unique for a session that has just opened; on a clash the session is closed, then
+    DuplicateNode raised."""
+    try:
+        ensure_unique(transport, key, what, time.monotonic())
+    except DuplicateNode:
+        transport.close()
+        raise

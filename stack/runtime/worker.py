@@ -10,6 +10,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import queue
+import signal
 import time
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -126,3 +127,11 @@ class Worker:
         """Ask the worker to stop. Safe from signal handlers (no lock: SimpleQueue.put is reentrant)."""
         self._stopping = True
         self._wakeups.put(None)
+
+
+def install_signal_handlers(node: Any) -> None:
+    """SIGINT/SIGTERM → `node.stop()` (a Node or a Worker); `run()` then returns and the caller closes the node."""
+    def handler(signum: int, frame: object) -> None:
+        node.stop()
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
