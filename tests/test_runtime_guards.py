@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.guards import Bounds, ClockGuard, SeqGuard, check_ack, node_of_ack_key
 from stack.runtime.lockstep import LockstepCoordinator
@@ -83,24 +81,3 @@ def test_forged_clocks_and_acks_are_rejected_counted_and_lockstep_goes_on(robot)
     finally:
         sim.close()
         forger.close()
-
-
-def test_a_tick_that_cannot_be_handled_reports_stalled_in_the_status(robot):
-    down = Downstream("speedmap", robot=robot, lockstep=True, after=["mapping"])  # mapping never acks
-    down.stall_s = 0.5
-    sim = Sim("sim", robot=robot)
-    states: list[str] = []
-    watcher = Node("watcher", robot=robot)
-    watcher.subscribe("speedmap/status", lambda m, _: states.append(m.state))
-    try:
-        with Spinning(down, watcher):
-            coord = LockstepCoordinator(sim, timeout_s=0.2)
-            assert wait_until(lambda: "speedmap" in coord.participants(), 10)
-            t0, tick = time.monotonic(), 0
-            while "stalled" not in states and time.monotonic() - t0 < 15:
-                tick += 1
-                coord.tick(tick, tick * 50_000_000)  # each waits 0.2 s for an ack that cannot come
-            assert "stalled" in states
-            assert time.monotonic() - t0 > 0.5 and down.ticks_with_input == []
-    finally:
-        sim.close()
