@@ -33,7 +33,7 @@ from sim.world import World
 from stack.config import ConfigError
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg, tf_tree
-from stack.msgs.grid import grid_to_msg
+from stack.msgs.layers import label_grid_to_msg
 from stack.msgs.scene import discs_update
 from stack.runtime.lockstep import LockstepCoordinator
 from stack.runtime.main import node_main
@@ -124,10 +124,11 @@ class SimNode(Node):
         self.driver = self._make_driver() if p.driver else None
         self.pubs = {name: self.publisher(name) for name in
                      ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene")}
+        # before the coordinator's ack subscription: a node whose ack reaches us knows this one too
+        self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.coordinator = (LockstepCoordinator(self, p.lockstep_timeout_s, p.control_period_s)
                             if self.mode == "lockstep" else None)
         self.clock_pub = self.coordinator.clock_pub if self.coordinator else self.publisher("clock")
-        self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.service("reset", self.on_reset)
         self.last_truth_ns = -10**18
         self.worlds: dict[tuple[str, int], World] = {}
@@ -276,8 +277,8 @@ class SimNode(Node):
 
     def publish_world(self, stamp: int) -> None:
         grid = self.sim.world.semantic_grid()
-        self.pubs["truth_map"].publish(grid_to_msg({"label": grid.labels}, grid.origin, grid.resolution, "world",
-                                                   stamp), stamp)
+        self.pubs["truth_map"].publish(label_grid_to_msg(grid.labels, grid.origin, grid.resolution, "world", stamp),
+                                       stamp)
         bushes = self.sim.world.bushes
         rigid = bushes.rigid.astype(bool)
         update = discs_update("bushes_soft", "world", bushes.position[~rigid], bushes.radius[~rigid], stamp,

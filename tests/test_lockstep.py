@@ -5,51 +5,18 @@ time: the coordinator's ticks), and once over real Zenoh."""
 
 from __future__ import annotations
 
+import logging
 import threading
 
-from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.clock import ManualClock
 from stack.runtime.lockstep import LockstepCoordinator
 from stack.runtime.memory_transport import MemoryBus
 from stack.runtime.node import Node
 from stack.runtime.unique import ENV_REPLACES
-from tests.conftest import Spinning
+from tests.conftest import Spinning, wait_until
+from tests.fakes import PATIENT_S, Downstream, Sim, Upstream
 
 TICK_NS = 50_000_000
-PATIENT_S = 30.0  # a timeout no healthy run reaches: a result that needs it is a failure, not a wait
-
-
-class Upstream(Node):
-    module = "mapping"
-
-    def setup(self) -> None:
-        self.handled: list[int] = []
-        self.gate: threading.Event | None = None  # when set up, on_tick holds until the gate opens
-        self.entered = threading.Event()
-        self.out = self.publisher("mapping/semantic_info")
-
-    def on_tick(self, tick: int, stamp_ns: int) -> None:
-        self.entered.set()
-        if self.gate is not None:
-            self.gate.wait(PATIENT_S)
-        self.out.publish(bw.SemanticMapInfo(stamp_ns=stamp_ns, source=str(tick)), stamp_ns)
-        self.handled.append(tick)
-
-
-class Downstream(Node):
-    module = "speedmap"
-
-    def setup(self) -> None:
-        self.seen_info: list[str] = []
-        self.ticks_with_input: list[tuple[int, str]] = []
-        self.subscribe("mapping/semantic_info", lambda m, _: self.seen_info.append(m.source))
-
-    def on_tick(self, tick: int, stamp_ns: int) -> None:
-        self.ticks_with_input.append((tick, self.seen_info[-1] if self.seen_info else ""))
-
-
-class Sim(Node):
-    module = "sim"
 
 
 def _in_background(fn) -> tuple[threading.Thread, dict]:
@@ -76,13 +43,16 @@ def test_ticks_wait_for_all_participants_and_respect_after_over_zenoh(robot):
         sim.close()
 
 
-def test_a_slow_upstream_is_waited_for_and_its_output_reaches_the_downstream_first():
+def test_a_slow_upstream_is_waited_for_and_its_output_reaches_the_downstream_first(caplog):
+    """Also while the clock of its tick is re-sent: the downstream keeps waiting for the upstream's output
+    and does not take the re-send for a lost input (issue 22: a re-run drifted by a few ticks when an
+    early tick of a fresh stack was slow)."""
     bus = MemoryBus()
     up = Upstream("mapping", robot="r", lockstep=True, transport=bus.session())
     down = Downstream("speedmap", robot="r", lockstep=True, after=["mapping"], transport=bus.session())
     sim = Sim("sim", robot="r", transport=bus.session())
     try:
-        with Spinning(up, down):
+        with Spinning(up, down), caplog.at_level(logging.WARNING):
             coord = LockstepCoordinator(sim, timeout_s=PATIENT_S)
             assert coord.wait_for_participants(["mapping", "speedmap"], PATIENT_S) == []
             for tick in range(1, 6):
@@ -90,11 +60,15 @@ def test_a_slow_upstream_is_waited_for_and_its_output_reaches_the_downstream_fir
                 thread, out = _in_background(lambda tick=tick: coord.tick(tick, tick * TICK_NS))
                 assert up.entered.wait(PATIENT_S)  # the upstream is in on_tick(tick), its ack not sent
                 assert thread.is_alive() and down.ticks_with_input[-1:] != [(tick, str(tick))]
+                if tick == 2:  # hold it until the coordinator has said tick 2 twice more
+                    clocks = down.stats()["sim/clock"]["received"]
+                    assert wait_until(lambda c=clocks: down.stats()["sim/clock"]["received"] >= c + 2, PATIENT_S)
                 up.gate.set()
                 thread.join(PATIENT_S)
                 assert out["result"] == [] and up.handled[-1] == tick
         assert down.ticks_with_input == [(t, str(t)) for t in range(1, 6)]
         assert coord.late == {} and coord.breakdown.ticks == 5
+        assert not [r.getMessage() for r in caplog.records if "did not arrive" in r.getMessage()]
     finally:
         sim.close()
 

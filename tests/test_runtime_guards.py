@@ -7,7 +7,7 @@ from stack.runtime.guards import Bounds, ClockGuard, SeqGuard, check_ack, node_o
 from stack.runtime.lockstep import LockstepCoordinator
 from stack.runtime.node import Node
 from tests.conftest import Spinning, wait_until
-from tests.test_lockstep import Downstream, Sim, Upstream
+from tests.fakes import Downstream, Sim, Upstream
 
 S = 1_000_000_000
 

@@ -34,6 +34,10 @@ if TYPE_CHECKING:
     from stack.runtime.pubsub import Received
 
 STALL_S = 5.0  # a lockstep tick pending this long without being handled: the node reports "stalled"
+# Lockstep: an input counts as lost only when every announcement of its tick (the clock, the upstream acks)
+# has been here this long without it. Outputs go out before the announcement naming them, so only thread
+# scheduling separates their arrival; a slow upstream (its ack not in yet) is waited for, never "lost".
+LOST_INPUT_S = 5.0
 
 
 class TickBreakdown:
@@ -90,6 +94,7 @@ class LockstepParticipant:
         self.last_ack: bw.TickAck | None = None
         self._pending: deque = deque()  # (tick, stamp, clock publisher, announced seqs, receipt wall ns)
         self._forced: set[int] = set()
+        self._announced: tuple[int, float] = (-1, 0.0)  # (tick, when its last announcement came in)
         self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
         self._deps_gone: set[str] = set()  # `after` nodes whose lockstep token went away: not waited for
         self._progress_at = clock()  # last tick handled, or when the pending one started waiting
@@ -106,13 +111,19 @@ class LockstepParticipant:
                    log=node.log, clock=clock)
         if node.lockstep:
             node.worker.after_delivery = part.after_delivery
-        if (node.time_source == "sim" or node.lockstep) and not node.drives_clock:
-            node.subscribe("sim/clock", part.on_clock, queue="fifo", depth=4096)
-        for dep in node.after:
-            node.subscribe(f"{dep}/ack", part.on_dep_ack, queue="fifo", depth=4096)
         if node.after and node.lockstep:
             node.watch_alive(part.on_dep_token, LOCKSTEP)
         return part
+
+    def listen(self, node: Node) -> None:
+        """Subscribe sim/clock (when `node` runs on sim time) and the `after` nodes' acks. Called after the
+        node's setup(): Zenoh passes one session's declarations on in order, so a publisher that reaches
+        us with tick 0's clock (or ack) also knows our data subscriptions, and the tick-0 handshake proves
+        those routes too."""
+        if (node.time_source == "sim" or node.lockstep) and not node.drives_clock:
+            node.subscribe("sim/clock", self.on_clock, queue="fifo", depth=4096)
+        for dep in node.after:
+            node.subscribe(f"{dep}/ack", self.on_dep_ack, queue="fifo", depth=4096)
 
     @property
     def pending_tick(self) -> int | None:
@@ -139,10 +150,12 @@ class LockstepParticipant:
                 self.ack(self.last_ack, self.last_ack.stamp_ns)
             return
         if any(t == msg.tick for t, *_ in self._pending):
-            # Re-sent: the coordinator has waited RESEND_S for our ack, so an input the tick is held for
-            # was lost in transit (Zenoh drops messages sent before a new peer's routes exist). Waiting
-            # longer cannot bring it back: handle the tick with what arrived.
-            if self._pending[0][0] == msg.tick and msg.tick not in self._forced:
+            # Re-sent: the coordinator is still waiting for someone, most often a slow upstream node (its
+            # ack not in yet), which is simply waited for. Only an input still missing LOST_INPUT_S after
+            # every announcement of the tick came in was lost: handle the tick without it (and warn).
+            tick, since = self._announced
+            if (self._pending[0][0] == msg.tick == tick and msg.tick not in self._forced
+                    and self.clock() - since >= LOST_INPUT_S):
                 self._forced.add(msg.tick)
                 self.warnings.warn("lost-input", f"lockstep: inputs announced for tick {msg.tick} did not arrive; "
                                    "handling it without them")
@@ -184,14 +197,15 @@ class LockstepParticipant:
         while self._pending:
             tick, stamp, clock_pid, clock_published, clock_received_ns = self._pending[0]
             forced = tick in self._forced
-            if not forced and not self.arrivals.has_seen(clock_pid, clock_published):
+            deps = [self._acked.get(d, (-1, 0, [])) for d in self.after if d not in self._deps_gone]
+            if any(dep_tick < tick for dep_tick, _, _ in deps):
+                return  # an upstream node has not finished this tick: wait for it, however long it takes
+            seen = self.arrivals.has_seen
+            if not forced and not (seen(clock_pid, clock_published)
+                                   and all(seen(pid, published) for _, pid, published in deps)):
+                if self._announced[0] != tick:  # all announced; what they name is on its way (see LOST_INPUT_S)
+                    self._announced = (tick, self.clock())
                 return
-            for dep in self.after:
-                if dep in self._deps_gone:
-                    continue
-                dep_tick, dep_pid, dep_published = self._acked.get(dep, (-1, 0, []))
-                if dep_tick < tick or not (forced or self.arrivals.has_seen(dep_pid, dep_published)):
-                    return
             self._pending.popleft()
             self._forced.discard(tick)
             ready_ns = time.time_ns()
@@ -357,9 +371,10 @@ class LockstepCoordinator:
                     next_resend = now + RESEND_S
                 self._cond.wait(min(deadline, next_resend) - now)
             acks = [self._acked[n] for n in expected if n not in missing]
-        # acks can overtake the outputs published before them: wait until those are queued here
-        for _, pid, published in acks:  # an output not here within RESEND_S of its ack was lost in transit
-            if not self.node.arrivals.wait_enqueued(pid, published, RESEND_S):
+        # acks can overtake the outputs published before them (another callback thread): wait until those
+        # are queued here; one not here LOST_INPUT_S after its ack was lost in transit
+        for _, pid, published in acks:
+            if not self.node.arrivals.wait_enqueued(pid, published, LOST_INPUT_S):
                 self.node.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
         for name in missing:
             self.late[name] = self.late.get(name, 0) + 1

@@ -20,7 +20,7 @@ from stack.runtime.arrivals import Arrivals
 from stack.runtime.endpoints import Endpoints
 from stack.runtime.guards import Bounds, ClockGuard, SeqGuard
 from stack.runtime.keys import ALIVE, LOCKSTEP, PARAM, PARAM_SET, SERVICE
-from stack.runtime.lockstep import STALL_S, LockstepParticipant
+from stack.runtime.lockstep import LOST_INPUT_S, STALL_S, LockstepParticipant
 from stack.runtime.params import NoParams, ParamSet
 from stack.runtime.paramserver import ParamServer
 from stack.runtime.pubsub import RawPublisher, Received, Subscription, TypedPublisher
@@ -31,8 +31,8 @@ from stack.runtime.unique import claim_id
 from stack.runtime.worker import Worker, install_signal_handlers
 from stack.runtime.zenoh_transport import ZenohTransport
 
-__all__ = ["ALIVE", "LOCKSTEP", "PARAM", "PARAM_SET", "SERVICE", "STALL_S", "Node", "RateLimitedWarning",
-           "Received", "install_signal_handlers"]
+__all__ = ["ALIVE", "LOCKSTEP", "LOST_INPUT_S", "PARAM", "PARAM_SET", "SERVICE", "STALL_S", "Node",
+           "RateLimitedWarning", "Received", "install_signal_handlers"]
 
 STATUS_PERIOD_S = 1.0
 
@@ -91,6 +91,7 @@ class Node:
             self._closed = True
             self.endpoints.close()
             raise
+        self.participant.listen(self)  # after setup(): see LockstepParticipant.listen
         self.endpoints.token(self.key(f"{ALIVE}/{self.name}"))
         if self.lockstep:
             self.endpoints.token(self.key(f"{LOCKSTEP}/{self.name}"))
