@@ -21,6 +21,7 @@ from stack.runtime.paramserver import ParamServer
 from stack.runtime.status import FailureLog, RateLimitedWarning
 from stack.runtime.transport import TransportError
 from stack.runtime.worker import Worker
+from tests.conftest import wait_until
 
 
 @pytest.mark.parametrize("a, b", [
@@ -49,6 +50,20 @@ def test_memory_bus_delivers_in_order_only_what_was_put_after_subscribing():
     pub_side.close()
     with pytest.raises(TransportError):
         pub.put(b"after close")
+
+
+def test_an_idle_bus_leaves_no_thread_behind():
+    bus = MemoryBus()
+    session = bus.session()
+    heard: list[bytes] = []
+    session.subscribe("bw/r/x", lambda s: heard.append(s.payload))
+    session.publisher("bw/r/x", "application/octet-stream").put(b"1")
+    name = f"memory-bus-{id(bus):x}"
+    assert bus.settle()
+    assert wait_until(lambda: name not in {t.name for t in threading.enumerate()}, 10)
+    session.publisher("bw/r/x", "application/octet-stream").put(b"2")  # and it starts again when needed
+    assert bus.settle() and heard == [b"1", b"2"]
+    session.close()
 
 
 def test_memory_tokens_are_reported_with_history_and_vanish_with_their_session():

@@ -12,13 +12,14 @@ lets a test step nodes one handler at a time without sleeping.
 from __future__ import annotations
 
 import functools
-import itertools
 import queue
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from stack.runtime.transport import Handle, Query, Sample, TransportError, parse_selector
+
+IDLE_EXIT_S = 1.0  # a bus's delivery thread ends after this long without work
 
 
 @functools.lru_cache(maxsize=65536)
@@ -91,7 +92,6 @@ class MemoryBus:
         self._idle = threading.Condition()
         self._queued = 0
         self._thread: threading.Thread | None = None
-        self._ids = itertools.count(1)
 
     def session(self) -> MemoryTransport:
         return MemoryTransport(self)
@@ -101,14 +101,20 @@ class MemoryBus:
         with self._idle:
             self._queued += 1
             if self._thread is None:
-                self._thread = threading.Thread(target=self._deliver, name=f"memory-bus-{next(self._ids)}",
-                                                daemon=True)
+                self._thread = threading.Thread(target=self._deliver, name=f"memory-bus-{id(self):x}", daemon=True)
                 self._thread.start()
         self._jobs.put(job)
 
     def _deliver(self) -> None:
         while True:
-            job = self._jobs.get()
+            try:
+                job = self._jobs.get(timeout=IDLE_EXIT_S)
+            except queue.Empty:
+                with self._idle:
+                    if self._queued == 0:  # idle: end; the next delivery starts a thread again
+                        self._thread = None
+                        return
+                continue
             try:
                 job()
             except Exception:  # a callback's failure must not stop delivery to everyone else
