@@ -246,7 +246,7 @@ class LockstepCoordinator:
         self._cond = threading.Condition()
         self._participants: set[str] = set()
         self._joined: dict[str, float] = {}  # participant → when its token appeared (monotonic)
-        self._acked: dict[str, int] = {}
+        self._acked: dict[str, tuple[int, int, list]] = {}  # participant → (tick, publisher id, published)
         self.late: dict[str, int] = {}   # participant → ticks it missed the timeout on
         self.rejected = 0                # acks refused: a tick not clocked yet, impossible sequence numbers
         self._current = 0                # the tick being waited for: no ack may be for a later one
@@ -280,6 +280,7 @@ class LockstepCoordinator:
         pid = header.publisher_id if header else 0
         name = node_of_ack_key(sample.key)  # an ack speaks for the key it came on, whatever its body says
         with self._cond:
+            reason: str | None
             if msg.tick > self._current:
                 reason = f"acknowledges tick {msg.tick} before it was clocked (clock at {self._current})"
             elif msg.tick > self._acked.get(name, (-1,))[0]:

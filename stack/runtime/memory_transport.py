@@ -82,6 +82,11 @@ class _State:
     tokens: dict[str, int] = field(default_factory=dict)  # key → declarations alive
 
 
+def _tell_watcher(watch: _Declared, key: str, alive: bool) -> None:
+    if watch.active:
+        watch.callback(key, alive)
+
+
 class MemoryBus:
     """The in-process graph that sessions (`bus.session()`) join."""
 
@@ -164,7 +169,7 @@ class MemoryBus:
                 self._state.tokens.pop(key, None)
         if (before == 0) != (after == 0):
             for w in self.matching("watch", key):
-                self.later(lambda w=w: w.active and w.callback(key, after > 0))
+                self.later(functools.partial(_tell_watcher, w, key, after > 0))
 
     def present(self, pattern: str) -> list[str]:
         with self._lock:
@@ -176,7 +181,7 @@ class _Publisher:
         self.session, self.key, self.encoding = session, key, encoding
         self.active = True
 
-    def put(self, payload: bytes, attachment: bytes | None = None) -> None:
+    def put(self, payload: bytes, *, attachment: bytes | None = None) -> None:
         if not self.active or self.session.closed:
             raise TransportError(f"publisher on '{self.key}' is undeclared")
         self.session.bus.put(self.key, MemorySample(self.key, bytes(payload), self.encoding,
@@ -239,7 +244,7 @@ class MemoryTransport:
     def watch_tokens(self, key: str, callback: Callable[[str, bool], None]) -> Handle:
         handle = self._declare(key, callback, "watch")
         for present in self.bus.present(key):  # history: the tokens already there
-            self.bus.later(lambda k=present: callback(k, True))
+            self.bus.later(functools.partial(callback, present, True))
         return handle
 
     def tokens(self, key: str, timeout_s: float) -> list[str]:
@@ -255,8 +260,7 @@ class MemoryTransport:
         replies: list[bytes] = []
         done = threading.Semaphore(0)
         for t in targets:
-            q = MemoryQuery(key, dict(params), payload, replies, done)
-            self.bus.later(lambda t=t, q=q: t.callback(q))
+            self.bus.later(functools.partial(t.callback, MemoryQuery(key, dict(params), payload, replies, done)))
         for _ in targets:
             if not done.acquire(timeout=timeout_s):
                 break

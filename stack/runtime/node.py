@@ -65,7 +65,7 @@ class Node:
         self.log = logging.getLogger(f"bw.{self.name}")
         self.warnings = RateLimitedWarning(self.log, clock=clock)
         self.failures = FailureLog(self.log, self.warnings)
-        self.params = ParamSet(self.Params, params_file, overrides, self.params_section)
+        self.params: ParamSet[Any] = ParamSet(self.Params, params_file, overrides, self.params_section)
         self.publisher_id = (os.getpid() * 2654435761 + id(self)) & 0xFFFFFFFF
         self.lifecycle = "starting"
         self.bounds = Bounds()

@@ -59,8 +59,9 @@ class Subscription:
         self.received += 1
         k = (self.key if self.exact else sample.key, header.publisher_id) if header is not None else None
         problem = None
-        if raw_att is not None and header is None:
-            problem = f"attachment of {len(raw_att)} bytes is not a {HEADER_SIZE}-byte Bushwhack header"
+        if header is None:
+            if raw_att is not None:
+                problem = f"attachment of {len(raw_att)} bytes is not a {HEADER_SIZE}-byte Bushwhack header"
         elif k is not None and not self.arrivals.plausible(k[0], k[1], header.seq):
             problem = "header sequence number beyond what its publisher can have sent"
         if problem is not None:
@@ -70,7 +71,7 @@ class Subscription:
             self.wake(self)
             return
         self.items.append((time.time_ns(), sample, header))
-        if k is not None:
+        if k is not None and header is not None:
             self.arrivals.enqueued(k, header.seq)
         self.wake(self)
 

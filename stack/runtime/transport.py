@@ -58,7 +58,7 @@ class Handle(Protocol):
 
 
 class Publisher(Handle, Protocol):
-    def put(self, payload: bytes, attachment: bytes | None = None) -> None: ...
+    def put(self, payload: bytes, *, attachment: bytes | None = None) -> None: ...
 
 
 class Transport(Protocol):

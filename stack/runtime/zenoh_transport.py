@@ -53,7 +53,7 @@ class ZenohQuery:
 
     @property
     def parameters(self) -> dict[str, str]:
-        return dict(self._query.parameters)
+        return {str(k): str(v) for k, v in dict(self._query.parameters).items()}  # type: ignore[call-overload]
 
     @property
     def payload(self) -> bytes | None:
@@ -81,7 +81,7 @@ class ZenohTransport:
         return cls(open_session(settings or load_settings(zenoh_config, identity=identity)))
 
     def publisher(self, key: str, encoding: str) -> Publisher:
-        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding))
+        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding))  # type: ignore[return-value]
 
     def subscribe(self, key: str, callback: Callable[[Sample], None]) -> Handle:
         return self.session.declare_subscriber(key, lambda sample: callback(ZenohSample(sample)))
@@ -104,7 +104,7 @@ class ZenohTransport:
         out = []
         for reply in self.session.get(selector, payload=payload, timeout=timeout_s):
             if reply.ok is None:
-                raise TransportError(f"{selector}: {reply.err.payload.to_string()}")
+                raise TransportError(f"{selector}: {reply.err.payload.to_string() if reply.err else 'no reply'}")
             out.append(reply.ok.payload.to_bytes())
         return out
 
