@@ -137,6 +137,11 @@ class Simulator:
         p.removeBody(self.vehicle.body, physicsClientId=self.client)
         self.vehicle = SkidSteerVehicle(self.client, self.vehicle_config, self.options.gui)
 
+    @property
+    def half_footprint(self) -> tuple[float, float]:
+        """Half length and half width (m) of the box bushes are tested against (wheels included)."""
+        return self._foot
+
     def close(self) -> None:
         """Disconnect from pybullet."""
         for attr in ("ray_client", "client"):

@@ -1,7 +1,7 @@
 """Stand-ins and helpers shared by the test files (one place, so no test imports another test file).
 
 - Stand-in nodes for modules a test does not run for real: FakeMapping, RepeatingMapping, FakeSim,
-  KinematicSim, DirtMap, Sink.
+  KinematicSim, DirtMap, Sink; lockstep participants Upstream (held by a gate), Downstream, Sim.
 - Real clients and processes: Launch (`bushwhack launch` as a subprocess), Probe (an in-test listener),
   FoxgloveClient (a small client of the Foxglove WebSocket protocol), spawn_bridge.
 - Data: write_synthetic_log (an MCAP log with known content and timing).
@@ -491,3 +491,40 @@ class Launch:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# ----- lockstep stand-ins ------------------------------------------------------------------------------
+PATIENT_S = 30.0  # a timeout no healthy run reaches: a result that needs it is a failure, not a wait
+
+
+class Upstream(Node):
+    module = "mapping"
+
+    def setup(self) -> None:
+        self.handled: list[int] = []
+        self.gate: threading.Event | None = None  # when set up, on_tick holds until the gate opens
+        self.entered = threading.Event()
+        self.out = self.publisher("mapping/semantic_info")
+
+    def on_tick(self, tick: int, stamp_ns: int) -> None:
+        self.entered.set()
+        if self.gate is not None:
+            self.gate.wait(PATIENT_S)
+        self.out.publish(bw.SemanticMapInfo(stamp_ns=stamp_ns, source=str(tick)), stamp_ns)
+        self.handled.append(tick)
+
+
+class Downstream(Node):
+    module = "speedmap"
+
+    def setup(self) -> None:
+        self.seen_info: list[str] = []
+        self.ticks_with_input: list[tuple[int, str]] = []
+        self.subscribe("mapping/semantic_info", lambda m, _: self.seen_info.append(m.source))
+
+    def on_tick(self, tick: int, stamp_ns: int) -> None:
+        self.ticks_with_input.append((tick, self.seen_info[-1] if self.seen_info else ""))
+
+
+class Sim(Node):
+    module = "sim"

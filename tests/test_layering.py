@@ -85,10 +85,6 @@ def test_only_the_runtime_imports_zenoh():
     assert violations == []
 
 
-# Imports of one test file from another that the runtime rework (issue 21, part 1) moves into tests/fakes.py.
-PENDING_TEST_IMPORTS = {("tests.test_runtime_guards", "tests.test_lockstep"),
-                        ("tests.test_small_fixes", "tests.test_lockstep"),
-                        ("tests.test_runtime_unique", "tests.test_launcher")}
 
 
 def test_tests_share_helpers_through_fakes_not_through_each_other():
@@ -99,4 +95,4 @@ def test_tests_share_helpers_through_fakes_not_through_each_other():
         for _, name in imported_modules(path.read_text(), importer):
             if name.startswith("tests.test_") and name.count(".") == 1:
                 found.add((importer, name))
-    assert found - PENDING_TEST_IMPORTS == set()
+    assert found == set()

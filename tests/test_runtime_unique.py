@@ -11,7 +11,7 @@ from stack.runtime.client import GraphClient
 from stack.runtime.node import Node
 from stack.runtime.unique import DuplicateNode
 from tests.conftest import wait_until
-from tests.test_launcher import TALKER, Launch
+from tests.fakes import TALKER, Launch
 
 
 def test_a_second_node_with_a_live_id_refuses_to_start(robot):
