@@ -308,6 +308,24 @@ class PatchConfig:
 
 
 @dataclass(frozen=True)
+class ImuConfig:
+    """IMU (sim/imu.py): rate, per-axis bias (drawn per reset) and white noise per sample."""
+
+    rate_hz: float = 100.0
+    accel_noise_std: float = 0.05        # m/s² per sample
+    accel_bias_std: float = 0.02         # m/s², constant per run
+    gyro_noise_std: float = 0.005        # rad/s per sample
+    gyro_bias_std: float = 0.002         # rad/s, constant per run
+
+    def validate(self) -> None:
+        if not self.rate_hz > 0:
+            raise ValueError(f"rate_hz: must be > 0, got {self.rate_hz}")
+        for name in ("accel_noise_std", "accel_bias_std", "gyro_noise_std", "gyro_bias_std"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
 class SensorsConfig:
     """Rates (Hz) and noise of the vehicle's sensors."""
 
@@ -316,6 +334,7 @@ class SensorsConfig:
     speed_label_rate_hz: float = 100.0   # (commanded speed, class under robot, realized speed) samples
     gyro_noise_std: float = 0.005        # rad/s, white noise per physics step
     gyro_bias_std: float = 0.002         # rad/s, constant bias drawn per reset
+    imu: ImuConfig = field(default_factory=ImuConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     patch: PatchConfig = field(default_factory=PatchConfig)
 

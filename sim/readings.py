@@ -47,6 +47,15 @@ class Odometry:
 
 
 @dataclass(frozen=True)
+class ImuSample:
+    """One IMU reading in base_link: specific force (m/s², +9.81 z at rest) and angular rate (rad/s)."""
+
+    stamp_ns: int
+    linear_acceleration: np.ndarray  # (3,) m/s², bias and noise included
+    angular_velocity: np.ndarray     # (3,) rad/s, bias and noise included
+
+
+@dataclass(frozen=True)
 class SemanticScan:
     """Semantically labelled 3-D points, from the lidar (`source='lidar'`) or the patch sensor.
 
@@ -89,6 +98,7 @@ class StepOutput:
     odometry: list[Odometry] = field(default_factory=list)
     scans: list[SemanticScan] = field(default_factory=list)
     speed_samples: list[SpeedSample] = field(default_factory=list)
+    imu: list[ImuSample] = field(default_factory=list)
 
     @property
     def time(self) -> float:
@@ -101,3 +111,4 @@ class StepOutput:
         self.odometry += other.odometry
         self.scans += other.scans
         self.speed_samples += other.speed_samples
+        self.imu += other.imu

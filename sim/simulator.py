@@ -20,7 +20,8 @@ import numpy as np
 import pybullet as p
 
 from sim.config import SimOptions, VehicleConfig, WorldConfig, load_vehicle_config, load_world_config
-from sim.readings import GroundTruth, Odometry, SemanticScan, SpeedSample, StepOutput
+from sim.imu import Imu
+from sim.readings import GroundTruth, ImuSample, Odometry, SemanticScan, SpeedSample, StepOutput
 from sim.scene import build_scene, build_terrain_mesh
 from sim.sensors import SemanticLidar, WheelOdometry, semantic_patch, yaw_of
 from sim.vehicle import SkidSteerVehicle
@@ -97,6 +98,7 @@ class Simulator:
         s = self.vehicle_config.sensors
         self.odometry_model = WheelOdometry(self.vehicle_config.wheel_radius, sensor_rng, s.gyro_noise_std,
                                             s.gyro_bias_std, self.dt)
+        self.imu = Imu(s.imu, np.random.default_rng(np.random.SeedSequence([self.seed, 0x1A0])))  # own stream
         p.resetSimulation(physicsClientId=self.ray_client)
         build_terrain_mesh(self.ray_client, world)
         ray_client = self.ray_client if s.lidar.backend == "fast" else cid
@@ -162,11 +164,12 @@ class Simulator:
                 p.stepSimulation(physicsClientId=self.client)
         pos, orn = p.getBasePositionAndOrientation(self.vehicle.body, physicsClientId=self.client)
         self.odometry_model.reset(pos[0], pos[1], yaw_of(orn))
+        self.imu.restart(self.time_ns, np.asarray(p.getBaseVelocity(self.vehicle.body, physicsClientId=self.client)[0]))
         self._refresh_candidates(pos)
         s = self.vehicle_config.sensors
         self._period = {"gt": _period_ns(s.ground_truth_rate_hz), "odom": _period_ns(s.odometry_rate_hz),
                         "speed": _period_ns(s.speed_label_rate_hz), "lidar": _period_ns(s.lidar.rate_hz),
-                        "patch": _period_ns(s.patch.rate_hz)}
+                        "patch": _period_ns(s.patch.rate_hz), "imu": _period_ns(s.imu.rate_hz)}
         self._schedule_after(self.time_ns)
 
     def _schedule_after(self, t_ns: int) -> None:
@@ -263,7 +266,7 @@ class Simulator:
         nxt = self._next
         if t < min(nxt.values()):
             return
-        for key in ("gt", "odom", "speed", "lidar", "patch"):
+        for key in ("gt", "odom", "speed", "imu", "lidar", "patch"):
             if t >= nxt[key]:
                 period = self._period[key]
                 nxt[key] += period * ((t - nxt[key]) // period + 1)
@@ -273,6 +276,8 @@ class Simulator:
                     out.odometry.append(self.odometry())
                 elif key == "speed":
                     out.speed_samples.append(self.speed_sample())
+                elif key == "imu":
+                    out.imu.append(self.imu_sample())
                 elif key in self._scan_sources:
                     out.scans.append(self.lidar_scan() if key == "lidar" else self.patch_scan())
 
@@ -280,7 +285,8 @@ class Simulator:
 
     def observe(self) -> StepOutput:
         """Sample every sensor now (used at reset for the t=0 messages)."""
-        out = StepOutput(self.time_ns, [self.ground_truth()], [self.odometry()], [], [self.speed_sample()])
+        out = StepOutput(self.time_ns, [self.ground_truth()], [self.odometry()], [], [self.speed_sample()],
+                         [self.imu_sample()])
         for source in self._scan_sources:
             out.scans.append(self.lidar_scan() if source == "lidar" else self.patch_scan())
         self._schedule_after(self.time_ns)
@@ -304,6 +310,14 @@ class Simulator:
         o = self.odometry_model
         return Odometry(self.time_ns, o.x, o.y, o.yaw, o.forward_speed, o.yaw_rate,
                         np.asarray(o.wheel_speeds, dtype=float))
+
+    def imu_sample(self) -> ImuSample:
+        """An IMU reading now (sim/imu.py: mean acceleration since the last reading, rate now)."""
+        from sim.sensors import rotation_matrix
+
+        pos, orn = p.getBasePositionAndOrientation(self.vehicle.body, physicsClientId=self.client)
+        lin, ang = p.getBaseVelocity(self.vehicle.body, physicsClientId=self.client)
+        return self.imu.sample(self.time_ns, rotation_matrix(orn), np.asarray(lin), np.asarray(ang))
 
     def speed_sample(self) -> SpeedSample:
         """(commanded speed, class under the robot, realized speed) now."""

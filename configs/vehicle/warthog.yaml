@@ -25,6 +25,12 @@ sensors:
   speed_label_rate_hz: 100.0   # (commanded speed, class under robot, realized speed) samples
   gyro_noise_std: 0.005        # rad/s per physics step
   gyro_bias_std: 0.002         # rad/s, constant per run
+  imu:                         # sim/imu: base_link specific force + angular rate (sim/imu.py)
+    rate_hz: 100.0
+    accel_noise_std: 0.05      # m/s² per sample
+    accel_bias_std: 0.02       # m/s² per axis, constant per run
+    gyro_noise_std: 0.005      # rad/s per sample
+    gyro_bias_std: 0.002       # rad/s per axis, constant per run
   lidar:
     rate_hz: 10.0
     azimuth_count: 512

@@ -132,7 +132,7 @@ class AStarController(ControllerBase):
         self._needs_plan = True
 
     def set_map(self, speed_map: np.ndarray, origin_xy: tuple[float, float], resolution: float,
-                s_max: float) -> None:
+                s_max: float, extra_layers: dict[str, np.ndarray] | None = None) -> None:
         """Use a new K×H×W risk-adjusted speed map; the next step replans."""
         self._speeds, self._commanded = best_layer_speeds(speed_map, s_max, self.config.unknown_speed)
         self._origin = (float(origin_xy[0]), float(origin_xy[1]))

@@ -41,6 +41,7 @@ class MppiConfig:
     iterations_per_step: int = 1     # MPPI refinements per control step
     num_visual_rollouts: int = 20    # rollouts kept for visualisation (lowest cost first)
     critics: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_CRITICS))  # name → weight
+    critic_params: dict[str, dict[str, Any]] = field(default_factory=dict)  # name → the critic's own parameters
     dtype: Literal["float32", "float64"] = "float32"
     device: str = "cpu"
 
@@ -63,13 +64,22 @@ class MppiConfig:
         if (self.wheel_speed_min is not None and self.wheel_speed_max is not None
                 and self.wheel_speed_min >= self.wheel_speed_max):
             raise ValueError("wheel_speed_min: must be < wheel_speed_max")
-        from stack.control.costs import CRITICS  # late import: costs imports torch
+        from stack.control.critics import known_critics, parse_params  # late import: critics import torch
 
+        known = known_critics()
         for name, weight in self.critics.items():
-            if name not in CRITICS:
-                raise ValueError(f"critics: unknown critic '{name}' (known: {', '.join(sorted(CRITICS))})")
+            if name not in known:
+                raise ValueError(f"critics: unknown critic '{name}' (known: {', '.join(sorted(known))})")
             if not math.isfinite(weight):
                 raise ValueError(f"critics: weight of '{name}' must be finite")
+        for name, params in self.critic_params.items():
+            if name not in known:
+                raise ValueError(f"critic_params: unknown critic '{name}' (known: {', '.join(sorted(known))})")
+            try:
+                parse_params(name, params)  # a bad field fails here, at start
+            except ValueError as e:
+                field_name = getattr(e, "field", None) or f"critic_params.{name}"
+                raise ValueError(f"{field_name}: {getattr(e, 'reason', e)}") from None
 
 
 @dataclass

@@ -9,19 +9,19 @@ once any state up to x_t lies within the goal tolerance, so the step that enters
 counts and nothing after it does. S comes from the risk-adjusted map; unknown or out-of-map cells
 give `unknown_speed` (default 0) and S is floored at `speed_eps`, so costs stay large but finite.
 
-A critic is `f(batch, weight) -> (N,) tensor`; register it in CRITICS and give it a weight in the
-config (`critics: {name: weight}`) to add a term.
+The critics themselves are objects in stack/control/critics/ (one file each, registered by name,
+owning their parameters and precomputed state); the config gives them weights (`critics: {name: weight}`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from stack.control.critics import CriticSet
 from stack.control.dynamics import Trajectories
 
 
@@ -101,7 +101,6 @@ class RolloutBatch:
     terminal_active: torch.Tensor   # (N,) bool, 1 − done(x_{0:T})
     speed_map: SpeedMapLookup
     s_default: float
-    time_to_go_map: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None  # φ over the map
 
 
 def goal_activity(traj: Trajectories, goal_x: float, goal_y: float, tolerance: float,
@@ -127,55 +126,8 @@ def goal_activity(traj: Trajectories, goal_x: float, goal_y: float, tolerance: f
     return stage_active, ~reached[:, -1]
 
 
-def stage_time(batch: RolloutBatch, weight: float) -> torch.Tensor:
-    """Σ_t s_t·Δ / S(M, p_{t+1}, s_t) over steps before the goal is reached (seconds)."""
-    traj = batch.traj
-    per_step = batch.speed_map.inverse_speed(traj.x, traj.y, traj.speed).mul_(traj.speed)
-    per_step.masked_fill_(~batch.stage_active, 0.0)
-    return per_step.sum(dim=1).mul_(weight * batch.dt)
-
-
-def time_to_go(batch: RolloutBatch, weight: float) -> torch.Tensor:
-    """‖p_goal − p_T‖ / s_default unless the rollout reached the goal (seconds)."""
-    traj = batch.traj
-    distance = torch.hypot(traj.x[:, -1] - batch.goal_x, traj.y[:, -1] - batch.goal_y)
-    return distance * batch.terminal_active * (weight / batch.s_default)
-
-
-def map_time_to_go(batch: RolloutBatch, weight: float) -> torch.Tensor:
-    """Shortest time to the goal over the risk-adjusted map from p_T (stack/control/costtogo.py) unless the
-    rollout reached the goal (seconds); the straight-line term where no field is available."""
-    if batch.time_to_go_map is None:
-        return time_to_go(batch, weight)
-    traj = batch.traj
-    return batch.time_to_go_map(traj.x[:, -1], traj.y[:, -1]) * batch.terminal_active * weight
-
-
-def control_effort(batch: RolloutBatch, weight: float) -> torch.Tensor:
-    """Σ_t (ωl² + ωr²)·Δ: discourages needless wheel speed (off by default)."""
-    return batch.wheels.square().sum(dim=(1, 2)).mul_(weight * batch.dt)
-
-
-def smoothness(batch: RolloutBatch, weight: float) -> torch.Tensor:
-    """Σ_t ‖u_{t+1} − u_t‖²: discourages jerky wheel commands (off by default)."""
-    return (batch.wheels[:, 1:] - batch.wheels[:, :-1]).square().sum(dim=(1, 2)).mul_(weight)
-
-
-Critic = Callable[[RolloutBatch, float], torch.Tensor]
-
-CRITICS: dict[str, Critic] = {
-    "stage_time": stage_time,
-    "time_to_go": time_to_go,
-    "map_time_to_go": map_time_to_go,
-    "control_effort": control_effort,
-    "smoothness": smoothness,
-}
-
-
-def total_cost(batch: RolloutBatch, weights: dict[str, float]) -> torch.Tensor:
-    """Weighted sum of the configured critics → (N,)."""
-    cost = torch.zeros(batch.wheels.shape[0], dtype=batch.wheels.dtype, device=batch.wheels.device)
-    for name, weight in weights.items():
-        if weight != 0.0:
-            cost += CRITICS[name](batch, weight)
-    return cost
+def total_cost(batch: RolloutBatch, critics: CriticSet | dict[str, float]) -> torch.Tensor:
+    """Summed cost (N,) of the critics (a CriticSet, or a {name: weight} table of stateless critics)."""
+    if isinstance(critics, dict):
+        critics = CriticSet.from_weights(critics, dtype=batch.wheels.dtype)
+    return critics.cost(batch)

@@ -85,7 +85,7 @@ class ControllerBase(ABC):
 
     @abstractmethod
     def set_map(self, speed_map: np.ndarray, origin_xy: tuple[float, float], resolution: float,
-                s_max: float) -> None:
+                s_max: float, extra_layers: dict[str, np.ndarray] | None = None) -> None:
         """Use a new K×H×W risk-adjusted speed map (m/s; negative = unknown)."""
 
     @abstractmethod

@@ -3,7 +3,8 @@
 One iteration, all rollouts and time steps in one batch:
   1. sample ε ~ N(0, σ²) of shape (K, T, 2); controls V = clamp(U + ε) to the wheel limits;
   2. roll out the diff-drive model with cumulative sums (dynamics.DiffDriveModel.rollout);
-  3. cost every rollout with the configured critics (costs.py: the paper's stage time + time-to-go);
+  3. cost every rollout with the configured critics (stack/control/critics/: the paper's stage time +
+     time-to-go, and any others the config names);
   4. weights w = softmax(−C/λ); U ← clamp(U + Σ_k w_k ε_k).
 The first control is applied and U is shifted one step as the next warm start.
 
@@ -21,8 +22,8 @@ import torch
 
 from stack.config import VehicleGeometry
 from stack.control.config import MppiConfig, StaleConfig
-from stack.control.costs import RolloutBatch, SpeedMapLookup, goal_activity, total_cost
-from stack.control.costtogo import TimeToGoLookup, coarsen_best_speed, time_to_go_field
+from stack.control.costs import RolloutBatch, SpeedMapLookup, goal_activity
+from stack.control.critics import CriticSet, PlanningInputs
 from stack.control.dynamics import DiffDriveModel, Trajectories
 from stack.control.interface import Command, ControllerBase, ControlStatus
 
@@ -54,10 +55,9 @@ class MppiController(ControllerBase):
         self.seed = int(seed)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(self.seed)
-        self.critic_weights = {name: float(w) for name, w in config.critics.items()}
+        self.critics = CriticSet(config, self.dtype, self.device)
         self.speed_map: SpeedMapLookup | None = None
-        self._map_for_field: tuple | None = None
-        self._time_to_go: TimeToGoLookup | None = None
+        self.inputs: PlanningInputs | None = None
         self.nominal = self._initial_controls()
         self.primitives = self._primitive_controls()
         self._plan_controls: torch.Tensor | None = None
@@ -67,33 +67,26 @@ class MppiController(ControllerBase):
 
     # ---- inputs -------------------------------------------------------------------------------
     def set_map(self, speed_map: np.ndarray | torch.Tensor, origin_xy: tuple[float, float],
-                resolution: float, s_max: float) -> None:
-        """Use a K×H×W (or H×W) risk-adjusted speed map in m/s; negative cells are unknown."""
+                resolution: float, s_max: float, extra_layers: dict[str, np.ndarray] | None = None) -> None:
+        """Use a K×H×W (or H×W) risk-adjusted speed map in m/s; negative cells are unknown.
+
+        `extra_layers` are further K×H×W layers on the same grid for the critics (e.g. 'stall_hazard')."""
         self.speed_map = SpeedMapLookup(speed_map, origin_xy, resolution, s_max,
                                         unknown_speed=self.config.unknown_speed,
                                         speed_eps=self.config.speed_eps, dtype=self.dtype,
                                         device=self.device)
-        self._map_for_field = (np.asarray(speed_map), tuple(origin_xy), float(resolution))
-        self._time_to_go = None
+        layers = np.asarray(speed_map)
+        self.inputs = PlanningInputs(self.speed_map, layers if layers.ndim == 3 else layers[None],
+                                     (float(origin_xy[0]), float(origin_xy[1])), float(resolution), float(s_max),
+                                     self.goal, dict(extra_layers or {}))
+        self.critics.update(self.inputs)
         self.has_map = True
 
     def set_goal(self, goal_xy: tuple[float, float] | None) -> None:
         super().set_goal(goal_xy)
-        self._time_to_go = None
-
-    def _time_to_go_lookup(self) -> TimeToGoLookup | None:
-        """The map time-to-go field for the current map and goal (built lazily, when the critic is on)."""
-        if not self.critic_weights.get("map_time_to_go") or self.goal is None or self._map_for_field is None:
-            return None
-        if self._time_to_go is None:
-            speed_map, origin, resolution = self._map_for_field
-            factor = max(1, self.config.time_to_go_coarsening)
-            best, _ = coarsen_best_speed(speed_map, factor)
-            field = time_to_go_field(best, origin, resolution * factor, self.goal, self.config.goal_tolerance,
-                                     self.config.s_default)
-            self._time_to_go = TimeToGoLookup(field, origin, resolution * factor, self.goal, self.config.s_default,
-                                              self.dtype, self.device)
-        return self._time_to_go
+        if self.inputs is not None:
+            self.inputs.goal = self.goal
+            self.critics.update(self.inputs)
 
     def reset(self, seed: int | None = None) -> None:
         """Forget the warm start and the visualisation state; reseed if `seed` is given."""
@@ -171,9 +164,8 @@ class MppiController(ControllerBase):
                                                       max_travel)
         batch = RolloutBatch(traj=traj, wheels=wheels, dt=cfg.dt, goal_x=self.goal[0], goal_y=self.goal[1],
                              stage_active=stage_active, terminal_active=terminal_active,
-                             speed_map=self.speed_map, s_default=cfg.s_default,
-                             time_to_go_map=self._time_to_go_lookup())
-        return total_cost(batch, self.critic_weights)
+                             speed_map=self.speed_map, s_default=cfg.s_default)
+        return self.critics.cost(batch)
 
     def _shift(self) -> None:
         """Warm start: drop the applied control, fill the end per `warm_start_fill`."""

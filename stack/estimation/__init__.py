@@ -1,0 +1,1 @@
+"""State estimation: wheel odometry + IMU fusion, slip and stall detection (pure core + node)."""

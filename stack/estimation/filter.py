@@ -1,0 +1,221 @@
+"""Wheel odometry + IMU fusion with slip and stall detection. Pure numpy, no middleware.
+
+Why this filter. The robot has no absolute position sensor, so nothing can correct x, y or yaw: a full
+pose EKF would only propagate their covariance. What the IMU *can* fix is the forward speed, the one
+quantity wheel odometry gets badly wrong when the wheels spin against a bush. So the filter is small:
+  - tilt (roll, pitch): a complementary filter — the gyro integrated short-term, the accelerometer's
+    gravity direction long-term (time constant `tilt_time_constant_s`) — to take gravity out of the
+    forward specific force on slopes;
+  - forward speed v and accelerometer bias b: a linear two-state Kalman filter, predicted at the IMU
+    rate with a = f_x − g·sin(pitch_up) − b, corrected by the wheel speed r·mean(ω) only while the
+    wheels grip. Linear, so no EKF is needed; the bias state absorbs what the tilt filter misses;
+  - pose: x, y, yaw integrated from v and the gyro's yaw rate (dead reckoning on the fused speed).
+Slip: the wheel speed's innovation beyond `slip_gate_sigma`·σ *and* `slip_margin` m/s — the wheels turn
+faster than the accelerometer allows — is not used (the IMU carries the speed on alone). Stall: slip with
+the body stopped (|v| < stall_speed) while the wheels turn (> stall_wheel_speed) for `stall_time_s`.
+A slip that lasts `max_slip_s` without a stall re-trusts the wheels (a drifting speed must not lock the
+filter out of its only correction). With `use_imu` off this is wheel odometry with the IMU's gyro.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from stack.estimation.config import FilterConfig
+
+GRAVITY = 9.81
+
+
+class Traction(IntEnum):
+    GRIP = 0
+    SLIP = 1
+    STALL = 2
+
+
+@dataclass(frozen=True)
+class EstimatorOutput:
+    """The estimate at `stamp_ns` (odom frame)."""
+
+    stamp_ns: int
+    x: float
+    y: float
+    yaw: float
+    forward_speed: float     # m/s, fused
+    yaw_rate: float          # rad/s
+    wheel_speed: float       # m/s, from the encoders
+    slip: float              # 1 − v / v_wheel (0 at rest or with wheels slower than the body)
+    traction: Traction
+    stall_count: int
+    stalled_s: float
+    stall_xy: tuple[float, float]
+
+
+def wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+class StateEstimator:
+    """Feed `imu(...)` and `wheels(...)` samples in stamp order; read `output()`.
+
+        est = StateEstimator(FilterConfig(), wheel_radius=0.3)
+        est.reset(x, y, yaw, stamp_ns)
+        est.imu(stamp_ns, accel_xyz, gyro_xyz); est.wheels(stamp_ns, [w_fl, w_rl, w_fr, w_rr])
+    """
+
+    def __init__(self, config: FilterConfig, wheel_radius: float):
+        self.config, self.wheel_radius = config, float(wheel_radius)
+        self.reset()
+
+    def reset(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, stamp_ns: int | None = None) -> None:
+        """At rest at (x, y, yaw); the odom frame starts here."""
+        self.x, self.y, self.yaw = float(x), float(y), float(yaw)
+        self.v = 0.0
+        self.bias = 0.0
+        self.cov = np.diag([0.01, self.config.initial_bias_std ** 2])
+        self.roll = self.pitch_up = 0.0
+        self.wheel_accel = 0.0            # m/s², low-passed derivative of the wheel speed
+        self.wheel_stamp_s: float | None = None
+        self.yaw_rate = 0.0
+        self.wheel_v = 0.0
+        self.stamp_ns = stamp_ns
+        self.traction = Traction.GRIP
+        self.slip_since: float | None = None
+        self.stopped_spinning_since: float | None = None
+        self.stall_count = 0
+        self.stall_started: float | None = None
+        self.stall_sign = 0.0                # direction the wheels drove when the stall began
+        self.stall_xy = (math.nan, math.nan)
+        self.now_s = 0.0 if stamp_ns is None else stamp_ns * 1e-9
+
+    # ---- inputs ---------------------------------------------------------------------------------
+    def imu(self, stamp_ns: int, accel: np.ndarray | list[float], gyro: np.ndarray | list[float]) -> None:
+        """Propagate to `stamp_ns` with one IMU reading (base_link specific force m/s², rate rad/s)."""
+        fx, fy, fz = (float(a) for a in accel)
+        wx, wy, wz = (float(w) for w in gyro)
+        dt = self._advance(stamp_ns)
+        self.yaw_rate = wz
+        if dt > 0:
+            # gravity direction, with the forward acceleration the wheels report taken out of f_x
+            roll_acc = math.atan2(fy, fz)
+            pitch_acc = math.asin(max(-1.0, min(1.0, (fx - self.wheel_accel) / GRAVITY)))
+            gain = dt / (self.config.tilt_time_constant_s + dt)
+            self.roll += wx * dt
+            self.pitch_up -= wy * dt       # +ω_y (about the left axis) tips the nose down
+            self.roll += gain * (roll_acc - self.roll)
+            self.pitch_up += gain * (pitch_acc - self.pitch_up)
+        if dt <= 0:
+            return
+        if self.config.use_imu:
+            accel_forward = fx - GRAVITY * math.sin(self.pitch_up) - self.bias
+            self.v += accel_forward * dt
+            f = np.array([[1.0, -dt], [0.0, 1.0]])
+            q = np.diag([(self.config.accel_noise_std * dt) ** 2, self.config.accel_bias_walk_std ** 2 * dt])
+            self.cov = f @ self.cov @ f.T + q
+        else:
+            self.v = self.wheel_v
+        self._integrate_pose(dt, wz)
+
+    def wheels(self, stamp_ns: int, wheel_speeds: np.ndarray | list[float]) -> None:
+        """Correct with the encoders' wheel speeds (rad/s; the mean over wheels is the forward speed)."""
+        speeds = [float(w) for w in wheel_speeds]
+        wheel_v = self.wheel_radius * sum(speeds) / max(1, len(speeds))
+        now = stamp_ns * 1e-9
+        if self.wheel_stamp_s is not None and now > self.wheel_stamp_s:
+            raw = (wheel_v - self.wheel_v) / (now - self.wheel_stamp_s)
+            self.wheel_accel += 0.2 * (raw - self.wheel_accel)
+        self.wheel_v, self.wheel_stamp_s = wheel_v, now
+        self.now_s = max(self.now_s, now)
+        cfg = self.config
+        if not cfg.use_imu:
+            self.v = self.wheel_v
+            self._update_stall(now)
+            return
+        innovation = self.wheel_v - self.v
+        s = self.cov[0, 0] + cfg.wheel_speed_std ** 2
+        outlier = abs(innovation) > cfg.slip_gate_sigma * math.sqrt(s) and abs(innovation) > cfg.slip_margin
+        # wheels faster than the body (in the direction they turn): slip; the IMU carries the speed on
+        spinning = outlier and abs(self.wheel_v) > abs(self.v)
+        if spinning and self.slip_since is None:
+            self.slip_since = now
+        if not spinning:
+            self.slip_since = None
+        stale_slip = (self.slip_since is not None and now - self.slip_since > cfg.max_slip_s
+                      and abs(self.v) >= cfg.stall_speed)
+        if spinning and not stale_slip:
+            # a slipping wheel pushes the body its way, never faster than itself and not backwards
+            low, high = sorted((0.0, self.wheel_v))
+            self.v = min(high, max(low, self.v))
+            if self.traction == Traction.STALL and self.stall_sign * self.wheel_v > 0:
+                # stalled: the body stays where it is until the IMU shows it moving (zero-velocity update)
+                s_zero = self.cov[0, 0] + cfg.stall_speed_std ** 2
+                gain = self.cov[:, 0] / s_zero
+                innovation_zero = -self.v
+                self.v += gain[0] * innovation_zero
+                self.bias += gain[1] * innovation_zero
+                self.cov = self.cov - np.outer(gain, self.cov[0, :])
+        if not spinning or stale_slip:
+            if stale_slip:                         # a long slip that is no stall: trust the wheels again
+                self.cov[0, 0] += innovation ** 2
+                s = self.cov[0, 0] + cfg.wheel_speed_std ** 2
+                self.slip_since = None
+            gain = self.cov[:, 0] / s
+            self.v += gain[0] * innovation
+            self.bias += gain[1] * innovation
+            self.cov = self.cov - np.outer(gain, self.cov[0, :])
+        self._update_stall(now, spinning and not stale_slip)
+
+    # ---- internals ------------------------------------------------------------------------------
+    def _advance(self, stamp_ns: int) -> float:
+        if self.stamp_ns is None or stamp_ns <= self.stamp_ns:
+            self.stamp_ns = stamp_ns if self.stamp_ns is None else self.stamp_ns
+            return 0.0
+        dt = (stamp_ns - self.stamp_ns) * 1e-9
+        self.stamp_ns = stamp_ns
+        self.now_s = max(self.now_s, stamp_ns * 1e-9)
+        return dt
+
+    def _integrate_pose(self, dt: float, yaw_rate: float) -> None:
+        mid = self.yaw + 0.5 * yaw_rate * dt
+        ground = self.v * math.cos(self.pitch_up)   # along the slope → its horizontal part
+        self.x += ground * math.cos(mid) * dt
+        self.y += ground * math.sin(mid) * dt
+        self.yaw = wrap(self.yaw + yaw_rate * dt)
+
+    def _update_stall(self, now: float, spinning: bool | None = None) -> None:
+        cfg = self.config
+        if spinning is None:   # wheel odometry alone cannot tell slip from motion
+            spinning = False
+        stopped_spinning = spinning and abs(self.v) < cfg.stall_speed and abs(self.wheel_v) > cfg.stall_wheel_speed
+        if self.traction == Traction.STALL and self.stall_sign * self.wheel_v <= 0:
+            stopped_spinning = False          # the wheels turned the other way: backing out ends the stall
+        if stopped_spinning:
+            if self.stopped_spinning_since is None:
+                self.stopped_spinning_since = now
+        else:
+            self.stopped_spinning_since = None
+        stalled = self.stopped_spinning_since is not None and now - self.stopped_spinning_since >= cfg.stall_time_s
+        if stalled and self.traction != Traction.STALL:
+            self.stall_sign = 1.0 if self.wheel_v > 0 else -1.0
+            self.stall_count += 1
+            self.stall_started = now
+            self.stall_xy = (self.x, self.y)
+        if not stalled:
+            self.stall_started = None
+        self.traction = Traction.STALL if stalled else (Traction.SLIP if spinning else Traction.GRIP)
+
+    # ---- output ---------------------------------------------------------------------------------
+    def slip(self) -> float:
+        """1 − v / v_wheel, in [0, 1]; 0 at rest or when the wheels are not faster than the body."""
+        if abs(self.wheel_v) < 0.05 or self.v * self.wheel_v < 0:
+            return 0.0 if abs(self.wheel_v) < 0.05 else 1.0
+        return float(min(1.0, max(0.0, 1.0 - self.v / self.wheel_v)))
+
+    def output(self) -> EstimatorOutput:
+        stalled_s = 0.0 if self.stall_started is None else self.now_s - self.stall_started
+        return EstimatorOutput(int(self.stamp_ns or 0), self.x, self.y, self.yaw, self.v, self.yaw_rate,
+                               self.wheel_v, self.slip(), self.traction, self.stall_count, stalled_s,
+                               self.stall_xy)
