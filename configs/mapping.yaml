@@ -17,3 +17,4 @@ node:
   source: patch            # lidar | patch | ground_truth (match the sim perception in configs/sim.yaml)
   frame_id: odom
   class_names: [dirt, vegetation]   # label i of the sensor hits is class_names[i] (the world's class list)
+  pose_topic: estimation/pose       # the fused estimate (stack/estimation); sim/odom = wheel odometry alone

@@ -9,6 +9,7 @@
 planner: mppi            # mppi | astar (classic baseline: A* on the risk-adjusted map + pure pursuit)
 rate_hz: 20.0            # control rate in realtime mode (lockstep: once per tick)
 visual_rate_hz: 2.0      # optimal trajectory + rollout sample (foxglove SceneUpdate)
+pose_topic: estimation/pose  # the fused estimate (stack/estimation); sim/odom = wheel odometry alone
 
 stale:
   pose_timeout: 0.5      # s; an older pose → zero command, status stale_pose

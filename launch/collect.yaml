@@ -20,4 +20,9 @@ modules:
     module: sim.node
     params: sim.yaml
     depends_on: [recorder]
-    set: {driver: true, duration_s: 180.0, perception: none, participants: [recorder]}
+    set: {driver: true, duration_s: 180.0, perception: none, participants: [recorder, estimation]}
+  - id: estimation             # its stall detection labels the training log (the stall hazard is learned from it)
+    module: stack.estimation.node
+    params: estimation.yaml
+    lockstep: true
+    depends_on: [recorder]

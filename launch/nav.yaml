@@ -12,12 +12,12 @@ modules:
   - id: sim
     params: sim.yaml
     alive_timeout_s: 90
-    set: {participants: [recorder, mapping, speedmap, control, mission]}
+    set: {participants: [recorder, estimation, mapping, speedmap, control, mission]}
   - id: recorder
     lockstep: true
     set: {output: logs/nav.mcap}
   - id: control
-    after: [speedmap, mission]   # the goal of tick t is in before control handles t: reproducible runs
+    after: [speedmap, estimation, mission]   # the goal of tick t is in before control handles t: reproducible runs
   - id: mission
     depends_on: [sim]            # (stack.yaml starts it after control; here control waits for it)
     lockstep: true

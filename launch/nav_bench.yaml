@@ -4,6 +4,6 @@ description: navigation trial (lockstep, not recorded)
 remove: [recorder]
 modules:
   - id: sim
-    set: {participants: [mapping, speedmap, control, mission]}
+    set: {participants: [estimation, mapping, speedmap, control, mission]}
   - id: control
     set: {visual_rate_hz: 0}   # nobody watches a benchmark trial: no rollout scenes (~14 ms each to build)

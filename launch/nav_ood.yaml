@@ -7,7 +7,7 @@ include: nav_bench.yaml
 description: navigation trial in the OOD world (lockstep, not recorded)
 modules:
   - id: sim
-    set: {world: worlds/ood.yaml, participants: [mapping, speedmap, control, mission]}  # `set` replaces the base's
+    set: {world: worlds/ood.yaml, participants: [estimation, mapping, speedmap, control, mission]}  # `set` replaces the base's
   - id: mapping
     set: {node.class_names: [dirt, vegetation, mud]}
   - id: speedmap

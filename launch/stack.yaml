@@ -1,9 +1,9 @@
 # The whole Bushwhack stack on one machine, in lockstep (reproducible, as fast as the stack allows).
-# The simulator owns time; mapping → speedmap → control handle each tick in that order.
+# The simulator owns time; estimation → mapping → speedmap → control handle each tick in that order.
 #   bushwhack launch launch/stack.yaml
 #   bushwhack launch launch/stack.yaml --set control.horizon_s=3.0
 # Variants include this file and replace one module by id, e.g. launch/stack_realtime.yaml.
-description: sim + mapping + speedmap + control + mission + recorder
+description: sim + estimation + mapping + speedmap + control + mission + recorder
 robot: warthog
 time: lockstep
 log_dir: logs
@@ -20,11 +20,17 @@ modules:
     params: recorder.yaml
     depends_on: [sim]
     restart: always
+  - id: estimation             # wheel speeds + IMU → fused pose, slip/stall (mapping and control use it)
+    module: stack.estimation.node
+    params: estimation.yaml
+    lockstep: true
+    depends_on: [sim]
   - id: mapping
     module: stack.mapping.node
     params: mapping.yaml
     lockstep: true
     depends_on: [sim]
+    after: [estimation]
   - id: speedmap
     module: stack.speedmap.node
     params: speedmap.yaml
@@ -34,7 +40,7 @@ modules:
     module: stack.control.node
     params: mppi.yaml
     lockstep: true
-    after: [speedmap]
+    after: [speedmap, estimation]
   - id: mission
     module: stack.control.mission_node
     params: mission.yaml

@@ -1,7 +1,7 @@
 """Sim module: the pybullet simulator on the Zenoh graph.
 
-Publishes per control tick the sensors (sim/ground_truth, sim/odom, sim/speed, sim/lidar or
-sim/patch, sim/tf) and then sim/clock; now and then the ground-truth map (sim/truth_map) and the bushes
+Publishes per control tick the sensors (sim/ground_truth, sim/odom, sim/wheels, sim/imu, sim/speed,
+sim/lidar or sim/patch, sim/tf) and then sim/clock; now and then the ground-truth map (sim/truth_map) and the bushes
 (sim/scene); subscribes control/wheel_cmd. Modes: lockstep (steps only when every participant has
 acknowledged the tick, as fast as the stack allows, reproducible), realtime (paced by the wall clock)
 and freerun (as fast as possible, no waiting: data collection). `reset` is a service; `--set gui=true`
@@ -123,7 +123,8 @@ class SimNode(Node):
         self.late_ticks = 0
         self.driver = self._make_driver() if p.driver else None
         self.pubs = {name: self.publisher(name) for name in
-                     ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene")}
+                     ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene",
+                                                      "imu", "wheels")}
         self.coordinator = (LockstepCoordinator(self, p.lockstep_timeout_s, p.control_period_s)
                             if self.mode == "lockstep" else None)
         self.clock_pub = self.coordinator.clock_pub if self.coordinator else self.publisher("clock")
@@ -257,6 +258,11 @@ class SimNode(Node):
                                                        base + gt.stamp_ns, gt.position[2]), base + gt.stamp_ns)
         for od in out.odometry:
             self.pubs["odom"].publish(pose_msg(od.x, od.y, od.yaw, "odom", base + od.stamp_ns), base + od.stamp_ns)
+            self.pubs["wheels"].publish(bw.WheelSpeeds(stamp_ns=base + od.stamp_ns,
+                                                       wheel_speeds=[float(w) for w in od.wheel_speeds]),
+                                        base + od.stamp_ns)
+        for imu in out.imu:
+            self.pubs["imu"].publish(imu_msg(imu, base + imu.stamp_ns), base + imu.stamp_ns)
         names = self.sim.world.config.classes
         for s in out.speed_samples:
             self.pubs["speed"].publish(bw.SpeedSample(
@@ -340,6 +346,14 @@ class SimNode(Node):
 
     def on_shutdown(self) -> None:
         self.sim.close()
+
+
+def imu_msg(sample, stamp_ns: int) -> bw.Imu:
+    """sim.readings.ImuSample → bushwhack.Imu (base_link)."""
+    a, w = sample.linear_acceleration, sample.angular_velocity
+    return bw.Imu(stamp_ns=stamp_ns, frame_id="base_link",
+                  linear_acceleration=bw.Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
+                  angular_velocity=bw.Vector3(x=float(w[0]), y=float(w[1]), z=float(w[2])))
 
 
 def _world_file_ok(world: str, extra_dirs: list[str]) -> bool:

@@ -131,6 +131,7 @@ class ControllerConfig:
     planner: Literal["mppi", "astar"] = "mppi"
     rate_hz: float = 20.0            # control rate (realtime); lockstep runs once per tick
     visual_rate_hz: float = 2.0      # rate of the trajectory/rollout visualisation; 0 = none (benchmark trials)
+    pose_topic: Literal["sim/odom", "estimation/pose"] = "sim/odom"  # the estimated pose to plan from
     stale: StaleConfig = field(default_factory=StaleConfig)
     mppi: MppiConfig = field(default_factory=MppiConfig)
     astar: AStarConfig = field(default_factory=AStarConfig)

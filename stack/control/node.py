@@ -1,4 +1,5 @@
-"""Controller module: estimated pose (sim/odom) + risk-adjusted speed map (speedmap/speed_map) + goal
+"""Controller module: estimated pose (`pose_topic`: estimation/pose in the launch files, sim/odom without
+an estimator) + risk-adjusted speed map (speedmap/speed_map) + goal
 (mission/goal) → wheel commands (control/wheel_cmd) at 20 Hz (realtime) or once per tick (lockstep).
 
 Thin adapter over the planners in stack/control (MPPI by default, A* + pure pursuit as a baseline).
@@ -43,7 +44,7 @@ class ControllerNode(Node):
         self.state_pub = self.publisher("state")
         self.traj_pub = self.publisher("trajectory")
         self.rollout_pub = self.publisher("rollouts")
-        self.subscribe("sim/odom", self.on_pose)
+        self.subscribe(self.p.pose_topic, self.on_pose)
         self.subscribe("speedmap/speed_map", self.on_map)
         self.subscribe("mission/goal", self.on_goal)
         self.service("reset", self.on_reset)
@@ -63,7 +64,7 @@ class ControllerNode(Node):
         return {"ok": True}
 
     def on_pose(self, msg, info: Received) -> None:
-        stamp = stamp_ns(msg.timestamp, "sim/odom timestamp")
+        stamp = stamp_ns(msg.timestamp, f"{self.p.pose_topic} timestamp")
         pose = pose_from_msg(msg)
         if not np.all(np.isfinite(pose)):
             raise InsaneMessage(f"pose {pose} is not finite")

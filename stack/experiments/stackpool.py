@@ -99,6 +99,7 @@ class TrialStack:
         self.start_beta: float | None = None
         self._ended = threading.Event()
         self._goal_id = -1
+        self.module_ids: set[str] = {"estimation"}
         self._unsubscribe: list[Callable[[], None]] = []
 
     # ----- life ---------------------------------------------------------------------------------------
@@ -132,6 +133,10 @@ class TrialStack:
         except ServiceError as e:
             raise StackFailure(f"stack {self.robot}: {e}") from None
         self.start_beta = float(params["value"])  # the configured β: online-β trials start from it
+        from stack.launcher.spec import load_launch
+
+        spec = load_launch(self.key.launch_file)
+        self.module_ids = {m.id for m in spec.modules}  # which modules have state to reset per trial
         time.sleep(JOIN_SETTLE_S)  # late joiners are waited for from JOIN_SETTLE_S after they appeared
         self.startup_s = time.monotonic() - t0
         # a module the launcher restarted while the stack came up (slow to announce itself on a busy
@@ -191,6 +196,8 @@ class TrialStack:
             return reply
 
         step("sim", "reset", {"world": spec.world, "seed": spec.seed, "start": list(spec.start)})
+        if "estimation" in self.module_ids:
+            step("estimation", "reset")
         step("mapping", "reset")
         step("speedmap", "reset", speedmap_request(spec, self.start_beta))
         step("control", "reset")

@@ -60,6 +60,7 @@ class MappingNodeConfig:
     source: Literal["lidar", "patch", "ground_truth"] = "lidar"   # what fills the grid
     frame_id: str = "odom"
     class_names: tuple[str, ...] = ("dirt", "vegetation")             # the sim world's ground classes, in order
+    pose_topic: Literal["sim/odom", "estimation/pose"] = "sim/odom"  # estimated pose the scans are placed with
 
     def validate(self) -> None:
         if not self.rate_hz > 0:

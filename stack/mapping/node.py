@@ -1,4 +1,5 @@
-"""Mapping module: labelled hits (sim/lidar or sim/patch) + estimated pose (sim/odom) → rolling
+"""Mapping module: labelled hits (sim/lidar or sim/patch) + estimated pose (`node.pose_topic`:
+estimation/pose in the launch files, the wheel odometry sim/odom without an estimator) → rolling
 semantic grid (mapping/semantic_map, foxglove.Grid with label and p_<class> fields) in `odom`.
 
 Thin adapter over stack.mapping.grid.SemanticGrid. Scans are fused with the estimated pose of the
@@ -34,7 +35,7 @@ class MappingNode(Node):
         self.service("reset", self.on_reset)
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
-        self.subscribe("sim/odom", self.on_odom)
+        self.subscribe(self.p.node.pose_topic, self.on_odom)
         source = self.p.node.source
         if source in ("lidar", "patch"):
             self.subscribe(f"sim/{source}", self.on_scan)
@@ -58,7 +59,7 @@ class MappingNode(Node):
 
     # ----- inputs --------------------------------------------------------------------------------
     def on_odom(self, msg, info: Received) -> None:
-        self.poses.append((stamp_ns(msg.timestamp, "sim/odom timestamp"), pose_from_msg(msg)))
+        self.poses.append((stamp_ns(msg.timestamp, f"{self.p.node.pose_topic} timestamp"), pose_from_msg(msg)))
         if not self.lockstep:
             self.fuse_ready_scans()
 

@@ -44,16 +44,18 @@ PATH_PATTERN = re.compile(r"^(\*\*|\*|@?[A-Za-z0-9_\-]+)(/(\*\*|\*|@?[A-Za-z0-9_
 # Which role a module entry point plays (its Node's `module`): decides the catalog topics it publishes.
 ENTRY_ROLES = {
     "sim.node": "sim", "stack.mapping.node": "mapping", "stack.speedmap.node": "speedmap",
-    "stack.control.node": "control", "stack.control.mission_node": "mission",
+    "stack.control.node": "control", "stack.estimation.node": "estimation", "stack.control.mission_node": "mission",
     "stack.record.recorder": "recorder", "stack.record.foxglove_bridge": "viewer", "stack.record.player": "player",
 }
 # What each role reads (its subscriptions); roles not listed (recorder, viewer, player, operator, and
 # modules the catalog does not know) may subscribe to the whole namespace.
 READS: dict[str, list[str]] = {
     "sim": ["control/wheel_cmd"],
-    "mapping": ["sim/odom", "sim/patch", "sim/lidar", "sim/truth_map", "sim/ground_truth"],
+    "estimation": ["sim/imu", "sim/wheels", "sim/odom"],
+    "mapping": ["sim/odom", "estimation/pose", "estimation/state", "sim/patch", "sim/lidar", "sim/truth_map",
+                "sim/ground_truth"],
     "speedmap": ["mapping/semantic_map", "sim/speed"],
-    "control": ["sim/odom", "speedmap/speed_map", "mission/goal"],
+    "control": ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map", "mission/goal"],
     "mission": ["sim/ground_truth"],
     "launcher": ["*/status", "*/node_event"],
 }

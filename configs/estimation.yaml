@@ -1,0 +1,21 @@
+# State estimation (stack/estimation): wheel speeds + IMU → fused pose/velocity, slip and stall.
+# Loaded by stack.estimation.config.load_estimation_config; unknown keys or bad values fail with file + field.
+# Why a two-state Kalman filter on forward speed (+ accelerometer bias) and not a full pose EKF: see
+# stack/estimation/filter.py and the README section "State estimation".
+filter:
+  accel_noise_std: 0.5       # m/s², process noise of the forward acceleration (tilt errors, bumps)
+  accel_bias_walk_std: 0.02  # m/s² per √s, random walk of the accelerometer bias
+  initial_bias_std: 0.1      # m/s², prior std of the bias
+  wheel_speed_std: 0.15      # m/s, wheel-speed noise while the wheels grip
+  slip_gate_sigma: 4.0       # wheel speed this many σ above the filter's → slip (wheel speed not used)
+  slip_margin: 0.4           # m/s, ... and at least this much above it
+  max_slip_s: 4.0            # s of slip without a stall → the wheels are trusted again
+  stall_speed: 0.25          # m/s: body stopped below this ...
+  stall_wheel_speed: 0.6     # m/s: ... while the wheels turn faster than this ...
+  stall_time_s: 0.3          # s: ... for this long → stall
+  stall_speed_std: 0.05      # m/s, zero-velocity update while stalled
+  tilt_time_constant_s: 3.0  # s, complementary tilt filter (gyro short-term, gravity long-term)
+  use_imu: true              # false: plain wheel odometry + the IMU gyro (ablation)
+node:
+  rate_hz: 50.0              # realtime publishing rate (lockstep: every tick)
+  frame_id: odom
