@@ -53,7 +53,8 @@ def test_stack_launch_file_is_well_formed_even_before_its_modules_exist():
     assert stack.time == "lockstep"
     ids = [m.id for m in stack.modules]
     assert ids.index("sim") < ids.index("mapping") < ids.index("speedmap") < ids.index("control") < ids.index("mission")
-    assert stack.module("control").after == ["speedmap"] and stack.module("control").lockstep
+    assert stack.module("control").after == ["speedmap", "estimation"] and stack.module("control").lockstep
+    assert stack.module("mapping").after == ["estimation"] and stack.module("estimation").lockstep
     assert all(Path(m.params).is_file() for m in stack.modules if m.params)
     realtime = load_launch("stack_realtime.yaml", check_modules=False)
     assert realtime.time == "realtime" and "recorder" not in [m.id for m in realtime.modules]

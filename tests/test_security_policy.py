@@ -40,7 +40,8 @@ def nav_modules() -> list[pol.Module]:
 def test_init_writes_private_keys_signed_certificates_and_a_policy_that_checks(tmp_path, nav_modules):
     ks = keystore.init(tmp_path / "keys", nav_modules)
     names = ks.manifest()["identities"]
-    assert sorted(names) == ["control", "launcher", "mapping", "mission", "operator", "recorder", "sim", "speedmap"]
+    assert sorted(names) == ["control", "estimation", "launcher", "mapping", "mission", "operator", "recorder", "sim",
+                            "speedmap"]
     assert mode_of(ks.root) == 0o700 and mode_of(ks.ca_key) == 0o600 and mode_of(ks.ca_key.parent) == 0o700
     for name in names:
         assert mode_of(ks.key(name)) == 0o600 and mode_of(ks.identity_dir(name)) == 0o700
@@ -54,8 +55,10 @@ def test_init_writes_private_keys_signed_certificates_and_a_policy_that_checks(t
     assert grants["mapping"].publish == ["mapping/semantic_map", "mapping/semantic_info", "mapping/status",
                                          "mapping/log", "mapping/param_event", "mapping/node_event", "mapping/ack"]
     assert grants["speedmap"].subscribe == ["mapping/semantic_map", "sim/speed", "sim/clock", "mapping/ack"]
-    assert grants["control"].subscribe == ["sim/odom", "speedmap/speed_map", "mission/goal", "sim/clock",
-                                           "speedmap/ack", "mission/ack"]
+    assert grants["control"].subscribe == ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map",
+                                           "mission/goal", "sim/clock", "speedmap/ack", "estimation/ack",
+                                           "mission/ack"]
+    assert grants["estimation"].subscribe == ["sim/imu", "sim/wheels", "sim/odom", "sim/clock"]
     assert grants["recorder"].subscribe == ["**"] and grants["sim"].serve == ["sim/@param", "sim/@param/set",
                                                                               "sim/@srv/*"]
     acl = json.loads(ks.compiled_path.read_text())

@@ -42,6 +42,11 @@ CATALOG: dict[str, TopicSpec] = {s.path: s for s in [
     _T("sim", "truth_map", "foxglove.Grid", "newest", 1, doc="ground-truth semantic grid of the world"),
     _T("sim", "tf", "foxglove.FrameTransforms", "newest", 4, doc="world → odom → base_link"),
     _T("sim", "scene", "foxglove.SceneUpdate", "newest", 1, doc="bushes (rigid marked in truth view)"),
+    _T("sim", "imu", "bushwhack.Imu", "fifo", 256, doc="base_link specific force + angular rate, 100 Hz"),
+    _T("sim", "wheels", "bushwhack.WheelSpeeds", "fifo", 256, doc="measured wheel speeds (encoders)"),
+    # state estimation
+    _T("estimation", "pose", "foxglove.PoseInFrame", "newest", 4, doc="wheel odometry + IMU fused pose, odom"),
+    _T("estimation", "state", "bushwhack.EstimatorState", "newest", 8, doc="velocity, slip, stall"),
     # mapping
     _T("mapping", "semantic_map", "foxglove.Grid", "newest", 1, doc="label + p_<class> fields, odom"),
     _T("mapping", "semantic_info", "bushwhack.SemanticMapInfo", "newest", 1),
