@@ -27,7 +27,7 @@ from stack.msgs.grid import msg_to_grid
 from stack.msgs.scene import lines_update
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
-from stack.speedmap.node import parse_layer_fields, speed_layer_names
+from stack.speedmap.node import hazard_layer_names, parse_layer_fields, speed_layer_names
 
 
 class ControllerNode(Node):
@@ -78,10 +78,18 @@ class ControllerNode(Node):
             s_max = parse_layer_fields(list(fields))
             layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32)  # not 'ood'
             check_speed_layers(layers, s_max)
+            hazard_names = hazard_layer_names(list(fields))
+            extra = {}
+            if hazard_names:
+                hazard = np.stack([fields[n] for n in hazard_names]).astype(np.float32)
+                if hazard.shape != layers.shape or not np.isfinite(hazard).all():
+                    raise InsaneMessage(f"speed map hazard fields: {len(hazard_names)} finite layers like the "
+                                        f"{layers.shape[0]} speed layers expected")
+                extra["stall_hazard"] = hazard
         except ValueError:
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic
-        self.controller.set_map(layers, origin, resolution, s_max)
+        self.controller.set_map(layers, origin, resolution, s_max, extra_layers=extra)
         self.map_stamp = self.received_stamp(stamp) * 1e-9
 
     def on_goal(self, msg: bw.Goal, info: Received) -> None:

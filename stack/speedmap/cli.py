@@ -12,6 +12,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from stack.config import ConfigError, parse_override
 from stack.speedmap.config import DEFAULT_CONFIG, load_config
 from stack.speedmap.dataset import DatasetError, load_dataset
@@ -133,16 +135,25 @@ def run_train(args: argparse.Namespace) -> int:
         print("bushwhack train: no usable samples in the logs (see the counts above)", file=sys.stderr)
         return 2
     model = train_model(dataset, config.model, config.training, None if args.quiet else ProgressLine())
+    if not args.ros:   # the estimator's stalls in the same logs (stack/speedmap/hazard.py)
+        from stack.speedmap.hazard import stall_hazard_from_logs
+
+        model.stall_hazard = stall_hazard_from_logs(args.logs, model.class_names, model.edges)
     path = model.save(args.output)
+    hazard = model.stall_hazard
     summary = {"model": str(path), "class_names": list(model.class_names), "samples": len(dataset),
                "val_nll": model.training.val_nll, "train_nll": model.training.train_nll,
-               "extraction": stats}
+               "extraction": stats,
+               "stall_hazard": None if hazard is None else {
+                   "stalls": int(np.sum(hazard.stalls)), "metres": float(np.sum(hazard.metres))}}
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         val = f"{model.training.val_nll:.4f}" if model.training.val_nll is not None else "n/a"
         print(f"wrote {path}: {len(dataset)} samples, classes {', '.join(model.class_names)}, "
               f"validation NLL {val} nats")
+        print("stall hazard: " + ("none (no estimation/state in the logs)" if hazard is None else
+                                  f"{int(np.sum(hazard.stalls))} stalls over {np.sum(hazard.metres):.0f} m driven"))
     return 0
 
 
@@ -180,6 +191,24 @@ def run_model_show(args: argparse.Namespace) -> int:
               else f"NLL        validation {val}")
     else:
         print("untrained (no training summary)")
+    print_stall_hazard(model)
     if figure is not None:
         print(f"figure     {figure}")
     return 0
+
+
+def print_stall_hazard(model: SpeedModel) -> None:
+    """λ(class, commanded speed) per 100 m, with the metres and stalls behind each entry."""
+    hazard = model.stall_hazard
+    if hazard is None:
+        print("stall hazard: none in this model file (train from logs with the estimator's estimation/state)")
+        return
+    edges = hazard.commanded_speed_edges
+    rate = hazard.rate()
+    print(f"stall hazard (stalls per 100 m; prior {hazard.prior_stalls:g} stalls / {hazard.prior_metres:g} m; "
+          f"from {', '.join(hazard.sources) or '-'}):")
+    print("  cmd m/s    " + "".join(f"{name:>24}" for name in hazard.class_names))
+    for k in range(len(edges) - 1):
+        cells = "".join(f"{100 * rate[c, k]:>9.3f} ({hazard.stalls[c][k]:>2d}/{hazard.metres[c][k]:>6.0f} m)"
+                        for c in range(len(hazard.class_names)))
+        print(f"  {edges[k]:4.1f}-{edges[k + 1]:<4.1f}  {cells}")

@@ -130,6 +130,7 @@ class MapConfig:
     beta: float = 0.5                       # risk weight: β·CVaR + (1 − β)·mean
     unknown_value: float = -1.0             # negative marks unknown (the planner reads 0 m/s)
     publish_distribution: bool = False
+    publish_hazard: bool = True             # 'hazard@LO-HI' fields (the model's stall hazard), if it has one
     online_beta: OnlineBetaConfig = field(default_factory=OnlineBetaConfig)
     ood: OodConfig = field(default_factory=OodConfig)
 

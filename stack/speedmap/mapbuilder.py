@@ -46,6 +46,7 @@ class SpeedMapResult:
     distribution: np.ndarray | None = None  # [K, H, W, B] float32; unknown cells all zero
     invalid_count: int = 0                  # cells marked unknown because their input was bad
     ood: np.ndarray | None = None           # [H, W] uint8 (ood.OOD_*), label path only
+    hazard: np.ndarray | None = None        # [K, H, W] float32 stalls per metre (model's λ); unknown −1
 
 
 class SpeedMapBuilder:
@@ -140,6 +141,7 @@ class SpeedMapBuilder:
         self._pmf_table_ext: np.ndarray | None = None   # [K, C+2, B], columns C, C+1 = unknown, OOD (zeros)
         self._risk_table: np.ndarray | None = None      # [K, C+2], columns C, C+1 = unknown, OOD value
         self._mix_tables: tuple[np.ndarray, np.ndarray] | None = None
+        self._hazard_table: np.ndarray | None = None    # [K, C+2]; columns C, C+1 = unknown (−1), OOD
 
     # -- cached tables --------------------------------------------------------------------------
     def pmf_table(self) -> np.ndarray:
@@ -162,6 +164,19 @@ class SpeedMapBuilder:
             unknown = np.full((self.num_layers, 1), self.unknown_value, np.float32)
             self._risk_table = np.concatenate([table, unknown, fallback[:, None]], axis=1)
         return self._risk_table
+
+    def hazard_table(self) -> np.ndarray | None:
+        """[K, C+2] stall hazard per (layer, class) in stalls per metre, None if the model has none. Column
+        C (unknown) is −1 (the planner's unknown value applies); C+1, a class the model never saw, takes the
+        highest hazard of a known class at that layer (finite and conservative)."""
+        if self._hazard_table is None:
+            table = self._model.hazard_table(self.commanded_speeds)
+            if table is None:
+                return None
+            unknown = np.full((self.num_layers, 1), -1.0)
+            self._hazard_table = np.concatenate([table, unknown, table.max(axis=1, keepdims=True)],
+                                                axis=1).astype(np.float32)
+        return self._hazard_table
 
     def ood_codes(self) -> np.ndarray:
         """[C+2] uint8 OOD mark per table column (ood.OOD_NONE / OOD_SUPPORT / OOD_CLASS)."""
@@ -200,8 +215,9 @@ class SpeedMapBuilder:
         table = self.risk_table()
         risk_map = table[:, index]                                          # [K, H, W]
         distribution = self._pmf_table_ext[:, index] if with_distribution else None  # [K, H, W, B]
+        hazard = self.hazard_table()
         return SpeedMapResult(risk_map, index == self._model.num_classes, distribution, invalid,
-                              self.ood_codes()[index])
+                              self.ood_codes()[index], None if hazard is None else hazard[:, index])
 
     def _check_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None
                      ) -> tuple[np.ndarray, np.ndarray, int]:

@@ -19,6 +19,9 @@ Model file (``torch.save`` of a plain dict, loaded with ``weights_only=True``):
                       commanded-speed bin, for out-of-distribution checks), sources (log names), seed,
                       num_train, num_val, train_nll, val_nll (nats), epochs, learning_rate,
                       batch_size, extraction {rules, counts}
+    stall_hazard      optional (absent in older files): stalls per metre by (class, commanded speed),
+                      learned from the estimator's stall detection in the training logs
+                      (stack/speedmap/hazard.py: class_names, commanded_speed_edges, metres, stalls, prior)
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+
+from stack.speedmap.hazard import StallHazard
 
 FORMAT = "bushwhack.speedmap.model"
 FORMAT_VERSION = 1
@@ -107,7 +112,8 @@ class SpeedModel:
 
     def __init__(self, class_names: Sequence[str], s_max: float = 5.0, num_bins: int = 10,
                  hidden_sizes: Sequence[int] = (64, 64), net: SpeedDistributionNet | None = None,
-                 training: TrainingSummary | None = None, seed: int | None = None):
+                 training: TrainingSummary | None = None, seed: int | None = None,
+                 stall_hazard: StallHazard | None = None):
         if len(class_names) < 1 or len(set(class_names)) != len(class_names):
             raise ValueError(f"class_names must be non-empty and unique, got {list(class_names)}")
         if not s_max > 0 or num_bins < 2:
@@ -124,6 +130,15 @@ class SpeedModel:
                 net = SpeedDistributionNet(len(self.class_names), self.num_bins, self.hidden_sizes)
         self.net = net.eval()
         self.training = training or TrainingSummary()
+        if stall_hazard is not None and list(stall_hazard.class_names) != list(self.class_names):
+            raise ValueError(f"stall hazard classes {stall_hazard.class_names} are not the model's {self.class_names}")
+        self.stall_hazard = stall_hazard
+
+    def hazard_table(self, commanded_speeds: np.ndarray) -> np.ndarray | None:
+        """λ [K, C] stalls per metre at K commanded speeds, or None without a learned hazard."""
+        if self.stall_hazard is None:
+            return None
+        return self.stall_hazard.rate_at(np.asarray(commanded_speeds, float)).T
 
     @property
     def num_classes(self) -> int:
@@ -165,6 +180,7 @@ class SpeedModel:
             "hidden_sizes": list(self.hidden_sizes),
             "input_encoding": INPUT_ENCODING,
             "training": self.training.to_dict(),
+            **({"stall_hazard": self.stall_hazard.to_dict()} if self.stall_hazard is not None else {}),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -202,8 +218,17 @@ class SpeedModel:
         if not all(bool(torch.isfinite(t).all()) for t in net.state_dict().values()):
             raise ModelFileError(path, "weights contain NaN or infinite values")
         training = payload["training"]
+        hazard = None
+        if payload.get("stall_hazard") is not None:
+            try:
+                hazard = StallHazard.from_dict(payload["stall_hazard"])
+                if hazard.class_names != names:
+                    raise ValueError(f"stall_hazard: classes {hazard.class_names} are not the model's {names}")
+            except (ValueError, AttributeError) as e:
+                raise ModelFileError(path, str(e)) from None
         return cls(names, payload["s_max"], num_bins, payload["hidden_sizes"], net=net,
-                   training=TrainingSummary.from_dict(training if isinstance(training, dict) else {}))
+                   training=TrainingSummary.from_dict(training if isinstance(training, dict) else {}),
+                   stall_hazard=hazard)
 
 
 def read_model_file(path: str | Path) -> dict[str, Any]:

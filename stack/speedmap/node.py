@@ -32,6 +32,7 @@ from stack.speedmap.online_beta import OnlineBeta
 from stack.speedmap.ood import ClassMapping, fallback_layers, low_support, map_classes, unseen_classes
 
 LAYER_PREFIX = "speed@"
+HAZARD_PREFIX = "hazard@"   # stall hazard per layer, stalls per metre (−1 unknown): the stall_hazard critic's input
 OOD_FIELD = "ood"
 
 
@@ -39,6 +40,16 @@ def layer_field_names(num_layers: int, s_max: float) -> list[str]:
     """'speed@0.00-0.50' …: each layer's commanded-speed range, so the map describes itself."""
     edges = np.linspace(0.0, s_max, num_layers + 1)
     return [f"{LAYER_PREFIX}{lo:.2f}-{hi:.2f}" for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def hazard_field_names(num_layers: int, s_max: float) -> list[str]:
+    """'hazard@0.00-0.50' …: the stall hazard of each speed layer (same ranges as the speed fields)."""
+    return [HAZARD_PREFIX + name[len(LAYER_PREFIX):] for name in layer_field_names(num_layers, s_max)]
+
+
+def hazard_layer_names(names: list[str]) -> list[str]:
+    """The stall-hazard fields among a speed map's fields (empty when the model has no hazard)."""
+    return [n for n in names if n.startswith(HAZARD_PREFIX)]
 
 
 def speed_layer_names(names: list[str]) -> list[str]:
@@ -224,6 +235,9 @@ class SpeedMapNode(Node):
         result = self.builder.build_from_labels(labels, with_distribution=self.p.publish_distribution,
                                                 class_lut=mapping.lut)
         fields = {name: result.risk_map[k] for k, name in enumerate(self.fields)}
+        if result.hazard is not None and self.p.publish_hazard:
+            s_max = self.builder.model.s_max
+            fields.update(zip(hazard_field_names(self.p.num_layers, s_max), result.hazard))
         if self.ood_field_wanted(mapping):
             fields[OOD_FIELD] = result.ood
         self.map_pub.publish(grid_to_msg(fields, origin, resolution, frame_id="odom", stamp_ns=stamp), stamp)
