@@ -35,11 +35,21 @@ mppi:                    # defaults from the paper (IROS 2022, sec. "Minimum Tim
   primitive_grid: 6      # constant forward wheel pairs from a 6×6 grid join the samples (0 = off)
   iterations_per_step: 1
   num_visual_rollouts: 20
-  critics:               # cost terms and weights (stack/control/costs.py CRITICS)
+  critics:               # cost terms and weights (stack/control/critics/, one file per critic)
     stage_time: 1.0      # Σ s_t·Δ / S(M, p, s_t) until the goal is reached
     time_to_go: 1.0      # ‖p_goal − p_T‖ / s_default unless the goal was reached
+    map_time_to_go: 0.0  # shortest time to the goal over the map from p_T (instead of time_to_go)
+    stall_hazard: 0.0    # P(stall on the rollout) = 1 − exp(−Σ λ·Δs), from the map's hazard@ layers
     control_effort: 0.0  # Σ (ωl² + ωr²)·Δ
     smoothness: 0.0      # Σ ‖u_{t+1} − u_t‖²
+  critic_params:         # each critic's own parameters (its Params dataclass); unknown fields fail at start
+    map_time_to_go: {coarsening: 2}   # field cells per map cell side
+    stall_hazard:
+      mode: expected     # expected: P · failure_cost_s | chance: P ≤ delta as a penalty
+      failure_cost_s: 30.0   # s a stall costs (backing out and replanning, or the trial)
+      delta: 0.05        # chance mode: allowed stall probability per rollout
+      violation_cost_s: 100.0  # chance mode: cost of a rollout over delta
+      unknown_hazard: 0.0  # stalls per m in unknown / off-map cells (their speed cost already deters)
   dtype: float32
   device: cpu
 

@@ -64,7 +64,8 @@ class StallHazard:
         return self.rate()[:, bins]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"class_names": list(self.class_names), "commanded_speed_edges": list(self.commanded_speed_edges),
+        return {"class_names": [str(c) for c in self.class_names],
+                "commanded_speed_edges": [float(e) for e in self.commanded_speed_edges],
                 "metres": [list(map(float, r)) for r in self.metres],
                 "stalls": [list(map(int, r)) for r in self.stalls],
                 "prior_stalls": float(self.prior_stalls), "prior_metres": float(self.prior_metres),
