@@ -18,3 +18,10 @@ node:
   frame_id: odom
   class_names: [dirt, vegetation]   # label i of the sensor hits is class_names[i] (the world's class list)
   pose_topic: estimation/pose       # the fused estimate (stack/estimation); sim/odom = wheel odometry alone
+memory:                    # stall places as a decaying obstacle layer (stack/mapping/memory.py), field stall_memory
+  enabled: true            # needs estimation/state (the estimator's stall count)
+  radius: 1.2              # m, disc marked around the blocked place ...
+  ahead: 1.2               # m, ... this far ahead of the pose the stall was detected at
+  half_life_s: 120.0       # s; a mark fades by half every this long (sim time)
+  forget_below: 0.05
+  max_marks: 64

@@ -53,6 +53,16 @@ mppi:                    # defaults from the paper (IROS 2022, sec. "Minimum Tim
   dtype: float32
   device: cpu
 
+recovery:                # stack/control/recovery.py: on a stall (estimation/state) back out, then replan
+  enabled: true
+  backout_distance: 2.5  # m back along the recorded path
+  backout_speed: 1.0     # m/s
+  timeout_s: 6.0         # s at most
+  path_spacing: 0.2      # m between recorded path points
+  path_length: 15.0      # m of path kept
+  max_curvature: 1.0     # 1/m
+  max_recoveries: 5      # per goal
+
 astar:
   lookahead: 2.0         # m, pure-pursuit lookahead
   max_speed: 5.0         # m/s cap

@@ -27,6 +27,7 @@ map:
   beta: 0.5               # β·CVaR + (1 − β)·mean
   unknown_value: -1.0     # value of unknown cells; negative = unknown (0 m/s to the planner)
   publish_distribution: false
+  stall_memory_threshold: 0.5  # cells the mapping remembers a stall at (stall_memory ≥ this) → 0 m/s obstacles
   publish_hazard: true    # 'hazard@LO-HI' fields: the model's stall hazard (stalls/m) per layer, for the stall_hazard critic
   online_beta:            # β from speed surprise (stack/speedmap/ONLINE_BETA.md); every change is a ParamEvent
     enabled: false

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from stack.config import load_dataclass
+from stack.control.recovery import RecoveryConfig
 
 DEFAULT_CRITICS: dict[str, float] = {"stage_time": 1.0, "time_to_go": 1.0}
 
@@ -135,6 +136,7 @@ class ControllerConfig:
     stale: StaleConfig = field(default_factory=StaleConfig)
     mppi: MppiConfig = field(default_factory=MppiConfig)
     astar: AStarConfig = field(default_factory=AStarConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)  # backing out of a stall
 
     def validate(self) -> None:
         if not self.rate_hz > 0:

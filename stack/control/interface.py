@@ -24,6 +24,7 @@ class ControlStatus(StrEnum):
     STALE_MAP = "stale_map"
     GOAL_REACHED = "goal_reached"
     NO_PATH = "no_path"
+    RECOVERING = "recovering"    # backing out of a stall (stack/control/recovery.py)
 
 
 @dataclass(frozen=True)

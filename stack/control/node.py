@@ -10,6 +10,7 @@ pose, map), so the next trial starts as from a fresh node.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -20,6 +21,8 @@ import torch
 from stack.config import load_vehicle_geometry
 from stack.control.baselines import make_controller
 from stack.control.config import ControllerConfig
+from stack.control.interface import ControlStatus
+from stack.control.recovery import Recovery
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_speed_layers, finite_coord, stamp_ns
 from stack.msgs.geometry import pose_from_msg
@@ -47,6 +50,8 @@ class ControllerNode(Node):
         self.subscribe(self.p.pose_topic, self.on_pose)
         self.subscribe("speedmap/speed_map", self.on_map)
         self.subscribe("mission/goal", self.on_goal)
+        if self.p.recovery.enabled:
+            self.subscribe("estimation/state", self.on_estimator_state)
         self.service("reset", self.on_reset)
         if not self.lockstep:
             self.every(1.0 / self.p.rate_hz, self.control_step)
@@ -54,6 +59,8 @@ class ControllerNode(Node):
     def reset_state(self) -> None:
         """A new planner (seeded from the node name, as at start) and no pose, map or goal."""
         self.controller = make_controller(self.p, self.geometry, seed=int.from_bytes(self.name.encode()[:4], "little"))
+        g = self.geometry
+        self.recovery = Recovery(self.p.recovery, g.wheel_radius, g.track_width, g.max_wheel_speed)
         self.pose: tuple[float, float, float] | None = None
         self.pose_stamp: float | None = None
         self.map_stamp: float | None = None
@@ -98,23 +105,48 @@ class ControllerNode(Node):
         if goal != self.controller.goal:
             self.controller.set_goal(goal)
             self.controller.reset()
+            self.recovery.reset()
+
+    def on_estimator_state(self, msg: bw.EstimatorState, info: Received) -> None:
+        pose = (finite_coord(msg.x, "estimator x"), finite_coord(msg.y, "estimator y"), msg.yaw)
+        if not math.isfinite(msg.yaw):
+            raise InsaneMessage(f"estimator yaw {msg.yaw} is not finite")
+        if self.recovery.on_stall_count(msg.stall_count, msg.stamp_ns * 1e-9, pose):
+            self.log.info("stall %d detected at (%.1f, %.1f): backing out", self.recovery.count, pose[0], pose[1])
 
     def control_step(self, stamp_ns: int | None = None) -> None:
         stamp = self.now_ns() if stamp_ns is None else stamp_ns
         t0 = time.perf_counter()
         state = self.pose if self.pose is not None else (0.0, 0.0, 0.0)
-        command = self.controller.command(state, stamp * 1e-9, self.pose_stamp, self.map_stamp)
+        command = self.recovery_command(state, stamp * 1e-9)
+        if command is None:
+            command = self.controller.command(state, stamp * 1e-9, self.pose_stamp, self.map_stamp)
         # the planner computes in float32: clip in float64 so the limits hold exactly on the wire
         limit = self.geometry.max_wheel_speed
         left, right = (float(np.clip(w, -limit, limit)) for w in command.wheels)
         self.cmd_pub.publish(bw.WheelCommand(stamp_ns=stamp, left=left, right=right), stamp)
         moving = not command.is_stop
-        self.state_pub.publish(bw.ControllerStatus(stamp_ns=stamp, state="driving" if moving else str(command.status),
+        label = str(command.status) if command.status == ControlStatus.RECOVERING or not moving else "driving"
+        self.state_pub.publish(bw.ControllerStatus(stamp_ns=stamp, state=label,
                                                    reason=command.reason,
                                                    compute_ms=(time.perf_counter() - t0) * 1e3), stamp)
         if self.p.visual_rate_hz > 0 and stamp - self.last_visual >= 1e9 / self.p.visual_rate_hz:
             self.last_visual = stamp
             self.publish_visuals(stamp)
+
+    def recovery_command(self, state: tuple[float, float, float], now: float):
+        """The back-out command while recovering from a stall (a stale pose stops it too); None otherwise."""
+        if not self.p.recovery.enabled or self.pose is None:
+            return None
+        self.recovery.record(state)
+        command = self.recovery.command(state, now)
+        if self.recovery.finished:              # backed out: plan afresh (the old plan led into the stall)
+            self.recovery.finished = False
+            self.controller.reset()
+        if command is not None:
+            stale = self.controller.guard.check(now, self.pose_stamp, self.map_stamp or now)
+            return stale or command
+        return None
 
     def publish_visuals(self, stamp: int) -> None:
         traj = self.controller.optimal_trajectory()

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from stack.config import load_dataclass
+from stack.mapping.memory import StallMemoryConfig
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class MappingConfig:
 
     grid: GridConfig = field(default_factory=GridConfig)
     node: MappingNodeConfig = field(default_factory=MappingNodeConfig)
+    memory: StallMemoryConfig = field(default_factory=StallMemoryConfig)  # stall places as decaying obstacles
 
 
 def load_mapping_config(path: str | Path | None = "mapping.yaml",

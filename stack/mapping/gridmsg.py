@@ -19,14 +19,16 @@ PROB_PREFIX = "p_"
 
 def semantic_grid_to_msg(labels: np.ndarray, probs: np.ndarray, class_names: Sequence[str],
                          origin: tuple[float, float], resolution: float, stamp_ns: int = 0,
-                         frame_id: str = "odom") -> Grid:
-    """H×W int8 labels + C×H×W probabilities → foxglove.Grid."""
+                         frame_id: str = "odom", extra_fields: dict[str, np.ndarray] | None = None) -> Grid:
+    """H×W int8 labels + C×H×W probabilities (+ optional H×W float32 fields, e.g. stall_memory) → foxglove.Grid."""
     if probs.shape[0] != len(class_names) or probs.shape[1:] != labels.shape:
         raise ValueError(f"probabilities {probs.shape} do not match labels {labels.shape} "
                          f"and {len(class_names)} classes")
     fields: dict[str, np.ndarray] = {LABEL_FIELD: labels.astype(np.int8, copy=False)}
     for k, name in enumerate(class_names):
         fields[PROB_PREFIX + name] = probs[k].astype(np.float32, copy=False)
+    for name, values in (extra_fields or {}).items():
+        fields[name] = values.astype(np.float32, copy=False)
     return grid_to_msg(fields, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
 
 

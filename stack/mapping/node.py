@@ -17,6 +17,7 @@ from collections import deque
 from stack.mapping.config import MappingConfig
 from stack.mapping.grid import SemanticGrid
 from stack.mapping.gridmsg import semantic_grid_to_msg
+from stack.mapping.memory import MEMORY_FIELD, StallMemory
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
 from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
@@ -36,6 +37,8 @@ class MappingNode(Node):
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
         self.subscribe(self.p.node.pose_topic, self.on_odom)
+        if self.p.memory.enabled:
+            self.subscribe("estimation/state", self.on_estimator_state)
         source = self.p.node.source
         if source in ("lidar", "patch"):
             self.subscribe(f"sim/{source}", self.on_scan)
@@ -52,6 +55,7 @@ class MappingNode(Node):
         self.true_pose: tuple[float, float, float] | None = None
         self.truth: tuple | None = None
         self.last_publish_ns = -1
+        self.memory = StallMemory(self.p.memory)
 
     def on_reset(self, request: dict) -> dict:
         self.reset_state()
@@ -62,6 +66,13 @@ class MappingNode(Node):
         self.poses.append((stamp_ns(msg.timestamp, f"{self.p.node.pose_topic} timestamp"), pose_from_msg(msg)))
         if not self.lockstep:
             self.fuse_ready_scans()
+
+    def on_estimator_state(self, msg: bw.EstimatorState, info: Received) -> None:
+        pose = (finite_coord(msg.x, "estimator x"), finite_coord(msg.y, "estimator y"), msg.yaw)
+        if not math.isfinite(msg.yaw):
+            raise InsaneMessage(f"estimator yaw {msg.yaw} is not finite")
+        if self.memory.on_stall_count(msg.stall_count, pose, msg.stamp_ns * 1e-9):
+            self.log.info("stall %d at (%.1f, %.1f): marked as an obstacle", msg.stall_count, pose[0], pose[1])
 
     def on_scan(self, msg, info: Received) -> None:
         try:
@@ -117,9 +128,13 @@ class MappingNode(Node):
         stamp = self.now_ns() if stamp_ns is None else stamp_ns
         if self.p.node.source == "ground_truth":
             self.fill_from_truth()
-        msg = semantic_grid_to_msg(self.grid.labels(), self.grid.probabilities(), list(self.p.node.class_names),
+        labels = self.grid.labels()
+        extra = {}
+        if self.p.memory.enabled:
+            extra[MEMORY_FIELD] = self.memory.layer(self.grid.origin, self.grid.resolution, labels.shape, stamp * 1e-9)
+        msg = semantic_grid_to_msg(labels, self.grid.probabilities(), list(self.p.node.class_names),
                                    self.grid.origin, self.grid.resolution, stamp_ns=stamp,
-                                   frame_id=self.p.node.frame_id)
+                                   frame_id=self.p.node.frame_id, extra_fields=extra)
         self.map_pub.publish(msg, stamp)
         self.info_pub.publish(bw.SemanticMapInfo(stamp_ns=stamp, class_names=list(self.p.node.class_names),
                                                  unknown_label=self.p.grid.unknown_label,

@@ -131,6 +131,7 @@ class MapConfig:
     unknown_value: float = -1.0             # negative marks unknown (the planner reads 0 m/s)
     publish_distribution: bool = False
     publish_hazard: bool = True             # 'hazard@LO-HI' fields (the model's stall hazard), if it has one
+    stall_memory_threshold: float = 0.5     # semantic-map stall_memory at or above this → 0 m/s (an obstacle)
     online_beta: OnlineBetaConfig = field(default_factory=OnlineBetaConfig)
     ood: OodConfig = field(default_factory=OodConfig)
 

@@ -20,9 +20,10 @@ import numpy as np
 
 from stack.config import ConfigError
 from stack.mapping.gridmsg import msg_to_semantic_grid
+from stack.mapping.memory import MEMORY_FIELD
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
-from stack.msgs.grid import grid_to_msg
+from stack.msgs.grid import grid_to_msg, msg_to_grid
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 from stack.speedmap.config import MapConfig
@@ -186,10 +187,16 @@ class SpeedMapNode(Node):
             if probs.size and not (np.isfinite(probs).all() and probs.min() >= 0 and probs.max() <= 1 + 1e-6):
                 raise InsaneMessage("semantic map probabilities must be finite and in [0, 1]")
             mapping = self.class_mapping(list(names))
+            blocked = None
+            if any(f.name == MEMORY_FIELD for f in msg.fields):
+                memory = msg_to_grid(msg)[0][MEMORY_FIELD]
+                if not np.isfinite(memory).all():
+                    raise InsaneMessage(f"semantic map {MEMORY_FIELD} must be finite")
+                blocked = memory >= self.p.stall_memory_threshold
         except ValueError:
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic
-        self.pending = (stamp, labels, mapping, origin, resolution)
+        self.pending = (stamp, labels, mapping, origin, resolution, blocked)
         if not self.lockstep:
             self.publish_pending()
 
@@ -230,10 +237,12 @@ class SpeedMapNode(Node):
     def publish_pending(self) -> None:
         if self.pending is None:
             return
-        stamp, labels, mapping, origin, resolution = self.pending
+        stamp, labels, mapping, origin, resolution, blocked = self.pending
         self.pending = None
         result = self.builder.build_from_labels(labels, with_distribution=self.p.publish_distribution,
                                                 class_lut=mapping.lut)
+        if blocked is not None and blocked.any():   # remembered stall places: obstacles at every speed
+            result.risk_map = np.where(blocked[None], np.float32(0.0), result.risk_map)
         fields = {name: result.risk_map[k] for k, name in enumerate(self.fields)}
         if result.hazard is not None and self.p.publish_hazard:
             s_max = self.builder.model.s_max
