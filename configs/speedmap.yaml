@@ -30,6 +30,7 @@ map:
   stall_memory_threshold: 0.5  # cells the mapping remembers a stall at (stall_memory ≥ this) → 0 m/s obstacles
   publish_hazard: true    # 'hazard@LO-HI' fields: the model's stall hazard (stalls/m) per layer, for the stall_hazard critic
   online_beta:            # β from speed surprise (stack/speedmap/ONLINE_BETA.md); every change is a ParamEvent
+                          # (samples: control/wheel_cmd + estimation/state + the map's class there; no sim truth)
     enabled: false
     beta_min: 0.3         # β while realized speeds match the model (relaxes toward it)
     beta_max: 1.0         # β while they sit persistently in the model's lower tail
@@ -43,6 +44,15 @@ map:
     max_yaw_rate: 1.5     # rad/s; samples with harder commanded turns are skipped (skid-steer scrub, not terrain)
     response_time_s: 0.4  # s; commanded speed low-passed with this (vehicle response) picks the layer
     max_dt_s: 0.1         # s; a longer gap between used samples weighs as this much
+  adaptation:             # Dirichlet posterior per (layer, class), learned PMF as prior mean (stack/speedmap/adaptation.py)
+    enabled: false
+    prior_strength_s: 10.0        # s of driving the learned PMF is worth (pseudo-counts, in seconds)
+    unseen_prior_strength_s: 2.0  # s; classes the model never saw start as the slowest known class
+    min_commanded_speed: 0.3      # m/s; slower commands are skipped
+    max_yaw_rate: 1.5             # rad/s; harder commanded turns are skipped
+    response_time_s: 0.4          # s; low-pass of the command that picks the layer
+    transient_speed: 0.5          # m/s; |command − low-passed| above this (accelerating) is skipped
+    max_dt_s: 0.1                 # s; a sample weighs its gap to the previous one, at most this
   ood:                    # out-of-distribution terrain (stack/speedmap/ood.py)
     enabled: true         # classes the model never saw → fallback, marked in the map's "ood" field
     min_samples: 0        # training samples a (class, commanded-speed layer) pair needs; 0 = no check

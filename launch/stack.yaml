@@ -35,7 +35,7 @@ modules:
     module: stack.speedmap.node
     params: speedmap.yaml
     lockstep: true
-    after: [mapping]
+    after: [mapping, estimation]
   - id: control
     module: stack.control.node
     params: mppi.yaml

@@ -54,7 +54,8 @@ def test_init_writes_private_keys_signed_certificates_and_a_policy_that_checks(t
     assert [n for n, g in grants.items() if "*/@srv/*" in g.call] == ["operator"]
     assert grants["mapping"].publish == ["mapping/semantic_map", "mapping/semantic_info", "mapping/status",
                                          "mapping/log", "mapping/param_event", "mapping/node_event", "mapping/ack"]
-    assert grants["speedmap"].subscribe == ["mapping/semantic_map", "sim/speed", "sim/clock", "mapping/ack"]
+    assert grants["speedmap"].subscribe == ["mapping/semantic_map", "estimation/state", "control/wheel_cmd",
+                                            "sim/clock", "mapping/ack", "estimation/ack"]
     assert grants["control"].subscribe == ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map",
                                            "mission/goal", "sim/clock", "speedmap/ack", "estimation/ack",
                                            "mission/ack"]

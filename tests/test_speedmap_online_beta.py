@@ -8,6 +8,7 @@ import threading
 import numpy as np
 import pytest
 
+from stack.mapping.gridmsg import semantic_grid_to_msg
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.node import Node
 from stack.speedmap import risk
@@ -144,19 +145,30 @@ def test_the_acceleration_transient_from_standstill_is_not_surprise():
 
 
 # ----- through the node, over real Zenoh ------------------------------------------------------------
-class FakeSim(Node):
+class FakeRobot(Node):
+    """What the speed-map module hears from the rest of a robot: a dirt map around the origin, the wheel
+    command and the estimator's state (the speed it senses), at 100 Hz."""
+
     module = "sim"
 
     def setup(self) -> None:
-        self.speed_pub = self.publisher("speed")
+        self.map_pub = self.publisher("mapping/semantic_map")
+        self.cmd_pub = self.publisher("control/wheel_cmd")
+        self.state_pub = self.publisher("estimation/state")
         self.events: list[bw.ParamEvent] = []
         self.subscribe("speedmap/param_event", lambda m, _: self.events.append(m))
 
-    def send(self, t0: float, seconds: float, realized, cmd: float = 3.0, name: str = "dirt") -> None:
+    def send(self, t0: float, seconds: float, realized, cmd: float = 3.0) -> None:
+        labels = np.zeros((20, 20), np.int8)                                  # dirt around (0, 0)
+        probs = np.stack([np.ones((20, 20), np.float32), np.zeros((20, 20), np.float32)])
+        stamp = int(round(t0 * 1e9))
+        self.map_pub.publish(semantic_grid_to_msg(labels, probs, ["dirt", "vegetation"], (-4.0, -4.0), 0.4,
+                                                  stamp_ns=stamp), stamp)
+        wheel = cmd / 0.3
         for i in range(int(seconds * 100)):
             stamp = int(round((t0 + i / 100.0) * 1e9))
-            self.speed_pub.publish(bw.SpeedSample(stamp_ns=stamp, commanded_speed=cmd, realized_speed=realized(),
-                                                  terrain_class=0, terrain_name=name), stamp)
+            self.cmd_pub.publish(bw.WheelCommand(stamp_ns=stamp, left=wheel, right=wheel), stamp)
+            self.state_pub.publish(bw.EstimatorState(stamp_ns=stamp, x=0.1, y=0.1, forward_speed=realized()), stamp)
             if i % 20 == 19:
                 threading.Event().wait(0.005)  # let the subscriber's FIFO drain
 
@@ -168,7 +180,7 @@ def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_p
     pmf = SpeedMapBuilder(model, 0.1, 0.5).pmf_table()[int(3.0 / S_MAX * K), 0].astype(np.float64)
     node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.3,
                                                "online_beta.enabled": True, "online_beta.relax_rate": 1.0})
-    sim = FakeSim(robot=robot)
+    sim = FakeRobot(robot=robot)
     with Spinning(node, sim):
         threading.Event().wait(0.3)  # routes settle
         sim.send(0.0, 6.0, lambda: 0.0)  # stopped dead at 3 m/s commanded: the world is worse than the model
@@ -194,8 +206,8 @@ def test_online_beta_off_leaves_beta_alone(robot, tmp_path):
     node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.3})
     try:
         assert not node.p.online_beta.enabled
-        node.on_speed_sample(bw.SpeedSample(stamp_ns=1, commanded_speed=3.0, realized_speed=0.0,
-                                            terrain_name="dirt"), None)
+        node.on_wheel_cmd(bw.WheelCommand(left=10.0, right=10.0), None)
+        node.on_estimator_state(bw.EstimatorState(stamp_ns=1, forward_speed=0.0), None)
         node.update_beta()
         assert node.p.beta == 0.3 and not node.samples
     finally:

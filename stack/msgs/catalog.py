@@ -46,7 +46,7 @@ CATALOG: dict[str, TopicSpec] = {s.path: s for s in [
     _T("sim", "wheels", "bushwhack.WheelSpeeds", "fifo", 256, doc="measured wheel speeds (encoders)"),
     # state estimation
     _T("estimation", "pose", "foxglove.PoseInFrame", "newest", 4, doc="wheel odometry + IMU fused pose, odom"),
-    _T("estimation", "state", "bushwhack.EstimatorState", "newest", 8, doc="velocity, slip, stall"),
+    _T("estimation", "state", "bushwhack.EstimatorState", "fifo", 256, doc="velocity, slip, stall (speed samples)"),
     # mapping
     _T("mapping", "semantic_map", "foxglove.Grid", "newest", 1, doc="label + p_<class> fields, odom"),
     _T("mapping", "semantic_info", "bushwhack.SemanticMapInfo", "newest", 1),

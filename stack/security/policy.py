@@ -54,7 +54,7 @@ READS: dict[str, list[str]] = {
     "estimation": ["sim/imu", "sim/wheels", "sim/odom"],
     "mapping": ["sim/odom", "estimation/pose", "estimation/state", "sim/patch", "sim/lidar", "sim/truth_map",
                 "sim/ground_truth"],
-    "speedmap": ["mapping/semantic_map", "sim/speed"],
+    "speedmap": ["mapping/semantic_map", "estimation/state", "control/wheel_cmd"],
     "control": ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map", "mission/goal"],
     "mission": ["sim/ground_truth"],
     "launcher": ["*/status", "*/node_event"],

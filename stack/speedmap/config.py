@@ -102,6 +102,28 @@ class OnlineBetaConfig:
 
 
 @dataclass(frozen=True)
+class AdaptationConfig:
+    """Dirichlet posteriors of the speed PMFs (stack/speedmap/adaptation.py; configs/speedmap.yaml `map.adaptation`)."""
+
+    enabled: bool = False
+    prior_strength_s: float = 10.0        # s of driving the learned PMF is worth, per (layer, class)
+    unseen_prior_strength_s: float = 2.0  # s, for classes the model never saw (conservative prior mean)
+    min_commanded_speed: float = 0.3      # m/s; slower commands say little about the terrain
+    max_yaw_rate: float = 1.5             # rad/s; harder commanded turns are skipped (skid-steer scrub)
+    response_time_s: float = 0.4          # s; the command is low-passed with this to pick the layer
+    transient_speed: float = 0.5          # m/s; |command − low-passed| above this: still accelerating, skipped
+    max_dt_s: float = 0.1                 # s; a sample weighs its gap to the previous one, at most this
+
+    def validate(self) -> None:
+        for name in ("prior_strength_s", "unseen_prior_strength_s", "max_dt_s", "transient_speed"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in ("min_commanded_speed", "max_yaw_rate", "response_time_s"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
 class OodConfig:
     """Out-of-distribution terrain (stack/speedmap/ood.py): classes the model never saw, and (class,
     commanded-speed layer) pairs with less than `min_samples` training samples, get the fallback."""
@@ -133,6 +155,7 @@ class MapConfig:
     publish_hazard: bool = True             # 'hazard@LO-HI' fields (the model's stall hazard), if it has one
     stall_memory_threshold: float = 0.5     # semantic-map stall_memory at or above this → 0 m/s (an obstacle)
     online_beta: OnlineBetaConfig = field(default_factory=OnlineBetaConfig)
+    adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)  # Dirichlet posteriors of the PMFs
     ood: OodConfig = field(default_factory=OodConfig)
 
     def validate(self) -> None:

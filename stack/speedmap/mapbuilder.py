@@ -63,6 +63,7 @@ class SpeedMapBuilder:
         self._model = model
         self._low_support: np.ndarray | None = None    # [K, C] bool: (layer, class) pairs to fall back
         self._fallback: np.ndarray | None = None       # [K] value of OOD entries; None = unknown_value
+        self._adapted: np.ndarray | None = None        # [K, C+1, B] online posterior PMFs (adaptation.py)
         self._invalidate_table()
 
     # -- settings -------------------------------------------------------------------------------
@@ -128,7 +129,23 @@ class SpeedMapBuilder:
         """Swap in an already loaded model (the OOD policy is reset: set_ood it for the new model)."""
         self._model = model
         self._low_support = None
+        self._adapted = None
         self._invalidate_table()
+
+    def set_adapted_pmfs(self, table: np.ndarray | None) -> None:
+        """Use online posterior PMFs [K, C+1, B] instead of the network's (column C: classes the model never
+        saw, instead of the OOD fallback value); None goes back to the network."""
+        if table is not None:
+            table = np.asarray(table, np.float32)
+            k, c, b = self.num_layers, self._model.num_classes, self._model.num_bins
+            if table.shape != (k, c + 1, b):
+                raise ValueError(f"adapted PMFs must be [K={k}, C+1={c + 1}, B={b}], got {table.shape}")
+        self._adapted = table
+        self._invalidate_table()
+
+    def model_pmf_table(self) -> np.ndarray:
+        """[K, C, B] the network's per-class PMFs (the adaptation's prior), whatever is adapted."""
+        return self._model.pmf_table(self.commanded_speeds)
 
     def load_model(self, path: str | Path, expected_class_names: list[str] | None = None) -> SpeedModel:
         """Load and check a model file, then swap it in; on ModelFileError the old model stays."""
@@ -147,10 +164,14 @@ class SpeedMapBuilder:
     def pmf_table(self) -> np.ndarray:
         """[K, C, B] per-class PMF of each layer (network on the K×C distinct pairs; cached)."""
         if self._pmf_table is None:
-            table = self._model.pmf_table(self.commanded_speeds)
+            if self._adapted is not None:
+                table, unseen = self._adapted[:, :-1], self._adapted[:, -1:]
+            else:
+                table = self._model.pmf_table(self.commanded_speeds)
+                unseen = np.zeros((table.shape[0], 1, table.shape[2]), np.float32)
             self._pmf_table = table
             k, _, b = table.shape
-            self._pmf_table_ext = np.concatenate([table, np.zeros((k, 2, b), np.float32)], axis=1)
+            self._pmf_table_ext = np.concatenate([table, np.zeros((k, 1, b), np.float32), unseen], axis=1)
         return self._pmf_table
 
     def risk_table(self) -> np.ndarray:
@@ -159,7 +180,10 @@ class SpeedMapBuilder:
         if self._risk_table is None:
             table = risk.risk_adjusted(self.pmf_table(), self.edges, self.alpha, self.beta).astype(np.float32)
             fallback = self.fallback_values()
-            if self._low_support is not None:
+            if self._adapted is not None:   # unseen classes: the posterior of their conservative prior
+                unseen = risk.risk_adjusted(self._adapted[:, -1], self.edges, self.alpha, self.beta)
+                fallback = unseen.astype(np.float32)
+            elif self._low_support is not None:
                 table = np.where(self._low_support, fallback[:, None], table)
             unknown = np.full((self.num_layers, 1), self.unknown_value, np.float32)
             self._risk_table = np.concatenate([table, unknown, fallback[:, None]], axis=1)

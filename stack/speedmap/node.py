@@ -4,7 +4,10 @@
 request, the full K×H×W×B distribution map.
 
 Thin adapter over stack.speedmap.mapbuilder.SpeedMapBuilder (map), stack.speedmap.ood (classes by
-name, training support) and stack.speedmap.online_beta (β from speed surprise on sim/speed). β, α,
+name, training support), stack.speedmap.adaptation (Dirichlet posteriors of the PMFs, `adaptation`) and
+stack.speedmap.online_beta (β from speed surprise). Both learn from speed samples the robot senses:
+the command (control/wheel_cmd), the class of the map cell under the estimated pose and the
+estimator's speed (estimation/state) — not the simulator's sim/speed. β, α,
 the unknown-cell value, the OOD policy, online β and the model file are runtime parameters: a change
 applies to the next map; a new model file is loaded and checked before it replaces the old one (a bad
 file is refused and the old model stays). Online β changes β through set_param (source "auto"), so
@@ -18,7 +21,7 @@ import sys
 
 import numpy as np
 
-from stack.config import ConfigError
+from stack.config import ConfigError, load_vehicle_geometry
 from stack.mapping.gridmsg import msg_to_semantic_grid
 from stack.mapping.memory import MEMORY_FIELD
 from stack.msgs import bushwhack_pb2 as bw
@@ -26,6 +29,7 @@ from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
 from stack.msgs.grid import grid_to_msg, msg_to_grid
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
+from stack.speedmap.adaptation import DirichletAdaptation
 from stack.speedmap.config import MapConfig
 from stack.speedmap.mapbuilder import SpeedMapBuilder
 from stack.speedmap.model import ModelFileError, SpeedModel
@@ -87,21 +91,29 @@ class SpeedMapNode(Node):
             self.apply_ood_policy()
         except ValueError as e:
             raise ConfigError(str(e), field="map.ood.unseen_as") from None
+        self.adaptation = DirichletAdaptation(self.p.adaptation, self.builder.model_pmf_table(), self.builder.edges,
+                                              model.s_max)
+        self.start_adaptation()
+        self.geometry = load_vehicle_geometry()
         self.pending: tuple | None = None
         self.bad_maps = 0
         self.samples: list[tuple[float, float, float, int, float]] = []
+        self.wheel_cmd: tuple[float, float] | None = None     # the command being driven (rad/s)
+        self.class_grid: tuple | None = None                  # (table columns H×W, origin, resolution)
         self.map_pub = self.publisher("speed_map")
         self.dist_pub = self.publisher("speed_distribution")
         self.risk_pub = self.publisher("risk")
         self.subscribe("mapping/semantic_map", self.on_semantic_map)
-        self.subscribe("sim/speed", self.on_speed_sample)
+        self.subscribe("estimation/state", self.on_estimator_state)  # speed samples from what the robot senses
+        self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.service("reset", self.on_reset)
 
-    TRIAL_PARAMS = ("model_path", "alpha", "beta", "online_beta.enabled")
+    TRIAL_PARAMS = ("model_path", "alpha", "beta", "online_beta.enabled", "adaptation.enabled")
 
     def on_reset(self, request: dict) -> dict:
-        """A new trial: {model_path, alpha, beta, online_beta.enabled} where given (changed ones only,
-        as parameter events), then the online-β rule starts afresh from β and nothing pending is kept."""
+        """A new trial: {model_path, alpha, beta, online_beta.enabled, adaptation.enabled} where given (changed
+        ones only, as parameter events), then the online-β rule and the Dirichlet posteriors start afresh and
+        nothing pending is kept."""
         unknown = sorted(set(request) - set(self.TRIAL_PARAMS))
         if unknown:
             return {"ok": False, "error": f"reset takes {list(self.TRIAL_PARAMS)}, not {unknown}"}
@@ -113,9 +125,17 @@ class SpeedMapNode(Node):
         self.online = OnlineBeta(self.p.online_beta, self.builder.pmf_table(), self.builder.edges,
                                  self.builder.model.s_max, self.p.beta)
         self.apply_ood_policy()
+        self.start_adaptation()
         self.pending = None
         self.samples.clear()
+        self.wheel_cmd = self.class_grid = None
         return {"ok": True, "beta": self.p.beta, "alpha": self.p.alpha}
+
+    def start_adaptation(self) -> None:
+        """The Dirichlet posteriors start from the model's PMFs (adaptation on) or the map uses the network."""
+        self.adaptation.config = self.p.adaptation
+        self.adaptation.set_prior(self.builder.model_pmf_table())
+        self.builder.set_adapted_pmfs(self.adaptation.predictive() if self.p.adaptation.enabled else None)
 
     # ----- out-of-distribution policy --------------------------------------------------------------
     def apply_ood_policy(self) -> None:
@@ -141,7 +161,6 @@ class SpeedMapNode(Node):
         self.online.set_model(self.builder.pmf_table(), self.builder.edges, model.s_max,
                               None if low is None else ~low)
         self.class_maps: dict[tuple[str, ...], ClassMapping] = {}
-        self.sample_classes: dict[str, int] = {}
 
     def class_mapping(self, names: list[str]) -> ClassMapping:
         """Map classes → table columns by name (cached per class list; logged once per list)."""
@@ -160,20 +179,6 @@ class SpeedMapNode(Node):
                 self.log.info("semantic map classes %s are unknown to the model; OOD handling is off: read as %s",
                               list(mapping.aliased), cfg.unseen_as or self.builder.class_names[0])
         return mapping
-
-    def sample_class(self, name: str) -> int:
-        """Model class index of a speed sample's terrain name; −1 = unknown or OOD (not compared)."""
-        index = self.sample_classes.get(name)
-        if index is None:
-            index = -1
-            if name and name != "unknown":
-                cfg = self.p.ood
-                column = int(map_classes([name], self.builder.class_names, self.builder.ood_column,
-                                         enabled=cfg.enabled, unseen_as=cfg.unseen_as,
-                                         never_seen=self.never_seen).lut[0])
-                index = column if column < self.builder.model.num_classes else -1
-            self.sample_classes[name] = index
-        return index
 
     def ood_field_wanted(self, mapping: ClassMapping) -> bool:
         low = self.builder.low_support
@@ -197,20 +202,43 @@ class SpeedMapNode(Node):
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic
         self.pending = (stamp, labels, mapping, origin, resolution, blocked)
+        lut = np.append(np.asarray(mapping.lut, np.int64), self.builder.model.num_classes)   # −1 → unknown
+        self.class_grid = (lut[np.where((labels >= 0) & (labels < len(mapping.lut)), labels, len(mapping.lut))],
+                           origin, resolution)
         if not self.lockstep:
             self.publish_pending()
 
-    def on_speed_sample(self, msg: bw.SpeedSample, info: Received) -> None:
-        if not self.p.online_beta.enabled:
+    def on_wheel_cmd(self, msg: bw.WheelCommand, info: Received) -> None:
+        if not (math.isfinite(msg.left) and math.isfinite(msg.right)):
+            raise InsaneMessage("wheel command must be finite")
+        self.wheel_cmd = (msg.left, msg.right)
+
+    def on_estimator_state(self, msg: bw.EstimatorState, info: Received) -> None:
+        """One speed sample: (commanded speed, class of the map cell under the estimated pose, estimated speed)."""
+        if not (self.p.online_beta.enabled or self.p.adaptation.enabled) or self.wheel_cmd is None:
             return
         check_int_stamp(msg.stamp_ns)
-        if not all(math.isfinite(v) and abs(v) < 1e3 for v in (msg.commanded_speed, msg.realized_speed,
-                                                                 msg.commanded_yaw_rate)):
-            raise InsaneMessage("speed sample: speeds and yaw rate must be finite and below 1000")
-        self.samples.append((msg.stamp_ns * 1e-9, msg.commanded_speed, msg.realized_speed,
-                             self.sample_class(msg.terrain_name), msg.commanded_yaw_rate))
+        if not all(math.isfinite(v) and abs(v) < 1e6 for v in (msg.x, msg.y, msg.forward_speed)):
+            raise InsaneMessage("estimator state: x, y and forward_speed must be finite")
+        r, track = self.geometry.wheel_radius, self.geometry.track_width
+        left, right = self.wheel_cmd
+        self.samples.append((msg.stamp_ns * 1e-9, r * (left + right) / 2.0, msg.forward_speed,
+                             self.class_under(msg.x, msg.y), r * (right - left) / track))
         if not self.lockstep:
             self.update_beta()
+
+    def class_under(self, x: float, y: float) -> int:
+        """Model class column of the map cell at odom (x, y): 0..C−1 known, C a class the model never saw,
+        −1 unknown (no map yet, off the map, unobserved)."""
+        if self.class_grid is None:
+            return -1
+        columns, origin, resolution = self.class_grid
+        col, row = math.floor((x - origin[0]) / resolution), math.floor((y - origin[1]) / resolution)
+        if not (0 <= row < columns.shape[0] and 0 <= col < columns.shape[1]):
+            return -1
+        column = int(columns[row, col])
+        c = self.builder.model.num_classes
+        return column if column < c else (c if column == self.builder.ood_column else -1)
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
         self.update_beta()
@@ -223,9 +251,12 @@ class SpeedMapNode(Node):
             return
         t, cmd, real, cls, yaw = (np.array(col) for col in zip(*self.samples))
         self.samples.clear()
+        if self.p.adaptation.enabled and self.adaptation.update(t, cmd, real, cls, yaw):
+            self.builder.set_adapted_pmfs(self.adaptation.predictive())
         if not self.p.online_beta.enabled:
             return
-        self.online.update(t, cmd, real, cls, yaw)
+        known = np.where(cls < self.builder.model.num_classes, cls, -1)    # the rule compares known classes only
+        self.online.update(t, cmd, real, known, yaw)
         cfg, new, current = self.p.online_beta, round(self.online.beta, 4), self.p.beta
         at_bound = new in (round(cfg.beta_min, 4), round(cfg.beta_max, 4))
         if abs(new - current) >= cfg.step or (at_bound and new != current):
@@ -270,6 +301,8 @@ class SpeedMapNode(Node):
         elif group == "online_beta":
             self.online.set_config(self.p.online_beta)
             self.samples.clear()
+        elif group == "adaptation":
+            self.start_adaptation()
         elif group == "ood":
             self.apply_ood_policy()  # a bad ood.unseen_as raises ValueError before changing anything
         elif name == "model_path":
@@ -279,6 +312,7 @@ class SpeedMapNode(Node):
                 raise ValueError(f"model_path: {e}") from None
             self.fields = layer_field_names(self.p.num_layers, model.s_max)
             self.apply_ood_policy()
+            self.start_adaptation()
         elif name == "num_layers":
             raise ValueError("num_layers cannot change while running (restart the module with --set)")
 
