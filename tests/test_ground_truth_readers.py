@@ -47,4 +47,4 @@ def test_only_the_simulator_and_the_mission_subscribe_to_ground_truth(robot, tmp
     assert "sim/ground_truth" in subscriptions["mission"]                 # (the test does look at subscriptions)
     assert {"sim/imu", "sim/wheels"} <= subscriptions["estimation"]
     assert "estimation/pose" in subscriptions["control"] and "estimation/pose" in subscriptions["mapping"]
-    assert "estimation/state" in subscriptions["speedmap"] and "sim/odom" not in subscriptions["control"]
+    assert "estimation/state" in subscriptions["speedmap"]

@@ -32,10 +32,14 @@ from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 from stack.speedmap.node import hazard_layer_names, parse_layer_fields, speed_layer_names
 
+POSE_TOPICS = ("sim/odom", "estimation/pose")
+TRIAL_PARAMS = ("pose_topic", "recovery.enabled", "mppi.critics")   # a trial's reset may set these
+
 
 class ControllerNode(Node):
     module = "control"
     Params = ControllerConfig
+    trial_reset = False
 
     def setup(self) -> None:
         # one MPPI batch is too small to gain from threads (bench mppi), and trials run side by side
@@ -47,11 +51,12 @@ class ControllerNode(Node):
         self.state_pub = self.publisher("state")
         self.traj_pub = self.publisher("trajectory")
         self.rollout_pub = self.publisher("rollouts")
-        self.subscribe(self.p.pose_topic, self.on_pose)
+        for topic in POSE_TOPICS:   # both: a trial may switch (reset {pose_topic}); the other one is ignored
+            self.subscribe(topic, lambda msg, info, topic=topic: self.on_pose(msg, info)
+                           if topic == self.p.pose_topic else None)
         self.subscribe("speedmap/speed_map", self.on_map)
         self.subscribe("mission/goal", self.on_goal)
-        if self.p.recovery.enabled:
-            self.subscribe("estimation/state", self.on_estimator_state)
+        self.subscribe("estimation/state", self.on_estimator_state)   # stalls (used with recovery on)
         self.service("reset", self.on_reset)
         if not self.lockstep:
             self.every(1.0 / self.p.rate_hz, self.control_step)
@@ -67,6 +72,19 @@ class ControllerNode(Node):
         self.last_visual = -1e18
 
     def on_reset(self, request: dict) -> dict:
+        """A new trial; {pose_topic, recovery.enabled, mppi.critics} where given (parameter events) apply."""
+        unknown = sorted(set(request) - set(TRIAL_PARAMS))
+        if unknown:
+            return {"ok": False, "error": f"reset takes {list(TRIAL_PARAMS)}, not {unknown}"}
+        self.trial_reset = True    # these planner parameters apply now: the planner is rebuilt below
+        try:
+            for name in TRIAL_PARAMS:
+                if name in request and request[name] != self.params.get(name):
+                    ok, reason = self.set_param(name, request[name], source="trial")
+                    if not ok:
+                        return {"ok": False, "error": reason}
+        finally:
+            self.trial_reset = False
         self.reset_state()
         return {"ok": True}
 
@@ -162,6 +180,8 @@ class ControllerNode(Node):
         self.control_step(stamp_ns)
 
     def on_param_change(self, name: str, old, new) -> None:
+        if self.trial_reset and name in TRIAL_PARAMS:
+            return  # the reset that set it rebuilds the planner
         # The planner is built at start; a different planner is a module swap (`bushwhack swap control ...`).
         raise ValueError(f"{name}: planner parameters apply at start; restart or swap the module")
 

@@ -62,12 +62,12 @@ def beta_arg(text: str) -> float | str:
 
 
 def fmt_beta(beta: float | str, spec: str) -> str:
-    """β as the tables print it: numbers with `spec` + 'g', 'auto' padded alike."""
-    return format(beta, spec + "g") if beta != AUTO_BETA else format(beta, spec)
+    """β as the tables print it: numbers with `spec` + 'g', 'auto' (or a variant name) padded alike."""
+    return format(beta, spec) if isinstance(beta, str) else format(beta, spec + "g")
 
 
 def beta_order(beta: float | str) -> tuple[int, float]:
-    return (1, 0.0) if beta == AUTO_BETA else (0, float(beta))
+    return (1, 0.0) if isinstance(beta, str) else (0, float(beta))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -114,6 +114,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run nothing: summarise OUT/results.json (e.g. of a sweep stopped early) and redraw figures")
     p.add_argument("--set", action="append", default=[], metavar="MODULE.PARAM=VALUE",
                    help="extra launch overrides for every trial (e.g. mapping.node.source=lidar)")
+    p.add_argument("--variants", default=None, metavar="NAMES",
+                   help="ablation instead of a β sweep: comma-separated stack variants (paper, full, "
+                        "full-no-estimator, full-no-hazard, full-no-recovery, full-no-adapt; "
+                        "stack/experiments/variants.py), all at --variant-beta, paired on the same triples")
+    p.add_argument("--variant-beta", type=float, default=0.3,
+                   help="fixed β of every variant (default 0.3: the paper stack's best β in the README's sweep)")
+    p.add_argument("--shift", choices=["rigid2x"], default=None,
+                   help="shifted test condition: rigid2x doubles the rigid-bush fraction of every generated world "
+                        "(the model was trained on the unshifted training area); the mud world is --ood")
     p.add_argument("--json", action="store_true")
 
 
@@ -188,7 +197,32 @@ def generated_worlds(out: Path, count: int, first_seed: int, style: str, routes_
 def settings_key(args: argparse.Namespace, worlds: list[BenchWorld], model: Path) -> dict:
     """What must match for --resume to reuse a trial record."""
     return {"worlds": [w.name for w in worlds], "model": str(model), "alpha": args.alpha, "timeout_s": args.timeout,
-            "sets": list(args.set), "ood": bool(args.ood)}
+            "sets": list(args.set), "ood": bool(args.ood), "variants": args.variants,
+            "variant_beta": args.variant_beta if args.variants else None, "shift": args.shift}
+
+
+def shifted_worlds(worlds: list[BenchWorld], out: Path, shift: str) -> list[BenchWorld]:
+    """Copies of the worlds under the shifted condition (rigid2x: twice the rigid-bush fraction; the rigid
+    bushes of a seed are then a superset of the unshifted ones)."""
+    import yaml
+
+    from stack.config import load_yaml
+
+    shifted = []
+    for w in worlds:
+        data = load_yaml(w.path)
+        bushes = data.setdefault("bushes", {})
+        bushes["rigid_fraction"] = min(1.0, 2.0 * float(bushes.get("rigid_fraction", 0.25)))
+        path = out / f"worlds_{shift}" / f"{w.name}_{shift}.yaml"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f"# {w.name} with {shift} (bushwhack experiment nav --shift)\n" + yaml.safe_dump(data))
+        shifted.append(BenchWorld(path.resolve(), f"{w.name}_{shift}", w.generator_seed))
+    return shifted
+
+
+def condition(spec: TrialSpec) -> float | str:
+    """What a trial's results are grouped by: its variant, else its β."""
+    return spec.variant or spec.beta
 
 
 def trial_key(r: dict) -> tuple:
@@ -206,6 +240,20 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     preset = QUICK if args.quick else HEADLINE
     betas = args.betas or (QUICK_BETAS if args.quick else HEADLINE_BETAS)
+    variants: list[str] = []
+    if args.variants:
+        from stack.experiments.variants import parse_variants
+
+        try:
+            variants = parse_variants(args.variants)
+        except ValueError as e:
+            _say(f"bushwhack experiment nav: --variants: {e}")
+            return 2
+        if args.fresh_stacks or args.betas:
+            _say("bushwhack experiment nav: --variants runs on serving stacks at --variant-beta "
+                 "(not with --fresh-stacks or --betas)")
+            return 2
+        betas = variants
     trials_per_route = args.trials or preset["trials"]
     skipped: list[dict] = []
     if args.ood or args.world:
@@ -215,6 +263,8 @@ def run(args: argparse.Namespace) -> int:
         worlds, skipped = generated_worlds(out, args.worlds or preset["worlds"],
                                            EVAL_SEED_BASE if args.world_seed is None else args.world_seed,
                                            args.style, args.routes_per_world or preset["routes_per_world"])
+    if args.shift:
+        worlds = shifted_worlds(worlds, out, args.shift)
     configs = {}
     for w in worlds:
         try:
@@ -253,15 +303,16 @@ def run(args: argparse.Namespace) -> int:
         t_ref = route_reference_time(world, route.start[:2], route.goal)
         for beta in betas:
             record = None
-            if (w.name, route.name, seed) == example and beta in EXAMPLE_BETAS:
+            if (w.name, route.name, seed) == example and beta in EXAMPLE_BETAS and not variants:
                 record = str(out / f"example_beta{beta:g}.mcap")
             specs.append(TrialSpec(
                 world=str(w.path), world_name=w.name, route=route.name, start=tuple(route.start),
-                goal=tuple(route.goal), seed=seed, beta=beta, alpha=args.alpha, model=str(model),
-                robot=f"nav{len(specs)}", out_dir=str(out), timeout_s=args.timeout,
+                goal=tuple(route.goal), seed=seed, beta=args.variant_beta if variants else beta, alpha=args.alpha,
+                model=str(model), robot=f"nav{len(specs)}", out_dir=str(out), timeout_s=args.timeout,
                 reference_time_s=t_ref if np.isfinite(t_ref) else None,
                 extra_sets=tuple([*(record_sets if record else []), *extra]),
-                launch_file=None if record else trial_launch, record=record))
+                launch_file=None if record else trial_launch, record=record,
+                variant=beta if variants else None))
     settings = settings_key(args, worlds, model)
     done: dict[tuple, dict] = {}
     if args.resume and (out / "results.json").exists():
@@ -271,13 +322,13 @@ def run(args: argparse.Namespace) -> int:
         else:
             _say("--resume: the earlier results.json has other settings; starting afresh")
     pending = [s for s in specs if trial_key({"world": s.world_name, "route": s.route, "seed": s.seed,
-                                              "beta": s.beta}) not in done]
+                                              "beta": condition(s)}) not in done]
     n_triples = len(specs) // len(betas)
     _say(f"{len(specs)} trials: {len(worlds)} worlds, {n_triples} (world, route, seed) triples × β {betas}, "
          f"α = {args.alpha}, {args.jobs} in parallel" + (f"; {len(specs) - len(pending)} reused" if done else ""))
     results: list[dict] = [r for r in done.values()
                            if trial_key(r) in {trial_key({"world": s.world_name, "route": s.route, "seed": s.seed,
-                                                          "beta": s.beta}) for s in specs}]
+                                                          "beta": condition(s)}) for s in specs}]
     t0 = time.monotonic()
     meta = {"worlds": [{"name": w.name, "file": str(w.path), "generator_seed": w.generator_seed,
                         "routes": [r.name for r in routes[w.name]]} for w in worlds],
@@ -287,6 +338,13 @@ def run(args: argparse.Namespace) -> int:
             if sys.argv[1:3] == ["experiment", "nav"] else None, "settings": settings}
     if args.ood:
         meta["ood"] = {"launch": OOD_LAUNCH, "sets": record_sets}
+    if variants:
+        from stack.experiments.variants import VARIANTS
+
+        meta["variants"] = {n: VARIANTS[n].__dict__ for n in variants}
+        meta["variant_beta"] = args.variant_beta
+    if args.shift:
+        meta["shift"] = args.shift
     if AUTO_BETA in betas:
         meta["online_beta"] = online_beta_settings(args.set)
 
@@ -301,7 +359,8 @@ def run(args: argparse.Namespace) -> int:
 
     def write(final: bool) -> dict:
         report = {**meta, "complete": final and len(results) == len(specs), "planned_trials": len(specs),
-                  "finished_trials": len(results), "summary": summarise(results, betas, args.timeout),
+                  "finished_trials": len(results),
+                  "summary": summarise(results, betas, args.timeout, betas[0] if variants else None),
                   "throughput": throughput_summary(new, time.monotonic() - t0, args.timeout,
                                                    {"jobs": args.jobs, **executor.stats()}),
                   "trials": sorted(results, key=lambda r: (r["world"], r["route"], r["seed"], beta_order(r["beta"]))),
@@ -321,12 +380,18 @@ def run(args: argparse.Namespace) -> int:
             outcome = "success" if r["success"] else ("failure" if r["ok"] else f"ERROR {r['error']}")
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
             retried = f" (retried: {r['retried_because']})" if r.get("retried_because") else ""
-            _say(f"[{n}/{len(pending)}] β={fmt_beta(r['beta'], '<5')} {r['world']} {r['route']:<14} seed {r['seed']}: "
+            label = f"variant={r['beta']:<17}" if variants else f"β={fmt_beta(r['beta'], '<5')}"
+            _say(f"[{n}/{len(pending)}] {label} {r['world']} {r['route']:<14} seed {r['seed']}: "
                  f"{outcome}{took}{retried}   (eta {eta / 60:.1f} min)")
     finally:
         executor.close()
     report = write(True)
     summary = report["summary"]
+    if variants:
+        print(table(summary))
+        print(throughput_line(report["throughput"]))
+        print(f"wrote {out / 'results.json'}")
+        return 0 if all(r["ok"] for r in results) else 1
     figure = plot_summary(summary, out / "nav_benchmark.png")
     example_png = plot_examples(out, f"{example[0]} {example[1]}") if example else None
     if args.json:
@@ -425,8 +490,9 @@ def summarise_file(out: Path, as_json: bool) -> int:
     path = out / "results.json"
     try:
         report = json.loads(path.read_text())
-        betas = [b if b == AUTO_BETA else float(b) for b in report["betas"]]
-        summary = summarise(report["trials"], betas, float(report["timeout_s"]))
+        variants = bool(report.get("variants"))
+        betas = [b if isinstance(b, str) else float(b) for b in report["betas"]]
+        summary = summarise(report["trials"], betas, float(report["timeout_s"]), betas[0] if variants else None)
     except (OSError, ValueError, KeyError, TypeError) as e:
         _say(f"bushwhack experiment nav --summarise: cannot read {path}: {e}")
         return 2
@@ -434,9 +500,10 @@ def summarise_file(out: Path, as_json: bool) -> int:
     tmp = out / "results.json.tmp"
     tmp.write_text(json.dumps(report, indent=2))
     tmp.replace(path)
-    figure = plot_summary(summary, out / "nav_benchmark.png")
+    figure = None if variants else plot_summary(summary, out / "nav_benchmark.png")
+    wrote = f"{path}, {figure}" if figure else str(path)
     print(json.dumps(report, indent=2) if as_json else f"{table(summary)}\n"
-          f"{report['finished_trials']} of {report['planned_trials']} trials; wrote {path}, {figure}")
+          f"{report['finished_trials']} of {report['planned_trials']} trials; wrote {wrote}")
     return 0
 
 
@@ -465,9 +532,11 @@ def complete_triples(results: list[dict], betas: list[float | str]) -> dict[tupl
             if all(str(b) in v and v[str(b)]["ok"] for b in betas)}
 
 
-def summarise(results: list[dict], betas: list[float | str], timeout_s: float) -> list[dict]:
-    """Per β over the complete triples (paired): success with a Wilson 95 % interval, exact McNemar p
-    against β = 0 and against the best β, mean time with failures at the timeout, SCT, average speed."""
+def summarise(results: list[dict], betas: list[float | str], timeout_s: float,
+              reference: float | str | None = None) -> list[dict]:
+    """Per β (or variant) over the complete triples (paired): success with a Wilson 95 % interval, exact
+    McNemar p against β = 0 (or the `reference` variant) and against the best, mean time with failures at
+    the timeout, SCT, average speed."""
     triples = complete_triples(results, betas)
     keys = sorted(triples)
     outcome = {b: [triples[k][str(b)] for k in keys] for b in betas}
@@ -482,13 +551,15 @@ def summarise(results: list[dict], betas: list[float | str], timeout_s: float) -
         speeds = [r["average_speed"] for r in wins if r["average_speed"] is not None]
         scts = [sct(r["success"], r["time_s"], r["reference_time_s"]) for r in rs
                 if r["reference_time_s"] is not None]
-        vs0 = mcnemar_exact(ok, success[0.0]) if 0.0 in success and n else None
+        base = reference if reference is not None else 0.0
+        vs0 = mcnemar_exact(ok, success[base]) if base in success and n else None
         vs_best = mcnemar_exact(ok, success[best]) if best is not None and n else None
         rows.append({
             "beta": beta, "trials": n, "successes": k, "errors": errors[beta],
             "success_rate": k / n if n else None,
             "success_ci95": list(wilson_interval(k, n)) if n else None,
-            "mcnemar_p_vs_beta0": vs0["p"] if vs0 else None,
+            "mcnemar_p_vs_beta0": vs0["p"] if vs0 else None,   # vs `reference` when given
+            "reference": base,
             "discordant_vs_beta0": [vs0["a_only"], vs0["b_only"]] if vs0 else None,
             "best_beta": best,
             "mcnemar_p_vs_best": vs_best["p"] if vs_best else None,
@@ -504,7 +575,10 @@ def summarise(results: list[dict], betas: list[float | str], timeout_s: float) -
 
 def table(summary: list[dict]) -> str:
     """The summary as a markdown table (the README's tables are this output)."""
-    lines = ["| β | successes / trials | success rate (95 % CI) | McNemar p vs β=0 | p vs best | "
+    reference = summary[0].get("reference", 0.0) if summary else 0.0
+    versus = "β=0" if reference == 0.0 else str(reference)
+    lines = [f"| {'β' if versus == 'β=0' else 'variant'} | successes / trials | success rate (95 % CI) | "
+             f"McNemar p vs {versus} | p vs best | "
              "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) |",
              "|---|---|---|---|---|---|---|---|"]
 

@@ -86,6 +86,15 @@ def speedmap_request(spec: TrialSpec, start_beta: float | None = None) -> dict:
     return request
 
 
+def variant_requests(name: str | None) -> dict[str, dict]:
+    """The per-module reset requests of a stack variant (none for the plain β trials)."""
+    if name is None:
+        return {}
+    from stack.experiments.variants import VARIANTS, configured_critics
+
+    return VARIANTS[name].requests(configured_critics())
+
+
 class TrialStack:
     """One running navigation stack that runs trials one after another (see the module docstring)."""
 
@@ -196,11 +205,12 @@ class TrialStack:
             return reply
 
         step("sim", "reset", {"world": spec.world, "seed": spec.seed, "start": list(spec.start)})
+        variant = variant_requests(spec.variant)
         if "estimation" in self.module_ids:
             step("estimation", "reset")
-        step("mapping", "reset")
-        step("speedmap", "reset", speedmap_request(spec, self.start_beta))
-        step("control", "reset")
+        step("mapping", "reset", variant.get("mapping"))
+        step("speedmap", "reset", {**speedmap_request(spec, self.start_beta), **variant.get("speedmap", {})})
+        step("control", "reset", variant.get("control"))
         self._ended.clear()
         self._goal_id = step("mission", "start", {"goals": [list(spec.goal)], "timeout": spec.timeout_s,
                                                    "result_file": ""})["goal_id"]
@@ -234,7 +244,8 @@ def trial_record(spec: TrialSpec, res: dict) -> dict:
     """A trial's record in results.json (the same keys as `trial.run_trial`, plus the stack's counters)."""
     final = res.get("results", [{}])[-1] if res.get("results") else {}
     stats = res.get("stats") or {}
-    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed, "beta": spec.beta,
+    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed,
+            "beta": spec.variant if spec.variant else spec.beta, "variant": spec.variant, "risk_beta": spec.beta,
             "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
             "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
             "reference_time_s": spec.reference_time_s, "final_position": res.get("final_position"),

@@ -182,6 +182,7 @@ class TrialSpec:
     extra_sets: tuple[str, ...] = ()
     launch_file: str | None = None     # default: nav_bench.yaml (nav.yaml when recording)
     record: str | None = None          # MCAP file to record the trial to
+    variant: str | None = None         # stack variant (stack/experiments/variants.py), set through resets
 
 
 # A busy machine must slow a trial down, never change it: wait long for modules to start and for acks.

@@ -36,9 +36,10 @@ class MappingNode(Node):
         self.service("reset", self.on_reset)
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
-        self.subscribe(self.p.node.pose_topic, self.on_odom)
-        if self.p.memory.enabled:
-            self.subscribe("estimation/state", self.on_estimator_state)
+        for topic in ("sim/odom", "estimation/pose"):   # both: a trial may switch (reset {node.pose_topic})
+            self.subscribe(topic, lambda msg, info, topic=topic: self.on_odom(msg, info)
+                           if topic == self.p.node.pose_topic else None)
+        self.subscribe("estimation/state", self.on_estimator_state)   # stalls (used with memory on)
         source = self.p.node.source
         if source in ("lidar", "patch"):
             self.subscribe(f"sim/{source}", self.on_scan)
@@ -57,7 +58,18 @@ class MappingNode(Node):
         self.last_publish_ns = -1
         self.memory = StallMemory(self.p.memory)
 
+    TRIAL_PARAMS = ("node.pose_topic", "memory.enabled")
+
     def on_reset(self, request: dict) -> dict:
+        """A new trial: an empty grid; {node.pose_topic, memory.enabled} where given (parameter events)."""
+        unknown = sorted(set(request) - set(self.TRIAL_PARAMS))
+        if unknown:
+            return {"ok": False, "error": f"reset takes {list(self.TRIAL_PARAMS)}, not {unknown}"}
+        for name in self.TRIAL_PARAMS:
+            if name in request and request[name] != self.params.get(name):
+                ok, reason = self.set_param(name, request[name], source="trial")
+                if not ok:
+                    return {"ok": False, "error": reason}
         self.reset_state()
         return {"ok": True}
 
@@ -68,6 +80,8 @@ class MappingNode(Node):
             self.fuse_ready_scans()
 
     def on_estimator_state(self, msg: bw.EstimatorState, info: Received) -> None:
+        if not self.p.memory.enabled:
+            return
         pose = (finite_coord(msg.x, "estimator x"), finite_coord(msg.y, "estimator y"), msg.yaw)
         if not math.isfinite(msg.yaw):
             raise InsaneMessage(f"estimator yaw {msg.yaw} is not finite")
