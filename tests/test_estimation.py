@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ from sim.trials import isolated_bushes
 from stack.estimation.config import FilterConfig
 from stack.estimation.filter import StateEstimator, Traction
 from stack.estimation.node import EstimationNode
+from stack.experiments.drift import Drive, scripted_drive
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.geometry import pose_msg
 from stack.runtime.node import Node
@@ -22,45 +22,11 @@ from tests.conftest import Spinning, wait_until
 SPEED = 3.0  # m/s commanded
 
 
-@dataclass(frozen=True)
-class Drive:
-    terrain: str
-    true_distance: float     # m driven (true path length)
-    odometry_error: float    # m, |wheel odometry xy − true xy| at the end
-    estimate_error: float    # m, |fused estimate xy − true xy| at the end
-    tractions: tuple[int, ...]  # the estimator's traction after each wheel sample
-    stall_count: int
-
-
-def scripted_drive(sim: Simulator, terrain: str, x: float, y: float, duration: float) -> Drive:
-    """Drive straight east at SPEED from (x, y), feeding the sim's IMU and wheel samples to a fresh estimator."""
-    sim.place(x, y, 0.0)
-    odom = sim.odometry()
-    estimator = StateEstimator(FilterConfig(), sim.vehicle_config.wheel_radius)
-    estimator.reset(odom.x, odom.y, odom.yaw, sim.time_ns)
-    wheel = SPEED / sim.vehicle_config.wheel_radius
-    out = sim.step(duration, command=(wheel, wheel))
-    samples = sorted([(s.stamp_ns, 0, s) for s in out.imu] + [(o.stamp_ns, 1, o) for o in out.odometry],
-                     key=lambda e: (e[0], e[1]))
-    tractions = []
-    for stamp, kind, sample in samples:
-        if kind == 0:
-            estimator.imu(stamp, sample.linear_acceleration, sample.angular_velocity)
-        else:
-            estimator.wheels(stamp, sample.wheel_speeds)
-            tractions.append(int(estimator.traction))
-    truth = [g.position[:2] for g in out.ground_truth]
-    end, od, est = truth[-1], out.odometry[-1], estimator.output()
-    return Drive(terrain, float(sum(np.hypot(*(b - a)) for a, b in zip(truth, truth[1:]))),
-                 math.hypot(od.x - end[0], od.y - end[1]), math.hypot(est.x - end[0], est.y - end[1]),
-                 tuple(tractions), est.stall_count)
-
-
 @pytest.fixture(scope="module")
 def drives() -> dict[str, list[Drive]]:
     with Simulator("worlds/bush_field.yaml", seed=0, perception="none") as sim:
-        out = {"dirt": [scripted_drive(sim, "dirt", 3.0, 20.0, 5.0)],
-               "vegetation": [scripted_drive(sim, "vegetation", 25.0, 5.0, 8.0)], "soft": [], "stalled": []}
+        out = {"dirt": [scripted_drive(sim, "dirt", 3.0, 20.0, 5.0, SPEED)],
+               "vegetation": [scripted_drive(sim, "vegetation", 25.0, 5.0, 8.0, SPEED)], "soft": [], "stalled": []}
         bushes = sim.world.bushes
         for i in isolated_bushes(sim.world, clearance=5.0)[:10]:
             kind = "stalled" if bushes.rigid[i] else "soft"
@@ -68,7 +34,7 @@ def drives() -> dict[str, list[Drive]]:
                 continue
             centre = bushes.position[i]
             start_x = float(centre[0] - bushes.radius[i] - sim._foot[0] - 4.0)
-            out[kind].append(scripted_drive(sim, kind, start_x, float(centre[1]), 5.0))
+            out[kind].append(scripted_drive(sim, kind, start_x, float(centre[1]), 5.0, SPEED))
     assert len(out["stalled"]) == 2 and len(out["soft"]) == 2
     return out
 
