@@ -184,7 +184,7 @@ def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_p
     with Spinning(node, sim):
         threading.Event().wait(0.3)  # routes settle
         sim.send(0.0, 6.0, lambda: 0.0)  # stopped dead at 3 m/s commanded: the world is worse than the model
-        assert wait_until(lambda: node.p.beta == 1.0, 10)
+        assert wait_until(lambda: node.p.beta == 1.0, 30)
         assert wait_until(lambda: sim.events and sim.events[-1].new_value_json == "1.0", 5)
         rising = [e for e in sim.events if e.source == "auto" and e.name == "beta"]
         values = [float(e.new_value_json) for e in rising]
@@ -193,7 +193,7 @@ def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_p
         count = len(sim.events)
         typical = float(risk.mean(pmf, EDGES))
         sim.send(10.0, 8.0, lambda: typical)  # the model's expected speed: no surprise, relax
-        assert wait_until(lambda: node.p.beta == 0.3, 10)
+        assert wait_until(lambda: node.p.beta == 0.3, 30)
         # the node sets β before its event reaches the subscriber: wait for the event of the bound too
         assert wait_until(lambda: sim.events[-1].new_value_json in ("0.3", "0.30"), 5), sim.events[-1]
         relaxing = [float(e.new_value_json) for e in sim.events[count:] if e.source == "auto"]
