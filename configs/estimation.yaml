@@ -14,6 +14,9 @@ filter:
   stall_wheel_speed: 0.6     # m/s: ... while the wheels turn faster than this ...
   stall_time_s: 0.3          # s: ... for this long → stall
   stall_speed_std: 0.05      # m/s, zero-velocity update while stalled
+  still_window_s: 0.5        # s of IMU readings for the stillness test ...
+  still_accel_std: 0.5       # m/s²: ... a spread of |f| below this = standing (moving shakes: > 1 even at 1 m/s)
+  still_wheel_speed: 1.0     # m/s: ... tested while the wheels turn faster than this
   tilt_time_constant_s: 3.0  # s, complementary tilt filter (gyro short-term, gravity long-term)
   use_imu: true              # false: plain wheel odometry + the IMU gyro (ablation)
 node:

@@ -135,3 +135,32 @@ def test_estimation_node_reports_a_stall_over_zenoh_and_holds_the_pose(robot):
     # the wheels claim 3 m/s, the IMU no motion: the estimate stays near the start pose
     assert math.hypot(stalled.x - 2.0, stalled.y - 3.0) < 0.5 and stalled.yaw == pytest.approx(0.5)
     assert math.hypot(stalled.stall_x - 2.0, stalled.stall_y - 3.0) < 0.5
+
+
+def test_a_glancing_hit_that_spins_the_robot_round_is_still_detected_as_a_stall():
+    """Full speed past the edge of a rigid bush: the impact spins the robot, the forward acceleration alone
+    leaves the speed estimate metres per second off, then slower wheels agree with it; the IMU's stillness
+    (no shaking) shows the wedged body and the stall is declared anyway."""
+    with Simulator("worlds/bush_field.yaml", seed=0, perception="none") as sim:
+        bushes = sim.world.bushes
+        bush = next(int(i) for i in isolated_bushes(sim.world, clearance=5.0) if bushes.rigid[i])
+        centre = bushes.position[bush]
+        start_x = float(centre[0] - bushes.radius[bush] - sim._foot[0] - 8.0)
+        sim.place(start_x, float(centre[1]) + 0.8, 0.0)
+        odom = sim.odometry()
+        estimator = StateEstimator(FilterConfig(), sim.vehicle_config.wheel_radius)
+        estimator.reset(odom.x, odom.y, odom.yaw, sim.time_ns)
+        for command in [(15.7, 15.7)] * 60 + [(6.0, 6.0)] * 60:          # 4.7 m/s, then 1.8 m/s
+            out = sim.step(0.05, command=command)
+            for stamp, kind, s in sorted([(s.stamp_ns, 0, s) for s in out.imu]
+                                         + [(s.stamp_ns, 1, s) for s in out.odometry], key=lambda e: e[:2]):
+                if kind == 0:
+                    estimator.imu(stamp, s.linear_acceleration, s.angular_velocity)
+                else:
+                    estimator.wheels(stamp, s.wheel_speeds)
+        truth, odom, est = sim.ground_truth(), sim.odometry(), estimator.output()
+    assert abs(truth.forward_speed) < 0.1 and est.wheel_speed > 1.5               # wedged, wheels turning
+    assert est.stall_count == 1 and est.traction == Traction.STALL
+    odometry_error = math.hypot(odom.x - truth.position[0], odom.y - truth.position[1])
+    estimate_error = math.hypot(est.x - truth.position[0], est.y - truth.position[1])
+    assert odometry_error > 5.0 and estimate_error < 0.5 * odometry_error

@@ -24,15 +24,19 @@ class FilterConfig:
     stall_wheel_speed: float = 0.6     # m/s, ... while the wheels turn faster than this
     stall_time_s: float = 0.3          # s the stopped-but-spinning condition must hold to declare a stall
     stall_speed_std: float = 0.05      # m/s, zero-velocity update while stalled (the body is held still)
+    still_window_s: float = 0.5        # s of IMU readings the stillness test looks at
+    still_accel_std: float = 0.5       # m/s²: a spread of |f| below this is a body standing still (moving: > 1)
+    still_wheel_speed: float = 1.0     # m/s: the stillness test applies with the wheels faster than this
     tilt_time_constant_s: float = 3.0  # s, complementary filter: gyro short-term, accelerometer tilt long-term
     use_imu: bool = True               # False: plain wheel odometry with the IMU gyro (the ablation)
 
     def validate(self) -> None:
         for name in ("accel_noise_std", "accel_bias_walk_std", "initial_bias_std", "wheel_speed_std",
-                     "slip_gate_sigma", "max_slip_s", "stall_time_s", "stall_speed_std", "tilt_time_constant_s"):
+                     "slip_gate_sigma", "max_slip_s", "stall_time_s", "stall_speed_std", "still_window_s",
+                     "still_accel_std", "tilt_time_constant_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0")
-        for name in ("slip_margin", "stall_speed", "stall_wheel_speed"):
+        for name in ("slip_margin", "stall_speed", "stall_wheel_speed", "still_wheel_speed"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be >= 0")
 

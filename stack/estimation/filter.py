@@ -11,8 +11,16 @@ quantity wheel odometry gets badly wrong when the wheels spin against a bush. So
     wheels grip. Linear, so no EKF is needed; the bias state absorbs what the tilt filter misses;
   - pose: x, y, yaw integrated from v and the gyro's yaw rate (dead reckoning on the fused speed).
 Slip: the wheel speed's innovation beyond `slip_gate_sigma`·σ *and* `slip_margin` m/s — the wheels turn
-faster than the accelerometer allows — is not used (the IMU carries the speed on alone). Stall: slip with
-the body stopped (|v| < stall_speed) while the wheels turn (> stall_wheel_speed) for `stall_time_s`.
+faster than the accelerometer allows — is not used (the IMU carries the speed on alone). A body that
+moves shakes: the spread of |f| over `still_window_s` is metres per second squared even at 1 m/s on
+dirt, and sensor noise alone (≈ 0.05) when the body stands; below `still_accel_std` with the wheels
+turning faster than `still_wheel_speed` (1 m/s; a slower body shakes less), the wheels are slipping
+whatever the speed estimate says, and a zero-velocity update pulls the speed (and the bias) to the
+standstill. (Integrating the forward specific force alone misses the ω·v_lateral term of a robot spun
+round by a glancing impact, so the speed estimate can be metres per second off just then; the stillness
+test does not depend on it.)
+Stall: slip with the body stopped (|v| < stall_speed) while the wheels turn (> stall_wheel_speed) for
+`stall_time_s`.
 A slip that lasts `max_slip_s` without a stall re-trusts the wheels (a drifting speed must not lock the
 filter out of its only correction). With `use_imu` off this is wheel odometry with the IMU's gyro.
 """
@@ -20,6 +28,7 @@ filter out of its only correction). With `use_imu` off this is wheel odometry wi
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -28,6 +37,7 @@ import numpy as np
 from stack.estimation.config import FilterConfig
 
 GRAVITY = 9.81
+MAX_TILT = 0.35   # rad: the accelerometer's tilt reading is clipped to slopes the robot drives
 
 
 class Traction(IntEnum):
@@ -79,6 +89,7 @@ class StateEstimator:
         self.roll = self.pitch_up = 0.0
         self.wheel_accel = 0.0            # m/s², low-passed derivative of the wheel speed
         self.wheel_stamp_s: float | None = None
+        self.shake: deque[tuple[float, float]] = deque()   # (t, |f|) over the stillness window
         self.yaw_rate = 0.0
         self.wheel_v = 0.0
         self.stamp_ns = stamp_ns
@@ -98,10 +109,16 @@ class StateEstimator:
         wx, wy, wz = (float(w) for w in gyro)
         dt = self._advance(stamp_ns)
         self.yaw_rate = wz
+        now = stamp_ns * 1e-9
+        self.shake.append((now, math.sqrt(fx * fx + fy * fy + fz * fz)))
+        while self.shake and self.shake[0][0] < now - self.config.still_window_s:
+            self.shake.popleft()
         if dt > 0:
-            # gravity direction, with the forward acceleration the wheels report taken out of f_x
+            # gravity direction, with the forward acceleration the gripping wheels report taken out of f_x
+            # (slipping wheels accelerate much faster than the body); the terrain is gently sloped
+            accel = self.wheel_accel if self.traction == Traction.GRIP else 0.0
             roll_acc = math.atan2(fy, fz)
-            pitch_acc = math.asin(max(-1.0, min(1.0, (fx - self.wheel_accel) / GRAVITY)))
+            pitch_acc = max(-MAX_TILT, min(MAX_TILT, math.asin(max(-1.0, min(1.0, (fx - accel) / GRAVITY)))))
             gain = dt / (self.config.tilt_time_constant_s + dt)
             self.roll += wx * dt
             self.pitch_up -= wy * dt       # +ω_y (about the left axis) tips the nose down
@@ -138,18 +155,19 @@ class StateEstimator:
         s = self.cov[0, 0] + cfg.wheel_speed_std ** 2
         outlier = abs(innovation) > cfg.slip_gate_sigma * math.sqrt(s) and abs(innovation) > cfg.slip_margin
         # wheels faster than the body (in the direction they turn): slip; the IMU carries the speed on
-        spinning = outlier and abs(self.wheel_v) > abs(self.v)
+        still = abs(self.wheel_v) > cfg.still_wheel_speed and self.still()
+        spinning = (outlier and abs(self.wheel_v) > abs(self.v)) or still
         if spinning and self.slip_since is None:
             self.slip_since = now
         if not spinning:
             self.slip_since = None
         stale_slip = (self.slip_since is not None and now - self.slip_since > cfg.max_slip_s
-                      and abs(self.v) >= cfg.stall_speed)
+                      and abs(self.v) >= cfg.stall_speed and not still)
         if spinning and not stale_slip:
             # a slipping wheel pushes the body its way, never faster than itself and not backwards
             low, high = sorted((0.0, self.wheel_v))
             self.v = min(high, max(low, self.v))
-            if self.traction == Traction.STALL and self.stall_sign * self.wheel_v > 0:
+            if still or (self.traction == Traction.STALL and self.stall_sign * self.wheel_v > 0):
                 # stalled: the body stays where it is until the IMU shows it moving (zero-velocity update)
                 s_zero = self.cov[0, 0] + cfg.stall_speed_std ** 2
                 gain = self.cov[:, 0] / s_zero
@@ -206,6 +224,15 @@ class StateEstimator:
         if not stalled:
             self.stall_started = None
         self.traction = Traction.STALL if stalled else (Traction.SLIP if spinning else Traction.GRIP)
+
+    def still(self) -> bool:
+        """The body stands: the spread of |f| over the window is no more than sensor noise."""
+        cfg = self.config
+        if len(self.shake) < 3 or self.shake[-1][0] - self.shake[0][0] < 0.8 * cfg.still_window_s:
+            return False
+        norms = [n for _, n in self.shake]
+        mean = sum(norms) / len(norms)
+        return math.sqrt(sum((n - mean) ** 2 for n in norms) / len(norms)) < cfg.still_accel_std
 
     # ---- output ---------------------------------------------------------------------------------
     def slip(self) -> float:
