@@ -164,3 +164,19 @@ def test_a_glancing_hit_that_spins_the_robot_round_is_still_detected_as_a_stall(
     odometry_error = math.hypot(odom.x - truth.position[0], odom.y - truth.position[1])
     estimate_error = math.hypot(est.x - truth.position[0], est.y - truth.position[1])
     assert odometry_error > 5.0 and estimate_error < 0.5 * odometry_error
+
+
+def test_estimation_node_refuses_insane_sensor_messages_with_the_topic_and_reason(robot):
+    from stack.msgs.checks import InsaneMessage
+
+    node = EstimationNode(robot=robot)
+    try:
+        with pytest.raises(InsaneMessage, match=r"sim/imu linear_acceleration .*nan.* not finite"):
+            node.on_imu(bw.Imu(stamp_ns=1, linear_acceleration=bw.Vector3(x=math.nan)), None)
+        with pytest.raises(InsaneMessage, match=r"sim/wheels wheel_speeds \[1e\+30\] must be"):
+            node.on_wheels(bw.WheelSpeeds(stamp_ns=1, wheel_speeds=[1e30]), None)
+        with pytest.raises(InsaneMessage, match="sim/wheels wheel_speeds"):
+            node.on_wheels(bw.WheelSpeeds(stamp_ns=1), None)                  # no wheels at all
+        assert node.pending == [] and not node.started                      # nothing of them was kept
+    finally:
+        node.close()
