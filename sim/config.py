@@ -245,6 +245,17 @@ class PatchConfig:
 
 
 @dataclass(frozen=True)
+class ImuConfig:
+    """IMU (sim/imu.py): rate, per-axis bias (drawn per reset) and white noise per sample."""
+
+    rate_hz: PosFloat = 100.0
+    accel_noise_std: NonNegFloat = 0.05  # m/s² per sample
+    accel_bias_std: NonNegFloat = 0.02  # m/s², constant per run
+    gyro_noise_std: NonNegFloat = 0.005  # rad/s per sample
+    gyro_bias_std: NonNegFloat = 0.002  # rad/s, constant per run
+
+
+@dataclass(frozen=True)
 class SensorsConfig:
     """Rates (Hz) and noise of the vehicle's sensors."""
 
@@ -253,6 +264,7 @@ class SensorsConfig:
     speed_label_rate_hz: PosFloat = 100.0  # (commanded speed, class under robot, realized speed) samples
     gyro_noise_std: NonNegFloat = 0.005  # rad/s, white noise per physics step
     gyro_bias_std: NonNegFloat = 0.002   # rad/s, constant bias drawn per reset
+    imu: ImuConfig = field(default_factory=ImuConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     patch: PatchConfig = field(default_factory=PatchConfig)
 

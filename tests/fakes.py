@@ -104,6 +104,34 @@ class FakeSim(Node):
                 threading.Event().wait(0.005)  # pace the burst: the subscriber's FIFO holds a bounded number
 
 
+class SensedRobot(Node):
+    """What the speed-map module hears from the rest of a robot: a dirt map around the origin, the wheel
+    command and the estimator's state (the speed it senses), at 100 Hz."""
+
+    module = "sim"
+
+    def setup(self) -> None:
+        self.map_pub = self.publisher("mapping/semantic_map")
+        self.cmd_pub = self.publisher("control/wheel_cmd")
+        self.state_pub = self.publisher("estimation/state")
+        self.events: list[bw.ParamEvent] = []
+        self.subscribe("speedmap/param_event", lambda m, _: self.events.append(m))
+
+    def send(self, t0: float, seconds: float, realized, cmd: float = 3.0) -> None:
+        labels = np.zeros((20, 20), np.int8)                                  # dirt around (0, 0)
+        probs = np.stack([np.ones((20, 20), np.float32), np.zeros((20, 20), np.float32)])
+        stamp = int(round(t0 * 1e9))
+        self.map_pub.publish(semantic_grid_to_msg(labels, probs, ["dirt", "vegetation"], (-4.0, -4.0), 0.4,
+                                                  stamp_ns=stamp), stamp)
+        wheel = cmd / 0.3
+        for i in range(int(seconds * 100)):
+            stamp = int(round((t0 + i / 100.0) * 1e9))
+            self.cmd_pub.publish(bw.WheelCommand(stamp_ns=stamp, left=wheel, right=wheel), stamp)
+            self.state_pub.publish(bw.EstimatorState(stamp_ns=stamp, x=0.1, y=0.1, forward_speed=realized()), stamp)
+            if i % 20 == 19:
+                threading.Event().wait(0.005)  # let the subscriber's FIFO drain
+
+
 class KinematicSim(Node):
     """Integrates the wheel commands with the diff-drive model and publishes the pose at 50 Hz."""
 

@@ -14,7 +14,7 @@ from stack.speedmap.model import SpeedModel, bin_edges, layer_speeds
 from stack.speedmap.node import SpeedMapNode
 from stack.speedmap.online_beta import OnlineBeta, first_order, predicted_cdf, tail_probability
 from tests.conftest import Spinning, wait_until
-from tests.fakes import FakeSim
+from tests.fakes import SensedRobot
 
 S_MAX, K, B = 5.0, 10, 10
 EDGES = bin_edges(S_MAX, B)
@@ -149,24 +149,22 @@ def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_p
     pmf = SpeedMapBuilder(model, 0.1, 0.5).pmf_table()[int(3.0 / S_MAX * K), 0].astype(np.float64)
     node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.3,
                                                "online_beta.enabled": True, "online_beta.relax_rate": 1.0})
-    sim = FakeSim(robot=robot)
-    events: list[bw.ParamEvent] = []
-    sim.subscribe("speedmap/param_event", lambda m, _: events.append(m))
+    sim = SensedRobot(robot=robot)
     with Spinning(node, sim):
-        # the route is there once a sample arrives; an 'unknown' terrain sample is never compared
-        assert wait_until(lambda: node.stats()["sim/speed"]["received"] > 0
-                          or sim.send_speeds(0.0, 0.01, lambda: 0.0, name="unknown"), 10)
-        sim.send_speeds(0.0, 6.0, lambda: 0.0)  # stopped dead at 3 m/s commanded: the world is worse than the model
-        assert wait_until(lambda: node.p.beta == 1.0, 10)
-        assert wait_until(lambda: events and events[-1].new_value_json == "1.0", 5)
+        # routes are there once a map arrives (the map alone gives no speed sample)
+        assert wait_until(lambda: node.stats()["mapping/semantic_map"]["received"] > 0 or sim.send(0.0, 0.0, None), 10)
+        sim.send(0.0, 6.0, lambda: 0.0)  # stopped dead at 3 m/s commanded: the world is worse than the model
+        assert wait_until(lambda: node.p.beta == 1.0, 30)
+        assert wait_until(lambda: sim.events and sim.events[-1].new_value_json == "1.0", 5)
+        events = sim.events
         rising = [e for e in events if e.source == "auto" and e.name == "beta"]
         values = [float(e.new_value_json) for e in rising]
         assert len(rising) >= 3 and values == sorted(values) and values[-1] == 1.0
         assert all(e.node == "speedmap" for e in rising)
         count = len(events)
         typical = float(risk.mean(pmf, EDGES))
-        sim.send_speeds(10.0, 8.0, lambda: typical)  # the model's expected speed: no surprise, relax
-        assert wait_until(lambda: node.p.beta == 0.3, 10)
+        sim.send(10.0, 8.0, lambda: typical)  # the model's expected speed: no surprise, relax
+        assert wait_until(lambda: node.p.beta == 0.3, 30)
         # the node sets β before its event reaches the subscriber: wait for the event of the bound too
         assert wait_until(lambda: events[-1].new_value_json in ("0.3", "0.30"), 5), events[-1]
         relaxing = [float(e.new_value_json) for e in events[count:] if e.source == "auto"]
@@ -179,8 +177,8 @@ def test_online_beta_off_leaves_beta_alone(robot, tmp_path):
     node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.3})
     try:
         assert not node.p.online_beta.enabled
-        node.on_speed_sample(bw.SpeedSample(stamp_ns=1, commanded_speed=3.0, realized_speed=0.0,
-                                            terrain_name="dirt"), None)
+        node.on_wheel_cmd(bw.WheelCommand(left=10.0, right=10.0), None)
+        node.on_estimator_state(bw.EstimatorState(stamp_ns=1, forward_speed=0.0), None)
         node.update_beta()
         assert node.p.beta == 0.3 and not node.samples
     finally:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from stack.config import NonNegFloat, NonNegInt, PosFloat, PosInt, load_dataclass
+from stack.control.recovery import RecoveryConfig
 
 DEFAULT_CRITICS: dict[str, float] = {"stage_time": 1.0, "time_to_go": 1.0}
 
@@ -41,6 +42,7 @@ class MppiConfig:
     iterations_per_step: PosInt = 1  # MPPI refinements per control step
     num_visual_rollouts: NonNegInt = 20  # rollouts kept for visualisation (lowest cost first)
     critics: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_CRITICS))  # name → weight
+    critic_params: dict[str, dict[str, Any]] = field(default_factory=dict)  # name → the critic's own parameters
     dtype: Literal["float32", "float64"] = "float32"
     device: str = "cpu"
 
@@ -51,13 +53,22 @@ class MppiConfig:
         if (self.wheel_speed_min is not None and self.wheel_speed_max is not None
                 and self.wheel_speed_min >= self.wheel_speed_max):
             raise ValueError("wheel_speed_min: must be < wheel_speed_max")
-        from stack.control.costs import CRITICS  # late import: costs imports torch
+        from stack.control.critics import known_critics, parse_params  # late import: critics import torch
 
+        known = known_critics()
         for name, weight in self.critics.items():
-            if name not in CRITICS:
-                raise ValueError(f"critics: unknown critic '{name}' (known: {', '.join(sorted(CRITICS))})")
+            if name not in known:
+                raise ValueError(f"critics: unknown critic '{name}' (known: {', '.join(sorted(known))})")
             if not math.isfinite(weight):
                 raise ValueError(f"critics: weight of '{name}' must be finite")
+        for name, params in self.critic_params.items():
+            if name not in known:
+                raise ValueError(f"critic_params: unknown critic '{name}' (known: {', '.join(sorted(known))})")
+            try:
+                parse_params(name, params)  # a bad field fails here, at start
+            except ValueError as e:
+                field_name = getattr(e, "field", None) or f"critic_params.{name}"
+                raise ValueError(f"{field_name}: {getattr(e, 'reason', e)}") from None
 
 
 @dataclass
@@ -93,9 +104,11 @@ class ControllerConfig:
     planner: Literal["mppi", "astar"] = "mppi"
     rate_hz: PosFloat = 20.0         # control rate (realtime); lockstep runs once per tick
     visual_rate_hz: NonNegFloat = 2.0  # rate of the trajectory/rollout visualisation; 0 = none (benchmark trials)
+    pose_topic: Literal["sim/odom", "estimation/pose"] = "sim/odom"  # the estimated pose to plan from
     stale: StaleConfig = field(default_factory=StaleConfig)
     mppi: MppiConfig = field(default_factory=MppiConfig)
     astar: AStarConfig = field(default_factory=AStarConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)  # backing out of a stall
 
 
 @dataclass

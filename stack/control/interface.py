@@ -24,6 +24,7 @@ class ControlStatus(StrEnum):
     STALE_MAP = "stale_map"
     GOAL_REACHED = "goal_reached"
     NO_PATH = "no_path"
+    RECOVERING = "recovering"    # backing out of a stall (stack/control/recovery.py)
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,7 @@ class ControllerBase(ABC):
 
     @abstractmethod
     def set_map(self, speed_map: np.ndarray, origin_xy: tuple[float, float], resolution: float,
-                s_max: float) -> None:
+                s_max: float, extra_layers: dict[str, np.ndarray] | None = None) -> None:
         """Use a new K×H×W risk-adjusted speed map (m/s; negative = unknown)."""
 
     @abstractmethod

@@ -86,6 +86,15 @@ def speedmap_request(spec: TrialSpec, start_beta: float | None = None) -> dict:
     return request
 
 
+def variant_requests(name: str | None) -> dict[str, dict]:
+    """The per-module reset requests of a stack variant (none for the plain β trials)."""
+    if name is None:
+        return {}
+    from stack.experiments.variants import VARIANTS, configured_critics
+
+    return VARIANTS[name].requests(configured_critics())
+
+
 class TrialStack:
     """One running navigation stack that runs trials one after another (see the module docstring)."""
 
@@ -99,6 +108,7 @@ class TrialStack:
         self.start_beta: float | None = None
         self._ended = threading.Event()
         self._goal_id = -1
+        self.module_ids: set[str] = {"estimation"}
         self._unsubscribe: list[Callable[[], None]] = []
 
     # ----- life ---------------------------------------------------------------------------------------
@@ -132,6 +142,10 @@ class TrialStack:
         except ServiceError as e:
             raise StackFailure(f"stack {self.robot}: {e}") from None
         self.start_beta = float(params["value"])  # the configured β: online-β trials start from it
+        from stack.launcher.spec import load_launch
+
+        spec = load_launch(self.key.launch_file)
+        self.module_ids = {m.id for m in spec.modules}  # which modules have state to reset per trial
         time.sleep(JOIN_SETTLE_S)  # late joiners are waited for from JOIN_SETTLE_S after they appeared
         self.startup_s = time.monotonic() - t0
         # a module the launcher restarted while the stack came up (slow to announce itself on a busy
@@ -192,9 +206,12 @@ class TrialStack:
             return reply
 
         step("sim", "reset", {"world": spec.world, "seed": spec.seed, "start": list(spec.start)})
-        step("mapping", "reset")
-        step("speedmap", "reset", speedmap_request(spec, self.start_beta))
-        step("control", "reset")
+        variant = variant_requests(spec.variant)
+        if "estimation" in self.module_ids:
+            step("estimation", "reset")
+        step("mapping", "reset", variant.get("mapping"))
+        step("speedmap", "reset", {**speedmap_request(spec, self.start_beta), **variant.get("speedmap", {})})
+        step("control", "reset", variant.get("control"))
         self._ended.clear()
         self._goal_id = step("mission", "start", {"goals": [list(spec.goal)], "timeout": spec.timeout_s,
                                                    "result_file": ""})["goal_id"]
@@ -231,7 +248,8 @@ def trial_record(spec: TrialSpec, res: dict) -> dict:
     """A trial's record in results.json (the same keys as `trial.run_trial`, plus the stack's counters)."""
     final = res.get("results", [{}])[-1] if res.get("results") else {}
     stats = res.get("stats") or {}
-    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed, "beta": spec.beta,
+    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed,
+            "beta": spec.variant if spec.variant else spec.beta, "variant": spec.variant, "risk_beta": spec.beta,
             "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
             "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
             "reference_time_s": spec.reference_time_s, "final_position": res.get("final_position"),

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from stack.config import NonNegFloat, PosFloat, PosInt, in_range, load_dataclass
+from stack.mapping.memory import StallMemoryConfig
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,7 @@ class MappingNodeConfig:
     source: Literal["lidar", "patch", "ground_truth"] = "lidar"   # what fills the grid
     frame_id: str = "odom"
     class_names: tuple[str, ...] = ("dirt", "vegetation")             # the sim world's ground classes, in order
+    pose_topic: Literal["sim/odom", "estimation/pose"] = "sim/odom"  # estimated pose the scans are placed with
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,7 @@ class MappingConfig:
 
     grid: GridConfig = field(default_factory=GridConfig)
     node: MappingNodeConfig = field(default_factory=MappingNodeConfig)
+    memory: StallMemoryConfig = field(default_factory=StallMemoryConfig)  # stall places as decaying obstacles
 
 
 def load_mapping_config(path: str | Path | None = "mapping.yaml",

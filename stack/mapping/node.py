@@ -1,4 +1,5 @@
-"""Mapping module: labelled hits (sim/lidar or sim/patch) + estimated pose (sim/odom) → rolling
+"""Mapping module: labelled hits (sim/lidar or sim/patch) + estimated pose (`node.pose_topic`:
+estimation/pose in the launch files, the wheel odometry sim/odom without an estimator) → rolling
 semantic grid (mapping/semantic_map, foxglove.Grid with label and p_<class> fields) in `odom`.
 
 Thin adapter over stack.mapping.grid.SemanticGrid. Scans are fused with the estimated pose of the
@@ -15,10 +16,11 @@ from collections import deque
 
 from stack.mapping.config import MappingConfig
 from stack.mapping.grid import SemanticGrid
+from stack.mapping.memory import StallMemory
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
 from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
-from stack.msgs.layers import msg_to_label_grid, semantic_grid_to_msg
+from stack.msgs.layers import STALL_MEMORY_FIELD, msg_to_label_grid, semantic_grid_to_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
@@ -33,7 +35,10 @@ class MappingNode(Node):
         self.service("reset", self.on_reset)
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
-        self.subscribe("sim/odom", self.on_odom)
+        for topic in ("sim/odom", "estimation/pose"):   # both: a trial may switch (reset {node.pose_topic})
+            self.subscribe(topic, lambda msg, info, topic=topic: self.on_odom(msg, info)
+                           if topic == self.p.node.pose_topic else None)
+        self.subscribe("estimation/state", self.on_estimator_state)   # stalls (used with memory on)
         source = self.p.node.source
         if source in ("lidar", "patch"):
             self.subscribe(f"sim/{source}", self.on_scan)
@@ -50,16 +55,37 @@ class MappingNode(Node):
         self.true_pose: tuple[float, float, float] | None = None
         self.truth: tuple | None = None
         self.last_publish_ns = -1
+        self.memory = StallMemory(self.p.memory)
+
+    TRIAL_PARAMS = ("node.pose_topic", "memory.enabled")
 
     def on_reset(self, request: dict) -> dict:
+        """A new trial: an empty grid; {node.pose_topic, memory.enabled} where given (parameter events)."""
+        unknown = sorted(set(request) - set(self.TRIAL_PARAMS))
+        if unknown:
+            return {"ok": False, "error": f"reset takes {list(self.TRIAL_PARAMS)}, not {unknown}"}
+        for name in self.TRIAL_PARAMS:
+            if name in request and request[name] != self.params.get(name):
+                ok, reason = self.set_param(name, request[name], source="trial")
+                if not ok:
+                    return {"ok": False, "error": reason}
         self.reset_state()
         return {"ok": True}
 
     # ----- inputs --------------------------------------------------------------------------------
     def on_odom(self, msg, info: Received) -> None:
-        self.poses.append((stamp_ns(msg.timestamp, "sim/odom timestamp"), pose_from_msg(msg)))
+        self.poses.append((stamp_ns(msg.timestamp, f"{self.p.node.pose_topic} timestamp"), pose_from_msg(msg)))
         if not self.lockstep:
             self.fuse_ready_scans()
+
+    def on_estimator_state(self, msg: bw.EstimatorState, info: Received) -> None:
+        if not self.p.memory.enabled:
+            return
+        pose = (finite_coord(msg.x, "estimator x"), finite_coord(msg.y, "estimator y"), msg.yaw)
+        if not math.isfinite(msg.yaw):
+            raise InsaneMessage(f"estimator yaw {msg.yaw} is not finite")
+        if self.memory.on_stall_count(msg.stall_count, pose, msg.stamp_ns * 1e-9):
+            self.log.info("stall %d at (%.1f, %.1f): marked as an obstacle", msg.stall_count, pose[0], pose[1])
 
     def on_scan(self, msg, info: Received) -> None:
         try:
@@ -114,9 +140,14 @@ class MappingNode(Node):
         stamp = self.now_ns() if stamp_ns is None else stamp_ns
         if self.p.node.source == "ground_truth":
             self.fill_from_truth()
-        msg = semantic_grid_to_msg(self.grid.labels(), self.grid.probabilities(), list(self.p.node.class_names),
+        labels = self.grid.labels()
+        extra = {}
+        if self.p.memory.enabled:
+            extra[STALL_MEMORY_FIELD] = self.memory.layer(self.grid.origin, self.grid.resolution, labels.shape,
+                                                          stamp * 1e-9)
+        msg = semantic_grid_to_msg(labels, self.grid.probabilities(), list(self.p.node.class_names),
                                    self.grid.origin, self.grid.resolution, stamp_ns=stamp,
-                                   frame_id=self.p.node.frame_id)
+                                   frame_id=self.p.node.frame_id, extra_fields=extra)
         self.map_pub.publish(msg, stamp)
         self.info_pub.publish(bw.SemanticMapInfo(stamp_ns=stamp, class_names=list(self.p.node.class_names),
                                                  unknown_label=self.p.grid.unknown_label,

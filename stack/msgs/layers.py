@@ -7,7 +7,9 @@ Producers and consumers both import from here, so neither depends on the other's
   label:int8, offset 1 + 4k p_<class_names[k]>:float32; cell_stride = 1 + 4C.
 - Speed map (speedmap/speed_map): one FLOAT32 field per commanded-speed layer, named by its range
   "speed@LO-HI" (m/s, two decimals) so the map describes itself and s_max is the last HI; optionally
-  a UINT8 "ood" annotation field (values in stack/speedmap/ood.py).
+  a UINT8 "ood" annotation field (values in stack/speedmap/ood.py) and, when the model carries a stall
+  hazard, one FLOAT32 "hazard@LO-HI" field per layer (stalls per metre, −1 unknown; the stall_hazard
+  critic's input).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ LABEL_FIELD = "label"
 PROB_PREFIX = "p_"
 LAYER_PREFIX = "speed@"
 OOD_FIELD = "ood"
+HAZARD_PREFIX = "hazard@"
+STALL_MEMORY_FIELD = "stall_memory"  # optional semantic-grid field: 0..1 per cell, 1 = a fresh stall mark
 
 
 # ----- semantic grid ---------------------------------------------------------------------------------
@@ -33,14 +37,16 @@ def class_names_of(field_names: Sequence[str]) -> list[str]:
 
 def semantic_grid_to_msg(labels: np.ndarray, probs: np.ndarray, class_names: Sequence[str],
                          origin: tuple[float, float], resolution: float, stamp_ns: int = 0,
-                         frame_id: str = "odom") -> Grid:
-    """H×W int8 labels + C×H×W probabilities → foxglove.Grid."""
+                         frame_id: str = "odom", extra_fields: dict[str, np.ndarray] | None = None) -> Grid:
+    """H×W int8 labels + C×H×W probabilities (+ optional H×W float32 fields, e.g. stall_memory) → foxglove.Grid."""
     if probs.shape[0] != len(class_names) or probs.shape[1:] != labels.shape:
         raise ValueError(f"probabilities {probs.shape} do not match labels {labels.shape} "
                          f"and {len(class_names)} classes")
     fields: dict[str, np.ndarray] = {LABEL_FIELD: labels.astype(np.int8, copy=False)}
     for k, name in enumerate(class_names):
         fields[PROB_PREFIX + name] = probs[k].astype(np.float32, copy=False)
+    for name, values in (extra_fields or {}).items():
+        fields[name] = values.astype(np.float32, copy=False)
     return grid_to_msg(fields, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
 
 
@@ -85,6 +91,16 @@ def speed_layer_names(names: Sequence[str]) -> list[str]:
     return [n for n in names if n.startswith(LAYER_PREFIX)]
 
 
+def hazard_field_names(num_layers: int, s_max: float) -> list[str]:
+    """'hazard@0.00-0.50' …: the stall hazard of each speed layer (same ranges as the speed fields)."""
+    return [HAZARD_PREFIX + name[len(LAYER_PREFIX):] for name in layer_field_names(num_layers, s_max)]
+
+
+def hazard_layer_names(names: Sequence[str]) -> list[str]:
+    """The stall-hazard fields among a speed map's fields (empty when the model has no hazard)."""
+    return [n for n in names if n.startswith(HAZARD_PREFIX)]
+
+
 def parse_layer_fields(names: Sequence[str]) -> float:
     """s_max from the layer field names written by layer_field_names (ValueError if there are none)."""
     layers = speed_layer_names(names)
@@ -94,10 +110,14 @@ def parse_layer_fields(names: Sequence[str]) -> float:
 
 
 def speed_map_to_msg(layers: np.ndarray, s_max: float, origin: tuple[float, float], resolution: float,
-                     ood: np.ndarray | None = None, stamp_ns: int = 0, frame_id: str = "odom") -> Grid:
-    """K×H×W risk-adjusted speeds (m/s) [+ H×W uint8 OOD annotation] → foxglove.Grid."""
+                     ood: np.ndarray | None = None, stamp_ns: int = 0, frame_id: str = "odom",
+                     hazard: np.ndarray | None = None) -> Grid:
+    """K×H×W risk-adjusted speeds (m/s) [+ H×W uint8 OOD annotation] [+ K×H×W stall hazard] → foxglove.Grid."""
     fields: dict[str, np.ndarray] = {name: np.asarray(layers[k], dtype=np.float32)
                                      for k, name in enumerate(layer_field_names(len(layers), s_max))}
+    if hazard is not None:
+        fields.update((name, np.asarray(hazard[k], dtype=np.float32))
+                      for k, name in enumerate(hazard_field_names(len(layers), s_max)))
     if ood is not None:
         fields[OOD_FIELD] = np.asarray(ood, dtype=np.uint8)
     return grid_to_msg(fields, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
@@ -111,3 +131,22 @@ def msg_to_speed_map(msg: Grid) -> tuple[np.ndarray, float, tuple[float, float],
     s_max = parse_layer_fields(list(fields))
     layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32, copy=False)
     return layers, s_max, origin, resolution, fields.get(OOD_FIELD)
+
+
+def msg_to_speed_map_with_hazard(msg: Grid) -> tuple[np.ndarray, float, tuple[float, float], float,
+                                                       np.ndarray | None, np.ndarray | None]:
+    """msg_to_speed_map plus the K×H×W stall-hazard layers (None when the map has none).
+
+    ValueError when hazard layers are present but do not match the speed layers or are not finite."""
+    fields, origin, resolution = msg_to_grid(msg)
+    names = list(fields)
+    s_max = parse_layer_fields(names)
+    layers = np.stack([fields[n] for n in speed_layer_names(names)]).astype(np.float32, copy=False)
+    hazard_names = hazard_layer_names(names)
+    hazard = None
+    if hazard_names:
+        hazard = np.stack([fields[n] for n in hazard_names]).astype(np.float32, copy=False)
+        if hazard.shape != layers.shape or not np.isfinite(hazard).all():
+            raise ValueError(f"speed map hazard fields: {len(hazard_names)} finite layers like the "
+                             f"{layers.shape[0]} speed layers expected")
+    return layers, s_max, origin, resolution, fields.get(OOD_FIELD), hazard

@@ -46,6 +46,7 @@ class SpeedMapResult:
     distribution: np.ndarray | None = None  # [K, H, W, B] float32; unknown cells all zero
     invalid_count: int = 0                  # cells marked unknown because their input was bad
     ood: np.ndarray | None = None           # [H, W] uint8 (ood.OOD_*), label path only
+    hazard: np.ndarray | None = None        # [K, H, W] float32 stalls per metre (model's λ); unknown −1
 
 
 class SpeedMapBuilder:
@@ -62,6 +63,7 @@ class SpeedMapBuilder:
         self._model = model
         self._low_support: np.ndarray | None = None    # [K, C] bool: (layer, class) pairs to fall back
         self._fallback: np.ndarray | None = None       # [K] value of OOD entries; None = unknown_value
+        self._adapted: np.ndarray | None = None        # [K, C+1, B] online posterior PMFs (adaptation.py)
         self._invalidate_table()
 
     # -- settings -------------------------------------------------------------------------------
@@ -127,7 +129,23 @@ class SpeedMapBuilder:
         """Swap in an already loaded model (the OOD policy is reset: set_ood it for the new model)."""
         self._model = model
         self._low_support = None
+        self._adapted = None
         self._invalidate_table()
+
+    def set_adapted_pmfs(self, table: np.ndarray | None) -> None:
+        """Use online posterior PMFs [K, C+1, B] instead of the network's (column C: classes the model never
+        saw, instead of the OOD fallback value); None goes back to the network."""
+        if table is not None:
+            table = np.asarray(table, np.float32)
+            k, c, b = self.num_layers, self._model.num_classes, self._model.num_bins
+            if table.shape != (k, c + 1, b):
+                raise ValueError(f"adapted PMFs must be [K={k}, C+1={c + 1}, B={b}], got {table.shape}")
+        self._adapted = table
+        self._invalidate_table()
+
+    def model_pmf_table(self) -> np.ndarray:
+        """[K, C, B] the network's per-class PMFs (the adaptation's prior), whatever is adapted."""
+        return self._model.pmf_table(self.commanded_speeds)
 
     def load_model(self, path: str | Path, expected_class_names: list[str] | None = None) -> SpeedModel:
         """Load and check a model file, then swap it in; on ModelFileError the old model stays."""
@@ -140,15 +158,20 @@ class SpeedMapBuilder:
         self._pmf_table_ext: np.ndarray | None = None   # [K, C+2, B], columns C, C+1 = unknown, OOD (zeros)
         self._risk_table: np.ndarray | None = None      # [K, C+2], columns C, C+1 = unknown, OOD value
         self._mix_tables: tuple[np.ndarray, np.ndarray] | None = None
+        self._hazard_table: np.ndarray | None = None    # [K, C+2]; columns C, C+1 = unknown (−1), OOD
 
     # -- cached tables --------------------------------------------------------------------------
     def pmf_table(self) -> np.ndarray:
         """[K, C, B] per-class PMF of each layer (network on the K×C distinct pairs; cached)."""
         if self._pmf_table is None:
-            table = self._model.pmf_table(self.commanded_speeds)
+            if self._adapted is not None:
+                table, unseen = self._adapted[:, :-1], self._adapted[:, -1:]
+            else:
+                table = self._model.pmf_table(self.commanded_speeds)
+                unseen = np.zeros((table.shape[0], 1, table.shape[2]), np.float32)
             self._pmf_table = table
             k, _, b = table.shape
-            self._pmf_table_ext = np.concatenate([table, np.zeros((k, 2, b), np.float32)], axis=1)
+            self._pmf_table_ext = np.concatenate([table, np.zeros((k, 1, b), np.float32), unseen], axis=1)
         return self._pmf_table
 
     def risk_table(self) -> np.ndarray:
@@ -157,11 +180,27 @@ class SpeedMapBuilder:
         if self._risk_table is None:
             table = risk.risk_adjusted(self.pmf_table(), self.edges, self.alpha, self.beta).astype(np.float32)
             fallback = self.fallback_values()
-            if self._low_support is not None:
+            if self._adapted is not None:   # unseen classes: the posterior of their conservative prior
+                unseen = risk.risk_adjusted(self._adapted[:, -1], self.edges, self.alpha, self.beta)
+                fallback = unseen.astype(np.float32)
+            elif self._low_support is not None:
                 table = np.where(self._low_support, fallback[:, None], table)
             unknown = np.full((self.num_layers, 1), self.unknown_value, np.float32)
             self._risk_table = np.concatenate([table, unknown, fallback[:, None]], axis=1)
         return self._risk_table
+
+    def hazard_table(self) -> np.ndarray | None:
+        """[K, C+2] stall hazard per (layer, class) in stalls per metre, None if the model has none. Column
+        C (unknown) is −1 (the planner's unknown value applies); C+1, a class the model never saw, takes the
+        highest hazard of a known class at that layer (finite and conservative)."""
+        if self._hazard_table is None:
+            table = self._model.hazard_table(self.commanded_speeds)
+            if table is None:
+                return None
+            unknown = np.full((self.num_layers, 1), -1.0)
+            self._hazard_table = np.concatenate([table, unknown, table.max(axis=1, keepdims=True)],
+                                                axis=1).astype(np.float32)
+        return self._hazard_table
 
     def ood_codes(self) -> np.ndarray:
         """[C+2] uint8 OOD mark per table column (ood.OOD_NONE / OOD_SUPPORT / OOD_CLASS)."""
@@ -200,8 +239,9 @@ class SpeedMapBuilder:
         table = self.risk_table()
         risk_map = table[:, index]                                          # [K, H, W]
         distribution = self._pmf_table_ext[:, index] if with_distribution else None  # [K, H, W, B]
+        hazard = self.hazard_table()
         return SpeedMapResult(risk_map, index == self._model.num_classes, distribution, invalid,
-                              self.ood_codes()[index])
+                              self.ood_codes()[index], None if hazard is None else hazard[:, index])
 
     def _check_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None
                      ) -> tuple[np.ndarray, np.ndarray, int]:
