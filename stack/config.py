@@ -127,10 +127,10 @@ def check_config(obj: Any, file: Any = None, prefix: str = "") -> None:
         value = getattr(obj, name)
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             check_config(value, file, f"{prefix}{name}.")
-    check = getattr(obj, "validate", None)
-    if callable(check):
+    cross_check = getattr(obj, "validate", None)
+    if callable(cross_check):
         try:
-            check()
+            cross_check()
         except ValueError as e:
             msg = str(e)
             name, sep, reason = msg.partition(":")
@@ -197,7 +197,7 @@ def _coerce(tp: Any, value: Any, field: str, file: Any) -> Any:
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"expected a mapping, got {type(value).__name__}", file=file, field=field)
-        return from_dict(tp, value, file=file, prefix=field + ".")
+        return from_dict(typing.cast(type, tp), value, file=file, prefix=field + ".")
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"expected a list, got {type(value).__name__}", file=file, field=field)
@@ -245,7 +245,7 @@ def from_dict(cls: type[T], data: dict | None, file: Any = None, prefix: str = "
     if not isinstance(data, dict):
         raise ConfigError(f"expected a mapping, got {type(data).__name__}", file=file, field=prefix[:-1] or None)
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(typing.cast(Any, cls))}
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f"unknown key (known: {', '.join(sorted(fields))})", file=file,

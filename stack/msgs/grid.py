@@ -60,8 +60,8 @@ def grid_to_msg(fields: dict[str, np.ndarray], origin: tuple[float, float], reso
     msg.cell_size.x = msg.cell_size.y = float(resolution)
     msg.cell_stride = cell_dtype.itemsize
     msg.row_stride = cell_dtype.itemsize * width
-    for name in cell_dtype.names:
-        dtype, offset = cell_dtype.fields[name][:2]
+    assert cell_dtype.fields is not None  # a structured dtype, built just above
+    for name, (dtype, offset, *_) in cell_dtype.fields.items():
         msg.fields.add(name=name, offset=offset, type=_DTYPE_TO_TYPE[dtype])
     msg.data = cells.tobytes()
     return msg
