@@ -138,8 +138,8 @@ def read_index(path: str | Path) -> LogIndex:
         summary = read_summary(reader, path)
     stats = summary.statistics if summary is not None else None
     if summary is not None and stats is not None and summary_is_complete(summary):
-        counts = {cid: stats.channel_message_counts.get(cid, 0) for cid in summary.channels}
-        return LogIndex(dict(summary.schemas), dict(summary.channels), counts, stats.message_start_time,
+        indexed = {cid: stats.channel_message_counts.get(cid, 0) for cid in summary.channels}
+        return LogIndex(dict(summary.schemas), dict(summary.channels), indexed, stats.message_start_time,
                         stats.message_end_time, True)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}

@@ -125,7 +125,8 @@ def recover(source: str | Path, output: str | Path | None = None) -> RecoveryRep
         # the recorder died mid-write: the unreadable stretch runs to the end of the file
         torn = last is not None and bool(last.problem) and last.end == report.source_bytes \
             and not last.problem.startswith("chunk")
-        reasons = [f"torn tail at byte {last.offset} of {report.source_bytes}: {last.problem}"] if torn else []
+        reasons = ([f"torn tail at byte {last.offset} of {report.source_bytes}: {last.problem}"]
+                   if torn and last is not None else [])
         if report.bad_chunks:
             reasons.append(f"{report.bad_chunks} corrupt chunks skipped")
         other = len(report.skipped) - report.bad_chunks - (1 if torn else 0)

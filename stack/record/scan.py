@@ -187,7 +187,7 @@ def walk(buf: Any) -> Iterator[Piece]:
                 framed_end = end
                 try:
                     record = parse_record(opcode, buf[pos + FRAME: end])
-                    inner = open_chunk(record) if isinstance(record, Chunk) else None  # type: ignore[arg-type]
+                    inner = open_chunk(record) if isinstance(record, Chunk) else None
                 except Exception as e:  # damaged bytes make the parsers raise anything
                     kind = "chunk" if opcode == Opcode.CHUNK else f"record (opcode 0x{opcode:02x})"
                     problem = f"{kind} unreadable: {e if isinstance(e, ValueError) else _reason(e)}"

@@ -113,7 +113,7 @@ def continuation(base: Path, set_id: str) -> tuple[int, Path | None]:
     if not ours:
         return 0, None
     last = max(ours, key=lambda p: int((read_split_info(p) or {}).get("index", "0") or 0))
-    return int(read_split_info(last).get("index", "0") or 0) + 1, last
+    return int((read_split_info(last) or {}).get("index", "0") or 0) + 1, last
 
 
 def next_free_index(base: Path, start: int) -> int:
