@@ -180,6 +180,13 @@ class Subscription:
             pass
 
 
+def _congestion(node: Node) -> zenoh.CongestionControl:
+    """Lockstep: a publisher waits for room in a full transmit queue rather than drop (Zenoh's default):
+    under heavy load a slow reader (the recorder) backed the simulator's queue up, and the dropped
+    samples held that reader's ticks (and were missing from its log). Realtime nodes keep dropping."""
+    return zenoh.CongestionControl.BLOCK if node.lockstep_requested else zenoh.CongestionControl.DROP
+
+
 class TypedPublisher:
     """Publishes one message type on one key; stamps and sequence-numbers every message."""
 
@@ -187,7 +194,8 @@ class TypedPublisher:
         self.node, self.key, self.cls, self.label = node, key, cls, label
         self.seq = 0
         self.count, self._last_count = 0, 0
-        self.pub = node.session.declare_publisher(key, encoding=zenoh.Encoding(encoding_for(cls)))
+        self.pub = node.session.declare_publisher(key, encoding=zenoh.Encoding(encoding_for(cls)),
+                                                  congestion_control=_congestion(node))
 
     def publish(self, msg: Message, stamp_ns: int | None = None) -> int:
         if not isinstance(msg, self.cls):
@@ -220,7 +228,8 @@ class RawPublisher:
         self.node, self.key, self.encoding, self.label = node, key, encoding, key
         self.seq = 0
         self.count, self._last_count = 0, 0
-        self.pub = node.session.declare_publisher(key, encoding=zenoh.Encoding(encoding))
+        self.pub = node.session.declare_publisher(key, encoding=zenoh.Encoding(encoding),
+                                                  congestion_control=_congestion(node))
 
     def publish_bytes(self, payload: bytes, stamp_ns: int | None = None) -> None:
         self.seq += 1
