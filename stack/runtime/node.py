@@ -72,7 +72,8 @@ class Node:
         self.clock_guard, self.seq_guard = ClockGuard(self.bounds), SeqGuard(self.bounds)
         self.worker = Worker(self.failures.report, clock=clock)
         self._closed = False
-        self.transport = transport = transport or ZenohTransport.open(zenoh_settings, zenoh_config, self.name)
+        self.transport = transport = transport or ZenohTransport.open(
+            zenoh_settings, zenoh_config, self.name, block_when_congested=self.lockstep_requested)
         self.session = getattr(transport, "session", None)  # the zenoh.Session (tests forge traffic with it)
         self.arrivals = Arrivals(self.seq_guard, transport.intersects)
         self.endpoints = Endpoints(transport, self.robot, self.module, now_ns=self.now_ns, arrivals=self.arrivals,

@@ -72,16 +72,21 @@ class ZenohTransport:
 
     discovery_s = DISCOVERY_S
 
-    def __init__(self, session: zenoh.Session):
+    def __init__(self, session: zenoh.Session, block_when_congested: bool = False):
         self.session = session
+        # Lockstep: a publisher waits for room in a full transmit queue rather than drop (Zenoh's default):
+        # under heavy load a slow reader (the recorder) backed the simulator's queue up, and the dropped
+        # samples held that reader's ticks (and were missing from its log). Realtime nodes keep dropping.
+        self.congestion = zenoh.CongestionControl.BLOCK if block_when_congested else zenoh.CongestionControl.DROP
 
     @classmethod
     def open(cls, settings: ZenohSettings | None = None, zenoh_config: str | None = None,
-             identity: str | None = None) -> ZenohTransport:
-        return cls(open_session(settings or load_settings(zenoh_config, identity=identity)))
+             identity: str | None = None, block_when_congested: bool = False) -> ZenohTransport:
+        return cls(open_session(settings or load_settings(zenoh_config, identity=identity)), block_when_congested)
 
     def publisher(self, key: str, encoding: str) -> Publisher:
-        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding))  # type: ignore[return-value]
+        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding),  # type: ignore[return-value]
+                                              congestion_control=self.congestion)
 
     def subscribe(self, key: str, callback: Callable[[Sample], None]) -> Handle:
         return self.session.declare_subscriber(key, lambda sample: callback(ZenohSample(sample)))
