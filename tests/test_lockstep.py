@@ -116,10 +116,22 @@ def test_a_participant_that_leaves_mid_tick_is_not_waited_for():
         sim.close()
 
 
+class EveryInputDownstream(Downstream):
+    """Keeps every semantic_info (FIFO). During a swap two instances publish on one key: in the catalog's
+    newest-wins queue one instance's message of a tick can overwrite the other's before it is handled,
+    and the tick then waits LOST_INPUT_S for it (see the report on issue 21); this test is about the
+    coordinator's side of the swap."""
+
+    def setup(self) -> None:
+        self.seen_info: list[str] = []
+        self.ticks_with_input: list[tuple[int, str]] = []
+        self.subscribe("mapping/semantic_info", lambda m, _: self.seen_info.append(m.source), queue="fifo", depth=64)
+
+
 def test_make_before_break_swap_loses_no_tick(monkeypatch):
     bus = MemoryBus()
     old = Upstream("mapping", robot="r", lockstep=True, transport=bus.session())
-    down = Downstream("speedmap", robot="r", lockstep=True, after=["mapping"], transport=bus.session())
+    down = EveryInputDownstream("speedmap", robot="r", lockstep=True, after=["mapping"], transport=bus.session())
     sim = Sim("sim", robot="r", transport=bus.session())
     try:
         with Spinning(down):

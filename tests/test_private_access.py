@@ -10,6 +10,7 @@ explicit, with the reason; a new one needs a reason too.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,14 +35,18 @@ def _private(name: str) -> bool:
     return name.startswith("_") and not name.startswith("__")
 
 
-def defined_privates(tree: ast.AST) -> set[str]:
-    """Every private name the module defines itself."""
+def privates(tree: ast.AST) -> tuple[set[str], list[ast.Attribute]]:
+    """(every private name the module defines itself, every private attribute it reads or writes)."""
     names: set[str] = set()
+    used: list[ast.Attribute] = []
     for node in ast.walk(tree):
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+        if isinstance(node, ast.Attribute):
+            if _private(node.attr):
+                used.append(node)
+                if isinstance(node.ctx, ast.Store):
+                    names.add(node.attr)
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
             names.add(node.name)
-        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
-            names.add(node.attr)
         elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
             names.add(node.id)
         elif isinstance(node, ast.alias):
@@ -49,17 +54,21 @@ def defined_privates(tree: ast.AST) -> set[str]:
         elif isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "__slots__"
                                                    for t in node.targets):
             names |= {c.value for c in ast.walk(node.value) if isinstance(c, ast.Constant) and isinstance(c.value, str)}
-    return {n for n in names if _private(n)}
+    return {n for n in names if _private(n)}, used
+
+
+@functools.cache
+def parsed(path: Path) -> ast.AST:
+    return ast.parse(path.read_text(), filename=str(path))
 
 
 def violations(path: Path, root: Path = ROOT) -> list[str]:
     """`file:line: expr` for each access to a private attribute the module does not define."""
     rel = path.relative_to(root).as_posix()
-    tree = ast.parse(path.read_text(), filename=rel)
-    own = defined_privates(tree)
+    own, used = privates(parsed(path))
     found = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Attribute) and _private(node.attr) and node.attr not in own:
+    for node in used:
+        if node.attr not in own:
             expr = ast.unparse(node)
             if (rel, expr) not in EXCEPTIONS and ("*", expr) not in EXCEPTIONS:
                 found.append(f"{rel}:{node.lineno}: {expr}")
@@ -78,10 +87,11 @@ def test_no_access_to_another_modules_private_attributes():
 def test_every_exception_still_matches_code():
     """An exception that no longer matches anything is stale: remove it."""
     seen = set()
+    attrs = {expr.rsplit(".", 1)[-1] for _, expr in EXCEPTIONS}
     for p in scanned_files():
         rel = p.relative_to(ROOT).as_posix()
-        for node in ast.walk(ast.parse(p.read_text())):
-            if isinstance(node, ast.Attribute) and _private(node.attr):
+        for node in privates(parsed(p))[1]:
+            if node.attr in attrs:
                 seen |= {(rel, ast.unparse(node)), ("*", ast.unparse(node))}
     assert sorted(set(EXCEPTIONS) - seen) == []
 
