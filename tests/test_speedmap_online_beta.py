@@ -169,8 +169,8 @@ class FakeRobot(Node):
             stamp = int(round((t0 + i / 100.0) * 1e9))
             self.cmd_pub.publish(bw.WheelCommand(stamp_ns=stamp, left=wheel, right=wheel), stamp)
             self.state_pub.publish(bw.EstimatorState(stamp_ns=stamp, x=0.1, y=0.1, forward_speed=realized()), stamp)
-            if i % 20 == 19:
-                threading.Event().wait(0.005)  # let the subscriber's FIFO drain
+            if i % 10 == 9:
+                threading.Event().wait(0.01)  # let the subscriber's FIFO (256) drain, on a loaded machine too
 
 
 def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_path):
