@@ -14,6 +14,8 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -51,8 +53,7 @@ class ControllerNode(Node):
         self.traj_pub = self.publisher("trajectory")
         self.rollout_pub = self.publisher("rollouts")
         for topic in POSE_TOPICS:   # both: a trial may switch (reset {pose_topic}); the other one is ignored
-            self.subscribe(topic, lambda msg, info, topic=topic: self.on_pose(msg, info)
-                           if topic == self.p.pose_topic else None)
+            self.subscribe(topic, self._pose_handler(topic))
         self.subscribe("speedmap/speed_map", self.on_map)
         self.subscribe("mission/goal", self.on_goal)
         self.subscribe("estimation/state", self.on_estimator_state)   # stalls (used with recovery on)
@@ -86,6 +87,13 @@ class ControllerNode(Node):
             self.trial_reset = False
         self.reset_state()
         return {"ok": True}
+
+    def _pose_handler(self, topic: str) -> Callable[[Any, Received], None]:
+        """on_pose for `topic` while it is the configured pose topic; the other pose topic is ignored."""
+        def handle(msg: Any, info: Received) -> None:
+            if topic == self.p.pose_topic:
+                self.on_pose(msg, info)
+        return handle
 
     def on_pose(self, msg, info: Received) -> None:
         stamp = stamp_ns(msg.timestamp, f"{self.p.pose_topic} timestamp")

@@ -116,9 +116,9 @@ class StateEstimator:
         if dt > 0:
             # gravity direction, with the forward acceleration the gripping wheels report taken out of f_x
             # (slipping wheels accelerate much faster than the body); the terrain is gently sloped
-            accel = self.wheel_accel if self.traction == Traction.GRIP else 0.0
+            wheel_accel = self.wheel_accel if self.traction == Traction.GRIP else 0.0
             roll_acc = math.atan2(fy, fz)
-            pitch_acc = max(-MAX_TILT, min(MAX_TILT, math.asin(max(-1.0, min(1.0, (fx - accel) / GRAVITY)))))
+            pitch_acc = max(-MAX_TILT, min(MAX_TILT, math.asin(max(-1.0, min(1.0, (fx - wheel_accel) / GRAVITY)))))
             gain = dt / (self.config.tilt_time_constant_s + dt)
             self.roll += wx * dt
             self.pitch_up -= wy * dt       # +ω_y (about the left axis) tips the nose down

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 import sys
 from collections import deque
+from collections.abc import Callable
+from typing import Any
 
 from stack.mapping.config import MappingConfig
 from stack.mapping.grid import SemanticGrid
@@ -36,8 +38,7 @@ class MappingNode(Node):
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
         for topic in ("sim/odom", "estimation/pose"):   # both: a trial may switch (reset {node.pose_topic})
-            self.subscribe(topic, lambda msg, info, topic=topic: self.on_odom(msg, info)
-                           if topic == self.p.node.pose_topic else None)
+            self.subscribe(topic, self._pose_handler(topic))
         self.subscribe("estimation/state", self.on_estimator_state)   # stalls (used with memory on)
         source = self.p.node.source
         if source in ("lidar", "patch"):
@@ -73,6 +74,13 @@ class MappingNode(Node):
         return {"ok": True}
 
     # ----- inputs --------------------------------------------------------------------------------
+    def _pose_handler(self, topic: str) -> Callable[[Any, Received], None]:
+        """on_odom for `topic` while it is the configured pose topic; the other pose topic is ignored."""
+        def handle(msg: Any, info: Received) -> None:
+            if topic == self.p.node.pose_topic:
+                self.on_odom(msg, info)
+        return handle
+
     def on_odom(self, msg, info: Received) -> None:
         self.poses.append((stamp_ns(msg.timestamp, f"{self.p.node.pose_topic} timestamp"), pose_from_msg(msg)))
         if not self.lockstep:

@@ -85,7 +85,7 @@ class ZenohTransport:
         return cls(open_session(settings or load_settings(zenoh_config, identity=identity)), block_when_congested)
 
     def publisher(self, key: str, encoding: str) -> Publisher:
-        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding),  # type: ignore[return-value]
+        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding),
                                               congestion_control=self.congestion)
 
     def subscribe(self, key: str, callback: Callable[[Sample], None]) -> Handle:
