@@ -17,9 +17,15 @@ from sim.driver import DataCollectionDriver
 from sim.simulator import Simulator
 
 
-def measure(world: str = "worlds/default.yaml", perception: str = "patch", physics_hz: float = 100.0,
-            duration: float = 30.0, period: float = 0.05, seed: int = 0,
-            overrides: dict | None = None) -> dict:
+def measure(
+    world: str = "worlds/default.yaml",
+    perception: str = "patch",
+    physics_hz: float = 100.0,
+    duration: float = 30.0,
+    period: float = 0.05,
+    seed: int = 0,
+    overrides: dict | None = None,
+) -> dict:
     """Drive the data-collection driver for `duration` s of sim time; return the real-time factor etc."""
     cfg = load_world_config(world, overrides)
     sim = Simulator(cfg, seed=seed, options=SimOptions(physics_rate_hz=physics_hz, perception=perception))
@@ -35,17 +41,27 @@ def measure(world: str = "worlds/default.yaml", perception: str = "patch", physi
         scans += len(out.scans)
         points += sum(len(s) for s in out.scans)
     wall = time.perf_counter() - start
-    result = dict(world=cfg.name, size_m=list(cfg.size), bushes=len(sim.world.bushes),
-                  rigid_bushes=sim.world.bushes.rigid_count, perception=perception, physics_hz=physics_hz,
-                  sim_seconds=duration, wall_seconds=round(wall, 3), realtime_factor=round(duration / wall, 1),
-                  scans=scans, points_per_scan=round(points / scans) if scans else 0,
-                  lidar_rays=sim.lidar.ray_count if perception in ("lidar", "both") else 0)
+    result = dict(
+        world=cfg.name,
+        size_m=list(cfg.size),
+        bushes=len(sim.world.bushes),
+        rigid_bushes=sim.world.bushes.rigid_count,
+        perception=perception,
+        physics_hz=physics_hz,
+        sim_seconds=duration,
+        wall_seconds=round(wall, 3),
+        realtime_factor=round(duration / wall, 1),
+        scans=scans,
+        points_per_scan=round(points / scans) if scans else 0,
+        lidar_rays=sim.lidar.ray_count if perception in ("lidar", "both") else 0,
+    )
     sim.close()
     return result
 
 
-def run_benchmark(physics_hz: float = 100.0, duration: float = 30.0, density: float | None = 0.12,
-                  world: str = "worlds/default.yaml") -> list[dict]:
+def run_benchmark(
+    physics_hz: float = 100.0, duration: float = 30.0, density: float | None = 0.12, world: str = "worlds/default.yaml"
+) -> list[dict]:
     """Patch mode and lidar mode (each sensor at its configured rate, 10 Hz by default)."""
     overrides = {"bushes.density": density} if density is not None else None
     return [measure(world, mode, physics_hz, duration, overrides=overrides) for mode in ("patch", "lidar")]
@@ -56,8 +72,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--world", default="worlds/default.yaml")
     parser.add_argument("--physics-hz", type=float, default=100.0)
     parser.add_argument("--duration", type=float, default=30.0, help="sim seconds per mode")
-    parser.add_argument("--density", type=float, default=0.12,
-                        help="bush density override (0.12 gives > 300 bushes in the default world); <0: keep")
+    parser.add_argument(
+        "--density",
+        type=float,
+        default=0.12,
+        help="bush density override (0.12 gives > 300 bushes in the default world); <0: keep",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     density = None if args.density is not None and args.density < 0 else args.density
@@ -66,11 +86,12 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(results, indent=2))
         return
     for r in results:
-        print(f"{r['perception']:>6}: {r['realtime_factor']:6.1f}x real time  (physics {r['physics_hz']:.0f} Hz, "
-              f"world {r['world']} {r['size_m'][0]:.0f}x{r['size_m'][1]:.0f} m, {r['bushes']} bushes "
-              f"({r['rigid_bushes']} rigid), {r['scans']} scans, ~{r['points_per_scan']} points/scan)")
+        print(
+            f"{r['perception']:>6}: {r['realtime_factor']:6.1f}x real time  (physics {r['physics_hz']:.0f} Hz, "
+            f"world {r['world']} {r['size_m'][0]:.0f}x{r['size_m'][1]:.0f} m, {r['bushes']} bushes "
+            f"({r['rigid_bushes']} rigid), {r['scans']} scans, ~{r['points_per_scan']} points/scan)"
+        )
 
 
 if __name__ == "__main__":
     main()
-

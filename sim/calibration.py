@@ -25,8 +25,8 @@ from sim.config import GroundPhysics, WorldConfig, load_world_config
 from sim.simulator import Simulator
 from sim.trials import bush_trial, isolated_bushes
 
-CALIBRATION_WORLD = "worlds/bush_field.yaml"   # dirt strip, then vegetation with sparse isolated bushes
-VEGETATION_WORLD = "worlds/default.yaml"       # its test-area blocks: vegetation at the benchmark's density
+CALIBRATION_WORLD = "worlds/bush_field.yaml"  # dirt strip, then vegetation with sparse isolated bushes
+VEGETATION_WORLD = "worlds/default.yaml"  # its test-area blocks: vegetation at the benchmark's density
 TRACTION_DRAGS = (0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1400.0)
 
 
@@ -48,8 +48,15 @@ def traction_sweep(sim: Simulator, drags: tuple[float, ...] = TRACTION_DRAGS, du
         tail = max(1, len(out.ground_truth) // 4)
         v = float(np.mean([g.forward_speed for g in out.ground_truth[-tail:]]))
         rim = float(np.mean([o.forward_speed for o in out.odometry[-tail:]]))
-        rows.append({"drag_n_s_per_m": float(c), "speed_m_s": v, "rim_speed_m_s": rim, "force_n": float(c) * v,
-                     "slip": (rim - v) / rim if rim > 0 else 0.0})
+        rows.append(
+            {
+                "drag_n_s_per_m": float(c),
+                "speed_m_s": v,
+                "rim_speed_m_s": rim,
+                "force_n": float(c) * v,
+                "slip": (rim - v) / rim if rim > 0 else 0.0,
+            }
+        )
     sim.reset(base, sim.seed)
     return rows
 
@@ -79,14 +86,23 @@ def bush_passes(sim: Simulator, speeds: tuple[float, ...] = (3.0, 5.0), count: i
         soft = [t for t in trials if not t.rigid]
         rigid = [t for t in trials if t.rigid]
         ratio = np.array([t.contact_speed / speed for t in soft])
-        rows.append({"commanded_m_s": speed, "soft_bushes": len(soft), "rigid_bushes": len(rigid),
-                     "soft_contact_speed_ratio": [float(ratio.min()), float(np.median(ratio)), float(ratio.max())]
-                     if soft else None,
-                     "soft_drove_through": all(t.true_distance > 6.0 for t in soft),
-                     "rigid_contact_speed_max_m_s": max((abs(t.contact_speed) for t in rigid), default=None),
-                     "stalled_odometry_runaway_m_per_s": float(np.median(
-                         [(t.odometry_distance - t.true_distance) / max(t.contact_time, 1e-9) for t in rigid]))
-                     if rigid else None})
+        rows.append(
+            {
+                "commanded_m_s": speed,
+                "soft_bushes": len(soft),
+                "rigid_bushes": len(rigid),
+                "soft_contact_speed_ratio": [float(ratio.min()), float(np.median(ratio)), float(ratio.max())]
+                if soft
+                else None,
+                "soft_drove_through": all(t.true_distance > 6.0 for t in soft),
+                "rigid_contact_speed_max_m_s": max((abs(t.contact_speed) for t in rigid), default=None),
+                "stalled_odometry_runaway_m_per_s": float(
+                    np.median([(t.odometry_distance - t.true_distance) / max(t.contact_time, 1e-9) for t in rigid])
+                )
+                if rigid
+                else None,
+            }
+        )
     return rows
 
 
@@ -127,8 +143,10 @@ def drift(seed: int = 0) -> dict:
     with Simulator(VEGETATION_WORLD, seed=seed, perception="none") as sim:
         lines = vegetation_lines(sim.world)
         out["vegetation_lines"] = len(lines)
-        out["vegetation"] = {f"{s:g}_m_s": float(np.median([_drift_per_metre(sim, x, y, 0.0, s, 15.0 / s)
-                                                             for x, y in lines])) for s in (3.0, 5.0)}
+        out["vegetation"] = {
+            f"{s:g}_m_s": float(np.median([_drift_per_metre(sim, x, y, 0.0, s, 15.0 / s) for x, y in lines]))
+            for s in (3.0, 5.0)
+        }
     return out
 
 
@@ -137,9 +155,12 @@ def goal_tolerances() -> dict:
     from stack.control.config import load_controller_config, load_mission_config
 
     controller, mission = load_controller_config(), load_mission_config()
-    return {"controller_stop_m": controller.mppi.goal_tolerance, "astar_stop_m": controller.astar.goal_tolerance,
-            "mission_success_m": mission.goal_tolerance,
-            "odometry_error_allowed_m": mission.goal_tolerance - controller.mppi.goal_tolerance}
+    return {
+        "controller_stop_m": controller.mppi.goal_tolerance,
+        "astar_stop_m": controller.astar.goal_tolerance,
+        "mission_success_m": mission.goal_tolerance,
+        "odometry_error_allowed_m": mission.goal_tolerance - controller.mppi.goal_tolerance,
+    }
 
 
 def measure(seed: int = 0) -> dict:
@@ -150,37 +171,56 @@ def measure(seed: int = 0) -> dict:
         passes = bush_passes(sim)
     traction = max(r["force_n"] for r in sweep)
     vehicle = sim.vehicle_config
-    return {"traction": {"sweep": sweep, "max_force_n": traction,
-                         "motor_limit_n": 4 * vehicle.motor_max_torque / vehicle.wheel_radius},
-            "soft_bush_force_full_speed": soft_bush_force_at(config, vehicle.max_speed),
-            "soft_bush_drag_ranges": {"linear": list(config.bushes.soft_drag_linear),
-                                      "quadratic": list(config.bushes.soft_drag_quadratic)},
-            "bush_passes": passes, "odometry_drift_per_m": drift(seed), "goal_tolerance": goal_tolerances()}
+    return {
+        "traction": {
+            "sweep": sweep,
+            "max_force_n": traction,
+            "motor_limit_n": 4 * vehicle.motor_max_torque / vehicle.wheel_radius,
+        },
+        "soft_bush_force_full_speed": soft_bush_force_at(config, vehicle.max_speed),
+        "soft_bush_drag_ranges": {
+            "linear": list(config.bushes.soft_drag_linear),
+            "quadratic": list(config.bushes.soft_drag_quadratic),
+        },
+        "bush_passes": passes,
+        "odometry_drift_per_m": drift(seed),
+        "goal_tolerance": goal_tolerances(),
+    }
 
 
 def report(m: dict) -> str:
     t, f = m["traction"], m["soft_bush_force_full_speed"]
-    lines = [f"traction at full command on dirt: {t['max_force_n']:.0f} N (motor torque limit "
-             f"{t['motor_limit_n']:.0f} N); slip by resisting force:"]
+    lines = [
+        f"traction at full command on dirt: {t['max_force_n']:.0f} N (motor torque limit "
+        f"{t['motor_limit_n']:.0f} N); slip by resisting force:"
+    ]
     lines += [f"  {r['force_n']:6.0f} N  speed {r['speed_m_s']:.2f} m/s  slip {r['slip']:.0%}" for r in t["sweep"]]
-    lines.append(f"soft bush + vegetation drag at {f['speed_m_s']:g} m/s, fully engaged: {f['min_n']:.0f} / "
-                 f"{f['mid_n']:.0f} / {f['max_n']:.0f} N (min / mid / max draw; vegetation alone "
-                 f"{f['vegetation_ground_n']:.0f} N) = {f['min_n'] / t['max_force_n']:.2f} / "
-                 f"{f['mid_n'] / t['max_force_n']:.2f} / {f['max_n'] / t['max_force_n']:.2f} of traction")
+    lines.append(
+        f"soft bush + vegetation drag at {f['speed_m_s']:g} m/s, fully engaged: {f['min_n']:.0f} / "
+        f"{f['mid_n']:.0f} / {f['max_n']:.0f} N (min / mid / max draw; vegetation alone "
+        f"{f['vegetation_ground_n']:.0f} N) = {f['min_n'] / t['max_force_n']:.2f} / "
+        f"{f['mid_n'] / t['max_force_n']:.2f} / {f['max_n'] / t['max_force_n']:.2f} of traction"
+    )
     for p in m["bush_passes"]:
         ratio = p["soft_contact_speed_ratio"]
-        lines.append(f"at {p['commanded_m_s']:g} m/s: {p['soft_bushes']} soft bushes, contact speed "
-                     f"{ratio[0]:.2f}-{ratio[2]:.2f} (median {ratio[1]:.2f}) of command, all through: "
-                     f"{p['soft_drove_through']}; {p['rigid_bushes']} rigid: stalled (≤ "
-                     f"{p['rigid_contact_speed_max_m_s']:.2f} m/s), odometry runs on "
-                     f"{p['stalled_odometry_runaway_m_per_s']:.2f} m per s stalled")
+        lines.append(
+            f"at {p['commanded_m_s']:g} m/s: {p['soft_bushes']} soft bushes, contact speed "
+            f"{ratio[0]:.2f}-{ratio[2]:.2f} (median {ratio[1]:.2f}) of command, all through: "
+            f"{p['soft_drove_through']}; {p['rigid_bushes']} rigid: stalled (≤ "
+            f"{p['rigid_contact_speed_max_m_s']:.2f} m/s), odometry runs on "
+            f"{p['stalled_odometry_runaway_m_per_s']:.2f} m per s stalled"
+        )
     d = m["odometry_drift_per_m"]
-    lines.append("odometry drift per metre: dirt " + ", ".join(f"{v:.3f} at {k.replace('_m_s', '')} m/s"
-                                                               for k, v in d["dirt"].items())
-                 + f"; vegetation ({d['vegetation_lines']} lines clear of rigid bushes) "
-                 + ", ".join(f"{v:.3f} at {k.replace('_m_s', '')} m/s" for k, v in d["vegetation"].items()))
+    lines.append(
+        "odometry drift per metre: dirt "
+        + ", ".join(f"{v:.3f} at {k.replace('_m_s', '')} m/s" for k, v in d["dirt"].items())
+        + f"; vegetation ({d['vegetation_lines']} lines clear of rigid bushes) "
+        + ", ".join(f"{v:.3f} at {k.replace('_m_s', '')} m/s" for k, v in d["vegetation"].items())
+    )
     g = m["goal_tolerance"]
-    lines.append(f"goal tolerance: controller stops {g['controller_stop_m']:g} m from the goal in odometry; the "
-                 f"mission needs {g['mission_success_m']:g} m on the true pose, so up to "
-                 f"{g['odometry_error_allowed_m']:g} m of odometry error at the goal still counts as success")
+    lines.append(
+        f"goal tolerance: controller stops {g['controller_stop_m']:g} m from the goal in odometry; the "
+        f"mission needs {g['mission_success_m']:g} m on the true pose, so up to "
+        f"{g['odometry_error_allowed_m']:g} m of odometry error at the goal still counts as success"
+    )
     return "\n".join(lines)

@@ -47,11 +47,11 @@ BOX = matches(lambda b: b[0] < b[2] and b[1] < b[3], "expected [xmin, ymin, xmax
 class TerrainConfig:
     """Heightfield: gentle relief as a sum of random low-frequency waves."""
 
-    resolution: PosFloat = 1.0       # m between heightfield vertices
+    resolution: PosFloat = 1.0  # m between heightfield vertices
     relief_amplitude: NonNegFloat = 0.3  # m, peak of the summed relief
     relief_wavelength: PosFloat = 30.0  # m, typical wavelength of the relief
     relief_components: NonNegInt = 6  # number of random waves summed
-    friction: PosFloat = 0.9         # terrain lateral friction (combined with the wheels')
+    friction: PosFloat = 0.9  # terrain lateral friction (combined with the wheels')
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ class GroundConfig:
 class GroundPhysics:
     """Resistance of a ground class on the robot: F = -(drag_linear + drag_quadratic*|v|) * v (N)."""
 
-    drag_linear: NonNegFloat = 0.0     # N per m/s
+    drag_linear: NonNegFloat = 0.0  # N per m/s
     drag_quadratic: NonNegFloat = 0.0  # N per (m/s)^2
 
 
@@ -105,19 +105,19 @@ class BushConfig:
     others do not collide with the robot but drag it, F = -(c1 + c2*|v|)*v, c1/c2 drawn per bush."""
 
     on_classes: list[str] = field(default_factory=lambda: ["vegetation"])
-    label: str = "vegetation"          # semantic class the sensors report for a bush
-    density: NonNegFloat = 0.07        # bushes per m^2 of on_classes ground (before spacing rejection)
-    radius: Annotated[tuple[float, float], POSITIVE_RANGE] = (0.4, 0.8)   # m, uniform
-    height: Annotated[tuple[float, float], POSITIVE_RANGE] = (0.8, 1.6)   # m, uniform
-    min_gap: NonNegFloat = 0.2         # m, minimum free gap between two bushes
+    label: str = "vegetation"  # semantic class the sensors report for a bush
+    density: NonNegFloat = 0.07  # bushes per m^2 of on_classes ground (before spacing rejection)
+    radius: Annotated[tuple[float, float], POSITIVE_RANGE] = (0.4, 0.8)  # m, uniform
+    height: Annotated[tuple[float, float], POSITIVE_RANGE] = (0.8, 1.6)  # m, uniform
+    min_gap: NonNegFloat = 0.2  # m, minimum free gap between two bushes
     rigid_fraction: Fraction = 0.25
     soft_drag_linear: Annotated[tuple[float, float], NON_NEGATIVE_RANGE] = (100.0, 250.0)  # N per m/s, uniform
     #                                    per bush (sim/calibration.py)
     soft_drag_quadratic: Annotated[tuple[float, float], NON_NEGATIVE_RANGE] = (0.0, 10.0)  # N per (m/s)^2
-    engage_depth: PosFloat = 0.3       # m of overlap over which a soft bush's drag ramps up to full
-    keep_clear: NonNegFloat = 3.0      # m, no bush within this radius of the spawn and route endpoints
-    edge_margin: NonNegFloat = 0.0     # m; a bush stands only where the ground within radius + margin is
-                                       # on_classes, so a robot touching it is itself over that class
+    engage_depth: PosFloat = 0.3  # m of overlap over which a soft bush's drag ramps up to full
+    keep_clear: NonNegFloat = 3.0  # m, no bush within this radius of the spawn and route endpoints
+    edge_margin: NonNegFloat = 0.0  # m; a bush stands only where the ground within radius + margin is
+    # on_classes, so a robot touching it is itself over that class
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ class WorldConfig:
     size: Annotated[tuple[float, float], each(gt(0))]
     classes: list[str]
     areas: Annotated[dict[str, Bounds], each(BOX)]
-    spawn: tuple[float, float, float]        # robot start pose (x, y, yaw) for data collection
+    spawn: tuple[float, float, float]  # robot start pose (x, y, yaw) for data collection
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     ground: GroundConfig = field(default_factory=GroundConfig)
     ground_physics: dict[str, GroundPhysics] = field(default_factory=dict)
@@ -207,8 +207,7 @@ def check_world_config(cfg: WorldConfig, file: str | Path | None = None) -> None
             fail(f"routes[{i}].goal", f"{list(route.goal)} is outside the test area")
 
 
-def load_world_config(path: str | Path = "worlds/default.yaml",
-                      overrides: dict[str, Any] | None = None) -> WorldConfig:
+def load_world_config(path: str | Path = "worlds/default.yaml", overrides: dict[str, Any] | None = None) -> WorldConfig:
     """Load and fully check a world config (relative paths resolve under configs/)."""
     from stack.config import resolve_config_path
 
@@ -228,11 +227,12 @@ class LidarConfig:
     rate_hz: PosFloat = 10.0
     azimuth_count: PosInt = 512
     elevations_deg: Annotated[list[float], non_empty(), each(in_range(-60, 60))] = field(
-        default_factory=lambda: [-20.0, -13.0, -8.0, -4.0, -1.5, 0.0])
+        default_factory=lambda: [-20.0, -13.0, -8.0, -4.0, -1.5, 0.0]
+    )
     max_range: PosFloat = 30.0
-    mount: tuple[float, float, float] = (0.3, 0.0, 0.75)   # sensor origin in base_link (m)
-    threads: NonNegInt = 1   # rayTestBatch threads (0: let Bullet decide)
-    backend: Literal["fast", "bullet"] = "fast"   # bush hits: vectorised numpy (fast) or Bullet rays
+    mount: tuple[float, float, float] = (0.3, 0.0, 0.75)  # sensor origin in base_link (m)
+    threads: NonNegInt = 1  # rayTestBatch threads (0: let Bullet decide)
+    backend: Literal["fast", "bullet"] = "fast"  # bush hits: vectorised numpy (fast) or Bullet rays
 
 
 @dataclass(frozen=True)
@@ -263,7 +263,7 @@ class SensorsConfig:
     odometry_rate_hz: PosFloat = 50.0
     speed_label_rate_hz: PosFloat = 100.0  # (commanded speed, class under robot, realized speed) samples
     gyro_noise_std: NonNegFloat = 0.005  # rad/s, white noise per physics step
-    gyro_bias_std: NonNegFloat = 0.002   # rad/s, constant bias drawn per reset
+    gyro_bias_std: NonNegFloat = 0.002  # rad/s, constant bias drawn per reset
     imu: ImuConfig = field(default_factory=ImuConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     patch: PatchConfig = field(default_factory=PatchConfig)
@@ -277,20 +277,20 @@ class VehicleConfig:
     wheel_radius: PosFloat
     track_width: PosFloat
     max_wheel_speed: PosFloat
-    wheelbase: PosFloat = 1.0              # m, front-rear axle distance
+    wheelbase: PosFloat = 1.0  # m, front-rear axle distance
     chassis_size: Annotated[tuple[float, float, float], each(gt(0))] = (1.5, 0.9, 0.35)  # m, box l x w x h
-    chassis_z: float = 0.12                # m, chassis box centre above the axles
-    chassis_mass: PosFloat = 240.0         # kg
-    wheel_mass: PosFloat = 10.0            # kg each
-    wheel_inertia: PosFloat = 1.2          # kg m^2 about the axle: wheel + gearbox-reflected motor rotor
-    motor_gain: PosFloat = 200.0           # N m per rad/s of wheel-speed error (finite: loads slow it)
-    motor_max_torque: PosFloat = 250.0     # N m per wheel
-    wheel_friction: PosFloat = 0.8         # lateral friction coefficient of the wheels
+    chassis_z: float = 0.12  # m, chassis box centre above the axles
+    chassis_mass: PosFloat = 240.0  # kg
+    wheel_mass: PosFloat = 10.0  # kg each
+    wheel_inertia: PosFloat = 1.2  # kg m^2 about the axle: wheel + gearbox-reflected motor rotor
+    motor_gain: PosFloat = 200.0  # N m per rad/s of wheel-speed error (finite: loads slow it)
+    motor_max_torque: PosFloat = 250.0  # N m per wheel
+    wheel_friction: PosFloat = 0.8  # lateral friction coefficient of the wheels
     wheel_anisotropic_friction: Annotated[tuple[float, float, float], each(ge(0))] = (1.0, 0.7, 1.0)  # wheel-link
     #                                        frame scale
     wheel_contact_stiffness: PosFloat = 30000.0  # N/m: compliant tyre contact, shares the load over 4 wheels
-    wheel_contact_damping: PosFloat = 2000.0     # N s/m
-    yaw_drag_arm: NonNegFloat = 0.5        # m, lever arm turning a drag coefficient into a yaw damping
+    wheel_contact_damping: PosFloat = 2000.0  # N s/m
+    yaw_drag_arm: NonNegFloat = 0.5  # m, lever arm turning a drag coefficient into a yaw damping
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
 
     @property
@@ -299,8 +299,9 @@ class VehicleConfig:
         return self.wheel_radius * self.max_wheel_speed
 
 
-def load_vehicle_config(path: str | Path = "vehicle/warthog.yaml",
-                        overrides: dict[str, Any] | None = None) -> VehicleConfig:
+def load_vehicle_config(
+    path: str | Path = "vehicle/warthog.yaml", overrides: dict[str, Any] | None = None
+) -> VehicleConfig:
     """Load the full vehicle config (shared geometry + simulator keys)."""
     return load_dataclass(VehicleConfig, path, overrides)
 

@@ -23,28 +23,35 @@ from stack.config import PosFloat, check_config
 class DriverConfig:
     """Tuning of the data-collection driver (SI units)."""
 
-    max_speed: PosFloat = 5.4              # m/s, targets drawn in [0, max_speed] (wheel limit caps at 5)
+    max_speed: PosFloat = 5.4  # m/s, targets drawn in [0, max_speed] (wheel limit caps at 5)
     speed_hold: Annotated[tuple[float, float], POSITIVE_RANGE] = (1.5, 4.0)  # s a target speed is held (uniform)
-    acceleration: PosFloat = 2.0           # m/s^2 ramp toward the target speed
-    curvature_std: float = 0.2          # 1/m, stationary std of the curvature random walk
-    curvature_tau: PosFloat = 2.0          # s, correlation time of the curvature
-    max_curvature: PosFloat = 0.5          # 1/m
-    margin: float = 10.0                # m from the area edge where the driver turns back
-    return_speed: float = 2.0           # m/s cap while turning back toward the centre
-    stuck_time: PosFloat = 3.0             # s without progress (while commanding > 0.5 m/s) = stuck; an operator
-                                        # keeps pushing a while, and those samples are the stuck mode
-    stuck_distance: float = 0.4         # m
-    reverse_time: PosFloat = 1.2           # s backing out
-    reverse_speed: float = 1.0          # m/s
-    turn_time: float = 1.2              # s turning in place after backing out (random direction)
-    turn_wheel_speed: float = 5.0       # rad/s per wheel while turning in place
+    acceleration: PosFloat = 2.0  # m/s^2 ramp toward the target speed
+    curvature_std: float = 0.2  # 1/m, stationary std of the curvature random walk
+    curvature_tau: PosFloat = 2.0  # s, correlation time of the curvature
+    max_curvature: PosFloat = 0.5  # 1/m
+    margin: float = 10.0  # m from the area edge where the driver turns back
+    return_speed: float = 2.0  # m/s cap while turning back toward the centre
+    stuck_time: PosFloat = 3.0  # s without progress (while commanding > 0.5 m/s) = stuck; an operator
+    # keeps pushing a while, and those samples are the stuck mode
+    stuck_distance: float = 0.4  # m
+    reverse_time: PosFloat = 1.2  # s backing out
+    reverse_speed: float = 1.0  # m/s
+    turn_time: float = 1.2  # s turning in place after backing out (random direction)
+    turn_wheel_speed: float = 5.0  # rad/s per wheel while turning in place
 
 
 class DataCollectionDriver:
     """Random smooth wheel commands in rad/s; `command(t, pose)` with pose = (x, y, yaw) in the world."""
 
-    def __init__(self, area: Bounds, wheel_radius: float, track_width: float, max_wheel_speed: float,
-                 seed: int = 0, config: DriverConfig | None = None):
+    def __init__(
+        self,
+        area: Bounds,
+        wheel_radius: float,
+        track_width: float,
+        max_wheel_speed: float,
+        seed: int = 0,
+        config: DriverConfig | None = None,
+    ):
         self.area = tuple(float(v) for v in area)
         self.wheel_radius, self.track_width, self.max_wheel_speed = wheel_radius, track_width, max_wheel_speed
         self.config = config or DriverConfig()
@@ -83,8 +90,9 @@ class DataCollectionDriver:
             self.target = float(self.rng.uniform(0.0, c.max_speed))
             self.next_target_time = t + float(self.rng.uniform(*c.speed_hold))
         noise = float(self.rng.standard_normal())
-        self.curvature += -self.curvature / c.curvature_tau * dt + \
-            c.curvature_std * math.sqrt(2.0 * dt / c.curvature_tau) * noise
+        self.curvature += (
+            -self.curvature / c.curvature_tau * dt + c.curvature_std * math.sqrt(2.0 * dt / c.curvature_tau) * noise
+        )
         self.curvature = max(-c.max_curvature, min(c.max_curvature, self.curvature))
 
         if t < self.reverse_until:

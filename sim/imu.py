@@ -32,8 +32,9 @@ class Imu:
         """The body was placed (teleported, at rest): the next difference starts here."""
         self._last = (int(stamp_ns), np.asarray(linear_velocity, dtype=float).copy())
 
-    def sample(self, stamp_ns: int, rotation: np.ndarray, linear_velocity: np.ndarray,
-               angular_velocity: np.ndarray) -> ImuSample:
+    def sample(
+        self, stamp_ns: int, rotation: np.ndarray, linear_velocity: np.ndarray, angular_velocity: np.ndarray
+    ) -> ImuSample:
         """One reading at `stamp_ns` from the world-frame velocities and the body rotation (3×3, body→world)."""
         velocity = np.asarray(linear_velocity, dtype=float)
         acceleration = np.zeros(3)

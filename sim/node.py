@@ -46,21 +46,22 @@ class SimParams:
     vehicle: str = "vehicle/warthog.yaml"
     seed: int = 0
     mode: Literal["auto", "lockstep", "realtime", "freerun"] = "auto"  # auto: lockstep if launched so
-    control_period_s: PosFloat = 0.05    # one tick (20 Hz, the controller's rate)
+    control_period_s: PosFloat = 0.05  # one tick (20 Hz, the controller's rate)
     physics_rate_hz: float = 200.0
     perception: Literal["lidar", "patch", "both", "none"] = "patch"
     start: Annotated[list[float], matches(lambda v: len(v) in (0, 3), "must be [x, y, yaw] (or empty)")] = field(
-        default_factory=list)            # [x, y, yaw]; empty = the world's spawn pose
-    driver: bool = False                 # drive with the data-collection driver (wheel commands ignored)
-    duration_s: NonNegFloat = 0.0        # stop (and exit) after this much sim time; 0 = run until stopped
+        default_factory=list
+    )  # [x, y, yaw]; empty = the world's spawn pose
+    driver: bool = False  # drive with the data-collection driver (wheel commands ignored)
+    duration_s: NonNegFloat = 0.0  # stop (and exit) after this much sim time; 0 = run until stopped
     participants: list[str] = field(default_factory=list)  # lockstep: wait for these before tick 1
     participant_timeout_s: float = 60.0
-    lockstep_timeout_s: float = 10.0     # a participant later than this is reported, then stepped past
-    command_timeout_s: float = 0.5       # no wheel command for this long (sim time) → wheels stop
+    lockstep_timeout_s: float = 10.0  # a participant later than this is reported, then stepped past
+    command_timeout_s: float = 0.5  # no wheel command for this long (sim time) → wheels stop
     truth_map_period_s: float = 5.0
-    hold: bool = False                   # serve trials: step only between `resume` and the mission's end
+    hold: bool = False  # serve trials: step only between `resume` and the mission's end
     reset_world_dirs: list[str] = field(default_factory=list)  # `reset` may also load worlds from these
-    realtime_rate: float = 1.0           # realtime mode: sim seconds per wall second
+    realtime_rate: float = 1.0  # realtime mode: sim seconds per wall second
     gui: bool = False
 
 
@@ -75,13 +76,13 @@ class TrialCounters:
     start_tick: int = 0
     published: dict[str, int] = field(default_factory=dict)  # publisher counts at resume
     end_tick: int | None = None
-    end_ns: int = 0          # sim time of the last step (simulator clock, before the epoch)
-    commands: int = 0        # wheel commands received
-    late_ticks: int = 0      # ticks stepped past a participant that did not answer in time
-    step_s: float = 0.0      # physics and sensors
-    publish_s: float = 0.0   # encoding and publishing the sensors
-    wait_s: float = 0.0      # clock out → every ack in (the coordinator)
-    inputs_s: float = 0.0    # handling what arrived (wheel command, services)
+    end_ns: int = 0  # sim time of the last step (simulator clock, before the epoch)
+    commands: int = 0  # wheel commands received
+    late_ticks: int = 0  # ticks stepped past a participant that did not answer in time
+    step_s: float = 0.0  # physics and sensors
+    publish_s: float = 0.0  # encoding and publishing the sensors
+    wait_s: float = 0.0  # clock out → every ack in (the coordinator)
+    inputs_s: float = 0.0  # handling what arrived (wheel command, services)
     started: float = field(default_factory=time.perf_counter)
     ended: float | None = None
 
@@ -103,8 +104,12 @@ class SimNode(Node):
         in_lockstep = self.lockstep_requested or self.time_source == "sim"
         self.mode = ("lockstep" if in_lockstep else "realtime") if p.mode == "auto" else p.mode
         self.period_ns = int(round(p.control_period_s * 1e9))
-        self.sim = Simulator(p.world, p.vehicle, seed=p.seed,
-                             options=SimOptions(physics_rate_hz=p.physics_rate_hz, perception=p.perception, gui=p.gui))
+        self.sim = Simulator(
+            p.world,
+            p.vehicle,
+            seed=p.seed,
+            options=SimOptions(physics_rate_hz=p.physics_rate_hz, perception=p.perception, gui=p.gui),
+        )
         if p.start:
             self.sim.place(*p.start)
         # added to every stamp: the wall clock's epoch in realtime; in lockstep 0, moved on by each reset
@@ -115,15 +120,18 @@ class SimNode(Node):
         self.tick = 0
         self.late_ticks = 0
         self.driver = self._make_driver() if p.driver else None
-        self.pubs = {name: self.publisher(name) for name in
-                     ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene", "imu", "wheels")}
+        self.pubs = {
+            name: self.publisher(name)
+            for name in ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene", "imu", "wheels")
+        }
         # before the coordinator's ack subscription: a node whose ack reaches us knows this one too
         self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
-        self.coordinator = (LockstepCoordinator(self, p.lockstep_timeout_s, p.control_period_s)
-                            if self.mode == "lockstep" else None)
+        self.coordinator = (
+            LockstepCoordinator(self, p.lockstep_timeout_s, p.control_period_s) if self.mode == "lockstep" else None
+        )
         self.clock_pub = self.coordinator.clock_pub if self.coordinator else self.publisher("clock")
         self.service("reset", self.on_reset)
-        self.last_truth_ns = -10**18
+        self.last_truth_ns = -(10**18)
         # the world it started in too: a reset into it keeps the scene (Simulator.reset)
         self.worlds: dict[tuple[str, int], World] = {(p.world, p.seed): self.sim.world}
         self.hold = p.hold and self.mode == "lockstep"
@@ -137,8 +145,9 @@ class SimNode(Node):
 
     def _make_driver(self) -> DataCollectionDriver:
         c = self.sim.vehicle_config
-        return DataCollectionDriver(self.sim.world.config.areas["train"], c.wheel_radius, c.track_width,
-                                    c.max_wheel_speed, seed=self.p.seed)
+        return DataCollectionDriver(
+            self.sim.world.config.areas["train"], c.wheel_radius, c.track_width, c.max_wheel_speed, seed=self.p.seed
+        )
 
     def now_ns(self) -> int:
         sim = getattr(self, "sim", None)
@@ -160,10 +169,15 @@ class SimNode(Node):
         start = request.get("start")
         # The request comes from the network: a world is a file under configs/worlds/, a pose 3 finite numbers.
         if world is not None and not (isinstance(world, str) and _world_file_ok(world, self.p.reset_world_dirs)):
-            return {"ok": False, "error": f"world: {world!r} must name a YAML file under configs/worlds/ "
-                                          "or reset_world_dirs"}
-        if start and not (isinstance(start, list) and len(start) == 3 and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in start)):
+            return {
+                "ok": False,
+                "error": f"world: {world!r} must name a YAML file under configs/worlds/ or reset_world_dirs",
+            }
+        if start and not (
+            isinstance(start, list)
+            and len(start) == 3
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in start)
+        ):
             return {"ok": False, "error": f"start: expected [x, y, yaw] (finite numbers), got {start!r}"}
         try:
             seed = self.sim.seed if seed is None else int(seed)
@@ -181,10 +195,15 @@ class SimNode(Node):
         self.command, self.command_stamp, self.command_unapplied = (0.0, 0.0), -math.inf, False
         if self.driver is not None:
             self.driver = self._make_driver()
-        self.last_truth_ns = -10**18
+        self.last_truth_ns = -(10**18)
         self.log.info("reset: world %s, seed %d", self.sim.world.config.name, self.sim.seed)
-        return {"ok": True, "world": self.sim.world.config.name, "seed": self.sim.seed, "tick": self.tick,
-                "epoch_ns": self.wall_base_ns}
+        return {
+            "ok": True,
+            "world": self.sim.world.config.name,
+            "seed": self.sim.seed,
+            "tick": self.tick,
+            "epoch_ns": self.wall_base_ns,
+        }
 
     def world_for(self, path: str, seed: int) -> World:
         """The world of (file, seed), built once: a World is fixed by its config and seed (nothing in it
@@ -226,15 +245,23 @@ class SimNode(Node):
         ticks = (t.end_tick if t.end_tick is not None else self.tick) - t.start_tick
         wall = t.wall_s()
         sim_s = ticks * self.p.control_period_s
-        return {"ok": True, "paused": self.paused, "ticks": ticks, "missing": self.missing_participants(),
-                "sim_s": sim_s, "wall_s": wall,
-                "rtf": sim_s / wall if wall > 0 else None, "wheel_commands": t.commands, "late_ticks": t.late_ticks,
-                "published": {k: p.count - t.published.get(k, 0) for k, p in sorted(self.counted.items())},
-                "sim_step_ms": 1e3 * t.step_s / ticks if ticks else None,
-                "sim_publish_ms": 1e3 * t.publish_s / ticks if ticks else None,
-                "sim_wait_ms": 1e3 * t.wait_s / ticks if ticks else None,
-                "sim_inputs_ms": 1e3 * t.inputs_s / ticks if ticks else None,
-                "modules": self.coordinator.breakdown.per_tick_ms() if self.coordinator else {}}
+        return {
+            "ok": True,
+            "paused": self.paused,
+            "ticks": ticks,
+            "missing": self.missing_participants(),
+            "sim_s": sim_s,
+            "wall_s": wall,
+            "rtf": sim_s / wall if wall > 0 else None,
+            "wheel_commands": t.commands,
+            "late_ticks": t.late_ticks,
+            "published": {k: p.count - t.published.get(k, 0) for k, p in sorted(self.counted.items())},
+            "sim_step_ms": 1e3 * t.step_s / ticks if ticks else None,
+            "sim_publish_ms": 1e3 * t.publish_s / ticks if ticks else None,
+            "sim_wait_ms": 1e3 * t.wait_s / ticks if ticks else None,
+            "sim_inputs_ms": 1e3 * t.inputs_s / ticks if ticks else None,
+            "modules": self.coordinator.breakdown.per_tick_ms() if self.coordinator else {},
+        }
 
     # ----- stepping ------------------------------------------------------------------------------
     def current_command(self) -> tuple[float, float]:
@@ -248,42 +275,62 @@ class SimNode(Node):
     def publish_outputs(self, out) -> None:
         base = self.wall_base_ns
         for gt in out.ground_truth:
-            self.pubs["ground_truth"].publish(pose_msg(gt.position[0], gt.position[1], gt.yaw, "world",
-                                                       base + gt.stamp_ns, gt.position[2]), base + gt.stamp_ns)
+            self.pubs["ground_truth"].publish(
+                pose_msg(gt.position[0], gt.position[1], gt.yaw, "world", base + gt.stamp_ns, gt.position[2]),
+                base + gt.stamp_ns,
+            )
         for od in out.odometry:
             self.pubs["odom"].publish(pose_msg(od.x, od.y, od.yaw, "odom", base + od.stamp_ns), base + od.stamp_ns)
-            self.pubs["wheels"].publish(bw.WheelSpeeds(stamp_ns=base + od.stamp_ns,
-                                                       wheel_speeds=[float(w) for w in od.wheel_speeds]),
-                                        base + od.stamp_ns)
+            self.pubs["wheels"].publish(
+                bw.WheelSpeeds(stamp_ns=base + od.stamp_ns, wheel_speeds=[float(w) for w in od.wheel_speeds]),
+                base + od.stamp_ns,
+            )
         for imu in out.imu:
             self.pubs["imu"].publish(imu_msg(imu, base + imu.stamp_ns), base + imu.stamp_ns)
         names = self.sim.world.config.classes
         for s in out.speed_samples:
-            self.pubs["speed"].publish(bw.SpeedSample(
-                stamp_ns=base + s.stamp_ns, commanded_speed=s.commanded_speed, realized_speed=s.realized_speed,
-                terrain_class=s.ground_class, terrain_name=names[s.ground_class] if s.ground_class >= 0 else "unknown",
-                commanded_yaw_rate=s.commanded_yaw_rate, realized_yaw_rate=s.realized_yaw_rate), base + s.stamp_ns)
+            self.pubs["speed"].publish(
+                bw.SpeedSample(
+                    stamp_ns=base + s.stamp_ns,
+                    commanded_speed=s.commanded_speed,
+                    realized_speed=s.realized_speed,
+                    terrain_class=s.ground_class,
+                    terrain_name=names[s.ground_class] if s.ground_class >= 0 else "unknown",
+                    commanded_yaw_rate=s.commanded_yaw_rate,
+                    realized_yaw_rate=s.realized_yaw_rate,
+                ),
+                base + s.stamp_ns,
+            )
         for scan in out.scans:
-            self.pubs[scan.source].publish(labelled_points_to_msg(scan.points_base, scan.labels, "base_link",
-                                                                  base + scan.stamp_ns), base + scan.stamp_ns)
+            self.pubs[scan.source].publish(
+                labelled_points_to_msg(scan.points_base, scan.labels, "base_link", base + scan.stamp_ns),
+                base + scan.stamp_ns,
+            )
         if out.ground_truth and out.odometry:
             gt, od = out.ground_truth[-1], out.odometry[-1]
-            self.pubs["tf"].publish(tf_tree((gt.position[0], gt.position[1], gt.yaw), (od.x, od.y, od.yaw),
-                                            base + od.stamp_ns), base + od.stamp_ns)
+            self.pubs["tf"].publish(
+                tf_tree((gt.position[0], gt.position[1], gt.yaw), (od.x, od.y, od.yaw), base + od.stamp_ns),
+                base + od.stamp_ns,
+            )
         if self.sim.time_ns - self.last_truth_ns >= self.p.truth_map_period_s * 1e9:
             self.last_truth_ns = self.sim.time_ns
             self.publish_world(base + self.sim.time_ns)
 
     def publish_world(self, stamp: int) -> None:
         grid = self.sim.world.semantic_grid()
-        self.pubs["truth_map"].publish(label_grid_to_msg(grid.labels, grid.origin, grid.resolution, "world", stamp),
-                                       stamp)
+        self.pubs["truth_map"].publish(
+            label_grid_to_msg(grid.labels, grid.origin, grid.resolution, "world", stamp), stamp
+        )
         bushes = self.sim.world.bushes
         rigid = bushes.rigid.astype(bool)
-        update = discs_update("bushes_soft", "world", bushes.position[~rigid], bushes.radius[~rigid], stamp,
-                              (0.2, 0.7, 0.2, 0.6), 1.0)
-        update.entities.extend(discs_update("bushes_rigid", "world", bushes.position[rigid], bushes.radius[rigid],
-                                            stamp, (0.8, 0.2, 0.1, 0.8), 1.2).entities)
+        update = discs_update(
+            "bushes_soft", "world", bushes.position[~rigid], bushes.radius[~rigid], stamp, (0.2, 0.7, 0.2, 0.6), 1.0
+        )
+        update.entities.extend(
+            discs_update(
+                "bushes_rigid", "world", bushes.position[rigid], bushes.radius[rigid], stamp, (0.8, 0.2, 0.1, 0.8), 1.2
+            ).entities
+        )
         self.pubs["scene"].publish(update, stamp)
 
     def step_once(self) -> None:
@@ -307,16 +354,25 @@ class SimNode(Node):
             self.trial.late_ticks += bool(late)
             self.trial.wait_s += time.perf_counter() - t2
         else:
-            self.clock_pub.publish(bw.Clock(stamp_ns=stamp, tick=self.tick, period_s=self.p.control_period_s,
-                                            lockstep=False, published=self.published_seqs()), stamp)
+            self.clock_pub.publish(
+                bw.Clock(
+                    stamp_ns=stamp,
+                    tick=self.tick,
+                    period_s=self.p.control_period_s,
+                    lockstep=False,
+                    published=self.published_seqs(),
+                ),
+                stamp,
+            )
 
     def run(self, duration_s: float | None = None) -> None:
         """The simulator's own loop: step, publish, wait (lockstep) or pace (realtime), handle inputs."""
         if self.coordinator is not None and self.p.participants:
             missing = self.coordinator.wait_for_participants(self.p.participants, self.p.participant_timeout_s)
             if missing:
-                self.log.warning("lockstep: starting without %s (not alive after %.0f s)", missing,
-                                 self.p.participant_timeout_s)
+                self.log.warning(
+                    "lockstep: starting without %s (not alive after %.0f s)", missing, self.p.participant_timeout_s
+                )
 
         if not self.hold:
             self.publish_outputs(self.sim.observe())  # (held: on resume)
@@ -345,9 +401,12 @@ class SimNode(Node):
 def imu_msg(sample, stamp_ns: int) -> bw.Imu:
     """sim.readings.ImuSample → bushwhack.Imu (base_link)."""
     a, w = sample.linear_acceleration, sample.angular_velocity
-    return bw.Imu(stamp_ns=stamp_ns, frame_id="base_link",
-                  linear_acceleration=bw.Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
-                  angular_velocity=bw.Vector3(x=float(w[0]), y=float(w[1]), z=float(w[2])))
+    return bw.Imu(
+        stamp_ns=stamp_ns,
+        frame_id="base_link",
+        linear_acceleration=bw.Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
+        angular_velocity=bw.Vector3(x=float(w[0]), y=float(w[1]), z=float(w[2])),
+    )
 
 
 def _world_file_ok(world: str, extra_dirs: list[str]) -> bool:
@@ -366,4 +425,3 @@ if __name__ == "__main__":
     for arg in sys.argv[1:]:
         argv += ["--set", "gui=true"] if arg == "--gui" else [arg]
     sys.exit(node_main(SimNode, argv))
-

@@ -17,8 +17,12 @@ Controller = Callable[[Simulator, StepOutput | None], tuple[float, float] | None
 class RealtimePacer:
     """Sleeps so that sim time advances at `rate` x the wall clock (rate 1.0 = real time)."""
 
-    def __init__(self, rate: float = 1.0, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        rate: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         if not rate > 0:
             raise ValueError(f"rate must be > 0, got {rate}")
         self.rate, self.clock, self.sleep = rate, clock, sleep
@@ -40,8 +44,14 @@ class RealtimePacer:
             self.late = now - due
 
 
-def run(sim: Simulator, duration: float, period: float = 0.05, controller: Controller | None = None,
-        realtime: bool = False, rate: float = 1.0) -> Iterator[StepOutput]:
+def run(
+    sim: Simulator,
+    duration: float,
+    period: float = 0.05,
+    controller: Controller | None = None,
+    realtime: bool = False,
+    rate: float = 1.0,
+) -> Iterator[StepOutput]:
     """Step `sim` for `duration` s in ticks of `period`; `controller(sim, last_output)` may return a new
     (left, right) command each tick. Free-run by default, paced to the wall clock with `realtime`."""
     pacer = RealtimePacer(rate) if realtime else None

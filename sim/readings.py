@@ -17,13 +17,13 @@ class GroundTruth:
     """True base pose and body velocity (world frame)."""
 
     stamp_ns: int
-    position: np.ndarray        # (3,) x, y, z of the base_link origin (m)
-    orientation: np.ndarray     # (4,) quaternion x, y, z, w
-    yaw: float                  # rad
-    forward_speed: float        # m/s along base_link x (signed)
-    lateral_speed: float        # m/s along base_link y
-    yaw_rate: float             # rad/s about base_link z
-    linear_velocity: np.ndarray   # (3,) world frame (m/s)
+    position: np.ndarray  # (3,) x, y, z of the base_link origin (m)
+    orientation: np.ndarray  # (4,) quaternion x, y, z, w
+    yaw: float  # rad
+    forward_speed: float  # m/s along base_link x (signed)
+    lateral_speed: float  # m/s along base_link y
+    yaw_rate: float  # rad/s about base_link z
+    linear_velocity: np.ndarray  # (3,) world frame (m/s)
     angular_velocity: np.ndarray  # (3,) world frame (rad/s)
 
 
@@ -35,9 +35,9 @@ class Odometry:
     x: float
     y: float
     yaw: float
-    forward_speed: float            # m/s, wheel_radius * mean measured wheel speed
-    yaw_rate: float                 # rad/s, gyro (true body yaw rate + bias + noise)
-    wheel_speeds: np.ndarray        # (4,) measured rad/s: front_left, rear_left, front_right, rear_right
+    forward_speed: float  # m/s, wheel_radius * mean measured wheel speed
+    yaw_rate: float  # rad/s, gyro (true body yaw rate + bias + noise)
+    wheel_speeds: np.ndarray  # (4,) measured rad/s: front_left, rear_left, front_right, rear_right
     frame: str = "odom"
 
     @property
@@ -52,7 +52,7 @@ class ImuSample:
 
     stamp_ns: int
     linear_acceleration: np.ndarray  # (3,) m/s², bias and noise included
-    angular_velocity: np.ndarray     # (3,) rad/s, bias and noise included
+    angular_velocity: np.ndarray  # (3,) rad/s, bias and noise included
 
 
 @dataclass(frozen=True)
@@ -66,10 +66,10 @@ class SemanticScan:
 
     stamp_ns: int
     source: str
-    points_world: np.ndarray   # (N, 3) float64, m
-    points_base: np.ndarray    # (N, 3) float64, m
-    labels: np.ndarray         # (N,) int8
-    bush_index: np.ndarray     # (N,) int32
+    points_world: np.ndarray  # (N, 3) float64, m
+    points_base: np.ndarray  # (N, 3) float64, m
+    labels: np.ndarray  # (N,) int8
+    bush_index: np.ndarray  # (N,) int32
     sensor_origin: np.ndarray  # (3,) sensor origin in base_link (m)
 
     def __len__(self) -> int:
@@ -81,11 +81,11 @@ class SpeedSample:
     """One training tuple for the speed model, plus context."""
 
     stamp_ns: int
-    commanded_speed: float      # m/s, wheel_radius * (left + right) / 2 of the (sanitised) command
-    realized_speed: float       # m/s, true forward speed
-    ground_class: int           # class under the robot (base_link origin), -1 outside the world
-    commanded_yaw_rate: float   # rad/s, wheel_radius * (right - left) / track_width
-    realized_yaw_rate: float    # rad/s, true
+    commanded_speed: float  # m/s, wheel_radius * (left + right) / 2 of the (sanitised) command
+    realized_speed: float  # m/s, true forward speed
+    ground_class: int  # class under the robot (base_link origin), -1 outside the world
+    commanded_yaw_rate: float  # rad/s, wheel_radius * (right - left) / track_width
+    realized_yaw_rate: float  # rad/s, true
     command: tuple[float, float]  # (left, right) rad/s
 
 

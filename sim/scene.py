@@ -31,7 +31,7 @@ class SceneBodies:
     """Body ids of the built scene and a lookup from pybullet body id to bush index (-1: not a bush)."""
 
     terrain_id: int
-    bush_ids: np.ndarray      # (N,) body id of each bush (-1: not built, see build_scene)
+    bush_ids: np.ndarray  # (N,) body id of each bush (-1: not built, see build_scene)
     body_to_bush: np.ndarray  # (max_id + 1,) bush index per body id, -1 otherwise
 
 
@@ -40,14 +40,18 @@ def build_terrain(client: int, world: World, gui: bool = False) -> int:
     h = world.heights
     ny, nx = h.shape
     res = world.height_resolution
-    shape = p.createCollisionShape(p.GEOM_HEIGHTFIELD, meshScale=[res, res, 1.0],
-                                   heightfieldData=h.ravel().tolist(), numHeightfieldRows=nx,
-                                   numHeightfieldColumns=ny, physicsClientId=client)
+    shape = p.createCollisionShape(
+        p.GEOM_HEIGHTFIELD,
+        meshScale=[res, res, 1.0],
+        heightfieldData=h.ravel().tolist(),
+        numHeightfieldRows=nx,
+        numHeightfieldColumns=ny,
+        physicsClientId=client,
+    )
     # Bullet centres the heightfield's bounding box on the body origin.
     centre = [(nx - 1) * res / 2.0, (ny - 1) * res / 2.0, (float(h.min()) + float(h.max())) / 2.0]
     body = p.createMultiBody(0, shape, -1, centre, physicsClientId=client)
-    p.changeDynamics(body, -1, lateralFriction=world.config.terrain.friction, restitution=0.0,
-                     physicsClientId=client)
+    p.changeDynamics(body, -1, lateralFriction=world.config.terrain.friction, restitution=0.0, physicsClientId=client)
     p.setCollisionFilterGroupMask(body, -1, TERRAIN, RAY | ROBOT, physicsClientId=client)
     if gui:
         p.changeVisualShape(body, -1, rgbaColor=[0.6, 0.5, 0.35, 1.0], physicsClientId=client)
@@ -64,8 +68,9 @@ def build_terrain_mesh(client: int, world: World) -> int:
     vertices = np.stack([gx.ravel(), gy.ravel(), h.ravel()], axis=1)
     i = (np.arange(ny - 1)[:, None] * nx + np.arange(nx - 1)[None, :]).ravel()
     triangles = np.concatenate([np.stack([i, i + 1, i + nx], 1), np.stack([i + 1, i + nx + 1, i + nx], 1)])
-    shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices.tolist(), indices=triangles.ravel().tolist(),
-                                   physicsClientId=client)
+    shape = p.createCollisionShape(
+        p.GEOM_MESH, vertices=vertices.tolist(), indices=triangles.ravel().tolist(), physicsClientId=client
+    )
     body = p.createMultiBody(0, shape, -1, [0.0, 0.0, 0.0], physicsClientId=client)
     p.setCollisionFilterGroupMask(body, -1, TERRAIN, RAY | ROBOT, physicsClientId=client)
     return body
@@ -87,12 +92,17 @@ def build_bushes(client: int, world: World, gui: bool = False, soft: bool = True
             shapes[key] = shape
         visual = -1
         if gui:
-            visual = p.createVisualShape(p.GEOM_CYLINDER, radius=key[0], length=key[1],
-                                         rgbaColor=RIGID_COLOUR if b.rigid[i] else SOFT_COLOUR,
-                                         physicsClientId=client)
+            visual = p.createVisualShape(
+                p.GEOM_CYLINDER,
+                radius=key[0],
+                length=key[1],
+                rgbaColor=RIGID_COLOUR if b.rigid[i] else SOFT_COLOUR,
+                physicsClientId=client,
+            )
         z = float(b.bottom_z[i]) + key[1] / 2.0
-        body = p.createMultiBody(0, shape, visual, [float(b.position[i, 0]), float(b.position[i, 1]), z],
-                                 physicsClientId=client)
+        body = p.createMultiBody(
+            0, shape, visual, [float(b.position[i, 0]), float(b.position[i, 1]), z], physicsClientId=client
+        )
         if b.rigid[i]:
             p.changeDynamics(body, -1, lateralFriction=BUSH_FRICTION, physicsClientId=client)
         # filters after changeDynamics (which may reset them)

@@ -22,11 +22,13 @@ MAX_RAYS_PER_BATCH = 16384  # pybullet's limit per rayTestBatch call
 def rotation_matrix(q: np.ndarray | tuple[float, ...]) -> np.ndarray:
     """3x3 rotation matrix of a quaternion (x, y, z, w)."""
     x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def yaw_of(q: np.ndarray | tuple[float, ...]) -> float:
@@ -47,8 +49,7 @@ class WheelOdometry:
     pose drift, as on the real robot.
     """
 
-    def __init__(self, wheel_radius: float, rng: np.random.Generator, noise_std: float, bias_std: float,
-                 dt: float):
+    def __init__(self, wheel_radius: float, rng: np.random.Generator, noise_std: float, bias_std: float, dt: float):
         self.wheel_radius, self.dt = wheel_radius, dt
         self.rng, self.noise_std = rng, noise_std
         self.bias = float(rng.normal(0.0, bias_std)) if bias_std > 0 else 0.0
@@ -91,8 +92,15 @@ def lidar_directions(cfg: LidarConfig) -> np.ndarray:
     return d.reshape(-1, 3)
 
 
-def ray_cylinder_hits(origin: np.ndarray, directions: np.ndarray, max_range: float, centres: np.ndarray,
-                      radii: np.ndarray, bottoms: np.ndarray, tops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def ray_cylinder_hits(
+    origin: np.ndarray,
+    directions: np.ndarray,
+    max_range: float,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    bottoms: np.ndarray,
+    tops: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """First hit of each ray with a set of vertical cylinders (side or top cap), vectorised.
 
     Rays start at `origin` (3,) along unit `directions` (N, 3). Only (ray, cylinder) pairs whose
@@ -161,8 +169,7 @@ class SemanticLidar:
     backend `bullet`: one rayTestBatch against the full physics scene (same result, slow; validation).
     """
 
-    def __init__(self, client: int, cfg: LidarConfig, world: World, scene: SceneBodies,
-                 ray_client: int | None = None):
+    def __init__(self, client: int, cfg: LidarConfig, world: World, scene: SceneBodies, ray_client: int | None = None):
         self.client, self.cfg, self.world, self.scene = client, cfg, world, scene
         self.ray_client = client if ray_client is None else ray_client
         self.directions = lidar_directions(cfg)
@@ -174,19 +181,27 @@ class SemanticLidar:
     def ray_count(self) -> int:
         return int(self.directions.shape[0])
 
-    def _bullet_rays(self, client: int, origin: np.ndarray, dirs: np.ndarray, mask: int
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _bullet_rays(
+        self, client: int, origin: np.ndarray, dirs: np.ndarray, mask: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         to = origin + dirs * self.cfg.max_range
         frm = np.broadcast_to(origin, to.shape)
         results: list = []
         for start in range(0, to.shape[0], MAX_RAYS_PER_BATCH):
             stop = start + MAX_RAYS_PER_BATCH
-            results += p.rayTestBatch(frm[start:stop].tolist(), to[start:stop].tolist(),
-                                      numThreads=self.cfg.threads, collisionFilterMask=mask,
-                                      physicsClientId=client)
+            results += p.rayTestBatch(
+                frm[start:stop].tolist(),
+                to[start:stop].tolist(),
+                numThreads=self.cfg.threads,
+                collisionFilterMask=mask,
+                physicsClientId=client,
+            )
         ids, _links, fractions, positions, _normals = zip(*results)
-        return (np.asarray(ids, dtype=np.int64), np.asarray(fractions, dtype=float) * self.cfg.max_range,
-                np.asarray(positions, dtype=float).reshape(-1, 3))
+        return (
+            np.asarray(ids, dtype=np.int64),
+            np.asarray(fractions, dtype=float) * self.cfg.max_range,
+            np.asarray(positions, dtype=float).reshape(-1, 3),
+        )
 
     def scan(self, stamp_ns: int, base_position: np.ndarray, base_orientation: np.ndarray) -> SemanticScan:
         """Cast all rays from the sensor at the given true base pose."""
@@ -206,18 +221,21 @@ class SemanticLidar:
             use_bush = bush_dist < ground_dist
             dist = np.minimum(bush_dist, ground_dist)
             hit = np.isfinite(dist)
-            pts = np.where(use_bush[:, None], origin + dirs * np.where(use_bush, bush_dist, 0.0)[:, None],
-                           ground_pts)[hit]
+            pts = np.where(use_bush[:, None], origin + dirs * np.where(use_bush, bush_dist, 0.0)[:, None], ground_pts)[
+                hit
+            ]
             bush = np.where(use_bush, bush_idx, -1)[hit]
         labels = self.world.class_at(pts[:, :2])
         labels[bush >= 0] = self.world.bushes.label
         base_pts = (pts - base_position) @ rot
-        return SemanticScan(stamp_ns, "lidar", pts, base_pts, labels.astype(np.int8), bush.astype(np.int32),
-                            self.mount.copy())
+        return SemanticScan(
+            stamp_ns, "lidar", pts, base_pts, labels.astype(np.int8), bush.astype(np.int32), self.mount.copy()
+        )
 
 
-def semantic_patch(world: World, cfg: PatchConfig, stamp_ns: int, base_position: np.ndarray,
-                   base_orientation: np.ndarray) -> SemanticScan:
+def semantic_patch(
+    world: World, cfg: PatchConfig, stamp_ns: int, base_position: np.ndarray, base_orientation: np.ndarray
+) -> SemanticScan:
     """Ground-truth classes of the cells of a world-aligned square window around the robot.
 
     One point per cell centre (on the terrain surface); cells outside the world are left out.
@@ -236,5 +254,6 @@ def semantic_patch(world: World, cfg: PatchConfig, stamp_ns: int, base_position:
     pts = np.concatenate([xy, world.height_at(xy)[:, None]], axis=1)
     rot = rotation_matrix(base_orientation)
     base_pts = (pts - base_position) @ rot
-    return SemanticScan(stamp_ns, "patch", pts, base_pts, labels, np.full(labels.shape, -1, dtype=np.int32),
-                        np.zeros(3))
+    return SemanticScan(
+        stamp_ns, "patch", pts, base_pts, labels, np.full(labels.shape, -1, dtype=np.int32), np.zeros(3)
+    )

@@ -38,15 +38,24 @@ def _period_ns(rate_hz: float) -> int:
 class Simulator:
     """Off-road skid-steer simulator (pybullet DIRECT by default; `gui=True` opens a window)."""
 
-    def __init__(self, world: str | Path | WorldConfig | World = "worlds/default.yaml",
-                 vehicle: str | Path | VehicleConfig = "vehicle/warthog.yaml", seed: int = 0,
-                 options: SimOptions | None = None, gui: bool | None = None,
-                 perception: str | None = None):
+    def __init__(
+        self,
+        world: str | Path | WorldConfig | World = "worlds/default.yaml",
+        vehicle: str | Path | VehicleConfig = "vehicle/warthog.yaml",
+        seed: int = 0,
+        options: SimOptions | None = None,
+        gui: bool | None = None,
+        perception: str | None = None,
+    ):
         self.options = options or SimOptions()
         if gui is not None or perception is not None:
             from sim.config import replace
-            self.options = replace(self.options, **({"gui": gui} if gui is not None else {}),
-                                   **({"perception": perception} if perception is not None else {}))
+
+            self.options = replace(
+                self.options,
+                **({"gui": gui} if gui is not None else {}),
+                **({"perception": perception} if perception is not None else {}),
+            )
         self.vehicle_config = vehicle if isinstance(vehicle, VehicleConfig) else load_vehicle_config(vehicle)
         self.dt_ns = _period_ns(self.options.physics_rate_hz)
         self.dt = self.dt_ns * 1e-9
@@ -59,8 +68,12 @@ class Simulator:
 
     # ------------------------------------------------------------------ lifecycle
 
-    def reset(self, world: str | Path | WorldConfig | World | None = None, seed: int | None = None,
-              pose: tuple[float, float, float] | None = None) -> StepOutput:
+    def reset(
+        self,
+        world: str | Path | WorldConfig | World | None = None,
+        seed: int | None = None,
+        pose: tuple[float, float, float] | None = None,
+    ) -> StepOutput:
         """Start over in a (new) world and/or seed; time restarts at 0. Returns the t=0 samples. The same
         World object again (the sim node caches them) keeps terrain and bushes and makes only the vehicle anew.
 
@@ -89,21 +102,27 @@ class Simulator:
         seq = np.random.SeedSequence([self.seed, 0x51A])
         sensor_rng = np.random.default_rng(seq)
         s = self.vehicle_config.sensors
-        self.odometry_model = WheelOdometry(self.vehicle_config.wheel_radius, sensor_rng, s.gyro_noise_std,
-                                            s.gyro_bias_std, self.dt)
+        self.odometry_model = WheelOdometry(
+            self.vehicle_config.wheel_radius, sensor_rng, s.gyro_noise_std, s.gyro_bias_std, self.dt
+        )
         self.imu = Imu(s.imu, np.random.default_rng(np.random.SeedSequence([self.seed, 0x1A0])))  # own stream
         ray_client = self.ray_client if s.lidar.backend == "fast" else cid
         self.lidar = SemanticLidar(cid, s.lidar, world, self.scene, ray_client=ray_client)
         perception = self.options.perception
-        self._scan_sources = {"lidar": ("lidar",), "patch": ("patch",), "both": ("lidar", "patch"),
-                              "none": ()}[perception]
+        self._scan_sources = {"lidar": ("lidar",), "patch": ("patch",), "both": ("lidar", "patch"), "none": ()}[
+            perception
+        ]
         self._bush_xy = world.bushes.position
         soft = ~world.bushes.rigid
         self._soft_index = np.flatnonzero(soft)
         c = self.vehicle_config
         self._foot = (max(c.chassis_size[0] / 2, c.wheelbase / 2 + c.wheel_radius), c.track_width / 2 + 0.15)
-        self._reach = math.hypot(*self._foot) + (float(world.bushes.radius.max()) if len(world.bushes) else 0.0) \
-            + c.max_speed * CANDIDATE_REFRESH + 1.0
+        self._reach = (
+            math.hypot(*self._foot)
+            + (float(world.bushes.radius.max()) if len(world.bushes) else 0.0)
+            + c.max_speed * CANDIDATE_REFRESH
+            + 1.0
+        )
         self._engage = world.config.bushes.engage_depth
         self.time_ns = 0
         self._steps = 0
@@ -119,13 +138,19 @@ class Simulator:
         p.setGravity(0, 0, -9.81, physicsClientId=cid)
         # Pyramid friction: with the implicit cone, Bullet's multibody contacts gave a heading-dependent
         # (4-fold, world-aligned) turning resistance; the pyramid behaves the same at every heading.
-        p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSubSteps=0,
-                                    numSolverIterations=self.options.solver_iterations,
-                                    deterministicOverlappingPairs=1, enableConeFriction=0, physicsClientId=cid)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt,
+            numSubSteps=0,
+            numSolverIterations=self.options.solver_iterations,
+            deterministicOverlappingPairs=1,
+            enableConeFriction=0,
+            physicsClientId=cid,
+        )
         # soft bushes as bodies only where something looks at them: the window, Bullet's own lidar rays
         s = self.vehicle_config.sensors
-        self.scene = build_scene(cid, world, self.options.gui,
-                                 soft_bodies=self.options.gui or s.lidar.backend == "bullet")
+        self.scene = build_scene(
+            cid, world, self.options.gui, soft_bodies=self.options.gui or s.lidar.backend == "bullet"
+        )
         self.vehicle = SkidSteerVehicle(cid, self.vehicle_config, self.options.gui)
         if self.options.gui:
             p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1, physicsClientId=cid)
@@ -192,17 +217,23 @@ class Simulator:
         self.imu.restart(self.time_ns, np.asarray(p.getBaseVelocity(self.vehicle.body, physicsClientId=self.client)[0]))
         self._refresh_candidates(pos)
         s = self.vehicle_config.sensors
-        self._period = {"gt": _period_ns(s.ground_truth_rate_hz), "odom": _period_ns(s.odometry_rate_hz),
-                        "speed": _period_ns(s.speed_label_rate_hz), "lidar": _period_ns(s.lidar.rate_hz),
-                        "patch": _period_ns(s.patch.rate_hz), "imu": _period_ns(s.imu.rate_hz)}
+        self._period = {
+            "gt": _period_ns(s.ground_truth_rate_hz),
+            "odom": _period_ns(s.odometry_rate_hz),
+            "speed": _period_ns(s.speed_label_rate_hz),
+            "lidar": _period_ns(s.lidar.rate_hz),
+            "patch": _period_ns(s.patch.rate_hz),
+            "imu": _period_ns(s.imu.rate_hz),
+        }
         self._schedule_after(self.time_ns)
 
     def _schedule_after(self, t_ns: int) -> None:
         """Next sample of every sensor: the first multiple of its period after t_ns (aligned stamps)."""
         self._next = {key: (t_ns // period + 1) * period for key, period in self._period.items()}
 
-    def step(self, duration: float | None = None, command: tuple[float, float] | None = None,
-             steps: int | None = None) -> StepOutput:
+    def step(
+        self, duration: float | None = None, command: tuple[float, float] | None = None, steps: int | None = None
+    ) -> StepOutput:
         """Advance by `duration` seconds (a whole number of physics steps) or `steps` physics steps,
         optionally setting a new wheel command first. Returns the sensor samples due on the way."""
         if command is not None:
@@ -272,11 +303,9 @@ class Simulator:
         if c1 > 0.0 or c2 > 0.0:
             speed = math.hypot(lin[0], lin[1])
             k = c1 + c2 * speed
-            p.applyExternalForce(body, -1, [-k * lin[0], -k * lin[1], 0.0], pos, p.WORLD_FRAME,
-                                 physicsClientId=cid)
+            p.applyExternalForce(body, -1, [-k * lin[0], -k * lin[1], 0.0], pos, p.WORLD_FRAME, physicsClientId=cid)
             arm = self.vehicle_config.yaw_drag_arm
-            p.applyExternalTorque(body, -1, [0.0, 0.0, -c1 * arm * arm * ang[2]], p.WORLD_FRAME,
-                                  physicsClientId=cid)
+            p.applyExternalTorque(body, -1, [0.0, 0.0, -c1 * arm * arm * ang[2]], p.WORLD_FRAME, physicsClientId=cid)
         p.stepSimulation(physicsClientId=cid)
         self.time_ns += self.dt_ns
 
@@ -310,8 +339,9 @@ class Simulator:
 
     def observe(self) -> StepOutput:
         """Sample every sensor now (used at reset for the t=0 messages)."""
-        out = StepOutput(self.time_ns, [self.ground_truth()], [self.odometry()], [], [self.speed_sample()],
-                         [self.imu_sample()])
+        out = StepOutput(
+            self.time_ns, [self.ground_truth()], [self.odometry()], [], [self.speed_sample()], [self.imu_sample()]
+        )
         for source in self._scan_sources:
             out.scans.append(self.lidar_scan() if source == "lidar" else self.patch_scan())
         self._schedule_after(self.time_ns)
@@ -323,18 +353,28 @@ class Simulator:
         pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
         lin, ang = p.getBaseVelocity(body, physicsClientId=cid)
         from sim.sensors import rotation_matrix
+
         rot = rotation_matrix(orn)
         v_body = rot.T @ np.asarray(lin)
         w_body = rot.T @ np.asarray(ang)
-        return GroundTruth(self.time_ns, np.asarray(pos, dtype=float), np.asarray(orn, dtype=float), yaw_of(orn),
-                           float(v_body[0]), float(v_body[1]), float(w_body[2]), np.asarray(lin, dtype=float),
-                           np.asarray(ang, dtype=float))
+        return GroundTruth(
+            self.time_ns,
+            np.asarray(pos, dtype=float),
+            np.asarray(orn, dtype=float),
+            yaw_of(orn),
+            float(v_body[0]),
+            float(v_body[1]),
+            float(w_body[2]),
+            np.asarray(lin, dtype=float),
+            np.asarray(ang, dtype=float),
+        )
 
     def odometry(self) -> Odometry:
         """The wheel-odometry + gyro pose estimate now (odom frame)."""
         o = self.odometry_model
-        return Odometry(self.time_ns, o.x, o.y, o.yaw, o.forward_speed, o.yaw_rate,
-                        np.asarray(o.wheel_speeds, dtype=float))
+        return Odometry(
+            self.time_ns, o.x, o.y, o.yaw, o.forward_speed, o.yaw_rate, np.asarray(o.wheel_speeds, dtype=float)
+        )
 
     def imu_sample(self) -> ImuSample:
         """An IMU reading now (sim/imu.py: mean acceleration since the last reading, rate now)."""
@@ -350,8 +390,15 @@ class Simulator:
         left, right = self.vehicle.command
         r, track = self.vehicle_config.wheel_radius, self.vehicle_config.track_width
         label = self._class_under(float(gt.position[0]), float(gt.position[1]))
-        return SpeedSample(self.time_ns, r * (left + right) / 2.0, gt.forward_speed, label,
-                           r * (right - left) / track, gt.yaw_rate, (left, right))
+        return SpeedSample(
+            self.time_ns,
+            r * (left + right) / 2.0,
+            gt.forward_speed,
+            label,
+            r * (right - left) / track,
+            gt.yaw_rate,
+            (left, right),
+        )
 
     def lidar_scan(self) -> SemanticScan:
         """A semantic lidar scan now (whatever the perception option)."""
@@ -361,5 +408,10 @@ class Simulator:
     def patch_scan(self) -> SemanticScan:
         """A semantic patch now (whatever the perception option)."""
         pos, orn = p.getBasePositionAndOrientation(self.vehicle.body, physicsClientId=self.client)
-        return semantic_patch(self.world, self.vehicle_config.sensors.patch, self.time_ns,
-                              np.asarray(pos, dtype=float), np.asarray(orn, dtype=float))
+        return semantic_patch(
+            self.world,
+            self.vehicle_config.sensors.patch,
+            self.time_ns,
+            np.asarray(pos, dtype=float),
+            np.asarray(orn, dtype=float),
+        )

@@ -20,11 +20,11 @@ class BushTrial:
 
     bush: int
     rigid: bool
-    commanded_speed: float   # m/s
-    contact_speed: float     # m/s, mean true forward speed while the footprint touches the bush
-    contact_time: float      # s spent touching the bush
-    odometry_drift: float    # m, |odometry xy - true xy| at the end
-    true_distance: float     # m travelled (true) over the trial
+    commanded_speed: float  # m/s
+    contact_speed: float  # m/s, mean true forward speed while the footprint touches the bush
+    contact_time: float  # s spent touching the bush
+    odometry_drift: float  # m, |odometry xy - true xy| at the end
+    true_distance: float  # m travelled (true) over the trial
     odometry_distance: float  # m travelled according to the wheel odometry
 
 
@@ -52,8 +52,9 @@ def _footprint_gap(sim: Simulator, position: np.ndarray, yaw: float, centre: np.
     return math.hypot(max(lx, 0.0), max(ly, 0.0)) - radius
 
 
-def bush_trial(sim: Simulator, bush: int, speed: float = 3.0, approach: float = 4.0, duration: float = 4.0,
-               settle: float = 0.3) -> BushTrial:
+def bush_trial(
+    sim: Simulator, bush: int, speed: float = 3.0, approach: float = 4.0, duration: float = 4.0, settle: float = 0.3
+) -> BushTrial:
     """Start `approach` m (footprint edge to bush edge) west of bush `bush`, drive east at `speed` m/s.
 
     contact_speed averages the true forward speed over contact samples taken at least `settle` s
@@ -75,26 +76,34 @@ def bush_trial(sim: Simulator, bush: int, speed: float = 3.0, approach: float = 
                 first = t
             if settle <= t - first <= settle + 1.5:
                 speeds.append(gt.forward_speed)
-    contact_time = sum(1 for gt in out.ground_truth
-                       if _footprint_gap(sim, gt.position, gt.yaw, centre, float(b.radius[bush])) < 0.05)
+    contact_time = sum(
+        1 for gt in out.ground_truth if _footprint_gap(sim, gt.position, gt.yaw, centre, float(b.radius[bush])) < 0.05
+    )
     contact_time /= sim.vehicle_config.sensors.ground_truth_rate_hz
     gt, od = out.ground_truth[-1], out.odometry[-1]
     true_distance = float(gt.position[0] - start_x)
-    return BushTrial(bush, bool(b.rigid[bush]), speed, float(np.mean(speeds)) if speeds else float("nan"),
-                     contact_time, float(math.hypot(od.x - gt.position[0], od.y - gt.position[1])),
-                     true_distance, float(od.x - start_x))
+    return BushTrial(
+        bush,
+        bool(b.rigid[bush]),
+        speed,
+        float(np.mean(speeds)) if speeds else float("nan"),
+        contact_time,
+        float(math.hypot(od.x - gt.position[0], od.y - gt.position[1])),
+        true_distance,
+        float(od.x - start_x),
+    )
 
 
-def straight_run(sim: Simulator, x: float, y: float, yaw: float, wheel_speed: float,
-                 duration: float) -> np.ndarray:
+def straight_run(sim: Simulator, x: float, y: float, yaw: float, wheel_speed: float, duration: float) -> np.ndarray:
     """Drive straight from (x, y, yaw); returns the true forward speeds (ground-truth rate)."""
     sim.place(x, y, yaw)
     out = sim.step(duration, command=(wheel_speed, wheel_speed))
     return np.array([g.forward_speed for g in out.ground_truth])
 
 
-def turn_in_place(sim: Simulator, x: float, y: float, wheel_speed: float, duration: float = 4.0,
-                  skip: float = 1.5) -> float:
+def turn_in_place(
+    sim: Simulator, x: float, y: float, wheel_speed: float, duration: float = 4.0, skip: float = 1.5
+) -> float:
     """Spin in place (left -w, right +w); returns achieved / commanded yaw rate after `skip` s."""
     sim.place(x, y, 0.0)
     out = sim.step(duration, command=(-wheel_speed, wheel_speed))

@@ -29,8 +29,7 @@ class RateLimitedWarning:
     """Emit a logging warning at most once per `interval` seconds of `clock` (wall clock by default),
     counting the rest."""
 
-    def __init__(self, logger: logging.Logger, interval: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(self, logger: logging.Logger, interval: float = 1.0, clock: Callable[[], float] = time.monotonic):
         self.logger, self.interval, self.clock = logger, interval, clock
         self._last = -math.inf
         self.suppressed = 0
@@ -76,45 +75,72 @@ class SkidSteerVehicle:
         c = config
         r = c.wheel_radius
         half = [s / 2.0 for s in c.chassis_size]
-        chassis = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, collisionFramePosition=[0, 0, c.chassis_z],
-                                         physicsClientId=client)
+        chassis = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=half, collisionFramePosition=[0, 0, c.chassis_z], physicsClientId=client
+        )
         wheel = p.createCollisionShape(p.GEOM_SPHERE, radius=r, physicsClientId=client)
         chassis_vis = wheel_vis = -1
         if gui:
-            chassis_vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, visualFramePosition=[0, 0, c.chassis_z],
-                                              rgbaColor=[0.9, 0.75, 0.1, 1], physicsClientId=client)
-            wheel_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=0.25,
-                                            visualFrameOrientation=p.getQuaternionFromEuler([math.pi / 2, 0, 0]),
-                                            rgbaColor=[0.1, 0.1, 0.1, 1], physicsClientId=client)
+            chassis_vis = p.createVisualShape(
+                p.GEOM_BOX,
+                halfExtents=half,
+                visualFramePosition=[0, 0, c.chassis_z],
+                rgbaColor=[0.9, 0.75, 0.1, 1],
+                physicsClientId=client,
+            )
+            wheel_vis = p.createVisualShape(
+                p.GEOM_CYLINDER,
+                radius=r,
+                length=0.25,
+                visualFrameOrientation=p.getQuaternionFromEuler([math.pi / 2, 0, 0]),
+                rgbaColor=[0.1, 0.1, 0.1, 1],
+                physicsClientId=client,
+            )
         x, y = c.wheelbase / 2.0, c.track_width / 2.0
         positions = [[x, y, 0], [-x, y, 0], [x, -y, 0], [-x, -y, 0]]
         self.body = p.createMultiBody(
-            baseMass=c.chassis_mass, baseCollisionShapeIndex=chassis, baseVisualShapeIndex=chassis_vis,
+            baseMass=c.chassis_mass,
+            baseCollisionShapeIndex=chassis,
+            baseVisualShapeIndex=chassis_vis,
             basePosition=[0, 0, 1.0],
-            linkMasses=[c.wheel_mass] * 4, linkCollisionShapeIndices=[wheel] * 4,
-            linkVisualShapeIndices=[wheel_vis] * 4, linkPositions=positions,
-            linkOrientations=[[0, 0, 0, 1]] * 4, linkInertialFramePositions=[[0, 0, 0]] * 4,
-            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 4, linkParentIndices=[0] * 4,
-            linkJointTypes=[p.JOINT_REVOLUTE] * 4, linkJointAxis=[[0, 1, 0]] * 4, physicsClientId=client)
+            linkMasses=[c.wheel_mass] * 4,
+            linkCollisionShapeIndices=[wheel] * 4,
+            linkVisualShapeIndices=[wheel_vis] * 4,
+            linkPositions=positions,
+            linkOrientations=[[0, 0, 0, 1]] * 4,
+            linkInertialFramePositions=[[0, 0, 0]] * 4,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 4,
+            linkParentIndices=[0] * 4,
+            linkJointTypes=[p.JOINT_REVOLUTE] * 4,
+            linkJointAxis=[[0, 1, 0]] * 4,
+            physicsClientId=client,
+        )
         self.joints = [0, 1, 2, 3]
         for link in (-1, *self.joints):
             p.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
         side = 0.4 * c.wheel_mass * r * r
         for j in self.joints:
-            p.changeDynamics(self.body, j, localInertiaDiagonal=[side, c.wheel_inertia, side],
-                             physicsClientId=client)
-            p.changeDynamics(self.body, j, lateralFriction=c.wheel_friction, rollingFriction=0.0,
-                             spinningFriction=0.0, restitution=0.0,
-                             anisotropicFriction=list(c.wheel_anisotropic_friction),
-                             contactStiffness=c.wheel_contact_stiffness, contactDamping=c.wheel_contact_damping,
-                             physicsClientId=client)
+            p.changeDynamics(self.body, j, localInertiaDiagonal=[side, c.wheel_inertia, side], physicsClientId=client)
+            p.changeDynamics(
+                self.body,
+                j,
+                lateralFriction=c.wheel_friction,
+                rollingFriction=0.0,
+                spinningFriction=0.0,
+                restitution=0.0,
+                anisotropicFriction=list(c.wheel_anisotropic_friction),
+                contactStiffness=c.wheel_contact_stiffness,
+                contactDamping=c.wheel_contact_damping,
+                physicsClientId=client,
+            )
         p.changeDynamics(self.body, -1, lateralFriction=0.5, physicsClientId=client)
         # collision filters last: changeDynamics may re-add a link to the broadphase with default filters
         for link in (-1, *self.joints):
             p.setCollisionFilterGroupMask(self.body, link, ROBOT, TERRAIN | RIGID, physicsClientId=client)
         # free the joints from pybullet's default velocity motors: torques are ours
-        p.setJointMotorControlArray(self.body, self.joints, p.VELOCITY_CONTROL, forces=[0.0] * 4,
-                                    physicsClientId=client)
+        p.setJointMotorControlArray(
+            self.body, self.joints, p.VELOCITY_CONTROL, forces=[0.0] * 4, physicsClientId=client
+        )
         self.command = (0.0, 0.0)  # sanitised (left, right) rad/s
         self.wheel_speeds = [0.0] * 4
         self.torques = [0.0] * 4
@@ -153,7 +179,8 @@ class SkidSteerVehicle:
         for i, w in enumerate(speeds):
             t = gain * ((cl if i < 2 else cr) - w)
             torques.append(limit if t > limit else (-limit if t < -limit else t))
-        p.setJointMotorControlArray(self.body, self.joints, p.TORQUE_CONTROL, forces=torques,
-                                    physicsClientId=self.client)
+        p.setJointMotorControlArray(
+            self.body, self.joints, p.TORQUE_CONTROL, forces=torques, physicsClientId=self.client
+        )
         self.wheel_speeds, self.torques = speeds, torques
         return speeds

@@ -41,14 +41,14 @@ class SemanticGrid:
 class Bushes:
     """All bushes, one entry per bush (arrays of length N)."""
 
-    position: np.ndarray        # (N, 2) centre x, y (m)
-    ground_z: np.ndarray        # (N,) terrain height at the centre (m)
-    radius: np.ndarray          # (N,) m
-    height: np.ndarray          # (N,) m
-    rigid: np.ndarray           # (N,) bool: static obstacle (True) or soft, drag-only (False)
-    drag_linear: np.ndarray     # (N,) N per m/s (0 for rigid bushes)
+    position: np.ndarray  # (N, 2) centre x, y (m)
+    ground_z: np.ndarray  # (N,) terrain height at the centre (m)
+    radius: np.ndarray  # (N,) m
+    height: np.ndarray  # (N,) m
+    rigid: np.ndarray  # (N,) bool: static obstacle (True) or soft, drag-only (False)
+    drag_linear: np.ndarray  # (N,) N per m/s (0 for rigid bushes)
     drag_quadratic: np.ndarray  # (N,) N per (m/s)^2 (0 for rigid bushes)
-    label: int                  # class index the sensors report for a bush
+    label: int  # class index the sensors report for a bush
 
     @property
     def bottom_z(self) -> np.ndarray:
@@ -69,8 +69,10 @@ class Bushes:
 
     def records(self) -> list[dict]:
         """The bush list as plain dicts (x, y, radius, height, rigid), e.g. for JSON export or plots."""
-        return [dict(x=float(p[0]), y=float(p[1]), radius=float(r), height=float(h), rigid=bool(g))
-                for p, r, h, g in zip(self.position, self.radius, self.height, self.rigid)]
+        return [
+            dict(x=float(p[0]), y=float(p[1]), radius=float(r), height=float(h), rigid=bool(g))
+            for p, r, h, g in zip(self.position, self.radius, self.height, self.rigid)
+        ]
 
 
 def _lookup(labels: np.ndarray, origin: tuple[float, float], resolution: float, xy: np.ndarray) -> np.ndarray:
@@ -91,7 +93,7 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], sigma_cells:
     fy = np.fft.fftfreq(white.shape[0])[:, None]
     fx = np.fft.rfftfreq(white.shape[1])[None, :]
     kernel = np.exp(-2.0 * (np.pi * sigma_cells) ** 2 * (fx**2 + fy**2))
-    field = np.fft.irfft2(np.fft.rfft2(white) * kernel, s=white.shape)[pad:pad + h, pad:pad + w]
+    field = np.fft.irfft2(np.fft.rfft2(white) * kernel, s=white.shape)[pad : pad + h, pad : pad + w]
     return (field - field.mean()) / (field.std() + 1e-12)
 
 
@@ -143,8 +145,9 @@ class World:
             h = h * (t.relief_amplitude / peak)
         return h.astype(np.float64)  # (ny, nx) vertex heights, vertex (0,0) at world (0,0)
 
-    def _region_mask(self, region: RegionConfig, rng: np.random.Generator, cx: np.ndarray,
-                     cy: np.ndarray) -> np.ndarray:
+    def _region_mask(
+        self, region: RegionConfig, rng: np.random.Generator, cx: np.ndarray, cy: np.ndarray
+    ) -> np.ndarray:
         if region.shape == "circle":
             assert region.center is not None and region.radius is not None
             return (cx - region.center[0]) ** 2 + (cy - region.center[1]) ** 2 <= region.radius**2
@@ -185,8 +188,9 @@ class World:
         radius = rng.uniform(b.radius[0], b.radius[1], n_candidates)
         height = rng.uniform(b.height[0], b.height[1], n_candidates)
         # keep the spawn pose and the route endpoints clear
-        clear = [self.config.spawn[:2]] + [r.start[:2] for r in self.config.routes] + \
-                [r.goal for r in self.config.routes]
+        clear = (
+            [self.config.spawn[:2]] + [r.start[:2] for r in self.config.routes] + [r.goal for r in self.config.routes]
+        )
         clear_xy = np.asarray(clear, dtype=float).reshape(-1, 2)
         d_clear = np.linalg.norm(xy[:, None, :] - clear_xy[None, :, :], axis=-1) - radius[:, None]
         ok = (d_clear >= b.keep_clear).all(axis=1)
@@ -211,9 +215,16 @@ class World:
         rigid[rng.permutation(n)[: int(round(b.rigid_fraction * n))]] = True
         drag_linear = np.where(rigid, 0.0, rng.uniform(b.soft_drag_linear[0], b.soft_drag_linear[1], n))
         drag_quadratic = np.where(rigid, 0.0, rng.uniform(b.soft_drag_quadratic[0], b.soft_drag_quadratic[1], n))
-        return Bushes(position=xy, ground_z=self.height_at(xy), radius=radius, height=height, rigid=rigid,
-                      drag_linear=drag_linear, drag_quadratic=drag_quadratic,
-                      label=self.classes.index(b.label))
+        return Bushes(
+            position=xy,
+            ground_z=self.height_at(xy),
+            radius=radius,
+            height=height,
+            rigid=rigid,
+            drag_linear=drag_linear,
+            drag_quadratic=drag_quadratic,
+            label=self.classes.index(b.label),
+        )
 
     # ------------------------------------------------------------------ queries
 
@@ -234,8 +245,12 @@ class World:
         i, j = np.floor(u).astype(np.intp), np.floor(v).astype(np.intp)
         fu, fv = u - i, v - j
         h = self.heights
-        return ((1 - fu) * (1 - fv) * h[j, i] + fu * (1 - fv) * h[j, i + 1]
-                + (1 - fu) * fv * h[j + 1, i] + fu * fv * h[j + 1, i + 1])
+        return (
+            (1 - fu) * (1 - fv) * h[j, i]
+            + fu * (1 - fv) * h[j, i + 1]
+            + (1 - fu) * fv * h[j + 1, i]
+            + fu * fv * h[j + 1, i + 1]
+        )
 
     def semantic_grid(self, resolution: float | None = None, bounds: Bounds | None = None) -> SemanticGrid:
         """Ground-truth class grid over `bounds` (default: the whole world) at `resolution` (default:
@@ -255,8 +270,12 @@ class World:
         """Whether world points xy[..., 2] lie inside area `name` shrunk by `margin` metres."""
         b = self.areas[name]
         xy = np.asarray(xy, dtype=float)
-        return ((xy[..., 0] >= b[0] + margin) & (xy[..., 0] <= b[2] - margin)
-                & (xy[..., 1] >= b[1] + margin) & (xy[..., 1] <= b[3] - margin))
+        return (
+            (xy[..., 0] >= b[0] + margin)
+            & (xy[..., 0] <= b[2] - margin)
+            & (xy[..., 1] >= b[1] + margin)
+            & (xy[..., 1] <= b[3] - margin)
+        )
 
     def class_fractions(self, area: str | None = None) -> dict[str, float]:
         """Fraction of cells of each class, over the world or one area."""
@@ -264,7 +283,7 @@ class World:
         if area is not None:
             b = self.areas[area]
             r = self.label_resolution
-            labels = labels[int(b[1] / r):int(np.ceil(b[3] / r)), int(b[0] / r):int(np.ceil(b[2] / r))]
+            labels = labels[int(b[1] / r) : int(np.ceil(b[3] / r)), int(b[0] / r) : int(np.ceil(b[2] / r))]
         counts = np.bincount(labels.ravel().astype(np.intp), minlength=len(self.classes))
         return {name: float(c) / labels.size for name, c in zip(self.classes, counts)}
 

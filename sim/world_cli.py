@@ -15,8 +15,12 @@ def add_world(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--seed", type=int, required=True, help="generator seed (development range 0-9999)")
     g.add_argument("--style", default="mixed", help="mixed | blobs | belts (default mixed)")
     g.add_argument("--routes", type=int, default=8, help="number of routes (default 8)")
-    g.add_argument("--goals-in-vegetation", type=float, default=1.0,
-                   help="share of goals inside vegetation (default 1.0, as in the paper)")
+    g.add_argument(
+        "--goals-in-vegetation",
+        type=float,
+        default=1.0,
+        help="share of goals inside vegetation (default 1.0, as in the paper)",
+    )
     g.add_argument("-o", "--output", required=True, help="world file to write (YAML)")
     g.add_argument("--json", action="store_true", help="print the route measurements as JSON")
     g.set_defaults(func=_generate)
@@ -55,8 +59,10 @@ def _generate(args: argparse.Namespace) -> int:
     else:
         print(f"wrote {args.output}: {len(stats)} routes, {sum(s.has_detour for s in stats)} with a detour")
         for s in stats:
-            print(f"  {s.name:<16} {s.length_m:5.1f} m  exposure {s.exposure:.2f}  goal {s.goal_class} "
-                  f"{s.goal_depth_m:.1f} m deep  detour {'yes' if s.has_detour else 'no'}")
+            print(
+                f"  {s.name:<16} {s.length_m:5.1f} m  exposure {s.exposure:.2f}  goal {s.goal_class} "
+                f"{s.goal_depth_m:.1f} m deep  detour {'yes' if s.has_detour else 'no'}"
+            )
     return 0
 
 
@@ -71,12 +77,18 @@ def world_contents(path: str | Path, seed: int = 0) -> dict:
     inside = world.bushes_in("test")
     veg_area = fractions.get(world.config.bushes.label, 0.0) * area
     rigid = int((world.bushes.rigid & inside).sum())
-    return {"world": str(path), "seed": seed, "test_area_m2": area, "class_fractions": fractions,
-            "configured_density_per_m2": world.config.bushes.density,
-            "bushes": int(inside.sum()), "rigid_bushes": rigid,
-            "bushes_per_m2_vegetation": float(inside.sum()) / veg_area if veg_area else 0.0,
-            "rigid_per_m2_vegetation": rigid / veg_area if veg_area else 0.0,
-            "routes": len(world.config.routes)}
+    return {
+        "world": str(path),
+        "seed": seed,
+        "test_area_m2": area,
+        "class_fractions": fractions,
+        "configured_density_per_m2": world.config.bushes.density,
+        "bushes": int(inside.sum()),
+        "rigid_bushes": rigid,
+        "bushes_per_m2_vegetation": float(inside.sum()) / veg_area if veg_area else 0.0,
+        "rigid_per_m2_vegetation": rigid / veg_area if veg_area else 0.0,
+        "routes": len(world.config.routes),
+    }
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -90,10 +102,12 @@ def _show(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
         return 0
     shares = ", ".join(f"{k} {v:.0%}" for k, v in info["class_fractions"].items())
-    print(f"{info['world']} (seed {info['seed']}): test area {info['test_area_m2']:.0f} m², {shares}; "
-          f"{info['bushes']} bushes ({info['rigid_bushes']} rigid) = {info['bushes_per_m2_vegetation']:.3f}/m² of "
-          f"vegetation ({info['rigid_per_m2_vegetation']:.3f}/m² rigid; configured "
-          f"{info['configured_density_per_m2']:g}/m² before rejection); {info['routes']} routes")
+    print(
+        f"{info['world']} (seed {info['seed']}): test area {info['test_area_m2']:.0f} m², {shares}; "
+        f"{info['bushes']} bushes ({info['rigid_bushes']} rigid) = {info['bushes_per_m2_vegetation']:.3f}/m² of "
+        f"vegetation ({info['rigid_per_m2_vegetation']:.3f}/m² rigid; configured "
+        f"{info['configured_density_per_m2']:g}/m² before rejection); {info['routes']} routes"
+    )
     return 0
 
 

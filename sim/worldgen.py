@@ -43,22 +43,22 @@ from sim.world import World
 from stack.config import Fraction, PosInt, check_config, matches
 
 BASE_WORLD = "worlds/default.yaml"
-DEV_SEEDS = range(0, 10_000)       # generator seeds for development: look, tune, debug here
-EVAL_SEED_BASE = 100_000            # headline worlds: seeds EVAL_SEED_BASE, +1, ... (never committed)
+DEV_SEEDS = range(0, 10_000)  # generator seeds for development: look, tune, debug here
+EVAL_SEED_BASE = 100_000  # headline worlds: seeds EVAL_SEED_BASE, +1, ... (never committed)
 TEST_AREA = (64.0, 0.0, 120.0, 60.0)
-GOAL_KEEP_CLEAR = 1.5               # m bush-free around start and goal (default world: 3 m)
-DETOUR_WEIGHT = 1000.0              # cost of a vegetation metre when searching the least-vegetation path
+GOAL_KEEP_CLEAR = 1.5  # m bush-free around start and goal (default world: 3 m)
+DETOUR_WEIGHT = 1000.0  # cost of a vegetation metre when searching the least-vegetation path
 
 
 @dataclass(frozen=True)
 class Style:
     """How much of each feature the test area gets."""
 
-    large_blobs: tuple[int, int]   # count range; radius 5–9 m
+    large_blobs: tuple[int, int]  # count range; radius 5–9 m
     medium_blobs: tuple[int, int]  # radius 2.5–4.5 m
-    small_blobs: tuple[int, int]   # radius 1.2–2.2 m
-    belts: tuple[int, int]         # winding chains of circles 1.5–2.5 m, 20–45 m long
-    clearings: tuple[int, int]     # dirt circles 1.5–3.5 m cut into vegetation
+    small_blobs: tuple[int, int]  # radius 1.2–2.2 m
+    belts: tuple[int, int]  # winding chains of circles 1.5–2.5 m, 20–45 m long
+    clearings: tuple[int, int]  # dirt circles 1.5–3.5 m cut into vegetation
 
 
 STYLES: dict[str, Style] = {
@@ -73,14 +73,13 @@ class RouteCriteria:
     """What a route must satisfy (module docstring)."""
 
     count: PosInt = 8
-    length: Annotated[tuple[float, float], matches(lambda r: 0 < r[0] < r[1], "expected 0 < min < max")] = (
-        20.0, 40.0)
+    length: Annotated[tuple[float, float], matches(lambda r: 0 < r[0] < r[1], "expected 0 < min < max")] = (20.0, 40.0)
     goal_in_vegetation: Fraction = 1.0
     goal_depth: tuple[float, float] = (3.0, 10.0)
     start_clearance: float = 2.0
     exposure_bands: tuple[tuple[float, float], ...] = ((0.1, 0.4), (0.4, 0.7), (0.7, 1.0))
     detour_share: Fraction = 0.75
-    goal_tolerance: float = 3.0     # the mission's success radius (the detour must reach this disc)
+    goal_tolerance: float = 3.0  # the mission's success radius (the detour must reach this disc)
 
 
 @dataclass(frozen=True)
@@ -89,11 +88,11 @@ class RouteStats:
 
     name: str
     length_m: float
-    exposure: float                 # fraction of the straight line over vegetation
+    exposure: float  # fraction of the straight line over vegetation
     goal_class: str
-    goal_depth_m: float             # distance from the goal to the nearest dirt (0 on dirt)
-    straight_vegetation_m: float    # vegetation metres of the straight line up to the goal disc
-    detour_vegetation_m: float      # vegetation metres of the least-vegetation path into the goal disc
+    goal_depth_m: float  # distance from the goal to the nearest dirt (0 on dirt)
+    straight_vegetation_m: float  # vegetation metres of the straight line up to the goal disc
+    detour_vegetation_m: float  # vegetation metres of the least-vegetation path into the goal disc
     has_detour: bool
 
 
@@ -145,13 +144,14 @@ def _distance_to(points: np.ndarray, targets: np.ndarray, chunk: int = 256) -> n
         return np.full(points.shape[0], np.inf)
     out = np.empty(points.shape[0])
     for i in range(0, points.shape[0], chunk):
-        d = np.linalg.norm(points[i:i + chunk, None, :] - targets[None, :, :], axis=-1)
-        out[i:i + chunk] = d.min(axis=1)
+        d = np.linalg.norm(points[i : i + chunk, None, :] - targets[None, :, :], axis=-1)
+        out[i : i + chunk] = d.min(axis=1)
     return out
 
 
-def _segment_fraction(labels: np.ndarray, res: float, a: np.ndarray, b: np.ndarray, label: int,
-                      stop_short: float = 0.0) -> tuple[float, float]:
+def _segment_fraction(
+    labels: np.ndarray, res: float, a: np.ndarray, b: np.ndarray, label: int, stop_short: float = 0.0
+) -> tuple[float, float]:
     """(fraction, metres) of the segment a→b (shortened by `stop_short` m at b) lying on `label`."""
     length = float(np.linalg.norm(b - a))
     usable = max(length - stop_short, 0.0)
@@ -162,11 +162,12 @@ def _segment_fraction(labels: np.ndarray, res: float, a: np.ndarray, b: np.ndarr
     return float(on.mean()), float(on.mean() * usable)
 
 
-DETOUR_RESOLUTION = 1.0             # m, grid of the least-vegetation search (test area only)
+DETOUR_RESOLUTION = 1.0  # m, grid of the least-vegetation search (test area only)
 
 
-def least_cost_field(cost_per_m: np.ndarray, origin: tuple[float, float], res: float,
-                     goal_xy: tuple[float, float], goal_radius: float) -> np.ndarray:
+def least_cost_field(
+    cost_per_m: np.ndarray, origin: tuple[float, float], res: float, goal_xy: tuple[float, float], goal_radius: float
+) -> np.ndarray:
     """Least Σ cost·metres (8-neighbour moves) from every cell centre to the disc around the goal (inf
     where unreachable: cost inf = blocked). Vectorised Bellman–Ford: a loop over sweeps, not cells."""
     h, w = cost_per_m.shape
@@ -175,22 +176,24 @@ def least_cost_field(cost_per_m: np.ndarray, origin: tuple[float, float], res: f
     padded_cost = np.pad(cost_per_m, 1, constant_values=np.inf)
     moves = [(dr, dc, res * math.hypot(dr, dc)) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
     # a move costs half its length at each end cell's cost
-    edges = [0.5 * length * (cost_per_m + padded_cost[1 + dr:1 + dr + h, 1 + dc:1 + dc + w])
-             for dr, dc, length in moves]
+    edges = [
+        0.5 * length * (cost_per_m + padded_cost[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]) for dr, dc, length in moves
+    ]
     padded = np.full((h + 2, w + 2), np.inf)
     for _ in range(4 * (h + w)):
         padded[1:-1, 1:-1] = field_
         best = field_.copy()
         for (dr, dc, _), edge in zip(moves, edges):
-            np.minimum(best, padded[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] + edge, out=best)
+            np.minimum(best, padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w] + edge, out=best)
         if np.array_equal(best, field_):
             break
         field_ = best
     return field_
 
 
-def least_vegetation_field(labels: np.ndarray, res: float, vegetation: int, goal_xy: tuple[float, float],
-                           goal_radius: float) -> tuple[np.ndarray, float]:
+def least_vegetation_field(
+    labels: np.ndarray, res: float, vegetation: int, goal_xy: tuple[float, float], goal_radius: float
+) -> tuple[np.ndarray, float]:
     """Least cost (metres + DETOUR_WEIGHT·vegetation metres) from each cell of a coarse test-area grid
     to the goal disc, and that grid's resolution."""
     x0, y0, x1, y1 = TEST_AREA
@@ -199,7 +202,7 @@ def least_vegetation_field(labels: np.ndarray, res: float, vegetation: int, goal
     c0, c1 = int(x0 / res), int(x1 / res)
     block = (labels[r0:r1, c0:c1] == vegetation).astype(float)
     h, w = block.shape[0] // k, block.shape[1] // k
-    fraction = block[:h * k, :w * k].reshape(h, k, w, k).mean(axis=(1, 3))
+    fraction = block[: h * k, : w * k].reshape(h, k, w, k).mean(axis=(1, 3))
     return least_cost_field(1.0 + (DETOUR_WEIGHT - 1.0) * fraction, (x0, y0), res * k, goal_xy, goal_radius), res * k
 
 
@@ -252,8 +255,9 @@ def _test_area_regions(rng: np.random.Generator, style: Style) -> list[RegionCon
     return regions
 
 
-def generate_world(seed: int, style: str = "mixed", criteria: RouteCriteria | None = None,
-                   base: str | Path = BASE_WORLD) -> GeneratedWorld:
+def generate_world(
+    seed: int, style: str = "mixed", criteria: RouteCriteria | None = None, base: str | Path = BASE_WORLD
+) -> GeneratedWorld:
     """Generate (and check) a world for `seed`. Raises ValueError when the seed's layout cannot supply
     the routes the criteria ask for (try another seed or looser criteria)."""
     if style not in STYLES:
@@ -265,21 +269,27 @@ def generate_world(seed: int, style: str = "mixed", criteria: RouteCriteria | No
     train_regions = [r for r in base_config.ground.regions if r.area == "train"]
     regions = train_regions + _test_area_regions(rng, STYLES[style])
     config = dataclasses.replace(
-        base_config, name=f"generated_{style}_{seed}",
+        base_config,
+        name=f"generated_{style}_{seed}",
         ground=dataclasses.replace(base_config.ground, regions=regions),
-        bushes=dataclasses.replace(base_config.bushes, keep_clear=GOAL_KEEP_CLEAR), routes=[])
+        bushes=dataclasses.replace(base_config.bushes, keep_clear=GOAL_KEEP_CLEAR),
+        routes=[],
+    )
     labels, res = _label_grid(config)
     routes, stats = _choose_routes(labels, res, config, criteria, rng)
     if len(routes) < criteria.count:
-        raise ValueError(f"seed {seed}, style {style}: only {len(routes)} of {criteria.count} routes meet the "
-                         f"criteria (try another seed)")
+        raise ValueError(
+            f"seed {seed}, style {style}: only {len(routes)} of {criteria.count} routes meet the "
+            f"criteria (try another seed)"
+        )
     config = dataclasses.replace(config, routes=routes)
     check_world_config(config)
     return GeneratedWorld(config, int(seed), style, criteria, stats)
 
 
-def _choose_routes(labels: np.ndarray, res: float, config: WorldConfig, criteria: RouteCriteria,
-                   rng: np.random.Generator) -> tuple[list[RouteConfig], list[RouteStats]]:
+def _choose_routes(
+    labels: np.ndarray, res: float, config: WorldConfig, criteria: RouteCriteria, rng: np.random.Generator
+) -> tuple[list[RouteConfig], list[RouteStats]]:
     dirt, veg = config.classes.index("dirt"), config.classes.index("vegetation")
     xs, ys = _cell_centres(labels, res)
     cx, cy = np.meshgrid(xs, ys)
@@ -301,16 +311,18 @@ def _choose_routes(labels: np.ndarray, res: float, config: WorldConfig, criteria
     # the least-vegetation cost from every cell to each candidate goal's disc (one field per goal)
     candidates = []  # (band, has_detour, in_vegetation, start, goal, stats-tuple)
     n_veg_goals = int(round(criteria.goal_in_vegetation * criteria.count))
-    pools = [(goal_veg, depth, True)] + ([(goal_dirt, np.zeros(len(goal_dirt)), False)]
-                                          if n_veg_goals < criteria.count else [])
+    pools = [(goal_veg, depth, True)] + (
+        [(goal_dirt, np.zeros(len(goal_dirt)), False)] if n_veg_goals < criteria.count else []
+    )
     for goals, depths, in_veg in pools:
         for goal, goal_depth in zip(goals, depths):
             d = np.linalg.norm(start_pool - goal[None, :], axis=1)
             fit = np.flatnonzero((d >= criteria.length[0]) & (d <= criteria.length[1]))
             if fit.size == 0:
                 continue
-            field_, field_res = least_vegetation_field(labels, res, veg, (float(goal[0]), float(goal[1])),
-                                                       criteria.goal_tolerance)
+            field_, field_res = least_vegetation_field(
+                labels, res, veg, (float(goal[0]), float(goal[1])), criteria.goal_tolerance
+            )
             for i in fit[:8]:
                 start = start_pool[i]
                 exposure, _ = _segment_fraction(labels, res, start, goal, veg)
@@ -321,8 +333,20 @@ def _choose_routes(labels: np.ndarray, res: float, config: WorldConfig, criteria
                     continue
                 detour_veg = float(min(least / DETOUR_WEIGHT, straight_veg))  # over by ≤ dirt m / 1000
                 has_detour = detour_veg <= 0.5 * straight_veg and straight_veg > 1.0
-                candidates.append((band, has_detour, in_veg, start, goal, float(d[i]), exposure,
-                                   float(goal_depth), straight_veg, detour_veg))
+                candidates.append(
+                    (
+                        band,
+                        has_detour,
+                        in_veg,
+                        start,
+                        goal,
+                        float(d[i]),
+                        exposure,
+                        float(goal_depth),
+                        straight_veg,
+                        detour_veg,
+                    )
+                )
     # pick: the asked numbers of vegetation goals and of detour routes, round-robin over bands, distinct
     # goals and starts
     n_detour = int(round(criteria.detour_share * criteria.count))
@@ -346,8 +370,9 @@ def _choose_routes(labels: np.ndarray, res: float, config: WorldConfig, criteria
                         continue
                     if any(np.linalg.norm(c[4] - g) < 6.0 for g in used_goals):
                         continue
-                    if any(np.linalg.norm(c[3] - s) < 1.0 for s in used_starts) and \
-                            any(np.linalg.norm(c[4] - g) < 12.0 for g in used_goals):
+                    if any(np.linalg.norm(c[3] - s) < 1.0 for s in used_starts) and any(
+                        np.linalg.norm(c[4] - g) < 12.0 for g in used_goals
+                    ):
                         continue
                     pick = c
                     break
@@ -364,10 +389,25 @@ def _choose_routes(labels: np.ndarray, res: float, config: WorldConfig, criteria
         band, has_detour, in_veg, start, goal, length, exposure, goal_depth, straight_veg, detour_veg = c
         yaw = math.atan2(goal[1] - start[1], goal[0] - start[0])
         name = f"r{k}_{'veg' if in_veg else 'dirt'}_e{int(round(100 * exposure)):02d}"
-        routes.append(RouteConfig(name, (round(float(start[0]), 2), round(float(start[1]), 2), round(yaw, 3)),
-                                  (round(float(goal[0]), 2), round(float(goal[1]), 2))))
-        stats.append(RouteStats(name, round(length, 2), round(exposure, 3), "vegetation" if in_veg else "dirt",
-                                round(goal_depth, 2), round(straight_veg, 2), round(detour_veg, 2), bool(has_detour)))
+        routes.append(
+            RouteConfig(
+                name,
+                (round(float(start[0]), 2), round(float(start[1]), 2), round(yaw, 3)),
+                (round(float(goal[0]), 2), round(float(goal[1]), 2)),
+            )
+        )
+        stats.append(
+            RouteStats(
+                name,
+                round(length, 2),
+                round(exposure, 3),
+                "vegetation" if in_veg else "dirt",
+                round(goal_depth, 2),
+                round(straight_veg, 2),
+                round(detour_veg, 2),
+                bool(has_detour),
+            )
+        )
     return routes, stats
 
 
@@ -388,19 +428,30 @@ def route_stats(config: WorldConfig, criteria: RouteCriteria | None = None) -> l
         goal_label = int(_lookup(labels, res, goal))
         exposure, _ = _segment_fraction(labels, res, start, goal, veg)
         _, straight_veg = _segment_fraction(labels, res, start, goal, veg, criteria.goal_tolerance)
-        field_, field_res = least_vegetation_field(labels, res, veg, (float(goal[0]), float(goal[1])),
-                                                   criteria.goal_tolerance)
+        field_, field_res = least_vegetation_field(
+            labels, res, veg, (float(goal[0]), float(goal[1])), criteria.goal_tolerance
+        )
         least = _field_at(field_, field_res, start)
         detour_veg = float(min(least / DETOUR_WEIGHT, straight_veg)) if least < 1e9 else math.inf
         depth = float(_distance_to(goal[None, :], dirt_xy)[0]) if goal_label == veg else 0.0
-        out.append(RouteStats(route.name, round(float(np.linalg.norm(goal - start)), 2), round(exposure, 3),
-                              config.classes[goal_label], round(depth, 2), round(straight_veg, 2),
-                              round(detour_veg, 2), bool(detour_veg <= 0.5 * straight_veg and straight_veg > 1.0)))
+        out.append(
+            RouteStats(
+                route.name,
+                round(float(np.linalg.norm(goal - start)), 2),
+                round(exposure, 3),
+                config.classes[goal_label],
+                round(depth, 2),
+                round(straight_veg, 2),
+                round(detour_veg, 2),
+                bool(detour_veg <= 0.5 * straight_veg and straight_veg > 1.0),
+            )
+        )
     return out
 
 
-def check_routes(config: WorldConfig, criteria: RouteCriteria | None = None, file: str | Path | None = None
-                 ) -> list[RouteStats]:
+def check_routes(
+    config: WorldConfig, criteria: RouteCriteria | None = None, file: str | Path | None = None
+) -> list[RouteStats]:
     """Re-measure the routes of a (written) world and raise ConfigError naming the route and the
     criterion it breaks."""
     from stack.config import ConfigError
@@ -410,6 +461,7 @@ def check_routes(config: WorldConfig, criteria: RouteCriteria | None = None, fil
     dirt = config.classes.index("dirt")
     stats = route_stats(config, criteria)
     for i, (route, s) in enumerate(zip(config.routes, stats)):
+
         def fail(reason: str, i: int = i, route: RouteConfig = route) -> None:
             raise ConfigError(reason, file=file, field=f"routes[{i}] ({route.name})")
 
@@ -417,15 +469,19 @@ def check_routes(config: WorldConfig, criteria: RouteCriteria | None = None, fil
             fail("start is not on dirt")
         if not criteria.length[0] - 0.05 <= s.length_m <= criteria.length[1] + 0.05:
             fail(f"length {s.length_m} m is outside {list(criteria.length)}")
-        if s.goal_class == "vegetation" and not (criteria.goal_depth[0] - 0.3 <= s.goal_depth_m
-                                                 <= criteria.goal_depth[1] + 0.3):
+        if s.goal_class == "vegetation" and not (
+            criteria.goal_depth[0] - 0.3 <= s.goal_depth_m <= criteria.goal_depth[1] + 0.3
+        ):
             fail(f"goal depth {s.goal_depth_m} m in vegetation is outside {list(criteria.goal_depth)}")
         if not math.isfinite(s.detour_vegetation_m):
             fail("goal cannot be reached from the start")
     veg_goals = sum(s.goal_class == "vegetation" for s in stats)
     if stats and veg_goals != round(criteria.goal_in_vegetation * len(stats)):
-        raise ConfigError(f"{veg_goals} of {len(stats)} goals in vegetation, expected a share of "
-                          f"{criteria.goal_in_vegetation}", file=file, field="routes")
+        raise ConfigError(
+            f"{veg_goals} of {len(stats)} goals in vegetation, expected a share of {criteria.goal_in_vegetation}",
+            file=file,
+            field="routes",
+        )
     return stats
 
 
@@ -450,26 +506,39 @@ def world_yaml(world: GeneratedWorld) -> str:
     """The world file: a header saying how it was made and what its routes measure, then the config."""
     c = world.config
     cr = world.criteria
-    head = [f"# Generated by `bushwhack world generate --seed {world.seed} --style {world.style}` (sim/worldgen.py).",
-            "# The default world's size, training area, terrain, ground physics and bushes;",
-            "# a generated test area and routes.",
-            f"# Route criteria: {cr.count} routes, {cr.length[0]:g}-{cr.length[1]:g} m, starts on dirt, "
-            f"{cr.goal_in_vegetation:.0%} of goals in vegetation {cr.goal_depth[0]:g}-{cr.goal_depth[1]:g} m deep,",
-            f"#   exposure bands {[list(b) for b in cr.exposure_bands]}, detour share {cr.detour_share:.0%} "
-            f"(detour = at most half the straight line's vegetation metres).",
-            "# route: length m, straight-line vegetation exposure, goal class and depth m, vegetation metres "
-            "straight / least-vegetation path, detour"]
+    head = [
+        f"# Generated by `bushwhack world generate --seed {world.seed} --style {world.style}` (sim/worldgen.py).",
+        "# The default world's size, training area, terrain, ground physics and bushes;",
+        "# a generated test area and routes.",
+        f"# Route criteria: {cr.count} routes, {cr.length[0]:g}-{cr.length[1]:g} m, starts on dirt, "
+        f"{cr.goal_in_vegetation:.0%} of goals in vegetation {cr.goal_depth[0]:g}-{cr.goal_depth[1]:g} m deep,",
+        f"#   exposure bands {[list(b) for b in cr.exposure_bands]}, detour share {cr.detour_share:.0%} "
+        f"(detour = at most half the straight line's vegetation metres).",
+        "# route: length m, straight-line vegetation exposure, goal class and depth m, vegetation metres "
+        "straight / least-vegetation path, detour",
+    ]
     for s in world.routes:
-        head.append(f"#   {s.name}: {s.length_m:.1f} m, exposure {s.exposure:.2f}, goal {s.goal_class} "
-                    f"{s.goal_depth_m:.1f} m deep, vegetation {s.straight_vegetation_m:.1f} / "
-                    f"{s.detour_vegetation_m:.1f} m, detour {'yes' if s.has_detour else 'no'}")
-    data = {"name": c.name, "size": list(c.size), "classes": list(c.classes),
-            "areas": {k: list(v) for k, v in c.areas.items()}, "spawn": list(c.spawn),
-            "terrain": _plain(c.terrain),
-            "ground": {"resolution": c.ground.resolution, "base": c.ground.base,
-                       "regions": [_region_plain(r) for r in c.ground.regions]},
-            "ground_physics": _plain(c.ground_physics), "bushes": _plain(c.bushes),
-            "routes": [{"name": r.name, "start": list(r.start), "goal": list(r.goal)} for r in c.routes]}
+        head.append(
+            f"#   {s.name}: {s.length_m:.1f} m, exposure {s.exposure:.2f}, goal {s.goal_class} "
+            f"{s.goal_depth_m:.1f} m deep, vegetation {s.straight_vegetation_m:.1f} / "
+            f"{s.detour_vegetation_m:.1f} m, detour {'yes' if s.has_detour else 'no'}"
+        )
+    data = {
+        "name": c.name,
+        "size": list(c.size),
+        "classes": list(c.classes),
+        "areas": {k: list(v) for k, v in c.areas.items()},
+        "spawn": list(c.spawn),
+        "terrain": _plain(c.terrain),
+        "ground": {
+            "resolution": c.ground.resolution,
+            "base": c.ground.base,
+            "regions": [_region_plain(r) for r in c.ground.regions],
+        },
+        "ground_physics": _plain(c.ground_physics),
+        "bushes": _plain(c.bushes),
+        "routes": [{"name": r.name, "start": list(r.start), "goal": list(r.goal)} for r in c.routes],
+    }
     body = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
     return "\n".join(head) + "\n" + body
 
@@ -485,11 +554,16 @@ def write_world(world: GeneratedWorld, path: str | Path) -> list[RouteStats]:
 
 # ------------------------------------------------------------------------------------ reference time
 
-ROBOT_HALF_WIDTH = 0.75   # m: rigid bushes are inflated by this much for the reference path
+ROBOT_HALF_WIDTH = 0.75  # m: rigid bushes are inflated by this much for the reference path
 
 
-def route_reference_time(world: World, start: tuple[float, float], goal: tuple[float, float],
-                         goal_tolerance: float = 3.0, speed: float | None = None) -> float:
+def route_reference_time(
+    world: World,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    goal_tolerance: float = 3.0,
+    speed: float | None = None,
+) -> float:
     """t_ref for SCT: the shortest path on the true map from the start into the goal disc that keeps the
     robot's half-width off every rigid bush (soft bushes and vegetation are passable), driven at the
     vehicle's top speed. inf when the rigid bushes of this seed wall the goal off."""

@@ -33,8 +33,7 @@ CONFIG_DIR = REPO_ROOT / "configs"
 class ConfigError(ValueError):
     """A configuration problem, located by file, field (dotted path) and line when known."""
 
-    def __init__(self, reason: str, file: str | Path | None = None, field: str | None = None,
-                 line: int | None = None):
+    def __init__(self, reason: str, file: str | Path | None = None, field: str | None = None, line: int | None = None):
         self.reason, self.file, self.field, self.line = reason, file, field, line
         where = []
         if file is not None:
@@ -49,7 +48,7 @@ class Check:
     """A declared constraint on a configuration field (`Annotated[T, Check]`); None values pass."""
 
     ok: Callable[[Any], bool]
-    reason: str                     # what a value must be: "must be > 0"
+    reason: str  # what a value must be: "must be > 0"
 
     def problem(self, value: Any) -> str | None:
         """None if `value` passes, else the reason with the value."""
@@ -70,15 +69,19 @@ def le(bound: float) -> Check:
 
 def in_range(lo: float, hi: float, *, open_lo: bool = False, open_hi: bool = False) -> Check:
     """lo <= v <= hi (a bound is excluded when open): "must be in (0, 1]"."""
-    return Check(lambda v: (lo < v if open_lo else lo <= v) and (v < hi if open_hi else v <= hi),
-                 f"must be in {'(' if open_lo else '['}{lo}, {hi}{')' if open_hi else ']'}")
+    return Check(
+        lambda v: (lo < v if open_lo else lo <= v) and (v < hi if open_hi else v <= hi),
+        f"must be in {'(' if open_lo else '['}{lo}, {hi}{')' if open_hi else ']'}",
+    )
 
 
 def each(check: Check) -> Check:
     """`check` on every item of a list/tuple (and on every value of a mapping)."""
+
     def ok(v: Any) -> bool:
         items = v.values() if isinstance(v, dict) else v
         return all(x is None or check.ok(x) for x in items)
+
     return Check(ok, f"every item {check.reason}")
 
 
@@ -95,7 +98,7 @@ PosFloat = Annotated[float, gt(0)]
 NonNegFloat = Annotated[float, ge(0)]
 PosInt = Annotated[int, ge(1)]
 NonNegInt = Annotated[int, ge(0)]
-Fraction = Annotated[float, in_range(0, 1)]      # a probability or share, [0, 1]
+Fraction = Annotated[float, in_range(0, 1)]  # a probability or share, [0, 1]
 
 
 def field_checks(cls: type) -> dict[str, list[Check]]:
@@ -103,8 +106,9 @@ def field_checks(cls: type) -> dict[str, list[Check]]:
     cached = cls.__dict__.get("_bw_field_checks")
     if cached is None:
         hints = typing.get_type_hints(cls, include_extras=True)
-        cached = {name: [m for m in getattr(hint, "__metadata__", ()) if isinstance(m, Check)]
-                  for name, hint in hints.items()}
+        cached = {
+            name: [m for m in getattr(hint, "__metadata__", ()) if isinstance(m, Check)] for name, hint in hints.items()
+        }
         cached = {name: checks for name, checks in cached.items() if checks}
         try:
             cls._bw_field_checks = cached  # type: ignore[attr-defined]
@@ -248,8 +252,9 @@ def from_dict(cls: type[T], data: dict | None, file: Any = None, prefix: str = "
     fields = {f.name: f for f in dataclasses.fields(typing.cast(Any, cls))}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"unknown key (known: {', '.join(sorted(fields))})", file=file,
-                          field=prefix + str(unknown[0]))
+        raise ConfigError(
+            f"unknown key (known: {', '.join(sorted(fields))})", file=file, field=prefix + str(unknown[0])
+        )
     kwargs = {name: _coerce(hints[name], value, prefix + name, file) for name, value in data.items()}
     try:
         obj = cls(**kwargs)
@@ -272,8 +277,9 @@ def set_dotted(data: dict, key: str, value: Any) -> None:
     cur[parts[-1]] = value
 
 
-def load_dataclass(cls: type[T], path: str | Path | None = None, overrides: dict[str, Any] | None = None,
-                   section: str | None = None) -> T:
+def load_dataclass(
+    cls: type[T], path: str | Path | None = None, overrides: dict[str, Any] | None = None, section: str | None = None
+) -> T:
     """Load `cls` from a YAML file (optionally one top-level `section` of it) plus dotted overrides."""
     data: dict = {}
     file = None

@@ -68,8 +68,13 @@ def spawn() -> Iterator[Callable[..., subprocess.Popen]]:
     procs: list[subprocess.Popen] = []
 
     def start(module: str, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
-        p = subprocess.Popen([sys.executable, "-m", module, *args], env={**os.environ, **(env or {})},
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        p = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            env={**os.environ, **(env or {})},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         procs.append(p)
         return p
 

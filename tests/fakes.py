@@ -67,11 +67,18 @@ class FakeMapping(Node):
     def setup(self) -> None:
         self.grid_pub = self.publisher("semantic_map")
 
-    def send(self, labels: np.ndarray, names: Sequence[str], stamp: int, origin: tuple[float, float] = (-6.0, -4.0),
-             resolution: float = 0.4) -> None:
+    def send(
+        self,
+        labels: np.ndarray,
+        names: Sequence[str],
+        stamp: int,
+        origin: tuple[float, float] = (-6.0, -4.0),
+        resolution: float = 0.4,
+    ) -> None:
         probs = np.stack([(labels == k) for k in range(len(names))]).astype(np.float32)
-        self.grid_pub.publish(semantic_grid_to_msg(labels, probs, list(names), origin, resolution, stamp_ns=stamp),
-                              stamp)
+        self.grid_pub.publish(
+            semantic_grid_to_msg(labels, probs, list(names), origin, resolution, stamp_ns=stamp), stamp
+        )
 
 
 class RepeatingMapping(FakeMapping):
@@ -93,13 +100,18 @@ class FakeSim(Node):
         self.lidar = self.publisher("lidar")
         self.speed_pub = self.publisher("speed")
 
-    def send_speeds(self, t0: float, seconds: float, realized: Callable[[], float], cmd: float = 3.0,
-                    name: str = "dirt") -> None:
+    def send_speeds(
+        self, t0: float, seconds: float, realized: Callable[[], float], cmd: float = 3.0, name: str = "dirt"
+    ) -> None:
         """Speed samples at 100 Hz of sim time from t0 (s): commanded `cmd`, realized `realized()`."""
         for i in range(int(seconds * 100)):
             stamp = int(round((t0 + i / 100.0) * 1e9))
-            self.speed_pub.publish(bw.SpeedSample(stamp_ns=stamp, commanded_speed=cmd, realized_speed=realized(),
-                                                  terrain_class=0, terrain_name=name), stamp)
+            self.speed_pub.publish(
+                bw.SpeedSample(
+                    stamp_ns=stamp, commanded_speed=cmd, realized_speed=realized(), terrain_class=0, terrain_name=name
+                ),
+                stamp,
+            )
             if i % 20 == 19:
                 threading.Event().wait(0.005)  # pace the burst: the subscriber's FIFO holds a bounded number
 
@@ -118,11 +130,12 @@ class SensedRobot(Node):
         self.subscribe("speedmap/param_event", lambda m, _: self.events.append(m))
 
     def send(self, t0: float, seconds: float, realized, cmd: float = 3.0) -> None:
-        labels = np.zeros((20, 20), np.int8)                                  # dirt around (0, 0)
+        labels = np.zeros((20, 20), np.int8)  # dirt around (0, 0)
         probs = np.stack([np.ones((20, 20), np.float32), np.zeros((20, 20), np.float32)])
         stamp = int(round(t0 * 1e9))
-        self.map_pub.publish(semantic_grid_to_msg(labels, probs, ["dirt", "vegetation"], (-4.0, -4.0), 0.4,
-                                                  stamp_ns=stamp), stamp)
+        self.map_pub.publish(
+            semantic_grid_to_msg(labels, probs, ["dirt", "vegetation"], (-4.0, -4.0), 0.4, stamp_ns=stamp), stamp
+        )
         wheel = cmd / 0.3
         for i in range(int(seconds * 100)):
             stamp = int(round((t0 + i / 100.0) * 1e9))
@@ -186,13 +199,18 @@ class TruthSim(KinematicSim):
     def on_cmd(self, msg: bw.WheelCommand, info) -> None:
         if np.isfinite(msg.left) and np.isfinite(msg.right):  # the real simulator clamps; so does this one
             limit = self.geometry.max_wheel_speed
-            super().on_cmd(bw.WheelCommand(left=float(np.clip(msg.left, -limit, limit)),
-                                           right=float(np.clip(msg.right, -limit, limit))), info)
+            super().on_cmd(
+                bw.WheelCommand(
+                    left=float(np.clip(msg.left, -limit, limit)), right=float(np.clip(msg.right, -limit, limit))
+                ),
+                info,
+            )
 
     def publish_truth(self) -> None:
         stamp = self.now_ns()
-        self.truth_map.publish(label_grid_to_msg(np.zeros((200, 200), np.int8), (-40.0, -40.0), 0.4, "world", stamp),
-                               stamp)
+        self.truth_map.publish(
+            label_grid_to_msg(np.zeros((200, 200), np.int8), (-40.0, -40.0), 0.4, "world", stamp), stamp
+        )
 
 
 # ----- MCAP data -------------------------------------------------------------------------------------
@@ -209,6 +227,7 @@ def write_synthetic_log(path: Path, robot: str = SOURCE, seconds: float = 2.0) -
     def add(path_: str, t_ns: int, msg, seq: int) -> None:
         key = f"bw/{robot}/{path_}"
         items.append((key, encoding_for(type(msg)), Header(t_ns, seq, pid), t_ns, msg.SerializeToString()))
+
     n = int(seconds * 50)
     for i in range(n):
         t = T0 + i * 20_000_000
@@ -431,8 +450,9 @@ class Probe:
         self.node.subscribe("control/wheel_cmd", self._on_cmd, queue="fifo", depth=4096)
         self.node.subscribe(f"{launcher}/node_event", lambda m, _: self.events.append(m), queue="fifo", depth=1024)
         for name in modules:
-            self.node.subscribe(f"{name}/node_event", lambda m, _: self.module_events.append(m), queue="fifo",
-                                depth=1024)
+            self.node.subscribe(
+                f"{name}/node_event", lambda m, _: self.module_events.append(m), queue="fifo", depth=1024
+            )
         self.thread = threading.Thread(target=self.node.run, daemon=True)
         self.thread.start()
 
@@ -451,17 +471,39 @@ class Probe:
 class Launch:
     """`bushwhack launch FILE` as a real subprocess, with its output in a file, stopped at the end."""
 
-    def __init__(self, tmp_path: Path, robot: str, body: str, name: str = "test", env: dict | None = None,
-                 extra: list[str] | None = None):
+    def __init__(
+        self,
+        tmp_path: Path,
+        robot: str,
+        body: str,
+        name: str = "test",
+        env: dict | None = None,
+        extra: list[str] | None = None,
+    ):
         self.robot, self.env = robot, {**os.environ, **(env or {})}
         self.file = tmp_path / f"{name}.yaml"
         self.file.write_text(textwrap.dedent(body))
         self.log_dir = tmp_path / f"logs-{name}"
         self.out_path = tmp_path / f"{name}.out"
         self.out = open(self.out_path, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "stack.cli", "launch", str(self.file), "--robot", robot,
-                                      "--log-dir", str(self.log_dir), "--quiet", *(extra or [])],
-                                     stdout=self.out, stderr=subprocess.STDOUT, env=self.env)
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "stack.cli",
+                "launch",
+                str(self.file),
+                "--robot",
+                robot,
+                "--log-dir",
+                str(self.log_dir),
+                "--quiet",
+                *(extra or []),
+            ],
+            stdout=self.out,
+            stderr=subprocess.STDOUT,
+            env=self.env,
+        )
         self.pids: set[int] = set()
 
     def output(self) -> str:
@@ -484,12 +526,18 @@ class Launch:
                 return self.status()["all_alive"]
             except ServiceError:
                 return False
+
         assert wait_until(check, timeout_s, 0.1), self.output()
         return self.status()
 
     def cli(self, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "stack.cli", *args, "--robot", self.robot], env=self.env,
-                              capture_output=True, text=True, timeout=timeout)
+        return subprocess.run(
+            [sys.executable, "-m", "stack.cli", *args, "--robot", self.robot],
+            env=self.env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
 
     def terminate(self, timeout_s: float = 30.0) -> tuple[int, dict[str, str]]:
         """SIGTERM the launcher and wait for it (a deadline, not a measurement). Returns its exit code and

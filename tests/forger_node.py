@@ -37,10 +37,18 @@ class Forger(Node):
         self.done = True
         self.clock.publish(bw.Clock(stamp_ns=msg.stamp_ns + 10**18, tick=(1 << 63) - 1, lockstep=True))
         self.ack.publish(bw.TickAck(stamp_ns=msg.stamp_ns, tick=msg.tick + 1, node="control"))
-        self.mapping_ack.publish(bw.TickAck(stamp_ns=msg.stamp_ns, tick=msg.tick, node="mapping", published=[
-            bw.PublishedSeq(key=self.key("mapping/semantic_map"), seq=(1 << 63) - 1)]))
-        self.log.info("forged a clock (tick 2^63 - 1), an ack named control and an ack announcing seq 2^63 - 1 "
-                      "after tick %d", msg.tick)
+        self.mapping_ack.publish(
+            bw.TickAck(
+                stamp_ns=msg.stamp_ns,
+                tick=msg.tick,
+                node="mapping",
+                published=[bw.PublishedSeq(key=self.key("mapping/semantic_map"), seq=(1 << 63) - 1)],
+            )
+        )
+        self.log.info(
+            "forged a clock (tick 2^63 - 1), an ack named control and an ack announcing seq 2^63 - 1 after tick %d",
+            msg.tick,
+        )
 
 
 if __name__ == "__main__":

@@ -46,20 +46,23 @@ class Outer:
             raise ValueError(f"low: must be <= high, got {self.low} > {self.high}")
 
 
-@pytest.mark.parametrize("data, field_name, reason", [
-    ({"count": 0}, "count", "must be >= 1, got 0"),
-    ({"margin": -0.5}, "margin", "must be >= 0, got -0.5"),
-    ({"level": 0}, "level", "must be in (0, 1], got 0.0"),
-    ({"level": 1.5}, "level", "must be in (0, 1], got 1.5"),
-    ({"sizes": []}, "sizes", "must not be empty, got []"),
-    ({"sizes": [4, 0]}, "sizes", "every item must be >= 1, got [4, 0]"),
-    ({"inner": {"rate_hz": 0}}, "inner.rate_hz", "must be > 0, got 0.0"),
-    ({"inner": {"share": 2}}, "inner.share", "must be in [0, 1], got 2.0"),
-    ({"inner": {"limit": -1}}, "inner.limit", "must be >= 0, got -1.0"),
-    ({"low": 2.0}, "low", "must be <= high, got 2.0 > 1.0"),
-    ({"inner": {"rate_hz": "fast"}}, "inner.rate_hz", "expected a number, got 'fast'"),
-    ({"cuont": 1}, "cuont", "unknown key (known: count, high, inner, level, low, margin, sizes)"),
-])
+@pytest.mark.parametrize(
+    "data, field_name, reason",
+    [
+        ({"count": 0}, "count", "must be >= 1, got 0"),
+        ({"margin": -0.5}, "margin", "must be >= 0, got -0.5"),
+        ({"level": 0}, "level", "must be in (0, 1], got 0.0"),
+        ({"level": 1.5}, "level", "must be in (0, 1], got 1.5"),
+        ({"sizes": []}, "sizes", "must not be empty, got []"),
+        ({"sizes": [4, 0]}, "sizes", "every item must be >= 1, got [4, 0]"),
+        ({"inner": {"rate_hz": 0}}, "inner.rate_hz", "must be > 0, got 0.0"),
+        ({"inner": {"share": 2}}, "inner.share", "must be in [0, 1], got 2.0"),
+        ({"inner": {"limit": -1}}, "inner.limit", "must be >= 0, got -1.0"),
+        ({"low": 2.0}, "low", "must be <= high, got 2.0 > 1.0"),
+        ({"inner": {"rate_hz": "fast"}}, "inner.rate_hz", "expected a number, got 'fast'"),
+        ({"cuont": 1}, "cuont", "unknown key (known: count, high, inner, level, low, margin, sizes)"),
+    ],
+)
 def test_a_bad_value_names_the_file_the_field_and_the_reason(data, field_name, reason):
     with pytest.raises(ConfigError) as error:
         from_dict(Outer, data, file="robot.yaml")

@@ -7,13 +7,7 @@ import math
 import numpy as np
 
 from stack.config import load_vehicle_geometry
-from stack.control.baselines import (
-    RISK_BASELINES,
-    AStarController,
-    astar,
-    best_layer_speeds,
-    make_controller,
-)
+from stack.control.baselines import RISK_BASELINES, AStarController, astar, best_layer_speeds, make_controller
 from stack.control.config import AStarConfig, load_controller_config
 from stack.control.interface import ControlStatus
 from stack.control.mppi import MppiController
@@ -43,12 +37,12 @@ def simulate(state: np.ndarray, wheels: tuple[float, float], duration: float, su
 
 def test_astar_finds_the_time_optimal_grid_path_around_an_obstacle():
     time_per_cell = np.ones((9, 9))
-    time_per_cell[1:8, 4] = np.inf                     # wall with gaps at rows 0 and 8
+    time_per_cell[1:8, 4] = np.inf  # wall with gaps at rows 0 and 8
     path = astar(time_per_cell, (4, 0), (4, 8), min_time_per_cell=1.0)
     assert path[0] == (4, 0) and path[-1] == (4, 8)
     assert all(math.isfinite(time_per_cell[r, c]) for r, c in path)
     assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in zip(path, path[1:]))
-    assert any(r in (0, 8) for r, c in path if c == 4)   # through a gap
+    assert any(r in (0, 8) for r, c in path if c == 4)  # through a gap
     blocked = time_per_cell.copy()
     blocked[:, 4] = np.inf
     assert astar(blocked, (4, 0), (4, 8), 1.0) is None
@@ -56,13 +50,13 @@ def test_astar_finds_the_time_optimal_grid_path_around_an_obstacle():
 
 def test_astar_prefers_a_longer_fast_route_over_a_short_slow_one():
     time_per_cell = np.ones((5, 11))
-    time_per_cell[1:, 3:8] = 20.0                      # slow block; row 0 is a fast detour
+    time_per_cell[1:, 3:8] = 20.0  # slow block; row 0 is a fast detour
     path = astar(time_per_cell, (3, 0), (3, 10), min_time_per_cell=1.0)
     assert all(time_per_cell[r, c] == 1.0 for r, c in path)
 
 
 def test_best_layer_speed_and_its_commanded_speed():
-    speed_map = np.array([[[0.4]], [[1.2]], [[0.9]], [[-1.0]]], dtype=np.float32)   # K=4, one cell
+    speed_map = np.array([[[0.4]], [[1.2]], [[0.9]], [[-1.0]]], dtype=np.float32)  # K=4, one cell
     best, commanded = best_layer_speeds(speed_map, S_MAX)
     assert best[0, 0] == np.float32(1.2)
     assert commanded[0, 0] == (1 + 0.5) / 4 * S_MAX
@@ -94,7 +88,7 @@ def test_astar_controller_reaches_a_goal_around_a_wall():
 
 def test_astar_controller_stops_when_no_path_exists():
     speed_map = np.full((1, 20, 20), 2.0, dtype=np.float32)
-    speed_map[:, :, 10] = 0.0                          # full-height wall
+    speed_map[:, :, 10] = 0.0  # full-height wall
     controller = AStarController(AStarConfig(), GEOMETRY)
     controller.set_map(speed_map, (0.0, 0.0), 1.0, S_MAX)
     controller.set_goal((15.0, 10.0))

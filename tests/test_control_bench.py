@@ -15,8 +15,9 @@ def _args(*argv: str) -> argparse.Namespace:
 
 
 def test_bench_prints_json_for_each_size(capsys):
-    code = bench_mppi.run(_args("--sizes", "64x10,32x5", "--repeats", "2", "--warmup", "1", "--no-reference",
-                                "--threads", "0", "--json"))
+    code = bench_mppi.run(
+        _args("--sizes", "64x10,32x5", "--repeats", "2", "--warmup", "1", "--no-reference", "--threads", "0", "--json")
+    )
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert [(r["rollouts"], r["steps"]) for r in report["results"]] == [(64, 10), (32, 5)]

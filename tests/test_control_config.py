@@ -19,14 +19,17 @@ def test_shipped_configs_hold_the_paper_defaults():
     assert MppiConfig().critics == {"stage_time": 1.0, "time_to_go": 1.0}
 
 
-@pytest.mark.parametrize("override, field", [
-    ({"mppi.temperature": 0}, "mppi.temperature"),
-    ({"mppi.critics.speed_bonus": 1.0}, "mppi.critics"),
-    ({"mppi.warm_start_fill": "random"}, "mppi.warm_start_fill"),
-    ({"planner": "rrt"}, "planner"),
-    ({"stale.pose_timeout": -1}, "stale.pose_timeout"),
-    ({"mppi.horizon": 50}, "mppi.horizon"),
-])
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ({"mppi.temperature": 0}, "mppi.temperature"),
+        ({"mppi.critics.speed_bonus": 1.0}, "mppi.critics"),
+        ({"mppi.warm_start_fill": "random"}, "mppi.warm_start_fill"),
+        ({"planner": "rrt"}, "planner"),
+        ({"stale.pose_timeout": -1}, "stale.pose_timeout"),
+        ({"mppi.horizon": 50}, "mppi.horizon"),
+    ],
+)
 def test_bad_values_name_the_file_and_field(override, field):
     with pytest.raises(ConfigError) as error:
         load_controller_config(overrides=override)

@@ -85,8 +85,8 @@ def test_mppi_with_map_time_to_go_goes_around_a_slow_block_beyond_its_horizon():
     With the paper's straight-line time-to-go the robot stalls at the block's edge (every 5 s rollout that
     leaves the straight line ends farther from the goal); with the map time-to-go it takes the lane."""
     geometry = load_vehicle_geometry()
-    speed = np.full((10, 125, 125), 4.0, np.float32)   # 50 m × 50 m at 0.4 m, origin (-5, -25)
-    speed[:, 20:105, 25:100] = 0.4                     # slow block: x 5..35, y -17..17
+    speed = np.full((10, 125, 125), 4.0, np.float32)  # 50 m × 50 m at 0.4 m, origin (-5, -25)
+    speed[:, 20:105, 25:100] = 0.4  # slow block: x 5..35, y -17..17
     paths = {}
     for critic in ("time_to_go", "map_time_to_go"):
         cfg = MppiConfig(critics={"stage_time": 1.0, critic: 1.0})

@@ -25,7 +25,7 @@ def test_success_within_the_goal_tolerance_with_time_distance_and_speed():
     assert mission.current_goal is None
     result = status.results[0]
     assert result.outcome == GoalOutcome.REACHED
-    assert result.time == pytest.approx(8.5, abs=1e-6)          # 17 m (3 m short of the goal) at 2 m/s
+    assert result.time == pytest.approx(8.5, abs=1e-6)  # 17 m (3 m short of the goal) at 2 m/s
     assert result.distance == pytest.approx(17.0, abs=1e-6)
     assert result.average_speed == pytest.approx(2.0, abs=1e-6)
     assert status.elapsed == pytest.approx(result.time) and status.average_speed == pytest.approx(2.0)
@@ -46,7 +46,7 @@ def test_a_sequence_of_goals_is_visited_in_order():
     status = drive_straight(mission, 0.0, speed=5.0, duration=20.0)
     assert status.state == MissionState.SUCCEEDED
     assert [r.index for r in status.results] == [0, 1]
-    assert status.results[0].time == pytest.approx(1.8, abs=1e-6)    # reaches x = 9 at t = 1.8 s
+    assert status.results[0].time == pytest.approx(1.8, abs=1e-6)  # reaches x = 9 at t = 1.8 s
     assert status.results[1].distance == pytest.approx(20.0, abs=1e-6)  # 9 m → 29 m
 
 
@@ -54,7 +54,7 @@ def test_skipping_a_timed_out_goal_when_configured():
     mission = Mission(MissionConfig(goals=[(0.0, 500.0), (3.0, 0.0)], timeout=2.0, stop_on_failure=False))
     status = drive_straight(mission, 0.0, speed=1.0, duration=10.0)
     assert [r.outcome for r in status.results] == [GoalOutcome.TIMED_OUT, GoalOutcome.REACHED]
-    assert status.state == MissionState.FAILED                  # not every goal was reached
+    assert status.state == MissionState.FAILED  # not every goal was reached
 
 
 def test_idle_without_goals_and_new_goals_restart():

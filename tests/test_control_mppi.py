@@ -19,7 +19,7 @@ from stack.speedmap.risk import risk_adjusted
 GEOMETRY = load_vehicle_geometry()
 S_MAX, LAYERS, BINS, RES = 5.0, 10, 10, 0.5
 EDGES = np.linspace(0.0, S_MAX, BINS + 1)
-LAYER_SPEEDS = (np.arange(LAYERS) + 0.5) / LAYERS * S_MAX      # commanded speed of each layer
+LAYER_SPEEDS = (np.arange(LAYERS) + 0.5) / LAYERS * S_MAX  # commanded speed of each layer
 DT = 0.05
 
 
@@ -50,8 +50,9 @@ def dirt_field(with_wall: bool) -> tuple[np.ndarray, np.ndarray]:
     """40 m × 30 m of dirt (β = 0.5); optionally a 14 m wall of zero-speed cells across the straight line."""
     dirt, _ = terrain_pmfs()
     x, y = cell_centres(80, 60)
-    speed_map = np.broadcast_to(risk_adjusted(dirt, EDGES, 0.1, 0.5)[:, None, None],
-                                (LAYERS, 60, 80)).astype(np.float32).copy()
+    speed_map = (
+        np.broadcast_to(risk_adjusted(dirt, EDGES, 0.1, 0.5)[:, None, None], (LAYERS, 60, 80)).astype(np.float32).copy()
+    )
     wall = (x > 19) & (x < 21) & (y > 8) & (y < 22) if with_wall else np.zeros_like(x, dtype=bool)
     speed_map[:, wall] = 0.0
     return speed_map, wall
@@ -122,30 +123,43 @@ def test_cumsum_rollout_equals_the_euler_recursion():
     for n in range(4):
         x, y, yaw = start.tolist()
         for t in range(30):
-            x, y, yaw = (x + v[n, t].item() * math.cos(yaw) * DT, y + v[n, t].item() * math.sin(yaw) * DT,
-                         yaw + omega[n, t].item() * DT)
+            x, y, yaw = (
+                x + v[n, t].item() * math.cos(yaw) * DT,
+                y + v[n, t].item() * math.sin(yaw) * DT,
+                yaw + omega[n, t].item() * DT,
+            )
             assert traj.x[n, t].item() == pytest.approx(x, abs=1e-9)
             assert traj.y[n, t].item() == pytest.approx(y, abs=1e-9)
             assert traj.yaw[n, t].item() == pytest.approx(yaw, abs=1e-9)
     assert traj.states().shape == (4, 31, 3) and traj.states()[0, 0].tolist() == start.tolist()
 
 
-def _straight_batch(speed_map: SpeedMapLookup, wheel: float, steps: int, goal: tuple[float, float],
-                    tolerance: float) -> RolloutBatch:
+def _straight_batch(
+    speed_map: SpeedMapLookup, wheel: float, steps: int, goal: tuple[float, float], tolerance: float
+) -> RolloutBatch:
     model = DiffDriveModel(GEOMETRY)
     wheels = torch.full((1, steps, 2), wheel, dtype=torch.float64)
     traj = model.rollout(torch.tensor([0.5, 0.5, 0.0], dtype=torch.float64), wheels, DT)
     stage_active, terminal_active = goal_activity(traj, goal[0], goal[1], tolerance)
-    return RolloutBatch(traj=traj, wheels=wheels, dt=DT, goal_x=goal[0], goal_y=goal[1],
-                        stage_active=stage_active, terminal_active=terminal_active,
-                        speed_map=speed_map, s_default=0.5)
+    return RolloutBatch(
+        traj=traj,
+        wheels=wheels,
+        dt=DT,
+        goal_x=goal[0],
+        goal_y=goal[1],
+        stage_active=stage_active,
+        terminal_active=terminal_active,
+        speed_map=speed_map,
+        s_default=0.5,
+    )
 
 
 def test_cost_is_the_papers_stage_time_plus_time_to_go():
     layer_speed = np.linspace(0.4, 4.0, LAYERS)
-    speed_map = SpeedMapLookup(np.broadcast_to(layer_speed[:, None, None], (LAYERS, 20, 200)),
-                               (0.0, 0.0), RES, S_MAX, dtype=torch.float64)
-    wheel = 10.0                                  # v = 3 m/s → layer 6
+    speed_map = SpeedMapLookup(
+        np.broadcast_to(layer_speed[:, None, None], (LAYERS, 20, 200)), (0.0, 0.0), RES, S_MAX, dtype=torch.float64
+    )
+    wheel = 10.0  # v = 3 m/s → layer 6
     batch = _straight_batch(speed_map, wheel, steps=40, goal=(80.0, 0.5), tolerance=1.0)
     s = GEOMETRY.wheel_radius * wheel
     stage = 40 * s * DT / layer_speed[6]
@@ -159,20 +173,20 @@ def test_costs_stop_counting_once_the_goal_was_reached():
     speed_map = SpeedMapLookup(np.full((1, 20, 200), 2.0), (0.0, 0.0), RES, S_MAX, dtype=torch.float64)
     # 3 m/s for 40 steps runs 6 m straight through a goal 2.5 m ahead (tolerance 0.5 m) and beyond it.
     batch = _straight_batch(speed_map, 10.0, steps=40, goal=(3.0, 0.5), tolerance=0.5)
-    x = batch.traj.states()[0, :, 0].numpy()                      # x_0..x_T
-    first_done = int(np.argmax(np.abs(x - 3.0) <= 0.5))           # index of the first state in tolerance
-    expected_stage = first_done * 3.0 * DT / 2.0                   # steps 0..first_done-1 count
+    x = batch.traj.states()[0, :, 0].numpy()  # x_0..x_T
+    first_done = int(np.argmax(np.abs(x - 3.0) <= 0.5))  # index of the first state in tolerance
+    expected_stage = first_done * 3.0 * DT / 2.0  # steps 0..first_done-1 count
     assert total_cost(batch, {"stage_time": 1.0}).item() == pytest.approx(expected_stage, rel=1e-9)
-    assert total_cost(batch, {"time_to_go": 1.0}).item() == 0.0     # ends 3.5 m past it: still done
+    assert total_cost(batch, {"time_to_go": 1.0}).item() == 0.0  # ends 3.5 m past it: still done
 
 
 def test_unknown_and_out_of_map_cells_cost_a_lot_but_stay_finite():
     grid = np.full((2, 4, 4), 2.0, dtype=np.float32)
-    grid[:, 1, 1] = -1.0                                          # unknown
+    grid[:, 1, 1] = -1.0  # unknown
     lookup = SpeedMapLookup(grid, (0.0, 0.0), 1.0, S_MAX, unknown_speed=0.0, speed_eps=0.05)
     x = torch.tensor([0.5, 1.5, 10.0, -3.0])
     y = torch.tensor([0.5, 1.5, 0.5, 0.5])
-    s = torch.tensor([1.0, 1.0, 1.0, 9.0])                        # 9 m/s clamps to the top layer
+    s = torch.tensor([1.0, 1.0, 1.0, 9.0])  # 9 m/s clamps to the top layer
     assert lookup.speed(x, y, s).tolist() == [2.0, 0.0, 0.0, 0.0]
     inverse = lookup.inverse_speed(x, y, s)
     assert torch.isfinite(inverse).all()
@@ -189,9 +203,9 @@ def test_reaches_a_goal_across_an_open_dirt_field(hold):
     positions, commands, status = drive(controller, speed_map, (5.0, 15.0, 0.0), (35.0, 22.0))
     assert status == ControlStatus.GOAL_REACHED
     assert np.hypot(*(positions[-1] - (35.0, 22.0))) <= 1.0
-    assert len(commands) * DT < 12.0                 # 31 m: well above 2.5 m/s on average
+    assert len(commands) * DT < 12.0  # 31 m: well above 2.5 m/s on average
     path_length = np.sum(np.hypot(*np.diff(positions, axis=0).T))
-    assert path_length < 1.2 * np.hypot(30.0, 7.0)    # nearly straight
+    assert path_length < 1.2 * np.hypot(30.0, 7.0)  # nearly straight
 
 
 def test_goes_around_a_wall_of_zero_speed_cells():
@@ -200,7 +214,7 @@ def test_goes_around_a_wall_of_zero_speed_cells():
     positions, _, status = drive(controller, speed_map, (5.0, 15.0, 0.0), (35.0, 15.0))
     assert status == ControlStatus.GOAL_REACHED
     assert fraction_in(positions, wall) == 0.0
-    assert np.abs(positions[:, 1] - 15.0).max() > 6.0    # it left the straight line to get round
+    assert np.abs(positions[:, 1] - 15.0).max() > 6.0  # it left the straight line to get round
 
 
 @pytest.mark.parametrize("wheel_speed_min", [None, 0.0])
@@ -212,7 +226,7 @@ def test_never_commands_beyond_the_wheel_limits(wheel_speed_min):
     low = -GEOMETRY.max_wheel_speed if wheel_speed_min is None else wheel_speed_min
     assert commands.max() <= GEOMETRY.max_wheel_speed + 1e-6
     assert commands.min() >= low - 1e-6
-    assert np.abs(commands).max() > 0.5 * GEOMETRY.max_wheel_speed   # it did drive
+    assert np.abs(commands).max() > 0.5 * GEOMETRY.max_wheel_speed  # it did drive
 
 
 @pytest.mark.parametrize("beta, on_vegetation", [(1.0, "avoids"), (0.0, "takes")])
@@ -272,7 +286,7 @@ def test_stale_pose_or_map_stops_the_vehicle_within_the_timeout():
     stopped_at = None
     for tick in range(1, 80):
         now = tick * DT
-        if now <= 1.0:                       # the pose stream dies after 1 s; the map stays fresh
+        if now <= 1.0:  # the pose stream dies after 1 s; the map stays fresh
             pose_stamp = now
         map_stamp = now
         command = controller.command(state, now=now, pose_stamp=pose_stamp, map_stamp=map_stamp)
@@ -307,7 +321,7 @@ def test_exposes_the_optimal_trajectory_and_a_rollout_sample():
     drive(controller, speed_map, (5.0, 15.0, 0.0), (35.0, 15.0), max_time=0.5)
     plan = controller.optimal_trajectory()
     assert plan.shape == (config.horizon_steps + 1, 3)
-    assert plan[-1, 0] > plan[0, 0] + 5.0                          # heads for the goal
+    assert plan[-1, 0] > plan[0, 0] + 5.0  # heads for the goal
     sample = controller.rollouts()
     assert sample.shape == (config.num_visual_rollouts, config.horizon_steps + 1, 2)
     assert controller.rollouts(3).shape[0] == 3
@@ -318,8 +332,9 @@ def test_exposes_the_optimal_trajectory_and_a_rollout_sample():
 def test_a_control_effort_critic_is_one_weight_away():
     speed_map, _ = dirt_field(with_wall=False)
     plain = MppiController(default_config(), GEOMETRY, seed=0)
-    frugal = MppiController(default_config(critics={"stage_time": 1.0, "time_to_go": 1.0,
-                                                     "control_effort": 0.05}), GEOMETRY, seed=0)
+    frugal = MppiController(
+        default_config(critics={"stage_time": 1.0, "time_to_go": 1.0, "control_effort": 0.05}), GEOMETRY, seed=0
+    )
     _, fast, _ = drive(plain, speed_map, (5.0, 15.0, 0.0), (35.0, 15.0), max_time=3.0)
     _, slow, _ = drive(frugal, speed_map, (5.0, 15.0, 0.0), (35.0, 15.0), max_time=3.0)
     assert np.abs(slow).mean() < 0.9 * np.abs(fast).mean()

@@ -14,15 +14,19 @@ from tests.fakes import DirtMap, KinematicSim
 def test_closed_loop_reaches_goal_then_stale_pose_stops(robot):
     statuses: list[bw.NavStatus] = []
     states: list[bw.ControllerStatus] = []
-    nodes = [KinematicSim(robot=robot), DirtMap(robot=robot),
-             ControllerNode(robot=robot, overrides={"mppi.num_rollouts": 200, "mppi.horizon_steps": 40}),
-             MissionNode(robot=robot, overrides={"goals": [[8.0, 3.0]], "timeout": 30.0})]
+    nodes = [
+        KinematicSim(robot=robot),
+        DirtMap(robot=robot),
+        ControllerNode(robot=robot, overrides={"mppi.num_rollouts": 200, "mppi.horizon_steps": 40}),
+        MissionNode(robot=robot, overrides={"goals": [[8.0, 3.0]], "timeout": 30.0}),
+    ]
     sim = nodes[0]
     sim.subscribe("mission/nav_status", lambda m, _: statuses.append(m))
     sim.subscribe("control/state", lambda m, _: states.append(m))
     with Spinning(*nodes):
-        assert wait_until(lambda: statuses and statuses[-1].state == bw.NavStatus.SUCCEEDED, 25), \
+        assert wait_until(lambda: statuses and statuses[-1].state == bw.NavStatus.SUCCEEDED, 25), (
             statuses[-1] if statuses else "no status"
+        )
         done = statuses[-1]
         assert 0 < done.time_to_goal_s < 30 and done.distance_travelled_m > 5 and done.average_speed > 0.3
         # the mission is done: it withdraws the goal and the controller stops

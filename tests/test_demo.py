@@ -20,9 +20,26 @@ from stack.speedmap.model import SpeedModel, layer_speeds
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
     out = tmp_path_factory.mktemp("demo")
-    proc = subprocess.run([sys.executable, "-m", "stack.cli", "demo", "--out", str(out), "--collect-s", "180",
-                           "--routes", "corridor", "--timeout", "25", "--json"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "demo",
+            "--out",
+            str(out),
+            "--collect-s",
+            "180",
+            "--routes",
+            "corridor",
+            "--timeout",
+            "25",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     return out, proc
 
 
@@ -34,13 +51,19 @@ def test_demo_runs_end_to_end_and_reports(demo):
     assert [r["route"] for r in report["runs"]] == ["corridor"]
     run = report["runs"][0]
     assert run["outcome"] == "success" and 0 < run["time_s"] < 25 and run["average_speed"] > 1.0
-    for name in ("collect.mcap", "model.pt", "learned_map.png", "nav_corridor.mcap", "nav_corridor.png",
-                 "report.md"):
+    for name in ("collect.mcap", "model.pt", "learned_map.png", "nav_corridor.mcap", "nav_corridor.png", "report.md"):
         assert (out / name).stat().st_size > 0, name
     with open(out / "nav_corridor.mcap", "rb") as f:
         topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
-    for path in ("sim/clock", "sim/ground_truth", "sim/odom", "mapping/semantic_map", "speedmap/speed_map",
-                 "control/wheel_cmd", "mission/nav_status"):
+    for path in (
+        "sim/clock",
+        "sim/ground_truth",
+        "sim/odom",
+        "mapping/semantic_map",
+        "speedmap/speed_map",
+        "control/wheel_cmd",
+        "mission/nav_status",
+    ):
         assert any(t.endswith("/" + path) for t in topics), path
     assert "| corridor | success |" in (out / "report.md").read_text()
     # the Foxglove layout beside the log names the log's own namespace: every panel has data
@@ -66,9 +89,9 @@ def test_model_learned_from_the_sim_log_has_the_papers_shape(demo):
     assert proc.returncode == 0, proc.stderr[-3000:]
     model = SpeedModel.load(out / "model.pt")
     assert list(model.class_names) == ["dirt", "vegetation"]
-    table = model.pmf_table(layer_speeds(10, model.s_max))        # [K, C, B]
+    table = model.pmf_table(layer_speeds(10, model.s_max))  # [K, C, B]
     centres = (model.edges[:-1] + model.edges[1:]) / 2
-    k = 8                                                          # commanded 4.25 m/s
+    k = 8  # commanded 4.25 m/s
     cmd = layer_speeds(10, model.s_max)[k]
     near_cmd = np.abs(centres - cmd) <= 1.0
     dirt, veg = table[k, 0], table[k, 1]

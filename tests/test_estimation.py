@@ -25,8 +25,12 @@ SPEED = 3.0  # m/s commanded
 @pytest.fixture(scope="module")
 def drives() -> dict[str, list[Drive]]:
     with Simulator("worlds/bush_field.yaml", seed=0, perception="none") as sim:
-        out = {"dirt": [scripted_drive(sim, "dirt", 3.0, 20.0, 5.0, SPEED)],
-               "vegetation": [scripted_drive(sim, "vegetation", 25.0, 5.0, 8.0, SPEED)], "soft": [], "stalled": []}
+        out = {
+            "dirt": [scripted_drive(sim, "dirt", 3.0, 20.0, 5.0, SPEED)],
+            "vegetation": [scripted_drive(sim, "vegetation", 25.0, 5.0, 8.0, SPEED)],
+            "soft": [],
+            "stalled": [],
+        }
         bushes = sim.world.bushes
         for i in isolated_bushes(sim.world, clearance=5.0)[:10]:
             kind = "stalled" if bushes.rigid[i] else "soft"
@@ -40,22 +44,39 @@ def drives() -> dict[str, list[Drive]]:
 
 
 def test_imu_reads_gravity_at_rest_at_its_rate_with_the_vehicle_files_bias():
-    quiet = replace(load_vehicle_config(), sensors=replace(load_vehicle_config().sensors, imu=ImuConfig(
-        rate_hz=100.0, accel_noise_std=0.0, accel_bias_std=0.0, gyro_noise_std=0.0, gyro_bias_std=0.0)))
-    biased = replace(quiet, sensors=replace(quiet.sensors, imu=ImuConfig(
-        rate_hz=200.0, accel_noise_std=0.0, accel_bias_std=0.5, gyro_noise_std=0.0, gyro_bias_std=0.0)))
+    quiet = replace(
+        load_vehicle_config(),
+        sensors=replace(
+            load_vehicle_config().sensors,
+            imu=ImuConfig(
+                rate_hz=100.0, accel_noise_std=0.0, accel_bias_std=0.0, gyro_noise_std=0.0, gyro_bias_std=0.0
+            ),
+        ),
+    )
+    biased = replace(
+        quiet,
+        sensors=replace(
+            quiet.sensors,
+            imu=ImuConfig(
+                rate_hz=200.0, accel_noise_std=0.0, accel_bias_std=0.5, gyro_noise_std=0.0, gyro_bias_std=0.0
+            ),
+        ),
+    )
     readings = {}
     for name, vehicle in (("quiet", quiet), ("biased", biased)):
         with Simulator("worlds/bush_field.yaml", vehicle, seed=3, perception="none") as sim:
             sim.place(5.0, 20.0, 0.0)
             out = sim.step(1.0, command=(0.0, 0.0))
-            readings[name] = (len(out.imu), np.mean([s.linear_acceleration for s in out.imu], axis=0),
-                              sim.imu.accel_bias.copy())
+            readings[name] = (
+                len(out.imu),
+                np.mean([s.linear_acceleration for s in out.imu], axis=0),
+                sim.imu.accel_bias.copy(),
+            )
     count, mean, _ = readings["quiet"]
-    assert count == 100                                         # 100 Hz over one second
+    assert count == 100  # 100 Hz over one second
     assert mean[2] == pytest.approx(9.81, abs=0.05) and np.hypot(mean[0], mean[1]) < 0.3  # gravity, a small slope
     count, biased_mean, bias = readings["biased"]
-    assert count == 200 and np.abs(bias).max() > 0.05           # drawn from the file's bias std
+    assert count == 200 and np.abs(bias).max() > 0.05  # drawn from the file's bias std
     np.testing.assert_allclose(biased_mean - mean, bias, atol=0.02)  # same world and seed: only the bias differs
 
 
@@ -63,19 +84,19 @@ def test_fused_estimate_drifts_less_per_metre_than_wheel_odometry(drives):
     for kind in ("dirt", "vegetation", "soft"):
         for d in drives[kind]:
             assert d.true_distance > 10.0, d
-            assert d.estimate_error / d.true_distance < 0.02, d        # < 2 cm per metre
+            assert d.estimate_error / d.true_distance < 0.02, d  # < 2 cm per metre
             assert d.estimate_error < d.odometry_error, d
     for d in drives["stalled"]:
-        assert d.true_distance < 6.0                                   # the rigid bush stopped the robot
-        assert d.odometry_error > 5.0, d                               # the wheels spun on: odometry ran away
+        assert d.true_distance < 6.0  # the rigid bush stopped the robot
+        assert d.odometry_error > 5.0, d  # the wheels spun on: odometry ran away
         assert d.estimate_error < 0.1 * d.odometry_error, d
 
 
 def test_stall_is_detected_against_a_rigid_bush_and_nowhere_else(drives):
     for d in drives["stalled"]:
         assert d.stall_count == 1, d
-        assert d.tractions[-1] == Traction.STALL                       # still pushing against it at the end
-        assert d.tractions.count(Traction.STALL) > 100                 # > 2 s of the 5 s at 50 Hz
+        assert d.tractions[-1] == Traction.STALL  # still pushing against it at the end
+        assert d.tractions.count(Traction.STALL) > 100  # > 2 s of the 5 s at 50 Hz
     for kind in ("dirt", "vegetation", "soft"):
         for d in drives[kind]:
             assert d.stall_count == 0 and Traction.STALL not in d.tractions, d
@@ -86,14 +107,14 @@ def test_backing_out_of_a_stall_ends_it():
     est.reset(0.0, 0.0, 0.0, 0)
     gravity = [0.0, 0.0, 9.81]
     t = 0
-    for _ in range(100):                       # 1 s: wheels at 3 m/s, the IMU feels no motion at all
+    for _ in range(100):  # 1 s: wheels at 3 m/s, the IMU feels no motion at all
         t += 10_000_000
         est.imu(t, gravity, [0.0, 0.0, 0.0])
         if t % 20_000_000 == 0:
             est.wheels(t, [10.0] * 4)
     assert est.traction == Traction.STALL and est.stall_count == 1 and abs(est.v) < 0.05
     assert est.output().stalled_s == pytest.approx(1.0 - 0.3 - 0.02, abs=0.05)  # declared after stall_time_s
-    for _ in range(10):                        # wheels reverse; the body accelerates backwards at 2 m/s²
+    for _ in range(10):  # wheels reverse; the body accelerates backwards at 2 m/s²
         t += 10_000_000
         est.imu(t, [-2.0, 0.0, 9.81], [0.0, 0.0, 0.0])
         if t % 20_000_000 == 0:
@@ -118,8 +139,15 @@ class SensorFeed(Node):
         stamp = self.t
         if stamp <= 50_000_000:
             self.odom.publish(pose_msg(2.0, 3.0, 0.5, "odom", stamp), stamp)
-        self.imu.publish(bw.Imu(stamp_ns=stamp, frame_id="base_link", linear_acceleration=bw.Vector3(z=9.81),
-                                angular_velocity=bw.Vector3()), stamp)
+        self.imu.publish(
+            bw.Imu(
+                stamp_ns=stamp,
+                frame_id="base_link",
+                linear_acceleration=bw.Vector3(z=9.81),
+                angular_velocity=bw.Vector3(),
+            ),
+            stamp,
+        )
         self.wheels.publish(bw.WheelSpeeds(stamp_ns=stamp, wheel_speeds=[10.0] * 4), stamp)
 
 
@@ -128,8 +156,9 @@ def test_estimation_node_reports_a_stall_over_zenoh_and_holds_the_pose(robot):
     feed = SensorFeed(robot=robot)
     feed.subscribe("estimation/state", lambda m, _: states.append(m))
     with Spinning(feed, EstimationNode(robot=robot)):
-        assert wait_until(lambda: any(s.traction == bw.EstimatorState.STALL for s in states), 20), \
+        assert wait_until(lambda: any(s.traction == bw.EstimatorState.STALL for s in states), 20), (
             states[-1] if states else "no estimator state"
+        )
     stalled = next(s for s in states if s.traction == bw.EstimatorState.STALL)
     assert stalled.stall_count == 1 and stalled.wheel_speed == pytest.approx(3.0)
     # the wheels claim 3 m/s, the IMU no motion: the estimate stays near the start pose
@@ -150,16 +179,17 @@ def test_a_glancing_hit_that_spins_the_robot_round_is_still_detected_as_a_stall(
         odom = sim.odometry()
         estimator = StateEstimator(FilterConfig(), sim.vehicle_config.wheel_radius)
         estimator.reset(odom.x, odom.y, odom.yaw, sim.time_ns)
-        for command in [(15.7, 15.7)] * 60 + [(6.0, 6.0)] * 60:          # 4.7 m/s, then 1.8 m/s
+        for command in [(15.7, 15.7)] * 60 + [(6.0, 6.0)] * 60:  # 4.7 m/s, then 1.8 m/s
             out = sim.step(0.05, command=command)
-            for stamp, kind, s in sorted([(s.stamp_ns, 0, s) for s in out.imu]
-                                         + [(s.stamp_ns, 1, s) for s in out.odometry], key=lambda e: e[:2]):
+            for stamp, kind, s in sorted(
+                [(s.stamp_ns, 0, s) for s in out.imu] + [(s.stamp_ns, 1, s) for s in out.odometry], key=lambda e: e[:2]
+            ):
                 if kind == 0:
                     estimator.imu(stamp, s.linear_acceleration, s.angular_velocity)
                 else:
                     estimator.wheels(stamp, s.wheel_speeds)
         truth, odom, est = sim.ground_truth(), sim.odometry(), estimator.output()
-    assert abs(truth.forward_speed) < 0.1 and est.wheel_speed > 1.5               # wedged, wheels turning
+    assert abs(truth.forward_speed) < 0.1 and est.wheel_speed > 1.5  # wedged, wheels turning
     assert est.stall_count == 1 and est.traction == Traction.STALL
     odometry_error = math.hypot(odom.x - truth.position[0], odom.y - truth.position[1])
     estimate_error = math.hypot(est.x - truth.position[0], est.y - truth.position[1])
@@ -176,7 +206,7 @@ def test_estimation_node_refuses_insane_sensor_messages_with_the_topic_and_reaso
         with pytest.raises(InsaneMessage, match=r"sim/wheels wheel_speeds \[1e\+30\] must be"):
             node.on_wheels(bw.WheelSpeeds(stamp_ns=1, wheel_speeds=[1e30]), None)
         with pytest.raises(InsaneMessage, match="sim/wheels wheel_speeds"):
-            node.on_wheels(bw.WheelSpeeds(stamp_ns=1), None)                  # no wheels at all
-        assert node.pending == [] and not node.started                      # nothing of them was kept
+            node.on_wheels(bw.WheelSpeeds(stamp_ns=1), None)  # no wheels at all
+        assert node.pending == [] and not node.started  # nothing of them was kept
     finally:
         node.close()

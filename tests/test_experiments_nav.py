@@ -13,10 +13,18 @@ from stack.speedmap.model import SpeedModel
 
 
 def _trial(world, route, seed, beta, success, time_s=None, ok=True, t_ref=5.0, speed=None):
-    return {"world": world, "route": route, "seed": seed, "beta": beta, "ok": ok, "success": success,
-            "time_s": time_s if time_s is not None else (10.0 if success else 40.0),
-            "average_speed": speed if speed is not None else (3.0 if success else 0.5),
-            "reference_time_s": t_ref, "error": None if ok else "boom"}
+    return {
+        "world": world,
+        "route": route,
+        "seed": seed,
+        "beta": beta,
+        "ok": ok,
+        "success": success,
+        "time_s": time_s if time_s is not None else (10.0 if success else 40.0),
+        "average_speed": speed if speed is not None else (3.0 if success else 0.5),
+        "reference_time_s": t_ref,
+        "error": None if ok else "boom",
+    }
 
 
 def test_summary_is_paired_over_complete_triples():
@@ -53,9 +61,28 @@ def mini_sweep(tmp_path_factory):
     write_world(generate_world(7), world)
     model = SpeedModel(["dirt", "vegetation"], seed=1).save(tmp / "model.pt")  # untrained: plumbing, not skill
     out = tmp / "out"
-    cmd = [sys.executable, "-m", "stack.cli", "experiment", "nav", "--world", str(world), "--quick",
-           "--routes-per-world", "1", "--betas", "0", "1", "--timeout", "6", "--model", str(model),
-           "--out", str(out), "--json"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "stack.cli",
+        "experiment",
+        "nav",
+        "--world",
+        str(world),
+        "--quick",
+        "--routes-per-world",
+        "1",
+        "--betas",
+        "0",
+        "1",
+        "--timeout",
+        "6",
+        "--model",
+        str(model),
+        "--out",
+        str(out),
+        "--json",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     return out, done
 
@@ -76,8 +103,15 @@ def test_paired_mini_sweep_end_to_end(mini_sweep):
         assert t["success"] or t["time_s"] is None or t["time_s"] >= 6.0 - 0.1
     for row in report["summary"]:
         assert row["trials"] == 1
-        for key in ("successes", "success_ci95", "mcnemar_p_vs_beta0", "mcnemar_p_vs_best",
-                    "mean_time_with_failures_s", "sct", "average_speed"):
+        for key in (
+            "successes",
+            "success_ci95",
+            "mcnemar_p_vs_beta0",
+            "mcnemar_p_vs_best",
+            "mean_time_with_failures_s",
+            "sct",
+            "average_speed",
+        ):
             assert key in row
         assert row["success_ci95"] == pytest.approx(list(wilson_interval(row["successes"], 1)))
         assert row["mean_time_with_failures_s"] <= 6.0 + 0.1
@@ -88,7 +122,22 @@ def test_paired_mini_sweep_end_to_end(mini_sweep):
 def test_bad_world_file_is_a_one_line_error(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\nsize: [10, 10]\n")
-    done = subprocess.run([sys.executable, "-m", "stack.cli", "experiment", "nav", "--world", str(bad), "--model",
-                           str(tmp_path / "none.pt"), "--out", str(tmp_path / "out")],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "experiment",
+            "nav",
+            "--world",
+            str(bad),
+            "--model",
+            str(tmp_path / "none.pt"),
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2 and "bad.yaml" in done.stderr and "Traceback" not in done.stderr

@@ -15,8 +15,20 @@ WORLD = "worlds/default.yaml"
 
 
 def _spec(tmp, model, name, start, goal, seed, beta, timeout_s=4.0):
-    return TrialSpec(world=WORLD, world_name="default", route=name, start=start, goal=goal, seed=seed, beta=beta,
-                     alpha=0.1, model=str(model), robot=name, out_dir=str(tmp), timeout_s=timeout_s)
+    return TrialSpec(
+        world=WORLD,
+        world_name="default",
+        route=name,
+        start=start,
+        goal=goal,
+        seed=seed,
+        beta=beta,
+        alpha=0.1,
+        model=str(model),
+        robot=name,
+        out_dir=str(tmp),
+        timeout_s=timeout_s,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +81,7 @@ def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local
         pid = stack.pids()["speedmap"]
         os.kill(pid, signal.SIGKILL)  # a process of the stack this test launched
         killed.append(pid)
+
     worker.on_started = kill_speedmap
     try:
         record = worker.run(x)
@@ -95,9 +108,11 @@ def test_the_local_executor_runs_trials_side_by_side(trials, local_runs):
 def test_ray_is_not_imported_unless_chosen():
     import subprocess
 
-    code = ("import sys, argparse; from stack.experiments import nav; "
-            "p = argparse.ArgumentParser(); nav.add_arguments(p); a = p.parse_args([]); "
-            "nav.make_executor(a, __import__('pathlib').Path('.')); print('ray' in sys.modules)")
+    code = (
+        "import sys, argparse; from stack.experiments import nav; "
+        "p = argparse.ArgumentParser(); nav.add_arguments(p); a = p.parse_args([]); "
+        "nav.make_executor(a, __import__('pathlib').Path('.')); print('ray' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "False", out.stderr
 
@@ -128,8 +143,12 @@ def test_tick_breakdown_splits_clock_to_ack_into_handler_waiting_and_transport()
     ms = 1_000_000
     # clock out at 0; the node got it at 1 ms, its inputs were in at 4 ms, 2 ms of handlers, ack back at 8 ms
     b.add("control", 0, bw.TickAck(tick=1, clock_received_ns=1 * ms, ready_ns=4 * ms, handler_s=0.002), 8 * ms)
-    b.add("control", 100 * ms, bw.TickAck(tick=2, clock_received_ns=101 * ms, ready_ns=101 * ms, handler_s=0.004),
-          106 * ms)
+    b.add(
+        "control",
+        100 * ms,
+        bw.TickAck(tick=2, clock_received_ns=101 * ms, ready_ns=101 * ms, handler_s=0.004),
+        106 * ms,
+    )
     row = b.per_tick_ms()["control"]
     assert row == pytest.approx({"response_ms": 7.0, "waiting_ms": 1.5, "handler_ms": 3.0, "transport_ms": 2.5})
 
@@ -137,9 +156,11 @@ def test_tick_breakdown_splits_clock_to_ack_into_handler_waiting_and_transport()
 def test_throughput_counts_simulated_seconds_over_the_run_wall_time():
     from stack.experiments.nav import throughput_summary
 
-    records = [{"ok": True, "success": True, "time_s": 12.0, "sim_s": 12.05, "overhead_s": 0.4},
-               {"ok": True, "success": False, "time_s": 40.0, "sim_s": None},  # old path: the timeout
-               {"ok": False, "success": False, "time_s": None, "error": "boom", "retried_because": "hung"}]
+    records = [
+        {"ok": True, "success": True, "time_s": 12.0, "sim_s": 12.05, "overhead_s": 0.4},
+        {"ok": True, "success": False, "time_s": 40.0, "sim_s": None},  # old path: the timeout
+        {"ok": False, "success": False, "time_s": None, "error": "boom", "retried_because": "hung"},
+    ]
     t = throughput_summary(records, wall_s=30.0, timeout_s=40.0, executor={"executor": "local", "jobs": 2})
     assert t["sim_s"] == pytest.approx(52.05)
     assert t["aggregate_rtf"] == pytest.approx(52.05 / 30.0)
@@ -153,12 +174,17 @@ def test_trial_parameters_go_to_the_speed_map_and_launch_settings_pick_the_stack
     fixed = _spec(tmp_path, "m.pt", "a", (0.0, 0.0, 0.0), (1.0, 1.0), seed=0, beta=0.3)
     assert speedmap_request(fixed) == {"model_path": "m.pt", "alpha": 0.1, "online_beta.enabled": False, "beta": 0.3}
     auto = _spec(tmp_path, "m.pt", "a", (0.0, 0.0, 0.0), (1.0, 1.0), seed=0, beta="auto")
-    assert speedmap_request(auto, start_beta=0.5) == {"model_path": "m.pt", "alpha": 0.1,
-                                                      "online_beta.enabled": True, "beta": 0.5}
+    assert speedmap_request(auto, start_beta=0.5) == {
+        "model_path": "m.pt",
+        "alpha": 0.1,
+        "online_beta.enabled": True,
+        "beta": 0.5,
+    }
     # β, seed, route differ per trial (services); the model and launch overrides need their own stack
     other = _spec(tmp_path, "m.pt", "b", (5.0, 0.0, 0.0), (9.0, 1.0), seed=4, beta=1.0)
     assert stack_key(fixed) == stack_key(other) == stack_key(auto)
     assert stack_key(fixed).launch_file == "nav_bench.yaml"
     from dataclasses import replace
+
     recorded = replace(fixed, record=str(tmp_path / "x.mcap"))
     assert stack_key(recorded).launch_file == "nav.yaml" and stack_key(recorded) != stack_key(fixed)

@@ -20,10 +20,15 @@ def test_variants_parse_and_switch_exactly_their_feature():
     with pytest.raises(ValueError, match=r"unknown variant\(s\) \['fulll'\].*known: paper, full"):
         parse_variants("paper,fulll")
     paper, full = VARIANTS["paper"].requests({"stage_time": 1.0}), VARIANTS["full"].requests({"stage_time": 1.0})
-    assert paper["control"] == {"pose_topic": "sim/odom", "recovery.enabled": False,
-                                "mppi.critics": {"stage_time": 1.0, "stall_hazard": 0.0}}
+    assert paper["control"] == {
+        "pose_topic": "sim/odom",
+        "recovery.enabled": False,
+        "mppi.critics": {"stage_time": 1.0, "stall_hazard": 0.0},
+    }
     assert full["control"]["mppi.critics"]["stall_hazard"] == 1.0 and full["mapping"] == {
-        "node.pose_topic": "estimation/pose", "memory.enabled": True}
+        "node.pose_topic": "estimation/pose",
+        "memory.enabled": True,
+    }
     assert full["speedmap"] == {"adaptation.enabled": True} and paper["speedmap"] == {"adaptation.enabled": False}
     no_adapt = VARIANTS["full-no-adapt"].requests({})
     assert no_adapt["speedmap"] == {"adaptation.enabled": False} and no_adapt["control"]["recovery.enabled"]
@@ -38,11 +43,11 @@ def test_a_variants_reset_sets_the_controller_and_mapping_and_refuses_other_keys
         assert control.on_reset(request["control"])["ok"]
         assert control.p.pose_topic == "estimation/pose" and control.p.recovery.enabled
         assert control.p.mppi.critics["stall_hazard"] == 1.0 and control.controller.critics.get("stall_hazard")
-        assert control.recovery.config.enabled                       # the rebuilt planner state uses them
+        assert control.recovery.config.enabled  # the rebuilt planner state uses them
         refused = control.on_reset({"mppi.num_rollouts": 10})
         assert not refused["ok"] and "reset takes" in refused["error"]
         with pytest.raises(ValueError, match="planner parameters apply at start"):
-            control.on_param_change("mppi.critics", {}, {})          # outside a trial's reset: still refused
+            control.on_param_change("mppi.critics", {}, {})  # outside a trial's reset: still refused
         assert mapping.on_reset(request["mapping"])["ok"]
         assert mapping.p.node.pose_topic == "estimation/pose" and mapping.p.memory.enabled
         assert mapping.on_reset(VARIANTS["paper"].requests({})["mapping"])["ok"] and not mapping.p.memory.enabled
@@ -52,13 +57,21 @@ def test_a_variants_reset_sets_the_controller_and_mapping_and_refuses_other_keys
 
 
 def _trial(route, variant, success):
-    return {"world": "w", "route": route, "seed": 0, "beta": variant, "ok": True, "success": success,
-            "time_s": 10.0 if success else 40.0, "average_speed": 3.0 if success else 0.5, "reference_time_s": 5.0}
+    return {
+        "world": "w",
+        "route": route,
+        "seed": 0,
+        "beta": variant,
+        "ok": True,
+        "success": success,
+        "time_s": 10.0 if success else 40.0,
+        "average_speed": 3.0 if success else 0.5,
+        "reference_time_s": 5.0,
+    }
 
 
 def test_variant_summary_is_paired_against_the_paper_stack():
-    results = [_trial(f"r{i}", "paper", i < 3) for i in range(10)] + [_trial(f"r{i}", "full", i < 9)
-                                                                         for i in range(10)]
+    results = [_trial(f"r{i}", "paper", i < 3) for i in range(10)] + [_trial(f"r{i}", "full", i < 9) for i in range(10)]
     rows = {r["beta"]: r for r in summarise(results, ["paper", "full"], 40.0, reference="paper")}
     assert rows["full"]["successes"] == 9 and rows["full"]["discordant_vs_beta0"] == [6, 0]
     assert rows["full"]["mcnemar_p_vs_beta0"] == pytest.approx(mcnemar_p(6, 0))
@@ -76,5 +89,5 @@ def test_shifted_worlds_double_the_rigid_fraction_and_keep_the_rigid_bushes(tmp_
     assert harder.bushes.rigid_fraction == pytest.approx(2 * base.bushes.rigid_fraction)
     assert harder.routes == base.routes and shifted.name == "w7_rigid2x"
     a, b = World(base, 0).bushes, World(harder, 0).bushes
-    np.testing.assert_array_equal(a.position, b.position)            # the same bushes ...
+    np.testing.assert_array_equal(a.position, b.position)  # the same bushes ...
     assert (b.rigid >= a.rigid).all() and b.rigid.sum() == pytest.approx(2 * a.rigid.sum(), abs=1)  # ... twice rigid

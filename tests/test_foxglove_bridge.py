@@ -59,10 +59,14 @@ def test_live_topics_arrive_with_loadable_schemas_and_the_timeline_follows_the_s
         assert wait_until(lambda: client.server_info is not None, 5)
         assert {"parameters", "time"} <= set(client.server_info["capabilities"])
         assert wait_until(lambda: client.channel(cmd_topic) is not None, 15), sorted(
-            c["topic"] for c in client.channels.values())
+            c["topic"] for c in client.channels.values()
+        )
         channel = client.channel(cmd_topic)
         assert (channel["encoding"], channel["schemaName"], channel["schemaEncoding"]) == (
-            "protobuf", "bushwhack.WheelCommand", "protobuf")
+            "protobuf",
+            "bushwhack.WheelCommand",
+            "protobuf",
+        )
         client.subscribe(cmd_topic)
         assert wait_until(lambda: len(client.received(cmd_topic)) >= 5, 10)
         log_time, cmd = client.received(cmd_topic)[-1]
@@ -143,7 +147,11 @@ def test_setting_beta_from_the_parameter_panel_changes_the_speed_map(robot, spaw
 
 def test_parameter_names_values_and_goal_marker_helpers():
     assert flatten({"grid": {"resolution": 0.4, "width": 100}, "beta": 0.5, "goals": []}) == {
-        "grid.resolution": 0.4, "grid.width": 100, "beta": 0.5, "goals": []}
+        "grid.resolution": 0.4,
+        "grid.width": 100,
+        "beta": 0.5,
+        "goals": [],
+    }
     assert split_name("mapping.grid.resolution") == ("mapping", "grid.resolution")
     for bad in ("beta", ".beta", "speedmap."):
         try:
@@ -200,12 +208,16 @@ def test_one_channel_per_topic_whatever_encodings_arrive_and_v1_v1_1_clients_con
     port = spawn_bridge(spawn, robot)
     speed, custom = f"bw/{robot}/sim/speed", f"bw/{robot}/stray/custom"
     sample, cmd = bw.SpeedSample(commanded_speed=2.0).SerializeToString(), bw.WheelCommand(left=1).SerializeToString()
-    first = [RawTalker("sim/speed", encoding_for("bushwhack.SpeedSample"), sample, "right", robot=robot),
-             RawTalker("stray/custom", encoding_for("bushwhack.WheelCommand"), cmd, "custom1", robot=robot)]
+    first = [
+        RawTalker("sim/speed", encoding_for("bushwhack.SpeedSample"), sample, "right", robot=robot),
+        RawTalker("stray/custom", encoding_for("bushwhack.WheelCommand"), cmd, "custom1", robot=robot),
+    ]
     # once those channels exist, publishers in other encodings try to take them over
-    later = [RawTalker("sim/speed", "application/json", b'{"x": 1}', "json", robot=robot),
-             RawTalker("sim/speed", encoding_for("bushwhack.WheelCommand"), cmd, "cmd", robot=robot),
-             RawTalker("stray/custom", encoding_for("bushwhack.SpeedSample"), sample, "custom2", robot=robot)]
+    later = [
+        RawTalker("sim/speed", "application/json", b'{"x": 1}', "json", robot=robot),
+        RawTalker("sim/speed", encoding_for("bushwhack.WheelCommand"), cmd, "cmd", robot=robot),
+        RawTalker("stray/custom", encoding_for("bushwhack.SpeedSample"), sample, "custom2", robot=robot),
+    ]
     with Spinning(*first), FoxgloveClient(port) as client:
         assert wait_until(lambda: client.channel(speed) and client.channel(custom), 15)
         client.subscribe(speed)
@@ -215,12 +227,15 @@ def test_one_channel_per_topic_whatever_encodings_arrive_and_v1_v1_1_clients_con
         with client._lock:
             advertised = [c for c in client.channels.values() if c["topic"] in (speed, custom)]
         assert sorted((c["topic"], c["schemaName"]) for c in advertised) == [
-            (speed, "bushwhack.SpeedSample"), (custom, "bushwhack.WheelCommand")]
+            (speed, "bushwhack.SpeedSample"),
+            (custom, "bushwhack.WheelCommand"),
+        ]
         assert {msg.commanded_speed for _, msg in client.received(speed)} == {2.0}
 
         for offer in (["foxglove.websocket.v1"], ["foxglove.sdk.v1.1"]):
-            with connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(p) for p in offer], open_timeout=5,
-                         proxy=None) as ws:
+            with connect(
+                f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(p) for p in offer], open_timeout=5, proxy=None
+            ) as ws:
                 assert ws.subprotocol == offer[0]
                 info = json.loads(ws.recv(timeout=5))
                 advertise = json.loads(ws.recv(timeout=5))
@@ -232,8 +247,9 @@ def test_one_channel_per_topic_whatever_encodings_arrive_and_v1_v1_1_clients_con
                 else:
                     assert channel["schemaName"] == "bushwhack.SpeedSample" and channel["schema"]
         try:
-            connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v2")], open_timeout=5,
-                    proxy=None).close()
+            connect(
+                f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v2")], open_timeout=5, proxy=None
+            ).close()
         except InvalidStatus as e:
             assert e.response.status_code == 400 and b"foxglove.websocket.v1" in e.response.body
         else:

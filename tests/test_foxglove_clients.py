@@ -39,19 +39,29 @@ def node_client() -> dict[str, str]:
         pytest.skip("Node.js/npm not installed: the npm Foxglove clients cannot run")
     wanted = (CLIENT_DIR / "package.json").read_text()
     installed = INSTALL_DIR / "package.json"
-    if not (installed.exists() and installed.read_text() == wanted
-            and (INSTALL_DIR / "node_modules" / "@foxglove" / "ws-protocol").is_dir()):
+    if not (
+        installed.exists()
+        and installed.read_text() == wanted
+        and (INSTALL_DIR / "node_modules" / "@foxglove" / "ws-protocol").is_dir()
+    ):
         INSTALL_DIR.mkdir(parents=True, exist_ok=True)
         installed.write_text(wanted)
         try:
-            res = subprocess.run([npm, "install", "--no-audit", "--no-fund", "--no-package-lock"], cwd=INSTALL_DIR,
-                                 capture_output=True, text=True, timeout=300)
+            res = subprocess.run(
+                [npm, "install", "--no-audit", "--no-fund", "--no-package-lock"],
+                cwd=INSTALL_DIR,
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
         except subprocess.TimeoutExpired:
             pytest.skip("npm install of @foxglove/ws-protocol, ws, protobufjs timed out (registry unreachable?)")
         if res.returncode != 0:
             installed.unlink()
-            pytest.skip(f"npm install of @foxglove/ws-protocol, ws, protobufjs failed (registry unreachable?): "
-                        f"{res.stderr.strip().splitlines()[-1:]}")
+            pytest.skip(
+                f"npm install of @foxglove/ws-protocol, ws, protobufjs failed (registry unreachable?): "
+                f"{res.stderr.strip().splitlines()[-1:]}"
+            )
     return {**os.environ, "NODE_PATH": str(INSTALL_DIR / "node_modules")}
 
 
@@ -64,8 +74,22 @@ def _listening(port: int) -> bool:
 
 
 def _run_client(env: dict[str, str], port: int, subprotocol: str, topic: str, param: str, value: float) -> dict:
-    res = subprocess.run(["node", str(CLIENT_DIR / "client.js"), f"ws://127.0.0.1:{port}", subprotocol, topic,
-                          param, str(value), "30000"], env=env, capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [
+            "node",
+            str(CLIENT_DIR / "client.js"),
+            f"ws://127.0.0.1:{port}",
+            subprotocol,
+            topic,
+            param,
+            str(value),
+            "30000",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.stdout, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert res.returncode == 0, out
@@ -89,9 +113,11 @@ def test_npm_clients_with_each_subprotocol_decode_a_grid_and_set_beta(robot, spa
     with Spinning(speedmap, RepeatingMapping(robot=robot)):
         port = spawn_bridge(spawn, robot)
         assert wait_until(lambda: _listening(port), 20, 0.1)
-        for subprotocol, negotiated, beta in (("default", "foxglove.websocket.v1", 1.0),
-                                              ("foxglove.sdk.v1", "foxglove.sdk.v1", 0.5),
-                                              ("foxglove.sdk.v1.1", "foxglove.sdk.v1.1", 0.25)):
+        for subprotocol, negotiated, beta in (
+            ("default", "foxglove.websocket.v1", 1.0),
+            ("foxglove.sdk.v1", "foxglove.sdk.v1", 0.5),
+            ("foxglove.sdk.v1.1", "foxglove.sdk.v1.1", 0.25),
+        ):
             out = _run_client(node_client, port, subprotocol, map_topic, "speedmap.beta", beta)
             assert out["subprotocol"] == negotiated
             assert {"parameters", "time"} <= set(out["capabilities"])

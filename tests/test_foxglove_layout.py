@@ -24,8 +24,9 @@ THREE_D_TYPES = {"foxglove.Grid", "foxglove.SceneUpdate", "foxglove.PoseInFrame"
 
 
 def test_layout_file_is_the_generated_one():
-    assert LAYOUT_PATH.read_text() == render("warthog"), \
+    assert LAYOUT_PATH.read_text() == render("warthog"), (
         "configs/foxglove/bushwhack_layout.json is stale: run python -m stack.foxglove.layout"
+    )
     layout = json.loads(LAYOUT_PATH.read_text())
     panels = {panel_id.split("!")[0] for panel_id in layout["configById"]}
     assert {"3D", "Plot", "RawMessages", "Parameters"} <= panels
@@ -67,19 +68,31 @@ def test_layout_opens_a_recorded_run_and_the_live_bridge_serves_the_same_topics(
     port = free_port()
     rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={log}")
     spawn("stack.foxglove.bridge", "--robot", robot, "--port", str(port))
-    spawn("sim.node", "--robot", robot, "--set", "mode=realtime", "--set", "perception=both",
-          "--set", "start=[62.0, 30.0, 0.0]", "--set", "truth_map_period_s=1.0")
+    spawn(
+        "sim.node",
+        "--robot",
+        robot,
+        "--set",
+        "mode=realtime",
+        "--set",
+        "perception=both",
+        "--set",
+        "start=[62.0, 30.0, 0.0]",
+        "--set",
+        "truth_map_period_s=1.0",
+    )
     spawn("stack.mapping.node", "--robot", robot, "--params", "mapping.yaml")
     spawn("stack.speedmap.node", "--robot", robot, "--params", "speedmap.yaml", "--set", f"model_path={model}")
     spawn("stack.control.node", "--robot", robot, "--params", "mppi.yaml", "--set", "mppi.num_rollouts=200")
-    spawn("stack.control.mission_node", "--robot", robot, "--params", "mission.yaml",
-          "--set", "goals=[[85.0, 30.0]]")
+    spawn("stack.control.mission_node", "--robot", robot, "--params", "mission.yaml", "--set", "goals=[[85.0, 30.0]]")
 
     layout = _layout_for(robot)
     wanted = layout_topics(layout)
     with FoxgloveClient(port) as client:
+
         def live_topics() -> set[str]:
             return {c["topic"] for c in list(client.channels.values())}
+
         assert wait_until(lambda: set(wanted) <= live_topics(), 40, 0.2), sorted(set(wanted) - live_topics())
         live = {t: client.channel(t)["schemaName"] for t in wanted}
         for topic in _grid_colour_fields(layout):
@@ -109,8 +122,12 @@ def test_layout_opens_a_recorded_run_and_the_live_bridge_serves_the_same_topics(
         assert colour_fields <= {f.name for f in grid.fields}, (topic, [f.name for f in grid.fields])
     # `bushwhack log layout` fits the layout to the log's namespace: every layout topic is in it
     fitted = tmp_path / "run.layout.json"
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "layout", str(log), "-o", str(fitted), "--json"],
-                         capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "log", "layout", str(log), "-o", str(fitted), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stderr
     fit = json.loads(res.stdout)
     assert json.loads(fitted.read_text()) == layout
@@ -133,9 +150,11 @@ def test_log_layout_picks_the_namespace_in_the_log_and_says_what_is_missing(tmp_
 
     log = tmp_path / "nav.mcap"
     sample, status = bw.SpeedSample().SerializeToString(), bw.NavStatus().SerializeToString()
-    items = [("bw/demo0n0/sim/speed", encoding_for("bushwhack.SpeedSample"), Header(10, 1, 1), 10, sample),
-             ("bw/demo0n0/mission/nav_status", encoding_for("bushwhack.NavStatus"), Header(11, 1, 1), 11, status),
-             ("bw/cf1/sim/speed", encoding_for("bushwhack.SpeedSample"), Header(12, 1, 2), 12, sample)]
+    items = [
+        ("bw/demo0n0/sim/speed", encoding_for("bushwhack.SpeedSample"), Header(10, 1, 1), 10, sample),
+        ("bw/demo0n0/mission/nav_status", encoding_for("bushwhack.NavStatus"), Header(11, 1, 1), 11, status),
+        ("bw/cf1/sim/speed", encoding_for("bushwhack.SpeedSample"), Header(12, 1, 2), 12, sample),
+    ]
     w = LogWriter(log)
     w.write_batch(items)
     w.close()
@@ -143,18 +162,21 @@ def test_log_layout_picks_the_namespace_in_the_log_and_says_what_is_missing(tmp_
     assert layout == build_layout("demo0n0") and fit["robots_in_log"] == ["cf1", "demo0n0"]
     assert fit["in_log"] == 2 and "bw/demo0n0/speedmap/speed_map" in fit["missing"]
     panels = panel_topics(layout)
-    assert set(fit["empty_panels"]) == {p for p, ts in panels.items()
-                                        if not ts & {"bw/demo0n0/sim/speed", "bw/demo0n0/mission/nav_status"}}
+    assert set(fit["empty_panels"]) == {
+        p for p, ts in panels.items() if not ts & {"bw/demo0n0/sim/speed", "bw/demo0n0/mission/nav_status"}
+    }
     assert "Plot!speed" in panels and "Plot!speed" not in fit["empty_panels"]
     assert layout_for_log(log, robot="cf1")[0] == build_layout("cf1")
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "layout", str(log)], capture_output=True,
-                         text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "log", "layout", str(log)], capture_output=True, text=True, timeout=60
+    )
     assert res.returncode == 0 and "layout for robot 'demo0n0', 2 of 14 layout topics" in res.stdout
     assert json.loads((tmp_path / "nav.layout.json").read_text()) == layout
     plain = tmp_path / "plain.mcap"
     w = LogWriter(plain)
     w.write_batch([("example", "text/plain", None, 5, b"x")])
     w.close()
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "layout", str(plain)], capture_output=True,
-                         text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "log", "layout", str(plain)], capture_output=True, text=True, timeout=60
+    )
     assert res.returncode == 1 and "no Bushwhack topics" in res.stderr and "Traceback" not in res.stderr

@@ -31,11 +31,19 @@ from tests.conftest import Spinning, wait_until
 from tests.fakes import TruthSim
 
 DOUBLES = [math.nan, math.inf, -math.inf, 1e30, -1e300, 5e-324, 0.0, 1.0]
-INTS = {FD.TYPE_INT64: [2**63 - 1, -2**63, 0, 1 << 40], FD.TYPE_SINT64: [2**63 - 1, -2**63],
-        FD.TYPE_SFIXED64: [2**63 - 1, -2**63], FD.TYPE_UINT64: [2**64 - 1, 1 << 63, 0, 1 << 60],
-        FD.TYPE_FIXED64: [2**64 - 1, 0], FD.TYPE_INT32: [2**31 - 1, -2**31, 0], FD.TYPE_SINT32: [2**31 - 1, -2**31],
-        FD.TYPE_SFIXED32: [2**31 - 1, -2**31], FD.TYPE_UINT32: [2**32 - 1, 0, 10**9], FD.TYPE_FIXED32: [2**32 - 1],
-        FD.TYPE_ENUM: [0, 1, 99, -5]}
+INTS = {
+    FD.TYPE_INT64: [2**63 - 1, -(2**63), 0, 1 << 40],
+    FD.TYPE_SINT64: [2**63 - 1, -(2**63)],
+    FD.TYPE_SFIXED64: [2**63 - 1, -(2**63)],
+    FD.TYPE_UINT64: [2**64 - 1, 1 << 63, 0, 1 << 60],
+    FD.TYPE_FIXED64: [2**64 - 1, 0],
+    FD.TYPE_INT32: [2**31 - 1, -(2**31), 0],
+    FD.TYPE_SINT32: [2**31 - 1, -(2**31)],
+    FD.TYPE_SFIXED32: [2**31 - 1, -(2**31)],
+    FD.TYPE_UINT32: [2**32 - 1, 0, 10**9],
+    FD.TYPE_FIXED32: [2**32 - 1],
+    FD.TYPE_ENUM: [0, 1, 99, -5],
+}
 STRINGS = ["", "none", "x" * 2000, "\x00", "speed@0-1e30", "p_dirt", "label", "world"]
 
 
@@ -60,7 +68,7 @@ def _fill(msg, rng: random.Random, depth: int) -> None:
                 target = getattr(msg, field.name)
                 sub = target.add() if _repeated(field) else target
                 if field.message_type.full_name == "google.protobuf.Timestamp":
-                    sub.seconds, sub.nanos = rng.choice([2**40, -2**40, 0, 1]), rng.choice([0, 999_999_999])
+                    sub.seconds, sub.nanos = rng.choice([2**40, -(2**40), 0, 1]), rng.choice([0, 999_999_999])
                 elif field.message_type.full_name.startswith(("foxglove.", "bushwhack.")):
                     _fill(sub, rng, depth + 1)
                 continue
@@ -87,9 +95,13 @@ def special_cases() -> dict[str, list]:
     huge = grid_to_msg({"label": np.zeros((2, 2), np.int8)}, (0.0, 0.0), 0.4, "odom", 0)
     huge.column_count, huge.row_stride, huge.data = 10**9, 10**9, b""
     nan_map = grid_to_msg({"speed@0.00-5.00": np.full((4, 4), np.nan, np.float32)}, (0.0, 0.0), 0.4, "odom", 0)
-    return {"mapping/semantic_map": [huge], "speedmap/speed_map": [huge, nan_map], "sim/truth_map": [huge],
-            "sim/clock": [bw.Clock(tick=(1 << 63) - 1, stamp_ns=10**18)],
-            "mission/goal": [bw.Goal(frame_id="world", x=math.nan, y=0.0), bw.Goal(frame_id="world", x=1e30)]}
+    return {
+        "mapping/semantic_map": [huge],
+        "speedmap/speed_map": [huge, nan_map],
+        "sim/truth_map": [huge],
+        "sim/clock": [bw.Clock(tick=(1 << 63) - 1, stamp_ns=10**18)],
+        "mission/goal": [bw.Goal(frame_id="world", x=math.nan, y=0.0), bw.Goal(frame_id="world", x=1e30)],
+    }
 
 
 class Fuzzer:
@@ -105,18 +117,19 @@ class Fuzzer:
 
     def header(self, key: str, pid: int = 0xF0220) -> bytes:
         self.seq[key] = self.seq.get(key, 0) + 1
-        return pack_header(self.rng.choice([0, 2**63 - 1, -2**63, 10**18]), self.seq[key], pid)
+        return pack_header(self.rng.choice([0, 2**63 - 1, -(2**63), 10**18]), self.seq[key], pid)
 
     def topic(self, key: str, type_name: str, extra: list, per_case: int) -> None:
         cls, enc, rng = message_class(type_name), encoding_for(type_name), self.rng
         for _ in range(per_case):
-            self.put(key, rng.randbytes(rng.randint(0, 300)), enc, self.header(key))           # garbage
-            self.put(key, insane(cls, rng).SerializeToString(), enc, self.header(key))         # insane
+            self.put(key, rng.randbytes(rng.randint(0, 300)), enc, self.header(key))  # garbage
+            self.put(key, insane(cls, rng).SerializeToString(), enc, self.header(key))  # insane
             good = cls().SerializeToString()
-            self.put(key, good, rng.choice(["text/plain", "application/protobuf;bushwhack.Clock", ""]),
-                     self.header(key))                                                         # wrong type
-            self.put(key, good, enc, rng.choice([b"", b"abc", rng.randbytes(64 * 1024)]))   # bad attachment
-            self.put(key, good, enc, pack_header(0, 1 << 60, rng.randrange(1 << 32)))        # impossible seq
+            self.put(
+                key, good, rng.choice(["text/plain", "application/protobuf;bushwhack.Clock", ""]), self.header(key)
+            )  # wrong type
+            self.put(key, good, enc, rng.choice([b"", b"abc", rng.randbytes(64 * 1024)]))  # bad attachment
+            self.put(key, good, enc, pack_header(0, 1 << 60, rng.randrange(1 << 32)))  # impossible seq
         for msg in extra:
             self.put(key, msg.SerializeToString(), enc, self.header(key))
 
@@ -126,11 +139,14 @@ def _run_fuzz(robot: str, tmp_path, per_case: int, seed: int) -> None:
     SpeedModel(["dirt", "vegetation"], seed=1).save(model)
     statuses: list[bw.NavStatus] = []
     sim = TruthSim(robot=robot)
-    nodes = [sim, MappingNode(robot=robot, overrides={"node.source": "ground_truth", "node.rate_hz": 5.0}),
-             SpeedMapNode(robot=robot, overrides={"model_path": str(model), "beta": 0.0}),
-             ControllerNode(robot=robot, overrides={"mppi.num_rollouts": 200, "mppi.horizon_steps": 40}),
-             MissionNode(robot=robot, overrides={"goals": [], "timeout": 60.0}),
-             Node("fuzzer", robot=robot)]
+    nodes = [
+        sim,
+        MappingNode(robot=robot, overrides={"node.source": "ground_truth", "node.rate_hz": 5.0}),
+        SpeedMapNode(robot=robot, overrides={"model_path": str(model), "beta": 0.0}),
+        ControllerNode(robot=robot, overrides={"mppi.num_rollouts": 200, "mppi.horizon_steps": 40}),
+        MissionNode(robot=robot, overrides={"goals": [], "timeout": 60.0}),
+        Node("fuzzer", robot=robot),
+    ]
     modules = nodes[1:5]
     fuzz_node = nodes[-1]
     fuzz_node.subscribe("mission/nav_status", lambda m, _: statuses.append(m), queue="fifo", depth=10000)
@@ -149,13 +165,14 @@ def _run_fuzz(robot: str, tmp_path, per_case: int, seed: int) -> None:
 
         def refused(node: Node) -> int:
             return sum(s["decode_errors"] + s["rejected"] for s in node.stats().values())
+
         # every module counted what it refused (newest-wins queues may drop some of the bad messages unhandled,
         # as they drop good ones: the count moved, by how much depends on scheduling)
-        assert wait_until(lambda: all(refused(n) >= 1 for n in modules), 40), \
-            {n.name: n.stats() for n in modules}
+        assert wait_until(lambda: all(refused(n) >= 1 for n in modules), 40), {n.name: n.stats() for n in modules}
         # (a bad message is either undecodable or decodable but insane: either counter says it was refused)
-        assert all(s["rejected"] + s["decode_errors"] > 0 for n in modules for s in n.stats().values()
-                   if s["received"] > 1), {n.name: n.stats() for n in modules}
+        assert all(
+            s["rejected"] + s["decode_errors"] > 0 for n in modules for s in n.stats().values() if s["received"] > 1
+        ), {n.name: n.stats() for n in modules}
         # every module alive and still running (no worker died, nothing was replaced)
         assert all(n.reported_state() == "running" for n in modules)
         assert {n.name: n.publisher_id for n in modules} == pids
@@ -166,16 +183,21 @@ def _run_fuzz(robot: str, tmp_path, per_case: int, seed: int) -> None:
             def healthy() -> bool:  # running, and still publishing at its rate (mapping 5 Hz, control 20 Hz)
                 st = c.statuses(1.2)
                 rate = {(n, t.topic): t.rate_hz for n, s in st.items() for t in s.topics if t.publisher}
-                return (all(st[n].state == "running" for n in pids if n in st) and set(pids) <= set(st)
-                        and rate.get(("mapping", "mapping/semantic_map"), 0) > 2.5
-                        and rate.get(("control", "control/wheel_cmd"), 0) > 10)
+                return (
+                    all(st[n].state == "running" for n in pids if n in st)
+                    and set(pids) <= set(st)
+                    and rate.get(("mapping", "mapping/semantic_map"), 0) > 2.5
+                    and rate.get(("control", "control/wheel_cmd"), 0) > 10
+                )
+
             assert wait_until(healthy, 30)
             # the robot drives to a fresh goal afterwards
             start = tuple(sim.state[:2])
             goal = [float(start[0] + 6.0), float(start[1] + 2.0)]
             assert c.call("mission", "goal", {"goals": [goal]}, 5.0)["ok"]
-        assert wait_until(lambda: any(s.state == bw.NavStatus.SUCCEEDED and abs(s.goal_x - goal[0]) < 1e-9
-                                      for s in statuses), 90), statuses[-1] if statuses else "no status"
+        assert wait_until(
+            lambda: any(s.state == bw.NavStatus.SUCCEEDED and abs(s.goal_x - goal[0]) < 1e-9 for s in statuses), 90
+        ), statuses[-1] if statuses else "no status"
 
 
 def test_fuzzed_stack_stays_alive_counts_rejections_and_still_drives(robot, tmp_path):

@@ -39,8 +39,8 @@ def test_parse_map_puts_the_last_line_at_row_zero():
 
 def test_search_finds_the_cheapest_4_connected_path():
     cost = np.ones((3, 5))
-    cost[1, 0:4] = 10.0            # an expensive wall between start and goal rows ...
-    cost[1, 4] = 1.0               # ... with a gap at the right end
+    cost[1, 0:4] = 10.0  # an expensive wall between start and goal rows ...
+    cost[1, 4] = 1.0  # ... with a gap at the right end
     path, planned = plan_min_time(cost, (0, 0), (2, 0))
     steps = np.abs(np.diff(np.array(path), axis=0)).sum(axis=1)
     assert (steps == 1).all() and path[0] == (0, 0) and path[-1] == (2, 0)

@@ -12,14 +12,17 @@ from stack.speedmap.model import SpeedModel
 # what only the simulator knows: the true pose, the true speed and terrain, the true map, the world
 # transform built from the true pose, and which bushes are rigid
 GROUND_TRUTH = {"sim/ground_truth", "sim/speed", "sim/truth_map", "sim/tf", "sim/scene"}
-JUDGES = {"sim", "mission"}         # the simulator itself, and the mission that judges success on the true pose
-RECORDERS = {"recorder"}            # records every topic for analysis; drives nothing
+JUDGES = {"sim", "mission"}  # the simulator itself, and the mission that judges success on the true pose
+RECORDERS = {"recorder"}  # records every topic for analysis; drives nothing
 
 
 def node_class(module_name: str) -> type[Node]:
     module = importlib.import_module(module_name)
-    found = [c for _, c in inspect.getmembers(module, inspect.isclass)
-             if issubclass(c, Node) and c is not Node and c.__module__ == module_name]
+    found = [
+        c
+        for _, c in inspect.getmembers(module, inspect.isclass)
+        if issubclass(c, Node) and c is not Node and c.__module__ == module_name
+    ]
     assert len(found) == 1, (module_name, found)
     return found[0]
 
@@ -34,8 +37,9 @@ def test_only_the_simulator_and_the_mission_subscribe_to_ground_truth(robot, tmp
         overrides = dict(module.set)
         if module.id == "speedmap":
             overrides["model_path"] = str(model)
-        node = node_class(module.module)(name=module.id, robot=robot, params_file=module.params,
-                                         overrides=overrides, lockstep=False)
+        node = node_class(module.module)(
+            name=module.id, robot=robot, params_file=module.params, overrides=overrides, lockstep=False
+        )
         try:
             subscriptions[module.id] = set(node.stats())
         finally:
@@ -44,7 +48,7 @@ def test_only_the_simulator_and_the_mission_subscribe_to_ground_truth(robot, tmp
     assert {"estimation", "mapping", "speedmap", "control"} <= set(subscriptions)
     readers = {name for name, topics in subscriptions.items() if topics & GROUND_TRUTH}
     assert readers <= JUDGES, {name: sorted(subscriptions[name] & GROUND_TRUTH) for name in readers - JUDGES}
-    assert "sim/ground_truth" in subscriptions["mission"]                 # (the test does look at subscriptions)
+    assert "sim/ground_truth" in subscriptions["mission"]  # (the test does look at subscriptions)
     assert {"sim/imu", "sim/wheels"} <= subscriptions["estimation"]
     assert "estimation/pose" in subscriptions["control"] and "estimation/pose" in subscriptions["mapping"]
     assert "estimation/state" in subscriptions["speedmap"]

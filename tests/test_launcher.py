@@ -40,10 +40,19 @@ def test_three_module_launch_reaches_all_alive_and_stops_cleanly(tmp_path, robot
             pids = {m["id"]: m["pid"] for m in st["modules"]}
             assert wait_until(lambda: launch.module("listener")["receives"].get("control/wheel_cmd", 0) > 10, 5)
             # dependency order: each module started only once the one it depends on was alive
-            order = [(e.node, bw.NodeEvent.Kind.Name(e.kind)) for e in probe.events
-                     if e.kind in (bw.NodeEvent.STARTED, bw.NodeEvent.ALIVE) and e.node != "launcher"]
-            assert order == [("talker", "STARTED"), ("talker", "ALIVE"), ("listener", "STARTED"),
-                             ("listener", "ALIVE"), ("echo", "STARTED"), ("echo", "ALIVE")]
+            order = [
+                (e.node, bw.NodeEvent.Kind.Name(e.kind))
+                for e in probe.events
+                if e.kind in (bw.NodeEvent.STARTED, bw.NodeEvent.ALIVE) and e.node != "launcher"
+            ]
+            assert order == [
+                ("talker", "STARTED"),
+                ("talker", "ALIVE"),
+                ("listener", "STARTED"),
+                ("listener", "ALIVE"),
+                ("echo", "STARTED"),
+                ("echo", "ALIVE"),
+            ]
             text = launch.cli("status").stdout
             assert "all alive" in text and "talker" in text and str(pids["echo"]) in text
             code, stopped_by = launch.terminate()
@@ -167,8 +176,12 @@ def test_lockstep_swap_loses_no_tick(tmp_path, robot):
     acks: dict[int, set[int]] = {}
     clock: list[int] = []
     watcher = Node("watcher", robot=robot)
-    watcher.subscribe("stepper/ack", lambda m, i: acks.setdefault(m.tick, set()).add(i.header.publisher_id),
-                      queue="fifo", depth=100000)
+    watcher.subscribe(
+        "stepper/ack",
+        lambda m, i: acks.setdefault(m.tick, set()).add(i.header.publisher_id),
+        queue="fifo",
+        depth=100000,
+    )
     watcher.subscribe("sim/clock", lambda m, _: clock.append(m.tick), queue="fifo", depth=100000)
     thread = threading.Thread(target=watcher.run, daemon=True)
     thread.start()
@@ -225,8 +238,9 @@ def test_two_launches_form_one_stack_through_explicit_endpoints(tmp_path, robot)
       - id: listener
         {LISTENER}
     """
-    alone = host_b.replace("launcher_b", "launcher_c").replace(f'hub: "{hub_b}", connect: ["{entry}"]',
-                                                               f'hub: "{hub_c}"')
+    alone = host_b.replace("launcher_b", "launcher_c").replace(
+        f'hub: "{hub_b}", connect: ["{entry}"]', f'hub: "{hub_c}"'
+    )
 
     def listener_rate(launch: Launch, name: str) -> float:
         reply = launch.cli("status", "--json", "--launcher", name, timeout=20)
@@ -234,8 +248,11 @@ def test_two_launches_form_one_stack_through_explicit_endpoints(tmp_path, robot)
             return 0.0
         return json.loads(reply.stdout)["modules"][0]["receives"].get("control/wheel_cmd", 0.0)
 
-    with (Launch(tmp_path, robot, host_a, "a") as a, Launch(tmp_path, robot, host_b, "b") as b,
-          Launch(tmp_path, robot, alone, "c") as c):
+    with (
+        Launch(tmp_path, robot, host_a, "a") as a,
+        Launch(tmp_path, robot, host_b, "b") as b,
+        Launch(tmp_path, robot, alone, "c") as c,
+    ):
         b.env["BW_ZENOH_HUB"], c.env["BW_ZENOH_HUB"] = hub_b, hub_c  # status clients join one side only
         assert wait_until(lambda: listener_rate(b, "launcher_b") > 10, 20, 0.2), a.output() + b.output()
         assert wait_until(lambda: "first wheel command" in b.output(), 5)
@@ -246,10 +263,16 @@ def test_two_launches_form_one_stack_through_explicit_endpoints(tmp_path, robot)
 
 def test_launch_file_errors_start_nothing(tmp_path, robot):
     bad = tmp_path / "bad.yaml"
-    bad.write_text("modules:\n  - id: talker\n    module: stack.runtime.demo_nodes\n  - id: ghost\n"
-                   "    module: stack.not_a_module\n")
-    out = subprocess.run([sys.executable, "-m", "stack.cli", "launch", str(bad), "--robot", robot, "--log-dir",
-                          str(tmp_path / "logs")], capture_output=True, text=True, timeout=30)
+    bad.write_text(
+        "modules:\n  - id: talker\n    module: stack.runtime.demo_nodes\n  - id: ghost\n"
+        "    module: stack.not_a_module\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "launch", str(bad), "--robot", robot, "--log-dir", str(tmp_path / "logs")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert out.returncode == 2
     assert f"{bad}:5" in out.stderr and "stack.not_a_module" in out.stderr and "nothing was started" in out.stderr
     assert not (tmp_path / "logs").exists()

@@ -63,8 +63,18 @@ def test_stack_launch_file_is_well_formed_even_before_its_modules_exist():
 def test_module_command_line_and_environment(tmp_path):
     spec = load_launch(write(tmp_path, "a.yaml", GOOD), ["listener.verbose=true"])
     talker = spec.module("talker")
-    assert talker.argv() == [sys.executable, "-m", "stack.runtime.demo_nodes", "talker", "--name", "talker",
-                             "--set", "rate_hz=50", "--set", 'left="2"']
+    assert talker.argv() == [
+        sys.executable,
+        "-m",
+        "stack.runtime.demo_nodes",
+        "talker",
+        "--name",
+        "talker",
+        "--set",
+        "rate_hz=50",
+        "--set",
+        'left="2"',
+    ]
     assert spec.module("listener").argv()[-2:] == ["--set", "verbose=true"]
     env = spec.child_env(talker)
     assert env["BW_NODE"] == "talker" and env["BW_ROBOT"] == "r1" and env["BW_LOCKSTEP"] == "0"
@@ -72,7 +82,10 @@ def test_module_command_line_and_environment(tmp_path):
 
 
 def test_lockstep_endpoints_and_restart_delay(tmp_path):
-    path = write(tmp_path, "l.yaml", """\
+    path = write(
+        tmp_path,
+        "l.yaml",
+        """\
 time: lockstep
 zenoh_endpoints: {hub: tcp/127.0.0.1:7500, listen: [tcp/10.0.0.5:7450], connect: [tcp/10.0.0.6:7450]}
 modules:
@@ -80,7 +93,8 @@ modules:
   - {id: a, module: stack.launcher.testing_nodes, lockstep: true, depends_on: [clock]}
   - {id: b, module: stack.launcher.testing_nodes, lockstep: true, after: [a], restart_delay_s: 0.5,
      restart_max_delay_s: 3}
-""")
+""",
+    )
     spec = load_launch(path)
     b = spec.module("b")
     env = spec.child_env(b)
@@ -93,7 +107,10 @@ modules:
 
 def test_include_overrides_one_module_by_id_and_removes_another(tmp_path):
     write(tmp_path, "base.yaml", GOOD)
-    variant = write(tmp_path, "variant.yaml", """\
+    variant = write(
+        tmp_path,
+        "variant.yaml",
+        """\
 include: base.yaml
 robot: r2
 remove: [listener]
@@ -103,7 +120,8 @@ modules:
   - id: extra
     module: stack.runtime.demo_nodes
     args: [listener]
-""")
+""",
+    )
     spec = load_launch(variant)
     assert spec.robot == "r2" and [m.id for m in spec.modules] == ["talker", "extra"]
     talker = spec.module("talker")
@@ -118,27 +136,60 @@ def test_error_in_an_overriding_file_names_that_file_and_line(tmp_path):
     assert e.file == str(variant) and e.line == 4 and "restart" in e.reason and "on-failure" in e.reason
 
 
-@pytest.mark.parametrize("text, line, words", [
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    restrat: always\n", 4,
-     ["unknown key 'restrat'", "restart"]),
-    ("robot: r\nmodules:\n  - id: a\n    module: stack.nope.missing\n", 4, ["module 'stack.nope.missing' not found"]),
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    params: nowhere/none.yaml\n", 4,
-     ["parameter file 'nowhere/none.yaml' not found"]),
-    ("modules:\n  - id: a\n    module: [oops\n", 4, ["invalid YAML"]),
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    depends_on: [ghost]\n", 4, ["no module 'ghost'"]),
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n  - id: a\n    module: stack.runtime.demo_nodes\n",
-     4, ["duplicate module id 'a'"]),
-    ("modules:\n  - id: a\n    command: [no-such-program-xyz]\n", 3, ["command 'no-such-program-xyz' not found"]),
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    required: maybe\n", 4, ["expected true/false"]),
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    depends_on: [b]\n"
-     "  - id: b\n    module: stack.runtime.demo_nodes\n    depends_on: [a]\n", 2, ["dependency cycle"]),
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n  - id: b\n    module: stack.runtime.demo_nodes\n"
-     "    lockstep: true\n    after: [a]\n", 7, ["'a' does not take part in lockstep"]),
-    ("time: sometimes\nmodules: []\n", 1, ["time: must be one of ['realtime', 'lockstep'], got 'sometimes'"]),
-    ("zenoh_endpoints:\n  listen: [tcp/127.0.0.1:7000]\n  conect: []\nmodules: []\n", 3, ["unknown key 'conect'"]),
-    ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    command: [ls]\n", 2, ["exactly one of"]),
-    ("robot: r\nrobot: s\n", 2, ["duplicate key 'robot'"]),
-])
+@pytest.mark.parametrize(
+    "text, line, words",
+    [
+        (
+            "modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    restrat: always\n",
+            4,
+            ["unknown key 'restrat'", "restart"],
+        ),
+        (
+            "robot: r\nmodules:\n  - id: a\n    module: stack.nope.missing\n",
+            4,
+            ["module 'stack.nope.missing' not found"],
+        ),
+        (
+            "modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    params: nowhere/none.yaml\n",
+            4,
+            ["parameter file 'nowhere/none.yaml' not found"],
+        ),
+        ("modules:\n  - id: a\n    module: [oops\n", 4, ["invalid YAML"]),
+        (
+            "modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    depends_on: [ghost]\n",
+            4,
+            ["no module 'ghost'"],
+        ),
+        (
+            "modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n"
+            "  - id: a\n    module: stack.runtime.demo_nodes\n",
+            4,
+            ["duplicate module id 'a'"],
+        ),
+        ("modules:\n  - id: a\n    command: [no-such-program-xyz]\n", 3, ["command 'no-such-program-xyz' not found"]),
+        (
+            "modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    required: maybe\n",
+            4,
+            ["expected true/false"],
+        ),
+        (
+            "modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    depends_on: [b]\n"
+            "  - id: b\n    module: stack.runtime.demo_nodes\n    depends_on: [a]\n",
+            2,
+            ["dependency cycle"],
+        ),
+        (
+            "modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n"
+            "  - id: b\n    module: stack.runtime.demo_nodes\n    lockstep: true\n    after: [a]\n",
+            7,
+            ["'a' does not take part in lockstep"],
+        ),
+        ("time: sometimes\nmodules: []\n", 1, ["time: must be one of ['realtime', 'lockstep'], got 'sometimes'"]),
+        ("zenoh_endpoints:\n  listen: [tcp/127.0.0.1:7000]\n  conect: []\nmodules: []\n", 3, ["unknown key 'conect'"]),
+        ("modules:\n  - id: a\n    module: stack.runtime.demo_nodes\n    command: [ls]\n", 2, ["exactly one of"]),
+        ("robot: r\nrobot: s\n", 2, ["duplicate key 'robot'"]),
+    ],
+)
 def test_bad_launch_files_fail_with_file_line_and_reason(tmp_path, text, line, words):
     path = write(tmp_path, "bad.yaml", text)
     e = error_of(path)

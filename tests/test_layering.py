@@ -40,8 +40,12 @@ def imported_modules(source: str, importer: str) -> list[tuple[int, str]]:
 def is_node_module(name: str) -> bool:
     """A module's node (a process entry point), as opposed to the runtime's Node base class."""
     parts = name.split(".")
-    return (len(parts) >= 2 and parts[-1] in ("node", "mission_node") and parts[:2] != ["stack", "runtime"]
-            and parts[0] in ("stack", "sim"))
+    return (
+        len(parts) >= 2
+        and parts[-1] in ("node", "mission_node")
+        and parts[:2] != ["stack", "runtime"]
+        and parts[0] in ("stack", "sim")
+    )
 
 
 def package_of(name: str) -> str:
@@ -50,25 +54,34 @@ def package_of(name: str) -> str:
 
 
 def node_import_violations(source: str, importer: str) -> list[str]:
-    return [f"{importer}:{line} imports {name}" for line, name in imported_modules(source, importer)
-            if is_node_module(name) and package_of(name) != package_of(importer)]
+    return [
+        f"{importer}:{line} imports {name}"
+        for line, name in imported_modules(source, importer)
+        if is_node_module(name) and package_of(name) != package_of(importer)
+    ]
 
 
 def zenoh_import_violations(source: str, importer: str) -> list[str]:
     if importer.startswith("stack.runtime"):
         return []
-    return [f"{importer}:{line} imports {name}" for line, name in imported_modules(source, importer)
-            if name == "zenoh" or name.startswith("zenoh.")]
+    return [
+        f"{importer}:{line} imports {name}"
+        for line, name in imported_modules(source, importer)
+        if name == "zenoh" or name.startswith("zenoh.")
+    ]
 
 
 def test_the_checks_see_what_they_must_refuse():
     source = "import zenoh\nfrom stack.speedmap.node import x\nfrom stack.speedmap import node\n"
     assert node_import_violations(source, "stack.control.costs") == [
-        "stack.control.costs:2 imports stack.speedmap.node", "stack.control.costs:3 imports stack.speedmap.node"]
+        "stack.control.costs:2 imports stack.speedmap.node",
+        "stack.control.costs:3 imports stack.speedmap.node",
+    ]
     assert node_import_violations(source, "stack.speedmap.cli") == []  # its own package's node
     assert node_import_violations("from ..node import y\n", "stack.control.sub.thing") == []  # same package
     assert node_import_violations("from ..control.node import y\n", "stack.record.cli") == [
-        "stack.record.cli:1 imports stack.control.node"]
+        "stack.record.cli:1 imports stack.control.node"
+    ]
     assert node_import_violations("from stack.runtime.node import Node\n", "stack.record.player") == []
     assert zenoh_import_violations(source, "stack.control.node") == ["stack.control.node:1 imports zenoh"]
     assert zenoh_import_violations(source, "stack.runtime.session") == []
@@ -83,8 +96,6 @@ def test_no_module_imports_another_packages_node():
 def test_only_the_runtime_imports_zenoh():
     violations = [v for p in SOURCES for v in zenoh_import_violations(p.read_text(), module_name(p))]
     assert violations == []
-
-
 
 
 def test_tests_share_helpers_through_fakes_not_through_each_other():

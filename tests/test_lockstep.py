@@ -158,8 +158,9 @@ def test_make_before_break_swap_loses_no_tick(monkeypatch):
 def test_a_tick_that_cannot_be_handled_reports_stalled_on_the_nodes_clock():
     bus = MemoryBus()
     clock = ManualClock(0.0)
-    down = Downstream("speedmap", robot="r", lockstep=True, after=["mapping"], transport=bus.session(),
-                      clock=clock)  # mapping never acknowledges
+    down = Downstream(
+        "speedmap", robot="r", lockstep=True, after=["mapping"], transport=bus.session(), clock=clock
+    )  # mapping never acknowledges
     states: list[str] = []
     watcher = Node("watcher", robot="r", transport=bus.session())
     watcher.subscribe("speedmap/status", lambda m, _: states.append(m.state))

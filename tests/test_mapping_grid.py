@@ -119,14 +119,14 @@ def test_scrolling_keeps_the_overlap_and_drops_cells_that_leave():
 
     move = (4.3, -3.1)
     assert grid.recenter(*move)
-    assert grid.origin == pytest.approx((math.floor(move[0] / RES) * RES - 20 * RES,
-                                         math.floor(move[1] / RES) * RES - 15 * RES))
+    assert grid.origin == pytest.approx(
+        (math.floor(move[0] / RES) * RES - 20 * RES, math.floor(move[1] / RES) * RES - 15 * RES)
+    )
     evidence_after, still_inside = grid_values_at(grid, grid.evidence, x, y)
     assert 0 < still_inside.sum() < still_inside.size  # some cells stayed, some left
     np.testing.assert_array_equal(evidence_after, evidence_before[:, still_inside])
     assert grid.evidence.sum() == pytest.approx(evidence_before[:, still_inside].sum())
-    np.testing.assert_array_equal(grid_values_at(grid, grid.labels(), x, y)[0],
-                                  world_class(x, y)[still_inside])
+    np.testing.assert_array_equal(grid_values_at(grid, grid.labels(), x, y)[0], world_class(x, y)[still_inside])
 
     grid.recenter(0.0, 0.0)  # back: the cells that left do not come back
     back, _ = grid_values_at(grid, grid.evidence, x, y)
@@ -166,14 +166,17 @@ def test_majority_class_wins_over_noisy_labels():
 def test_bad_input_is_ignored_and_counted():
     grid = SemanticGrid(small_config(follow_robot=False, min_range=0.5), CLASSES)
     good = np.array([[1.0, 1.0, 0.0]], np.float32)
-    hits = np.array([
-        [1.0, 1.0, 0.0],          # fused
-        [np.nan, 1.0, 0.0],       # NaN hit
-        [1.0, 2.0, np.inf],       # non-finite hit
-        [6.0, 0.0, 0.0],          # beyond max_range 5.5
-        [0.1, 0.1, 0.0],          # inside min_range (self-hit)
-        [2.0, -1.0, 0.0],         # bad label
-    ], np.float32)
+    hits = np.array(
+        [
+            [1.0, 1.0, 0.0],  # fused
+            [np.nan, 1.0, 0.0],  # NaN hit
+            [1.0, 2.0, np.inf],  # non-finite hit
+            [6.0, 0.0, 0.0],  # beyond max_range 5.5
+            [0.1, 0.1, 0.0],  # inside min_range (self-hit)
+            [2.0, -1.0, 0.0],  # bad label
+        ],
+        np.float32,
+    )
     labels = np.array([1, 1, 1, 1, 1, 9], np.uint8)
     stats = grid.fuse(hits, labels, (0.0, 0.0, 0.0))
     assert (stats.fused, stats.nan_hits, stats.out_of_range, stats.bad_label) == (1, 2, 2, 1)
@@ -223,7 +226,7 @@ def test_fill_from_truth_samples_the_truth_grid_at_cell_centres():
     truth_res = 2 * RES  # each truth cell covers 2×2 grid cells
     rng = np.random.default_rng(3)
     truth = rng.integers(0, len(CLASSES), size=(20, 25)).astype(np.int8)
-    truth[4, 7] = -1      # an unknown truth cell
+    truth[4, 7] = -1  # an unknown truth cell
     truth_origin = (-6.4, -4.8)
     grid = SemanticGrid(small_config(), CLASSES)
     known = grid.fill_from_truth(truth, truth_origin, truth_res, center_xy=(3.2, 2.4))
@@ -246,8 +249,9 @@ def test_fill_from_truth_samples_the_truth_grid_at_cell_centres():
 
     # the same map seen through a world → odom offset of exactly one truth cell along x
     shifted = SemanticGrid(small_config(), CLASSES)
-    shifted.fill_from_truth(truth, truth_origin, truth_res, center_xy=(3.2 - truth_res, 2.4),
-                            grid_to_truth=(truth_res, 0.0, 0.0))
+    shifted.fill_from_truth(
+        truth, truth_origin, truth_res, center_xy=(3.2 - truth_res, 2.4), grid_to_truth=(truth_res, 0.0, 0.0)
+    )
     np.testing.assert_array_equal(shifted.labels(), expected)
 
 

@@ -27,8 +27,7 @@ def test_semantic_grid_round_trip_is_exact_and_has_the_documented_layout():
     labels, probs = grid.labels(), grid.probabilities()
     assert (labels == -1).any() and (labels >= 0).any()
 
-    msg = semantic_grid_to_msg(labels, probs, grid.class_names, grid.origin, grid.resolution,
-                               stamp_ns=1_500_000_123)
+    msg = semantic_grid_to_msg(labels, probs, grid.class_names, grid.origin, grid.resolution, stamp_ns=1_500_000_123)
     wire = Grid.FromString(msg.SerializeToString())
     assert wire.frame_id == "odom"
     assert (wire.timestamp.seconds, wire.timestamp.nanos) == (1, 500_000_123)
@@ -38,8 +37,12 @@ def test_semantic_grid_round_trip_is_exact_and_has_the_documented_layout():
     assert len(wire.data) == 20 * wire.row_stride
     layout = [(f.name, f.offset, f.type) for f in wire.fields]
     T = PackedElementField.NumericType
-    assert layout == [("label", 0, T.INT8), ("p_dirt", 1, T.FLOAT32), ("p_grass", 5, T.FLOAT32),
-                      ("p_bush", 9, T.FLOAT32)]
+    assert layout == [
+        ("label", 0, T.INT8),
+        ("p_dirt", 1, T.FLOAT32),
+        ("p_grass", 5, T.FLOAT32),
+        ("p_bush", 9, T.FLOAT32),
+    ]
 
     out_labels, out_probs, names, origin, resolution = msg_to_semantic_grid(wire)
     np.testing.assert_array_equal(out_labels, labels)

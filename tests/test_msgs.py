@@ -15,7 +15,8 @@ def test_generated_code_is_not_stale(tmp_path: Path):
         committed = MSGS_DIR / fresh.name
         assert committed.exists(), f"{committed} missing: run python -m stack.msgs.generate"
         assert committed.read_text() == fresh.read_text(), (
-            f"{committed.name} is stale: run python -m stack.msgs.generate and commit the result")
+            f"{committed.name} is stale: run python -m stack.msgs.generate and commit the result"
+        )
 
 
 def test_every_catalog_type_resolves_and_its_schema_loads_standalone():

@@ -84,8 +84,11 @@ def test_module_nodes_count_insane_input_and_keep_working(robot, tmp_path):
     mapping_forger = Node("forger", robot=robot + "m")
     odom, truth = forger.publisher("sim/odom"), forger.publisher("sim/ground_truth")
     mapping_odom = mapping_forger.publisher("sim/odom")
-    speed, semantic, goal = forger.publisher("speedmap/speed_map"), forger.publisher("mapping/semantic_map"), \
-        forger.publisher("mission/goal")
+    speed, semantic, goal = (
+        forger.publisher("speedmap/speed_map"),
+        forger.publisher("mapping/semantic_map"),
+        forger.publisher("mission/goal"),
+    )
     nodes = (mapping, speedmap, control, mission, forger, mapping_forger)
     with Spinning(*nodes):
         with GraphClient(robot) as c:
@@ -108,14 +111,24 @@ def test_module_nodes_count_insane_input_and_keep_working(robot, tmp_path):
             reply = c.call("mission", "goal", {"goals": [[float("nan"), 1.0]]}, 5.0)
         assert not reply["ok"] and "finite" in reply["error"]
 
-        expected = [(control, "speedmap/speed_map", 60), (control, "sim/odom", 20), (mapping, "sim/odom", 20),
-                    (speedmap, "mapping/semantic_map", 20), (mission, "sim/ground_truth", 20)]
+        expected = [
+            (control, "speedmap/speed_map", 60),
+            (control, "sim/odom", 20),
+            (mapping, "sim/odom", 20),
+            (speedmap, "mapping/semantic_map", 20),
+            (mission, "sim/ground_truth", 20),
+        ]
 
         def all_rejected() -> bool:  # newest-wins queues may drop some unhandled (and the first ones may be lost
             # in transit while routes form, more of them on a loaded machine): none may get through
-            return all(1 <= (st := node.stats()[topic])["received"] <= n and st["handled"] == 0
-                       and st["rejected"] >= 1 and st["rejected"] + st["dropped"] == st["received"]
-                       for node, topic, n in expected)
+            return all(
+                1 <= (st := node.stats()[topic])["received"] <= n
+                and st["handled"] == 0
+                and st["rejected"] >= 1
+                and st["rejected"] + st["dropped"] == st["received"]
+                for node, topic, n in expected
+            )
+
         assert wait_until(all_rejected, 15), "; ".join(f"{n.name} {t} {n.stats()[t]}" for n, t, _ in expected)
         assert control.stats()["mission/goal"]["rejected"] >= 1  # the mission's own "no goal" ones are handled
         assert control.map_stamp is None and control.pose is None and control.controller.goal is None
@@ -125,11 +138,17 @@ def test_module_nodes_count_insane_input_and_keep_working(robot, tmp_path):
         speed.publish(_speed_map())
         with GraphClient(robot) as c:
             assert c.call("mission", "goal", {"goals": [[5.0, 1.0]]}, 5.0)["ok"]
-        assert wait_until(lambda: control.pose is not None and control.map_stamp is not None
-                          and control.controller.goal == (5.0, 1.0), 10)
+        assert wait_until(
+            lambda: (
+                control.pose is not None and control.map_stamp is not None and control.controller.goal == (5.0, 1.0)
+            ),
+            10,
+        )
     rejection_lines = [m for m in logs if "rejected message on" in m]
     assert rejection_lines and len(rejection_lines) <= 12  # one per topic per node per period, not one per message
     # newest-wins queues may drop some of them: whichever was handled first is the one logged
-    assert any(("speed map has 400" in m or "exceeds the layers' s_max" in m or "cell_size = inf" in m)
-               for m in rejection_lines)
+    assert any(
+        ("speed map has 400" in m or "exceeds the layers' s_max" in m or "cell_size = inf" in m)
+        for m in rejection_lines
+    )
     assert not any("Traceback" in m for m in logs)

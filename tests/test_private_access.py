@@ -20,11 +20,15 @@ SCANNED = ("stack", "sim")
 EXCEPTIONS: dict[tuple[str, str], str] = {
     ("*", "os._exit"): "the documented way to end a process without joining zenoh's non-daemon threads",
     ("*", "argparse._SubParsersAction"): "argparse's subparsers type has no public name (annotations only)",
-    ("stack/experiments/bench_mppi.py", "solver._compute_rollout_costs"):
-        "the benchmark scores pytorch_mppi's own rollouts with its private cost function, the only "
-        "way to compare the two controllers on one cost",
-    ("stack/experiments/gridworld.py", "parser._option_string_actions"):
-        "argparse has no public query for an option already added (the CLI may add --json globally)",
+    (
+        "stack/experiments/bench_mppi.py",
+        "solver._compute_rollout_costs",
+    ): "the benchmark scores pytorch_mppi's own rollouts with its private cost function, the only "
+    "way to compare the two controllers on one cost",
+    (
+        "stack/experiments/gridworld.py",
+        "parser._option_string_actions",
+    ): "argparse has no public query for an option already added (the CLI may add --json globally)",
     ("stack/experiments/bench_speedmap.py", "parser._option_string_actions"): "as for gridworld.py",
     ("stack/experiments/bench_mapping.py", "parser._option_string_actions"): "as for gridworld.py",
     ("stack/speedmap/cli.py", "parser._option_string_actions"): "as for gridworld.py",
@@ -51,8 +55,9 @@ def privates(tree: ast.AST) -> tuple[set[str], list[ast.Attribute]]:
             names.add(node.id)
         elif isinstance(node, ast.alias):
             names.add(node.asname or node.name.split(".")[-1])
-        elif isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "__slots__"
-                                                   for t in node.targets):
+        elif isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "__slots__" for t in node.targets
+        ):
             names |= {c.value for c in ast.walk(node.value) if isinstance(c, ast.Constant) and isinstance(c.value, str)}
     return {n for n in names if _private(n)}, used
 
@@ -106,8 +111,9 @@ def test_the_check_flags_a_base_class_private_and_another_objects(tmp_path):
         "    __slots__ = ('_slot',)\n\n"
         "    def f(self, other):\n"
         "        self._own = 1\n"
-        "        self._warn('x')\n"          # the base's private: flagged
-        "        other._queue.put(1)\n"      # another object's: flagged
-        "        return self._own, other._own, self._slot, self.__class__\n")  # defined here: fine
+        "        self._warn('x')\n"  # the base's private: flagged
+        "        other._queue.put(1)\n"  # another object's: flagged
+        "        return self._own, other._own, self._slot, self.__class__\n"
+    )  # defined here: fine
     found = [v for p in sorted(pkg.glob("*.py")) for v in violations(p, tmp_path)]
     assert found == ["stack/child.py:8: self._warn", "stack/child.py:9: other._queue"]

@@ -42,8 +42,23 @@ def test_file_from_running_nodes_reads_back_with_the_mcap_reader(robot, spawn, t
     rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={out}", "--set", "flush_period_s=0.2")
     assert _alive(robot, "recorder")
     talker = spawn("stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=20")
-    gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "400",
-                "--grid-rate", "10", "--grid-kb", "50", "--raw-rate", "10", "--delay", "1.0")
+    gen = spawn(
+        "stack.experiments.loadgen",
+        "--robot",
+        robot,
+        "--duration",
+        "1.5",
+        "--small-rate",
+        "400",
+        "--grid-rate",
+        "10",
+        "--grid-kb",
+        "50",
+        "--raw-rate",
+        "10",
+        "--delay",
+        "1.0",
+    )
     cmd_key, event_key = f"bw/{robot}/control/wheel_cmd", f"bw/{robot}/control/node_event"
     # the recorder hears the talker (so its parameter events will reach it too) before the change
     assert wait_until(lambda: recorded_so_far(out).get(cmd_key), 20, 0.1)
@@ -58,6 +73,7 @@ def test_file_from_running_nodes_reads_back_with_the_mcap_reader(robot, spawn, t
     def talker_stopped() -> bool:
         events = [bw.NodeEvent.FromString(p) for p in recorded_so_far(out).get(event_key, [])]
         return any(e.kind == bw.NodeEvent.STOPPED for e in events)
+
     assert wait_until(talker_stopped, 20, 0.1)
     rec.send_signal(signal.SIGINT)
     assert rec.wait(15) == 0, rec.stdout.read()
@@ -99,15 +115,44 @@ def test_file_from_running_nodes_reads_back_with_the_mcap_reader(robot, spawn, t
 
 def test_include_exclude_patterns_and_split(robot, spawn, tmp_path):
     out = tmp_path / "part.mcap"
-    rec = spawn("stack.cli", "record", "sim/*", "mapping/*", "--exclude", "mapping/semantic_map", "-o", str(out),
-                "--robot", robot, "--split-duration", "0.6", "-q")
+    rec = spawn(
+        "stack.cli",
+        "record",
+        "sim/*",
+        "mapping/*",
+        "--exclude",
+        "mapping/semantic_map",
+        "-o",
+        str(out),
+        "--robot",
+        robot,
+        "--split-duration",
+        "0.6",
+        "-q",
+    )
     assert _alive(robot, "recorder")
-    gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "1.5", "--small-rate", "200",
-                "--grid-rate", "5", "--grid-kb", "5", "--raw-rate", "10", "--delay", "1.0")
+    gen = spawn(
+        "stack.experiments.loadgen",
+        "--robot",
+        robot,
+        "--duration",
+        "1.5",
+        "--small-rate",
+        "200",
+        "--grid-rate",
+        "5",
+        "--grid-kb",
+        "5",
+        "--raw-rate",
+        "10",
+        "--delay",
+        "1.0",
+    )
     sent = json.loads(gen.communicate(timeout=30)[0].strip().splitlines()[-1])
     speed_key = f"bw/{robot}/sim/speed"
-    assert wait_until(lambda: len(recorded_so_far(*tmp_path.glob("part_*.mcap")).get(speed_key, [])) >= sent[speed_key],
-                      20, 0.1)
+    assert wait_until(
+        lambda: len(recorded_so_far(*tmp_path.glob("part_*.mcap")).get(speed_key, [])) >= sent[speed_key], 20, 0.1
+    )
     rec.send_signal(signal.SIGINT)
     assert rec.wait(15) == 0
     files = sorted(tmp_path.glob("part_*.mcap"))
@@ -124,13 +169,22 @@ def test_include_exclude_patterns_and_split(robot, spawn, tmp_path):
 
 def test_unwritable_output_is_a_clear_error(robot, tmp_path):
     env = {**os.environ}
-    bad = subprocess.run([sys.executable, "-m", "stack.record.recorder", "--robot", robot,
-                          "--set", "output=/proc/no/such/dir/x.mcap"], env=env, capture_output=True, text=True,
-                         timeout=30)
+    bad = subprocess.run(
+        [sys.executable, "-m", "stack.record.recorder", "--robot", robot, "--set", "output=/proc/no/such/dir/x.mcap"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert bad.returncode == 1
     assert "/proc/no/such/dir/x.mcap" in bad.stderr and "No such file or directory" in bad.stderr
-    full = subprocess.run([sys.executable, "-m", "stack.cli", "record", "-o", "/dev/full", "--robot", robot,
-                           "--duration", "1"], env=env, capture_output=True, text=True, timeout=30)
+    full = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "record", "-o", "/dev/full", "--robot", robot, "--duration", "1"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert full.returncode == 1
     assert "'/dev/full'" in full.stderr and "No space left on device" in full.stderr
 
@@ -139,8 +193,21 @@ def test_sigkill_leaves_a_file_that_recover_reads_back(robot, spawn, tmp_path):
     out = tmp_path / "killed.mcap"
     rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={out}", "--set", "flush_period_s=0.3")
     assert _alive(robot, "recorder")
-    gen = spawn("stack.experiments.loadgen", "--robot", robot, "--duration", "4", "--small-rate", "500",
-                "--grid-rate", "5", "--grid-kb", "20", "--delay", "0.2")
+    gen = spawn(
+        "stack.experiments.loadgen",
+        "--robot",
+        robot,
+        "--duration",
+        "4",
+        "--small-rate",
+        "500",
+        "--grid-rate",
+        "5",
+        "--grid-kb",
+        "20",
+        "--delay",
+        "0.2",
+    )
     speed_key = f"bw/{robot}/sim/speed"
     assert wait_until(lambda: out.stat().st_size > 200_000, 15)
     on_disk = len(recorded_so_far(out).get(speed_key, []))
@@ -152,8 +219,12 @@ def test_sigkill_leaves_a_file_that_recover_reads_back(robot, spawn, tmp_path):
     with open(out, "rb") as f:  # no summary, no footer
         assert f.read()[-8:] != b"\x89MCAP0\r\n"
     fixed = tmp_path / "fixed.mcap"
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "recover", str(out), "-o", str(fixed), "--json"],
-                         capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "log", "recover", str(out), "-o", str(fixed), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)
     assert not report["complete"] and report["messages"] > 0

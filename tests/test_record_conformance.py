@@ -21,9 +21,15 @@ ROOT = Path(__file__).parent / "data" / "mcap_conformance"
 EXPECTED: dict[str, dict[str, int]] = json.loads((ROOT / "expectations.json").read_text())
 # One file of each kind that used to end in a traceback (a chunk index without the channel and
 # schema records in the summary), and the plainest ones around them.
-SAMPLE = ["TenMessages/TenMessages-ch-chx-mx-st-sum.mcap", "TenMessages/TenMessages-ch-chx-pad.mcap",
-          "OneMessage/OneMessage-ch-chx-mx-rsh.mcap", "OneSchemalessMessage/OneSchemalessMessage-ch-chx-mx-sum.mcap",
-          "TenMessages/TenMessages.mcap", "OneMetadata/OneMetadata-mdx-pad-st-sum.mcap", "NoData/NoData.mcap"]
+SAMPLE = [
+    "TenMessages/TenMessages-ch-chx-mx-st-sum.mcap",
+    "TenMessages/TenMessages-ch-chx-pad.mcap",
+    "OneMessage/OneMessage-ch-chx-mx-rsh.mcap",
+    "OneSchemalessMessage/OneSchemalessMessage-ch-chx-mx-sum.mcap",
+    "TenMessages/TenMessages.mcap",
+    "OneMetadata/OneMetadata-mdx-pad-st-sum.mcap",
+    "NoData/NoData.mcap",
+]
 
 
 def test_the_committed_files_are_the_generators_416():
@@ -38,8 +44,9 @@ def test_info_reads_every_file_with_the_generators_message_counts():
     for name, expected in EXPECTED.items():
         info = summarise(ROOT / name)
         topics = {t["topic"]: t["count"] for t in info["topics"]}
-        if info["messages"] != expected["messages"] or topics != ({"example": expected["messages"]}
-                                                                   if expected["messages"] else {}):
+        if info["messages"] != expected["messages"] or topics != (
+            {"example": expected["messages"]} if expected["messages"] else {}
+        ):
             wrong[name] = (info["messages"], topics)
     assert not wrong
 
@@ -91,8 +98,9 @@ class ExampleSink(Node):
 def test_a_replayed_file_without_channels_in_its_summary_reaches_a_subscriber(robot):
     name = SAMPLE[0]
     with Spinning(ExampleSink(robot=robot)) as sink:
-        player = Player(str(ROOT / name), PlayOptions(rate=0, clock_hz=0, delay_s=1.0), robot=robot,
-                        progress=False, keyboard=False)
+        player = Player(
+            str(ROOT / name), PlayOptions(rate=0, clock_hz=0, delay_s=1.0), robot=robot, progress=False, keyboard=False
+        )
         try:
             player.run()
         finally:

@@ -30,16 +30,39 @@ def test_counterfactual_replays_inputs_into_fresh_modules_and_compares(robot, sp
         got = recorded_so_far(orig)
         logs = [Log.FromString(p).message for p in got.get(f"bw/{robot}/listener/log", [])]
         return len(got.get(f"bw/{robot}/control/wheel_cmd", [])) > 20 and any("first wheel command" in m for m in logs)
+
     assert wait_until(recorded_enough, 30, 0.1)
     for p in (talker, listener, rec):
         p.send_signal(signal.SIGINT)
         assert p.wait(15) == 0
 
     new = tmp_path / "cf.mcap"
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "counterfactual", str(orig), "-o", str(new),
-                          "--inputs", "control/wheel_cmd", "--allow-actuation", "--rate", "2",
-                          "--module", "stack.runtime.demo_nodes listener", "--compare", "control/wheel_cmd",
-                          "listener/log", "--json"], capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "log",
+            "counterfactual",
+            str(orig),
+            "-o",
+            str(new),
+            "--inputs",
+            "control/wheel_cmd",
+            "--allow-actuation",
+            "--rate",
+            "2",
+            "--module",
+            "stack.runtime.demo_nodes listener",
+            "--compare",
+            "control/wheel_cmd",
+            "listener/log",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)
     rows = {r["topic"]: r for r in report["topics"]}

@@ -32,8 +32,10 @@ def recorded(tmp_path_factory) -> tuple[bytes, list[tuple]]:
     tmp = tmp_path_factory.mktemp("damage")
     write_synthetic_log(tmp / "syn.mcap", seconds=8)
     with open(tmp / "syn.mcap", "rb") as f:
-        items = [(c.topic, encoding_for(s.name), Header(m.publish_time, m.sequence, 1), m.log_time, m.data)
-                 for s, c, m in make_reader(f).iter_messages()]
+        items = [
+            (c.topic, encoding_for(s.name), Header(m.publish_time, m.sequence, 1), m.log_time, m.data)
+            for s, c, m in make_reader(f).iter_messages()
+        ]
     w = LogWriter(tmp / "whole.mcap", WriterOptions(chunk_size=2048), metadata={"bushwhack": {"robot": "orig"}})
     w.write_batch(items)
     w.close()
@@ -47,8 +49,12 @@ def _chunks(data: bytes) -> list:
 def _every_reader(path: Path, out: Path) -> dict[str, object]:
     """What info, verify, recover and the player make of a file: their result, or the LogError."""
     results: dict[str, object] = {}
-    for name, read in (("info", summarise), ("verify", verify), ("recover", lambda p: recover(p, out)),
-                       ("play", lambda p: sum(1 for _ in Playback(p, PlayOptions(rate=0)).events()))):
+    for name, read in (
+        ("info", summarise),
+        ("verify", verify),
+        ("recover", lambda p: recover(p, out)),
+        ("play", lambda p: sum(1 for _ in Playback(p, PlayOptions(rate=0)).events())),
+    ):
         try:
             results[name] = read(path)
         except LogError as e:
@@ -70,7 +76,7 @@ def test_fuzzed_copies_end_in_a_reason_and_verify_finds_every_flipped_chunk(reco
         copies.append(bytes(b))
     for chunk in rng.sample(chunks, 4):  # a huge record length
         b = bytearray(data)
-        b[chunk.offset + 1: chunk.offset + 9] = struct.pack("<Q", 1 << 62)
+        b[chunk.offset + 1 : chunk.offset + 9] = struct.pack("<Q", 1 << 62)
         copies.append(bytes(b))
     for copy in copies:
         path.write_bytes(copy)
@@ -83,7 +89,8 @@ def test_fuzzed_copies_end_in_a_reason_and_verify_finds_every_flipped_chunk(reco
         assert isinstance(results["info"], LogError), "a flipped chunk must not pass silently"
         report = results["verify"]
         assert not report["ok"] and [(c["offset"], c["end"]) for c in report["bad_chunks"]] == [
-            (chunk.offset, chunk.end)]
+            (chunk.offset, chunk.end)
+        ]
         lost = sum(1 for r in chunk.inner if type(r).__name__ == "Message")
         salvage = results["recover"]
         assert (salvage.chunks, salvage.bad_chunks, salvage.messages) == (17, 1, len(items) - lost)
@@ -93,7 +100,7 @@ def test_recover_resynchronises_past_a_damaged_record_and_keeps_every_later_chun
     data, items = recorded
     chunks = _chunks(data)
     b = bytearray(data)
-    b[chunks[3].offset + 1: chunks[3].offset + 9] = struct.pack("<Q", 1 << 62)  # its length: unreadable framing
+    b[chunks[3].offset + 1 : chunks[3].offset + 9] = struct.pack("<Q", 1 << 62)  # its length: unreadable framing
     b[chunks[0].offset] = 0x42  # the first chunk's opcode: an unknown record
     src = tmp_path / "damaged.mcap"
     src.write_bytes(bytes(b))
@@ -162,7 +169,7 @@ def test_300_fuzzed_copies_end_in_a_reason_and_every_flipped_chunk_is_found(reco
     for _ in range(50):
         b = bytearray(data)
         chunk = rng.choice(chunks)
-        b[chunk.offset + 1: chunk.offset + 9] = struct.pack("<Q", rng.choice([1 << 62, 1 << 40, 2**64 - 1, len(data)]))
+        b[chunk.offset + 1 : chunk.offset + 9] = struct.pack("<Q", rng.choice([1 << 62, 1 << 40, 2**64 - 1, len(data)]))
         path.write_bytes(bytes(b))
         assert _every_reader(path, out)["recover"].chunks == 17
     for _ in range(50):

@@ -19,8 +19,24 @@ from tests.fakes import SOURCE, T0, Sink, write_synthetic_log
 
 
 def replay(log: Path, robot: str, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "stack.cli", "replay", str(log), "--remap", f"{SOURCE}:{robot}",
-                           "--no-keys", "--delay", "1.0", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "replay",
+            str(log),
+            "--remap",
+            f"{SOURCE}:{robot}",
+            "--no-keys",
+            "--delay",
+            "1.0",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_rate_2_reproduces_order_content_and_timing_and_remap_moves_topics(robot, tmp_path):
@@ -47,11 +63,28 @@ def test_start_end_topic_filters_and_allow_actuation(robot, tmp_path):
     log = tmp_path / "syn.mcap"
     expected = write_synthetic_log(log)
     with Spinning(Sink(robot=robot)) as sink:
-        res = replay(log, robot, "--rate", "0", "--start", "0.5", "--end", "1.5", "--topics", "sim/speed",
-                     "control/*", "--allow-actuation", "--clock-hz", "0")
+        res = replay(
+            log,
+            robot,
+            "--rate",
+            "0",
+            "--start",
+            "0.5",
+            "--end",
+            "1.5",
+            "--topics",
+            "sim/speed",
+            "control/*",
+            "--allow-actuation",
+            "--clock-hz",
+            "0",
+        )
         assert res.returncode == 0, res.stderr
-        want = [(k.split("/", 2)[2], p) for k, t, p in expected
-                if T0 + 0.5e9 <= t <= T0 + 1.5e9 and k.endswith(("/sim/speed", "/control/wheel_cmd"))]
+        want = [
+            (k.split("/", 2)[2], p)
+            for k, t, p in expected
+            if T0 + 0.5e9 <= t <= T0 + 1.5e9 and k.endswith(("/sim/speed", "/control/wheel_cmd"))
+        ]
         assert wait_until(lambda: sink.player_stopped, 10)  # everything the player sent is in
     assert [(g[0], g[2]) for g in sink.got] == want
     assert {g[0] for g in sink.got} == {"sim/speed", "control/wheel_cmd"}
@@ -63,22 +96,45 @@ def test_exclude_and_pause_resume_step_from_the_cli(robot, tmp_path):
     log = tmp_path / "syn.mcap"
     write_synthetic_log(log)
     with Spinning(Sink(robot=robot)) as sink:
-        player = subprocess.Popen([sys.executable, "-m", "stack.cli", "replay", str(log), "--remap",
-                                   f"{SOURCE}:{robot}", "--no-keys", "--delay", "1.0", "--rate", "0.2",
-                                   "--exclude", "mapping/*", "sim/truth_map"],
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        player = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "stack.cli",
+                "replay",
+                str(log),
+                "--remap",
+                f"{SOURCE}:{robot}",
+                "--no-keys",
+                "--delay",
+                "1.0",
+                "--rate",
+                "0.2",
+                "--exclude",
+                "mapping/*",
+                "sim/truth_map",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             assert wait_until(lambda: len(sink.got) > 5, 15)
 
             def control(op: str) -> dict:
-                r = subprocess.run([sys.executable, "-m", "stack.cli", "replay", "--control", op, "--robot", robot],
-                                   capture_output=True, text=True, timeout=20)
+                r = subprocess.run(
+                    [sys.executable, "-m", "stack.cli", "replay", "--control", op, "--robot", robot],
+                    capture_output=True,
+                    text=True,
+                    timeout=20,
+                )
                 assert r.returncode == 0, r.stderr
                 return json.loads(r.stdout)
 
             def published() -> int:  # the player's own count (asked in-process: quicker than the CLI)
                 with GraphClient(robot) as c:
                     return c.call("player", "control", {"op": "status"}, 10.0)["published"]
+
             assert control("pause")["paused"]
             # the paused loop serves the status: its count stands until a step or resume
             n = published()
@@ -95,8 +151,12 @@ def test_exclude_and_pause_resume_step_from_the_cli(robot, tmp_path):
             assert wait_until(lambda: len(sink.got) > n + len(stepped), 10)
             # quit: the player ends cleanly (its reply can lose the race with the closing session, so
             # the CLI's answer is checked only when it came)
-            quit_ = subprocess.run([sys.executable, "-m", "stack.cli", "replay", "--control", "quit", "--robot", robot],
-                                   capture_output=True, text=True, timeout=20)
+            quit_ = subprocess.run(
+                [sys.executable, "-m", "stack.cli", "replay", "--control", "quit", "--robot", robot],
+                capture_output=True,
+                text=True,
+                timeout=20,
+            )
             assert player.wait(20) == 0
             assert quit_.returncode == 1 and "no answer" in quit_.stderr or json.loads(quit_.stdout)["op"] == "quit"
         finally:

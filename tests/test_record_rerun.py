@@ -34,9 +34,17 @@ from stack.runtime.wire import Header
 from stack.speedmap.model import SpeedModel
 
 NAV = str(LAUNCH_DIR / "nav.yaml")
-RECORDED_SETS = ["sim.seed=3", "sim.start=[66.0,30.0,0.0]", "mission.goals=[[74.0,30.0]]", "mission.timeout=15.0",
-                 "speedmap.beta=0.6", "speedmap.alpha=0.1", "mapping.grid.decay_half_life_s=1.0e-05",
-                 "recorder.output=/x/orig.mcap", "mission.result_file=/x/orig.json"]
+RECORDED_SETS = [
+    "sim.seed=3",
+    "sim.start=[66.0,30.0,0.0]",
+    "mission.goals=[[74.0,30.0]]",
+    "mission.timeout=15.0",
+    "speedmap.beta=0.6",
+    "speedmap.alpha=0.1",
+    "mapping.grid.decay_half_life_s=1.0e-05",
+    "recorder.output=/x/orig.mcap",
+    "mission.result_file=/x/orig.json",
+]
 
 
 def _cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
@@ -53,8 +61,12 @@ def _log_with_metadata(path: Path, meta: dict | None, items: list | None = None)
 def _recorded_meta(sets: list[str], launch_file: str = NAV) -> dict[str, str]:
     """What the launcher hands the recorder for `bushwhack launch nav.yaml --set ...`."""
     prov = load_launch(launch_file, sets, check_modules=False).provenance()
-    return {"robot": "orig", "launch_file": prov["launch_file"], "configs": json.dumps(prov["configs"]),
-            "seeds": json.dumps(prov["seeds"])}
+    return {
+        "robot": "orig",
+        "launch_file": prov["launch_file"],
+        "configs": json.dumps(prov["configs"]),
+        "seeds": json.dumps(prov["seeds"]),
+    }
 
 
 def test_restore_overrides_give_the_launch_file_back_the_recorded_parameters(tmp_path):
@@ -63,9 +75,17 @@ def test_restore_overrides_give_the_launch_file_back_the_recorded_parameters(tmp
     assert scenario.launch_file == Path(NAV) and scenario.robot == "orig"
     sets, notes = restore_overrides(scenario)
     # every recorded override comes back except the run's own files; seeds and floats keep their type
-    assert sorted(sets) == sorted(["sim.seed=3", "sim.start=[66.0, 30.0, 0.0]", "mission.goals=[[74.0, 30.0]]",
-                                   "mission.timeout=15.0", "speedmap.beta=0.6", "speedmap.alpha=0.1",
-                                   "mapping.grid.decay_half_life_s=1.0e-05"])
+    assert sorted(sets) == sorted(
+        [
+            "sim.seed=3",
+            "sim.start=[66.0, 30.0, 0.0]",
+            "mission.goals=[[74.0, 30.0]]",
+            "mission.timeout=15.0",
+            "speedmap.beta=0.6",
+            "speedmap.alpha=0.1",
+            "mapping.grid.decay_half_life_s=1.0e-05",
+        ]
+    )
     assert notes == []
     again = load_launch(NAV, sets, check_modules=False).provenance()["configs"]
     recorded = scenario.configs
@@ -85,17 +105,20 @@ def test_plan_puts_the_changes_after_the_recorded_parameters(tmp_path):
     assert plan["launch_file"] == tmp_path / "new.launch.yaml" and spec.module("control").module == "stack.control.node"
 
 
-@pytest.mark.parametrize(("meta", "args", "reason"), [
-    (None, [], "no 'bushwhack' metadata record"),
-    ({"robot": "r", "launch_file": ""}, [], "metadata field launch_file is empty"),
-    ({"robot": "r", "launch_file": NAV, "configs": "{}"}, [], "metadata field configs is missing"),
-    ("recorded", ["--set", "beta=0.9"], "expected MODULE.PARAM=VALUE"),
-    ("recorded", ["--set", "planner.beta=0.9"], "no module 'planner'"),
-    ("recorded", ["--module", "control"], "expected ID=python.module"),
-    ("recorded", ["--module", "planner=my.planner"], "nav.yaml has no module 'planner'"),
-    ("recorded", ["--set", "speedmap.beta=["], "the value is not valid YAML"),
-    ("collect", [], "launch file collect.yaml has no 'mission' module"),
-])
+@pytest.mark.parametrize(
+    ("meta", "args", "reason"),
+    [
+        (None, [], "no 'bushwhack' metadata record"),
+        ({"robot": "r", "launch_file": ""}, [], "metadata field launch_file is empty"),
+        ({"robot": "r", "launch_file": NAV, "configs": "{}"}, [], "metadata field configs is missing"),
+        ("recorded", ["--set", "beta=0.9"], "expected MODULE.PARAM=VALUE"),
+        ("recorded", ["--set", "planner.beta=0.9"], "no module 'planner'"),
+        ("recorded", ["--module", "control"], "expected ID=python.module"),
+        ("recorded", ["--module", "planner=my.planner"], "nav.yaml has no module 'planner'"),
+        ("recorded", ["--set", "speedmap.beta=["], "the value is not valid YAML"),
+        ("collect", [], "launch file collect.yaml has no 'mission' module"),
+    ],
+)
 def test_rerun_refuses_bad_input_with_one_line(tmp_path, meta, args, reason):
     if meta == "recorded":
         meta = _recorded_meta(RECORDED_SETS)
@@ -120,13 +143,33 @@ def _item(topic: str, t: int, msg, seq: int) -> tuple:
 
 def test_outcome_is_the_last_nav_status_and_the_true_pose_at_its_stamp(tmp_path):
     items = [_item("sim/ground_truth", i * 50_000_000, _pose(0.1 * i, 1.0), i) for i in range(30)]
-    items += [_item("mission/nav_status", i * 50_000_000,
-                    bw.NavStatus(state=bw.NavStatus.ACTIVE, elapsed_s=0.05 * i), i) for i in range(20)]
-    items.append(_item("mission/nav_status", 20 * 50_000_000, bw.NavStatus(
-        state=bw.NavStatus.SUCCEEDED, elapsed_s=1.0, time_to_goal_s=1.0, distance_travelled_m=2.0, average_speed=2.0,
-        message="reached"), 20))
-    items.append(_item("sim/log", 5 * 50_000_000, message_class("foxglove.Log")(
-        level=3, message="lockstep: no ack from 'control' for tick 5 within 10.0 s"), 1))
+    items += [
+        _item("mission/nav_status", i * 50_000_000, bw.NavStatus(state=bw.NavStatus.ACTIVE, elapsed_s=0.05 * i), i)
+        for i in range(20)
+    ]
+    items.append(
+        _item(
+            "mission/nav_status",
+            20 * 50_000_000,
+            bw.NavStatus(
+                state=bw.NavStatus.SUCCEEDED,
+                elapsed_s=1.0,
+                time_to_goal_s=1.0,
+                distance_travelled_m=2.0,
+                average_speed=2.0,
+                message="reached",
+            ),
+            20,
+        )
+    )
+    items.append(
+        _item(
+            "sim/log",
+            5 * 50_000_000,
+            message_class("foxglove.Log")(level=3, message="lockstep: no ack from 'control' for tick 5 within 10.0 s"),
+            1,
+        )
+    )
     out = run_outcome(_log_with_metadata(tmp_path / "run.mcap", {"robot": "r"}, items))
     assert out["state"] == "succeeded" and out["success"] and out["time_s"] == 1.0 and out["distance_m"] == 2.0
     assert out["final_position"] == [2.0, 1.0], "the pose of the final status's stamp, not the last one recorded"
@@ -140,7 +183,7 @@ def test_divergence_is_the_first_common_stamp_the_trajectories_are_apart():
     t = np.arange(0, 100, dtype=np.int64) * 50_000_000
     xy = np.stack([np.linspace(0, 10, 100), np.zeros(100)], axis=1)
     other = xy.copy()
-    other[40:, 1] = np.linspace(0.0, 3.0, 60)   # leaves the line at stamp 40, 0.0508 m off at stamp 41
+    other[40:, 1] = np.linspace(0.0, 3.0, 60)  # leaves the line at stamp 40, 0.0508 m off at stamp 41
     d = divergence({"stamps_ns": t, "xy": xy}, {"stamps_ns": t[5:], "xy": other[5:]}, tolerance_m=0.05)
     assert d["matched"] == 95 and d["diverged"] and d["t_s"] == pytest.approx((41 - 5) * 0.05)
     assert d["original"] == xy[41].tolist() and d["new"] == other[41].tolist()
@@ -155,9 +198,20 @@ def nav_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     """A short recorded navigation run: goal 8 m ahead (reached within 3 m in about 1.5 s of sim time)."""
     out = tmp_path_factory.mktemp("nav")
     model = SpeedModel(["dirt", "vegetation"], seed=1).save(out / "model.pt")
-    result = run_navigation(model=model.resolve(), start=[66.0, 30.0, 0.0], goal=[74.0, 30.0], beta=0.6, alpha=0.1,
-                            seed=0, robot="rerunorig", result_file=out / "orig.json", record=out / "orig.mcap",
-                            timeout_s=15.0, log_dir=str(out / "launch"), extra_sets=PATIENT_SIM)
+    result = run_navigation(
+        model=model.resolve(),
+        start=[66.0, 30.0, 0.0],
+        goal=[74.0, 30.0],
+        beta=0.6,
+        alpha=0.1,
+        seed=0,
+        robot="rerunorig",
+        result_file=out / "orig.json",
+        record=out / "orig.mcap",
+        timeout_s=15.0,
+        log_dir=str(out / "launch"),
+        extra_sets=PATIENT_SIM,
+    )
     assert result["ok"], result
     return out, result
 
@@ -187,8 +241,18 @@ def test_rerun_without_changes_reproduces_the_outcome_exactly(nav_run):
 @pytest.mark.slow
 def test_rerun_with_another_beta_reports_both_outcomes_side_by_side(nav_run):
     out, _ = nav_run
-    res = _cli("log", "rerun", str(out / "orig.mcap"), "-o", str(out / "beta1.mcap"), "--set", "speedmap.beta=1.0",
-               "--set", "speedmap.alpha=0.02", timeout=300)
+    res = _cli(
+        "log",
+        "rerun",
+        str(out / "orig.mcap"),
+        "-o",
+        str(out / "beta1.mcap"),
+        "--set",
+        "speedmap.beta=1.0",
+        "--set",
+        "speedmap.alpha=0.02",
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     lines = res.stdout.splitlines()
     assert "changes: speedmap.beta=1.0 speedmap.alpha=0.02" in lines[1]
@@ -196,8 +260,9 @@ def test_rerun_with_another_beta_reports_both_outcomes_side_by_side(nav_run):
     with open_log(out / "beta1.mcap") as reader:
         params = bushwhack_metadata(reader)["configs"]["speedmap"]["params"]
     assert params["beta"] == 1.0 and params["alpha"] == 0.02
-    cmp_ = _cli("log", "compare", str(out / "orig.mcap"), str(out / "beta1.mcap"), "--topics", "speedmap/risk",
-                "--json")
+    cmp_ = _cli(
+        "log", "compare", str(out / "orig.mcap"), str(out / "beta1.mcap"), "--topics", "speedmap/risk", "--json"
+    )
     (risk,) = json.loads(cmp_.stdout)["topics"]
     assert risk["fields"]["beta"]["original"] == 0.6 and risk["fields"]["beta"]["new"] == 1.0
 
@@ -213,9 +278,24 @@ def test_counterfactual_controller_with_the_replayed_goal_repeats_the_original_c
     """Only sensors and speed maps go in, yet a fresh controller with the original parameters drives
     exactly as the original did, tick by tick: the goal is replayed too, ahead of its tick."""
     out, _ = nav_run
-    res = _cli("log", "counterfactual", str(out / "orig.mcap"), "-o", str(out / "cf.mcap"),
-               "--inputs", "sim/*", "speedmap/speed_map", "--module", "stack.control.node --params mppi.yaml",
-               "--compare", "control/wheel_cmd", "mission/goal", "--lockstep", "--json", timeout=180)
+    res = _cli(
+        "log",
+        "counterfactual",
+        str(out / "orig.mcap"),
+        "-o",
+        str(out / "cf.mcap"),
+        "--inputs",
+        "sim/*",
+        "speedmap/speed_map",
+        "--module",
+        "stack.control.node --params mppi.yaml",
+        "--compare",
+        "control/wheel_cmd",
+        "mission/goal",
+        "--lockstep",
+        "--json",
+        timeout=180,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     report = json.loads(res.stdout)
     assert "mission/goal" in report["inputs"]

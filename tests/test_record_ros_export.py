@@ -38,13 +38,13 @@ from stack.speedmap.train import evaluate_nll, train_model
 
 ROBOT = "rosx"
 EXPORT_TOPICS = Path(__file__).resolve().parent.parent / "configs" / "ros_topics" / "bushwhack_export.yaml"
-ROUND_TRIP_NLL_NATS = 0.05     # README: a model from the exported bag is within this of the MCAP model
+ROUND_TRIP_NLL_NATS = 0.05  # README: a model from the exported bag is within this of the MCAP model
 
 
 @pytest.fixture(autouse=True)
 def one_torch_thread() -> Iterator[None]:
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)          # the machine is shared: torch's threads only contend
+    torch.set_num_threads(1)  # the machine is shared: torch's threads only contend
     yield
     torch.set_num_threads(threads)
 
@@ -54,8 +54,9 @@ def collection(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """12 s of the data-collection driver with the patch sensor, recorded (launch/collect.yaml)."""
     out = tmp_path_factory.mktemp("collect")
     log = out / "collect.mcap"
-    run = LaunchRun("launch/collect.yaml", ["sim.duration_s=12", "sim.perception=patch", f"recorder.output={log}"],
-                    ROBOT, str(out)).start()
+    run = LaunchRun(
+        "launch/collect.yaml", ["sim.duration_s=12", "sim.perception=patch", f"recorder.output={log}"], ROBOT, str(out)
+    ).start()
     finished = run.wait_until(lambda: run.saw("sim: finished"), 240)
     run.stop()
     assert finished and log.exists(), "\n".join(run.lines[-30:])
@@ -93,20 +94,23 @@ def read_back_mcap_ros2(bag: Path) -> Counter:
     return counts
 
 
-def test_exported_bag_reads_back_with_every_message_as_log_info_counts(collection: Path,
-                                                                       exported: tuple[Path, dict]) -> None:
+def test_exported_bag_reads_back_with_every_message_as_log_info_counts(
+    collection: Path, exported: tuple[Path, dict]
+) -> None:
     bag, report = exported
     info = {row["topic"]: row for row in summarise(collection)["topics"]}
     key = f"bw/{ROBOT}"
-    expected = {f"/{ROBOT}/ground_truth/odom": ("nav_msgs/msg/Odometry", [f"{key}/sim/ground_truth"]),
-                f"/{ROBOT}/odom": ("nav_msgs/msg/Odometry", [f"{key}/sim/odom"]),
-                f"/{ROBOT}/tf": ("tf2_msgs/msg/TFMessage", [f"{key}/sim/tf"]),
-                f"/{ROBOT}/patch": ("sensor_msgs/msg/PointCloud2", [f"{key}/sim/patch"]),
-                f"/{ROBOT}/truth_map": ("nav_msgs/msg/OccupancyGrid", [f"{key}/sim/truth_map"]),
-                f"/{ROBOT}/speed/commanded": ("geometry_msgs/msg/TwistStamped", [f"{key}/sim/speed"]),
-                f"/{ROBOT}/speed/realized": ("geometry_msgs/msg/TwistStamped", [f"{key}/sim/speed"]),
-                f"/{ROBOT}/terrain/class": ("std_msgs/msg/String", [f"{key}/sim/speed"]),
-                "/rosout": ("rcl_interfaces/msg/Log", [t for t in info if t.endswith("/log")])}
+    expected = {
+        f"/{ROBOT}/ground_truth/odom": ("nav_msgs/msg/Odometry", [f"{key}/sim/ground_truth"]),
+        f"/{ROBOT}/odom": ("nav_msgs/msg/Odometry", [f"{key}/sim/odom"]),
+        f"/{ROBOT}/tf": ("tf2_msgs/msg/TFMessage", [f"{key}/sim/tf"]),
+        f"/{ROBOT}/patch": ("sensor_msgs/msg/PointCloud2", [f"{key}/sim/patch"]),
+        f"/{ROBOT}/truth_map": ("nav_msgs/msg/OccupancyGrid", [f"{key}/sim/truth_map"]),
+        f"/{ROBOT}/speed/commanded": ("geometry_msgs/msg/TwistStamped", [f"{key}/sim/speed"]),
+        f"/{ROBOT}/speed/realized": ("geometry_msgs/msg/TwistStamped", [f"{key}/sim/speed"]),
+        f"/{ROBOT}/terrain/class": ("std_msgs/msg/String", [f"{key}/sim/speed"]),
+        "/rosout": ("rcl_interfaces/msg/Log", [t for t in info if t.endswith("/log")]),
+    }
     counts, types, messages = read_back_rosbags(bag)
     decoded = read_back_mcap_ros2(bag)
     assert set(counts) == set(expected)
@@ -121,7 +125,7 @@ def test_exported_bag_reads_back_with_every_message_as_log_info_counts(collectio
     assert f"{key}/sim/clock" in report["skipped"] and report["errors"] == {}
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["storage_identifier"] == "mcap" and meta["message_count"] == sum(counts.values())
-    with Rosbag2Reader(bag) as reader:            # rosbags' own rosbag2 reader agrees
+    with Rosbag2Reader(bag) as reader:  # rosbags' own rosbag2 reader agrees
         assert reader.message_count == sum(counts.values())
 
     # frames and stamps kept: the ground-truth odometry against the recorded poses
@@ -140,8 +144,11 @@ def test_exported_bag_reads_back_with_every_message_as_log_info_counts(collectio
     grid = messages[f"/{ROBOT}/truth_map"][0][1]
     assert set(np.unique(grid.data)) <= {-1, 0, 1} and grid.header.frame_id == "world"
     # the ground-truth twist is the simulator's true speed: compare with sim/speed at the same stamps
-    speeds = {m.publish_time: bw.SpeedSample.FromString(m.data).realized_speed
-              for _, c, m in _iter(collection) if c.topic == f"{key}/sim/speed"}
+    speeds = {
+        m.publish_time: bw.SpeedSample.FromString(m.data).realized_speed
+        for _, c, m in _iter(collection)
+        if c.topic == f"{key}/sim/speed"
+    }
     pairs = [(msg.twist.twist.linear.x, speeds[bag_ns]) for bag_ns, msg in odom if bag_ns in speeds]
     assert len(pairs) == len(odom)
     np.testing.assert_allclose(*zip(*pairs, strict=True))
@@ -149,6 +156,7 @@ def test_exported_bag_reads_back_with_every_message_as_log_info_counts(collectio
 
 def _iter(log: Path):
     from stack.record.reading import iter_messages
+
     return iter_messages(log)
 
 
@@ -161,8 +169,9 @@ def _topics_for(tmp_path: Path, realized: dict | None = None) -> Path:
     return path
 
 
-def test_round_trip_gives_the_same_tuples_and_model(collection: Path, exported: tuple[Path, dict],
-                                                    tmp_path: Path) -> None:
+def test_round_trip_gives_the_same_tuples_and_model(
+    collection: Path, exported: tuple[Path, dict], tmp_path: Path
+) -> None:
     bag, _ = exported
     direct = load_dataset([collection])
     imported, report = load_ros_dataset([bag], load_topics_config(_topics_for(tmp_path)))
@@ -178,19 +187,24 @@ def test_round_trip_gives_the_same_tuples_and_model(collection: Path, exported: 
     assert gap <= ROUND_TRIP_NLL_NATS, gap
 
 
-def test_round_trip_through_the_50_hz_ground_truth_odometry(collection: Path, exported: tuple[Path, dict],
-                                                            tmp_path: Path) -> None:
+def test_round_trip_through_the_50_hz_ground_truth_odometry(
+    collection: Path, exported: tuple[Path, dict], tmp_path: Path
+) -> None:
     """With /ground_truth/odom (50 Hz) as the realized speed, each tuple is the MCAP tuple of its stamp."""
     bag, _ = exported
     direct = load_dataset([collection])
     topics = load_topics_config(_topics_for(tmp_path, {"topic": f"/{ROBOT}/ground_truth/odom"}))
     imported, report = load_ros_dataset([bag], topics)
     assert report.problems() == []
-    assert abs(len(imported) - len(direct) / 2) <= 0.05 * len(direct)     # every other 100 Hz sample
-    pairs = {(round(float(c), 5), round(float(r), 5), int(k)) for c, r, k in
-             zip(direct.commanded_speed, direct.realized_speed, direct.class_index, strict=True)}
-    found = [(round(float(c), 5), round(float(r), 5), int(k)) in pairs for c, r, k in
-             zip(imported.commanded_speed, imported.realized_speed, imported.class_index, strict=True)]
+    assert abs(len(imported) - len(direct) / 2) <= 0.05 * len(direct)  # every other 100 Hz sample
+    pairs = {
+        (round(float(c), 5), round(float(r), 5), int(k))
+        for c, r, k in zip(direct.commanded_speed, direct.realized_speed, direct.class_index, strict=True)
+    }
+    found = [
+        (round(float(c), 5), round(float(r), 5), int(k)) in pairs
+        for c, r, k in zip(imported.commanded_speed, imported.realized_speed, imported.class_index, strict=True)
+    ]
     assert np.mean(found) == 1.0
 
 
@@ -198,20 +212,47 @@ def test_round_trip_through_the_50_hz_ground_truth_odometry(collection: Path, ex
 def write_map_log(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """mapping/semantic_map (label + p_dirt, unknown cells −1) and control/wheel_cmd, as the recorder writes."""
     rng = np.random.default_rng(0)
-    labels = rng.integers(-1, 2, (6, 9)).astype(np.int8)      # H = 6 rows along y, W = 9 columns along x
+    labels = rng.integers(-1, 2, (6, 9)).astype(np.int8)  # H = 6 rows along y, W = 9 columns along x
     p_dirt = np.where(labels < 0, -1.0, rng.uniform(0, 1, labels.shape)).astype(np.float32)
     grid = grid_to_msg({"label": labels, "p_dirt": p_dirt}, (10.0, -3.0), 0.5, "odom", 2_000_000_000)
     writer = LogWriter(path)
-    items = [(f"bw/{ROBOT}/mapping/semantic_map", encoding_for("foxglove.Grid"), Header(2_000_000_000, 1, 7),
-              2_000_000_100, grid.SerializeToString()),
-             (f"bw/{ROBOT}/control/wheel_cmd", encoding_for("bushwhack.WheelCommand"), Header(2_050_000_000, 1, 8),
-              2_050_000_100, bw.WheelCommand(stamp_ns=2_050_000_000, left=10.0, right=12.0).SerializeToString()),
-             (f"bw/{ROBOT}/sim/odom", encoding_for("foxglove.PoseInFrame"), Header(2_000_000_000, 1, 9),
-              2_000_000_200, pose_msg(1.0, 2.0, 0.5, "odom", 2_000_000_000).SerializeToString()),
-             (f"bw/{ROBOT}/sim/odom", encoding_for("foxglove.PoseInFrame"), Header(2_100_000_000, 2, 9),
-              2_100_000_200, pose_msg(1.1, 2.0, 0.6, "odom", 2_100_000_000).SerializeToString()),
-             (f"bw/{ROBOT}/sim/odom", encoding_for("foxglove.PoseInFrame"), Header(2_200_000_000, 3, 9),
-              2_200_000_200, b"\xff\xff not a pose")]
+    items = [
+        (
+            f"bw/{ROBOT}/mapping/semantic_map",
+            encoding_for("foxglove.Grid"),
+            Header(2_000_000_000, 1, 7),
+            2_000_000_100,
+            grid.SerializeToString(),
+        ),
+        (
+            f"bw/{ROBOT}/control/wheel_cmd",
+            encoding_for("bushwhack.WheelCommand"),
+            Header(2_050_000_000, 1, 8),
+            2_050_000_100,
+            bw.WheelCommand(stamp_ns=2_050_000_000, left=10.0, right=12.0).SerializeToString(),
+        ),
+        (
+            f"bw/{ROBOT}/sim/odom",
+            encoding_for("foxglove.PoseInFrame"),
+            Header(2_000_000_000, 1, 9),
+            2_000_000_200,
+            pose_msg(1.0, 2.0, 0.5, "odom", 2_000_000_000).SerializeToString(),
+        ),
+        (
+            f"bw/{ROBOT}/sim/odom",
+            encoding_for("foxglove.PoseInFrame"),
+            Header(2_100_000_000, 2, 9),
+            2_100_000_200,
+            pose_msg(1.1, 2.0, 0.6, "odom", 2_100_000_000).SerializeToString(),
+        ),
+        (
+            f"bw/{ROBOT}/sim/odom",
+            encoding_for("foxglove.PoseInFrame"),
+            Header(2_200_000_000, 3, 9),
+            2_200_000_200,
+            b"\xff\xff not a pose",
+        ),
+    ]
     writer.write_batch(items)
     writer.close()
     return labels, p_dirt
@@ -237,7 +278,7 @@ def test_grids_become_occupancy_grid_and_grid_map_in_grid_map_order(tmp_path: Pa
     size_x, size_y = 9, 6
     for layer, source in zip(gm.data, (labels.astype(np.float32), p_dirt), strict=True):
         assert [d.label for d in layer.layout.dim] == ["column_index", "row_index"]
-        matrix = np.asarray(layer.data).reshape(size_y, size_x).T           # M[i, j]
+        matrix = np.asarray(layer.data).reshape(size_y, size_x).T  # M[i, j]
         for i in range(size_x):
             for j in range(size_y):
                 x = 12.25 + 2.25 - (i + 0.5) * 0.5
@@ -271,8 +312,12 @@ def test_cli_export_and_its_errors(tmp_path: Path, capsys: pytest.CaptureFixture
     write_map_log(log)
     assert run_log_cli(["log", "export", str(log), "--ros2", "-o", str(tmp_path / "b"), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert {t["topic"] for t in report["exported"]} == {f"/{ROBOT}/semantic_map", f"/{ROBOT}/semantic_map/grid_map",
-                                                        f"/{ROBOT}/cmd_vel", f"/{ROBOT}/odom"}
+    assert {t["topic"] for t in report["exported"]} == {
+        f"/{ROBOT}/semantic_map",
+        f"/{ROBOT}/semantic_map/grid_map",
+        f"/{ROBOT}/cmd_vel",
+        f"/{ROBOT}/odom",
+    }
     assert (tmp_path / "b" / "metadata.yaml").exists()
     assert run_log_cli(["log", "export", str(log), "--ros2", "-o", str(tmp_path / "b")]) == 1
     assert "exists already" in capsys.readouterr().err
@@ -299,10 +344,12 @@ def test_an_imu_topic_is_exported_as_sensor_msgs_imu_when_the_log_has_one(tmp_pa
     imu_type = fdp.message_type.add(name="Imu")
     imu_type.field.add(name="stamp_ns", number=1, type=F.TYPE_INT64, label=F.LABEL_OPTIONAL)
     imu_type.field.add(name="frame_id", number=2, type=F.TYPE_STRING, label=F.LABEL_OPTIONAL)
-    for number, (name, kind) in enumerate((("orientation", "Quaternion"), ("angular_velocity", "Vector3"),
-                                           ("linear_acceleration", "Vector3")), start=3):
-        imu_type.field.add(name=name, number=number, type=F.TYPE_MESSAGE, label=F.LABEL_OPTIONAL,
-                           type_name=f".testimu.{kind}")
+    for number, (name, kind) in enumerate(
+        (("orientation", "Quaternion"), ("angular_velocity", "Vector3"), ("linear_acceleration", "Vector3")), start=3
+    ):
+        imu_type.field.add(
+            name=name, number=number, type=F.TYPE_MESSAGE, label=F.LABEL_OPTIONAL, type_name=f".testimu.{kind}"
+        )
     pool = descriptor_pool.DescriptorPool()
     pool.Add(fdp)
     Imu = message_factory.GetMessageClass(pool.FindMessageTypeByName("testimu.Imu"))
@@ -310,8 +357,9 @@ def test_an_imu_topic_is_exported_as_sensor_msgs_imu_when_the_log_has_one(tmp_pa
     with log.open("wb") as f:
         w = Writer(f)
         w.start()
-        schema = w.register_schema("testimu.Imu", "protobuf", descriptor_pb2.FileDescriptorSet(file=[fdp])
-                                   .SerializeToString())
+        schema = w.register_schema(
+            "testimu.Imu", "protobuf", descriptor_pb2.FileDescriptorSet(file=[fdp]).SerializeToString()
+        )
         channel = w.register_channel(f"bw/{ROBOT}/sim/imu", "protobuf", schema)
         for k in range(3):
             msg = Imu(stamp_ns=k * 10_000_000, frame_id="imu_link")
@@ -321,8 +369,9 @@ def test_an_imu_topic_is_exported_as_sensor_msgs_imu_when_the_log_has_one(tmp_pa
             w.add_message(channel, log_time=k, publish_time=k * 10_000_000, data=msg.SerializeToString())
         w.finish()
     report = export_ros2(log, tmp_path / "bag")
-    assert [(t.topic, t.type, t.count) for t in report.exported.values()] == [(f"/{ROBOT}/imu", "sensor_msgs/msg/Imu",
-                                                                               3)]
+    assert [(t.topic, t.type, t.count) for t in report.exported.values()] == [
+        (f"/{ROBOT}/imu", "sensor_msgs/msg/Imu", 3)
+    ]
     _, _, messages = read_back_rosbags(tmp_path / "bag")
     imus = [m for _, m in messages[f"/{ROBOT}/imu"]]
     assert [m.angular_velocity.z for m in imus] == pytest.approx([0.0, 0.1, 0.2])

@@ -20,8 +20,14 @@ ENC = "application/protobuf;bushwhack.SpeedSample"
 def _write(path, set_id, seqs, *, kill=False, t0_ns=0, step_ns=1000, options=None):
     """A recorder instance: continues the set if it has files there, writes `seqs`; `kill` leaves it torn."""
     first, previous = continuation(path, set_id)
-    w = LogWriter(path, options or WriterOptions(), {"bushwhack": {"robot": "r"}}, set_id=set_id,
-                  first_index=first, previous=previous)
+    w = LogWriter(
+        path,
+        options or WriterOptions(),
+        {"bushwhack": {"robot": "r"}},
+        set_id=set_id,
+        first_index=first,
+        previous=previous,
+    )
     w.write_batch((KEY, ENC, Header(t0_ns + s * step_ns, s, 7), t0_ns + s * step_ns, b"") for s in seqs)
     if kill:
         w.maybe_flush(force=True)  # what a SIGKILL leaves: flushed chunks, no summary, no footer
@@ -59,8 +65,9 @@ def test_log_info_counts_the_set_as_one_log_and_reports_the_gap(tmp_path):
     assert info["lost"] == 10 and row["publishers"][0]["first_seq"] == 1 and row["publishers"][0]["last_seq"] == 100
     assert [m["reason"] for m in info["split_set"]] == ["start", "restart"]
     assert not info["has_summary"]  # the torn member still has none: recover makes one
-    out = subprocess.run([sys.executable, "-m", "stack.cli", "log", "info", str(base)], capture_output=True,
-                         text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "log", "info", str(base)], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0 and "90 messages, 10 lost" in out.stdout
     assert "run_001.mcap" in out.stdout and "continues run.mcap" in out.stdout
 
@@ -75,8 +82,12 @@ def test_recover_joins_the_set_into_one_valid_file(tmp_path):
     assert joined["output"] == str(fixed)
     info = summarise(fixed)
     assert info["has_summary"] and info["messages"] == 80 and info["lost"] == 0
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "log", "recover", str(base), "-o",
-                          str(tmp_path / "j.mcap"), "--json"], capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "log", "recover", str(base), "-o", str(tmp_path / "j.mcap"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["messages"] == 80
 
@@ -121,8 +132,12 @@ def test_sigkilled_recorder_restarts_into_the_set_and_loses_nothing_before_the_k
     out = tmp_path / "run.mcap"
     acks: dict[int, list[int]] = {}  # recorder publisher id → ticks it acknowledged
     watcher = Node("watcher", robot=robot)
-    watcher.subscribe("recorder/ack", lambda m, i: acks.setdefault(i.header.publisher_id, []).append(m.tick),
-                      queue="fifo", depth=100000)
+    watcher.subscribe(
+        "recorder/ack",
+        lambda m, i: acks.setdefault(i.header.publisher_id, []).append(m.tick),
+        queue="fifo",
+        depth=100000,
+    )
     thread = threading.Thread(target=watcher.run, daemon=True)
     thread.start()
     body = f"""\
@@ -161,8 +176,12 @@ def test_sigkilled_recorder_restarts_into_the_set_and_loses_nothing_before_the_k
     clock = next(r for r in info["topics"] if r["topic"].endswith("/sim/clock"))
     from stack.msgs import bushwhack_pb2 as bw
     from stack.record.splitset import iter_set_messages
-    clocks = [(m.sequence, bw.Clock.FromString(m.data).tick) for _, c, m in iter_set_messages(out)
-              if c.topic.endswith("/sim/clock")]
+
+    clocks = [
+        (m.sequence, bw.Clock.FromString(m.data).tick)
+        for _, c, m in iter_set_messages(out)
+        if c.topic.endswith("/sim/clock")
+    ]
     ticks = {t for _, t in clocks}
     # every tick from the first one recorded to the one before the last the killed recorder acknowledged
     # is in the set (the clock of the acknowledged tick itself can still be in flight on the wildcard)

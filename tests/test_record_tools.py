@@ -64,8 +64,15 @@ def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
     with open(tmp_path / "syn.mcap", "rb") as f:  # borrow its truth map and speed samples
         for schema, channel, message in make_reader(f).iter_messages():
             if channel.topic.endswith(("/sim/truth_map", "/sim/speed")):
-                items.append((channel.topic, encoding_for(schema.name), Header(message.publish_time,
-                              message.sequence, 2), message.log_time, message.data))
+                items.append(
+                    (
+                        channel.topic,
+                        encoding_for(schema.name),
+                        Header(message.publish_time, message.sequence, 2),
+                        message.log_time,
+                        message.data,
+                    )
+                )
     items.sort(key=lambda it: it[3])
     w = LogWriter(log, metadata={"bushwhack": {"robot": "r", "class_names": json.dumps(["dirt", "vegetation"])}})
     w.write_batch(items)
@@ -74,8 +81,14 @@ def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
     res = _cli("log", "plot", str(log), "-o", str(png), "--json")
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
-    assert out == {"output": str(png), "true_poses": 50, "estimated_poses": 50, "speed_samples": 100,
-                   "map": "sim/truth_map", "classes": ["dirt", "vegetation"]}  # the legend names the classes
+    assert out == {
+        "output": str(png),
+        "true_poses": 50,
+        "estimated_poses": 50,
+        "speed_samples": 100,
+        "map": "sim/truth_map",
+        "classes": ["dirt", "vegetation"],
+    }  # the legend names the classes
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 
@@ -86,8 +99,10 @@ def test_recover_a_torn_file_keeps_every_complete_chunk(tmp_path):
     opts = WriterOptions(chunk_size=1024)
     w = LogWriter(whole, opts, metadata={"bushwhack": {"robot": "orig"}})
     with open(log, "rb") as f:
-        items = [(c.topic, encoding_for(s.name), Header(m.publish_time, m.sequence, 1), m.log_time, m.data)
-                 for s, c, m in make_reader(f).iter_messages()]
+        items = [
+            (c.topic, encoding_for(s.name), Header(m.publish_time, m.sequence, 1), m.log_time, m.data)
+            for s, c, m in make_reader(f).iter_messages()
+        ]
     w.write_batch(items)
     w.close()
     data = whole.read_bytes()

@@ -24,16 +24,16 @@ GEOMETRY = load_vehicle_geometry()
 
 def test_stall_memory_marks_ahead_of_the_stall_and_fades_with_its_half_life():
     memory = StallMemory(StallMemoryConfig(enabled=True, radius=1.0, ahead=2.0, half_life_s=10.0))
-    assert not memory.on_stall_count(0, (0.0, 0.0, 0.0), 0.0)            # the first count only sets the base
-    assert memory.on_stall_count(1, (5.0, 5.0, math.pi / 2), 3.0)       # a rise: mark 2 m north of (5, 5)
-    assert not memory.on_stall_count(1, (9.0, 9.0, 0.0), 4.0)           # the same stall again: no new mark
+    assert not memory.on_stall_count(0, (0.0, 0.0, 0.0), 0.0)  # the first count only sets the base
+    assert memory.on_stall_count(1, (5.0, 5.0, math.pi / 2), 3.0)  # a rise: mark 2 m north of (5, 5)
+    assert not memory.on_stall_count(1, (9.0, 9.0, 0.0), 4.0)  # the same stall again: no new mark
     layer = memory.layer((0.0, 0.0), 0.5, (20, 20), now_s=3.0)
     ys, xs = np.nonzero(layer)
     centres = np.stack([(xs + 0.5) * 0.5, (ys + 0.5) * 0.5], axis=1)
-    assert np.hypot(centres[:, 0] - 5.0, centres[:, 1] - 7.0).max() <= 1.0      # the disc around (5, 7)
-    assert len(xs) == 12 and (layer[ys, xs] == 1.0).all()                         # 12 cell centres within 1 m
+    assert np.hypot(centres[:, 0] - 5.0, centres[:, 1] - 7.0).max() <= 1.0  # the disc around (5, 7)
+    assert len(xs) == 12 and (layer[ys, xs] == 1.0).all()  # 12 cell centres within 1 m
     later = memory.layer((0.0, 0.0), 0.5, (20, 20), now_s=23.0)
-    assert later[ys, xs] == pytest.approx(0.25)                                   # two half-lives
+    assert later[ys, xs] == pytest.approx(0.25)  # two half-lives
     assert memory.layer((0.0, 0.0), 0.5, (20, 20), now_s=3.0 + 10.0 * 4.4).max() == 0.0  # < forget_below
     assert len(memory.marks) == 0
 
@@ -75,24 +75,26 @@ def test_recovery_out_of_a_staged_stall_reaches_the_goal_behind_the_rigid_bush()
         estimator = StateEstimator(FilterConfig(), GEOMETRY.wheel_radius)
         estimator.reset(odom.x, odom.y, odom.yaw, sim.time_ns)
         planner = MppiController(MppiConfig(num_rollouts=256, horizon_steps=60), GEOMETRY, seed=0)
-        recovery = Recovery(RecoveryConfig(enabled=True), GEOMETRY.wheel_radius, GEOMETRY.track_width,
-                            GEOMETRY.max_wheel_speed)
+        recovery = Recovery(
+            RecoveryConfig(enabled=True), GEOMETRY.wheel_radius, GEOMETRY.track_width, GEOMETRY.max_wheel_speed
+        )
         memory = StallMemory(StallMemoryConfig(enabled=True))
         origin, resolution, shape = (start[0] - 20.0, start[1] - 20.0), 0.4, (100, 100)
-        layer_speeds = ((np.arange(10) + 0.5) * 0.5 * 0.9).astype(np.float32)   # open ground everywhere
+        layer_speeds = ((np.arange(10) + 0.5) * 0.5 * 0.9).astype(np.float32)  # open ground everywhere
 
         def speed_map(now: float) -> np.ndarray:
             speeds = np.broadcast_to(layer_speeds[:, None, None], (10, *shape)).copy()
-            speeds[:, memory.layer(origin, resolution, shape, now) >= 0.5] = 0.0   # as the speed-map module does
+            speeds[:, memory.layer(origin, resolution, shape, now) >= 0.5] = 0.0  # as the speed-map module does
             return speeds
 
         planner.set_map(speed_map(0.0), origin, resolution, 5.0)
         planner.set_goal(goal)
         command, statuses, stall_true_x, reached = (0.0, 0.0), [], None, False
-        for _ in range(600):                                                    # 30 s of sim time
+        for _ in range(600):  # 30 s of sim time
             out = sim.step(0.05, command=command)
-            for stamp, kind, s in sorted([(s.stamp_ns, 0, s) for s in out.imu]
-                                         + [(s.stamp_ns, 1, s) for s in out.odometry], key=lambda e: e[:2]):
+            for stamp, kind, s in sorted(
+                [(s.stamp_ns, 0, s) for s in out.imu] + [(s.stamp_ns, 1, s) for s in out.odometry], key=lambda e: e[:2]
+            ):
                 if kind == 0:
                     estimator.imu(stamp, s.linear_acceleration, s.angular_velocity)
                 else:
@@ -116,10 +118,10 @@ def test_recovery_out_of_a_staged_stall_reaches_the_goal_behind_the_rigid_bush()
             if math.hypot(truth[0] - goal[0], truth[1] - goal[1]) < 3.0 and step.status == ControlStatus.GOAL_REACHED:
                 reached = True
                 break
-    assert stall_true_x is not None and stall_true_x < centre[0]                  # it did stall on the bush
-    assert np.hypot(*(mark - centre)) < radius + 1.0                              # and marked the bush
+    assert stall_true_x is not None and stall_true_x < centre[0]  # it did stall on the bush
+    assert np.hypot(*(mark - centre)) < radius + 1.0  # and marked the bush
     recovering = statuses.count(ControlStatus.RECOVERING)
-    assert recovering >= 20                                                       # ≥ 1 s backing out
+    assert recovering >= 20  # ≥ 1 s backing out
     first = statuses.index(ControlStatus.RECOVERING)
-    assert ControlStatus.OK in statuses[first + recovering:]                     # planning resumed after it
-    assert reached and estimator.output().stall_count <= 2                        # the mission's 3 m, true pose
+    assert ControlStatus.OK in statuses[first + recovering :]  # planning resumed after it
+    assert reached and estimator.output().stall_count <= 2  # the mission's 3 m, true pose

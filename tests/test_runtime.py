@@ -127,8 +127,11 @@ def test_status_reports_rates_and_logs_are_published(robot):
         with Spinning(Listener(robot=robot)) as listener:
             listener.subscribe("control/log", lambda m, _: logs.append(m.message))
             # say it until it is heard: a log line published before the route to the listener forms is lost
-            assert wait_until(lambda: talker.log.info("hello from the talker")
-                              or any("hello from the talker" in m for m in logs), 10, period_s=0.1)
+            assert wait_until(
+                lambda: talker.log.info("hello from the talker") or any("hello from the talker" in m for m in logs),
+                10,
+                period_s=0.1,
+            )
             with GraphClient(robot) as c:
                 statuses = c.statuses(2.2)
     st = statuses["control"]

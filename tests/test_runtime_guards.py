@@ -64,12 +64,19 @@ def test_forged_clocks_and_acks_are_rejected_counted_and_lockstep_goes_on(robot)
             # mapping has sent on, an ack for mapping at tick 2^63, and an ack *named* speedmap on our own key
             clock_pub.publish(bw.Clock(stamp_ns=6 * 50_000_000, tick=(1 << 63) - 1, lockstep=True))
             clock_pub.publish(bw.Clock(stamp_ns=10**18, tick=6, lockstep=True))
-            clock_pub.publish(bw.Clock(stamp_ns=6 * 50_000_000, tick=6, lockstep=True, published=[
-                bw.PublishedSeq(key=up.out.key, seq=1 << 60)]))
+            clock_pub.publish(
+                bw.Clock(
+                    stamp_ns=6 * 50_000_000,
+                    tick=6,
+                    lockstep=True,
+                    published=[bw.PublishedSeq(key=up.out.key, seq=1 << 60)],
+                )
+            )
             ack_pub.publish(bw.TickAck(tick=(1 << 63) - 1, node="mapping"))
             fake_sim_ack.publish(bw.TickAck(tick=7, node="speedmap"))
-            assert wait_until(lambda: down.stats()["sim/clock"]["rejected"] >= 2
-                              and down.stats()["mapping/ack"]["rejected"] >= 1, 10)
+            assert wait_until(
+                lambda: down.stats()["sim/clock"]["rejected"] >= 2 and down.stats()["mapping/ack"]["rejected"] >= 1, 10
+            )
             for tick in range(6, 16):
                 assert coord.tick(tick, tick * 50_000_000) == [], f"tick {tick}"
             assert up.handled == list(range(1, 16))

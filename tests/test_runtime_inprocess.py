@@ -70,8 +70,13 @@ def test_talker_to_listener_stepped_by_hand_with_headers_and_counters():
         for _ in range(3):
             talker.tick()
         assert bus.settle() and listener.process_pending() == 1
-        assert listener.stats()["control/wheel_cmd"] == {"received": 6, "dropped": 2, "decode_errors": 0,
-                                                         "rejected": 0, "handled": 4}
+        assert listener.stats()["control/wheel_cmd"] == {
+            "received": 6,
+            "dropped": 2,
+            "decode_errors": 0,
+            "rejected": 0,
+            "handled": 4,
+        }
     finally:
         talker.close()
         listener.close()
@@ -85,9 +90,12 @@ def test_garbage_and_wrong_encoding_are_counted_and_the_listener_goes_on():
     pub = forger.publisher("bw/r/control/wheel_cmd", encoding_for("bushwhack.WheelCommand"))
     json_pub = forger.publisher("bw/r/control/wheel_cmd", "application/json")
     try:
-        for payload, p in [(b"\xff\xff\xff garbage", pub), (bw.WheelCommand(left=1).SerializeToString(), json_pub),
-                           (bw.WheelCommand(left=7).SerializeToString(), pub),
-                           (b"", pub)]:  # an empty payload is a valid, all-default message
+        for payload, p in [
+            (b"\xff\xff\xff garbage", pub),
+            (bw.WheelCommand(left=1).SerializeToString(), json_pub),
+            (bw.WheelCommand(left=7).SerializeToString(), pub),
+            (b"", pub),
+        ]:  # an empty payload is a valid, all-default message
             p.put(payload, attachment=b"short" if payload == b"" else None)
             assert bus.settle()
             listener.process_pending()
@@ -110,7 +118,11 @@ def test_parameters_over_the_transport_are_validated_hooked_and_recorded_as_even
     try:
         assert _query(client, "bw/r/gain/@param?op=list") == {"ok": True, "node": "gain", "params": {"gain": 1.0}}
         assert _query(client, "bw/r/gain/@param/set?name=gain;source=test", 2.0) == {
-            "ok": True, "node": "gain", "name": "gain", "value": 2.0}
+            "ok": True,
+            "node": "gain",
+            "name": "gain",
+            "value": 2.0,
+        }
         refused = _query(client, "bw/r/gain/@param/set?name=gain", 13.0)
         assert not refused["ok"] and refused["error"] == "gain: 13 is refused by the node"
         invalid = _query(client, "bw/r/gain/@param/set?name=gain", -1)
@@ -123,7 +135,9 @@ def test_parameters_over_the_transport_are_validated_hooked_and_recorded_as_even
         assert node.changes == [("gain", 1.0, 2.0)] and node.set_param("gain", 3.0) == (True, "")
         assert bus.settle() and watcher.process_pending() == 2
         assert [(e.name, json.loads(e.old_value_json), json.loads(e.new_value_json), e.source) for e in events] == [
-            ("gain", 1.0, 2.0, "test"), ("gain", 2.0, 3.0, "local")]
+            ("gain", 1.0, 2.0, "test"),
+            ("gain", 2.0, 3.0, "local"),
+        ]
     finally:
         node.stop()
         spinning.join(10)

@@ -24,13 +24,28 @@ from stack.runtime.worker import Worker
 from tests.conftest import wait_until
 
 
-@pytest.mark.parametrize("a, b", [
-    ("bw/r/**", "bw/r/a/b"), ("bw/r/*/ack", "bw/r/mapping/ack"), ("bw/r/*/ack", "bw/r/a/b/ack"),
-    ("bw/r/@lockstep/*", "bw/r/@lockstep/mapping"), ("bw/r/**", "bw/r/@alive/x"), ("bw/r/**", "bw/r/n/@param"),
-    ("bw/r/*", "bw/r/@alive"), ("bw/**/ack", "bw/r/x/ack"), ("bw/*/x", "bw/**"), ("a/*", "a"), ("a/**", "a"),
-    ("bw/r/n/@param/set", "bw/r/n/@param"), ("bw/r/**", "bw/q/x"), ("a/**/c", "a/c"), ("a/**/c", "a/b/d/c"),
-    ("bw/r/@alive/*", "bw/r/@alive/x/y"), ("**/@alive/x", "bw/r/@alive/x"),
-])
+@pytest.mark.parametrize(
+    "a, b",
+    [
+        ("bw/r/**", "bw/r/a/b"),
+        ("bw/r/*/ack", "bw/r/mapping/ack"),
+        ("bw/r/*/ack", "bw/r/a/b/ack"),
+        ("bw/r/@lockstep/*", "bw/r/@lockstep/mapping"),
+        ("bw/r/**", "bw/r/@alive/x"),
+        ("bw/r/**", "bw/r/n/@param"),
+        ("bw/r/*", "bw/r/@alive"),
+        ("bw/**/ack", "bw/r/x/ack"),
+        ("bw/*/x", "bw/**"),
+        ("a/*", "a"),
+        ("a/**", "a"),
+        ("bw/r/n/@param/set", "bw/r/n/@param"),
+        ("bw/r/**", "bw/q/x"),
+        ("a/**/c", "a/c"),
+        ("a/**/c", "a/b/d/c"),
+        ("bw/r/@alive/*", "bw/r/@alive/x/y"),
+        ("**/@alive/x", "bw/r/@alive/x"),
+    ],
+)
 def test_memory_key_expressions_match_as_zenohs_do(a, b):
     assert intersects(a, b) == zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b))
 
@@ -92,6 +107,7 @@ def test_memory_query_waits_for_answers_given_later_on_another_thread():
         q = pending[0]
         q.reply(json.dumps({"a": q.parameters["a"], "body": q.payload.decode()}).encode(), "application/json")
         q.finish()
+
     t = threading.Thread(target=answer)
     t.start()
     replies = client.query("bw/r/n/@srv/echo?a=1;b=2", b"hi", 10.0)
@@ -110,6 +126,7 @@ def test_worker_runs_jobs_in_order_and_timers_when_due_on_its_own_clock():
 
     def broken() -> None:
         raise RuntimeError("boom")
+
     w.submit(broken)
     w.submit(lambda: ran.append("b"))
     assert w.process_pending() == 3 and ran == ["a", "b"]
@@ -141,8 +158,12 @@ def test_warnings_are_rate_limited_per_key_and_failures_keep_their_first_traceba
             except ValueError as e:
                 failures.report("handler:x", "handler for x failed", e)
     assert [r.getMessage() for r in caplog.records] == [
-        "first", "another key", "again (2 more suppressed)", "handler for x failed",
-        "handler for x failed: ValueError: bad value"]
+        "first",
+        "another key",
+        "again (2 more suppressed)",
+        "handler for x failed",
+        "handler for x failed: ValueError: bad value",
+    ]
     assert caplog.records[3].exc_info is not None and caplog.records[4].exc_info is None
 
 
@@ -150,8 +171,11 @@ def test_arrivals_wait_only_for_keys_subscribed_and_see_queued_before_handled():
     arrivals = Arrivals(SeqGuard(), intersects)
     arrivals.subscribed("bw/r/mapping/grid")
     arrivals.subscribed("bw/r/sim/*")
-    announced = [bw.PublishedSeq(key="bw/r/mapping/grid", seq=3), bw.PublishedSeq(key="bw/r/sim/pose", seq=2),
-                 bw.PublishedSeq(key="bw/r/control/wheel_cmd", seq=99)]  # not subscribed: not waited for
+    announced = [
+        bw.PublishedSeq(key="bw/r/mapping/grid", seq=3),
+        bw.PublishedSeq(key="bw/r/sim/pose", seq=2),
+        bw.PublishedSeq(key="bw/r/control/wheel_cmd", seq=99),
+    ]  # not subscribed: not waited for
     assert not arrivals.has_seen(7, announced, queued=True)
     arrivals.enqueued(("bw/r/mapping/grid", 7), 3)
     threading.Thread(target=arrivals.enqueued, args=(("bw/r/sim/pose", 7), 2)).start()
@@ -170,8 +194,15 @@ def test_param_server_validates_refuses_and_rolls_back_and_publishes_each_change
     def hook(name: str, old: object, new: object) -> None:
         if new == 13.0:
             raise ValueError("left: 13 is unlucky")
-    server = ParamServer(ParamSet(TalkerParams), "talker", publish_event=events.append, now_ns=lambda: 42,
-                         on_change=hook, log=logging.getLogger("bw.test_parts"))
+
+    server = ParamServer(
+        ParamSet(TalkerParams),
+        "talker",
+        publish_event=events.append,
+        now_ns=lambda: 42,
+        on_change=hook,
+        log=logging.getLogger("bw.test_parts"),
+    )
     assert server.set("left", 2.5, "cli") == (True, "")
     ok, reason = server.set("rate_hz", -1)
     assert not ok and "rate_hz" in reason and "must be in (0, 10000]" in reason
@@ -180,4 +211,5 @@ def test_param_server_validates_refuses_and_rolls_back_and_publishes_each_change
     assert not ok and "no parameter 'nope'" in reason
     assert server.params.as_dict() == {"rate_hz": 10.0, "left": 2.5}  # refused changes left nothing behind
     assert [(e.name, e.old_value_json, e.new_value_json, e.source, e.stamp_ns) for e in events] == [
-        ("left", "1.0", "2.5", "cli", 42)]
+        ("left", "1.0", "2.5", "cli", 42)
+    ]

@@ -34,15 +34,32 @@ def test_second_process_and_second_launch_exit_2_naming_the_clash(tmp_path, robo
     """
     with Launch(tmp_path, robot, body) as launch:
         launch.wait_all_alive()
-        twin = subprocess.run([sys.executable, "-m", "stack.runtime.demo_nodes", "talker", "--robot", robot,
-                               "--name", "talker"],
-                              capture_output=True, text=True, timeout=60)
+        twin = subprocess.run(
+            [sys.executable, "-m", "stack.runtime.demo_nodes", "talker", "--robot", robot, "--name", "talker"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert twin.returncode == 2
         assert f"node 'talker' in namespace '{robot}' is already alive" in twin.stderr
         assert "Traceback" not in twin.stderr
-        second = subprocess.run([sys.executable, "-m", "stack.cli", "launch", str(launch.file), "--robot", robot,
-                                 "--log-dir", str(tmp_path / "second"), "--quiet"], capture_output=True, text=True,
-                                timeout=60)
+        second = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "stack.cli",
+                "launch",
+                str(launch.file),
+                "--robot",
+                robot,
+                "--log-dir",
+                str(tmp_path / "second"),
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert second.returncode == 2, second.stdout + second.stderr
         assert "another launch is running" in second.stderr and "node 'launcher'" in second.stderr
         assert "nothing was started" in second.stderr

@@ -52,8 +52,9 @@ def client(robot: str, monkeypatch: pytest.MonkeyPatch, identity: str | None, ke
 
 def put_commands(c: GraphClient, robot: str, left: float, n: int) -> None:
     for _ in range(n):
-        c.session.put(f"bw/{robot}/control/wheel_cmd", bw.WheelCommand(left=left, right=left).SerializeToString(),
-                      encoding=WHEEL)
+        c.session.put(
+            f"bw/{robot}/control/wheel_cmd", bw.WheelCommand(left=left, right=left).SerializeToString(), encoding=WHEEL
+        )
         time.sleep(0.01)
 
 
@@ -151,8 +152,7 @@ def test_usrpwd_admits_only_password_holders(tmp_path, robot, monkeypatch):
 
 
 @pytest.mark.parametrize("allow_params", [False, True])
-def test_foxglove_bridge_is_read_only_under_security_unless_allowed(tmp_path, robot, monkeypatch, spawn,
-                                                                    allow_params):
+def test_foxglove_bridge_is_read_only_under_security_unless_allowed(tmp_path, robot, monkeypatch, spawn, allow_params):
     from tests.fakes import FoxgloveClient
 
     modules = [pol.Module("control", "control"), pol.Module("viewer", "viewer", allow_params=allow_params)]
@@ -162,8 +162,17 @@ def test_foxglove_bridge_is_read_only_under_security_unless_allowed(tmp_path, ro
     port = free_port()
     talker = Talker("control", robot=robot, overrides={"rate_hz": 20, "left": 1.0})
     with Spinning(talker):
-        spawn("stack.cli", "view", "--robot", robot, "--port", str(port), "--set", "param_refresh_s=0.5",
-              *(["--allow-params"] if allow_params else []))
+        spawn(
+            "stack.cli",
+            "view",
+            "--robot",
+            robot,
+            "--port",
+            str(port),
+            "--set",
+            "param_refresh_s=0.5",
+            *(["--allow-params"] if allow_params else []),
+        )
         with FoxgloveClient(port) as fox:
             assert wait_until(lambda: fox.get_parameters() or fox.params.get("control.left") == 1.0, 20, 0.3)
             fox.set_parameters({"control.left": 2.0})
@@ -180,7 +189,8 @@ def test_parameter_set_has_its_own_key_and_the_read_key_refuses_it(robot):
         assert wait_until(lambda: c.alive(0.5) == ["control"], 10)
         replies = list(c.session.get(f"bw/{robot}/control/@param?op=set;name=left", payload=b"2.0", timeout=5.0))
         assert [r.ok.payload.to_string() for r in replies if r.ok is not None] == [
-            '{"ok": false, "error": "op \'set\': @param lists and gets; set through control/@param/set?name=NAME"}']
+            '{"ok": false, "error": "op \'set\': @param lists and gets; set through control/@param/set?name=NAME"}'
+        ]
         assert talker.p.left == 1.0
         assert c.param_set("control", "left", 2.0) == {"ok": True, "node": "control", "name": "left", "value": 2.0}
         assert talker.p.left == 2.0

@@ -36,11 +36,17 @@ def test_swap_over_zenoh_refuses_a_command_line_and_starts_nothing(tmp_path, rob
             events_before = len(probe.events)
             with GraphClient(robot) as c:
                 reply = c.call("launcher", "swap", {"module_id": "talker", "command": ["sh", "-c", f"id > {marker}"]})
-                other = c.call("launcher", "swap", {"module_id": "talker", "module": "stack.cli",
-                                                    "args": ["launch", str(launch.file)]})
-            assert reply == {"ok": False, "error": f"command lines are not accepted over the network ('sh -c 'id > "
-                             f"{marker}''); name the command exactly in the launch file's swap_allow list to make it "
-                             "swappable"}
+                other = c.call(
+                    "launcher",
+                    "swap",
+                    {"module_id": "talker", "module": "stack.cli", "args": ["launch", str(launch.file)]},
+                )
+            assert reply == {
+                "ok": False,
+                "error": f"command lines are not accepted over the network ('sh -c 'id > "
+                f"{marker}''); name the command exactly in the launch file's swap_allow list to make it "
+                "swappable",
+            }
             assert not other["ok"] and "module 'stack.cli' is not named by the launch file" in other["error"]
             after = launch.status()
             assert {m["id"]: m["pid"] for m in after["modules"]} == pids and after["all_alive"]
@@ -102,8 +108,13 @@ def test_secured_stack_on_loopback_keeps_rogues_out_and_drives(tmp_path, robot, 
     hub = f"tcp/127.0.0.1:{free_port()}"
     launch_file = tmp_path / "secure.yaml"
     launch_file.write_text(textwrap.dedent(_stack_body(str(model), hub)))
-    init = subprocess.run([sys.executable, "-m", "stack.cli", "security", "init", str(tmp_path / "keys"), "--launch",
-                           str(launch_file)], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    init = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "security", "init", str(tmp_path / "keys"), "--launch", str(launch_file)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+    )
     assert init.returncode == 0, init.stderr
     keys = Keystore(tmp_path / "keys").root
     monkeypatch.setenv("BW_ZENOH_HUB", hub)
@@ -120,6 +131,7 @@ def test_secured_stack_on_loopback_keeps_rogues_out_and_drives(tmp_path, robot, 
         heard_by_rogue: list = []
         rogue_sub = rogue.session.declare_subscriber(f"bw/{robot}/**", heard_by_rogue.append)
         try:
+
             def pose(index: int = -1):
                 msg = message_class("foxglove.PoseInFrame")()
                 msg.ParseFromString(poses[index].payload.to_bytes())
@@ -153,10 +165,13 @@ def test_secured_stack_on_loopback_keeps_rogues_out_and_drives(tmp_path, robot, 
             assert operator.param_get("speedmap", "beta")["value"] == 0.9
             goal = launch.cli("goal", "76", "30")
             assert goal.returncode == 0, goal.stderr
-            assert wait_until(lambda: ((position()[0] - 76) ** 2 + (position()[1] - 30) ** 2) ** 0.5 < 4.0, 60), \
+            assert wait_until(lambda: ((position()[0] - 76) ** 2 + (position()[1] - 30) ** 2) ** 0.5 < 4.0, 60), (
                 position()
-            print(f"rogue + mapping identity, 2 s of full-speed wheel commands: robot moved {moved:.3f} m in "
-                  f"{sim_s:.1f} s of sim time; the rogue heard {len(heard_by_rogue) - 400} messages of the stack")
+            )
+            print(
+                f"rogue + mapping identity, 2 s of full-speed wheel commands: robot moved {moved:.3f} m in "
+                f"{sim_s:.1f} s of sim time; the rogue heard {len(heard_by_rogue) - 400} messages of the stack"
+            )
         finally:
             pose_sub.undeclare()
             rogue_sub.undeclare()

@@ -28,8 +28,9 @@ def mode_of(path: Path) -> int:
 
 
 def bushwhack(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "stack.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "stack.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=60
+    )
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +41,17 @@ def nav_modules() -> list[pol.Module]:
 def test_init_writes_private_keys_signed_certificates_and_a_policy_that_checks(tmp_path, nav_modules):
     ks = keystore.init(tmp_path / "keys", nav_modules)
     names = ks.manifest()["identities"]
-    assert sorted(names) == ["control", "estimation", "launcher", "mapping", "mission", "operator", "recorder", "sim",
-                            "speedmap"]
+    assert sorted(names) == [
+        "control",
+        "estimation",
+        "launcher",
+        "mapping",
+        "mission",
+        "operator",
+        "recorder",
+        "sim",
+        "speedmap",
+    ]
     assert mode_of(ks.root) == 0o700 and mode_of(ks.ca_key) == 0o600 and mode_of(ks.ca_key.parent) == 0o700
     for name in names:
         assert mode_of(ks.key(name)) == 0o600 and mode_of(ks.identity_dir(name)) == 0o700
@@ -52,16 +62,40 @@ def test_init_writes_private_keys_signed_certificates_and_a_policy_that_checks(t
     assert [n for n, g in grants.items() if "control/wheel_cmd" in g.publish] == ["control"]
     assert [n for n, g in grants.items() if "*/@param/set" in g.call] == ["operator"]
     assert [n for n, g in grants.items() if "*/@srv/*" in g.call] == ["operator"]
-    assert grants["mapping"].publish == ["mapping/semantic_map", "mapping/semantic_info", "mapping/status",
-                                         "mapping/log", "mapping/param_event", "mapping/node_event", "mapping/ack"]
-    assert grants["speedmap"].subscribe == ["mapping/semantic_map", "estimation/state", "control/wheel_cmd",
-                                            "sim/clock", "mapping/ack", "estimation/ack"]
-    assert grants["control"].subscribe == ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map",
-                                           "mission/goal", "sim/clock", "speedmap/ack", "estimation/ack",
-                                           "mission/ack"]
+    assert grants["mapping"].publish == [
+        "mapping/semantic_map",
+        "mapping/semantic_info",
+        "mapping/status",
+        "mapping/log",
+        "mapping/param_event",
+        "mapping/node_event",
+        "mapping/ack",
+    ]
+    assert grants["speedmap"].subscribe == [
+        "mapping/semantic_map",
+        "estimation/state",
+        "control/wheel_cmd",
+        "sim/clock",
+        "mapping/ack",
+        "estimation/ack",
+    ]
+    assert grants["control"].subscribe == [
+        "sim/odom",
+        "estimation/pose",
+        "estimation/state",
+        "speedmap/speed_map",
+        "mission/goal",
+        "sim/clock",
+        "speedmap/ack",
+        "estimation/ack",
+        "mission/ack",
+    ]
     assert grants["estimation"].subscribe == ["sim/imu", "sim/wheels", "sim/odom", "sim/clock"]
-    assert grants["recorder"].subscribe == ["**"] and grants["sim"].serve == ["sim/@param", "sim/@param/set",
-                                                                              "sim/@srv/*"]
+    assert grants["recorder"].subscribe == ["**"] and grants["sim"].serve == [
+        "sim/@param",
+        "sim/@param/set",
+        "sim/@srv/*",
+    ]
     acl = json.loads(ks.compiled_path.read_text())
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert {"id": "id-mapping", "cert_common_names": ["mapping"]} in acl["subjects"]
@@ -111,7 +145,8 @@ def test_broken_policy_file_is_one_clear_line(tmp_path, nav_modules):
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert run.stderr.strip().splitlines() == [
         f"bushwhack security check: {ks.policy_path}, field 'identities.sim.talk': unknown key (known: "
-        "allow_actuation, allow_params, call, liveliness, publish, role, serve, subscribe)"]
+        "allow_actuation, allow_params, call, liveliness, publish, role, serve, subscribe)"
+    ]
     ks.policy_path.write_text("version: 1\nidentities:\n  sim: {publish: ['bw/x y']}\n")
     run = bushwhack("security", "check", str(ks.root))
     assert run.returncode == 2 and "identities.sim.publish[0]" in run.stderr and "is not a topic path" in run.stderr
@@ -131,8 +166,20 @@ def test_usrpwd_keystore_has_private_passwords_and_matches_usernames(tmp_path):
 
 
 def test_cli_init_with_a_launch_file_and_extra_identities(tmp_path):
-    run = bushwhack("security", "init", str(tmp_path / "keys"), "--launch", str(REPO / "launch/demo.yaml"),
-                    "--identity", "bench", "--identity", "player", "--allow-actuation", "--host", "robot.local")
+    run = bushwhack(
+        "security",
+        "init",
+        str(tmp_path / "keys"),
+        "--launch",
+        str(REPO / "launch/demo.yaml"),
+        "--identity",
+        "bench",
+        "--identity",
+        "player",
+        "--allow-actuation",
+        "--host",
+        "robot.local",
+    )
     assert run.returncode == 0, run.stderr
     ks = Keystore(tmp_path / "keys")
     assert ks.manifest()["identities"] == ["launcher", "talker", "listener", "bench", "player", "operator"]
@@ -143,8 +190,11 @@ def test_cli_init_with_a_launch_file_and_extra_identities(tmp_path):
     assert ks.manifest()["hosts"] == ["robot.local"]
     from cryptography import x509
 
-    san = x509.load_pem_x509_certificate(ks.cert("talker").read_bytes()).extensions.get_extension_for_class(
-        x509.SubjectAlternativeName).value
+    san = (
+        x509.load_pem_x509_certificate(ks.cert("talker").read_bytes())
+        .extensions.get_extension_for_class(x509.SubjectAlternativeName)
+        .value
+    )
     assert san.get_values_for_type(x509.DNSName) == ["localhost", "robot.local"]
     assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1", "::1"]
     again = bushwhack("security", "init", str(ks.root))
@@ -153,20 +203,35 @@ def test_cli_init_with_a_launch_file_and_extra_identities(tmp_path):
 
 def test_swap_requests_are_limited_to_what_the_launch_file_names(tmp_path):
     launch = tmp_path / "l.yaml"
-    launch.write_text("swap_allow: [stack.record.player, \"python -m http.server 9\"]\nmodules:\n"
-                      "  - {id: talker, module: stack.runtime.demo_nodes, args: [talker]}\n")
+    launch.write_text(
+        'swap_allow: [stack.record.player, "python -m http.server 9"]\nmodules:\n'
+        "  - {id: talker, module: stack.runtime.demo_nodes, args: [talker]}\n"
+    )
     spec = load_launch(launch)
-    check_request(spec, {"module_id": "talker", "module": "stack.runtime.demo_nodes", "args": ["talker"],
-                         "set": {"left": 2.0}, "params": "mapping.yaml"})
+    check_request(
+        spec,
+        {
+            "module_id": "talker",
+            "module": "stack.runtime.demo_nodes",
+            "args": ["talker"],
+            "set": {"left": 2.0},
+            "params": "mapping.yaml",
+        },
+    )
     check_request(spec, {"module_id": "talker", "module": "stack.record.player"})
     check_request(spec, {"module_id": "talker", "command": ["python", "-m", "http.server", "9"]})
     refusals = {
-        "command lines are not accepted over the network ('sh -c 'id > /tmp/x'')":
-            {"command": ["sh", "-c", "id > /tmp/x"]},
-        "module 'stack.cli' is not named by the launch file or its swap_allow list":
-            {"module": "stack.cli", "args": ["launch", "x.yaml"]},
-        "params: '/etc/passwd' must be a YAML file under configs/ or next to the launch file":
-            {"module": "stack.runtime.demo_nodes", "params": "/etc/passwd"},
+        "command lines are not accepted over the network ('sh -c 'id > /tmp/x'')": {
+            "command": ["sh", "-c", "id > /tmp/x"]
+        },
+        "module 'stack.cli' is not named by the launch file or its swap_allow list": {
+            "module": "stack.cli",
+            "args": ["launch", "x.yaml"],
+        },
+        "params: '/etc/passwd' must be a YAML file under configs/ or next to the launch file": {
+            "module": "stack.runtime.demo_nodes",
+            "params": "/etc/passwd",
+        },
         "set: expected a mapping of parameter names": {"module": "stack.runtime.demo_nodes", "set": {"a;b": 1}},
         "args: expected at most 32 single-line strings": {"module": "stack.runtime.demo_nodes", "args": ["a\nb"]},
         "unknown request field 'shell'": {"module": "stack.runtime.demo_nodes", "shell": True},
@@ -180,16 +245,22 @@ def test_exposed_endpoints_are_the_ones_beyond_loopback():
     assert exposed_endpoints(ZenohSettings()) == []
     assert exposed_endpoints(ZenohSettings(listen=["tcp/[::1]:0", "tcp/localhost:0"])) == []
     assert exposed_endpoints(ZenohSettings(hub="tcp/0.0.0.0:7447", listen=["tcp/192.168.1.10:7450"])) == [
-        "tcp/0.0.0.0:7447", "tcp/192.168.1.10:7450"]
+        "tcp/0.0.0.0:7447",
+        "tcp/192.168.1.10:7450",
+    ]
 
 
 def test_launch_beyond_loopback_without_security_warns(tmp_path):
     launch = tmp_path / "wide.yaml"
-    launch.write_text("zenoh_endpoints: {listen: [tcp/0.0.0.0:7450]}\nmodules:\n"
-                      "  - {id: talker, module: stack.runtime.demo_nodes, args: [talker]}\n")
+    launch.write_text(
+        "zenoh_endpoints: {listen: [tcp/0.0.0.0:7450]}\nmodules:\n"
+        "  - {id: talker, module: stack.runtime.demo_nodes, args: [talker]}\n"
+    )
     run = bushwhack("launch", str(launch), "--check")
     assert run.returncode == 0
-    assert ("WARNING: listening on tcp/0.0.0.0:7450 without security: anyone who reaches it can drive the robot"
-            in run.stderr)
+    assert (
+        "WARNING: listening on tcp/0.0.0.0:7450 without security: anyone who reaches it can drive the robot"
+        in run.stderr
+    )
     quiet = bushwhack("launch", str(REPO / "launch/demo.yaml"), "--check")
     assert quiet.returncode == 0 and "WARNING" not in quiet.stderr

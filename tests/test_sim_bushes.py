@@ -78,8 +78,12 @@ def test_soft_bushes_left_out_of_the_physics_change_nothing():
         sim = Simulator("worlds/bush_field.yaml", vehicle, seed=0, perception="none")
         soft = [int(i) for i in isolated_bushes(sim.world, clearance=5.0) if not sim.world.bushes.rigid[i]][:3]
         trials = [bush_trial(sim, i, SPEED) for i in soft]
-        runs.append((p.getNumBodies(physicsClientId=sim.client), [(t.contact_speed, t.true_distance, t.odometry_drift)
-                                                                 for t in trials]))
+        runs.append(
+            (
+                p.getNumBodies(physicsClientId=sim.client),
+                [(t.contact_speed, t.true_distance, t.odometry_drift) for t in trials],
+            )
+        )
         sim.close()
     (bodies_with, a), (bodies_without, b) = runs
     assert bodies_with - bodies_without == int((~sim.world.bushes.rigid.astype(bool)).sum()) > 0

@@ -11,8 +11,7 @@ from sim.trials import run_driver
 def collect(duration: float, seed: int = 0):
     sim = Simulator("worlds/default.yaml", seed=seed, perception="none")
     c = sim.vehicle_config
-    driver = DataCollectionDriver(sim.world.areas["train"], c.wheel_radius, c.track_width, c.max_wheel_speed,
-                                  seed=seed)
+    driver = DataCollectionDriver(sim.world.areas["train"], c.wheel_radius, c.track_width, c.max_wheel_speed, seed=seed)
     samples, truth = run_driver(sim, driver, duration)
     world = sim.world
     sim.close()

@@ -27,9 +27,12 @@ class ConstantDriver(Node):
         self.patches = 0
         self.newest_pose_at_tick: list[tuple[int, int | None]] = []
         self.cmd = self.publisher("wheel_cmd")
-        self.subscribe("sim/ground_truth", lambda m, _: self.poses.append((m.timestamp.ToNanoseconds(),
-                                                                           pose_from_msg(m))), depth=10000,
-                       queue="fifo")
+        self.subscribe(
+            "sim/ground_truth",
+            lambda m, _: self.poses.append((m.timestamp.ToNanoseconds(), pose_from_msg(m))),
+            depth=10000,
+            queue="fifo",
+        )
         self.subscribe("sim/patch", self.on_patch)
 
     def on_patch(self, msg, _) -> None:
@@ -50,8 +53,11 @@ def _lockstep_run(robot: str, seed: int, duration: float, wheels=(6.0, 6.0), del
     driver.wheels, driver.delay_s = wheels, delay
     thread = threading.Thread(target=driver.run, daemon=True)
     thread.start()
-    sim = SimNode(robot=robot, lockstep=True, overrides={"seed": seed, "duration_s": duration,
-                                                         "participants": ["control"], "start": [20.0, 10.0, 0.0]})
+    sim = SimNode(
+        robot=robot,
+        lockstep=True,
+        overrides={"seed": seed, "duration_s": duration, "participants": ["control"], "start": [20.0, 10.0, 0.0]},
+    )
     try:
         sim.run()
         return driver.ticks, list(driver.poses), driver.newest_pose_at_tick, sim.late_ticks, driver.patches
@@ -116,5 +122,5 @@ def test_reset_loads_worlds_only_from_configs_worlds_and_the_launch_named_folder
     assert _world_file_ok("worlds/default.yaml", [])
     assert not _world_file_ok(str(generated), [])
     assert _world_file_ok(str(generated), [str(generated.parent)])
-    assert not _world_file_ok("worlds/../sim.yaml", [str(generated.parent)])   # out of configs/worlds
+    assert not _world_file_ok("worlds/../sim.yaml", [str(generated.parent)])  # out of configs/worlds
     assert not _world_file_ok(str(tmp_path / "worlds" / "w7.txt"), [str(generated.parent)])

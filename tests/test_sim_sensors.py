@@ -58,8 +58,12 @@ def test_lidar_occlusion_bush_hides_what_is_behind(sim):
 
 def test_fast_lidar_matches_bullet_rays():
     a = Simulator("worlds/default.yaml", seed=0, perception="none")
-    b = Simulator("worlds/default.yaml", load_vehicle_config(overrides={"sensors.lidar.backend": "bullet"}),
-                  seed=0, perception="none")
+    b = Simulator(
+        "worlds/default.yaml",
+        load_vehicle_config(overrides={"sensors.lidar.backend": "bullet"}),
+        seed=0,
+        perception="none",
+    )
     try:
         for pose in [(20.0, 20.0, 0.5), (80.0, 15.0, 1.0)]:
             a.place(*pose)

@@ -74,7 +74,7 @@ def test_bad_command_warnings_are_rate_limited(caplog):
     with caplog.at_level(logging.WARNING, logger="sim.vehicle"):
         for _ in range(5):
             limiter.warn("bad %d", 1)
-            now[0] += 0.3           # five warnings over 1.5 s: the first, then the one 1.2 s on
+            now[0] += 0.3  # five warnings over 1.5 s: the first, then the one 1.2 s on
     messages = [r.getMessage() for r in caplog.records]
     assert messages == ["bad 1", "bad 1 (3 similar warnings suppressed)"]
     assert limiter.count == 5 and limiter.suppressed == 0

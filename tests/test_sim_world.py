@@ -38,12 +38,14 @@ def test_bush_fraction_out_of_range_names_the_field(tmp_path):
 
 def test_unknown_class_and_reserved_name_are_rejected(tmp_path):
     with pytest.raises(ConfigError) as e:
-        load_world_config(write(tmp_path, DEFAULT_TEXT.replace("fill: vegetation, shape: noise",
-                                                               "fill: vegtation, shape: noise")))
+        load_world_config(
+            write(tmp_path, DEFAULT_TEXT.replace("fill: vegetation, shape: noise", "fill: vegtation, shape: noise"))
+        )
     assert e.value.field == "ground.regions[0].fill"
     with pytest.raises(ConfigError) as e:
-        load_world_config(write(tmp_path, DEFAULT_TEXT.replace("classes: [dirt, vegetation]",
-                                                               "classes: [dirt, unknown]")))
+        load_world_config(
+            write(tmp_path, DEFAULT_TEXT.replace("classes: [dirt, vegetation]", "classes: [dirt, unknown]"))
+        )
     assert e.value.field == "classes[1]"
 
 
@@ -58,8 +60,11 @@ def test_bad_vehicle_config_names_the_field():
 
 def test_vehicle_geometry_is_shared_with_the_controller():
     geometry, vehicle = load_vehicle_geometry(), load_vehicle_config()
-    assert (geometry.wheel_radius, geometry.track_width, geometry.max_wheel_speed) == \
-        (vehicle.wheel_radius, vehicle.track_width, vehicle.max_wheel_speed)
+    assert (geometry.wheel_radius, geometry.track_width, geometry.max_wheel_speed) == (
+        vehicle.wheel_radius,
+        vehicle.track_width,
+        vehicle.max_wheel_speed,
+    )
     assert 4.9 < vehicle.max_speed < 5.1
 
 
@@ -71,8 +76,9 @@ def test_semantic_grid_layout_and_class_at(world):
     xy = rng.uniform([0, 0], [120, 60], (500, 2))
     assert np.array_equal(world.class_at(xy), grid.class_at(xy))
     coarse = world.semantic_grid(0.4)
-    centres = np.stack(np.meshgrid((np.arange(coarse.shape[1]) + 0.5) * 0.4,
-                                   (np.arange(coarse.shape[0]) + 0.5) * 0.4), axis=-1)
+    centres = np.stack(
+        np.meshgrid((np.arange(coarse.shape[1]) + 0.5) * 0.4, (np.arange(coarse.shape[0]) + 0.5) * 0.4), axis=-1
+    )
     assert np.array_equal(coarse.labels, world.class_at(centres))
     assert world.class_at(np.array([[-1.0, 5.0], [5.0, 61.0], [np.nan, 1.0]])).tolist() == [-1, -1, -1]
 

@@ -39,8 +39,9 @@ def test_written_file_loads_and_keeps_the_default_training_area_and_physics(gene
     assert config.areas == default.areas and config.size == default.size
     assert config.ground_physics == default.ground_physics and config.terrain == default.terrain
     assert config.bushes == dataclasses.replace(default.bushes, keep_clear=config.bushes.keep_clear)
-    assert [r for r in config.ground.regions if r.area == "train"] == \
-           [r for r in default.ground.regions if r.area == "train"]
+    assert [r for r in config.ground.regions if r.area == "train"] == [
+        r for r in default.ground.regions if r.area == "train"
+    ]
     # the test area's classes do not depend on the simulator's seed (only its bushes do)
     w0, w5 = World(config, 0), World(config, 5)
     x0, y0, x1, y1 = (int(v / w0.label_resolution) for v in TEST_AREA)
@@ -86,16 +87,41 @@ def test_a_route_breaking_the_criteria_is_named(generated, tmp_path):
 
 def test_cli_generate_and_show(tmp_path):
     out = tmp_path / "w.yaml"
-    done = subprocess.run([sys.executable, "-m", "stack.cli", "world", "generate", "--seed", str(SEED), "-o", str(out)],
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "world", "generate", "--seed", str(SEED), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     assert "8 routes" in done.stdout and out.exists()
-    show = subprocess.run([sys.executable, "-m", "stack.cli", "world", "show", str(out), "--json"],
-                          capture_output=True, text=True, timeout=120)
+    show = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "world", "show", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert show.returncode == 0, show.stderr
     import json
+
     info = json.loads(show.stdout)
     assert info["routes"] == 8 and 0 < info["bushes_per_m2_vegetation"] < info["configured_density_per_m2"]
-    bad = subprocess.run([sys.executable, "-m", "stack.cli", "world", "generate", "--seed", "1", "--style", "jungle",
-                          "-o", str(tmp_path / "x.yaml")], capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "world",
+            "generate",
+            "--seed",
+            "1",
+            "--style",
+            "jungle",
+            "-o",
+            str(tmp_path / "x.yaml"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "unknown style 'jungle'" in bad.stderr and "Traceback" not in bad.stderr

@@ -26,7 +26,8 @@ def test_refused_parameter_keeps_its_quotes(robot):
 @pytest.mark.slow  # three processes that import every module of the launch
 def test_launch_check_types_set_values_and_errors_name_the_module_id(tmp_path, robot):
     launch = tmp_path / "bad.yaml"
-    launch.write_text(textwrap.dedent("""\
+    launch.write_text(
+        textwrap.dedent("""\
         modules:
           - id: talker
             module: stack.runtime.demo_nodes
@@ -35,17 +36,30 @@ def test_launch_check_types_set_values_and_errors_name_the_module_id(tmp_path, r
           - id: listener
             module: stack.runtime.demo_nodes
             args: [listener]
-        """))
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "launch", str(launch), "--check"], capture_output=True,
-                         text=True, timeout=60)
+        """)
+    )
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "launch", str(launch), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 2 and "nothing was started" in res.stderr
     assert f"{launch}, modules[talker].set: field 'rate_hz': expected a number, got 'fast'" in res.stderr
-    good = subprocess.run([sys.executable, "-m", "stack.cli", "launch", str(launch), "--check", "--set",
-                           "talker.rate_hz=5"], capture_output=True, text=True, timeout=60)
+    good = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "launch", str(launch), "--check", "--set", "talker.rate_hz=5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert good.returncode == 0, good.stderr
-    node = subprocess.run([sys.executable, "-m", "stack.runtime.demo_nodes", "talker", "--robot", robot,
-                           "--set", "rate_hz=fast"], capture_output=True, text=True, timeout=60,
-                          env={**os.environ, "BW_NODE": "talker"})
+    node = subprocess.run(
+        [sys.executable, "-m", "stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=fast"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "BW_NODE": "talker"},
+    )
     assert node.returncode == 2 and node.stderr.startswith("talker: configuration error: field 'rate_hz'")
 
 
@@ -73,8 +87,24 @@ def test_replay_loop_moves_stamps_and_ticks_on(robot, tmp_path):
     log = tmp_path / "syn.mcap"
     write_synthetic_log(log, seconds=0.5)
     with Spinning(Sink(robot=robot)) as sink:
-        proc = subprocess.Popen([sys.executable, "-m", "stack.cli", "replay", str(log), "--remap",
-                                 f"{SOURCE}:{robot}", "--no-keys", "--delay", "1.0", "--loop", "--rate", "4", "-q"])
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "stack.cli",
+                "replay",
+                str(log),
+                "--remap",
+                f"{SOURCE}:{robot}",
+                "--no-keys",
+                "--delay",
+                "1.0",
+                "--loop",
+                "--rate",
+                "4",
+                "-q",
+            ]
+        )
         try:
             assert wait_until(lambda: sum(g[0] == "sim/clock" for g in sink.got) >= 30, 30)
         finally:

@@ -41,12 +41,14 @@ class LogWriter:
 
     def raw(self, topic: str, cls: type, stamp_ns: int, data: bytes) -> None:
         stamp_ns += T0_NS
-        self.writer.add_message(self.channel(topic, cls), log_time=stamp_ns + 1_000_000, data=data,
-                                publish_time=stamp_ns)
+        self.writer.add_message(
+            self.channel(topic, cls), log_time=stamp_ns + 1_000_000, data=data, publish_time=stamp_ns
+        )
 
     def speed(self, topic: str, stamp_ns: int, cmd: float, real: float, cls: int, name: str) -> None:
-        msg = SpeedSample(stamp_ns=stamp_ns + T0_NS, commanded_speed=cmd, realized_speed=real, terrain_class=cls,
-                          terrain_name=name)
+        msg = SpeedSample(
+            stamp_ns=stamp_ns + T0_NS, commanded_speed=cmd, realized_speed=real, terrain_class=cls, terrain_name=name
+        )
         self.raw(topic, SpeedSample, stamp_ns, msg.SerializeToString())
 
     def close(self) -> None:
@@ -99,7 +101,7 @@ def test_extraction_rules_on_a_real_mcap_file(tmp_path: Path) -> None:
     dirt = data.class_index == 0
     np.testing.assert_allclose(data.realized_speed[dirt], 1.8, rtol=1e-6)
     assert np.all(np.abs(data.commanded_speed[dirt] - 2.0) <= 0.05 + 1e-6)
-    np.testing.assert_allclose(data.realized_speed[data.class_index == 1], 0.0)   # reverse → clipped
+    np.testing.assert_allclose(data.realized_speed[data.class_index == 1], 0.0)  # reverse → clipped
     np.testing.assert_allclose(data.commanded_speed[data.class_index == 2], 1.0)
     counts = data.class_speed_counts(np.linspace(0, 5, 11))
     assert counts.shape == (3, 10) and counts[0, 3] + counts[0, 4] == 145 and counts[1, 8] == 50
@@ -123,7 +125,7 @@ def test_class_names_from_observed_names_and_several_logs(tmp_path: Path) -> Non
             log.speed("bw/r1/sim/speed", i * DT_NS, 3.0, 2.5, index, name)
         log.close()
     data = load_dataset([a, b])
-    assert data.class_names == ("dirt", "grass")           # ordered by terrain_class
+    assert data.class_names == ("dirt", "grass")  # ordered by terrain_class
     np.testing.assert_array_equal(data.class_counts(), [50, 50])
     assert data.sources == ["a.mcap", "b.mcap"]
 

@@ -68,24 +68,25 @@ def test_risk_change_applies_without_new_network_run(builder: SpeedMapBuilder) -
     before = builder.build_from_labels(labels).risk_map.copy()
     builder.set_risk(0.1, 1.0)
     after = builder.build_from_labels(labels).risk_map
-    assert builder.pmf_table() is table                       # cached: network not run again
+    assert builder.pmf_table() is table  # cached: network not run again
     assert np.all(after[:, labels >= 0] <= before[:, labels >= 0] + 1e-6)
     np.testing.assert_allclose(after[:, 0, 0], risk.cvar(table[:, 0], builder.edges, 0.1), atol=1e-6)
     with pytest.raises(ValueError, match="alpha"):
         builder.set_risk(0.0, 0.5)
-    assert (builder.alpha, builder.beta) == (0.1, 1.0)         # a rejected change keeps the old one
+    assert (builder.alpha, builder.beta) == (0.1, 1.0)  # a rejected change keeps the old one
     builder.set_unknown_value(0.0)
     assert builder.build_from_labels(labels).risk_map[0, 1, 1] == 0.0
 
 
-def test_bad_probabilities_become_unknown_with_a_warning(builder: SpeedMapBuilder,
-                                                         caplog: pytest.LogCaptureFixture) -> None:
+def test_bad_probabilities_become_unknown_with_a_warning(
+    builder: SpeedMapBuilder, caplog: pytest.LogCaptureFixture
+) -> None:
     rng = np.random.default_rng(3)
     _, probs = random_grid(rng, 5, 6)
     probs[:, 1, 1] = np.nan
     probs[2, 2, 3] = -0.2
-    probs[:, 4, 5] = 0.0                                       # no information: unknown, not invalid
-    probs[:, 3, 0] *= 2.0                                      # unnormalised: renormalised
+    probs[:, 4, 5] = 0.0  # no information: unknown, not invalid
+    probs[:, 3, 0] *= 2.0  # unnormalised: renormalised
     with caplog.at_level(logging.WARNING, logger="stack.speedmap.mapbuilder"):
         result = builder.build_from_probs(probs)
     assert result.invalid_count == 2
@@ -124,4 +125,4 @@ def test_load_model_validates_before_swapping(builder: SpeedMapBuilder, tmp_path
     builder.load_model(path)
     assert builder.class_names == ("dirt", "vegetation")
     after = builder.build_from_labels(np.array([[0, 1]])).risk_map
-    assert not np.allclose(before, after)                      # the new model's table, not the cache
+    assert not np.allclose(before, after)  # the new model's table, not the cache

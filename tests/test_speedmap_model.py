@@ -15,8 +15,12 @@ CLASSES = ("dirt", "vegetation")
 
 def saved(tmp_path: Path, **changes: object) -> Path:
     """A valid model file, then with top-level keys changed (None = removed)."""
-    model = SpeedModel(CLASSES, hidden_sizes=(16, 8), seed=2,
-                       training=TrainingSummary(class_counts=[3, 4], sources=["a.mcap"], seed=2, val_nll=1.5))
+    model = SpeedModel(
+        CLASSES,
+        hidden_sizes=(16, 8),
+        seed=2,
+        training=TrainingSummary(class_counts=[3, 4], sources=["a.mcap"], seed=2, val_nll=1.5),
+    )
     path = model.save(tmp_path / "model.pt")
     if changes:
         payload = torch.load(path, weights_only=True)
@@ -31,8 +35,9 @@ def saved(tmp_path: Path, **changes: object) -> Path:
 
 def test_round_trip_keeps_weights_and_metadata(tmp_path: Path) -> None:
     model = SpeedModel(CLASSES, hidden_sizes=(16, 8), seed=2)
-    model.training = TrainingSummary(class_counts=[3, 4], class_speed_counts=[[1, 2], [3, 1]],
-                                     sources=["a.mcap"], seed=2, val_nll=1.5)
+    model.training = TrainingSummary(
+        class_counts=[3, 4], class_speed_counts=[[1, 2], [3, 1]], sources=["a.mcap"], seed=2, val_nll=1.5
+    )
     path = model.save(tmp_path / "sub" / "model.pt")
     loaded = SpeedModel.load(path, expected_class_names=list(CLASSES))
     assert loaded.class_names == CLASSES and loaded.hidden_sizes == (16, 8) and loaded.s_max == 5.0
@@ -45,15 +50,18 @@ def test_round_trip_keeps_weights_and_metadata(tmp_path: Path) -> None:
     np.testing.assert_allclose(model.pmf_table(speeds).sum(-1), 1.0, atol=1e-6)
 
 
-@pytest.mark.parametrize(("changes", "reason"), [
-    ({"format_version": 99}, "format version 99 is not supported"),
-    ({"class_names": None}, "missing metadata: class_names"),
-    ({"format": "something else"}, "not a Bushwhack speed-map model"),
-    ({"bin_edges": [0.0, 1.0, 7.0]}, "bin_edges are not equal bins"),
-    ({"hidden_sizes": [32, 8]}, "weights do not fit"),
-    ({"class_names": ["dirt", "dirt"]}, "unique"),
-    ({"s_max": -1.0}, "s_max must be a positive number"),
-])
+@pytest.mark.parametrize(
+    ("changes", "reason"),
+    [
+        ({"format_version": 99}, "format version 99 is not supported"),
+        ({"class_names": None}, "missing metadata: class_names"),
+        ({"format": "something else"}, "not a Bushwhack speed-map model"),
+        ({"bin_edges": [0.0, 1.0, 7.0]}, "bin_edges are not equal bins"),
+        ({"hidden_sizes": [32, 8]}, "weights do not fit"),
+        ({"class_names": ["dirt", "dirt"]}, "unique"),
+        ({"s_max": -1.0}, "s_max must be a positive number"),
+    ],
+)
 def test_mismatched_file_names_the_reason(tmp_path: Path, changes: dict, reason: str) -> None:
     path = saved(tmp_path, **changes)
     with pytest.raises(ModelFileError, match=reason) as info:

@@ -39,8 +39,16 @@ def _draw(rng: np.random.Generator, pmf: np.ndarray) -> np.ndarray:
     return EDGES[bins] + rng.random(pmf.shape[0]) * (EDGES[1] - EDGES[0])
 
 
-def _stream(estimator: OnlineBeta, seconds: float, realized, cls: int = 0, cmd: float = 3.0, start: float = 0.0,
-            rate_hz: float = 100.0, tick_s: float = 0.05) -> list[float]:
+def _stream(
+    estimator: OnlineBeta,
+    seconds: float,
+    realized,
+    cls: int = 0,
+    cmd: float = 3.0,
+    start: float = 0.0,
+    rate_hz: float = 100.0,
+    tick_s: float = 0.05,
+) -> list[float]:
     """Feed `seconds` of samples tick by tick (as the node does in lockstep); β after every tick."""
     betas = []
     n = int(round(tick_s * rate_hz))
@@ -82,11 +90,11 @@ def test_first_order_filter_matches_the_recursion_whatever_the_blocks():
 
 def test_realized_speeds_far_below_the_prediction_raise_beta_to_its_upper_bound():
     estimator = OnlineBeta(CFG, _table(), EDGES, S_MAX, beta=CFG.beta_min)
-    betas = _stream(estimator, 8.0, lambda cmd, t: 0.2 * cmd)        # 3 m/s commanded, 0.6 m/s realized
+    betas = _stream(estimator, 8.0, lambda cmd, t: 0.2 * cmd)  # 3 m/s commanded, 0.6 m/s realized
     assert np.all(np.diff(betas) >= 0)
     assert betas[-1] == CFG.beta_max
     first_max = betas.index(CFG.beta_max) * 0.05
-    assert 0.5 < first_max < 4.0                                    # a few τ-fractions, not instantly
+    assert 0.5 < first_max < 4.0  # a few τ-fractions, not instantly
     assert estimator.tail_rate > 0.8
 
 
@@ -98,11 +106,16 @@ def test_a_stream_matching_the_model_lets_beta_relax_to_its_lower_bound():
     for cls in (0, 1):  # firm ground, and vegetation with its stuck mode (in the model: no surprise)
         estimator.set_beta(CFG.beta_max)
         pmf = table[layer, cls]
-        betas = _stream(estimator, 20.0, lambda cmd, t, pmf=pmf: _draw(rng, pmf[None].repeat(len(cmd), 0)),
-                        cls=cls, start=100.0 * (cls + 1))
+        betas = _stream(
+            estimator,
+            20.0,
+            lambda cmd, t, pmf=pmf: _draw(rng, pmf[None].repeat(len(cmd), 0)),
+            cls=cls,
+            start=100.0 * (cls + 1),
+        )
         near = CFG.beta_min + 0.03  # r fluctuates around q: β stays within sampling noise of β_min
         reached = next(i for i, b in enumerate(betas) if b < near)
-        assert np.all(np.diff(betas[:reached + 1]) < 0) and max(betas[reached:]) < near
+        assert np.all(np.diff(betas[: reached + 1]) < 0) and max(betas[reached:]) < near
         assert abs(estimator.tail_rate - CFG.tail) < 0.05
         # relaxing is rate-limited: (β_max − β_min) / relax_rate seconds at the earliest
         assert reached * 0.05 >= (CFG.beta_max - near) / CFG.relax_rate - 0.1
@@ -147,8 +160,15 @@ def test_node_turns_beta_changes_into_param_events_with_source_auto(robot, tmp_p
     model = SpeedModel(["dirt", "vegetation"], seed=1)
     model.save(model_path)
     pmf = SpeedMapBuilder(model, 0.1, 0.5).pmf_table()[int(3.0 / S_MAX * K), 0].astype(np.float64)
-    node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.3,
-                                               "online_beta.enabled": True, "online_beta.relax_rate": 1.0})
+    node = SpeedMapNode(
+        robot=robot,
+        overrides={
+            "model_path": str(model_path),
+            "beta": 0.3,
+            "online_beta.enabled": True,
+            "online_beta.relax_rate": 1.0,
+        },
+    )
     sim = SensedRobot(robot=robot)
     with Spinning(node, sim):
         # routes are there once a map arrives (the map alone gives no speed sample)

@@ -27,13 +27,13 @@ from tests.fakes import FakeMapping
 
 EDGES = [float(e) for e in np.linspace(0.0, 5.0, 11)]
 # dirt: well supported everywhere but the top commanded-speed bin; vegetation: thin above 3.5 m/s
-COUNTS = [[480, 218, 400, 177, 242, 110, 239, 56, 75, 0],
-          [565, 1232, 280, 933, 468, 420, 526, 5, 3, 2]]
+COUNTS = [[480, 218, 400, 177, 242, 110, 239, 56, 75, 0], [565, 1232, 280, 933, 468, 420, 526, 5, 3, 2]]
 
 
 def _model(seed: int = 1, counts: list[list[int]] = COUNTS) -> SpeedModel:
-    training = TrainingSummary(class_counts=[sum(c) for c in counts], commanded_speed_edges=EDGES,
-                               class_speed_counts=counts, num_train=8000)
+    training = TrainingSummary(
+        class_counts=[sum(c) for c in counts], commanded_speed_edges=EDGES, class_speed_counts=counts, num_train=8000
+    )
     return SpeedModel(["dirt", "vegetation"], seed=seed, training=training)
 
 
@@ -44,8 +44,8 @@ def test_layer_support_from_the_training_summary():
     np.testing.assert_allclose(layer_support(training, 2, 5, 5.0)[:, 0], [698, 577, 352, 295, 75])
     np.testing.assert_allclose(layer_support(training, 2, 20, 5.0)[:2, 1], [282.5, 282.5])
     low = low_support(training, 2, 10, 5.0, min_samples=30)
-    assert low[:, 0].tolist() == [False] * 9 + [True]               # dirt: only 4.5-5 m/s unsupported
-    assert low[:, 1].tolist() == [False] * 7 + [True] * 3            # vegetation: above 3.5 m/s
+    assert low[:, 0].tolist() == [False] * 9 + [True]  # dirt: only 4.5-5 m/s unsupported
+    assert low[:, 1].tolist() == [False] * 7 + [True] * 3  # vegetation: above 3.5 m/s
     assert low_support(training, 2, 10, 5.0, min_samples=0) is None
     assert low_support(TrainingSummary(), 2, 10, 5.0, min_samples=30) is None  # untrained: no check
 
@@ -53,13 +53,13 @@ def test_layer_support_from_the_training_summary():
 def test_classes_are_matched_by_name():
     model = ["dirt", "vegetation"]
     assert map_classes(["dirt", "vegetation", "mud"], model, 3).lut.tolist() == [0, 1, 3]
-    assert map_classes(["vegetation", "dirt"], model, 3).lut.tolist() == [1, 0]       # order does not matter
-    assert map_classes(["dirt"], model, 3).lut.tolist() == [0]                         # absent: fine
+    assert map_classes(["vegetation", "dirt"], model, 3).lut.tolist() == [1, 0]  # order does not matter
+    assert map_classes(["dirt"], model, 3).lut.tolist() == [0]  # absent: fine
     mapping = map_classes(["dirt", "vegetation", "mud"], model, 3)
     assert mapping.ood_names == ("mud",) and mapping.aliased == ()
     off = map_classes(["dirt", "vegetation", "mud"], model, 3, enabled=False, unseen_as="vegetation")
     assert off.lut.tolist() == [0, 1, 1] and off.aliased == ("mud",) and off.ood_names == ()
-    assert map_classes(["mud"], model, 3, enabled=False).lut.tolist() == [0]           # default: first class
+    assert map_classes(["mud"], model, 3, enabled=False).lut.tolist() == [0]  # default: first class
     assert map_classes(["dirt", "vegetation"], model, 3, never_seen=["vegetation"]).lut.tolist() == [0, 3]
     with pytest.raises(ValueError, match="unseen_as.*gravel"):
         map_classes(["mud"], model, 3, unseen_as="gravel")
@@ -72,7 +72,7 @@ def test_unseen_class_is_marked_ood_and_gets_the_fallback_speed_and_a_supported_
     low = low_support(model.training, 2, 10, 5.0, min_samples=30)
     speeds = layer_speeds(10, 5.0)
     builder.set_ood(low, fallback_layers(0.5, builder.unknown_value, speeds))
-    labels = np.array([[0, 1, 2, -1]] * 3, np.int8)                 # dirt, vegetation, mud, unknown
+    labels = np.array([[0, 1, 2, -1]] * 3, np.int8)  # dirt, vegetation, mud, unknown
     lut = map_classes(["dirt", "vegetation", "mud"], model.class_names, builder.ood_column).lut
     result = builder.build_from_labels(labels, class_lut=lut)
     reference = plain.build_from_labels(np.array([[0, 1, -1, -1]] * 3, np.int8)).risk_map
@@ -118,8 +118,10 @@ def test_node_maps_classes_by_name_and_marks_ood_cells(robot, tmp_path):
     model = _model()
     model.save(model_path)
     maps: list = []
-    node = SpeedMapNode(robot=robot, overrides={"model_path": str(model_path), "beta": 0.5,
-                                               "ood.min_samples": 30, "ood.fallback_speed": 0.4})
+    node = SpeedMapNode(
+        robot=robot,
+        overrides={"model_path": str(model_path), "beta": 0.5, "ood.min_samples": 30, "ood.fallback_speed": 0.4},
+    )
     fake = FakeMapping(robot=robot)
     fake.subscribe("speedmap/speed_map", lambda m, _: maps.append(m))
     with Spinning(node, fake):
@@ -127,8 +129,11 @@ def test_node_maps_classes_by_name_and_marks_ood_cells(robot, tmp_path):
         labels[:, 3:5] = 1
         labels[:, 5:] = 2
         labels[0, 0] = -1
-        reference = SpeedMapBuilder(SpeedModel.load(model_path), 0.1, 0.5).build_from_labels(
-            np.where(labels == 2, -1, labels).astype(np.int8)).risk_map
+        reference = (
+            SpeedMapBuilder(SpeedModel.load(model_path), 0.1, 0.5)
+            .build_from_labels(np.where(labels == 2, -1, labels).astype(np.int8))
+            .risk_map
+        )
         # once dropped (classes differ), now mapped; re-sent until the new peers' routes carry it
         assert wait_until(lambda: maps or fake.send(labels, ["dirt", "vegetation", "mud"], 1), 10, 0.3)
         fields, _, _ = msg_to_grid(maps[-1])
@@ -136,13 +141,17 @@ def test_node_maps_classes_by_name_and_marks_ood_cells(robot, tmp_path):
         layers = np.stack([fields[n] for n in speed_layer_names(list(fields))])
         ood = fields[OOD_FIELD]
         assert (ood[:, 5:] == OOD_CLASS).all() and (ood[:, :3][labels[:, :3] == 0] == OOD_SUPPORT).all()
-        np.testing.assert_allclose(layers[:, :, 5:], np.minimum(0.4, layer_speeds(10, 5.0))[:, None, None]
-                                   * np.ones((1, 6, 3)))
-        np.testing.assert_allclose(layers[:9, 1:, :3], reference[:9, 1:, :3], atol=1e-6)   # dirt, supported layers
-        assert ood[0, 0] == OOD_NONE and (layers[:, 0, 0] < 0).all()                        # unknown stays unknown
+        np.testing.assert_allclose(
+            layers[:, :, 5:], np.minimum(0.4, layer_speeds(10, 5.0))[:, None, None] * np.ones((1, 6, 3))
+        )
+        np.testing.assert_allclose(layers[:9, 1:, :3], reference[:9, 1:, :3], atol=1e-6)  # dirt, supported layers
+        assert ood[0, 0] == OOD_NONE and (layers[:, 0, 0] < 0).all()  # unknown stays unknown
         # the same map with the classes in another order gives the same speeds
-        fake.send(np.select([labels == 0, labels == 1, labels == 2], [2, 0, 1], -1).astype(np.int8),
-                  ["vegetation", "mud", "dirt"], 2)
+        fake.send(
+            np.select([labels == 0, labels == 1, labels == 2], [2, 0, 1], -1).astype(np.int8),
+            ["vegetation", "mud", "dirt"],
+            2,
+        )
         assert wait_until(lambda: maps[-1].timestamp.ToNanoseconds() == 2, 5)
         reordered, _, _ = msg_to_grid(maps[-1])
         np.testing.assert_array_equal(reordered[OOD_FIELD], ood)

@@ -11,8 +11,7 @@ from stack.speedmap import risk
 EDGES = np.linspace(0.0, 5.0, 11)
 
 
-def random_pmfs(rng: np.random.Generator, shape: tuple[int, ...], bins: int = 10,
-                sparse: bool = True) -> np.ndarray:
+def random_pmfs(rng: np.random.Generator, shape: tuple[int, ...], bins: int = 10, sparse: bool = True) -> np.ndarray:
     """Random PMFs, some with empty bins (the awkward case for the partial-bin arithmetic)."""
     p = rng.random(shape + (bins,))
     if sparse:

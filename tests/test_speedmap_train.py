@@ -55,12 +55,11 @@ def test_training_recovers_bimodal_and_unimodal_distributions() -> None:
     rng = np.random.default_rng(7)
     data = synthetic_dataset(rng, 30_000, CLASSES, sample_realized, S_MAX)
     reports = []
-    model = train_model(data, ModelConfig(S_MAX, BINS, (64, 64)), TrainConfig(seed=3),
-                        progress=reports.append)
+    model = train_model(data, ModelConfig(S_MAX, BINS, (64, 64)), TrainConfig(seed=3), progress=reports.append)
     assert [r.epoch for r in reports if r.done] == list(range(1, 11))
     edges = bin_edges(S_MAX, BINS)
     speeds = layer_speeds(K, S_MAX)
-    table = model.pmf_table(speeds)                                     # [K, C, B]
+    table = model.pmf_table(speeds)  # [K, C, B]
     layer_edges = np.linspace(0, S_MAX, K + 1)
     for c, name in enumerate(CLASSES):
         cmd = data.commanded_speed[data.class_index == c]
@@ -72,7 +71,7 @@ def test_training_recovers_bimodal_and_unimodal_distributions() -> None:
             assert tv < bound, f"{name} at {speed} m/s: TV {tv:.3f} ≥ bound {bound:.3f}"
     # The shapes the paper's figure shows: vegetation at a high command has mass near 0 and near the
     # command, with little between; dirt is unimodal near the command.
-    veg, dirt = table[-2, 1], table[-2, 0]                              # commanded 4.25 m/s
+    veg, dirt = table[-2, 1], table[-2, 0]  # commanded 4.25 m/s
     assert veg[0] > 0.2 and veg[6:9].sum() > 0.5 and veg[2:5].sum() < 0.05
     assert dirt[0] < 0.01 and np.argmax(dirt) == 7 and dirt[6:9].sum() > 0.9
     # Training summary and NLL bookkeeping.

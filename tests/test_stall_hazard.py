@@ -29,8 +29,7 @@ DT = 0.05
 
 
 def hazard_critics(mode: str = "expected", weight: float = 1.0, **params) -> CriticSet:
-    config = MppiConfig(critics={"stall_hazard": weight},
-                        critic_params={"stall_hazard": {"mode": mode, **params}})
+    config = MppiConfig(critics={"stall_hazard": weight}, critic_params={"stall_hazard": {"mode": mode, **params}})
     return CriticSet(config, torch.float64)
 
 
@@ -41,8 +40,17 @@ def straight_batch(wheel: float, steps: int, hazard: np.ndarray, goal=(200.0, 0.
     speeds = np.full(hazard.shape, 2.0)
     lookup = SpeedMapLookup(speeds, (0.0, 0.0), 1.0, 5.0, dtype=torch.float64)
     stage, terminal = goal_activity(traj, goal[0], goal[1], tolerance)
-    batch = RolloutBatch(traj=traj, wheels=wheels, dt=DT, goal_x=goal[0], goal_y=goal[1], stage_active=stage,
-                         terminal_active=terminal, speed_map=lookup, s_default=0.5)
+    batch = RolloutBatch(
+        traj=traj,
+        wheels=wheels,
+        dt=DT,
+        goal_x=goal[0],
+        goal_y=goal[1],
+        stage_active=stage,
+        terminal_active=terminal,
+        speed_map=lookup,
+        s_default=0.5,
+    )
     inputs = PlanningInputs(lookup, speeds, (0.0, 0.0), 1.0, 5.0, goal, {"stall_hazard": hazard})
     return batch, inputs
 
@@ -50,19 +58,19 @@ def straight_batch(wheel: float, steps: int, hazard: np.ndarray, goal=(200.0, 0.
 def test_path_risk_is_one_minus_exp_of_the_summed_hazard_times_distance():
     layers = 10
     hazard = np.zeros((layers, 2, 200))
-    hazard[:, :, 5:10] = 0.02                       # a risky strip at x 5–10 m: 0.02 stalls per metre
+    hazard[:, :, 5:10] = 0.02  # a risky strip at x 5–10 m: 0.02 stalls per metre
     hazard[:, :, 10:] = 0.001
-    hazard[6, :, 5:10] = 0.05                       # ... 0.05 at commanded speeds 3.0–3.5 m/s (layer 6)
-    wheel = np.array([10.0, 5.0])                   # 3 m/s (layer 6) and 1.5 m/s (layer 3)
+    hazard[6, :, 5:10] = 0.05  # ... 0.05 at commanded speeds 3.0–3.5 m/s (layer 6)
+    wheel = np.array([10.0, 5.0])  # 3 m/s (layer 6) and 1.5 m/s (layer 3)
     batch, inputs = straight_batch(wheel, steps=100, hazard=hazard)
     critics = hazard_critics(failure_cost_s=30.0, weight=2.0)
     critics.update(inputs)
-    x = batch.traj.x.numpy()                        # position after each step (N, T)
+    x = batch.traj.x.numpy()  # position after each step (N, T)
     expected = []
     for n, speed in enumerate(0.3 * wheel):
-        cell = np.floor(x[n]).astype(int)           # the cell each step arrives in
+        cell = np.floor(x[n]).astype(int)  # the cell each step arrives in
         lam = hazard[int(speed / 0.5), 0, cell]
-        exposure = (lam * speed * DT).sum()         # Σ λ·Δs
+        exposure = (lam * speed * DT).sum()  # Σ λ·Δs
         expected.append(2.0 * 30.0 * (1.0 - math.exp(-exposure)))
     np.testing.assert_allclose(critics.cost(batch).numpy(), expected, rtol=1e-9)
     # by hand for the 3 m/s rollout: 15 m in 5 s; 5 m of strip at 0.05 (0.25) + 5.5 m beyond at 0.001
@@ -76,12 +84,12 @@ def test_exposure_stops_at_the_goal_and_the_chance_constraint_charges_only_beyon
     critic = hazard_critics().get("stall_hazard")
     critic.update(inputs)
     x = batch.traj.states()[0, :, 0].numpy()
-    first_done = int(np.argmax(np.abs(x - 6.0) <= 0.5))     # steps 0..first_done−1 count
+    first_done = int(np.argmax(np.abs(x - 6.0) <= 0.5))  # steps 0..first_done−1 count
     expected_probability = 1 - math.exp(-0.01 * 3.0 * DT * first_done)
     assert critic.probability(batch).item() == pytest.approx(expected_probability, rel=1e-9)
     loose = hazard_critics("chance", delta=0.1, violation_cost_s=100.0)
     loose.update(inputs)
-    assert loose.cost(batch).item() == 0.0                   # P ≈ 0.053 is within δ = 0.1
+    assert loose.cost(batch).item() == 0.0  # P ≈ 0.053 is within δ = 0.1
     tight = hazard_critics("chance", delta=0.02, violation_cost_s=100.0)
     tight.update(inputs)
     excess = (expected_probability - 0.02) / (1 - 0.02)
@@ -105,13 +113,19 @@ def write_log(path, speed_rows, state_rows) -> None:
     (stamp, forward speed, stall_count), as the recorder writes them."""
     items = []
     for stamp, cmd, name in speed_rows:
-        payload = bw.SpeedSample(stamp_ns=stamp, commanded_speed=cmd, realized_speed=99.0, terrain_name=name,
-                                 terrain_class=["dirt", "vegetation"].index(name)).SerializeToString()
+        payload = bw.SpeedSample(
+            stamp_ns=stamp,
+            commanded_speed=cmd,
+            realized_speed=99.0,
+            terrain_name=name,
+            terrain_class=["dirt", "vegetation"].index(name),
+        ).SerializeToString()
         items.append(("bw/r/sim/speed", encoding_for("bushwhack.SpeedSample"), Header(stamp, 1, 1), stamp, payload))
     for stamp, speed, count in state_rows:
         payload = bw.EstimatorState(stamp_ns=stamp, forward_speed=speed, stall_count=count).SerializeToString()
-        items.append(("bw/r/estimation/state", encoding_for("bushwhack.EstimatorState"), Header(stamp, 1, 2), stamp,
-                      payload))
+        items.append(
+            ("bw/r/estimation/state", encoding_for("bushwhack.EstimatorState"), Header(stamp, 1, 2), stamp, payload)
+        )
     items.sort(key=lambda item: item[3])
     writer = LogWriter(path)
     writer.write_batch(items)
@@ -123,12 +137,12 @@ def test_hazard_from_a_log_counts_the_estimators_metres_and_stalls(tmp_path):
     # 0–10 s: dirt at 2.2 m/s commanded (bin 4); 10–20 s: vegetation at 1.2 (bin 2), a stall at 15 s
     speed_rows = [(t * s // 10, 2.2 if t < 100 else 1.2, "dirt" if t < 100 else "vegetation") for t in range(200)]
     state_rows = []
-    for t in range(1, 400):                         # 20 Hz estimator states
+    for t in range(1, 400):  # 20 Hz estimator states
         stamp = t * s // 20
         speed = 2.0 if stamp < 10 * s else (1.0 if stamp < 15 * s else 0.0)
         state_rows.append((stamp, speed, 1 if stamp >= 15 * s else 0))
     write_log(tmp_path / "a.mcap", speed_rows, state_rows)
-    write_log(tmp_path / "b.mcap", speed_rows, [])   # no estimator: contributes nothing
+    write_log(tmp_path / "b.mcap", speed_rows, [])  # no estimator: contributes nothing
     edges = np.linspace(0.0, 5.0, 11)
     hazard = stall_hazard_from_logs([tmp_path / "a.mcap", tmp_path / "b.mcap"], ["dirt", "vegetation"], edges)
     metres, stalls = np.array(hazard.metres), np.array(hazard.stalls)
@@ -144,13 +158,18 @@ def test_hazard_from_a_log_counts_the_estimators_metres_and_stalls(tmp_path):
 
 
 def test_model_file_carries_the_hazard_model_show_prints_it_and_the_map_has_its_layers(tmp_path):
-    hazard = StallHazard(["dirt", "vegetation"], list(np.linspace(0, 5, 11)),
-                         [[100.0] * 10, [50.0] * 10], [[0] * 10, [0] * 5 + [2] * 5])
+    hazard = StallHazard(
+        ["dirt", "vegetation"], list(np.linspace(0, 5, 11)), [[100.0] * 10, [50.0] * 10], [[0] * 10, [0] * 5 + [2] * 5]
+    )
     path = SpeedModel(["dirt", "vegetation"], seed=0, stall_hazard=hazard).save(tmp_path / "m.pt")
     loaded = SpeedModel.load(path)
     np.testing.assert_allclose(loaded.stall_hazard.rate(), hazard.rate())
-    res = subprocess.run([sys.executable, "-m", "stack.cli", "model", "show", str(path), "--no-figure"],
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "model", "show", str(path), "--no-figure"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     assert "stall hazard (stalls per 100 m" in res.stdout
     assert "4.5-5.0" in res.stdout and f"{100 * 2.5 / 550:.3f} ( 2/    50 m)" in res.stdout
@@ -159,8 +178,8 @@ def test_model_file_carries_the_hazard_model_show_prints_it_and_the_map_has_its_
     result = builder.build_from_labels(labels, class_lut=np.array([0, builder.ood_column]))  # 1 → never seen
     rate = hazard.rate()
     np.testing.assert_allclose(result.hazard[:, 0, 0], rate[0], rtol=1e-6)
-    np.testing.assert_allclose(result.hazard[:, 0, 1], rate.max(axis=0), rtol=1e-6)   # unseen: the worst class
-    assert (result.hazard[:, 1, 0] == -1).all()                                       # unknown cell
+    np.testing.assert_allclose(result.hazard[:, 0, 1], rate.max(axis=0), rtol=1e-6)  # unseen: the worst class
+    assert (result.hazard[:, 1, 0] == -1).all()  # unknown cell
     broken = torch.load(path, weights_only=True)
     broken["stall_hazard"]["stalls"] = [[0] * 10]
     torch.save(broken, tmp_path / "bad.pt")

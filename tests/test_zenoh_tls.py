@@ -22,12 +22,17 @@ def test_talker_and_client_over_tls(tmp_path: Path, robot, monkeypatch):
     subprocess.run(["bash", "-euc", RECIPE], cwd=tmp_path, check=True, capture_output=True)
     template = (Path(__file__).parent.parent / "configs/zenoh/tls.yaml").read_text()
     config = tmp_path / "tls.yaml"
-    config.write_text(template.replace("tls/localhost:7451", f"tls/localhost:{free_port()}")
-                      .replace("logs/tls/", f"{tmp_path}/"))
+    config.write_text(
+        template.replace("tls/localhost:7451", f"tls/localhost:{free_port()}").replace("logs/tls/", f"{tmp_path}/")
+    )
     monkeypatch.delenv("BW_ZENOH_HUB")  # the suite's private TCP hub must not override the TLS hub
     env = {k: v for k, v in os.environ.items() if k != "BW_ZENOH_HUB"} | {"BW_ZENOH_CONFIG": str(config)}
-    talker = subprocess.Popen([sys.executable, "-m", "stack.runtime.demo_nodes", "talker", "--robot", robot,
-                               "--set", "rate_hz=50"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    talker = subprocess.Popen(
+        [sys.executable, "-m", "stack.runtime.demo_nodes", "talker", "--robot", robot, "--set", "rate_hz=50"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
     try:
         with GraphClient(robot, str(config)) as client:
             got = list(client.echo("control/wheel_cmd", count=3, timeout_s=15))

@@ -26,8 +26,7 @@ RISK_BASELINES: dict[str, float] = {"mean_only": 0.0, "cvar_only": 1.0}  # speed
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
-def best_layer_speeds(speed_map: np.ndarray, s_max: float,
-                      unknown_speed: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def best_layer_speeds(speed_map: np.ndarray, s_max: float, unknown_speed: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Per cell: (best risk-adjusted speed over layers, commanded speed of that layer), both H×W in m/s.
 
     The commanded speed is layer k's centre, (k + 0.5)/K·s_max (0-based k), like the speed-map module.
@@ -37,13 +36,14 @@ def best_layer_speeds(speed_map: np.ndarray, s_max: float,
         speeds = speeds[None]
     speeds = np.where(np.isfinite(speeds) & (speeds >= 0), speeds, unknown_speed)
     layers = speeds.shape[0]
-    best = layers - 1 - speeds[::-1].argmax(axis=0)        # ties → the faster commanded speed
+    best = layers - 1 - speeds[::-1].argmax(axis=0)  # ties → the faster commanded speed
     commanded = (best + 0.5) / layers * s_max
     return speeds.max(axis=0), commanded
 
 
-def astar(traversal_time: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
-          min_time_per_cell: float) -> list[tuple[int, int]] | None:
+def astar(
+    traversal_time: np.ndarray, start: tuple[int, int], goal: tuple[int, int], min_time_per_cell: float
+) -> list[tuple[int, int]] | None:
     """A* over an 8-connected grid; traversal_time[r, c] = s/cell (inf = blocked) → cell path or None.
 
     An edge costs length × mean of its two cells' traversal times; diagonal moves may not cut a blocked
@@ -101,7 +101,7 @@ def inflate(blocked: np.ndarray, radius_cells: float) -> np.ndarray:
     for dr in range(-reach, reach + 1):
         for dc in range(-reach, reach + 1):
             if dr * dr + dc * dc <= radius_cells * radius_cells:
-                out |= padded[reach + dr:reach + dr + rows, reach + dc:reach + dc + cols]
+                out |= padded[reach + dr : reach + dr + rows, reach + dc : reach + dc + cols]
     return out
 
 
@@ -112,8 +112,14 @@ def _wrap(angle: float) -> float:
 class AStarController(ControllerBase):
     """A* on the risk-adjusted map + pure pursuit → wheel speeds (rad/s)."""
 
-    def __init__(self, config: AStarConfig, geometry: VehicleGeometry, stale: StaleConfig | None = None,
-                 control_period: float = 0.05, turn_rate: float = 1.0):
+    def __init__(
+        self,
+        config: AStarConfig,
+        geometry: VehicleGeometry,
+        stale: StaleConfig | None = None,
+        control_period: float = 0.05,
+        turn_rate: float = 1.0,
+    ):
         stale = stale or StaleConfig()
         super().__init__(stale.pose_timeout, stale.map_timeout, config.goal_tolerance)
         self.config = config
@@ -126,13 +132,19 @@ class AStarController(ControllerBase):
         self._commanded: np.ndarray | None = None
         self._origin = (0.0, 0.0)
         self._resolution = 1.0
-        self.path: np.ndarray | None = None       # (N, 2) world xy, ends at the goal
+        self.path: np.ndarray | None = None  # (N, 2) world xy, ends at the goal
         self._progress = 0
         self._steps_since_plan = 0
         self._needs_plan = True
 
-    def set_map(self, speed_map: np.ndarray, origin_xy: tuple[float, float], resolution: float,
-                s_max: float, extra_layers: dict[str, np.ndarray] | None = None) -> None:
+    def set_map(
+        self,
+        speed_map: np.ndarray,
+        origin_xy: tuple[float, float],
+        resolution: float,
+        s_max: float,
+        extra_layers: dict[str, np.ndarray] | None = None,
+    ) -> None:
         """Use a new K×H×W risk-adjusted speed map; the next step replans."""
         self._speeds, self._commanded = best_layer_speeds(speed_map, s_max, self.config.unknown_speed)
         self._origin = (float(origin_xy[0]), float(origin_xy[1]))
@@ -162,7 +174,7 @@ class AStarController(ControllerBase):
         passable = self._speeds >= cfg.min_passable_speed
         goal_cell = self._cell(*self.goal)
         clear = ~inflate(~passable, cfg.inflation_radius / self._resolution)
-        clear[goal_cell] = passable[goal_cell]          # a goal near an obstacle stays reachable
+        clear[goal_cell] = passable[goal_cell]  # a goal near an obstacle stays reachable
         time_per_cell = np.where(clear, self._resolution / np.maximum(self._speeds, 1e-9), np.inf)
         fastest = float(self._speeds[passable].max()) if passable.any() else 1.0
         cells = astar(time_per_cell, self._cell(state[0], state[1]), goal_cell, self._resolution / fastest)
@@ -173,8 +185,13 @@ class AStarController(ControllerBase):
             self.path = None
             return None
         rc = np.asarray(cells, dtype=np.float64)
-        centres = np.stack([self._origin[0] + (rc[:, 1] + 0.5) * self._resolution,
-                            self._origin[1] + (rc[:, 0] + 0.5) * self._resolution], axis=1)
+        centres = np.stack(
+            [
+                self._origin[0] + (rc[:, 1] + 0.5) * self._resolution,
+                self._origin[1] + (rc[:, 0] + 0.5) * self._resolution,
+            ],
+            axis=1,
+        )
         self.path = np.vstack([centres[1:], np.asarray(self.goal)[None]])
         return self.path
 
@@ -190,7 +207,7 @@ class AStarController(ControllerBase):
         assert self.path is not None and self._commanded is not None
         cfg = self.config
         x, y, yaw = (float(s) for s in state)
-        ahead = self.path[self._progress:]
+        ahead = self.path[self._progress :]
         distances = np.hypot(ahead[:, 0] - x, ahead[:, 1] - y)
         nearest = int(distances.argmin())
         self._progress += nearest
@@ -214,8 +231,11 @@ class AStarController(ControllerBase):
         """The current path as (N, 3) states with the heading along the path."""
         if self.path is None:
             return None
-        delta = np.diff(self.path, axis=0, append=self.path[-1:] + (self.path[-1:] - self.path[-2:-1]
-                                                                      if len(self.path) > 1 else 0.0))
+        delta = np.diff(
+            self.path,
+            axis=0,
+            append=self.path[-1:] + (self.path[-1:] - self.path[-2:-1] if len(self.path) > 1 else 0.0),
+        )
         return np.column_stack([self.path, np.arctan2(delta[:, 1], delta[:, 0])])
 
 

@@ -30,6 +30,9 @@ def cmd_goal(args: argparse.Namespace) -> int:
         except ServiceError as e:
             print(f"bushwhack goal: {e}", file=sys.stderr)
             return 1
-    print(json.dumps(reply) if args.json else (f"goals set: {reply['goals']}" if reply.get("ok")
-                                                 else f"refused: {reply.get('error')}"))
+    print(
+        json.dumps(reply)
+        if args.json
+        else (f"goals set: {reply['goals']}" if reply.get("ok") else f"refused: {reply.get('error')}")
+    )
     return 0 if reply.get("ok") else 1

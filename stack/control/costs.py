@@ -34,9 +34,17 @@ class SpeedMapLookup:
     the cell coordinates and one gather, with no masks.
     """
 
-    def __init__(self, speed_map: np.ndarray | torch.Tensor, origin_xy: tuple[float, float],
-                 resolution: float, s_max: float, unknown_speed: float = 0.0, speed_eps: float = 0.001,
-                 dtype: torch.dtype = torch.float32, device: str | torch.device = "cpu"):
+    def __init__(
+        self,
+        speed_map: np.ndarray | torch.Tensor,
+        origin_xy: tuple[float, float],
+        resolution: float,
+        s_max: float,
+        unknown_speed: float = 0.0,
+        speed_eps: float = 0.001,
+        dtype: torch.dtype = torch.float32,
+        device: str | torch.device = "cpu",
+    ):
         speeds = speed_map if torch.is_tensor(speed_map) else torch.from_numpy(np.array(speed_map, np.float64))
         if speeds.ndim == 2:
             speeds = speeds.unsqueeze(0)
@@ -49,8 +57,8 @@ class SpeedMapLookup:
         speeds = torch.where(known, speeds, torch.full_like(speeds, unknown_speed))
         self.layers, self.rows, self.cols = (int(n) for n in speeds.shape)
         padded = torch.nn.functional.pad(speeds, (1, 1, 1, 1), value=float(unknown_speed))
-        if padded.numel() >= 2 ** 24 and dtype == torch.float32:
-            dtype_index = torch.float64          # flat indices must stay exact
+        if padded.numel() >= 2**24 and dtype == torch.float32:
+            dtype_index = torch.float64  # flat indices must stay exact
         else:
             dtype_index = dtype
         self._index_dtype = dtype_index
@@ -92,37 +100,38 @@ class SpeedMapLookup:
 class RolloutBatch:
     """Everything a critic may look at for N rollouts of T steps."""
 
-    traj: Trajectories              # states after each step (N, T), speeds (N, T)
-    wheels: torch.Tensor            # (N, T, 2) rad/s, the (clamped) sampled controls
+    traj: Trajectories  # states after each step (N, T), speeds (N, T)
+    wheels: torch.Tensor  # (N, T, 2) rad/s, the (clamped) sampled controls
     dt: float
     goal_x: float
     goal_y: float
-    stage_active: torch.Tensor      # (N, T) bool, 1 − done(x_{0:t})
-    terminal_active: torch.Tensor   # (N,) bool, 1 − done(x_{0:T})
+    stage_active: torch.Tensor  # (N, T) bool, 1 − done(x_{0:t})
+    terminal_active: torch.Tensor  # (N,) bool, 1 − done(x_{0:T})
     speed_map: SpeedMapLookup
     s_default: float
 
 
-def goal_activity(traj: Trajectories, goal_x: float, goal_y: float, tolerance: float,
-                  max_travel: float = math.inf) -> tuple[torch.Tensor, torch.Tensor]:
+def goal_activity(
+    traj: Trajectories, goal_x: float, goal_y: float, tolerance: float, max_travel: float = math.inf
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(stage_active (N, T), terminal_active (N,)): False from the first state within tolerance on.
 
     `max_travel` (m, the farthest any rollout can get) lets a goal out of reach skip the test exactly.
     """
     start_x, start_y = (float(c) for c in traj.start[:2].tolist())
     start_distance = math.hypot(start_x - goal_x, start_y - goal_y)
-    if start_distance <= tolerance:                                                    # x_0 already there
+    if start_distance <= tolerance:  # x_0 already there
         inactive = torch.zeros_like(traj.x, dtype=torch.bool)
         return inactive, inactive[:, -1]
-    if start_distance > max_travel + tolerance:                                        # nobody gets there
+    if start_distance > max_travel + tolerance:  # nobody gets there
         active = torch.ones_like(traj.x, dtype=torch.bool)
         return active, active[:, -1]
     dx = traj.x - goal_x
     dy = traj.y - goal_y
-    near = dx.square_().add_(dy.square_()) <= tolerance * tolerance                    # near x_{t+1}
-    reached = torch.cumsum(near, dim=1, dtype=torch.int32) > 0                         # any of x_1..x_{t+1}
+    near = dx.square_().add_(dy.square_()) <= tolerance * tolerance  # near x_{t+1}
+    reached = torch.cumsum(near, dim=1, dtype=torch.int32) > 0  # any of x_1..x_{t+1}
     stage_active = torch.ones_like(reached)
-    stage_active[:, 1:] = ~reached[:, :-1]                                             # none of x_1..x_t
+    stage_active[:, 1:] = ~reached[:, :-1]  # none of x_1..x_t
     return stage_active, ~reached[:, -1]
 
 

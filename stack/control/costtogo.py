@@ -23,16 +23,23 @@ import torch
 SQRT2 = math.sqrt(2.0)
 
 
-def time_to_go_field(best_speed: np.ndarray, origin_xy: tuple[float, float], resolution: float,
-                     goal_xy: tuple[float, float], goal_tolerance: float, s_default: float,
-                     speed_eps: float = 0.05, max_sweeps: int = 400) -> np.ndarray:
+def time_to_go_field(
+    best_speed: np.ndarray,
+    origin_xy: tuple[float, float],
+    resolution: float,
+    goal_xy: tuple[float, float],
+    goal_tolerance: float,
+    s_default: float,
+    speed_eps: float = 0.05,
+    max_sweeps: int = 400,
+) -> np.ndarray:
     """Shortest time (s) from every cell centre of an H×W speed grid (m/s, ≤ 0 = unknown) to the goal."""
     h, w = best_speed.shape
     cols = origin_xy[0] + (np.arange(w) + 0.5) * resolution
     rows = origin_xy[1] + (np.arange(h) + 0.5) * resolution
     cx, cy = np.meshgrid(cols, rows)
     straight = np.hypot(cx - goal_xy[0], cy - goal_xy[1])
-    inverse = 1.0 / np.maximum(best_speed, speed_eps)          # s per m; unknown cells are very slow
+    inverse = 1.0 / np.maximum(best_speed, speed_eps)  # s per m; unknown cells are very slow
     field = np.full((h, w), np.inf)
     field[straight <= goal_tolerance] = 0.0
     border = np.zeros((h, w), dtype=bool)
@@ -40,19 +47,28 @@ def time_to_go_field(best_speed: np.ndarray, origin_xy: tuple[float, float], res
     # beyond the map nothing is known: from a border cell on, the paper's straight-line estimate
     field = np.where(border, np.minimum(field, straight / s_default), field)
     step = resolution
-    moves = [(-1, 0, step), (1, 0, step), (0, -1, step), (0, 1, step),
-             (-1, -1, step * SQRT2), (-1, 1, step * SQRT2), (1, -1, step * SQRT2), (1, 1, step * SQRT2)]
+    moves = [
+        (-1, 0, step),
+        (1, 0, step),
+        (0, -1, step),
+        (0, 1, step),
+        (-1, -1, step * SQRT2),
+        (-1, 1, step * SQRT2),
+        (1, -1, step * SQRT2),
+        (1, 1, step * SQRT2),
+    ]
     # cost of the move from each cell to its neighbour: half the length at each cell's speed
     inverse_padded = np.pad(inverse, 1, constant_values=np.inf)
-    edge_costs = [0.5 * length * (inverse + inverse_padded[1 + dr:1 + dr + h, 1 + dc:1 + dc + w])
-                  for dr, dc, length in moves]
+    edge_costs = [
+        0.5 * length * (inverse + inverse_padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]) for dr, dc, length in moves
+    ]
     padded = np.full((h + 2, w + 2), np.inf)
     candidate = np.empty((h, w))
     for _ in range(max_sweeps):
         padded[1:-1, 1:-1] = field
         best = field.copy()
         for (dr, dc, _), cost in zip(moves, edge_costs):
-            np.add(padded[1 + dr:1 + dr + h, 1 + dc:1 + dc + w], cost, out=candidate)
+            np.add(padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w], cost, out=candidate)
             np.minimum(best, candidate, out=best)
         if np.array_equal(best, field):
             break
@@ -63,9 +79,16 @@ def time_to_go_field(best_speed: np.ndarray, origin_xy: tuple[float, float], res
 class TimeToGoLookup:
     """φ(p) on a time-to-go field (torch gather); outside the field: ‖p_goal − p‖ / s_default."""
 
-    def __init__(self, field: np.ndarray, origin_xy: tuple[float, float], resolution: float,
-                 goal_xy: tuple[float, float], s_default: float, dtype: torch.dtype = torch.float32,
-                 device: str | torch.device = "cpu"):
+    def __init__(
+        self,
+        field: np.ndarray,
+        origin_xy: tuple[float, float],
+        resolution: float,
+        goal_xy: tuple[float, float],
+        s_default: float,
+        dtype: torch.dtype = torch.float32,
+        device: str | torch.device = "cpu",
+    ):
         self.rows, self.cols = field.shape
         self.table = torch.as_tensor(field.reshape(-1), dtype=dtype, device=device)
         self.origin_x, self.origin_y = float(origin_xy[0]), float(origin_xy[1])
@@ -91,7 +114,7 @@ def coarsen_best_speed(speed_map: np.ndarray, factor: int) -> tuple[np.ndarray, 
         return best, 1.0
     h, w = best.shape
     h2, w2 = h // factor, w // factor
-    blocks = best[:h2 * factor, :w2 * factor].reshape(h2, factor, w2, factor)
+    blocks = best[: h2 * factor, : w2 * factor].reshape(h2, factor, w2, factor)
     # the harmonic mean keeps time additive: a block's crossing time is the mean of its cells' times
     inverse = (1.0 / np.maximum(blocks, 1e-3)).mean(axis=(1, 3))
     return 1.0 / inverse, float(factor)

@@ -64,17 +64,18 @@ class DiffDriveModel:
         v, omega = self.body_velocity(wheels)
         start = start.reshape(3).to(dtype=v.dtype, device=v.device)
         x0, y0, yaw0 = (float(c) for c in start.tolist())
-        turn = omega.mul_(dt)                                   # Δyaw of each step
-        yaw = torch.cumsum(turn, dim=1).add_(yaw0)              # yaw_{t+1}
-        heading = yaw - turn                                    # yaw_t, the heading during step t
+        turn = omega.mul_(dt)  # Δyaw of each step
+        yaw = torch.cumsum(turn, dim=1).add_(yaw0)  # yaw_{t+1}
+        heading = yaw - turn  # yaw_t, the heading during step t
         step = v * dt
         x = torch.cumsum(step * torch.cos(heading), dim=1).add_(x0)
         y = torch.cumsum(step.mul_(torch.sin(heading)), dim=1).add_(y0)
         return Trajectories(start=start, x=x, y=y, yaw=yaw, v=v, speed=v.abs())
 
 
-def integrate_exact(state: np.ndarray, wheels: tuple[float, float], duration: float,
-                    geometry: VehicleGeometry) -> np.ndarray:
+def integrate_exact(
+    state: np.ndarray, wheels: tuple[float, float], duration: float, geometry: VehicleGeometry
+) -> np.ndarray:
     """Exact constant-twist (arc) integration of one command for `duration` s: a reference simulator step."""
     r, track = geometry.wheel_radius, geometry.track_width
     v = 0.5 * r * (wheels[0] + wheels[1])
@@ -84,5 +85,6 @@ def integrate_exact(state: np.ndarray, wheels: tuple[float, float], duration: fl
         return np.array([x + v * np.cos(yaw) * duration, y + v * np.sin(yaw) * duration, yaw])
     yaw_next = yaw + omega * duration
     radius = v / omega
-    return np.array([x + radius * (np.sin(yaw_next) - np.sin(yaw)),
-                     y - radius * (np.cos(yaw_next) - np.cos(yaw)), yaw_next])
+    return np.array(
+        [x + radius * (np.sin(yaw_next) - np.sin(yaw)), y - radius * (np.cos(yaw_next) - np.cos(yaw)), yaw_next]
+    )

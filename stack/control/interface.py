@@ -24,7 +24,7 @@ class ControlStatus(StrEnum):
     STALE_MAP = "stale_map"
     GOAL_REACHED = "goal_reached"
     NO_PATH = "no_path"
-    RECOVERING = "recovering"    # backing out of a stall (stack/control/recovery.py)
+    RECOVERING = "recovering"  # backing out of a stall (stack/control/recovery.py)
 
 
 @dataclass(frozen=True)
@@ -65,12 +65,10 @@ class StaleGuard:
             return stop(ControlStatus.NO_MAP, "no speed map received yet")
         pose_age = now - pose_stamp
         if pose_age > self.pose_timeout:
-            return stop(ControlStatus.STALE_POSE,
-                        f"pose is {pose_age:.2f} s old (timeout {self.pose_timeout:.2f} s)")
+            return stop(ControlStatus.STALE_POSE, f"pose is {pose_age:.2f} s old (timeout {self.pose_timeout:.2f} s)")
         map_age = now - map_stamp
         if map_age > self.map_timeout:
-            return stop(ControlStatus.STALE_MAP,
-                        f"speed map is {map_age:.2f} s old (timeout {self.map_timeout:.2f} s)")
+            return stop(ControlStatus.STALE_MAP, f"speed map is {map_age:.2f} s old (timeout {self.map_timeout:.2f} s)")
         return None
 
 
@@ -85,8 +83,14 @@ class ControllerBase(ABC):
         self.last_command: Command = stop(ControlStatus.NO_MAP, "not started")
 
     @abstractmethod
-    def set_map(self, speed_map: np.ndarray, origin_xy: tuple[float, float], resolution: float,
-                s_max: float, extra_layers: dict[str, np.ndarray] | None = None) -> None:
+    def set_map(
+        self,
+        speed_map: np.ndarray,
+        origin_xy: tuple[float, float],
+        resolution: float,
+        s_max: float,
+        extra_layers: dict[str, np.ndarray] | None = None,
+    ) -> None:
         """Use a new K×H×W risk-adjusted speed map (m/s; negative = unknown)."""
 
     @abstractmethod
@@ -115,8 +119,13 @@ class ControllerBase(ABC):
             return float("inf")
         return float(np.hypot(self.goal[0] - state[0], self.goal[1] - state[1]))
 
-    def command(self, state: np.ndarray | tuple[float, float, float], now: float | None = None,
-                pose_stamp: float | None = None, map_stamp: float | None = None) -> Command:
+    def command(
+        self,
+        state: np.ndarray | tuple[float, float, float],
+        now: float | None = None,
+        pose_stamp: float | None = None,
+        map_stamp: float | None = None,
+    ) -> Command:
         """Wheel command for state (x, y, yaw); with `now` given, stale or missing inputs stop the vehicle."""
         state = np.asarray(state, dtype=np.float64).reshape(3)
         result = self.guard.check(now, pose_stamp, map_stamp) if now is not None else None
@@ -126,8 +135,7 @@ class ControllerBase(ABC):
             elif self.goal is None:
                 result = stop(ControlStatus.NO_GOAL, "no goal set")
             elif self.distance_to_goal(state) <= self.goal_tolerance:
-                result = stop(ControlStatus.GOAL_REACHED,
-                              f"within {self.goal_tolerance:.2f} m of the goal")
+                result = stop(ControlStatus.GOAL_REACHED, f"within {self.goal_tolerance:.2f} m of the goal")
             else:
                 result = self._plan(state)
         self.last_command = result

@@ -14,10 +14,10 @@ from stack.control.config import MissionConfig
 
 
 class MissionState(StrEnum):
-    IDLE = "idle"            # no goal
-    ACTIVE = "active"        # driving to current_goal
+    IDLE = "idle"  # no goal
+    ACTIVE = "active"  # driving to current_goal
     SUCCEEDED = "succeeded"  # every goal reached
-    FAILED = "failed"        # a goal timed out (and stop_on_failure)
+    FAILED = "failed"  # a goal timed out (and stop_on_failure)
 
 
 class GoalOutcome(StrEnum):
@@ -44,10 +44,10 @@ class MissionStatus:
     state: MissionState
     goal_index: int
     goal: tuple[float, float] | None
-    elapsed: float               # s since the goal became active (the time to goal once reached)
-    distance_travelled: float    # m since the goal became active
-    average_speed: float         # m/s = distance / elapsed
-    distance_to_goal: float      # m (inf without a goal)
+    elapsed: float  # s since the goal became active (the time to goal once reached)
+    distance_travelled: float  # m since the goal became active
+    average_speed: float  # m/s = distance / elapsed
+    distance_to_goal: float  # m (inf without a goal)
     message: str
     results: tuple[GoalResult, ...] = field(default=())
 
@@ -102,8 +102,10 @@ class Mission:
         result = GoalResult(self.index, self.goals[self.index], outcome, self._elapsed, self._distance, speed)
         self.results.append(result)
         verb = "reached" if outcome == GoalOutcome.REACHED else "timed out on"
-        summary = (f"{verb} goal {self.index} after {result.time:.1f} s, {result.distance:.1f} m, "
-                   f"{result.average_speed:.2f} m/s")
+        summary = (
+            f"{verb} goal {self.index} after {result.time:.1f} s, {result.distance:.1f} m, "
+            f"{result.average_speed:.2f} m/s"
+        )
         if outcome == GoalOutcome.TIMED_OUT and self.config.stop_on_failure:
             self.state = MissionState.FAILED
             self._message = summary
@@ -121,11 +123,15 @@ class Mission:
     def status(self, position: tuple[float, float] | None = None) -> MissionStatus:
         """The current status (distance to goal needs a position)."""
         goal = self.goals[self.index] if self.goals else None
-        to_goal = (math.hypot(goal[0] - position[0], goal[1] - position[1])
-                   if goal is not None and position is not None else math.inf)
+        to_goal = (
+            math.hypot(goal[0] - position[0], goal[1] - position[1])
+            if goal is not None and position is not None
+            else math.inf
+        )
         last = self.results[-1] if self.results and self.state != MissionState.ACTIVE else None
         elapsed = last.time if last else self._elapsed
         distance = last.distance if last else self._distance
         speed = distance / elapsed if elapsed > 0 else 0.0
-        return MissionStatus(self.state, self.index, goal, elapsed, distance, speed, to_goal,
-                             self._message, tuple(self.results))
+        return MissionStatus(
+            self.state, self.index, goal, elapsed, distance, speed, to_goal, self._message, tuple(self.results)
+        )

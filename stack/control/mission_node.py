@@ -24,10 +24,14 @@ from stack.msgs.geometry import pose_from_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
-MAX_GOALS = 1000          # a goal request from the network is bounded
+MAX_GOALS = 1000  # a goal request from the network is bounded
 
-_STATE = {MissionState.IDLE: bw.NavStatus.IDLE, MissionState.ACTIVE: bw.NavStatus.ACTIVE,
-          MissionState.SUCCEEDED: bw.NavStatus.SUCCEEDED, MissionState.FAILED: bw.NavStatus.FAILED_TIMEOUT}
+_STATE = {
+    MissionState.IDLE: bw.NavStatus.IDLE,
+    MissionState.ACTIVE: bw.NavStatus.ACTIVE,
+    MissionState.SUCCEEDED: bw.NavStatus.SUCCEEDED,
+    MissionState.FAILED: bw.NavStatus.FAILED_TIMEOUT,
+}
 
 
 class MissionNode(Node):
@@ -105,15 +109,26 @@ class MissionNode(Node):
         text = f"goal refused {[list(g) for g in goals]}: {reason}"
         self.log.warning("%s", text)
         stamp = self.now_ns()
-        self.status_pub.publish(bw.NavStatus(stamp_ns=stamp, state=_STATE[self.mission.state],
-                                             goal_id=self.goal_id * 1000 + self.mission.index, message=text), stamp)
+        self.status_pub.publish(
+            bw.NavStatus(
+                stamp_ns=stamp,
+                state=_STATE[self.mission.state],
+                goal_id=self.goal_id * 1000 + self.mission.index,
+                message=text,
+            ),
+            stamp,
+        )
         return {"ok": False, "error": reason}
 
     def publish_goal(self, stamp_ns: int | None = None) -> None:
         stamp = self.now_ns() if stamp_ns is None else stamp_ns
         goal = self.mission.current_goal
-        msg = bw.Goal(stamp_ns=stamp, frame_id="world" if goal else "none", tolerance=self.p.goal_tolerance,
-                      goal_id=self.goal_id * 1000 + self.mission.index)
+        msg = bw.Goal(
+            stamp_ns=stamp,
+            frame_id="world" if goal else "none",
+            tolerance=self.p.goal_tolerance,
+            goal_id=self.goal_id * 1000 + self.mission.index,
+        )
         if goal is not None:
             msg.x, msg.y = goal
         else:
@@ -126,11 +141,16 @@ class MissionNode(Node):
             return
         index_before = self.mission.index
         status = self.mission.update(stamp * 1e-9, self.position)
-        msg = bw.NavStatus(stamp_ns=stamp, state=_STATE[status.state], goal_id=self.goal_id * 1000 + status.goal_index,
-                           elapsed_s=status.elapsed, distance_travelled_m=status.distance_travelled,
-                           average_speed=status.average_speed,
-                           distance_to_goal_m=status.distance_to_goal if math.isfinite(status.distance_to_goal)
-                           else -1.0, message=status.message)
+        msg = bw.NavStatus(
+            stamp_ns=stamp,
+            state=_STATE[status.state],
+            goal_id=self.goal_id * 1000 + status.goal_index,
+            elapsed_s=status.elapsed,
+            distance_travelled_m=status.distance_travelled,
+            average_speed=status.average_speed,
+            distance_to_goal_m=status.distance_to_goal if math.isfinite(status.distance_to_goal) else -1.0,
+            message=status.message,
+        )
         if status.goal is not None:
             msg.goal_x, msg.goal_y = status.goal
         if status.results and status.state != MissionState.ACTIVE or self.mission.index != index_before:
@@ -147,11 +167,23 @@ class MissionNode(Node):
 
     def finish(self, status) -> None:
         """The mission has ended: keep (and write) the results, and exit if configured to."""
-        results = [{"goal": list(r.goal), "outcome": str(r.outcome), "time_s": r.time, "distance_m": r.distance,
-                    "average_speed": r.average_speed} for r in status.results]
-        self.result = {"state": str(status.state), "message": status.message, "results": results,
-                       "final_position": list(self.position or ()),
-                       "ticks": None if self.tick_base is None else self.tick_now - self.tick_base}
+        results = [
+            {
+                "goal": list(r.goal),
+                "outcome": str(r.outcome),
+                "time_s": r.time,
+                "distance_m": r.distance,
+                "average_speed": r.average_speed,
+            }
+            for r in status.results
+        ]
+        self.result = {
+            "state": str(status.state),
+            "message": status.message,
+            "results": results,
+            "final_position": list(self.position or ()),
+            "ticks": None if self.tick_base is None else self.tick_now - self.tick_base,
+        }
         if self.result_file:
             path = Path(self.result_file)
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -37,8 +37,7 @@ class MppiController(ControllerBase):
     controller.optimal_trajectory()  -> (T+1, 3);  controller.rollouts(n) -> (n, T+1, 2)
     """
 
-    def __init__(self, config: MppiConfig, geometry: VehicleGeometry, seed: int = 0,
-                 stale: StaleConfig | None = None):
+    def __init__(self, config: MppiConfig, geometry: VehicleGeometry, seed: int = 0, stale: StaleConfig | None = None):
         stale = stale or StaleConfig()
         super().__init__(stale.pose_timeout, stale.map_timeout, config.goal_tolerance)
         self.config = config
@@ -46,10 +45,16 @@ class MppiController(ControllerBase):
         self.model = DiffDriveModel(geometry)
         self.device = torch.device(config.device)
         self.dtype = torch.float32 if config.dtype == "float32" else torch.float64
-        self.wheel_max = float(geometry.max_wheel_speed if config.wheel_speed_max is None
-                               else min(config.wheel_speed_max, geometry.max_wheel_speed))
-        self.wheel_min = float(-geometry.max_wheel_speed if config.wheel_speed_min is None
-                               else max(config.wheel_speed_min, -geometry.max_wheel_speed))
+        self.wheel_max = float(
+            geometry.max_wheel_speed
+            if config.wheel_speed_max is None
+            else min(config.wheel_speed_max, geometry.max_wheel_speed)
+        )
+        self.wheel_min = float(
+            -geometry.max_wheel_speed
+            if config.wheel_speed_min is None
+            else max(config.wheel_speed_min, -geometry.max_wheel_speed)
+        )
         if self.wheel_min >= self.wheel_max:
             raise ValueError(f"wheel limits are empty: [{self.wheel_min}, {self.wheel_max}] rad/s")
         self.seed = int(seed)
@@ -66,19 +71,37 @@ class MppiController(ControllerBase):
         self._last_costs: torch.Tensor | None = None
 
     # ---- inputs -------------------------------------------------------------------------------
-    def set_map(self, speed_map: np.ndarray | torch.Tensor, origin_xy: tuple[float, float],
-                resolution: float, s_max: float, extra_layers: dict[str, np.ndarray] | None = None) -> None:
+    def set_map(
+        self,
+        speed_map: np.ndarray | torch.Tensor,
+        origin_xy: tuple[float, float],
+        resolution: float,
+        s_max: float,
+        extra_layers: dict[str, np.ndarray] | None = None,
+    ) -> None:
         """Use a K×H×W (or H×W) risk-adjusted speed map in m/s; negative cells are unknown.
 
         `extra_layers` are further K×H×W layers on the same grid for the critics (e.g. 'stall_hazard')."""
-        self.speed_map = SpeedMapLookup(speed_map, origin_xy, resolution, s_max,
-                                        unknown_speed=self.config.unknown_speed,
-                                        speed_eps=self.config.speed_eps, dtype=self.dtype,
-                                        device=self.device)
+        self.speed_map = SpeedMapLookup(
+            speed_map,
+            origin_xy,
+            resolution,
+            s_max,
+            unknown_speed=self.config.unknown_speed,
+            speed_eps=self.config.speed_eps,
+            dtype=self.dtype,
+            device=self.device,
+        )
         layers = np.asarray(speed_map)
-        self.inputs = PlanningInputs(self.speed_map, layers if layers.ndim == 3 else layers[None],
-                                     (float(origin_xy[0]), float(origin_xy[1])), float(resolution), float(s_max),
-                                     self.goal, dict(extra_layers or {}))
+        self.inputs = PlanningInputs(
+            self.speed_map,
+            layers if layers.ndim == 3 else layers[None],
+            (float(origin_xy[0]), float(origin_xy[1])),
+            float(resolution),
+            float(s_max),
+            self.goal,
+            dict(extra_layers or {}),
+        )
         self.critics.update(self.inputs)
         self.has_map = True
 
@@ -108,8 +131,8 @@ class MppiController(ControllerBase):
         if count < 2:
             return None
         levels = torch.linspace(self.wheel_min, self.wheel_max, count, dtype=self.dtype, device=self.device)
-        pairs = torch.cartesian_prod(levels, levels)                                     # (P², 2)
-        pairs = pairs[pairs.sum(dim=1) > 0]                                              # forward only
+        pairs = torch.cartesian_prod(levels, levels)  # (P², 2)
+        pairs = pairs[pairs.sum(dim=1) > 0]  # forward only
         return pairs[:, None, :].expand(-1, self.config.horizon_steps, -1).contiguous()
 
     def _plan(self, state: np.ndarray) -> Command:
@@ -131,7 +154,7 @@ class MppiController(ControllerBase):
         noise = torch.empty((cfg.num_rollouts, knots, 2), dtype=self.dtype, device=self.device)
         noise.normal_(0.0, cfg.noise_std, generator=self.generator)
         if hold > 1:  # zero-order hold: each draw lasts `hold` steps (same per-step std, coherent exploration)
-            noise = noise.repeat_interleave(hold, dim=1)[:, :cfg.horizon_steps]
+            noise = noise.repeat_interleave(hold, dim=1)[:, : cfg.horizon_steps]
         wheels = noise.add_(self.nominal).clamp_(self.wheel_min, self.wheel_max)
         first = 0
         if cfg.include_nominal_rollout:
@@ -141,12 +164,12 @@ class MppiController(ControllerBase):
             wheels[first] = min(max(0.0, self.wheel_min), self.wheel_max)
             first += 1
         if self.primitives is not None:
-            wheels[first:first + self.primitives.shape[0]] = self.primitives
-        effective_noise = (wheels - self.nominal).reshape(cfg.num_rollouts, -1)       # (K, T·2)
+            wheels[first : first + self.primitives.shape[0]] = self.primitives
+        effective_noise = (wheels - self.nominal).reshape(cfg.num_rollouts, -1)  # (K, T·2)
         traj = self.model.rollout(state, wheels, cfg.dt)
         costs = self.rollout_costs(traj, wheels)
         if cfg.control_cost_weight > 0:
-            gain = cfg.control_cost_weight * cfg.temperature / (cfg.noise_std ** 2)
+            gain = cfg.control_cost_weight * cfg.temperature / (cfg.noise_std**2)
             costs.add_(torch.mv(effective_noise, self.nominal.reshape(-1)), alpha=gain)
         weights = torch.softmax(costs * (-1.0 / cfg.temperature), dim=0)
         update = torch.mv(effective_noise.t(), weights).reshape(cfg.horizon_steps, 2)
@@ -158,13 +181,24 @@ class MppiController(ControllerBase):
         """Cost (N,) of rollouts `traj` driven by `wheels` (N, T, 2) under the configured critics."""
         cfg = self.config
         assert self.speed_map is not None and self.goal is not None
-        max_travel = float(traj.speed.shape[1]) * cfg.dt * self.geometry.wheel_radius * max(
-            abs(self.wheel_min), abs(self.wheel_max))
-        stage_active, terminal_active = goal_activity(traj, self.goal[0], self.goal[1], cfg.goal_tolerance,
-                                                      max_travel)
-        batch = RolloutBatch(traj=traj, wheels=wheels, dt=cfg.dt, goal_x=self.goal[0], goal_y=self.goal[1],
-                             stage_active=stage_active, terminal_active=terminal_active,
-                             speed_map=self.speed_map, s_default=cfg.s_default)
+        max_travel = (
+            float(traj.speed.shape[1])
+            * cfg.dt
+            * self.geometry.wheel_radius
+            * max(abs(self.wheel_min), abs(self.wheel_max))
+        )
+        stage_active, terminal_active = goal_activity(traj, self.goal[0], self.goal[1], cfg.goal_tolerance, max_travel)
+        batch = RolloutBatch(
+            traj=traj,
+            wheels=wheels,
+            dt=cfg.dt,
+            goal_x=self.goal[0],
+            goal_y=self.goal[1],
+            stage_active=stage_active,
+            terminal_active=terminal_active,
+            speed_map=self.speed_map,
+            s_default=cfg.s_default,
+        )
         return self.critics.cost(batch)
 
     def _shift(self) -> None:

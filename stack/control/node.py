@@ -34,7 +34,7 @@ from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
 POSE_TOPICS = ("sim/odom", "estimation/pose")
-TRIAL_PARAMS = ("pose_topic", "recovery.enabled", "mppi.critics")   # a trial's reset may set these
+TRIAL_PARAMS = ("pose_topic", "recovery.enabled", "mppi.critics")  # a trial's reset may set these
 
 
 class ControllerNode(Node):
@@ -52,11 +52,11 @@ class ControllerNode(Node):
         self.state_pub = self.publisher("state")
         self.traj_pub = self.publisher("trajectory")
         self.rollout_pub = self.publisher("rollouts")
-        for topic in POSE_TOPICS:   # both: a trial may switch (reset {pose_topic}); the other one is ignored
+        for topic in POSE_TOPICS:  # both: a trial may switch (reset {pose_topic}); the other one is ignored
             self.subscribe(topic, self._pose_handler(topic))
         self.subscribe("speedmap/speed_map", self.on_map)
         self.subscribe("mission/goal", self.on_goal)
-        self.subscribe("estimation/state", self.on_estimator_state)   # stalls (used with recovery on)
+        self.subscribe("estimation/state", self.on_estimator_state)  # stalls (used with recovery on)
         self.service("reset", self.on_reset)
         if not self.lockstep:
             self.every(1.0 / self.p.rate_hz, self.control_step)
@@ -76,7 +76,7 @@ class ControllerNode(Node):
         unknown = sorted(set(request) - set(TRIAL_PARAMS))
         if unknown:
             return {"ok": False, "error": f"reset takes {list(TRIAL_PARAMS)}, not {unknown}"}
-        self.trial_reset = True    # these planner parameters apply now: the planner is rebuilt below
+        self.trial_reset = True  # these planner parameters apply now: the planner is rebuilt below
         try:
             for name in TRIAL_PARAMS:
                 if name in request and request[name] != self.params.get(name):
@@ -90,9 +90,11 @@ class ControllerNode(Node):
 
     def _pose_handler(self, topic: str) -> Callable[[Any, Received], None]:
         """on_pose for `topic` while it is the configured pose topic; the other pose topic is ignored."""
+
         def handle(msg: Any, info: Received) -> None:
             if topic == self.p.pose_topic:
                 self.on_pose(msg, info)
+
         return handle
 
     def on_pose(self, msg, info: Received) -> None:
@@ -144,9 +146,12 @@ class ControllerNode(Node):
         self.cmd_pub.publish(bw.WheelCommand(stamp_ns=stamp, left=left, right=right), stamp)
         moving = not command.is_stop
         label = str(command.status) if command.status == ControlStatus.RECOVERING or not moving else "driving"
-        self.state_pub.publish(bw.ControllerStatus(stamp_ns=stamp, state=label,
-                                                   reason=command.reason,
-                                                   compute_ms=(time.perf_counter() - t0) * 1e3), stamp)
+        self.state_pub.publish(
+            bw.ControllerStatus(
+                stamp_ns=stamp, state=label, reason=command.reason, compute_ms=(time.perf_counter() - t0) * 1e3
+            ),
+            stamp,
+        )
         if self.p.visual_rate_hz > 0 and stamp - self.last_visual >= 1e9 / self.p.visual_rate_hz:
             self.last_visual = stamp
             self.publish_visuals(stamp)
@@ -157,7 +162,7 @@ class ControllerNode(Node):
             return None
         self.recovery.record(state)
         command = self.recovery.command(state, now)
-        if self.recovery.finished:              # backed out: plan afresh (the old plan led into the stall)
+        if self.recovery.finished:  # backed out: plan afresh (the old plan led into the stall)
             self.recovery.finished = False
             self.controller.reset()
         if command is not None:
@@ -168,12 +173,14 @@ class ControllerNode(Node):
     def publish_visuals(self, stamp: int) -> None:
         traj = self.controller.optimal_trajectory()
         if traj is not None:
-            self.traj_pub.publish(lines_update("mppi_trajectory", "odom", [traj], stamp, (0.1, 0.4, 1.0, 1.0), 0.08),
-                                  stamp)
+            self.traj_pub.publish(
+                lines_update("mppi_trajectory", "odom", [traj], stamp, (0.1, 0.4, 1.0, 1.0), 0.08), stamp
+            )
         rollouts = self.controller.rollouts()
         if rollouts is not None and len(rollouts):
-            self.rollout_pub.publish(lines_update("mppi_rollouts", "odom", list(rollouts), stamp,
-                                                  (1.0, 0.6, 0.1, 0.35), 0.02), stamp)
+            self.rollout_pub.publish(
+                lines_update("mppi_rollouts", "odom", list(rollouts), stamp, (1.0, 0.6, 0.1, 0.35), 0.02), stamp
+            )
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
         self.control_step(stamp_ns)

@@ -25,17 +25,16 @@ class RecoveryConfig:
     """Backing out of a stall (configs/mppi.yaml `recovery`)."""
 
     enabled: bool = False
-    backout_distance: float = 2.5     # m to back along the recorded path
-    backout_speed: float = 1.0        # m/s while backing out
-    timeout_s: float = 6.0            # s; backing out ends after this even if not far enough
-    path_spacing: float = 0.2         # m between recorded path points
-    path_length: float = 15.0         # m of path kept
-    max_curvature: float = 1.0        # 1/m, the reverse pure pursuit's turn limit
-    max_recoveries: int = 5           # per goal; beyond, the controller keeps planning (the mission times out)
+    backout_distance: float = 2.5  # m to back along the recorded path
+    backout_speed: float = 1.0  # m/s while backing out
+    timeout_s: float = 6.0  # s; backing out ends after this even if not far enough
+    path_spacing: float = 0.2  # m between recorded path points
+    path_length: float = 15.0  # m of path kept
+    max_curvature: float = 1.0  # 1/m, the reverse pure pursuit's turn limit
+    max_recoveries: int = 5  # per goal; beyond, the controller keeps planning (the mission times out)
 
     def validate(self) -> None:
-        for name in ("backout_distance", "backout_speed", "timeout_s", "path_spacing", "path_length",
-                     "max_curvature"):
+        for name in ("backout_distance", "backout_speed", "timeout_s", "path_spacing", "path_length", "max_curvature"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0")
         if self.max_recoveries < 0:
@@ -52,15 +51,16 @@ class Recovery:
 
     def reset(self) -> None:
         """Forget the path and any recovery (a new goal or trial)."""
-        self.path: deque[tuple[float, float]] = deque(maxlen=max(2, int(self.config.path_length
-                                                                        / self.config.path_spacing)))
+        self.path: deque[tuple[float, float]] = deque(
+            maxlen=max(2, int(self.config.path_length / self.config.path_spacing))
+        )
         self.stall_count: int | None = None
         self.active = False
         self.started_s = 0.0
         self.start_xy = (0.0, 0.0)
         self.target: tuple[float, float] | None = None
         self.count = 0
-        self.finished = False          # set when a back-out ends; the caller resets its planner and clears it
+        self.finished = False  # set when a back-out ends; the caller resets its planner and clears it
 
     def record(self, pose: tuple[float, float, float]) -> None:
         """Add the current pose to the path (every `path_spacing` m), unless backing out."""
@@ -120,5 +120,9 @@ class Recovery:
         left = (v - omega * self.track_width / 2.0) / self.wheel_radius
         right = (v + omega * self.track_width / 2.0) / self.wheel_radius
         scale = max(1.0, abs(left) / self.max_wheel_speed, abs(right) / self.max_wheel_speed)
-        return Command(left / scale, right / scale, ControlStatus.RECOVERING,
-                       f"stall {self.count}: backing out {backed:.1f}/{cfg.backout_distance:.1f} m")
+        return Command(
+            left / scale,
+            right / scale,
+            ControlStatus.RECOVERING,
+            f"stall {self.count}: backing out {backed:.1f}/{cfg.backout_distance:.1f} m",
+        )

@@ -37,7 +37,7 @@ import numpy as np
 from stack.estimation.config import FilterConfig
 
 GRAVITY = 9.81
-MAX_TILT = 0.35   # rad: the accelerometer's tilt reading is clipped to slopes the robot drives
+MAX_TILT = 0.35  # rad: the accelerometer's tilt reading is clipped to slopes the robot drives
 
 
 class Traction(IntEnum):
@@ -54,10 +54,10 @@ class EstimatorOutput:
     x: float
     y: float
     yaw: float
-    forward_speed: float     # m/s, fused
-    yaw_rate: float          # rad/s
-    wheel_speed: float       # m/s, from the encoders
-    slip: float              # 1 − v / v_wheel (0 at rest or with wheels slower than the body)
+    forward_speed: float  # m/s, fused
+    yaw_rate: float  # rad/s
+    wheel_speed: float  # m/s, from the encoders
+    slip: float  # 1 − v / v_wheel (0 at rest or with wheels slower than the body)
     traction: Traction
     stall_count: int
     stalled_s: float
@@ -71,9 +71,9 @@ def wrap(angle: float) -> float:
 class StateEstimator:
     """Feed `imu(...)` and `wheels(...)` samples in stamp order; read `output()`.
 
-        est = StateEstimator(FilterConfig(), wheel_radius=0.3)
-        est.reset(x, y, yaw, stamp_ns)
-        est.imu(stamp_ns, accel_xyz, gyro_xyz); est.wheels(stamp_ns, [w_fl, w_rl, w_fr, w_rr])
+    est = StateEstimator(FilterConfig(), wheel_radius=0.3)
+    est.reset(x, y, yaw, stamp_ns)
+    est.imu(stamp_ns, accel_xyz, gyro_xyz); est.wheels(stamp_ns, [w_fl, w_rl, w_fr, w_rr])
     """
 
     def __init__(self, config: FilterConfig, wheel_radius: float):
@@ -85,11 +85,11 @@ class StateEstimator:
         self.x, self.y, self.yaw = float(x), float(y), float(yaw)
         self.v = 0.0
         self.bias = 0.0
-        self.cov = np.diag([0.01, self.config.initial_bias_std ** 2])
+        self.cov = np.diag([0.01, self.config.initial_bias_std**2])
         self.roll = self.pitch_up = 0.0
-        self.wheel_accel = 0.0            # m/s², low-passed derivative of the wheel speed
+        self.wheel_accel = 0.0  # m/s², low-passed derivative of the wheel speed
         self.wheel_stamp_s: float | None = None
-        self.shake: deque[tuple[float, float]] = deque()   # (t, |f|) over the stillness window
+        self.shake: deque[tuple[float, float]] = deque()  # (t, |f|) over the stillness window
         self.yaw_rate = 0.0
         self.wheel_v = 0.0
         self.stamp_ns = stamp_ns
@@ -98,7 +98,7 @@ class StateEstimator:
         self.stopped_spinning_since: float | None = None
         self.stall_count = 0
         self.stall_started: float | None = None
-        self.stall_sign = 0.0                # direction the wheels drove when the stall began
+        self.stall_sign = 0.0  # direction the wheels drove when the stall began
         self.stall_xy = (math.nan, math.nan)
         self.now_s = 0.0 if stamp_ns is None else stamp_ns * 1e-9
 
@@ -121,7 +121,7 @@ class StateEstimator:
             pitch_acc = max(-MAX_TILT, min(MAX_TILT, math.asin(max(-1.0, min(1.0, (fx - wheel_accel) / GRAVITY)))))
             gain = dt / (self.config.tilt_time_constant_s + dt)
             self.roll += wx * dt
-            self.pitch_up -= wy * dt       # +ω_y (about the left axis) tips the nose down
+            self.pitch_up -= wy * dt  # +ω_y (about the left axis) tips the nose down
             self.roll += gain * (roll_acc - self.roll)
             self.pitch_up += gain * (pitch_acc - self.pitch_up)
         if dt <= 0:
@@ -130,7 +130,7 @@ class StateEstimator:
             accel_forward = fx - GRAVITY * math.sin(self.pitch_up) - self.bias
             self.v += accel_forward * dt
             f = np.array([[1.0, -dt], [0.0, 1.0]])
-            q = np.diag([(self.config.accel_noise_std * dt) ** 2, self.config.accel_bias_walk_std ** 2 * dt])
+            q = np.diag([(self.config.accel_noise_std * dt) ** 2, self.config.accel_bias_walk_std**2 * dt])
             self.cov = f @ self.cov @ f.T + q
         else:
             self.v = self.wheel_v
@@ -152,7 +152,7 @@ class StateEstimator:
             self._update_stall(now)
             return
         innovation = self.wheel_v - self.v
-        s = self.cov[0, 0] + cfg.wheel_speed_std ** 2
+        s = self.cov[0, 0] + cfg.wheel_speed_std**2
         outlier = abs(innovation) > cfg.slip_gate_sigma * math.sqrt(s) and abs(innovation) > cfg.slip_margin
         # wheels faster than the body (in the direction they turn): slip; the IMU carries the speed on
         still = abs(self.wheel_v) > cfg.still_wheel_speed and self.still()
@@ -161,24 +161,28 @@ class StateEstimator:
             self.slip_since = now
         if not spinning:
             self.slip_since = None
-        stale_slip = (self.slip_since is not None and now - self.slip_since > cfg.max_slip_s
-                      and abs(self.v) >= cfg.stall_speed and not still)
+        stale_slip = (
+            self.slip_since is not None
+            and now - self.slip_since > cfg.max_slip_s
+            and abs(self.v) >= cfg.stall_speed
+            and not still
+        )
         if spinning and not stale_slip:
             # a slipping wheel pushes the body its way, never faster than itself and not backwards
             low, high = sorted((0.0, self.wheel_v))
             self.v = min(high, max(low, self.v))
             if still or (self.traction == Traction.STALL and self.stall_sign * self.wheel_v > 0):
                 # stalled: the body stays where it is until the IMU shows it moving (zero-velocity update)
-                s_zero = self.cov[0, 0] + cfg.stall_speed_std ** 2
+                s_zero = self.cov[0, 0] + cfg.stall_speed_std**2
                 gain = self.cov[:, 0] / s_zero
                 innovation_zero = -self.v
                 self.v += gain[0] * innovation_zero
                 self.bias += gain[1] * innovation_zero
                 self.cov = self.cov - np.outer(gain, self.cov[0, :])
         if not spinning or stale_slip:
-            if stale_slip:                         # a long slip that is no stall: trust the wheels again
-                self.cov[0, 0] += innovation ** 2
-                s = self.cov[0, 0] + cfg.wheel_speed_std ** 2
+            if stale_slip:  # a long slip that is no stall: trust the wheels again
+                self.cov[0, 0] += innovation**2
+                s = self.cov[0, 0] + cfg.wheel_speed_std**2
                 self.slip_since = None
             gain = self.cov[:, 0] / s
             self.v += gain[0] * innovation
@@ -198,18 +202,18 @@ class StateEstimator:
 
     def _integrate_pose(self, dt: float, yaw_rate: float) -> None:
         mid = self.yaw + 0.5 * yaw_rate * dt
-        ground = self.v * math.cos(self.pitch_up)   # along the slope → its horizontal part
+        ground = self.v * math.cos(self.pitch_up)  # along the slope → its horizontal part
         self.x += ground * math.cos(mid) * dt
         self.y += ground * math.sin(mid) * dt
         self.yaw = wrap(self.yaw + yaw_rate * dt)
 
     def _update_stall(self, now: float, spinning: bool | None = None) -> None:
         cfg = self.config
-        if spinning is None:   # wheel odometry alone cannot tell slip from motion
+        if spinning is None:  # wheel odometry alone cannot tell slip from motion
             spinning = False
         stopped_spinning = spinning and abs(self.v) < cfg.stall_speed and abs(self.wheel_v) > cfg.stall_wheel_speed
         if self.traction == Traction.STALL and self.stall_sign * self.wheel_v <= 0:
-            stopped_spinning = False          # the wheels turned the other way: backing out ends the stall
+            stopped_spinning = False  # the wheels turned the other way: backing out ends the stall
         if stopped_spinning:
             if self.stopped_spinning_since is None:
                 self.stopped_spinning_since = now
@@ -243,6 +247,17 @@ class StateEstimator:
 
     def output(self) -> EstimatorOutput:
         stalled_s = 0.0 if self.stall_started is None else self.now_s - self.stall_started
-        return EstimatorOutput(int(self.stamp_ns or 0), self.x, self.y, self.yaw, self.v, self.yaw_rate,
-                               self.wheel_v, self.slip(), self.traction, self.stall_count, stalled_s,
-                               self.stall_xy)
+        return EstimatorOutput(
+            int(self.stamp_ns or 0),
+            self.x,
+            self.y,
+            self.yaw,
+            self.v,
+            self.yaw_rate,
+            self.wheel_v,
+            self.slip(),
+            self.traction,
+            self.stall_count,
+            stalled_s,
+            self.stall_xy,
+        )

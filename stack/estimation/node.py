@@ -23,9 +23,9 @@ from stack.msgs.geometry import pose_from_msg, pose_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
-MAX_WHEEL_SPEED_FACTOR = 3.0   # a wheel reading beyond this × the vehicle's max wheel speed is insane
-MAX_ACCEL = 500.0              # m/s²; beyond: insane
-MAX_RATE = 100.0               # rad/s
+MAX_WHEEL_SPEED_FACTOR = 3.0  # a wheel reading beyond this × the vehicle's max wheel speed is insane
+MAX_ACCEL = 500.0  # m/s²; beyond: insane
+MAX_RATE = 100.0  # rad/s
 
 
 class EstimationNode(Node):
@@ -47,7 +47,7 @@ class EstimationNode(Node):
     def reset_state(self) -> None:
         self.estimator = StateEstimator(self.p.filter, self.geometry.wheel_radius)
         self.started = False
-        self.pending: list[tuple[int, int, tuple]] = []   # (stamp, 0 imu | 1 wheels, data)
+        self.pending: list[tuple[int, int, tuple]] = []  # (stamp, 0 imu | 1 wheels, data)
 
     def on_reset(self, request: dict) -> dict:
         self.reset_state()
@@ -101,16 +101,31 @@ class EstimationNode(Node):
         frame = self.p.node.frame_id
         self.pose_pub.publish(pose_msg(out.x, out.y, out.yaw, frame, stamp), stamp)
         stall_x, stall_y = (float(v) if np.isfinite(v) else 0.0 for v in out.stall_xy)
-        self.state_pub.publish(bw.EstimatorState(
-            stamp_ns=stamp, frame_id=frame, x=out.x, y=out.y, yaw=out.yaw, forward_speed=out.forward_speed,
-            yaw_rate=out.yaw_rate, wheel_speed=out.wheel_speed, slip=out.slip, traction=int(out.traction),
-            stall_count=out.stall_count, stalled_s=out.stalled_s, stall_x=stall_x, stall_y=stall_y), stamp)
+        self.state_pub.publish(
+            bw.EstimatorState(
+                stamp_ns=stamp,
+                frame_id=frame,
+                x=out.x,
+                y=out.y,
+                yaw=out.yaw,
+                forward_speed=out.forward_speed,
+                yaw_rate=out.yaw_rate,
+                wheel_speed=out.wheel_speed,
+                slip=out.slip,
+                traction=int(out.traction),
+                stall_count=out.stall_count,
+                stalled_s=out.stalled_s,
+                stall_x=stall_x,
+                stall_y=stall_y,
+            ),
+            stamp,
+        )
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
         self.publish_estimate(stamp_ns)
 
     def on_param_change(self, name: str, old, new) -> None:
-        self.estimator.config = self.p.filter   # filter parameters apply from the next sample on
+        self.estimator.config = self.p.filter  # filter parameters apply from the next sample on
 
 
 if __name__ == "__main__":

@@ -20,5 +20,6 @@ BENCHMARKS = {
 
 def add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="performance benchmarks")
-    add_module_commands(p, "bench", {name: (f"stack.experiments.bench_{name}", help_)
-                                     for name, help_ in BENCHMARKS.items()}, "bench")
+    add_module_commands(
+        p, "bench", {name: (f"stack.experiments.bench_{name}", help_) for name, help_ in BENCHMARKS.items()}, "bench"
+    )

@@ -40,8 +40,9 @@ def _scans(rng: np.random.Generator, count: int, hits: int, classes: int, max_ra
     for i in range(count):
         bearing = rng.uniform(-math.pi, math.pi, hits)
         distance = rng.uniform(0.5, max_range * 1.05, hits)
-        xyz = np.stack([distance * np.cos(bearing), distance * np.sin(bearing),
-                        rng.uniform(0.0, 1.5, hits)], axis=1).astype(np.float32)
+        xyz = np.stack(
+            [distance * np.cos(bearing), distance * np.sin(bearing), rng.uniform(0.0, 1.5, hits)], axis=1
+        ).astype(np.float32)
         labels = rng.integers(0, classes, hits).astype(np.uint8)
         pose = (0.05 * i, 0.02 * i, 0.01 * i)  # 0.5 m/s at 10 Hz: scrolls every ~8 scans
         yield xyz, labels, pose
@@ -50,14 +51,14 @@ def _scans(rng: np.random.Generator, count: int, hits: int, classes: int, max_ra
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; print a table (or JSON). Returns 0 (figures, not a test)."""
     config = load_mapping_config(args.config)
-    class_names = [DEFAULT_CLASSES[k] if k < len(DEFAULT_CLASSES) else f"class{k}"
-                   for k in range(args.classes)]
+    class_names = [DEFAULT_CLASSES[k] if k < len(DEFAULT_CLASSES) else f"class{k}" for k in range(args.classes)]
     grid = SemanticGrid(config.grid, class_names)
     rng = np.random.default_rng(args.seed)
     timings = {stage: [] for stage in (*STAGES, "total")}
     payload_bytes = 0
-    for i, (xyz, labels, pose) in enumerate(_scans(rng, args.warmup + args.iterations, args.hits,
-                                                   args.classes, config.grid.max_range)):
+    for i, (xyz, labels, pose) in enumerate(
+        _scans(rng, args.warmup + args.iterations, args.hits, args.classes, config.grid.max_range)
+    ):
         t0 = time.perf_counter()
         grid.fuse(xyz, labels, pose, stamp_s=0.1 * i)
         t1 = time.perf_counter()
@@ -65,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
         t2 = time.perf_counter()
         cell_labels = grid.labels()
         t3 = time.perf_counter()
-        msg = semantic_grid_to_msg(cell_labels, probs, grid.class_names, grid.origin, grid.resolution,
-                                   stamp_ns=int(i * 1e8))
+        msg = semantic_grid_to_msg(
+            cell_labels, probs, grid.class_names, grid.origin, grid.resolution, stamp_ns=int(i * 1e8)
+        )
         t4 = time.perf_counter()
         payload = msg.SerializeToString()
         t5 = time.perf_counter()
@@ -77,8 +79,10 @@ def run(args: argparse.Namespace) -> int:
         for stage, dt in zip((*STAGES, "total"), durations, strict=True):
             timings[stage].append(dt * 1e3)
 
-    rows = {stage: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90)),
-                    "max_ms": float(np.max(v))} for stage, v in timings.items()}
+    rows = {
+        stage: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90)), "max_ms": float(np.max(v))}
+        for stage, v in timings.items()
+    }
     height, width = grid.shape
     result = {
         "benchmark": "mapping",
@@ -96,8 +100,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    print(f"bench mapping: {args.hits} hits/scan, grid {result['grid']}, {args.classes} classes, "
-          f"{args.iterations} iterations, Grid payload {payload_bytes} bytes")
+    print(
+        f"bench mapping: {args.hits} hits/scan, grid {result['grid']}, {args.classes} classes, "
+        f"{args.iterations} iterations, Grid payload {payload_bytes} bytes"
+    )
     print(f"{'stage':<14}{'median ms':>11}{'p90 ms':>9}{'max ms':>9}")
     for stage, row in rows.items():
         print(f"{stage:<14}{row['median_ms']:>11.3f}{row['p90_ms']:>9.3f}{row['max_ms']:>9.3f}")

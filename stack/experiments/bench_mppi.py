@@ -32,20 +32,25 @@ from stack.control.dynamics import DiffDriveModel
 from stack.control.mppi import MppiController
 
 INSTALL_HINT = "pip install pytorch_mppi==0.9.1"
-MAP_LAYERS, MAP_CELLS, MAP_RESOLUTION, MAP_S_MAX = 10, 100, 0.4, 5.0   # the paper's 10-layer 100×100 map
+MAP_LAYERS, MAP_CELLS, MAP_RESOLUTION, MAP_S_MAX = 10, 100, 0.4, 5.0  # the paper's 10-layer 100×100 map
 START = (5.0, 5.0, 0.3)
-GOAL = (20.0, 14.0)   # 17.5 m away: within the 5 s reach, so the goal latch is exercised
+GOAL = (20.0, 14.0)  # 17.5 m away: within the 5 s reach, so the goal latch is exercised
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `bushwhack bench mppi`."""
-    parser.add_argument("--sizes", default="500x100,2000x56",
-                        help="comma-separated ROLLOUTSxSTEPS problem sizes (default: paper, Nav2)")
+    parser.add_argument(
+        "--sizes", default="500x100,2000x56", help="comma-separated ROLLOUTSxSTEPS problem sizes (default: paper, Nav2)"
+    )
     parser.add_argument("--repeats", type=int, default=30, help="timed iterations per size and solver")
     parser.add_argument("--warmup", type=int, default=3, help="untimed iterations first")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch intra-op threads (0 = leave as is); 1 suits these sizes and leaves the "
-                             "other core to the rest of the stack")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads (0 = leave as is); 1 suits these sizes and leaves the "
+        "other core to the rest of the stack",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--config", default="mppi.yaml", help="controller config (its mppi section)")
     parser.add_argument("--no-reference", action="store_true", help="time ours only, skip pytorch_mppi")
@@ -57,26 +62,29 @@ def benchmark_map(seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     commanded = (np.arange(MAP_LAYERS) + 0.5) / MAP_LAYERS * MAP_S_MAX
     patches = rng.random((MAP_CELLS // 10, MAP_CELLS // 10)).repeat(10, 0).repeat(10, 1)
-    factor = np.where(patches < 0.6, 0.8, 0.35)                                  # dirt vs vegetation
+    factor = np.where(patches < 0.6, 0.8, 0.35)  # dirt vs vegetation
     speed_map = (commanded[:, None, None] * factor[None]).astype(np.float32)
     speed_map[:, rng.random((MAP_CELLS, MAP_CELLS)) < 0.02] = 0.0
     speed_map[:, rng.random((MAP_CELLS, MAP_CELLS)) < 0.02] = -1.0
     return speed_map
 
 
-def reference_problem(config: MppiConfig, geometry: VehicleGeometry, lookup: SpeedMapLookup,
-                      goal: tuple[float, float]) -> tuple[Callable, Callable, Callable]:
+def reference_problem(
+    config: MppiConfig, geometry: VehicleGeometry, lookup: SpeedMapLookup, goal: tuple[float, float]
+) -> tuple[Callable, Callable, Callable]:
     """pytorch_mppi callbacks for the same problem; state (x, y, yaw, done) with done = done(x_{0:t})."""
     model = DiffDriveModel(geometry)
-    dt, tolerance_sq = config.dt, config.goal_tolerance ** 2
+    dt, tolerance_sq = config.dt, config.goal_tolerance**2
     gx, gy = goal
 
     def dynamics(state: torch.Tensor, wheels: torch.Tensor) -> torch.Tensor:
         x, y, yaw, done = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
         v, omega = model.body_velocity(wheels)
         near = ((x - gx) ** 2 + (y - gy) ** 2 <= tolerance_sq).to(state.dtype)
-        return torch.stack([x + v * torch.cos(yaw) * dt, y + v * torch.sin(yaw) * dt, yaw + omega * dt,
-                            torch.maximum(done, near)], dim=1)
+        return torch.stack(
+            [x + v * torch.cos(yaw) * dt, y + v * torch.sin(yaw) * dt, yaw + omega * dt, torch.maximum(done, near)],
+            dim=1,
+        )
 
     def running_cost(next_state: torch.Tensor, wheels: torch.Tensor) -> torch.Tensor:
         v, _ = model.body_velocity(wheels)
@@ -111,9 +119,16 @@ def run_size(rollouts: int, steps: int, args: argparse.Namespace, reference: Any
     """Time ours (identical problem, and the shipped sampling extras) and pytorch_mppi at one size."""
     geometry = load_vehicle_geometry()
     shipped = replace(load_controller_config(args.config).mppi, num_rollouts=rollouts, horizon_steps=steps)
-    same = replace(shipped, noise_hold_steps=1, primitive_grid=0, include_nominal_rollout=False,
-                   include_stop_rollout=False, control_cost_weight=1.0,
-                   critics={"stage_time": 1.0, "time_to_go": 1.0}, iterations_per_step=1)
+    same = replace(
+        shipped,
+        noise_hold_steps=1,
+        primitive_grid=0,
+        include_nominal_rollout=False,
+        include_stop_rollout=False,
+        control_cost_weight=1.0,
+        critics={"stage_time": 1.0, "time_to_go": 1.0},
+        iterations_per_step=1,
+    )
     speed_map = benchmark_map(args.seed)
     state = np.array(START)
     result: dict[str, Any] = {"rollouts": rollouts, "steps": steps}
@@ -126,24 +141,38 @@ def run_size(rollouts: int, steps: int, args: argparse.Namespace, reference: Any
 
     controller = ours(same)
     extras = ours(shipped)
-    solvers: dict[str, Callable[[], Any]] = {"ours": lambda: controller.command(state),
-                                             "ours_shipped_config": lambda: extras.command(state)}
+    solvers: dict[str, Callable[[], Any]] = {
+        "ours": lambda: controller.command(state),
+        "ours_shipped_config": lambda: extras.command(state),
+    }
     if reference is not None:
         assert controller.speed_map is not None
         dynamics, running_cost, terminal_cost = reference_problem(same, geometry, controller.speed_map, GOAL)
-        sigma = torch.eye(2, dtype=controller.dtype) * same.noise_std ** 2
+        sigma = torch.eye(2, dtype=controller.dtype) * same.noise_std**2
         torch.manual_seed(args.seed)
-        limits = {name: torch.full((2,), value, dtype=controller.dtype)
-                  for name, value in (("u_min", controller.wheel_min), ("u_max", controller.wheel_max))}
-        solver = reference.MPPI(dynamics, running_cost, nx=4, noise_sigma=sigma, num_samples=rollouts,
-                                horizon=steps, device="cpu", terminal_state_cost=terminal_cost,
-                                lambda_=same.temperature, U_init=torch.zeros((steps, 2), dtype=controller.dtype),
-                                **limits)
+        limits = {
+            name: torch.full((2,), value, dtype=controller.dtype)
+            for name, value in (("u_min", controller.wheel_min), ("u_max", controller.wheel_max))
+        }
+        solver = reference.MPPI(
+            dynamics,
+            running_cost,
+            nx=4,
+            noise_sigma=sigma,
+            num_samples=rollouts,
+            horizon=steps,
+            device="cpu",
+            terminal_state_cost=terminal_cost,
+            lambda_=same.temperature,
+            U_init=torch.zeros((steps, 2), dtype=controller.dtype),
+            **limits,
+        )
         reference_state = torch.tensor([*START, 0.0], dtype=controller.dtype)
         # Same problem check: both cost functions on the same sampled controls.
         generator = torch.Generator().manual_seed(1)
-        wheels = (torch.randn((rollouts, steps, 2), generator=generator, dtype=controller.dtype)
-                  * same.noise_std + 6.0).clamp(controller.wheel_min, controller.wheel_max)
+        wheels = (
+            torch.randn((rollouts, steps, 2), generator=generator, dtype=controller.dtype) * same.noise_std + 6.0
+        ).clamp(controller.wheel_min, controller.wheel_max)
         start = torch.tensor(START, dtype=controller.dtype)
         ours_cost = controller.rollout_costs(controller.model.rollout(start, wheels, same.dt), wheels)
         solver.state = reference_state
@@ -186,23 +215,35 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             note = f"pytorch_mppi not installed: timing ours only (to compare: {INSTALL_HINT})"
     results = [run_size(rollouts, steps, args, reference) for rollouts, steps in sizes]
-    meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "repeats": args.repeats,
-            "reference": getattr(reference, "__version__", "0.9.1" if reference else None), "note": note}
+    meta = {
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "repeats": args.repeats,
+        "reference": getattr(reference, "__version__", "0.9.1" if reference else None),
+        "note": note,
+    }
     if args.json:
         print(json.dumps({"meta": meta, "results": results}, indent=2))
         return 0
     print(f"MPPI iteration, median of {args.repeats} (torch {meta['torch']}, {meta['threads']} threads)")
-    header = f"{'rollouts x steps':>17} {'ours ms':>9} {'pytorch_mppi ms':>16} {'speedup':>8} " \
-             f"{'cost rel diff':>14} {'ours shipped cfg ms':>20}"
+    header = (
+        f"{'rollouts x steps':>17} {'ours ms':>9} {'pytorch_mppi ms':>16} {'speedup':>8} "
+        f"{'cost rel diff':>14} {'ours shipped cfg ms':>20}"
+    )
     print(header)
     for r in results:
-        ref = f"{r['pytorch_mppi_ms']:16.2f} {r['speedup']:7.1f}x {r['cost_max_rel_diff']:14.1e}" \
-            if "pytorch_mppi_ms" in r else f"{'-':>16} {'-':>8} {'-':>14}"
+        ref = (
+            f"{r['pytorch_mppi_ms']:16.2f} {r['speedup']:7.1f}x {r['cost_max_rel_diff']:14.1e}"
+            if "pytorch_mppi_ms" in r
+            else f"{'-':>16} {'-':>8} {'-':>14}"
+        )
         print(f"{r['rollouts']:>8} x {r['steps']:<6} {r['ours_ms']:9.2f} {ref} {r['ours_shipped_config_ms']:20.2f}")
     if note:
         print(note)
-    print("ours: identical problem (white noise, paper cost, Williams control term); "
-          "shipped cfg: configs/mppi.yaml sampling (held noise, primitives)")
+    print(
+        "ours: identical problem (white noise, paper cost, Williams control term); "
+        "shipped cfg: configs/mppi.yaml sampling (held noise, primitives)"
+    )
     return 0
 
 

@@ -48,11 +48,30 @@ def run(args: argparse.Namespace) -> int:
         rec_cmd += ["--set", s]
     recorder = subprocess.Popen(rec_cmd, env=env, stderr=subprocess.PIPE, text=True)
     try:
-        gen = subprocess.Popen([sys.executable, "-m", "stack.experiments.loadgen", "--robot", robot,
-                                "--duration", str(args.duration), "--small-rate", str(args.small_rate),
-                                "--grid-rate", str(args.grid_rate), "--grid-kb", str(args.grid_kb),
-                                "--wait-for", "recorder", "--delay", "1.0"],
-                               env=env, stdout=subprocess.PIPE, text=True)
+        gen = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "stack.experiments.loadgen",
+                "--robot",
+                robot,
+                "--duration",
+                str(args.duration),
+                "--small-rate",
+                str(args.small_rate),
+                "--grid-rate",
+                str(args.grid_rate),
+                "--grid-kb",
+                str(args.grid_kb),
+                "--wait-for",
+                "recorder",
+                "--delay",
+                "1.0",
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         cpu0, t0 = _cpu_seconds(recorder.pid), time.monotonic()
         stdout, _ = gen.communicate(timeout=args.duration + 60)
         cpu1, t1 = _cpu_seconds(recorder.pid), time.monotonic()
@@ -74,30 +93,51 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     for key, n in sent.items():
         t = by_key.get(key, {"count": 0, "lost": 0, "bytes": 0})
-        rows.append({"key": key, "sent": n, "recorded": t["count"], "lost_by_seq": t["lost"],
-                     "missing": n - t["count"], "mb": t["bytes"] / 1e6})
+        rows.append(
+            {
+                "key": key,
+                "sent": n,
+                "recorded": t["count"],
+                "lost_by_seq": t["lost"],
+                "missing": n - t["count"],
+                "mb": t["bytes"] / 1e6,
+            }
+        )
     window = t1 - t0
     msgs = sum(r["recorded"] for r in rows)
     result = {
-        "duration_s": args.duration, "load_window_s": window, "messages": msgs,
-        "msgs_per_s": msgs / args.duration, "mb_per_s": sum(r["mb"] for r in rows) / args.duration,
-        "file_mb": info["size_bytes"] / 1e6, "recorder_cpu_s": cpu1 - cpu0,
-        "recorder_cpu_share": (cpu1 - cpu0) / window, "cpus": os.cpu_count(),
-        "lost": sum(r["lost_by_seq"] for r in rows), "missing": sum(r["missing"] for r in rows), "topics": rows,
+        "duration_s": args.duration,
+        "load_window_s": window,
+        "messages": msgs,
+        "msgs_per_s": msgs / args.duration,
+        "mb_per_s": sum(r["mb"] for r in rows) / args.duration,
+        "file_mb": info["size_bytes"] / 1e6,
+        "recorder_cpu_s": cpu1 - cpu0,
+        "recorder_cpu_share": (cpu1 - cpu0) / window,
+        "cpus": os.cpu_count(),
+        "lost": sum(r["lost_by_seq"] for r in rows),
+        "missing": sum(r["missing"] for r in rows),
+        "topics": rows,
     }
     if tmp is not None:
         tmp.cleanup()
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(f"recorder under load: {args.duration:.0f} s, {args.small_rate:.0f} msg/s small + "
-              f"{args.grid_rate:.0f} Hz × {args.grid_kb:.0f} KB grids")
+        print(
+            f"recorder under load: {args.duration:.0f} s, {args.small_rate:.0f} msg/s small + "
+            f"{args.grid_rate:.0f} Hz × {args.grid_kb:.0f} KB grids"
+        )
         print(f"{'key':<36} {'sent':>8} {'recorded':>9} {'lost(seq)':>9} {'MB':>8}")
         for r in rows:
             print(f"{r['key']:<36} {r['sent']:>8} {r['recorded']:>9} {r['lost_by_seq']:>9} {r['mb']:>8.1f}")
-        print(f"throughput: {result['msgs_per_s']:.0f} msg/s, {result['mb_per_s']:.1f} MB/s "
-              f"(file {result['file_mb']:.1f} MB zstd)")
-        print(f"recorder CPU: {result['recorder_cpu_s']:.1f} s over {window:.1f} s = "
-              f"{100 * result['recorder_cpu_share']:.0f}% of one core ({result['cpus']} cores)")
+        print(
+            f"throughput: {result['msgs_per_s']:.0f} msg/s, {result['mb_per_s']:.1f} MB/s "
+            f"(file {result['file_mb']:.1f} MB zstd)"
+        )
+        print(
+            f"recorder CPU: {result['recorder_cpu_s']:.1f} s over {window:.1f} s = "
+            f"{100 * result['recorder_cpu_share']:.0f}% of one core ({result['cpus']} cores)"
+        )
         print(f"lost: {result['lost']} by sequence numbers, {result['missing']} missing vs sent")
     return 0 if result["lost"] == 0 and result["missing"] == 0 else 1

@@ -31,13 +31,34 @@ def _free_port() -> int:
 def _run_pair(mode: str, count: int, size: int, interval: float, robot: str) -> dict:
     env = {**os.environ, "BW_ZENOH_HUB": f"tcp/127.0.0.1:{_free_port()}"}
     peer = [sys.executable, "-m", "stack.runtime.bench_peer"]
-    recv = subprocess.Popen([*peer, "recv", "--mode", mode, "--robot", robot, "--count", str(count),
-                             "--timeout", "60"], stdout=subprocess.PIPE, text=True, env=env)
+    recv = subprocess.Popen(
+        [*peer, "recv", "--mode", mode, "--robot", robot, "--count", str(count), "--timeout", "60"],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     assert recv.stdout is not None
     if recv.stdout.readline().strip() != "ready":
         raise RuntimeError("bench receiver did not start")
-    sender = subprocess.run([*peer, "send", "--mode", mode, "--robot", robot, "--count", str(count), "--size",
-                             str(size), "--interval", str(interval)], env=env, capture_output=True, text=True)
+    sender = subprocess.run(
+        [
+            *peer,
+            "send",
+            "--mode",
+            mode,
+            "--robot",
+            robot,
+            "--count",
+            str(count),
+            "--size",
+            str(size),
+            "--interval",
+            str(interval),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     if sender.returncode != 0:
         raise RuntimeError(f"bench sender failed: {sender.stderr[-500:]}")
     out, _ = recv.communicate(timeout=90)
@@ -57,8 +78,12 @@ def run(args: argparse.Namespace) -> int:
         per_mode: dict[str, list[dict]] = {"raw": [], "node": []}
         for r in range(args.rounds):
             for mode in ("raw", "node") if r % 2 == 0 else ("node", "raw"):
-                print(f"\rbench runtime: {label} latency, {mode}, round {r + 1}/{args.rounds}   ", end="",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"\rbench runtime: {label} latency, {mode}, round {r + 1}/{args.rounds}   ",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 per_mode[mode].append(_run_pair(mode, count, size, interval, f"bench{os.getpid()}"))
         table[label] = {mode: _lat(res) for mode, res in per_mode.items()}
         table[label]["ratio_p50"] = table[label]["node"]["p50_us"] / table[label]["raw"]["p50_us"]
@@ -69,18 +94,30 @@ def run(args: argparse.Namespace) -> int:
         rate[mode] = res["rate_hz"]
         rate[f"{mode}_received"] = res["received"]
     print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
-    result = {"latency": table, "max_rate_64B": rate, "rounds": args.rounds,
-              "messages": {"64 B": args.count, "400 KB": args.large_count, "rate": args.rate_count}}
+    result = {
+        "latency": table,
+        "max_rate_64B": rate,
+        "rounds": args.rounds,
+        "messages": {"64 B": args.count, "400 KB": args.large_count, "rate": args.rate_count},
+    }
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    print("one-way publish -> handler latency (separate processes, loopback), medians over "
-          f"{args.rounds} alternating rounds")
-    print(f"{'size':<8} {'raw p50 us':>11} {'raw p99 us':>11} {'node p50 us':>12} {'node p99 us':>12} "
-          f"{'node/raw p50':>13}")
+    print(
+        "one-way publish -> handler latency (separate processes, loopback), medians over "
+        f"{args.rounds} alternating rounds"
+    )
+    print(
+        f"{'size':<8} {'raw p50 us':>11} {'raw p99 us':>11} {'node p50 us':>12} {'node p99 us':>12} "
+        f"{'node/raw p50':>13}"
+    )
     for label, row in table.items():
-        print(f"{label:<8} {row['raw']['p50_us']:>11.1f} {row['raw']['p99_us']:>11.1f} {row['node']['p50_us']:>12.1f} "
-              f"{row['node']['p99_us']:>12.1f} {row['ratio_p50']:>13.2f}")
-    print(f"max rate, 64 B, {args.rate_count} msgs: raw {rate['raw']:.0f} msg/s "
-          f"(received {rate['raw_received']}), node {rate['node']:.0f} msg/s (received {rate['node_received']})")
+        print(
+            f"{label:<8} {row['raw']['p50_us']:>11.1f} {row['raw']['p99_us']:>11.1f} {row['node']['p50_us']:>12.1f} "
+            f"{row['node']['p99_us']:>12.1f} {row['ratio_p50']:>13.2f}"
+        )
+    print(
+        f"max rate, 64 B, {args.rate_count} msgs: raw {rate['raw']:.0f} msg/s "
+        f"(received {rate['raw_received']}), node {rate['node']:.0f} msg/s (received {rate['node_received']})"
+    )
     return 0

@@ -23,7 +23,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2))
         return 0
     for r in results:
-        print(f"{r['perception']:>6}: {r['realtime_factor']:6.1f}x real time  (physics {r['physics_hz']:.0f} Hz, "
-              f"{r['bushes']} bushes, {r['rigid_bushes']} rigid, {r['scans']} scans, "
-              f"~{r['points_per_scan']} points/scan)")
+        print(
+            f"{r['perception']:>6}: {r['realtime_factor']:6.1f}x real time  (physics {r['physics_hz']:.0f} Hz, "
+            f"{r['bushes']} bushes, {r['rigid_bushes']} rigid, {r['scans']} scans, "
+            f"~{r['points_per_scan']} points/scan)"
+        )
     return 0

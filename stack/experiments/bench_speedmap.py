@@ -57,8 +57,12 @@ def _time(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> list[float]:
 
 
 def _stats(samples: list[float]) -> dict[str, float]:
-    return {"median_ms": float(np.median(samples)), "p90_ms": float(np.percentile(samples, 90)),
-            "min_ms": float(np.min(samples)), "runs": len(samples)}
+    return {
+        "median_ms": float(np.median(samples)),
+        "p90_ms": float(np.percentile(samples, 90)),
+        "min_ms": float(np.min(samples)),
+        "runs": len(samples),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         model = SpeedModel(names, num_bins=args.bins, seed=args.seed)
     c, n = model.num_classes, args.size
     builder = SpeedMapBuilder(model, args.alpha, args.beta, num_layers=args.layers)
-    labels = rng.integers(-1, c, (n, n))                      # a few unknown cells too
+    labels = rng.integers(-1, c, (n, n))  # a few unknown cells too
     probs = rng.dirichlet(np.full(c, 0.5), (n, n)).astype(np.float32).transpose(2, 0, 1).copy()
     unknown = rng.random((n, n)) < 0.05
 
@@ -93,33 +97,45 @@ def run(args: argparse.Namespace) -> int:
         "labels_naive": _stats(_time(lambda: builder.naive_from_labels(labels), args.naive_repeats)),
     }
     builder.set_risk(args.alpha, args.beta)
-    rows.update({
-        "probs_mixture": _stats(_time(lambda: builder.build_from_probs(probs, unknown), args.repeats)),
-        "probs_naive_mixture": _stats(_time(lambda: builder.naive_mixture_from_probs(probs, unknown),
-                                            args.naive_repeats)),
-        "probs_naive_input": _stats(_time(lambda: builder.naive_from_probs(probs, unknown),
-                                          args.naive_repeats)),
-    })
+    rows.update(
+        {
+            "probs_mixture": _stats(_time(lambda: builder.build_from_probs(probs, unknown), args.repeats)),
+            "probs_naive_mixture": _stats(
+                _time(lambda: builder.naive_mixture_from_probs(probs, unknown), args.naive_repeats)
+            ),
+            "probs_naive_input": _stats(_time(lambda: builder.naive_from_probs(probs, unknown), args.naive_repeats)),
+        }
+    )
     for name, target in TARGET_MS.items():
         rows[name]["target_ms"] = target
         rows[name]["within_target"] = rows[name]["median_ms"] <= target
     rows["labels_cached"]["max_abs_diff_vs_naive"] = float(np.abs(fast_labels - naive_labels).max())
     rows["probs_mixture"]["max_abs_diff_vs_naive"] = float(np.abs(fast_probs - naive_mixture).max())
-    rows["labels_cached"]["speedup_vs_naive"] = rows["labels_naive"]["median_ms"] / rows["labels_cached"][
-        "median_ms"]
-    rows["probs_mixture"]["speedup_vs_naive"] = rows["probs_naive_mixture"]["median_ms"] / rows[
-        "probs_mixture"]["median_ms"]
+    rows["labels_cached"]["speedup_vs_naive"] = rows["labels_naive"]["median_ms"] / rows["labels_cached"]["median_ms"]
+    rows["probs_mixture"]["speedup_vs_naive"] = (
+        rows["probs_naive_mixture"]["median_ms"] / rows["probs_mixture"]["median_ms"]
+    )
     report = {
-        "map": {"layers": args.layers, "height": n, "width": n, "bins": model.num_bins, "classes": c,
-                "alpha": args.alpha, "beta": args.beta, "model": args.model or "untrained (seeded)"},
+        "map": {
+            "layers": args.layers,
+            "height": n,
+            "width": n,
+            "bins": model.num_bins,
+            "classes": c,
+            "alpha": args.alpha,
+            "beta": args.beta,
+            "model": args.model or "untrained (seeded)",
+        },
         "torch_threads": torch.get_num_threads(),
         "results": rows,
     }
     if getattr(args, "json", False):
         print(json.dumps(report, indent=2))
         return 0
-    print(f"speed map {args.layers}×{n}×{n}, {model.num_bins} bins, {c} classes, α={args.alpha} β={args.beta}"
-          f" (torch threads {report['torch_threads']})")
+    print(
+        f"speed map {args.layers}×{n}×{n}, {model.num_bins} bins, {c} classes, α={args.alpha} β={args.beta}"
+        f" (torch threads {report['torch_threads']})"
+    )
     print(f"{'path':<22}{'median ms':>11}{'p90 ms':>9}{'target':>9}{'vs naive':>10}{'max |Δ|':>10}")
     for name, row in rows.items():
         target = f"≤{row['target_ms']:g}" if "target_ms" in row else ""

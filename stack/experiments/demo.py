@@ -24,8 +24,12 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="logs/demo", help="output folder (default logs/demo)")
     p.add_argument("--world", default="worlds/default.yaml")
     p.add_argument("--collect-s", type=float, default=180.0, help="sim seconds of data collection (default 180)")
-    p.add_argument("--routes", nargs="*", default=["sw_block", "corridor"],
-                   help="test-area routes of the world config to drive (default: sw_block corridor)")
+    p.add_argument(
+        "--routes",
+        nargs="*",
+        default=["sw_block", "corridor"],
+        help="test-area routes of the world config to drive (default: sw_block corridor)",
+    )
     p.add_argument("--beta", type=float, default=0.6)
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
@@ -58,32 +62,63 @@ def run_demo(args: argparse.Namespace) -> int:
     collect_log = out / "collect.mcap"
     _say(f"[1/4] collect: {args.collect_s:.0f} s of sim time with the data-collection driver (training area)")
     t0 = time.monotonic()
-    run = LaunchRun("collect.yaml", [f"sim.duration_s={args.collect_s}", f"sim.seed={args.seed}",
-                                     f"sim.world={args.world}", f"recorder.output={collect_log}"],
-                    f"demo{args.seed}c", str(out), echo).start()
+    run = LaunchRun(
+        "collect.yaml",
+        [
+            f"sim.duration_s={args.collect_s}",
+            f"sim.seed={args.seed}",
+            f"sim.world={args.world}",
+            f"recorder.output={collect_log}",
+        ],
+        f"demo{args.seed}c",
+        str(out),
+        echo,
+    ).start()
     finished = run.wait_until(lambda: run.saw("sim: finished"), 120 + args.collect_s)
     run.stop()
     if not finished or not collect_log.exists():
         _say("bushwhack demo: data collection did not finish:\n" + "\n".join(run.lines[-20:]))
         return 1
-    report["collect"] = {"log": str(collect_log), "wall_s": round(time.monotonic() - t0, 1),
-                         "layout": _write_layout(collect_log)}
+    report["collect"] = {
+        "log": str(collect_log),
+        "wall_s": round(time.monotonic() - t0, 1),
+        "layout": _write_layout(collect_log),
+    }
     _say(f"      wrote {collect_log} in {report['collect']['wall_s']} s")
 
     # 2. train
     model = out / "model.pt"
     _say("[2/4] train: the speed-distribution model from the log")
     t0 = time.monotonic()
-    train = subprocess.run([sys.executable, "-m", "stack.cli", "train", str(collect_log), "-o", str(model),
-                            "--seed", str(args.seed), "--epochs", str(args.epochs), "--json"],
-                           capture_output=True, text=True)
+    train = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "train",
+            str(collect_log),
+            "-o",
+            str(model),
+            "--seed",
+            str(args.seed),
+            "--epochs",
+            str(args.epochs),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+    )
     if train.returncode != 0:
         _say(f"bushwhack demo: training failed:\n{train.stderr[-2000:]}")
         return 1
     report["train"] = {**json.loads(train.stdout), "wall_s": round(time.monotonic() - t0, 1)}
     figure = out / "learned_map.png"
-    subprocess.run([sys.executable, "-m", "stack.cli", "model", "show", str(model), "--figure", str(figure)],
-                   capture_output=True, text=True, check=False)
+    subprocess.run(
+        [sys.executable, "-m", "stack.cli", "model", "show", str(model), "--figure", str(figure)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     report["learned_map_figure"] = str(figure)
     _say(f"      wrote {model} and {figure}")
 
@@ -91,19 +126,36 @@ def run_demo(args: argparse.Namespace) -> int:
     report["runs"] = []
     for i, name in enumerate(args.routes):
         route = routes[name]
-        _say(f"[3/4] navigate: route {name} {list(route.start[:2])} → {list(route.goal)}, β = {args.beta}, "
-             f"full stack in lockstep")
+        _say(
+            f"[3/4] navigate: route {name} {list(route.start[:2])} → {list(route.goal)}, β = {args.beta}, "
+            f"full stack in lockstep"
+        )
         log = out / f"nav_{name}.mcap"
-        result = run_navigation(model=model.resolve(), start=list(route.start), goal=list(route.goal), beta=args.beta,
-                                alpha=args.alpha, seed=args.seed + i, robot=f"demo{args.seed}n{i}",
-                                result_file=out / f"nav_{name}.json", world=args.world, record=log,
-                                timeout_s=args.timeout, echo=echo, log_dir=str(out))
+        result = run_navigation(
+            model=model.resolve(),
+            start=list(route.start),
+            goal=list(route.goal),
+            beta=args.beta,
+            alpha=args.alpha,
+            seed=args.seed + i,
+            robot=f"demo{args.seed}n{i}",
+            result_file=out / f"nav_{name}.json",
+            world=args.world,
+            record=log,
+            timeout_s=args.timeout,
+            echo=echo,
+            log_dir=str(out),
+        )
         entry = {"route": name, "log": str(log), **_summary(result)}
         if log.exists():
             entry["layout"] = _write_layout(log)
             plot = out / f"nav_{name}.png"
-            subprocess.run([sys.executable, "-m", "stack.cli", "log", "plot", str(log), "-o", str(plot)],
-                           capture_output=True, text=True, check=False)
+            subprocess.run(
+                [sys.executable, "-m", "stack.cli", "log", "plot", str(log), "-o", str(plot)],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
             entry["plot"] = str(plot)
         report["runs"].append(entry)
         _say(f"      {entry['outcome']}: {entry.get('message', entry.get('error', ''))}")
@@ -122,6 +174,7 @@ def run_demo(args: argparse.Namespace) -> int:
 def _write_layout(log: Path) -> str | None:
     """The Foxglove layout fitted to the log's namespace (demo{seed}c, demo{seed}n{i}), beside it."""
     from stack.foxglove.layout import write_layout_beside
+
     path = write_layout_beside(log)
     if path is None:
         _say(f"      no Foxglove layout for {log} (no Bushwhack topics in it?)")
@@ -132,24 +185,35 @@ def _summary(result: dict) -> dict:
     if not result.get("ok"):
         return {"ok": False, "outcome": "error", "error": result.get("error", "")}
     goal = result["results"][-1] if result.get("results") else {}
-    return {"ok": True, "outcome": "success" if result["state"] == "succeeded" else "failure",
-            "message": result["message"], "time_s": round(goal.get("time_s", 0.0), 2),
-            "distance_m": round(goal.get("distance_m", 0.0), 1),
-            "average_speed": round(goal.get("average_speed", 0.0), 2),
-            "wall_s": round(result["wall_s"], 1)}
+    return {
+        "ok": True,
+        "outcome": "success" if result["state"] == "succeeded" else "failure",
+        "message": result["message"],
+        "time_s": round(goal.get("time_s", 0.0), 2),
+        "distance_m": round(goal.get("distance_m", 0.0), 1),
+        "average_speed": round(goal.get("average_speed", 0.0), 2),
+        "wall_s": round(result["wall_s"], 1),
+    }
 
 
 def _markdown(report: dict) -> str:
     t = report["train"]
-    lines = ["# Bushwhack demo report", "",
-             f"- world {report['world']}, β = {report['beta']}, α = {report['alpha']}, seed {report['seed']}",
-             f"- collected: {report['collect']['log']} ({report['collect']['wall_s']} s wall)",
-             f"- trained: {t.get('samples', '?')} samples, validation NLL {t.get('val_nll', '?')}; "
-             f"learned map: {report['learned_map_figure']}", "",
-             "| route | outcome | time s | distance m | avg speed m/s | plot |", "|---|---|---|---|---|---|"]
+    lines = [
+        "# Bushwhack demo report",
+        "",
+        f"- world {report['world']}, β = {report['beta']}, α = {report['alpha']}, seed {report['seed']}",
+        f"- collected: {report['collect']['log']} ({report['collect']['wall_s']} s wall)",
+        f"- trained: {t.get('samples', '?')} samples, validation NLL {t.get('val_nll', '?')}; "
+        f"learned map: {report['learned_map_figure']}",
+        "",
+        "| route | outcome | time s | distance m | avg speed m/s | plot |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in report["runs"]:
-        lines.append(f"| {r['route']} | {r['outcome']} | {r.get('time_s', '')} | {r.get('distance_m', '')} | "
-                     f"{r.get('average_speed', '')} | {r.get('plot', '')} |")
+        lines.append(
+            f"| {r['route']} | {r['outcome']} | {r.get('time_s', '')} | {r.get('distance_m', '')} | "
+            f"{r.get('average_speed', '')} | {r.get('plot', '')} |"
+        )
     layouts = [r["layout"] for r in report["runs"] if r.get("layout")]
     if layouts:
         lines += ["", f"Foxglove: open a log, then import its layout ({', '.join(layouts)})"]

@@ -7,8 +7,9 @@ import argparse
 import importlib
 
 
-def add_module_commands(parent: argparse.ArgumentParser, dest: str, commands: dict[str, tuple[str, str]],
-                        what: str) -> None:
+def add_module_commands(
+    parent: argparse.ArgumentParser, dest: str, commands: dict[str, tuple[str, str]], what: str
+) -> None:
     """commands: name → (module, help). A module that is missing gives a clear message, not a crash."""
     names = parent.add_subparsers(dest=dest, required=True)
     for name, (module_name, help_) in commands.items():

@@ -23,16 +23,17 @@ from stack.estimation.filter import StateEstimator
 @dataclass(frozen=True)
 class Drive:
     terrain: str
-    commanded_speed: float    # m/s
-    true_distance: float      # m (true path length)
-    odometry_error: float     # m, |wheel odometry − true| at the end
-    estimate_error: float     # m, |fused estimate − true| at the end
+    commanded_speed: float  # m/s
+    true_distance: float  # m (true path length)
+    odometry_error: float  # m, |wheel odometry − true| at the end
+    estimate_error: float  # m, |fused estimate − true| at the end
     tractions: tuple[int, ...]  # the estimator's traction after each wheel sample
     stall_count: int
 
 
-def scripted_drive(sim, terrain: str, x: float, y: float, duration: float, speed: float,
-                   config: FilterConfig | None = None) -> Drive:
+def scripted_drive(
+    sim, terrain: str, x: float, y: float, duration: float, speed: float, config: FilterConfig | None = None
+) -> Drive:
     """Drive east at `speed` from (x, y), feeding the sim's IMU and wheel samples to a fresh estimator."""
     sim.place(x, y, 0.0)
     odom = sim.odometry()
@@ -40,8 +41,9 @@ def scripted_drive(sim, terrain: str, x: float, y: float, duration: float, speed
     estimator.reset(odom.x, odom.y, odom.yaw, sim.time_ns)
     wheel = speed / sim.vehicle_config.wheel_radius
     out = sim.step(duration, command=(wheel, wheel))
-    samples = sorted([(s.stamp_ns, 0, s) for s in out.imu] + [(o.stamp_ns, 1, o) for o in out.odometry],
-                     key=lambda e: (e[0], e[1]))
+    samples = sorted(
+        [(s.stamp_ns, 0, s) for s in out.imu] + [(o.stamp_ns, 1, o) for o in out.odometry], key=lambda e: (e[0], e[1])
+    )
     tractions = []
     for stamp, kind, sample in samples:
         if kind == 0:
@@ -51,9 +53,15 @@ def scripted_drive(sim, terrain: str, x: float, y: float, duration: float, speed
             tractions.append(int(estimator.traction))
     truth = [g.position[:2] for g in out.ground_truth]
     end, od, est = truth[-1], out.odometry[-1], estimator.output()
-    return Drive(terrain, speed, float(sum(np.hypot(*(b - a)) for a, b in zip(truth, truth[1:]))),
-                 math.hypot(od.x - end[0], od.y - end[1]), math.hypot(est.x - end[0], est.y - end[1]),
-                 tuple(tractions), est.stall_count)
+    return Drive(
+        terrain,
+        speed,
+        float(sum(np.hypot(*(b - a)) for a, b in zip(truth, truth[1:]))),
+        math.hypot(od.x - end[0], od.y - end[1]),
+        math.hypot(est.x - end[0], est.y - end[1]),
+        tuple(tractions),
+        est.stall_count,
+    )
 
 
 def drives(speed: float, per_kind: int = 3, seed: int = 0) -> list[Drive]:
@@ -95,21 +103,32 @@ def run(args: argparse.Namespace) -> int:
             if not ds:
                 continue
             metres = sum(d.true_distance for d in ds)
-            rows.append({"speed": speed, "terrain": terrain, "drives": len(ds), "true_m": metres,
-                         "odometry_per_m": sum(d.odometry_error for d in ds) / metres,
-                         "estimate_per_m": sum(d.estimate_error for d in ds) / metres,
-                         "odometry_error_m": float(np.mean([d.odometry_error for d in ds])),
-                         "estimate_error_m": float(np.mean([d.estimate_error for d in ds])),
-                         "stalls_detected": sum(d.stall_count for d in ds),
-                         "drives_detail": [{k: v for k, v in asdict(d).items() if k != "tractions"} for d in ds]})
+            rows.append(
+                {
+                    "speed": speed,
+                    "terrain": terrain,
+                    "drives": len(ds),
+                    "true_m": metres,
+                    "odometry_per_m": sum(d.odometry_error for d in ds) / metres,
+                    "estimate_per_m": sum(d.estimate_error for d in ds) / metres,
+                    "odometry_error_m": float(np.mean([d.odometry_error for d in ds])),
+                    "estimate_error_m": float(np.mean([d.estimate_error for d in ds])),
+                    "stalls_detected": sum(d.stall_count for d in ds),
+                    "drives_detail": [{k: v for k, v in asdict(d).items() if k != "tractions"} for d in ds],
+                }
+            )
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print("| speed (m/s) | terrain | drives | true m | odometry error per m | estimate error per m | "
-          "mean end error odometry / estimate (m) | stalls detected |")
+    print(
+        "| speed (m/s) | terrain | drives | true m | odometry error per m | estimate error per m | "
+        "mean end error odometry / estimate (m) | stalls detected |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['speed']:g} | {r['terrain']} | {r['drives']} | {r['true_m']:.1f} | {r['odometry_per_m']:.3f} | "
-              f"{r['estimate_per_m']:.3f} | {r['odometry_error_m']:.2f} / {r['estimate_error_m']:.2f} | "
-              f"{r['stalls_detected']} |")
+        print(
+            f"| {r['speed']:g} | {r['terrain']} | {r['drives']} | {r['true_m']:.1f} | {r['odometry_per_m']:.3f} | "
+            f"{r['estimate_per_m']:.3f} | {r['odometry_error_m']:.2f} / {r['estimate_error_m']:.2f} | "
+            f"{r['stalls_detected']} |"
+        )
     return 0

@@ -57,20 +57,20 @@ class GridWorldConfig:
     """Grid-world experiment parameters (all speeds m/s at the fixed commanded speed)."""
 
     commanded_speed: float = 1.0
-    s_max: float = 1.0               # speed bins cover [0, s_max]
+    s_max: float = 1.0  # speed bins cover [0, s_max]
     bins: Annotated[int, ge(2)] = 20  # B speed bins (0.05 m/s wide by default)
-    cell_size: float = 1.0           # m
-    dirt_mean: float = 0.6           # dirt: one mode, steady
+    cell_size: float = 1.0  # m
+    dirt_mean: float = 0.6  # dirt: one mode, steady
     dirt_std: float = 0.08
-    vegetation_stuck_probability: Fraction = 0.15   # vegetation: stuck mode ...
+    vegetation_stuck_probability: Fraction = 0.15  # vegetation: stuck mode ...
     vegetation_stuck_mean: float = 0.02
     vegetation_stuck_std: float = 0.03
-    vegetation_through_mean: float = 0.85        # ... or pushing through
+    vegetation_through_mean: float = 0.85  # ... or pushing through
     vegetation_through_std: float = 0.06
     alpha: Annotated[float, in_range(0, 1, open_lo=True)] = 0.1
     betas: Annotated[tuple[float, ...], each(in_range(0, 1))] = (0.0, 0.5, 1.0)
     trials: PosInt = 1000
-    speed_floor: float = 0.05        # m/s: a stuck cell costs at most cell_size / speed_floor seconds
+    speed_floor: float = 0.05  # m/s: a stuck cell costs at most cell_size / speed_floor seconds
     map_text: str = DEFAULT_MAP
 
     def validate(self) -> None:
@@ -114,13 +114,15 @@ def speed_pmfs(config: GridWorldConfig) -> tuple[np.ndarray, np.ndarray]:
 
     dirt = mode(config.dirt_mean, config.dirt_std)
     stuck = config.vegetation_stuck_probability
-    vegetation = (stuck * mode(config.vegetation_stuck_mean, config.vegetation_stuck_std)
-                  + (1 - stuck) * mode(config.vegetation_through_mean, config.vegetation_through_std))
+    vegetation = stuck * mode(config.vegetation_stuck_mean, config.vegetation_stuck_std) + (1 - stuck) * mode(
+        config.vegetation_through_mean, config.vegetation_through_std
+    )
     return np.stack([dirt, vegetation]), edges
 
 
-def plan_min_time(cell_cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
-                  ) -> tuple[list[tuple[int, int]], float]:
+def plan_min_time(
+    cell_cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+) -> tuple[list[tuple[int, int]], float]:
     """Uniform-cost (best-first) search over 4-connected moves; entering a cell costs `cell_cost` there.
 
     Returns the path from start to goal (both included) and its planned cost; ([], inf) if the goal
@@ -154,8 +156,9 @@ def plan_min_time(cell_cost: np.ndarray, start: tuple[int, int], goal: tuple[int
     return path[::-1], float(best[goal])
 
 
-def sample_speeds(pmf: np.ndarray, edges: np.ndarray, classes: np.ndarray, trials: int,
-                  rng: np.random.Generator) -> np.ndarray:
+def sample_speeds(
+    pmf: np.ndarray, edges: np.ndarray, classes: np.ndarray, trials: int, rng: np.random.Generator
+) -> np.ndarray:
     """trials×H×W realized speeds: per cell a bin drawn from its class PMF, uniform inside the bin."""
     cdf = np.cumsum(pmf, axis=-1)
     cdf[:, -1] = 1.0
@@ -190,10 +193,16 @@ class PlannerResult:
 
     @property
     def summary(self) -> dict:
-        return {"beta": self.beta, "path_cells": len(self.path) - 1, "vegetation_cells": self.vegetation_cells,
-                "planned_time_s": self.planned_time_s, "mean_time_s": float(self.times_s.mean()),
-                "std_time_s": float(self.times_s.std(ddof=1)), "p95_time_s": float(np.percentile(self.times_s, 95)),
-                "max_time_s": float(self.times_s.max())}
+        return {
+            "beta": self.beta,
+            "path_cells": len(self.path) - 1,
+            "vegetation_cells": self.vegetation_cells,
+            "planned_time_s": self.planned_time_s,
+            "mean_time_s": float(self.times_s.mean()),
+            "std_time_s": float(self.times_s.std(ddof=1)),
+            "p95_time_s": float(np.percentile(self.times_s, 95)),
+            "max_time_s": float(self.times_s.max()),
+        }
 
 
 def run_experiment(config: GridWorldConfig, seed: int = 0) -> dict:
@@ -208,17 +217,24 @@ def run_experiment(config: GridWorldConfig, seed: int = 0) -> dict:
         cell_cost = config.cell_size / class_speed[world.classes]
         path, planned = plan_min_time(cell_cost, world.start, world.goal)
         rows, cols = np.array(path).T
-        planners.append(PlannerResult(beta, path, planned, int((world.classes[rows, cols] == VEGETATION).sum()),
-                                      path_times(cell_times, path)))
+        planners.append(
+            PlannerResult(
+                beta, path, planned, int((world.classes[rows, cols] == VEGETATION).sum()), path_times(cell_times, path)
+            )
+        )
     means = np.array([p.times_s.mean() for p in planners])
     stds = np.array([p.times_s.std(ddof=1) for p in planners])
     betas = np.array(config.betas)
     best_mean_beta = float(betas[means.argmin()])
     lowest_std_beta = float(betas[stds.argmin()])
-    class_stats = {name: {"mean": float(risk.mean(pmf[k], edges)),
-                          "cvar": float(risk.cvar(pmf[k], edges, config.alpha)),
-                          "expected_cell_time_s": float(cell_times[:, world.classes == k].mean())}
-                   for k, name in enumerate(CLASS_NAMES)}
+    class_stats = {
+        name: {
+            "mean": float(risk.mean(pmf[k], edges)),
+            "cvar": float(risk.cvar(pmf[k], edges, config.alpha)),
+            "expected_cell_time_s": float(cell_times[:, world.classes == k].mean()),
+        }
+        for k, name in enumerate(CLASS_NAMES)
+    }
     return {
         "config": {**asdict(config), "map_text": config.map_text.strip()},
         "seed": seed,
@@ -238,9 +254,14 @@ def run_experiment(config: GridWorldConfig, seed: int = 0) -> dict:
 
 def result_json(result: dict) -> dict:
     """The JSON-serialisable part of a result."""
-    return {"experiment": "gridworld", "seed": result["seed"], "config": result["config"],
-            "classes": result["classes"], "claim": result["claim"],
-            "planners": [{**p.summary, "path": [list(cell) for cell in p.path]} for p in result["planners"]]}
+    return {
+        "experiment": "gridworld",
+        "seed": result["seed"],
+        "config": result["config"],
+        "classes": result["classes"],
+        "claim": result["claim"],
+        "planners": [{**p.summary, "path": [list(cell) for cell in p.path]} for p in result["planners"]],
+    }
 
 
 PLANNER_COLOURS = {0.0: "tab:red", 0.5: "dimgray", 1.0: "tab:blue"}
@@ -258,14 +279,27 @@ def plot_result(result: dict, out_file: Path) -> Path:
     planners: list[PlannerResult] = result["planners"]
     fig, (ax_map, ax_pmf, ax_time) = plt.subplots(1, 3, figsize=(16, 4.8), gridspec_kw={"width_ratios": [1.5, 1, 1.2]})
     height, width = world.classes.shape
-    ax_map.imshow(world.classes, origin="lower", cmap=ListedColormap(["#a0522d", "#3c8d2f"]), vmin=0, vmax=1,
-                  extent=(-0.5, width - 0.5, -0.5, height - 0.5))
+    ax_map.imshow(
+        world.classes,
+        origin="lower",
+        cmap=ListedColormap(["#a0522d", "#3c8d2f"]),
+        vmin=0,
+        vmax=1,
+        extent=(-0.5, width - 0.5, -0.5, height - 0.5),
+    )
     offsets = np.linspace(-0.18, 0.18, len(planners))
     for planner, offset in zip(planners, offsets, strict=True):
         rows, cols = np.array(planner.path).T
         colour = PLANNER_COLOURS.get(planner.beta, None)
-        ax_map.plot(cols + offset, rows + offset, "-o", ms=3, lw=2.2, color=colour,
-                    label=f"β={planner.beta:g}: {planner.times_s.mean():.1f} ± {planner.times_s.std(ddof=1):.1f} s")
+        ax_map.plot(
+            cols + offset,
+            rows + offset,
+            "-o",
+            ms=3,
+            lw=2.2,
+            color=colour,
+            label=f"β={planner.beta:g}: {planner.times_s.mean():.1f} ± {planner.times_s.std(ddof=1):.1f} s",
+        )
     ax_map.plot(*world.start[::-1], "k^", ms=11, label="start")
     ax_map.plot(*world.goal[::-1], "k*", ms=14, label="goal")
     ax_map.set_title("grid world (brown: dirt, green: vegetation)")
@@ -286,8 +320,9 @@ def plot_result(result: dict, out_file: Path) -> Path:
     hist_bins = np.linspace(all_times.min(), all_times.max(), 60)
     for planner in planners:
         colour = PLANNER_COLOURS.get(planner.beta, None)
-        ax_time.hist(planner.times_s, bins=hist_bins, histtype="step", lw=1.8, color=colour,
-                     label=f"β={planner.beta:g}")
+        ax_time.hist(
+            planner.times_s, bins=hist_bins, histtype="step", lw=1.8, color=colour, label=f"β={planner.beta:g}"
+        )
         ax_time.axvline(planner.times_s.mean(), color=colour, ls="--", lw=1)
     ax_time.set_yscale("log")
     ax_time.set_title(f"time to goal over {len(planners[0].times_s)} trials (dashed: mean)")
@@ -317,10 +352,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the experiment; write results.json (+ gridworld.png) to --out and print the table (or JSON)."""
-    overrides = {name: value for name, value in (("trials", args.trials), ("alpha", args.alpha),
-                                                 ("speed_floor", args.speed_floor),
-                                                 ("betas", list(args.betas) if args.betas else None))
-                 if value is not None}
+    overrides = {
+        name: value
+        for name, value in (
+            ("trials", args.trials),
+            ("alpha", args.alpha),
+            ("speed_floor", args.speed_floor),
+            ("betas", list(args.betas) if args.betas else None),
+        )
+        if value is not None
+    }
     config = load_dataclass(GridWorldConfig, args.config, overrides)
     result = run_experiment(config, seed=args.seed)
     out_dir = Path(args.out)
@@ -331,19 +372,27 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
-    print(f"grid world: {config.trials} traversals per planner, α = {config.alpha:g}, seed {args.seed}, "
-          f"speed floor {config.speed_floor:g} m/s (a stuck cell costs ≤ {config.cell_size / config.speed_floor:g} s)")
+    print(
+        f"grid world: {config.trials} traversals per planner, α = {config.alpha:g}, seed {args.seed}, "
+        f"speed floor {config.speed_floor:g} m/s (a stuck cell costs ≤ {config.cell_size / config.speed_floor:g} s)"
+    )
     for name, stats in result["classes"].items():
-        print(f"  {name:<11} mean {stats['mean']:.3f} m/s, CVaR {stats['cvar']:.3f} m/s, "
-              f"E[time per cell] {stats['expected_cell_time_s']:.2f} s")
+        print(
+            f"  {name:<11} mean {stats['mean']:.3f} m/s, CVaR {stats['cvar']:.3f} m/s, "
+            f"E[time per cell] {stats['expected_cell_time_s']:.2f} s"
+        )
     print(f"{'beta':>6}{'cells':>7}{'veg':>5}{'planned s':>11}{'mean s':>9}{'std s':>8}{'p95 s':>8}")
     for planner in result["planners"]:
         s = planner.summary
-        print(f"{s['beta']:>6g}{s['path_cells']:>7d}{s['vegetation_cells']:>5d}{s['planned_time_s']:>11.2f}"
-              f"{s['mean_time_s']:>9.2f}{s['std_time_s']:>8.2f}{s['p95_time_s']:>8.2f}")
+        print(
+            f"{s['beta']:>6g}{s['path_cells']:>7d}{s['vegetation_cells']:>5d}{s['planned_time_s']:>11.2f}"
+            f"{s['mean_time_s']:>9.2f}{s['std_time_s']:>8.2f}{s['p95_time_s']:>8.2f}"
+        )
     claim = result["claim"]
-    print(f"claim ({claim['statement']}): {'holds' if claim['holds'] else 'does NOT hold'} "
-          f"(best mean at β = {claim['best_mean_beta']:g}, lowest std at β = {claim['lowest_std_beta']:g})")
+    print(
+        f"claim ({claim['statement']}): {'holds' if claim['holds'] else 'does NOT hold'} "
+        f"(best mean at β = {claim['best_mean_beta']:g}, lowest std at β = {claim['lowest_std_beta']:g})"
+    )
     print(f"wrote {out_dir / 'results.json'}" + (f" and {figure}" if figure else ""))
     return 0
 

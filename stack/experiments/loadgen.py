@@ -45,16 +45,26 @@ def make_grid(kb: float, stamp_ns: int) -> bytes:
     return grid_to_msg({"speed": layer}, (0.0, 0.0), 0.4, stamp_ns=stamp_ns).SerializeToString()
 
 
-def generate(node: Node, duration_s: float, small_rate: float, grid_rate: float, grid_kb: float,
-             raw_rate: float) -> dict[str, int]:
+def generate(
+    node: Node, duration_s: float, small_rate: float, grid_rate: float, grid_kb: float, raw_rate: float
+) -> dict[str, int]:
     small = node.publisher("sim/speed")
     grid = node.publisher("mapping/semantic_map")
     raw = node.raw_publisher(node.key("loadgen/blob"), RAW_ENCODING) if raw_rate > 0 else None
     return _publish(node, small, grid, raw, duration_s, small_rate, grid_rate, grid_kb, raw_rate)
 
 
-def _publish(node: Node, small, grid, raw, duration_s: float, small_rate: float, grid_rate: float,
-             grid_kb: float, raw_rate: float) -> dict[str, int]:
+def _publish(
+    node: Node,
+    small,
+    grid,
+    raw,
+    duration_s: float,
+    small_rate: float,
+    grid_rate: float,
+    grid_kb: float,
+    raw_rate: float,
+) -> dict[str, int]:
     grid_payload = make_grid(grid_kb, 0) if grid_rate > 0 else b""
     sent = {"small": 0, "grid": 0, "raw": 0}
     t0 = time.monotonic()
@@ -65,8 +75,12 @@ def _publish(node: Node, small, grid, raw, duration_s: float, small_rate: float,
             while sent[kind] < due:
                 stamp = time.time_ns()
                 if kind == "small":
-                    small.publish(bw.SpeedSample(stamp_ns=stamp, commanded_speed=1.0 + sent[kind] % 7,
-                                                 realized_speed=0.5 * (sent[kind] % 5)), stamp)
+                    small.publish(
+                        bw.SpeedSample(
+                            stamp_ns=stamp, commanded_speed=1.0 + sent[kind] % 7, realized_speed=0.5 * (sent[kind] % 5)
+                        ),
+                        stamp,
+                    )
                 elif kind == "grid":
                     grid.publish_bytes(grid_payload, stamp)
                 else:
@@ -75,8 +89,11 @@ def _publish(node: Node, small, grid, raw, duration_s: float, small_rate: float,
         if elapsed >= duration_s:
             break
         node.spin_once(0.001)
-    return {k: v for k, v in ((small.key, sent["small"]), (grid.key, sent["grid"]),
-                              (raw.key if raw else "", sent["raw"])) if k and v}
+    return {
+        k: v
+        for k, v in ((small.key, sent["small"]), (grid.key, sent["grid"]), (raw.key if raw else "", sent["raw"]))
+        if k and v
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:

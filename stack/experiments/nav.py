@@ -40,7 +40,7 @@ from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, run_trial, 
 
 HEADLINE_BETAS = [0.0, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0]
 QUICK_BETAS = [0.0, 0.3, 0.6, 1.0]
-DEFAULT_WORLD = "worlds/default.yaml"   # the training area (and the old fixed test layout)
+DEFAULT_WORLD = "worlds/default.yaml"  # the training area (and the old fixed test layout)
 OOD_WORLD = "worlds/ood.yaml"
 OOD_LAUNCH = "nav_ood.yaml"
 HEADLINE = {"worlds": 10, "routes_per_world": 8, "trials": 2}
@@ -72,57 +72,120 @@ def beta_order(beta: float | str) -> tuple[int, float]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="speed model file; default: collect and train one first (into --out)")
-    p.add_argument("--world", action="append", default=None,
-                   help="world file(s) to run instead of generated worlds (repeatable; their own routes)")
-    p.add_argument("--worlds", type=int, default=None,
-                   help=f"generated evaluation worlds (default {HEADLINE['worlds']}, --quick {QUICK['worlds']})")
-    p.add_argument("--world-seed", type=int, default=None,
-                   help="first generator seed (default: the evaluation range, sim.worldgen.EVAL_SEED_BASE)")
+    p.add_argument(
+        "--world",
+        action="append",
+        default=None,
+        help="world file(s) to run instead of generated worlds (repeatable; their own routes)",
+    )
+    p.add_argument(
+        "--worlds",
+        type=int,
+        default=None,
+        help=f"generated evaluation worlds (default {HEADLINE['worlds']}, --quick {QUICK['worlds']})",
+    )
+    p.add_argument(
+        "--world-seed",
+        type=int,
+        default=None,
+        help="first generator seed (default: the evaluation range, sim.worldgen.EVAL_SEED_BASE)",
+    )
     p.add_argument("--style", default="mixed", help="generator style (mixed | blobs | belts)")
-    p.add_argument("--routes-per-world", type=int, default=None,
-                   help=f"routes per world (default {HEADLINE['routes_per_world']}, "
-                        f"--quick {QUICK['routes_per_world']})")
-    p.add_argument("--quick", action="store_true",
-                   help=f"a first look: {QUICK['worlds']} worlds × {QUICK['routes_per_world']} routes × "
-                        f"{QUICK['trials']} seed, β {QUICK_BETAS}")
-    p.add_argument("--ood", action="store_true", help=f"out-of-distribution variant: {OOD_WORLD} with launch/"
-                   f"{OOD_LAUNCH} (turn the handling off with --set speedmap.ood.enabled=false)")
-    p.add_argument("--betas", nargs="+", type=beta_arg, default=None,
-                   help=f"fixed β values and/or '{AUTO_BETA}' (default {HEADLINE_BETAS}; --quick {QUICK_BETAS})")
+    p.add_argument(
+        "--routes-per-world",
+        type=int,
+        default=None,
+        help=f"routes per world (default {HEADLINE['routes_per_world']}, --quick {QUICK['routes_per_world']})",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a first look: {QUICK['worlds']} worlds × {QUICK['routes_per_world']} routes × "
+        f"{QUICK['trials']} seed, β {QUICK_BETAS}",
+    )
+    p.add_argument(
+        "--ood",
+        action="store_true",
+        help=f"out-of-distribution variant: {OOD_WORLD} with launch/"
+        f"{OOD_LAUNCH} (turn the handling off with --set speedmap.ood.enabled=false)",
+    )
+    p.add_argument(
+        "--betas",
+        nargs="+",
+        type=beta_arg,
+        default=None,
+        help=f"fixed β values and/or '{AUTO_BETA}' (default {HEADLINE_BETAS}; --quick {QUICK_BETAS})",
+    )
     p.add_argument("--alpha", type=float, default=0.1)
     p.add_argument("--trials", type=int, default=None, help="simulator seeds per route (default 2, --quick 1)")
     p.add_argument("--routes", nargs="*", help="route names (default: every route of each world)")
-    p.add_argument("--jobs", type=int, default=2,
-                   help="trials in parallel: stacks kept running (default 2 = cores here; ray: actors)")
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
-                   help="local: a pool of stacks on this machine (default); ray: Ray actors, one stack each "
-                        "(pip install -e '.[cluster]')")
-    p.add_argument("--address", default=None,
-                   help="--executor ray: the cluster to join (e.g. 10.0.0.5:6379 or 'auto'); "
-                        "default: a local Ray on 127.0.0.1")
-    p.add_argument("--fresh-stacks", action="store_true",
-                   help="the old path: launch a new stack for every trial (for comparison)")
-    p.add_argument("--wall-timeout", type=float, default=300.0,
-                   help="wall seconds a trial may take before its stack counts as hung (restarted, retried once)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=2,
+        help="trials in parallel: stacks kept running (default 2 = cores here; ray: actors)",
+    )
+    p.add_argument(
+        "--executor",
+        choices=["local", "ray"],
+        default="local",
+        help="local: a pool of stacks on this machine (default); ray: Ray actors, one stack each "
+        "(pip install -e '.[cluster]')",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="--executor ray: the cluster to join (e.g. 10.0.0.5:6379 or 'auto'); default: a local Ray on 127.0.0.1",
+    )
+    p.add_argument(
+        "--fresh-stacks", action="store_true", help="the old path: launch a new stack for every trial (for comparison)"
+    )
+    p.add_argument(
+        "--wall-timeout",
+        type=float,
+        default=300.0,
+        help="wall seconds a trial may take before its stack counts as hung (restarted, retried once)",
+    )
     p.add_argument("--timeout", type=float, default=40.0, help="sim seconds per trial (default 40)")
     p.add_argument("--collect-s", type=float, default=180.0, help="data collection when no --model (sim s)")
     p.add_argument("--seed", type=int, default=0, help="first simulator seed")
     p.add_argument("--out", default="logs/nav", help="output folder (default logs/nav)")
-    p.add_argument("--resume", action="store_true",
-                   help="reuse the trials of an earlier OUT/results.json with the same settings")
-    p.add_argument("--summarise", action="store_true",
-                   help="run nothing: summarise OUT/results.json (e.g. of a sweep stopped early) and redraw figures")
-    p.add_argument("--set", action="append", default=[], metavar="MODULE.PARAM=VALUE",
-                   help="extra launch overrides for every trial (e.g. mapping.node.source=lidar)")
-    p.add_argument("--variants", default=None, metavar="NAMES",
-                   help="ablation instead of a β sweep: comma-separated stack variants (paper, full, "
-                        "full-no-estimator, full-no-hazard, full-no-recovery, full-no-adapt; "
-                        "stack/experiments/variants.py), all at --variant-beta, paired on the same triples")
-    p.add_argument("--variant-beta", type=float, default=0.3,
-                   help="fixed β of every variant (default 0.3: the paper stack's best β in the README's sweep)")
-    p.add_argument("--shift", choices=["rigid2x"], default=None,
-                   help="shifted test condition: rigid2x doubles the rigid-bush fraction of every generated world "
-                        "(the model was trained on the unshifted training area); the mud world is --ood")
+    p.add_argument(
+        "--resume", action="store_true", help="reuse the trials of an earlier OUT/results.json with the same settings"
+    )
+    p.add_argument(
+        "--summarise",
+        action="store_true",
+        help="run nothing: summarise OUT/results.json (e.g. of a sweep stopped early) and redraw figures",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="MODULE.PARAM=VALUE",
+        help="extra launch overrides for every trial (e.g. mapping.node.source=lidar)",
+    )
+    p.add_argument(
+        "--variants",
+        default=None,
+        metavar="NAMES",
+        help="ablation instead of a β sweep: comma-separated stack variants (paper, full, "
+        "full-no-estimator, full-no-hazard, full-no-recovery, full-no-adapt; "
+        "stack/experiments/variants.py), all at --variant-beta, paired on the same triples",
+    )
+    p.add_argument(
+        "--variant-beta",
+        type=float,
+        default=0.3,
+        help="fixed β of every variant (default 0.3: the paper stack's best β in the README's sweep)",
+    )
+    p.add_argument(
+        "--shift",
+        choices=["rigid2x"],
+        default=None,
+        help="shifted test condition: rigid2x doubles the rigid-bush fraction of every generated world "
+        "(the model was trained on the unshifted training area); the mud world is --ood",
+    )
     p.add_argument("--json", action="store_true")
 
 
@@ -134,14 +197,22 @@ def train_default_model(out: Path, world: str, collect_s: float, seed: int) -> P
     """Collect in the training area and train, as the demo does (the paper's learn-from-logs pipeline)."""
     log, model = out / "collect.mcap", out / "model.pt"
     _say(f"no --model: collecting {collect_s:.0f} s in the training area and training {model}")
-    run = LaunchRun("collect.yaml", [f"sim.duration_s={collect_s}", f"sim.seed={seed}", f"sim.world={world}",
-                                     f"recorder.output={log}"], f"navc{seed}", str(out)).start()
+    run = LaunchRun(
+        "collect.yaml",
+        [f"sim.duration_s={collect_s}", f"sim.seed={seed}", f"sim.world={world}", f"recorder.output={log}"],
+        f"navc{seed}",
+        str(out),
+    ).start()
     ok = run.wait_until(lambda: run.saw("sim: finished"), 120 + collect_s)
     run.stop()
     if not ok:
         raise RuntimeError("data collection did not finish:\n" + "\n".join(run.lines[-20:]))
-    subprocess.run([sys.executable, "-m", "stack.cli", "train", str(log), "-o", str(model), "--seed", str(seed),
-                    "--quiet"], check=True, capture_output=True, text=True)
+    subprocess.run(
+        [sys.executable, "-m", "stack.cli", "train", str(log), "-o", str(model), "--seed", str(seed), "--quiet"],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     return model
 
 
@@ -159,8 +230,11 @@ def world_class_sets(world_classes: list[str]) -> list[str]:
     from stack.config import CONFIG_DIR, load_yaml
 
     mapping_classes = load_yaml(CONFIG_DIR / "mapping.yaml")["node"]["class_names"]
-    return [] if list(world_classes) == list(mapping_classes) else [
-        f"mapping.node.class_names={yaml_value(list(world_classes))}"]
+    return (
+        []
+        if list(world_classes) == list(mapping_classes)
+        else [f"mapping.node.class_names={yaml_value(list(world_classes))}"]
+    )
 
 
 @dataclass(frozen=True)
@@ -172,8 +246,9 @@ class BenchWorld:
     generator_seed: int | None = None
 
 
-def generated_worlds(out: Path, count: int, first_seed: int, style: str, routes_per_world: int) -> tuple[
-        list[BenchWorld], list[dict]]:
+def generated_worlds(
+    out: Path, count: int, first_seed: int, style: str, routes_per_world: int
+) -> tuple[list[BenchWorld], list[dict]]:
     """`count` worlds from consecutive generator seeds (a seed whose layout cannot supply the routes is
     skipped and reported), written to OUT/worlds/."""
     from sim.worldgen import RouteCriteria, generate_world, write_world
@@ -196,9 +271,17 @@ def generated_worlds(out: Path, count: int, first_seed: int, style: str, routes_
 
 def settings_key(args: argparse.Namespace, worlds: list[BenchWorld], model: Path) -> dict:
     """What must match for --resume to reuse a trial record."""
-    return {"worlds": [w.name for w in worlds], "model": str(model), "alpha": args.alpha, "timeout_s": args.timeout,
-            "sets": list(args.set), "ood": bool(args.ood), "variants": args.variants,
-            "variant_beta": args.variant_beta if args.variants else None, "shift": args.shift}
+    return {
+        "worlds": [w.name for w in worlds],
+        "model": str(model),
+        "alpha": args.alpha,
+        "timeout_s": args.timeout,
+        "sets": list(args.set),
+        "ood": bool(args.ood),
+        "variants": args.variants,
+        "variant_beta": args.variant_beta if args.variants else None,
+        "shift": args.shift,
+    }
 
 
 def shifted_worlds(worlds: list[BenchWorld], out: Path, shift: str) -> list[BenchWorld]:
@@ -250,19 +333,27 @@ def run(args: argparse.Namespace) -> int:
             _say(f"bushwhack experiment nav: --variants: {e}")
             return 2
         if args.fresh_stacks or args.betas:
-            _say("bushwhack experiment nav: --variants runs on serving stacks at --variant-beta "
-                 "(not with --fresh-stacks or --betas)")
+            _say(
+                "bushwhack experiment nav: --variants runs on serving stacks at --variant-beta "
+                "(not with --fresh-stacks or --betas)"
+            )
             return 2
         betas = variants
     trials_per_route = args.trials or preset["trials"]
     skipped: list[dict] = []
     if args.ood or args.world:
-        worlds = [BenchWorld(Path(w).resolve() if Path(w).exists() else Path(w), Path(w).stem)
-                  for w in (args.world or [OOD_WORLD])]
+        worlds = [
+            BenchWorld(Path(w).resolve() if Path(w).exists() else Path(w), Path(w).stem)
+            for w in (args.world or [OOD_WORLD])
+        ]
     else:
-        worlds, skipped = generated_worlds(out, args.worlds or preset["worlds"],
-                                           EVAL_SEED_BASE if args.world_seed is None else args.world_seed,
-                                           args.style, args.routes_per_world or preset["routes_per_world"])
+        worlds, skipped = generated_worlds(
+            out,
+            args.worlds or preset["worlds"],
+            EVAL_SEED_BASE if args.world_seed is None else args.world_seed,
+            args.style,
+            args.routes_per_world or preset["routes_per_world"],
+        )
     if args.shift:
         worlds = shifted_worlds(worlds, out, args.shift)
     configs = {}
@@ -278,7 +369,7 @@ def run(args: argparse.Namespace) -> int:
         if args.routes:
             rs = [r for r in rs if r.name in args.routes]
         elif args.world and (args.quick or args.routes_per_world):
-            rs = rs[:args.routes_per_world or preset["routes_per_world"]]
+            rs = rs[: args.routes_per_world or preset["routes_per_world"]]
         routes[w.name] = rs
     if args.routes and not any(routes.values()):
         known = sorted({r.name for c in configs.values() for r in c.routes})
@@ -305,14 +396,27 @@ def run(args: argparse.Namespace) -> int:
             record = None
             if (w.name, route.name, seed) == example and beta in EXAMPLE_BETAS and not variants:
                 record = str(out / f"example_beta{beta:g}.mcap")
-            specs.append(TrialSpec(
-                world=str(w.path), world_name=w.name, route=route.name, start=tuple(route.start),
-                goal=tuple(route.goal), seed=seed, beta=args.variant_beta if variants else beta, alpha=args.alpha,
-                model=str(model), robot=f"nav{len(specs)}", out_dir=str(out), timeout_s=args.timeout,
-                reference_time_s=t_ref if np.isfinite(t_ref) else None,
-                extra_sets=tuple([*(record_sets if record else []), *extra]),
-                launch_file=None if record else trial_launch, record=record,
-                variant=beta if variants else None))
+            specs.append(
+                TrialSpec(
+                    world=str(w.path),
+                    world_name=w.name,
+                    route=route.name,
+                    start=tuple(route.start),
+                    goal=tuple(route.goal),
+                    seed=seed,
+                    beta=args.variant_beta if variants else beta,
+                    alpha=args.alpha,
+                    model=str(model),
+                    robot=f"nav{len(specs)}",
+                    out_dir=str(out),
+                    timeout_s=args.timeout,
+                    reference_time_s=t_ref if np.isfinite(t_ref) else None,
+                    extra_sets=tuple([*(record_sets if record else []), *extra]),
+                    launch_file=None if record else trial_launch,
+                    record=record,
+                    variant=beta if variants else None,
+                )
+            )
     settings = settings_key(args, worlds, model)
     done: dict[tuple, dict] = {}
     if args.resume and (out / "results.json").exists():
@@ -321,21 +425,46 @@ def run(args: argparse.Namespace) -> int:
             done = {trial_key(r): r for r in previous.get("trials", []) if r.get("ok")}
         else:
             _say("--resume: the earlier results.json has other settings; starting afresh")
-    pending = [s for s in specs if trial_key({"world": s.world_name, "route": s.route, "seed": s.seed,
-                                              "beta": condition(s)}) not in done]
+    pending = [
+        s
+        for s in specs
+        if trial_key({"world": s.world_name, "route": s.route, "seed": s.seed, "beta": condition(s)}) not in done
+    ]
     n_triples = len(specs) // len(betas)
-    _say(f"{len(specs)} trials: {len(worlds)} worlds, {n_triples} (world, route, seed) triples × β {betas}, "
-         f"α = {args.alpha}, {args.jobs} in parallel" + (f"; {len(specs) - len(pending)} reused" if done else ""))
-    results: list[dict] = [r for r in done.values()
-                           if trial_key(r) in {trial_key({"world": s.world_name, "route": s.route, "seed": s.seed,
-                                                          "beta": condition(s)}) for s in specs}]
+    _say(
+        f"{len(specs)} trials: {len(worlds)} worlds, {n_triples} (world, route, seed) triples × β {betas}, "
+        f"α = {args.alpha}, {args.jobs} in parallel" + (f"; {len(specs) - len(pending)} reused" if done else "")
+    )
+    results: list[dict] = [
+        r
+        for r in done.values()
+        if trial_key(r)
+        in {trial_key({"world": s.world_name, "route": s.route, "seed": s.seed, "beta": condition(s)}) for s in specs}
+    ]
     t0 = time.monotonic()
-    meta = {"worlds": [{"name": w.name, "file": str(w.path), "generator_seed": w.generator_seed,
-                        "routes": [r.name for r in routes[w.name]]} for w in worlds],
-            "skipped_world_seeds": skipped, "style": None if args.world or args.ood else args.style,
-            "model": str(model), "alpha": args.alpha, "betas": betas, "seeds": seeds, "timeout_s": args.timeout,
-            "goal_tolerance_m": 3.0, "command": " ".join(["bushwhack", "experiment", "nav", *sys.argv[3:]])
-            if sys.argv[1:3] == ["experiment", "nav"] else None, "settings": settings}
+    meta = {
+        "worlds": [
+            {
+                "name": w.name,
+                "file": str(w.path),
+                "generator_seed": w.generator_seed,
+                "routes": [r.name for r in routes[w.name]],
+            }
+            for w in worlds
+        ],
+        "skipped_world_seeds": skipped,
+        "style": None if args.world or args.ood else args.style,
+        "model": str(model),
+        "alpha": args.alpha,
+        "betas": betas,
+        "seeds": seeds,
+        "timeout_s": args.timeout,
+        "goal_tolerance_m": 3.0,
+        "command": " ".join(["bushwhack", "experiment", "nav", *sys.argv[3:]])
+        if sys.argv[1:3] == ["experiment", "nav"]
+        else None,
+        "settings": settings,
+    }
     if args.ood:
         meta["ood"] = {"launch": OOD_LAUNCH, "sets": record_sets}
     if variants:
@@ -358,13 +487,18 @@ def run(args: argparse.Namespace) -> int:
     new: list[dict] = []
 
     def write(final: bool) -> dict:
-        report = {**meta, "complete": final and len(results) == len(specs), "planned_trials": len(specs),
-                  "finished_trials": len(results),
-                  "summary": summarise(results, betas, args.timeout, betas[0] if variants else None),
-                  "throughput": throughput_summary(new, time.monotonic() - t0, args.timeout,
-                                                   {"jobs": args.jobs, **executor.stats()}),
-                  "trials": sorted(results, key=lambda r: (r["world"], r["route"], r["seed"], beta_order(r["beta"]))),
-                  "wall_s": time.monotonic() - t0}
+        report = {
+            **meta,
+            "complete": final and len(results) == len(specs),
+            "planned_trials": len(specs),
+            "finished_trials": len(results),
+            "summary": summarise(results, betas, args.timeout, betas[0] if variants else None),
+            "throughput": throughput_summary(
+                new, time.monotonic() - t0, args.timeout, {"jobs": args.jobs, **executor.stats()}
+            ),
+            "trials": sorted(results, key=lambda r: (r["world"], r["route"], r["seed"], beta_order(r["beta"]))),
+            "wall_s": time.monotonic() - t0,
+        }
         tmp = out / "results.json.tmp"
         tmp.write_text(json.dumps(report, indent=2))
         tmp.replace(out / "results.json")
@@ -381,8 +515,10 @@ def run(args: argparse.Namespace) -> int:
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
             retried = f" (retried: {r['retried_because']})" if r.get("retried_because") else ""
             label = f"variant={r['beta']:<17}" if variants else f"β={fmt_beta(r['beta'], '<5')}"
-            _say(f"[{n}/{len(pending)}] {label} {r['world']} {r['route']:<14} seed {r['seed']}: "
-                 f"{outcome}{took}{retried}   (eta {eta / 60:.1f} min)")
+            _say(
+                f"[{n}/{len(pending)}] {label} {r['world']} {r['route']:<14} seed {r['seed']}: "
+                f"{outcome}{took}{retried}   (eta {eta / 60:.1f} min)"
+            )
     finally:
         executor.close()
     report = write(True)
@@ -441,13 +577,18 @@ def throughput_summary(records: list[dict], wall_s: float, timeout_s: float, exe
     / wall seconds of the run, stack start-ups included) and trials per minute."""
     sim_s = sum(trial_sim_s(r, timeout_s) for r in records)
     overheads = [r["overhead_s"] for r in records if r.get("overhead_s") is not None]
-    return {**executor, "trials": len(records), "wall_s": wall_s, "sim_s": sim_s,
-            "aggregate_rtf": sim_s / wall_s if wall_s > 0 and records else None,
-            "trials_per_minute": 60.0 * len(records) / wall_s if wall_s > 0 and records else None,
-            "mean_overhead_s": float(np.mean(overheads)) if overheads else None,
-            "max_overhead_s": float(np.max(overheads)) if overheads else None,
-            "retried": sum(1 for r in records if r.get("retried_because")),
-            "errors": sum(1 for r in records if not r.get("ok"))}
+    return {
+        **executor,
+        "trials": len(records),
+        "wall_s": wall_s,
+        "sim_s": sim_s,
+        "aggregate_rtf": sim_s / wall_s if wall_s > 0 and records else None,
+        "trials_per_minute": 60.0 * len(records) / wall_s if wall_s > 0 and records else None,
+        "mean_overhead_s": float(np.mean(overheads)) if overheads else None,
+        "max_overhead_s": float(np.max(overheads)) if overheads else None,
+        "retried": sum(1 for r in records if r.get("retried_because")),
+        "errors": sum(1 for r in records if not r.get("ok")),
+    }
 
 
 def trial_sim_s(record: dict, timeout_s: float) -> float:
@@ -463,9 +604,12 @@ def trial_sim_s(record: dict, timeout_s: float) -> float:
 def throughput_line(t: dict) -> str:
     def f(value, spec: str) -> str:
         return "-" if value is None else format(value, spec)
-    return (f"throughput ({t.get('executor')}, {t.get('jobs')} jobs): {t['trials']} trials in {t['wall_s']:.0f} s, "
-            f"aggregate {f(t['aggregate_rtf'], '.1f')}x real time, {f(t['trials_per_minute'], '.1f')} trials/min, "
-            f"reset to first tick {f(t['mean_overhead_s'], '.2f')} s mean, {t['retried']} retried")
+
+    return (
+        f"throughput ({t.get('executor')}, {t.get('jobs')} jobs): {t['trials']} trials in {t['wall_s']:.0f} s, "
+        f"aggregate {f(t['aggregate_rtf'], '.1f')}x real time, {f(t['trials_per_minute'], '.1f')} trials/min, "
+        f"reset to first tick {f(t['mean_overhead_s'], '.2f')} s mean, {t['retried']} retried"
+    )
 
 
 def run_trial_retrying(spec: TrialSpec, attempts: int = 2) -> dict:
@@ -478,8 +622,10 @@ def run_trial_retrying(spec: TrialSpec, attempts: int = 2) -> dict:
         if record["ok"]:
             break
         first_error = first_error or record["error"]
-        _say(f"trial {spec.world_name} {spec.route} seed {spec.seed} β={spec.beta}: {record['error']}"
-             + ("; retrying" if attempt + 1 < attempts else ""))
+        _say(
+            f"trial {spec.world_name} {spec.route} seed {spec.seed} β={spec.beta}: {record['error']}"
+            + ("; retrying" if attempt + 1 < attempts else "")
+        )
     record["attempts"] = attempt + 1
     record["retried_because"] = first_error if attempt else None
     return record
@@ -502,8 +648,11 @@ def summarise_file(out: Path, as_json: bool) -> int:
     tmp.replace(path)
     figure = None if variants else plot_summary(summary, out / "nav_benchmark.png")
     wrote = f"{path}, {figure}" if figure else str(path)
-    print(json.dumps(report, indent=2) if as_json else f"{table(summary)}\n"
-          f"{report['finished_trials']} of {report['planned_trials']} trials; wrote {wrote}")
+    print(
+        json.dumps(report, indent=2)
+        if as_json
+        else f"{table(summary)}\n{report['finished_trials']} of {report['planned_trials']} trials; wrote {wrote}"
+    )
     return 0
 
 
@@ -528,12 +677,12 @@ def complete_triples(results: list[dict], betas: list[float | str]) -> dict[tupl
     by_triple: dict[tuple, dict] = {}
     for r in results:
         by_triple.setdefault((r["world"], r["route"], r["seed"]), {})[str(r["beta"])] = r
-    return {k: v for k, v in by_triple.items()
-            if all(str(b) in v and v[str(b)]["ok"] for b in betas)}
+    return {k: v for k, v in by_triple.items() if all(str(b) in v and v[str(b)]["ok"] for b in betas)}
 
 
-def summarise(results: list[dict], betas: list[float | str], timeout_s: float,
-              reference: float | str | None = None) -> list[dict]:
+def summarise(
+    results: list[dict], betas: list[float | str], timeout_s: float, reference: float | str | None = None
+) -> list[dict]:
     """Per β (or variant) over the complete triples (paired): success with a Wilson 95 % interval, exact
     McNemar p against β = 0 (or the `reference` variant) and against the best, mean time with failures at
     the timeout, SCT, average speed."""
@@ -549,27 +698,33 @@ def summarise(results: list[dict], betas: list[float | str], timeout_s: float,
         n, k = len(rs), sum(ok)
         wins = [r for r in rs if r["success"]]
         speeds = [r["average_speed"] for r in wins if r["average_speed"] is not None]
-        scts = [sct(r["success"], r["time_s"], r["reference_time_s"]) for r in rs
-                if r["reference_time_s"] is not None]
+        scts = [sct(r["success"], r["time_s"], r["reference_time_s"]) for r in rs if r["reference_time_s"] is not None]
         base = reference if reference is not None else 0.0
         vs0 = mcnemar_exact(ok, success[base]) if base in success and n else None
         vs_best = mcnemar_exact(ok, success[best]) if best is not None and n else None
-        rows.append({
-            "beta": beta, "trials": n, "successes": k, "errors": errors[beta],
-            "success_rate": k / n if n else None,
-            "success_ci95": list(wilson_interval(k, n)) if n else None,
-            "mcnemar_p_vs_beta0": vs0["p"] if vs0 else None,   # vs `reference` when given
-            "reference": base,
-            "discordant_vs_beta0": [vs0["a_only"], vs0["b_only"]] if vs0 else None,
-            "best_beta": best,
-            "mcnemar_p_vs_best": vs_best["p"] if vs_best else None,
-            "discordant_vs_best": [vs_best["a_only"], vs_best["b_only"]] if vs_best else None,
-            "mean_time_with_failures_s": mean_time_with_failures(ok, [r["time_s"] for r in rs], timeout_s)
-            if n else None,
-            "sct": float(np.mean(scts)) if scts else None,
-            "average_speed": float(np.mean(speeds)) if speeds else None,
-            "average_speed_std": float(np.std(speeds)) if speeds else None,
-            "time_to_goal_s": float(np.mean([r["time_s"] for r in wins])) if wins else None})
+        rows.append(
+            {
+                "beta": beta,
+                "trials": n,
+                "successes": k,
+                "errors": errors[beta],
+                "success_rate": k / n if n else None,
+                "success_ci95": list(wilson_interval(k, n)) if n else None,
+                "mcnemar_p_vs_beta0": vs0["p"] if vs0 else None,  # vs `reference` when given
+                "reference": base,
+                "discordant_vs_beta0": [vs0["a_only"], vs0["b_only"]] if vs0 else None,
+                "best_beta": best,
+                "mcnemar_p_vs_best": vs_best["p"] if vs_best else None,
+                "discordant_vs_best": [vs_best["a_only"], vs_best["b_only"]] if vs_best else None,
+                "mean_time_with_failures_s": mean_time_with_failures(ok, [r["time_s"] for r in rs], timeout_s)
+                if n
+                else None,
+                "sct": float(np.mean(scts)) if scts else None,
+                "average_speed": float(np.mean(speeds)) if speeds else None,
+                "average_speed_std": float(np.std(speeds)) if speeds else None,
+                "time_to_goal_s": float(np.mean([r["time_s"] for r in wins])) if wins else None,
+            }
+        )
     return rows
 
 
@@ -577,10 +732,12 @@ def table(summary: list[dict]) -> str:
     """The summary as a markdown table (the README's tables are this output)."""
     reference = summary[0].get("reference", 0.0) if summary else 0.0
     versus = "β=0" if reference == 0.0 else str(reference)
-    lines = [f"| {'β' if versus == 'β=0' else 'variant'} | successes / trials | success rate (95 % CI) | "
-             f"McNemar p vs {versus} | p vs best | "
-             "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"| {'β' if versus == 'β=0' else 'variant'} | successes / trials | success rate (95 % CI) | "
+        f"McNemar p vs {versus} | p vs best | "
+        "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
 
     def f(value, spec: str) -> str:
         return "-" if value is None else format(value, spec)
@@ -589,10 +746,12 @@ def table(summary: list[dict]) -> str:
         ci = r["success_ci95"]
         rate = "-" if ci is None else f"{r['success_rate']:.0%} ({ci[0]:.0%}–{ci[1]:.0%})"
         best = " (best)" if r["beta"] == r["best_beta"] else ""
-        lines.append(f"| {fmt_beta(r['beta'], '')}{best} | {r['successes']} / {r['trials']} | {rate} | "
-                     f"{f(r['mcnemar_p_vs_beta0'], '.3g')} | {f(r['mcnemar_p_vs_best'], '.3g')} | "
-                     f"{f(r['mean_time_with_failures_s'], '.1f')} | {f(r['sct'], '.3f')} | "
-                     f"{f(r['average_speed'], '.2f')} |")
+        lines.append(
+            f"| {fmt_beta(r['beta'], '')}{best} | {r['successes']} / {r['trials']} | {rate} | "
+            f"{f(r['mcnemar_p_vs_beta0'], '.3g')} | {f(r['mcnemar_p_vs_best'], '.3g')} | "
+            f"{f(r['mean_time_with_failures_s'], '.1f')} | {f(r['sct'], '.3f')} | "
+            f"{f(r['average_speed'], '.2f')} |"
+        )
     return "\n".join(lines)
 
 
@@ -600,6 +759,7 @@ def plot_summary(summary: list[dict], path: Path) -> Path:
     """Success rate with its Wilson interval, mean time (failures at the timeout), SCT and average speed
     per β; online β ('auto') in its own column."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -649,6 +809,7 @@ def plot_examples(out: Path, route: str) -> Path | None:
     if not all(p.exists() for p in logs.values()):
         return None
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -665,8 +826,15 @@ def plot_examples(out: Path, route: str) -> Path | None:
             h, w = grid["label"].shape
             x0, y0 = grid["origin"]
             res = grid["resolution"]
-            ax.imshow(np.where(grid["label"] < 0, np.nan, grid["label"]), origin="lower", cmap="Greens", alpha=0.5,
-                      extent=(x0, x0 + w * res, y0, y0 + h * res), vmin=0, vmax=1.5)
+            ax.imshow(
+                np.where(grid["label"] < 0, np.nan, grid["label"]),
+                origin="lower",
+                cmap="Greens",
+                alpha=0.5,
+                extent=(x0, x0 + w * res, y0, y0 + h * res),
+                vmin=0,
+                vmax=1.5,
+            )
             drawn_map = True
         true = data["true"]
         if len(true):

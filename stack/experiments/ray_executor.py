@@ -24,7 +24,7 @@ from pathlib import Path
 from stack.experiments.stackpool import ExecutorError, TrialWorker, trial_record
 from stack.experiments.trial import TrialSpec
 
-CPUS_PER_STACK = 1.0   # one stack per CPU Ray offers (a stack is six light processes; one core here runs one)
+CPUS_PER_STACK = 1.0  # one stack per CPU Ray offers (a stack is six light processes; one core here runs one)
 
 
 class StackActor:
@@ -51,8 +51,14 @@ class RayExecutor:
 
     name = "ray"
 
-    def __init__(self, jobs: int = 2, address: str | None = None, wall_timeout_s: float = 300.0,
-                 log_dir: str = "logs", robot_prefix: str = "ray"):
+    def __init__(
+        self,
+        jobs: int = 2,
+        address: str | None = None,
+        wall_timeout_s: float = 300.0,
+        log_dir: str = "logs",
+        robot_prefix: str = "ray",
+    ):
         try:
             import ray
         except ImportError:
@@ -63,8 +69,13 @@ class RayExecutor:
         if not ray.is_initialized():
             try:
                 if address is None:  # a private instance: loopback only, no dashboard, one CPU per stack
-                    ray.init(num_cpus=int(self.jobs * CPUS_PER_STACK), include_dashboard=False,
-                             _node_ip_address="127.0.0.1", log_to_driver=False, configure_logging=False)
+                    ray.init(
+                        num_cpus=int(self.jobs * CPUS_PER_STACK),
+                        include_dashboard=False,
+                        _node_ip_address="127.0.0.1",
+                        log_to_driver=False,
+                        configure_logging=False,
+                    )
                 else:
                     ray.init(address=address, log_to_driver=False, configure_logging=False)
             except (ConnectionError, RuntimeError, ValueError) as e:

@@ -34,16 +34,21 @@ from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, unclean_lin
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.lockstep import JOIN_SETTLE_S
 
-STARTUP_TIMEOUT_S = 180.0      # a stack that is not serving within this long has failed to start
-SERVICE_TIMEOUT_S = 30.0       # one reset/start call (the sim's reset rebuilds the world)
+STARTUP_TIMEOUT_S = 180.0  # a stack that is not serving within this long has failed to start
+SERVICE_TIMEOUT_S = 30.0  # one reset/start call (the sim's reset rebuilds the world)
 ENDED = (bw.NavStatus.SUCCEEDED, bw.NavStatus.FAILED_TIMEOUT, bw.NavStatus.ABORTED)
 BROKEN_EVENTS = {bw.NodeEvent.EXITED: "exited", bw.NodeEvent.RESTARTING: "restarting", bw.NodeEvent.FAILED: "failed"}
 DEFAULT_LAUNCH = "nav_bench.yaml"
 RECORD_LAUNCH = "nav.yaml"
 # launch settings of a serving stack: held simulator, a mission that stays up and writes no file, and
 # patient lockstep (a busy machine must slow a trial down, never let the simulator step past a module)
-SERVING_SETS = ("sim.hold=true", "mission.exit_when_done=false", "mission.result_file=",
-                "sim.participant_timeout_s=300", "sim.lockstep_timeout_s=120")
+SERVING_SETS = (
+    "sim.hold=true",
+    "mission.exit_when_done=false",
+    "mission.result_file=",
+    "sim.participant_timeout_s=300",
+    "sim.lockstep_timeout_s=120",
+)
 
 
 class ExecutorError(RuntimeError):
@@ -116,11 +121,14 @@ class TrialStack:
         from stack.runtime.client import GraphClient, ServiceError
 
         t0 = time.monotonic()
-        self.run_ = LaunchRun(self.key.launch_file, [*SERVING_SETS, *self.key.sets], self.robot, self.log_dir,
-                              self.echo).start()
+        self.run_ = LaunchRun(
+            self.key.launch_file, [*SERVING_SETS, *self.key.sets], self.robot, self.log_dir, self.echo
+        ).start()
         self.client = GraphClient(self.robot, hub=self.run_.hub)
-        self._unsubscribe = [self.client.subscribe("mission/nav_status", self._on_status),
-                             self.client.subscribe("*/node_event", self._on_event)]
+        self._unsubscribe = [
+            self.client.subscribe("mission/nav_status", self._on_status),
+            self.client.subscribe("*/node_event", self._on_event),
+        ]
         deadline = t0 + STARTUP_TIMEOUT_S
         while True:  # the held simulator answers once every participant has joined (tick 0 done)
             if self.run_.proc.poll() is not None:
@@ -134,8 +142,10 @@ class TrialStack:
             except ServiceError:
                 missing = ["sim"]
             if time.monotonic() >= deadline:
-                raise StackFailure(f"stack {self.robot} not serving within {STARTUP_TIMEOUT_S:.0f} s (missing "
-                                   f"{missing}):\n" + "\n".join(self.run_.lines[-15:]))
+                raise StackFailure(
+                    f"stack {self.robot} not serving within {STARTUP_TIMEOUT_S:.0f} s (missing "
+                    f"{missing}):\n" + "\n".join(self.run_.lines[-15:])
+                )
             time.sleep(0.2)
         try:
             params = self.client.param_get("speedmap", "beta", timeout_s=SERVICE_TIMEOUT_S)
@@ -189,8 +199,9 @@ class TrialStack:
             raise StackFailure(f"{node} {service}: {reply.get('error')}")
         return reply
 
-    def run(self, spec: TrialSpec, wall_timeout_s: float = 300.0,
-            on_started: Callable[[TrialStack], None] | None = None) -> dict:
+    def run(
+        self, spec: TrialSpec, wall_timeout_s: float = 300.0, on_started: Callable[[TrialStack], None] | None = None
+    ) -> dict:
         """Run one trial; returns the mission's result, the trial's counters and timings.
         Raises StackFailure when the stack hung or a module died (the stack is then broken)."""
         if self.broken:
@@ -213,16 +224,20 @@ class TrialStack:
         step("speedmap", "reset", {**speedmap_request(spec, self.start_beta), **variant.get("speedmap", {})})
         step("control", "reset", variant.get("control"))
         self._ended.clear()
-        self._goal_id = step("mission", "start", {"goals": [list(spec.goal)], "timeout": spec.timeout_s,
-                                                   "result_file": ""})["goal_id"]
+        self._goal_id = step(
+            "mission", "start", {"goals": [list(spec.goal)], "timeout": spec.timeout_s, "result_file": ""}
+        )["goal_id"]
         step("sim", "resume")
         overhead = time.monotonic() - t0  # reset to first tick
         if on_started is not None:
             on_started(self)
         ended = self._ended.wait(wall_timeout_s)
         if self.broken or not ended or self.run_.proc.poll() is not None:
-            self.broken = self.broken or (f"no result within {wall_timeout_s:.0f} s (stack hung)"
-                                          if self.run_.proc.poll() is None else "the launch exited")
+            self.broken = self.broken or (
+                f"no result within {wall_timeout_s:.0f} s (stack hung)"
+                if self.run_.proc.poll() is None
+                else "the launch exited"
+            )
             raise StackFailure(self.broken)
         result = self._call("mission", "result")
         deadline = time.monotonic() + SERVICE_TIMEOUT_S
@@ -239,8 +254,14 @@ class TrialStack:
         if unclean:  # e.g. a node handled a tick without an input it was told of
             raise StackFailure(f"not a clean lockstep run: {unclean[0].strip()}")
         self.trials += 1
-        result.update(ok=True, wall_s=time.monotonic() - t0, overhead_s=overhead, overhead_parts_s=parts,
-                      stats=stats, stack_trial=self.trials)
+        result.update(
+            ok=True,
+            wall_s=time.monotonic() - t0,
+            overhead_s=overhead,
+            overhead_parts_s=parts,
+            stats=stats,
+            stack_trial=self.trials,
+        )
         return result
 
 
@@ -248,23 +269,39 @@ def trial_record(spec: TrialSpec, res: dict) -> dict:
     """A trial's record in results.json (the same keys as `trial.run_trial`, plus the stack's counters)."""
     final = res.get("results", [{}])[-1] if res.get("results") else {}
     stats = res.get("stats") or {}
-    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed,
-            "beta": spec.variant if spec.variant else spec.beta, "variant": spec.variant, "risk_beta": spec.beta,
-            "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
-            "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
-            "reference_time_s": spec.reference_time_s, "final_position": res.get("final_position"),
-            "wall_s": res.get("wall_s"), "error": res.get("error"),
-            "ticks": stats.get("ticks"), "sim_s": stats.get("sim_s"), "messages": stats.get("published"),
-            "wheel_commands": stats.get("wheel_commands"), "overhead_s": res.get("overhead_s"),
-            "stack_trial": res.get("stack_trial"), "attempts": res.get("attempts", 1),
-            "retried_because": res.get("retried_because")}
+    return {
+        "world": spec.world_name,
+        "route": spec.route,
+        "seed": spec.seed,
+        "beta": spec.variant if spec.variant else spec.beta,
+        "variant": spec.variant,
+        "risk_beta": spec.beta,
+        "ok": res.get("ok", False),
+        "success": res.get("state") == "succeeded",
+        "time_s": final.get("time_s"),
+        "distance_m": final.get("distance_m"),
+        "average_speed": final.get("average_speed"),
+        "reference_time_s": spec.reference_time_s,
+        "final_position": res.get("final_position"),
+        "wall_s": res.get("wall_s"),
+        "error": res.get("error"),
+        "ticks": stats.get("ticks"),
+        "sim_s": stats.get("sim_s"),
+        "messages": stats.get("published"),
+        "wheel_commands": stats.get("wheel_commands"),
+        "overhead_s": res.get("overhead_s"),
+        "stack_trial": res.get("stack_trial"),
+        "attempts": res.get("attempts", 1),
+        "retried_because": res.get("retried_because"),
+    }
 
 
 class TrialWorker:
     """Runs trials on one stack of its own, restarting it when needed and retrying a failed trial once."""
 
-    def __init__(self, robot: str, log_dir: str, wall_timeout_s: float = 300.0,
-                 echo: Callable[[str], None] | None = None):
+    def __init__(
+        self, robot: str, log_dir: str, wall_timeout_s: float = 300.0, echo: Callable[[str], None] | None = None
+    ):
         self.robot, self.log_dir, self.wall_timeout_s, self.echo = robot, log_dir, wall_timeout_s, echo
         self.stack: TrialStack | None = None
         self.starts = 0
@@ -306,8 +343,9 @@ class TrialWorker:
             if spec.record:  # the recorder's file is complete only once the stack has stopped
                 self.close()
             return record
-        return trial_record(spec, {"ok": False, "error": f"failed twice: {failures[-1]}", "attempts": 2,
-                                   "retried_because": failures[0]})
+        return trial_record(
+            spec, {"ok": False, "error": f"failed twice: {failures[-1]}", "attempts": 2, "retried_because": failures[0]}
+        )
 
     def close(self) -> None:
         if self.stack is not None:
@@ -354,8 +392,11 @@ class LocalExecutor:
             t.join()
 
     def stats(self) -> dict:
-        return {"executor": self.name, "stacks_started": sum(w.starts for w in self.workers),
-                "stack_startup_s": sum(w.startup_s for w in self.workers)}
+        return {
+            "executor": self.name,
+            "stacks_started": sum(w.starts for w in self.workers),
+            "stack_startup_s": sum(w.startup_s for w in self.workers),
+        }
 
     def close(self) -> None:
         for w in self.workers:

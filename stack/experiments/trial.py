@@ -36,17 +36,28 @@ class LaunchRun:
     echo: Callable[[str], None] | None = None
     lines: list[str] = field(default_factory=list)
     proc: subprocess.Popen | None = None
-    hub: str = ""   # Zenoh hub endpoint; default: a free port on loopback
+    hub: str = ""  # Zenoh hub endpoint; default: a free port on loopback
 
     def start(self) -> LaunchRun:
         self.hub = self.hub or f"tcp/127.0.0.1:{free_port()}"
         env = {**os.environ, "BW_ZENOH_HUB": self.hub}
-        cmd = [sys.executable, "-m", "stack.cli", "launch", self.launch_file, "--robot", self.robot, "--quiet",
-               "--log-dir", self.log_dir]
+        cmd = [
+            sys.executable,
+            "-m",
+            "stack.cli",
+            "launch",
+            self.launch_file,
+            "--robot",
+            self.robot,
+            "--quiet",
+            "--log-dir",
+            self.log_dir,
+        ]
         for s in self.sets:
             cmd += ["--set", s]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
+        )
         threading.Thread(target=self._read, daemon=True).start()
         return self
 
@@ -120,20 +131,42 @@ def unclean_line(line: str) -> bool:
     return "restart " in line and "/" in line and " in " in line
 
 
-def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: float | str, alpha: float,
-                   seed: int, robot: str, result_file: Path, world: str = "worlds/default.yaml",
-                   record: Path | None = None, timeout_s: float = 40.0, wall_timeout_s: float = 300.0,
-                   extra_sets: list[str] | None = None, echo: Callable[[str], None] | None = None,
-                   log_dir: str = "logs", launch_file: str | None = None) -> dict:
+def run_navigation(
+    *,
+    model: Path,
+    start: list[float],
+    goal: list[float],
+    beta: float | str,
+    alpha: float,
+    seed: int,
+    robot: str,
+    result_file: Path,
+    world: str = "worlds/default.yaml",
+    record: Path | None = None,
+    timeout_s: float = 40.0,
+    wall_timeout_s: float = 300.0,
+    extra_sets: list[str] | None = None,
+    echo: Callable[[str], None] | None = None,
+    log_dir: str = "logs",
+    launch_file: str | None = None,
+) -> dict:
     """One navigation trial with the full multi-process stack in lockstep; returns its result.
     Launch file: `launch_file`, else nav.yaml when recording and nav_bench.yaml when not."""
     import json
 
     result_file.unlink(missing_ok=True)
-    sets = [f"speedmap.model_path={model}", *beta_sets(beta), f"speedmap.alpha={alpha}",
-            f"sim.start={yaml_value(start)}", f"sim.seed={seed}", f"sim.world={world}",
-            f"mission.goals={yaml_value([goal])}", f"mission.timeout={timeout_s}",
-            f"mission.result_file={result_file}", *(extra_sets or [])]
+    sets = [
+        f"speedmap.model_path={model}",
+        *beta_sets(beta),
+        f"speedmap.alpha={alpha}",
+        f"sim.start={yaml_value(start)}",
+        f"sim.seed={seed}",
+        f"sim.world={world}",
+        f"mission.goals={yaml_value([goal])}",
+        f"mission.timeout={timeout_s}",
+        f"mission.result_file={result_file}",
+        *(extra_sets or []),
+    ]
     if record is not None:
         sets.append(f"recorder.output={record}")
     launch_file = launch_file or ("nav.yaml" if record is not None else "nav_bench.yaml")
@@ -144,12 +177,20 @@ def run_navigation(*, model: Path, start: list[float], goal: list[float], beta: 
     wall = time.monotonic() - t0
     if not finished:
         tail = "\n".join(run.lines[-15:])
-        return {"ok": False, "error": f"no result within {wall_timeout_s:.0f} s (launch exit {code})", "tail": tail,
-                "wall_s": wall}
+        return {
+            "ok": False,
+            "error": f"no result within {wall_timeout_s:.0f} s (launch exit {code})",
+            "tail": tail,
+            "wall_s": wall,
+        }
     result = json.loads(result_file.read_text())
-    result.update(ok=True, wall_s=wall, launch_exit=code,
-                  lockstep_warnings=[line for line in run.lines if unclean_line(line)],
-                  early_lost_inputs=sum(1 for line in run.lines if lost_input_tick(line) is not None))
+    result.update(
+        ok=True,
+        wall_s=wall,
+        launch_exit=code,
+        lockstep_warnings=[line for line in run.lines if unclean_line(line)],
+        early_lost_inputs=sum(1 for line in run.lines if lost_input_tick(line) is not None),
+    )
     return result
 
 
@@ -160,23 +201,23 @@ class TrialSpec:
     `run_trial(spec)` runs it and returns the result record; the benchmark builds one spec per trial,
     so any runner (threads here; a cluster later) only needs this pair."""
 
-    world: str                         # world file (absolute path, or under configs/)
-    world_name: str                    # label in the results (e.g. the generator seed)
+    world: str  # world file (absolute path, or under configs/)
+    world_name: str  # label in the results (e.g. the generator seed)
     route: str
     start: tuple[float, float, float]
     goal: tuple[float, float]
-    seed: int                          # simulator seed: bushes, sensor noise
-    beta: float | str                  # fixed β, or AUTO_BETA
+    seed: int  # simulator seed: bushes, sensor noise
+    beta: float | str  # fixed β, or AUTO_BETA
     alpha: float
-    model: str                         # speed model file (absolute path)
-    robot: str                         # namespace, unique among trials running at the same time
-    out_dir: str                       # result file, launch logs
-    timeout_s: float = 40.0            # sim seconds
-    reference_time_s: float | None = None   # t_ref for SCT (sim.worldgen.route_reference_time)
+    model: str  # speed model file (absolute path)
+    robot: str  # namespace, unique among trials running at the same time
+    out_dir: str  # result file, launch logs
+    timeout_s: float = 40.0  # sim seconds
+    reference_time_s: float | None = None  # t_ref for SCT (sim.worldgen.route_reference_time)
     extra_sets: tuple[str, ...] = ()
-    launch_file: str | None = None     # default: nav_bench.yaml (nav.yaml when recording)
-    record: str | None = None          # MCAP file to record the trial to
-    variant: str | None = None         # stack variant (stack/experiments/variants.py), set through resets
+    launch_file: str | None = None  # default: nav_bench.yaml (nav.yaml when recording)
+    record: str | None = None  # MCAP file to record the trial to
+    variant: str | None = None  # stack variant (stack/experiments/variants.py), set through resets
 
 
 # A busy machine must slow a trial down, never change it: wait long for modules to start and for acks.
@@ -188,21 +229,42 @@ def run_trial(spec: TrialSpec) -> dict:
     distance, average speed, final true position, wall time, and an error when the run itself failed —
     including a lockstep that stepped on without a participant (then it was not the reproducible trial)."""
     out = Path(spec.out_dir)
-    res = run_navigation(model=Path(spec.model), start=list(spec.start), goal=list(spec.goal), beta=spec.beta,
-                         alpha=spec.alpha, seed=spec.seed, robot=spec.robot,
-                         result_file=out / "trials" / f"{spec.robot}.json", world=spec.world,
-                         record=Path(spec.record) if spec.record else None, timeout_s=spec.timeout_s,
-                         extra_sets=[*PATIENT_LOCKSTEP_SETS, *spec.extra_sets], log_dir=str(out / "launch"),
-                         launch_file=spec.launch_file)
+    res = run_navigation(
+        model=Path(spec.model),
+        start=list(spec.start),
+        goal=list(spec.goal),
+        beta=spec.beta,
+        alpha=spec.alpha,
+        seed=spec.seed,
+        robot=spec.robot,
+        result_file=out / "trials" / f"{spec.robot}.json",
+        world=spec.world,
+        record=Path(spec.record) if spec.record else None,
+        timeout_s=spec.timeout_s,
+        extra_sets=[*PATIENT_LOCKSTEP_SETS, *spec.extra_sets],
+        log_dir=str(out / "launch"),
+        launch_file=spec.launch_file,
+    )
     if spec.record and Path(spec.record).exists():  # Foxglove: the layout for this trial's namespace
         from stack.foxglove.layout import write_layout_beside
+
         write_layout_beside(spec.record)
     if res.get("ok") and res.get("lockstep_warnings"):
         res.update(ok=False, error=f"not a clean lockstep run: {res['lockstep_warnings'][0].strip()}")
     final = res.get("results", [{}])[-1] if res.get("results") else {}
-    return {"world": spec.world_name, "route": spec.route, "seed": spec.seed, "beta": spec.beta,
-            "ok": res.get("ok", False), "success": res.get("state") == "succeeded", "time_s": final.get("time_s"),
-            "distance_m": final.get("distance_m"), "average_speed": final.get("average_speed"),
-            "reference_time_s": spec.reference_time_s, "final_position": res.get("final_position"),
-            "early_lost_inputs": res.get("early_lost_inputs"),
-            "wall_s": res.get("wall_s"), "error": res.get("error")}
+    return {
+        "world": spec.world_name,
+        "route": spec.route,
+        "seed": spec.seed,
+        "beta": spec.beta,
+        "ok": res.get("ok", False),
+        "success": res.get("state") == "succeeded",
+        "time_s": final.get("time_s"),
+        "distance_m": final.get("distance_m"),
+        "average_speed": final.get("average_speed"),
+        "reference_time_s": spec.reference_time_s,
+        "final_position": res.get("final_position"),
+        "early_lost_inputs": res.get("early_lost_inputs"),
+        "wall_s": res.get("wall_s"),
+        "error": res.get("error"),
+    }

@@ -28,10 +28,15 @@ class Variant:
     def requests(self, critics: dict[str, float]) -> dict[str, dict]:
         """Per module, the reset request that sets this variant (critics: the configured weights)."""
         pose = "estimation/pose" if self.estimator else "sim/odom"
-        return {"control": {"pose_topic": pose, "recovery.enabled": self.recovery,
-                            "mppi.critics": {**critics, "stall_hazard": 1.0 if self.hazard else 0.0}},
-                "mapping": {"node.pose_topic": pose, "memory.enabled": self.recovery},
-                "speedmap": {"adaptation.enabled": self.adapt}}
+        return {
+            "control": {
+                "pose_topic": pose,
+                "recovery.enabled": self.recovery,
+                "mppi.critics": {**critics, "stall_hazard": 1.0 if self.hazard else 0.0},
+            },
+            "mapping": {"node.pose_topic": pose, "memory.enabled": self.recovery},
+            "speedmap": {"adaptation.enabled": self.adapt},
+        }
 
 
 def _full_without(feature: str) -> Variant:
@@ -39,11 +44,14 @@ def _full_without(feature: str) -> Variant:
     return Variant(f"full-no-{feature}", **flags)
 
 
-VARIANTS: dict[str, Variant] = {v.name: v for v in [
-    Variant("paper", estimator=False, hazard=False, recovery=False, adapt=False),
-    Variant("full", estimator=True, hazard=True, recovery=True, adapt=True),
-    *(_full_without(f) for f in FEATURES),
-]}
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in [
+        Variant("paper", estimator=False, hazard=False, recovery=False, adapt=False),
+        Variant("full", estimator=True, hazard=True, recovery=True, adapt=True),
+        *(_full_without(f) for f in FEATURES),
+    ]
+}
 
 
 def parse_variants(text: str) -> list[str]:

@@ -57,13 +57,13 @@ class BridgeParams:
     host: Annotated[str, non_empty()] = "127.0.0.1"  # listen address; loopback unless a config says otherwise
     port: Annotated[int, in_range(0, 65535)] = 8765  # 0 = any free port (logged)
     exclude: list[str] = dataclasses.field(default_factory=list)  # topic patterns not relayed
-    goal_marker: bool = True            # add mission/goal as a SceneUpdate (bw/<robot>/<bridge>/goal_marker)
-    param_refresh_s: PosFloat = 3.0     # how often the parameter list of every node is re-read
-    param_timeout_s: PosFloat = 2.0     # one parameter query to a node
-    message_backlog: PosInt = 1024      # per Foxglove client: oldest messages dropped past this
+    goal_marker: bool = True  # add mission/goal as a SceneUpdate (bw/<robot>/<bridge>/goal_marker)
+    param_refresh_s: PosFloat = 3.0  # how often the parameter list of every node is re-read
+    param_timeout_s: PosFloat = 2.0  # one parameter query to a node
+    message_backlog: PosInt = 1024  # per Foxglove client: oldest messages dropped past this
     queue_depth: Annotated[int, ge(16)] = 8192  # messages the subscription may hold for the worker
-    progress_period_s: float = 10.0     # a progress line in the log this often; 0 = never
-    allow_params: bool = False          # secured stack: Foxglove may set parameters only with this (--allow-params)
+    progress_period_s: float = 10.0  # a progress line in the log this often; 0 = never
+    allow_params: bool = False  # secured stack: Foxglove may set parameters only with this (--allow-params)
 
 
 def to_parameter(name: str, value: Any) -> Parameter:
@@ -83,17 +83,21 @@ class _Listener(ServerListener):
     def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
         self.bridge.subscriptions = max(0, self.bridge.subscriptions - 1)
 
-    def on_get_parameters(self, client: Client, param_names: list[str],
-                          request_id: str | None = None) -> list[Parameter]:
+    def on_get_parameters(
+        self, client: Client, param_names: list[str], request_id: str | None = None
+    ) -> list[Parameter]:
         return _parameters(self.bridge.params_relay.values(param_names))
 
-    def on_set_parameters(self, client: Client, parameters: list[Parameter],
-                          request_id: str | None = None) -> list[Parameter]:
+    def on_set_parameters(
+        self, client: Client, parameters: list[Parameter], request_id: str | None = None
+    ) -> list[Parameter]:
         # The reply goes out at once with the requested values (as Foxglove itself assumes); the
         # node's answer follows as a parameter update: the accepted value, or the old one + a status.
         if not self.bridge.may_set_params:
-            self.bridge._report("parameter changes from Foxglove are off (the bridge is read-only under security; "
-                                "start it with --allow-params)")
+            self.bridge._report(
+                "parameter changes from Foxglove are off (the bridge is read-only under security; "
+                "start it with --allow-params)"
+            )
             return _parameters(self.bridge.params_relay.values([p.name for p in parameters]))
         sent = {}
         for p in parameters:
@@ -119,8 +123,9 @@ class FoxgloveBridge(Node):
     module = "viewer"
     Params = BridgeParams
 
-    def __init__(self, name: str | None = None, *, params_file: str | None = None, lockstep: bool | None = None,
-                 **kwargs: Any):
+    def __init__(
+        self, name: str | None = None, *, params_file: str | None = None, lockstep: bool | None = None, **kwargs: Any
+    ):
         self.zenoh_config_path = kwargs.get("zenoh_config")
         # A viewer never takes part in lockstep: it must not hold the simulator back.
         try:
@@ -144,15 +149,28 @@ class FoxgloveBridge(Node):
         self.clock_key = self.key("sim/clock")
         # Under security the bridge is read-only unless allow_params: its identity may not set parameters.
         self.may_set_params = p.allow_params or keystore_from_env() is None
-        self.params_relay = ParamRelay(self.robot, self.name, self.zenoh_config_path, self._publish_params,
-                                       self._report, p.param_refresh_s, p.param_timeout_s, self.log)
+        self.params_relay = ParamRelay(
+            self.robot,
+            self.name,
+            self.zenoh_config_path,
+            self._publish_params,
+            self._report,
+            p.param_refresh_s,
+            p.param_timeout_s,
+            self.log,
+        )
         self.front: ProtocolFront | None = None
         try:  # the SDK on a loopback port of its own; the front takes the public one
             self.server = foxglove.start_server(
-                name=f"bushwhack {self.robot}", host="127.0.0.1", port=0,
-                capabilities=[Capability.Parameters, Capability.Time], server_listener=_Listener(self),
-                supported_encodings=["protobuf", "json"], context=self.context,
-                message_backlog_size=p.message_backlog)
+                name=f"bushwhack {self.robot}",
+                host="127.0.0.1",
+                port=0,
+                capabilities=[Capability.Parameters, Capability.Time],
+                server_listener=_Listener(self),
+                supported_encodings=["protobuf", "json"],
+                context=self.context,
+                message_backlog_size=p.message_backlog,
+            )
             self.front = ProtocolFront(p.host, p.port, self.server.port, self.log)
         except Exception as e:  # the SDK and the OS raise their own error types (port in use, bad address)
             if getattr(self, "server", None) is not None:
@@ -161,8 +179,9 @@ class FoxgloveBridge(Node):
         self.port = self.front.port
         self.subscribe(f"bw/{self.robot}/**", self.on_message, raw=True, queue="fifo", depth=p.queue_depth)
         if p.goal_marker:
-            self.marker_pub = self.raw_publisher(self.key(f"{self.name}/{GOAL_MARKER_TOPIC}"),
-                                                 encoding_for("foxglove.SceneUpdate"))
+            self.marker_pub = self.raw_publisher(
+                self.key(f"{self.name}/{GOAL_MARKER_TOPIC}"), encoding_for("foxglove.SceneUpdate")
+            )
             self.subscribe("mission/goal", self.on_goal)
         self.watch_alive(lambda node, alive: self.params_relay.request_refresh())
         self.every(0.25, self._broadcast_wall_time)
@@ -170,11 +189,20 @@ class FoxgloveBridge(Node):
             self.every(p.progress_period_s, self._progress)
         self.params_relay.start()
         if p.host not in ("127.0.0.1", "localhost", "::1"):
-            self.log.warning("Foxglove server on %s: reachable from the network, with no authentication "
-                             "(anyone who connects can change node parameters)", p.host)
-        self.log.info("Foxglove: open a connection to ws://%s:%d (Foxglove WebSocket: %s), robot '%s'; "
-                      "layout: bushwhack view --robot %s --write-layout FILE", p.host, self.port,
-                      ", ".join(SUBPROTOCOLS), self.robot, self.robot)
+            self.log.warning(
+                "Foxglove server on %s: reachable from the network, with no authentication "
+                "(anyone who connects can change node parameters)",
+                p.host,
+            )
+        self.log.info(
+            "Foxglove: open a connection to ws://%s:%d (Foxglove WebSocket: %s), robot '%s'; "
+            "layout: bushwhack view --robot %s --write-layout FILE",
+            p.host,
+            self.port,
+            ", ".join(SUBPROTOCOLS),
+            self.robot,
+            self.robot,
+        )
 
     # ----- topics ----------------------------------------------------------------------------------
     def on_message(self, payload: bytes, info: Received) -> None:
@@ -278,10 +306,16 @@ class FoxgloveBridge(Node):
 
     # ----- lifecycle -------------------------------------------------------------------------------
     def _progress(self) -> None:
-        self.log.info("relaying %d topics (%d messages so far, %d not relayed), %d subscriptions, %d parameters; "
-                      "clients by subprotocol %s", len(self.channels), self.relayed, self.dropped,
-                      self.subscriptions, len(self.params_relay.values()),
-                      self.front.clients if self.front else {})
+        self.log.info(
+            "relaying %d topics (%d messages so far, %d not relayed), %d subscriptions, %d parameters; "
+            "clients by subprotocol %s",
+            len(self.channels),
+            self.relayed,
+            self.dropped,
+            self.subscriptions,
+            len(self.params_relay.values()),
+            self.front.clients if self.front else {},
+        )
 
     def on_shutdown(self) -> None:
         self.params_relay.stop()
@@ -345,10 +379,12 @@ def run_view(args: argparse.Namespace) -> int:
 def add_view(subparsers: argparse._SubParsersAction) -> None:
     """The `bushwhack view` subcommand."""
     p = subparsers.add_parser(
-        "view", help="serve the live stack to Foxglove",
+        "view",
+        help="serve the live stack to Foxglove",
         description="Serve the robot's topics, sim time and node parameters to Foxglove over the Foxglove "
-                    "WebSocket protocol. In Foxglove: Open connection → Foxglove WebSocket → ws://HOST:PORT, "
-                    "then import configs/foxglove/bushwhack_layout.json.")
+        "WebSocket protocol. In Foxglove: Open connection → Foxglove WebSocket → ws://HOST:PORT, "
+        "then import configs/foxglove/bushwhack_layout.json.",
+    )
     p.add_argument("--robot", help="robot namespace (default $BW_ROBOT or 'warthog')")
     p.add_argument("--host", help="listen address (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, help="listen port (default 8765; 0 = any free port)")
@@ -356,10 +392,14 @@ def add_view(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--params", help=f"bridge parameter file (default configs/{DEFAULT_PARAMS})")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="bridge parameter override")
     p.add_argument("--zenoh", help="zenoh config file (default configs/zenoh/default.yaml)")
-    p.add_argument("--allow-params", action="store_true",
-                   help="with security on: let Foxglove set node parameters (needs allow_params in the policy)")
-    p.add_argument("--write-layout", metavar="PATH",
-                   help="write the Foxglove layout for --robot's topic names to PATH and exit")
+    p.add_argument(
+        "--allow-params",
+        action="store_true",
+        help="with security on: let Foxglove set node parameters (needs allow_params in the policy)",
+    )
+    p.add_argument(
+        "--write-layout", metavar="PATH", help="write the Foxglove layout for --robot's topic names to PATH and exit"
+    )
     p.set_defaults(func=run_view)
 
 

@@ -32,8 +32,8 @@ from stack.msgs.catalog import key_expr
 from stack.msgs.layers import layer_field_names
 
 LAYOUT_PATH = CONFIG_DIR / "foxglove" / "bushwhack_layout.json"
-SLOW_RGBA, FAST_RGBA = "#d7301fff", "#1a9850ff"   # speed map: red = 0 m/s (and unknown), green = s_max
-SOFT_BUSH_RGBA = "#2e7d32aa"                       # bushes as the robot could know them: all alike
+SLOW_RGBA, FAST_RGBA = "#d7301fff", "#1a9850ff"  # speed map: red = 0 m/s (and unknown), green = s_max
+SOFT_BUSH_RGBA = "#2e7d32aa"  # bushes as the robot could know them: all alike
 
 
 def speed_map_colouring() -> tuple[str, float]:
@@ -53,20 +53,46 @@ def world_view() -> tuple[list[float], float]:
     return [width / 2, height / 2, 0.0], round(1.1 * max(width, height), 1)
 
 
-def _three_d(topics: dict[str, dict[str, Any]], follow_tf: str, distance: float, follow_mode: str,
-             target_offset: list[float] | None = None) -> dict:
+def _three_d(
+    topics: dict[str, dict[str, Any]],
+    follow_tf: str,
+    distance: float,
+    follow_mode: str,
+    target_offset: list[float] | None = None,
+) -> dict:
     """A top-down 3D panel config with a 1 m ground grid."""
     return {
-        "cameraState": {"perspective": False, "distance": distance, "phi": 0, "thetaOffset": 90,
-                        "target": [0, 0, 0], "targetOffset": target_offset or [0, 0, 0],
-                        "targetOrientation": [0, 0, 0, 1],
-                        "fovy": 45, "near": 0.5, "far": 5000},
+        "cameraState": {
+            "perspective": False,
+            "distance": distance,
+            "phi": 0,
+            "thetaOffset": 90,
+            "target": [0, 0, 0],
+            "targetOffset": target_offset or [0, 0, 0],
+            "targetOrientation": [0, 0, 0, 1],
+            "fovy": 45,
+            "near": 0.5,
+            "far": 5000,
+        },
         "followTf": follow_tf,
         "followMode": follow_mode,
         "scene": {"transforms": {"showLabel": True, "axisScale": 1.5}, "backgroundColor": "#1b1d22ff"},
-        "layers": {"grid": {"layerId": "foxglove.Grid", "instanceId": "grid", "label": "1 m grid", "visible": True,
-                            "frameId": "world", "size": 200, "divisions": 200, "lineWidth": 0.5,
-                            "color": "#ffffff22", "position": [0, 0, -0.01], "rotation": [0, 0, 0], "order": 1}},
+        "layers": {
+            "grid": {
+                "layerId": "foxglove.Grid",
+                "instanceId": "grid",
+                "label": "1 m grid",
+                "visible": True,
+                "frameId": "world",
+                "size": 200,
+                "divisions": 200,
+                "lineWidth": 0.5,
+                "color": "#ffffff22",
+                "position": [0, 0, -0.01],
+                "rotation": [0, 0, 0],
+                "order": 1,
+            }
+        },
         "topics": topics,
         "transforms": {},
     }
@@ -74,6 +100,7 @@ def _three_d(topics: dict[str, dict[str, Any]], follow_tf: str, distance: float,
 
 def build_layout(robot: str = "warthog") -> dict[str, Any]:
     """The layout as a dict (Foxglove's layout file format: configById + a mosaic of panel ids)."""
+
     def k(path: str) -> str:
         module, _, topic = path.partition("/")
         return key_expr(robot, module, topic)
@@ -83,12 +110,25 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
     world_centre, world_distance = world_view()
     goal = k(f"{FoxgloveBridge.module}/{GOAL_MARKER_TOPIC}")
     robot_arrow = {"visible": True, "type": "arrow", "arrowScale": [2.0, 0.4, 0.4], "color": "#ffffffff"}
-    label_colours = {"colorMode": "colormap", "colorMap": "turbo", "colorField": "label",
-                     "minValue": -1, "maxValue": classes - 1, "explicitAlpha": 0.9, "frameLocked": True}
+    label_colours = {
+        "colorMode": "colormap",
+        "colorMap": "turbo",
+        "colorField": "label",
+        "minValue": -1,
+        "maxValue": classes - 1,
+        "explicitAlpha": 0.9,
+        "frameLocked": True,
+    }
     plan = {
-        k("speedmap/speed_map"): {"visible": True, "colorMode": "gradient", "colorField": layer,
-                                  "gradient": [SLOW_RGBA, FAST_RGBA], "minValue": 0.0, "maxValue": s_max,
-                                  "frameLocked": True},
+        k("speedmap/speed_map"): {
+            "visible": True,
+            "colorMode": "gradient",
+            "colorField": layer,
+            "gradient": [SLOW_RGBA, FAST_RGBA],
+            "minValue": 0.0,
+            "maxValue": s_max,
+            "frameLocked": True,
+        },
         k("control/rollouts"): {"visible": True},
         k("control/trajectory"): {"visible": True},
         goal: {"visible": True},
@@ -97,10 +137,24 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
     }
     semantic = {
         k("mapping/semantic_map"): {"visible": True, **label_colours},
-        k("sim/patch"): {"visible": True, "colorMode": "colormap", "colorMap": "turbo", "colorField": "label",
-                         "minValue": -1, "maxValue": classes - 1, "pointSize": 3},
-        k("sim/lidar"): {"visible": True, "colorMode": "colormap", "colorMap": "turbo", "colorField": "label",
-                         "minValue": -1, "maxValue": classes - 1, "pointSize": 3},
+        k("sim/patch"): {
+            "visible": True,
+            "colorMode": "colormap",
+            "colorMap": "turbo",
+            "colorField": "label",
+            "minValue": -1,
+            "maxValue": classes - 1,
+            "pointSize": 3,
+        },
+        k("sim/lidar"): {
+            "visible": True,
+            "colorMode": "colormap",
+            "colorMap": "turbo",
+            "colorField": "label",
+            "minValue": -1,
+            "maxValue": classes - 1,
+            "pointSize": 3,
+        },
         k("control/trajectory"): {"visible": True},
         k("sim/odom"): robot_arrow,
     }
@@ -111,42 +165,91 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
         goal: {"visible": True},
     }
     config_by_id: dict[str, Any] = {
-        "Tab!views": {"activeTabIdx": 0, "tabs": [
-            {"title": "Speed map + plan", "layout": "3D!plan"},
-            {"title": "Semantic map", "layout": "3D!semantic"},
-            {"title": "Ground truth", "layout": "3D!truth"}]},
+        "Tab!views": {
+            "activeTabIdx": 0,
+            "tabs": [
+                {"title": "Speed map + plan", "layout": "3D!plan"},
+                {"title": "Semantic map", "layout": "3D!semantic"},
+                {"title": "Ground truth", "layout": "3D!truth"},
+            ],
+        },
         "3D!plan": _three_d(plan, "base_link", 45.0, "follow-position"),
         "3D!semantic": _three_d(semantic, "base_link", 45.0, "follow-position"),
         "3D!truth": _three_d(truth, "world", world_distance, "follow-none", world_centre),
         "Plot!speed": {
             "title": "Commanded vs realized speed (m/s)",
             "paths": [
-                {"value": f"{k('sim/speed')}.commanded_speed", "enabled": True, "label": "commanded",
-                 "color": "#4e98e2", "timestampMethod": "receiveTime"},
-                {"value": f"{k('sim/speed')}.realized_speed", "enabled": True, "label": "realized",
-                 "color": "#f5774d", "timestampMethod": "receiveTime"}],
-            "minYValue": 0, "maxYValue": s_max + 0.5, "showLegend": True, "legendDisplay": "floating",
-            "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True, "xAxisVal": "timestamp",
-            "followingViewWidth": 30},
-        "RawMessages!nav": {"topicPath": k("mission/nav_status"), "diffEnabled": False,
-                            "diffMethod": "custom", "diffTopicPath": "", "showFullMessageForDiff": False,
-                            "expansion": "all"},
-        "StateTransitions!states": {"paths": [
-            {"value": f"{k('mission/nav_status')}.state", "label": "mission", "timestampMethod": "receiveTime"},
-            {"value": f"{k('control/state')}.state", "label": "controller", "timestampMethod": "receiveTime"}],
-            "isSynced": True},
+                {
+                    "value": f"{k('sim/speed')}.commanded_speed",
+                    "enabled": True,
+                    "label": "commanded",
+                    "color": "#4e98e2",
+                    "timestampMethod": "receiveTime",
+                },
+                {
+                    "value": f"{k('sim/speed')}.realized_speed",
+                    "enabled": True,
+                    "label": "realized",
+                    "color": "#f5774d",
+                    "timestampMethod": "receiveTime",
+                },
+            ],
+            "minYValue": 0,
+            "maxYValue": s_max + 0.5,
+            "showLegend": True,
+            "legendDisplay": "floating",
+            "showXAxisLabels": True,
+            "showYAxisLabels": True,
+            "isSynced": True,
+            "xAxisVal": "timestamp",
+            "followingViewWidth": 30,
+        },
+        "RawMessages!nav": {
+            "topicPath": k("mission/nav_status"),
+            "diffEnabled": False,
+            "diffMethod": "custom",
+            "diffTopicPath": "",
+            "showFullMessageForDiff": False,
+            "expansion": "all",
+        },
+        "StateTransitions!states": {
+            "paths": [
+                {"value": f"{k('mission/nav_status')}.state", "label": "mission", "timestampMethod": "receiveTime"},
+                {"value": f"{k('control/state')}.state", "label": "controller", "timestampMethod": "receiveTime"},
+            ],
+            "isSynced": True,
+        },
         "Parameters!params": {"title": "Parameters (live: <node>.<name>)"},
     }
     mosaic = {
-        "direction": "row", "splitPercentage": 62, "first": "Tab!views",
-        "second": {"direction": "column", "splitPercentage": 34, "first": "Plot!speed",
-                   "second": {"direction": "column", "splitPercentage": 42,
-                              "first": {"direction": "column", "splitPercentage": 62,
-                                        "first": "RawMessages!nav", "second": "StateTransitions!states"},
-                              "second": "Parameters!params"}},
+        "direction": "row",
+        "splitPercentage": 62,
+        "first": "Tab!views",
+        "second": {
+            "direction": "column",
+            "splitPercentage": 34,
+            "first": "Plot!speed",
+            "second": {
+                "direction": "column",
+                "splitPercentage": 42,
+                "first": {
+                    "direction": "column",
+                    "splitPercentage": 62,
+                    "first": "RawMessages!nav",
+                    "second": "StateTransitions!states",
+                },
+                "second": "Parameters!params",
+            },
+        },
     }
-    return {"configById": config_by_id, "globalVariables": {}, "userNodes": {}, "linkedGlobalVariables": [],
-            "playbackConfig": {"speed": 1.0}, "layout": mosaic}
+    return {
+        "configById": config_by_id,
+        "globalVariables": {},
+        "userNodes": {},
+        "linkedGlobalVariables": [],
+        "playbackConfig": {"speed": 1.0},
+        "layout": mosaic,
+    }
 
 
 def panel_topics(layout: dict[str, Any]) -> dict[str, set[str]]:
@@ -171,14 +274,23 @@ def layout_for_log(path: str | Path, robot: str | None = None) -> tuple[dict[str
     if robot is None:
         if not robots:
             raise LogError(f"'{path}' has no Bushwhack topics (bw/<robot>/...): nothing for a layout to show")
-        robot = max(robots, key=lambda r: (len(set(layout_topics(build_layout(r))) & topics),
-                                           sum(key_robot(t) == r for t in topics)))
+        robot = max(
+            robots,
+            key=lambda r: (len(set(layout_topics(build_layout(r))) & topics), sum(key_robot(t) == r for t in topics)),
+        )
     layout = build_layout(robot)
     wanted = set(layout_topics(layout))
     panels = panel_topics(layout)
-    report = {"log": str(path), "robot": robot, "robots_in_log": robots,
-              "layout_topics": len(wanted), "in_log": len(wanted & topics), "missing": sorted(wanted - topics),
-              "panels": len(panels), "empty_panels": sorted(p for p, ts in panels.items() if not ts & topics)}
+    report = {
+        "log": str(path),
+        "robot": robot,
+        "robots_in_log": robots,
+        "layout_topics": len(wanted),
+        "in_log": len(wanted & topics),
+        "missing": sorted(wanted - topics),
+        "panels": len(panels),
+        "empty_panels": sorted(p for p, ts in panels.items() if not ts & topics),
+    }
     return layout, report
 
 
@@ -195,6 +307,7 @@ def write_layout_beside(log: str | Path) -> str | None:
     """`<log>.layout.json`, fitted to the log (what the demo and the benchmark write beside their logs);
     None, with nothing written, when the log cannot be read or has no Bushwhack topics."""
     from stack.record.reading import LogError
+
     log = Path(log)
     try:
         return write_log_layout(log, log.with_suffix(".layout.json"))["output"]
@@ -203,9 +316,11 @@ def write_layout_beside(log: str | Path) -> str | None:
 
 
 def format_fit(report: dict[str, Any]) -> str:
-    line = (f"wrote {report['output']}: layout for robot '{report['robot']}', {report['in_log']} of "
-            f"{report['layout_topics']} layout topics in the log, "
-            f"{report['panels'] - len(report['empty_panels'])} of {report['panels']} panels with data")
+    line = (
+        f"wrote {report['output']}: layout for robot '{report['robot']}', {report['in_log']} of "
+        f"{report['layout_topics']} layout topics in the log, "
+        f"{report['panels'] - len(report['empty_panels'])} of {report['panels']} panels with data"
+    )
     if report["missing"]:
         line += f"; not in the log: {', '.join(report['missing'])}"
     if GOAL_MARKER_TOPIC in " ".join(report["missing"]):
@@ -243,8 +358,9 @@ def write_layout(path: str | Path = LAYOUT_PATH, robot: str = "warthog") -> Path
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m stack.foxglove.layout",
-                                 description="write the Foxglove layout for a robot namespace")
+    ap = argparse.ArgumentParser(
+        prog="python -m stack.foxglove.layout", description="write the Foxglove layout for a robot namespace"
+    )
     ap.add_argument("--robot", default="warthog")
     ap.add_argument("-o", "--output", default=str(LAYOUT_PATH))
     args = ap.parse_args(argv)

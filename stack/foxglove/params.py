@@ -21,7 +21,7 @@ from typing import Any
 from stack.runtime.client import GraphClient, ServiceError
 
 Publish = Callable[[dict[str, Any]], None]  # {full name: value} → push to the Foxglove clients
-Report = Callable[[str], None]              # a refused or failed change, for the user to see
+Report = Callable[[str], None]  # a refused or failed change, for the user to see
 
 
 def flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -72,8 +72,17 @@ def coerce_like(current: Any, value: Any) -> Any:
 class ParamRelay:
     """Cache of every node's parameters plus a thread that lists and sets them over Zenoh."""
 
-    def __init__(self, robot: str, own_node: str, zenoh_config: str | None, publish: Publish, report: Report,
-                 refresh_s: float = 3.0, timeout_s: float = 2.0, log: logging.Logger | None = None):
+    def __init__(
+        self,
+        robot: str,
+        own_node: str,
+        zenoh_config: str | None,
+        publish: Publish,
+        report: Report,
+        refresh_s: float = 3.0,
+        timeout_s: float = 2.0,
+        log: logging.Logger | None = None,
+    ):
         self.robot, self.own_node = robot, own_node
         self.zenoh_config = zenoh_config
         self.publish, self.report = publish, report

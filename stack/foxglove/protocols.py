@@ -78,11 +78,21 @@ class ProtocolFront:
     # ----- the event-loop thread ------------------------------------------------------------------
     def _run(self, port: int) -> None:
         asyncio.set_event_loop(self._loop)
+
         async def start() -> Server:
             return await serve(
-                self._relay, self.host, port, subprotocols=[Subprotocol(p) for p in PREFERENCE],
-                select_subprotocol=self._select, process_request=self._check_offer, compression=None,
-                max_size=None, ping_interval=None, server_header="bushwhack-foxglove", logger=_WS_LOG)
+                self._relay,
+                self.host,
+                port,
+                subprotocols=[Subprotocol(p) for p in PREFERENCE],
+                select_subprotocol=self._select,
+                process_request=self._check_offer,
+                compression=None,
+                max_size=None,
+                ping_interval=None,
+                server_header="bushwhack-foxglove",
+                logger=_WS_LOG,
+            )
 
         try:
             self._server = self._loop.run_until_complete(start())
@@ -99,8 +109,11 @@ class ProtocolFront:
     def _check_offer(connection: ServerConnection, request: Request) -> Response | None:
         offers = offered(request.headers.get_all("Sec-WebSocket-Protocol"))
         if choose(offers) is None:
-            return connection.respond(HTTPStatus.BAD_REQUEST, f"Foxglove WebSocket: offer one of the subprotocols "
-                                      f"{', '.join(PREFERENCE)} (offered: {', '.join(offers) or 'none'})\n")
+            return connection.respond(
+                HTTPStatus.BAD_REQUEST,
+                f"Foxglove WebSocket: offer one of the subprotocols "
+                f"{', '.join(PREFERENCE)} (offered: {', '.join(offers) or 'none'})\n",
+            )
         return None
 
     @staticmethod
@@ -112,12 +125,20 @@ class ProtocolFront:
         protocol = client.subprotocol or SDK_V1
         self.clients[protocol] += 1
         try:
-            async with ws_connect(self.upstream, subprotocols=[Subprotocol(UPSTREAM[protocol])], compression=None,
-                                  max_size=None, ping_interval=None, proxy=None, open_timeout=5) as sdk:
+            async with ws_connect(
+                self.upstream,
+                subprotocols=[Subprotocol(UPSTREAM[protocol])],
+                compression=None,
+                max_size=None,
+                ping_interval=None,
+                proxy=None,
+                open_timeout=5,
+            ) as sdk:
                 await self._pump_both(client, sdk)
         except (TimeoutError, OSError, ConnectionClosed) as e:
-            self.log.warning("Foxglove client %s (%s): connection to the server failed: %s",
-                             client.remote_address, protocol, e)
+            self.log.warning(
+                "Foxglove client %s (%s): connection to the server failed: %s", client.remote_address, protocol, e
+            )
         await client.close()
 
     @staticmethod

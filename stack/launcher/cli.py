@@ -30,18 +30,34 @@ DEFAULT_ROBOT = os.environ.get("BW_ROBOT", "warthog")
 def add_launch(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("launch", help="start the stack from a launch file")
     p.add_argument("file", help="launch file (YAML; also looked up under launch/)")
-    p.add_argument("--set", action="append", default=[], metavar="MODULE.PARAM=VALUE",
-                   help="parameter override for one module (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="MODULE.PARAM=VALUE",
+        help="parameter override for one module (repeatable)",
+    )
     p.add_argument("--robot", help="robot namespace (overrides the file's `robot`)")
     p.add_argument("--log-dir", help="folder for the per-run log folder (overrides the file's `log_dir`)")
     p.add_argument("--quiet", action="store_true", help="no status table (module output is still shown)")
-    p.add_argument("--status-period", type=float, default=10.0,
-                   help="seconds between status tables when not on a terminal (default 10)")
+    p.add_argument(
+        "--status-period",
+        type=float,
+        default=10.0,
+        help="seconds between status tables when not on a terminal (default 10)",
+    )
     p.add_argument("--check", action="store_true", help="validate the file, print the plan, start nothing")
-    p.add_argument("--allow-duplicate", action="store_true",
-                   help="start even if a launch of this name is already running in the namespace (they will mix)")
-    p.add_argument("--security", metavar="DIR", help="keystore (bushwhack security init): every module runs with "
-                                                     "its identity, mTLS links and the access-control policy")
+    p.add_argument(
+        "--allow-duplicate",
+        action="store_true",
+        help="start even if a launch of this name is already running in the namespace (they will mix)",
+    )
+    p.add_argument(
+        "--security",
+        metavar="DIR",
+        help="keystore (bushwhack security init): every module runs with "
+        "its identity, mTLS links and the access-control policy",
+    )
     p.set_defaults(func=cmd_launch)
 
 
@@ -61,8 +77,13 @@ def _run_dir(spec: LaunchSpec) -> Path:
 def _plan(spec: LaunchSpec) -> str:
     lines = [f"{spec.file}: robot {spec.robot}, time {spec.time}, {len(spec.modules)} modules (start order):"]
     for m in spec.modules:
-        extra = [f"after {','.join(m.after)}" if m.after else "", f"needs {','.join(m.depends_on)}" if m.depends_on
-                 else "", "lockstep" if m.lockstep else "", f"restart {m.restart}", "" if m.required else "optional"]
+        extra = [
+            f"after {','.join(m.after)}" if m.after else "",
+            f"needs {','.join(m.depends_on)}" if m.depends_on else "",
+            "lockstep" if m.lockstep else "",
+            f"restart {m.restart}",
+            "" if m.required else "optional",
+        ]
         lines.append(f"  {m.id:<14} {shlex.join(m.argv()):<70} {' '.join(e for e in extra if e)}")
     return "\n".join(lines)
 
@@ -82,11 +103,15 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
     exposed = exposed_endpoints(launcher_settings(spec)) if not spec.security else []
     if exposed:
-        print(f"bushwhack launch: WARNING: listening on {', '.join(exposed)} without security: anyone who reaches "
-              "it can drive the robot, change parameters and swap modules (give the launch `security: DIR`, "
-              "see README \"Security\")", file=sys.stderr)
+        print(
+            f"bushwhack launch: WARNING: listening on {', '.join(exposed)} without security: anyone who reaches "
+            "it can drive the robot, change parameters and swap modules (give the launch `security: DIR`, "
+            'see README "Security")',
+            file=sys.stderr,
+        )
     if args.check:
         from stack.launcher.paramcheck import check_params
+
         problems = check_params(spec)
         if problems:
             print("\n".join(f"bushwhack launch: {p}" for p in problems), file=sys.stderr)
@@ -104,17 +129,25 @@ def cmd_launch(args: argparse.Namespace) -> int:
         launcher = Launcher(spec, run_dir, console, status_period_s=args.status_period)
     except DuplicateNode as e:
         shutil.rmtree(run_dir, ignore_errors=True)
-        print(f"bushwhack launch: another launch is running: {e}; use --allow-duplicate to start anyway",
-              file=sys.stderr)
+        print(
+            f"bushwhack launch: another launch is running: {e}; use --allow-duplicate to start anyway", file=sys.stderr
+        )
         print("nothing was started", file=sys.stderr)
         return 2
     launcher.write_resolved()
-    launcher.log.info("launching %s (robot %s, %s): %d modules, logs in %s", spec.file, spec.robot, spec.time,
-                      len(spec.modules), run_dir)
+    launcher.log.info(
+        "launching %s (robot %s, %s): %d modules, logs in %s",
+        spec.file,
+        spec.robot,
+        spec.time,
+        len(spec.modules),
+        run_dir,
+    )
 
     def on_signal(signum: int, frame: object) -> None:
         if not launcher.shutting_down:
             launcher.stop()  # the main thread leaves run() and shuts down (bounded); later signals are ignored
+
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, on_signal)
     try:
@@ -194,8 +227,10 @@ def _report(args: argparse.Namespace, what: str, reply: dict, timeout_s: float, 
     if not result.get("done"):
         print(f"bushwhack {what}: no outcome within {timeout_s:.0f} s (see `bushwhack status`)", file=sys.stderr)
         return 1
-    print(f"bushwhack {what}: {'ok' if result['ok'] else 'FAILED'}: {result['message']}",
-          file=sys.stdout if result["ok"] else sys.stderr)
+    print(
+        f"bushwhack {what}: {'ok' if result['ok'] else 'FAILED'}: {result['message']}",
+        file=sys.stdout if result["ok"] else sys.stderr,
+    )
     return 0 if result["ok"] else 1
 
 
@@ -253,20 +288,34 @@ def _module_op(args: argparse.Namespace, op: str, timeout_s: float) -> int:
 
 
 def add_swap(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("swap", help="replace a running module make-before-break",
-                       description="NEW_SPEC is a python module of this project with its arguments "
-                                   "(e.g. 'stack.runtime.demo_nodes talker') or any command; quote it if it "
-                                   "has options. The new module keeps the id, environment and policies.")
+    p = sub.add_parser(
+        "swap",
+        help="replace a running module make-before-break",
+        description="NEW_SPEC is a python module of this project with its arguments "
+        "(e.g. 'stack.runtime.demo_nodes talker') or any command; quote it if it "
+        "has options. The new module keeps the id, environment and policies.",
+    )
     p.add_argument("module_id")
     p.add_argument("new_spec", nargs="+", help="module name (+ args) or command")
     p.add_argument("--config", help="parameter file for the new module (default: the old one's)")
-    p.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE",
-                   help="parameter override, on top of the old module's overrides (repeatable)")
-    p.add_argument("--clean", action="store_true",
-                   help="do not inherit the old module's parameter file and overrides (a different module)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="PARAM=VALUE",
+        help="parameter override, on top of the old module's overrides (repeatable)",
+    )
+    p.add_argument(
+        "--clean",
+        action="store_true",
+        help="do not inherit the old module's parameter file and overrides (a different module)",
+    )
     p.add_argument("--command", action="store_true", help="NEW_SPEC is a command even if it looks like a module")
-    p.add_argument("--alive-timeout", type=float, help="seconds the new one has to come alive (default: the "
-                                                        "module's alive_timeout_s)")
+    p.add_argument(
+        "--alive-timeout",
+        type=float,
+        help="seconds the new one has to come alive (default: the module's alive_timeout_s)",
+    )
     _client_args(p)
     p.set_defaults(func=cmd_swap)
 

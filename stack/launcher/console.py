@@ -76,8 +76,9 @@ def format_table(modules: list[dict[str, Any]], header: str = "") -> list[str]:
         received = ", ".join(f"<{t.rsplit('/', 1)[-1]} {hz:.1f}" for t, hz in m.get("receives", {}).items())
         rates = ", ".join(r for r in (rates, received) if r)
         pid = str(m["pid"]) if m.get("pid") else "-"
-        lines.append(f"{m['id']:<14} {pid:>7} {m['state']:<11} {m['restarts']:>8}  {rates[:36]:<36} "
-                     f"{m.get('message', '')}")
+        lines.append(
+            f"{m['id']:<14} {pid:>7} {m['state']:<11} {m['restarts']:>8}  {rates[:36]:<36} {m.get('message', '')}"
+        )
     return lines
 
 
@@ -86,5 +87,7 @@ def status_header(status: dict[str, Any]) -> str:
     modules = status["modules"]
     alive = sum(m["state"] == "alive" for m in modules)
     summary = "all alive" if status["all_alive"] else f"{alive}/{len(modules)} alive"
-    return (f"== {status['launch']}  robot {status['robot']}  {status['time']}  {summary}  "
-            f"up {status['uptime_s']:.0f} s  logs {status['run_dir']}")
+    return (
+        f"== {status['launch']}  robot {status['robot']}  {status['time']}  {summary}  "
+        f"up {status['uptime_s']:.0f} s  logs {status['run_dir']}"
+    )

@@ -76,6 +76,7 @@ class LocalControl:
                 done.put(self.handle(request))
             except Exception as e:  # a bad request must not take the launcher down
                 done.put({"ok": False, "error": f"{type(e).__name__}: {e}"})
+
         self.submit(job)
         try:
             return done.get(timeout=REPLY_TIMEOUT_S)

@@ -21,9 +21,13 @@ def node_class(module: ModuleSpec) -> type | None:
     if not module.module:
         return None
     from stack.runtime.node import Node  # imports zenoh: only for --check
+
     mod = importlib.import_module(module.module)
-    classes = [c for _, c in inspect.getmembers(mod, inspect.isclass)
-               if issubclass(c, Node) and c is not Node and c.__module__ == mod.__name__]
+    classes = [
+        c
+        for _, c in inspect.getmembers(mod, inspect.isclass)
+        if issubclass(c, Node) and c is not Node and c.__module__ == mod.__name__
+    ]
     if len(classes) == 1:
         return classes[0]
     wanted = module.args[0].lower() if module.args else ""
@@ -33,6 +37,7 @@ def node_class(module: ModuleSpec) -> type | None:
 def check_params(spec: LaunchSpec) -> list[str]:
     """One line per module whose parameters would not load: '<file>, modules[<id>].set: <reason>'."""
     from stack.runtime.params import ParamSet
+
     problems = []
     for module in spec.modules:
         try:

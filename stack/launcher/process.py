@@ -19,10 +19,12 @@ LineSink = Callable[[str, str], None]  # (module id, line)
 # Linux: the module gets SIGTERM if the launcher dies (even by SIGKILL), so no orphan outlives it.
 # Done by a tiny exec wrapper rather than preexec_fn, which is unsafe in a process with threads; exec
 # keeps the pid, so the launcher still sees the module's own pid.
-_DIE_WITH_PARENT = ("import ctypes, os, signal, sys\n"
-                    "ctypes.CDLL(None).prctl(1, signal.SIGTERM)\n"  # PR_SET_PDEATHSIG
-                    "if os.getppid() != int(sys.argv[1]): sys.exit(70)\n"  # the launcher died meanwhile
-                    "os.execvp(sys.argv[2], sys.argv[2:])")
+_DIE_WITH_PARENT = (
+    "import ctypes, os, signal, sys\n"
+    "ctypes.CDLL(None).prctl(1, signal.SIGTERM)\n"  # PR_SET_PDEATHSIG
+    "if os.getppid() != int(sys.argv[1]): sys.exit(70)\n"  # the launcher died meanwhile
+    "os.execvp(sys.argv[2], sys.argv[2:])"
+)
 
 
 def _with_parent_watch(argv: list[str]) -> list[str]:
@@ -34,27 +36,35 @@ def _with_parent_watch(argv: list[str]) -> list[str]:
 class Instance:
     """A module's process. It leads its own process group, so signals reach everything it forks."""
 
-    def __init__(self, spec: ModuleSpec, env: dict[str, str], number: int, sink: LineSink, log: IO[str],
-                 log_lock: threading.Lock):
+    def __init__(
+        self, spec: ModuleSpec, env: dict[str, str], number: int, sink: LineSink, log: IO[str], log_lock: threading.Lock
+    ):
         self.spec, self.number = spec, number
         self.argv = spec.argv()
         self._sink, self._log, self._log_lock = sink, log, log_lock
         self.tail: deque[str] = deque(maxlen=20)
         self._write_log(f"===== {time.strftime('%Y-%m-%d %H:%M:%S')} instance {number}: {' '.join(self.argv)}")
-        self.proc = subprocess.Popen(_with_parent_watch(self.argv), env=env, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+        self.proc = subprocess.Popen(
+            _with_parent_watch(self.argv),
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
         self.pid = self.proc.pid
         self.started = time.monotonic()
         self.alive_at: float | None = None
-        self.acked_tick = False          # lockstep: its status showed at least one tick acknowledgement
+        self.acked_tick = False  # lockstep: its status showed at least one tick acknowledgement
         self.last_status = None
         self.reaped = False
-        self.fail_reason = ""            # set when the launcher kills it for a reason (alive timeout)
+        self.fail_reason = ""  # set when the launcher kills it for a reason (alive timeout)
         self.term_sent: float | None = None
         self.kill_sent = False
-        self._readers = [threading.Thread(target=self._pump, args=(stream,), daemon=True,
-                                          name=f"out-{spec.id}-{number}")
-                         for stream in (self.proc.stdout, self.proc.stderr)]
+        self._readers = [
+            threading.Thread(target=self._pump, args=(stream,), daemon=True, name=f"out-{spec.id}-{number}")
+            for stream in (self.proc.stdout, self.proc.stderr)
+        ]
         for reader in self._readers:
             reader.start()
 

@@ -45,14 +45,55 @@ NAME = matches(lambda v: bool(ID_PATTERN.match(v)), "must be letters, digits, '_
 ROBOT = matches(lambda v: bool(re.match(r"^[A-Za-z0-9_\-]+$", v)), "must be letters, digits, '_' or '-'")
 RESERVED_IDS = {"launcher", "sim_clock"}
 
-LAUNCH_KEYS = {"include", "remove", "name", "description", "robot", "zenoh", "zenoh_endpoints", "time",
-               "log_dir", "env", "defaults", "stop_timeout_s", "modules", "security", "swap_allow"}
+LAUNCH_KEYS = {
+    "include",
+    "remove",
+    "name",
+    "description",
+    "robot",
+    "zenoh",
+    "zenoh_endpoints",
+    "time",
+    "log_dir",
+    "env",
+    "defaults",
+    "stop_timeout_s",
+    "modules",
+    "security",
+    "swap_allow",
+}
 ENDPOINT_KEYS = {"hub", "listen", "connect"}
-MODULE_KEYS = {"id", "description", "module", "command", "args", "params", "set", "env", "restart",
-               "max_restarts", "restart_delay_s", "restart_max_delay_s", "lockstep", "after", "depends_on",
-               "required", "alive_timeout_s", "alive_check"}
-DEFAULTABLE_KEYS = MODULE_KEYS - {"id", "description", "module", "command", "args", "params", "set", "after",
-                                  "depends_on"}
+MODULE_KEYS = {
+    "id",
+    "description",
+    "module",
+    "command",
+    "args",
+    "params",
+    "set",
+    "env",
+    "restart",
+    "max_restarts",
+    "restart_delay_s",
+    "restart_max_delay_s",
+    "lockstep",
+    "after",
+    "depends_on",
+    "required",
+    "alive_timeout_s",
+    "alive_check",
+}
+DEFAULTABLE_KEYS = MODULE_KEYS - {
+    "id",
+    "description",
+    "module",
+    "command",
+    "args",
+    "params",
+    "set",
+    "after",
+    "depends_on",
+}
 
 
 @dataclass
@@ -143,7 +184,7 @@ class LaunchSpec:
     env: dict[str, str] = field(default_factory=dict)
     stop_timeout_s: float = 5.0
     modules: list[ModuleSpec] = field(default_factory=list)
-    security: str | None = None    # keystore folder (stack/security): every module runs with its identity
+    security: str | None = None  # keystore folder (stack/security): every module runs with its identity
     swap_allow: list[str] = field(default_factory=list)  # extra entry points the swap service may start
     _provenance: dict[str, Any] | None = field(default=None, repr=False, compare=False)
     # one id per launch, the same for every (re)start of its modules: a restarted recorder continues its set
@@ -171,16 +212,27 @@ class LaunchSpec:
                 set_dotted(params, key, value)
             configs[m.id] = {"run": m.describe(), "params_file": m.params or "", "params": params}
         seeds = {mid: c["params"]["seed"] for mid, c in configs.items() if "seed" in c["params"]}
-        class_names = next((c["params"]["node"]["class_names"] for c in configs.values()
-                            if isinstance(c["params"].get("node"), dict) and "class_names" in c["params"]["node"]),
-                           None)
+        class_names = next(
+            (
+                c["params"]["node"]["class_names"]
+                for c in configs.values()
+                if isinstance(c["params"].get("node"), dict) and "class_names" in c["params"]["node"]
+            ),
+            None,
+        )
         return {"launch_file": str(self.file), "configs": configs, "seeds": seeds, "class_names": class_names}
 
     def child_env(self, module: ModuleSpec) -> dict[str, str]:
         """Environment additions for a module's process (on top of the launcher's own environment)."""
-        env = {**self.env, **module.env, "BW_NODE": module.id, "BW_ROBOT": self.robot,
-               "BW_LOCKSTEP": "1" if module.lockstep else "0", "BW_AFTER": ",".join(module.after),
-               "PYTHONUNBUFFERED": "1"}
+        env = {
+            **self.env,
+            **module.env,
+            "BW_NODE": module.id,
+            "BW_ROBOT": self.robot,
+            "BW_LOCKSTEP": "1" if module.lockstep else "0",
+            "BW_AFTER": ",".join(module.after),
+            "PYTHONUNBUFFERED": "1",
+        }
         if self._provenance is None:
             self._provenance = self.provenance()
         prov = self._provenance  # read by the recorder for its metadata record (stack/record/metadata.py)
@@ -232,8 +284,15 @@ def resolve_launch_path(path: str | Path, relative_to: Path | None = None) -> Pa
     return next((c for c in candidates if c.exists()), p)
 
 
-def load_launch(path: str | Path, overrides: list[str] | None = None, *, robot: str | None = None,
-                log_dir: str | None = None, check_modules: bool = True, security: str | None = None) -> LaunchSpec:
+def load_launch(
+    path: str | Path,
+    overrides: list[str] | None = None,
+    *,
+    robot: str | None = None,
+    log_dir: str | None = None,
+    check_modules: bool = True,
+    security: str | None = None,
+) -> LaunchSpec:
     """Read, merge and validate a launch file. `overrides` are 'module_id.param=value' strings.
 
     With check_modules=False the module entry points are not looked up (for files naming modules
@@ -257,8 +316,9 @@ def load_launch(path: str | Path, overrides: list[str] | None = None, *, robot: 
         try:
             module = spec.module(module_id)
         except KeyError:
-            raise ConfigError(f"override '{text}': no module '{module_id}' (modules: "
-                              f"{', '.join(m.id for m in spec.modules)})") from None
+            raise ConfigError(
+                f"override '{text}': no module '{module_id}' (modules: {', '.join(m.id for m in spec.modules)})"
+            ) from None
         module.set = {**module.set, param: value}
     return spec
 
@@ -272,8 +332,9 @@ def _load_with_includes(file: Path, chain: list[Path]) -> LocDict:
     _check_keys(doc, LAUNCH_KEYS, "launch file")
     if "include" not in doc:
         if "remove" in doc:
-            raise error("remove: only makes sense with include (it removes modules of the included files)",
-                        doc.loc("remove"))
+            raise error(
+                "remove: only makes sense with include (it removes modules of the included files)", doc.loc("remove")
+            )
         return doc
     includes = doc["include"]
     names = [includes] if isinstance(includes, str) else includes
@@ -349,8 +410,11 @@ def _check_keys(d: LocDict, known: set[str], what: str) -> None:
     for key in d:
         if key not in known:
             hint = _close(key, known)
-            raise error(f"unknown key '{key}' in {what}" + (f" (did you mean '{hint}'?)" if hint else
-                                                           f" (known: {', '.join(sorted(known))})"), d.loc(key))
+            raise error(
+                f"unknown key '{key}' in {what}"
+                + (f" (did you mean '{hint}'?)" if hint else f" (known: {', '.join(sorted(known))})"),
+                d.loc(key),
+            )
 
 
 def _close(key: str, known: set[str]) -> str | None:
@@ -364,16 +428,28 @@ def _typed(cls: type, data: dict[str, Any], d: LocDict, what: str | None) -> Any
         return from_dict(cls, data)
     except ConfigError as e:
         key = (e.field or "").split(".")[0].split("[")[0]
-        raise error(f"{e.field}: {e.reason}" if e.field else e.reason, d.loc(key) if key in d else d.where,
-                    what) from None
+        raise error(
+            f"{e.field}: {e.reason}" if e.field else e.reason, d.loc(key) if key in d else d.where, what
+        ) from None
 
 
 def _plain_keys(d: LocDict, keys: set[str]) -> dict[str, Any]:
     return {k: plain(d[k]) for k in d if k in keys and d[k] is not None}
 
 
-MODULE_PLAIN_KEYS = {"module", "params", "description", "restart", "max_restarts", "restart_delay_s",
-                     "restart_max_delay_s", "lockstep", "required", "alive_timeout_s", "alive_check"}
+MODULE_PLAIN_KEYS = {
+    "module",
+    "params",
+    "description",
+    "restart",
+    "max_restarts",
+    "restart_delay_s",
+    "restart_max_delay_s",
+    "lockstep",
+    "required",
+    "alive_timeout_s",
+    "alive_check",
+}
 
 
 def _get(d: LocDict, key: str, kind: type | tuple[type, ...], default: Any, what: str | None) -> Any:
@@ -383,9 +459,14 @@ def _get(d: LocDict, key: str, kind: type | tuple[type, ...], default: Any, what
     kinds = kind if isinstance(kind, tuple) else (kind,)
     ok = isinstance(value, kinds) and not (isinstance(value, bool) and bool not in kinds)
     if not ok:
-        names = "/".join("true/false" if k is bool else {"int": "an integer", "float": "a number", "str": "a string",
-                                                         "list": "a list", "dict": "a mapping"}[k.__name__]
-                         for k in kinds)
+        names = "/".join(
+            "true/false"
+            if k is bool
+            else {"int": "an integer", "float": "a number", "str": "a string", "list": "a list", "dict": "a mapping"}[
+                k.__name__
+            ]
+            for k in kinds
+        )
         raise error(f"{key}: expected {names}, got {value!r}", d.loc(key), what)
     return float(value) if float in kinds and not isinstance(value, bool) and isinstance(value, int) else value
 
@@ -420,8 +501,9 @@ def check_module_target(module: ModuleSpec, where: Location) -> None:
     elif module.command:
         program = module.command[0]
         if not (shutil.which(program) or (os.sep in program and os.access(program, os.X_OK))):
-            raise error(f"command '{program}' not found (not on PATH, not an executable file)", where,
-                        f"modules[{module.id}]")
+            raise error(
+                f"command '{program}' not found (not on PATH, not an executable file)", where, f"modules[{module.id}]"
+            )
 
 
 def check_params_file(module: ModuleSpec, where: Location) -> str:
@@ -429,8 +511,11 @@ def check_params_file(module: ModuleSpec, where: Location) -> str:
     assert module.params is not None
     resolved = resolve_config_path(module.params)
     if not resolved.is_file():
-        raise error(f"parameter file '{module.params}' not found (also looked in configs/)", where,
-                    f"modules[{module.id}].params")
+        raise error(
+            f"parameter file '{module.params}' not found (also looked in configs/)",
+            where,
+            f"modules[{module.id}].params",
+        )
     return str(resolved)
 
 
@@ -450,8 +535,9 @@ def _module(entry: Any, where: Location, defaults: LocDict, check_modules: bool)
         raise error("module without an 'id'", entry.where)
     module_id = entry["id"]
     if not isinstance(module_id, str) or not ID_PATTERN.match(module_id):
-        raise error(f"id: {module_id!r} must be a name of letters, digits, '_' or '-' starting with a letter",
-                    entry.loc("id"))
+        raise error(
+            f"id: {module_id!r} must be a name of letters, digits, '_' or '-' starting with a letter", entry.loc("id")
+        )
     if module_id in RESERVED_IDS:
         raise error(f"id: '{module_id}' is reserved", entry.loc("id"))
     what = f"modules[{module_id}]"
@@ -461,18 +547,23 @@ def _module(entry: Any, where: Location, defaults: LocDict, check_modules: bool)
     merged.where = entry.where
     has_module, has_command = merged.get("module") is not None, merged.get("command") is not None
     if has_module == has_command:
-        raise error("give exactly one of 'module' (a python module of this project) or 'command'",
-                    entry.where, what)
+        raise error("give exactly one of 'module' (a python module of this project) or 'command'", entry.where, what)
     command = None
     if has_command:
         raw = _get(merged, "command", (list, str), None, what)
         command = parse_command(raw)
         if not command:
             raise error("command: must not be empty", merged.loc("command"), what)
-    data = {**_plain_keys(merged, MODULE_PLAIN_KEYS), "id": module_id, "command": command,
-            "args": _str_list(merged, "args", what), "set": plain(_get(merged, "set", dict, {}, what)),
-            "env": _str_map(merged, "env", what), "after": _str_list(merged, "after", what),
-            "depends_on": _str_list(merged, "depends_on", what)}
+    data = {
+        **_plain_keys(merged, MODULE_PLAIN_KEYS),
+        "id": module_id,
+        "command": command,
+        "args": _str_list(merged, "args", what),
+        "set": plain(_get(merged, "set", dict, {}, what)),
+        "env": _str_map(merged, "env", what),
+        "after": _str_list(merged, "after", what),
+        "depends_on": _str_list(merged, "depends_on", what),
+    }
     spec: ModuleSpec = _typed(ModuleSpec, data, merged, what)
     if check_modules:
         check_module_target(spec, merged.loc("module" if has_module else "command"))
@@ -486,13 +577,23 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
     defaults = _get(doc, "defaults", dict, LocDict(where=doc.where), what)
     for key in defaults:
         if key not in DEFAULTABLE_KEYS:
-            raise error(f"defaults: '{key}' cannot have a launch-wide default (allowed: "
-                        f"{', '.join(sorted(DEFAULTABLE_KEYS))})", defaults.loc(key))
-    settings: LaunchSettings = _typed(LaunchSettings, _plain_keys(doc, set(LaunchSettings.__dataclass_fields__)),
-                                      doc, what)
-    spec = LaunchSpec(file=file, name=settings.name, description=settings.description, robot=settings.robot,
-                      time=settings.time, log_dir=Path(settings.log_dir), env=_str_map(doc, "env", what),
-                      stop_timeout_s=settings.stop_timeout_s)
+            raise error(
+                f"defaults: '{key}' cannot have a launch-wide default (allowed: {', '.join(sorted(DEFAULTABLE_KEYS))})",
+                defaults.loc(key),
+            )
+    settings: LaunchSettings = _typed(
+        LaunchSettings, _plain_keys(doc, set(LaunchSettings.__dataclass_fields__)), doc, what
+    )
+    spec = LaunchSpec(
+        file=file,
+        name=settings.name,
+        description=settings.description,
+        robot=settings.robot,
+        time=settings.time,
+        log_dir=Path(settings.log_dir),
+        env=_str_map(doc, "env", what),
+        stop_timeout_s=settings.stop_timeout_s,
+    )
     if settings.zenoh is not None:
         zenoh_file = resolve_config_path(settings.zenoh)
         if not zenoh_file.is_file():
@@ -501,14 +602,19 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
     if doc.get("zenoh_endpoints") is not None:
         ep = _get(doc, "zenoh_endpoints", dict, None, what)
         _check_keys(ep, ENDPOINT_KEYS, "zenoh_endpoints")
-        spec.endpoints = Endpoints(hub=_get(ep, "hub", str, None, "zenoh_endpoints"),
-                                   listen=_str_list(ep, "listen", "zenoh_endpoints"),
-                                   connect=_str_list(ep, "connect", "zenoh_endpoints"))
+        spec.endpoints = Endpoints(
+            hub=_get(ep, "hub", str, None, "zenoh_endpoints"),
+            listen=_str_list(ep, "listen", "zenoh_endpoints"),
+            connect=_str_list(ep, "connect", "zenoh_endpoints"),
+        )
         for key in ("listen", "connect"):
             for i, endpoint in enumerate(getattr(spec.endpoints, key)):
                 if not re.match(r"^[a-z\-]+/.+", endpoint):
-                    raise error(f"{key}[{i}]: endpoint {endpoint!r} must look like tcp/HOST:PORT",
-                                ep[key].loc(i), "zenoh_endpoints")
+                    raise error(
+                        f"{key}[{i}]: endpoint {endpoint!r} must look like tcp/HOST:PORT",
+                        ep[key].loc(i),
+                        "zenoh_endpoints",
+                    )
     if settings.security is not None:
         # As given (absolute or from the working directory), else next to the launch file. Whether it
         # holds a keystore is checked when launching (`bushwhack security init` reads this file first).
@@ -518,15 +624,17 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
     spec.swap_allow = _str_list(doc, "swap_allow", what)
     entries = doc.get("modules")
     if not isinstance(entries, LocList) or not entries:
-        raise error("modules: expected a non-empty list of modules", doc.loc("modules") if "modules" in doc
-                    else doc.where)
+        raise error(
+            "modules: expected a non-empty list of modules", doc.loc("modules") if "modules" in doc else doc.where
+        )
     modules: list[ModuleSpec] = []
     where_of: dict[str, tuple[LocDict, Location]] = {}
     for index, entry in enumerate(entries):
         module = _module(entry, entries.loc(index), defaults, check_modules)
         if module.id in where_of:
-            raise error(f"duplicate module id '{module.id}' (first at line {where_of[module.id][1][1]})",
-                        entry.loc("id"))
+            raise error(
+                f"duplicate module id '{module.id}' (first at line {where_of[module.id][1][1]})", entry.loc("id")
+            )
         modules.append(module)
         where_of[module.id] = (entry, entry.loc("id"))
     ids = {m.id for m in modules}
@@ -540,11 +648,19 @@ def _build(doc: LocDict, file: Path, check_modules: bool) -> LaunchSpec:
                     raise error(f"{key}: a module cannot depend on itself", entry.loc(key), f"modules[{m.id}]")
         for dep in m.after:
             if not next(x for x in modules if x.id == dep).lockstep:
-                raise error(f"after: '{dep}' does not take part in lockstep (set lockstep: true on it, or use "
-                            f"depends_on for start order only)", entry.loc("after"), f"modules[{m.id}]")
+                raise error(
+                    f"after: '{dep}' does not take part in lockstep (set lockstep: true on it, or use "
+                    f"depends_on for start order only)",
+                    entry.loc("after"),
+                    f"modules[{m.id}]",
+                )
         if m.after and not m.lockstep:
-            raise error("after: only lockstep modules wait for other modules' ticks (set lockstep: true, or use "
-                        "depends_on for start order only)", entry.loc("after"), f"modules[{m.id}]")
+            raise error(
+                "after: only lockstep modules wait for other modules' ticks (set lockstep: true, or use "
+                "depends_on for start order only)",
+                entry.loc("after"),
+                f"modules[{m.id}]",
+            )
     spec.modules = _start_order(modules, where_of)
     return spec
 
@@ -558,8 +674,11 @@ def _start_order(modules: list[ModuleSpec], where_of: dict[str, tuple[LocDict, L
         ready = [m for m in remaining if all(d in placed for d in m.dependencies)]
         if not ready:
             cycle = remaining[0]
-            raise error(f"dependency cycle among modules {', '.join(m.id for m in remaining)}",
-                        where_of[cycle.id][1], f"modules[{cycle.id}]")
+            raise error(
+                f"dependency cycle among modules {', '.join(m.id for m in remaining)}",
+                where_of[cycle.id][1],
+                f"modules[{cycle.id}]",
+            )
         done += ready
         placed |= {m.id for m in ready}
         remaining = [m for m in remaining if m.id not in placed]
@@ -575,8 +694,12 @@ def swap_target(old: ModuleSpec, request: dict[str, Any]) -> ModuleSpec:
     module, command = request.get("module"), request.get("command")
     if (module is None) == (command is None):
         raise error("give exactly one of a module or a command", where, what)
-    new = replace(old, module=module, command=parse_command(command) if command is not None else None,
-                  args=[str(a) for a in request.get("args", [])])
+    new = replace(
+        old,
+        module=module,
+        command=parse_command(command) if command is not None else None,
+        args=[str(a) for a in request.get("args", [])],
+    )
     if request.get("clean"):
         new = replace(new, params=None, set={})
     if request.get("params"):

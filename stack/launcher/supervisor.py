@@ -31,9 +31,9 @@ from stack.runtime.unique import ENV_REPLACES
 from stack.security.layout import Keystore
 
 SUPERVISE_PERIOD_S = 0.05
-STABLE_S = 10.0          # alive this long → the consecutive-restart count starts again
-STOP_GRACE_S = 3.0       # `bushwhack stop` / swap: SIGTERM, then SIGKILL after this
-CONFIG_ERROR = 2         # node_main's exit code for a bad configuration: not worth restarting
+STABLE_S = 10.0  # alive this long → the consecutive-restart count starts again
+STOP_GRACE_S = 3.0  # `bushwhack stop` / swap: SIGTERM, then SIGKILL after this
+CONFIG_ERROR = 2  # node_main's exit code for a bad configuration: not worth restarting
 TERMINAL = ("stopped", "exited", "failed")
 
 
@@ -44,7 +44,7 @@ class ModuleRun:
     spec: ModuleSpec
     log: IO[str]
     log_lock: threading.Lock = dataclasses.field(default_factory=threading.Lock)
-    state: str = "pending"       # pending starting alive restarting stopping stopped exited failed
+    state: str = "pending"  # pending starting alive restarting stopping stopped exited failed
     message: str = ""
     instance: Instance | None = None
     retiring: list[Instance] = dataclasses.field(default_factory=list)
@@ -109,8 +109,14 @@ class Launcher(Node):
         self.all_alive_at: float | None = None
         self.shutting_down = False
         self._own_log = open(run_dir / "launcher.log", "a")
-        super().__init__(spec.name, robot=spec.robot, zenoh_settings=launcher_settings(spec), lockstep=False,
-                         after=[], time_source="wall")
+        super().__init__(
+            spec.name,
+            robot=spec.robot,
+            zenoh_settings=launcher_settings(spec),
+            lockstep=False,
+            after=[],
+            time_source="wall",
+        )
         self.log.addHandler(_ConsoleLogHandler(console, self._own_log))
         self.log.propagate = False
 
@@ -119,8 +125,13 @@ class Launcher(Node):
         self.subscribe("*/status", self._on_status, queue="fifo", depth=1024)
         self.subscribe("*/node_event", self._on_node_event, queue="fifo", depth=1024)
         self.watch_alive(self._on_token)
-        for name, handler in (("status", self.srv_status), ("stop", self.srv_stop), ("start", self.srv_start),
-                              ("swap", self.srv_swap), ("result", self.srv_result)):
+        for name, handler in (
+            ("status", self.srv_status),
+            ("stop", self.srv_stop),
+            ("start", self.srv_start),
+            ("swap", self.srv_swap),
+            ("result", self.srv_result),
+        ):
             self.service(name, handler)
         self.every(SUPERVISE_PERIOD_S, self._supervise)
         # arbitrary command lines only from this machine's user (stack/launcher/local.py)
@@ -128,8 +139,9 @@ class Launcher(Node):
         if self.console.show_table:
             self.every(1.0 if self.console.tty else self.status_period_s, self.show_table)
 
-    def announce(self, run: ModuleRun, kind: int, detail: str, pid: int = 0, exit_code: int = 0,
-                 spec: ModuleSpec | None = None) -> None:
+    def announce(
+        self, run: ModuleRun, kind: int, detail: str, pid: int = 0, exit_code: int = 0, spec: ModuleSpec | None = None
+    ) -> None:
         """A lifecycle NodeEvent on launcher/node_event, about module `run`."""
         self.event(kind, detail, about=run.id, pid=pid, spec=(spec or run.spec).describe(), exit_code=exit_code)
 
@@ -244,8 +256,13 @@ class Launcher(Node):
                 inst.fail_reason = f"not alive within {run.spec.alive_timeout_s:.1f} s"
                 self.log.warning("%s: %s; killing pid %d", run.id, inst.fail_reason, inst.pid)
                 inst.kill()
-            elif (inst is not None and run.state == "stopping" and inst.term_sent and not inst.kill_sent
-                  and now - inst.term_sent > STOP_GRACE_S):
+            elif (
+                inst is not None
+                and run.state == "stopping"
+                and inst.term_sent
+                and not inst.kill_sent
+                and now - inst.term_sent > STOP_GRACE_S
+            ):
                 inst.kill()
             if run.state == "pending" and self._deps_ready(run):
                 self._start(run)
@@ -260,8 +277,14 @@ class Launcher(Node):
             if inst.poll() is not None:
                 code = inst.reap()
                 run.retiring.remove(inst)
-                self.announce(run, bw.NodeEvent.STOPPED, f"instance {inst.number} (pid {inst.pid}) stopped, "
-                              f"exit code {code}", inst.pid, code, spec=inst.spec)
+                self.announce(
+                    run,
+                    bw.NodeEvent.STOPPED,
+                    f"instance {inst.number} (pid {inst.pid}) stopped, exit code {code}",
+                    inst.pid,
+                    code,
+                    spec=inst.spec,
+                )
             elif inst.term_sent and now - inst.term_sent > STOP_GRACE_S and not inst.kill_sent:
                 self.log.warning("%s: pid %d ignored SIGTERM for %.1f s; SIGKILL", run.id, inst.pid, STOP_GRACE_S)
                 inst.kill()
@@ -319,8 +342,9 @@ class Launcher(Node):
             self.show_table()
         failed = [r.id for r in self.runs.values() if r.state == "failed" and r.spec.required]
         if failed:
-            self.log.error("required module%s %s failed for good: stopping the launch", "s" * (len(failed) > 1),
-                           ", ".join(failed))
+            self.log.error(
+                "required module%s %s failed for good: stopping the launch", "s" * (len(failed) > 1), ", ".join(failed)
+            )
             self.exit_code = 1
             self.stop()
         elif all(r.state in ("exited", "failed") for r in self.runs.values()) and not self.swaps:
@@ -339,8 +363,13 @@ class Launcher(Node):
             if new.running:
                 new.kill()
             run.retiring.append(new)
-            self.log.error("%s: swap to %s failed: %s; %s", run.id, swap.target.describe(), outcome,
-                           "the old instance keeps running" if run.instance else "the old instance is gone too")
+            self.log.error(
+                "%s: swap to %s failed: %s; %s",
+                run.id,
+                swap.target.describe(),
+                outcome,
+                "the old instance keeps running" if run.instance else "the old instance is gone too",
+            )
             self.announce(run, bw.NodeEvent.SWAP_FAILED, outcome, new.pid, spec=swap.target)
             self._finish(swap.ticket, False, outcome)
             if run.instance is None:
@@ -354,8 +383,9 @@ class Launcher(Node):
         run.streak = 0
         self._set_state(run, "alive", "")
         overlap = now - new.started
-        detail = (f"pid {old.pid if old else '-'} → {new.pid} after {overlap:.2f} s"
-                  + (" (the new one acked a tick first)" if swap.target.lockstep else ""))
+        detail = f"pid {old.pid if old else '-'} → {new.pid} after {overlap:.2f} s" + (
+            " (the new one acked a tick first)" if swap.target.lockstep else ""
+        )
         self.log.info("%s: swapped to %s: %s", run.id, swap.target.describe(), detail)
         self.announce(run, bw.NodeEvent.SWAP_DONE, detail, new.pid, spec=swap.target)
         self._finish(swap.ticket, True, f"{run.id}: {detail}")
@@ -426,8 +456,9 @@ class Launcher(Node):
         except (KeyError, ValueError) as e:
             return {"ok": False, "error": str(e.args[0]) if isinstance(e, KeyError) else str(e)}
         ticket = self._ticket()
-        self.announce(run, bw.NodeEvent.SWAP_BEGIN, f"pid {run.instance.pid} → {target.describe()}",
-                      run.instance.pid, spec=target)
+        self.announce(
+            run, bw.NodeEvent.SWAP_BEGIN, f"pid {run.instance.pid} → {target.describe()}", run.instance.pid, spec=target
+        )
         self.log.info("%s: swap begins: %s → %s", run.id, run.spec.describe(), target.describe())
         new = self._spawn(run, target, replaces=True)
         if new is None:
@@ -446,20 +477,35 @@ class Launcher(Node):
         swap = self.swaps.get(run.id)
         # a node that reports itself stalled (stack/runtime/node.py, STALL_S) shows so while its process lives
         state = "stalled" if run.state == "alive" and status is not None and status.state == "stalled" else run.state
-        return {"id": run.id, "spec": run.spec.describe(), "pid": inst.pid if inst else None, "state": state,
-                "restarts": run.restarts, "required": run.spec.required, "lockstep": run.spec.lockstep,
-                "message": (f"swapping ({swap.phase}, new pid {swap.instance.pid})" if swap else run.message),
-                "uptime_s": round(time.monotonic() - inst.started, 2) if inst else None,
-                "exit_code": run.exit_code,
-                "publishes": {t.topic: round(t.rate_hz, 2) for t in topics if t.publisher},
-                "receives": {t.topic: round(t.rate_hz, 2) for t in topics if not t.publisher}}
+        return {
+            "id": run.id,
+            "spec": run.spec.describe(),
+            "pid": inst.pid if inst else None,
+            "state": state,
+            "restarts": run.restarts,
+            "required": run.spec.required,
+            "lockstep": run.spec.lockstep,
+            "message": (f"swapping ({swap.phase}, new pid {swap.instance.pid})" if swap else run.message),
+            "uptime_s": round(time.monotonic() - inst.started, 2) if inst else None,
+            "exit_code": run.exit_code,
+            "publishes": {t.topic: round(t.rate_hz, 2) for t in topics if t.publisher},
+            "receives": {t.topic: round(t.rate_hz, 2) for t in topics if not t.publisher},
+        }
 
     def status(self) -> dict[str, Any]:
         modules = [self.module_status(r) for r in self.runs.values()]
-        return {"launch": str(self.spec.file), "name": self.name, "robot": self.robot, "time": self.spec.time,
-                "run_dir": str(self.run_dir), "pid": os.getpid(), "uptime_s": round(time.monotonic() - self.t0, 2),
-                "all_alive": all(m["state"] == "alive" for m in modules), "modules": modules,
-                "local_control": str(self.local.path)}
+        return {
+            "launch": str(self.spec.file),
+            "name": self.name,
+            "robot": self.robot,
+            "time": self.spec.time,
+            "run_dir": str(self.run_dir),
+            "pid": os.getpid(),
+            "uptime_s": round(time.monotonic() - self.t0, 2),
+            "all_alive": all(m["state"] == "alive" for m in modules),
+            "modules": modules,
+            "local_control": str(self.local.path),
+        }
 
     def show_table(self) -> None:
         st = self.status()
@@ -484,8 +530,7 @@ class Launcher(Node):
                 if was_running:
                     how = "SIGKILL" if inst.kill_sent else "SIGTERM"
                     self.log.info("%s: stopped pid %d (%s, exit code %d)", run.id, inst.pid, how, code)
-                    self.announce(run, bw.NodeEvent.STOPPED, f"launch shutdown ({how})", inst.pid, code,
-                                  spec=inst.spec)
+                    self.announce(run, bw.NodeEvent.STOPPED, f"launch shutdown ({how})", inst.pid, code, spec=inst.spec)
             if run.state not in TERMINAL:
                 run.state = "stopped"
         for run in self.runs.values():

@@ -49,7 +49,7 @@ class Swap:
     run: ModuleRun
     target: ModuleSpec
     instance: Instance
-    phase: str = "starting"       # starting | acking | done | failed
+    phase: str = "starting"  # starting | acking | done | failed
     started: float = field(default_factory=time.monotonic)
     reason: str = ""
 
@@ -97,9 +97,17 @@ def check_request(spec: LaunchSpec, request: dict) -> None:
     if unknown:
         raise ValueError(f"unknown request field '{unknown[0]}' (known: {', '.join(sorted(REQUEST_KEYS))})")
     args = request.get("args", [])
-    if not isinstance(args, list) or len(args) > MAX_ARGS or not all(
-            isinstance(a, (str, int, float)) and not isinstance(a, bool) and len(str(a)) <= MAX_ARG_LEN
-            and not any(c in str(a) for c in "\0\n\r") for a in args):
+    if (
+        not isinstance(args, list)
+        or len(args) > MAX_ARGS
+        or not all(
+            isinstance(a, (str, int, float))
+            and not isinstance(a, bool)
+            and len(str(a)) <= MAX_ARG_LEN
+            and not any(c in str(a) for c in "\0\n\r")
+            for a in args
+        )
+    ):
         raise ValueError(f"args: expected at most {MAX_ARGS} single-line strings")
     modules, commands = allowed_entry_points(spec)
     module, command = request.get("module"), request.get("command")
@@ -107,14 +115,18 @@ def check_request(spec: LaunchSpec, request: dict) -> None:
         if not isinstance(module, str) or not MODULE_NAME.match(module):
             raise ValueError(f"module: {module!r} is not a python module name")
         if module not in modules:
-            raise ValueError(f"module '{module}' is not named by the launch file or its swap_allow list "
-                             f"(allowed: {', '.join(sorted(modules)) or 'none'})")
+            raise ValueError(
+                f"module '{module}' is not named by the launch file or its swap_allow list "
+                f"(allowed: {', '.join(sorted(modules)) or 'none'})"
+            )
     elif command is not None:
         words = parse_command(command) if isinstance(command, (str, list)) else None
         if words is None or [*words, *(str(a) for a in args)] not in commands:
             shown = shlex.join(words) if words else repr(command)
-            raise ValueError(f"command lines are not accepted over the network ('{shown}'); name the command "
-                             f"exactly in the launch file's swap_allow list to make it swappable")
+            raise ValueError(
+                f"command lines are not accepted over the network ('{shown}'); name the command "
+                f"exactly in the launch file's swap_allow list to make it swappable"
+            )
     overrides = request.get("set") or {}
     if not isinstance(overrides, dict) or not all(isinstance(k, str) and PARAM_NAME.match(k) for k in overrides):
         raise ValueError("set: expected a mapping of parameter names (letters, digits, '_', dots) to values")
@@ -122,8 +134,12 @@ def check_request(spec: LaunchSpec, request: dict) -> None:
     if params:
         _check_params_file(spec, str(params))
     timeout = request.get("alive_timeout_s")
-    if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
-                                or not math.isfinite(timeout) or not 0 < timeout <= 600):
+    if timeout is not None and (
+        isinstance(timeout, bool)
+        or not isinstance(timeout, (int, float))
+        or not math.isfinite(timeout)
+        or not 0 < timeout <= 600
+    ):
         raise ValueError(f"alive_timeout_s: must be a number in (0, 600], got {timeout!r}")
 
 

@@ -42,13 +42,17 @@ class Ticker(Node):
             self.late_ticks += 1
             self.log.warning("tick %d: late %s", self.tick_index, ",".join(late))
         if self.tick_index % 100 == 0:
-            self.log.info("tick %d (%d late so far), participants %s", self.tick_index, self.late_ticks,
-                          ",".join(sorted(self.coordinator.participants())))
+            self.log.info(
+                "tick %d (%d late so far), participants %s",
+                self.tick_index,
+                self.late_ticks,
+                ",".join(sorted(self.coordinator.participants())),
+            )
 
 
 @dataclass
 class StepperParams:
-    work_s: float = 0.002      # simulated compute per tick
+    work_s: float = 0.002  # simulated compute per tick
 
 
 class Stepper(Node):

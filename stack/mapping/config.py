@@ -15,13 +15,13 @@ from stack.mapping.memory import StallMemoryConfig
 class GridConfig:
     """The rolling semantic grid (section `grid`)."""
 
-    width: PosInt = 100              # cells along x (columns)
-    height: PosInt = 100             # cells along y (rows)
-    resolution: PosFloat = 0.4       # m per cell
-    max_range: PosFloat = 20.0       # m, horizontal hit distance from the robot beyond which hits are ignored
-    min_range: NonNegFloat = 0.0     # m, hits closer than this (e.g. the robot's own body) are ignored
-    follow_robot: bool = True        # fuse() recentres the grid on the scan's pose before fusing
-    hit_weight: PosFloat = 1.0       # evidence added per labelled hit
+    width: PosInt = 100  # cells along x (columns)
+    height: PosInt = 100  # cells along y (rows)
+    resolution: PosFloat = 0.4  # m per cell
+    max_range: PosFloat = 20.0  # m, horizontal hit distance from the robot beyond which hits are ignored
+    min_range: NonNegFloat = 0.0  # m, hits closer than this (e.g. the robot's own body) are ignored
+    follow_robot: bool = True  # fuse() recentres the grid on the scan's pose before fusing
+    hit_weight: PosFloat = 1.0  # evidence added per labelled hit
     dirichlet_prior: NonNegFloat = 0.0  # pseudo-count per class added when turning evidence into probabilities
     decay_half_life_s: NonNegFloat = 0.0  # half-life of old evidence (s); 0 disables decay
     forget_below: NonNegFloat = 0.05  # a cell whose total evidence decays below this becomes unknown again
@@ -46,10 +46,10 @@ class GridConfig:
 class MappingNodeConfig:
     """The mapping node's own parameters (section `node`); the node builds on the pure grid core."""
 
-    rate_hz: PosFloat = 10.0                                       # semantic grid publishing rate
-    source: Literal["lidar", "patch", "ground_truth"] = "lidar"   # what fills the grid
+    rate_hz: PosFloat = 10.0  # semantic grid publishing rate
+    source: Literal["lidar", "patch", "ground_truth"] = "lidar"  # what fills the grid
     frame_id: str = "odom"
-    class_names: tuple[str, ...] = ("dirt", "vegetation")             # the sim world's ground classes, in order
+    class_names: tuple[str, ...] = ("dirt", "vegetation")  # the sim world's ground classes, in order
     pose_topic: Literal["sim/odom", "estimation/pose"] = "sim/odom"  # estimated pose the scans are placed with
 
 
@@ -62,7 +62,8 @@ class MappingConfig:
     memory: StallMemoryConfig = field(default_factory=StallMemoryConfig)  # stall places as decaying obstacles
 
 
-def load_mapping_config(path: str | Path | None = "mapping.yaml",
-                        overrides: dict[str, Any] | None = None) -> MappingConfig:
+def load_mapping_config(
+    path: str | Path | None = "mapping.yaml", overrides: dict[str, Any] | None = None
+) -> MappingConfig:
     """Load configs/mapping.yaml (or `path`) plus dotted overrides ('grid.resolution=0.5')."""
     return load_dataclass(MappingConfig, path, overrides)

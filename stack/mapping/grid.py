@@ -25,11 +25,11 @@ class FuseStats:
     """What one fuse() call did with its hits; every hit lands in exactly one count."""
 
     fused: int = 0
-    nan_hits: int = 0          # a non-finite coordinate
-    out_of_range: int = 0      # horizontal distance outside [min_range, max_range]
-    bad_label: int = 0         # label not an index into the class list
-    outside_grid: int = 0      # in range but outside the grid's current extent
-    nan_pose: bool = False     # the whole scan was ignored: its pose was not finite
+    nan_hits: int = 0  # a non-finite coordinate
+    out_of_range: int = 0  # horizontal distance outside [min_range, max_range]
+    bad_label: int = 0  # label not an index into the class list
+    outside_grid: int = 0  # in range but outside the grid's current extent
+    nan_pose: bool = False  # the whole scan was ignored: its pose was not finite
 
     @property
     def ignored(self) -> int:
@@ -48,7 +48,7 @@ class MappingCounters:
     hits_out_of_range: int = 0
     hits_bad_label: int = 0
     hits_outside_grid: int = 0
-    hits_nan_pose: int = 0     # hits dropped with their scan because the pose was not finite
+    hits_nan_pose: int = 0  # hits dropped with their scan because the pose was not finite
     recenters: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -112,8 +112,10 @@ class SemanticGrid:
         if not (math.isfinite(x) and math.isfinite(y)):
             return False
         height, width = self.shape
-        new_index = np.array([math.floor(x / self.resolution) - width // 2,
-                              math.floor(y / self.resolution) - height // 2], dtype=np.int64)
+        new_index = np.array(
+            [math.floor(x / self.resolution) - width // 2, math.floor(y / self.resolution) - height // 2],
+            dtype=np.int64,
+        )
         shift_x, shift_y = (int(v) for v in new_index - self._origin_index)
         if shift_x == 0 and shift_y == 0:
             return False
@@ -123,8 +125,9 @@ class SemanticGrid:
         return True
 
     # ----------------------------------------------------------------- fusion
-    def fuse(self, hits_xyz: np.ndarray, labels: np.ndarray, pose_xyyaw: Sequence[float],
-             stamp_s: float | None = None) -> FuseStats:
+    def fuse(
+        self, hits_xyz: np.ndarray, labels: np.ndarray, pose_xyyaw: Sequence[float], stamp_s: float | None = None
+    ) -> FuseStats:
         """Add one scan: hits (N×3, base_link) with class labels (N,) seen from `pose` (x, y, yaw in odom).
 
         Non-finite hits, hits out of range, hits with a label outside the class list and hits
@@ -158,7 +161,7 @@ class SemanticGrid:
         finite = np.isfinite(hits).all(axis=1)
         range_sq = hits[:, 0].astype(np.float64) ** 2 + hits[:, 1].astype(np.float64) ** 2
         with np.errstate(invalid="ignore"):
-            in_range = (range_sq >= cfg.min_range ** 2) & (range_sq <= cfg.max_range ** 2)
+            in_range = (range_sq >= cfg.min_range**2) & (range_sq <= cfg.max_range**2)
         label_ok = (labels >= 0) & (labels < self.num_classes)
         keep = finite & in_range & label_ok
 
@@ -204,9 +207,14 @@ class SemanticGrid:
         faded = self._evidence.sum(axis=0) < self.config.forget_below
         self._evidence[:, faded] = 0.0
 
-    def fill_from_truth(self, truth_labels: np.ndarray, truth_origin: Sequence[float],
-                        truth_resolution: float, center_xy: Sequence[float] | None = None,
-                        grid_to_truth: Sequence[float] | None = None) -> int:
+    def fill_from_truth(
+        self,
+        truth_labels: np.ndarray,
+        truth_origin: Sequence[float],
+        truth_resolution: float,
+        center_xy: Sequence[float] | None = None,
+        grid_to_truth: Sequence[float] | None = None,
+    ) -> int:
         """Replace the grid's content by a ground-truth label grid sampled at the cell centres.
 
         `truth_labels` is an int H'×W' grid (negative = unknown) with its own origin/resolution; cells
@@ -226,12 +234,10 @@ class SemanticGrid:
         if grid_to_truth is not None:
             tx, ty, tyaw = (float(v) for v in grid_to_truth)
             cos_yaw, sin_yaw = math.cos(tyaw), math.sin(tyaw)
-            grid_x, grid_y = (tx + cos_yaw * grid_x - sin_yaw * grid_y,
-                              ty + sin_yaw * grid_x + cos_yaw * grid_y)
+            grid_x, grid_y = (tx + cos_yaw * grid_x - sin_yaw * grid_y, ty + sin_yaw * grid_x + cos_yaw * grid_y)
         truth_col = np.floor((grid_x - truth_origin[0]) / truth_resolution).astype(np.int64)
         truth_row = np.floor((grid_y - truth_origin[1]) / truth_resolution).astype(np.int64)
-        inside = ((truth_row >= 0) & (truth_row < truth.shape[0])
-                  & (truth_col >= 0) & (truth_col < truth.shape[1]))
+        inside = (truth_row >= 0) & (truth_row < truth.shape[0]) & (truth_col >= 0) & (truth_col < truth.shape[1])
         sampled = np.full(self.shape, -1, dtype=np.int64)
         sampled[inside] = truth[truth_row[inside], truth_col[inside]]
         known = (sampled >= 0) & (sampled < self.num_classes)

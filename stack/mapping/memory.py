@@ -21,10 +21,10 @@ class StallMemoryConfig:
     """configs/mapping.yaml `memory`."""
 
     enabled: bool = False
-    radius: float = 1.2          # m, disc marked around the blocked place
-    ahead: float = 1.2           # m ahead of the stall pose (chassis half-length + a margin)
-    half_life_s: float = 120.0   # s; marks fade by half every this long
-    forget_below: float = 0.05   # marks fainter than this are dropped
+    radius: float = 1.2  # m, disc marked around the blocked place
+    ahead: float = 1.2  # m ahead of the stall pose (chassis half-length + a margin)
+    half_life_s: float = 120.0  # s; marks fade by half every this long
+    forget_below: float = 0.05  # marks fainter than this are dropped
     max_marks: int = 64
 
     def validate(self) -> None:
@@ -40,7 +40,7 @@ class StallMemory:
 
     def __init__(self, config: StallMemoryConfig):
         self.config = config
-        self.marks = np.zeros((0, 3))     # (x, y, time s) per mark
+        self.marks = np.zeros((0, 3))  # (x, y, time s) per mark
         self.last_count: int | None = None
 
     def reset(self) -> None:
@@ -55,7 +55,7 @@ class StallMemory:
         x, y, yaw = pose
         ahead = self.config.ahead
         mark = np.array([[x + ahead * math.cos(yaw), y + ahead * math.sin(yaw), now_s]])
-        self.marks = np.concatenate([self.marks, mark])[-self.config.max_marks:]
+        self.marks = np.concatenate([self.marks, mark])[-self.config.max_marks :]
         return True
 
     def strengths(self, now_s: float) -> np.ndarray:
@@ -65,8 +65,7 @@ class StallMemory:
         self.marks = self.marks[keep]
         return strength[keep]
 
-    def layer(self, origin: tuple[float, float], resolution: float, shape: tuple[int, int],
-              now_s: float) -> np.ndarray:
+    def layer(self, origin: tuple[float, float], resolution: float, shape: tuple[int, int], now_s: float) -> np.ndarray:
         """H×W float32: the strongest mark covering each cell centre (0 where none)."""
         h, w = shape
         out = np.zeros((h, w), np.float32)
@@ -75,7 +74,7 @@ class StallMemory:
             return out
         xs = origin[0] + (np.arange(w) + 0.5) * resolution
         ys = origin[1] + (np.arange(h) + 0.5) * resolution
-        dx = xs[None, None, :] - self.marks[:, 0, None, None]          # (M, 1, W)
-        dy = ys[None, :, None] - self.marks[:, 1, None, None]          # (M, H, 1)
-        inside = dx * dx + dy * dy <= self.config.radius ** 2          # (M, H, W)
+        dx = xs[None, None, :] - self.marks[:, 0, None, None]  # (M, 1, W)
+        dy = ys[None, :, None] - self.marks[:, 1, None, None]  # (M, H, 1)
+        inside = dx * dx + dy * dy <= self.config.radius**2  # (M, H, W)
         return (inside * strength[:, None, None]).max(axis=0).astype(np.float32)

@@ -37,9 +37,9 @@ class MappingNode(Node):
         self.service("reset", self.on_reset)
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
-        for topic in ("sim/odom", "estimation/pose"):   # both: a trial may switch (reset {node.pose_topic})
+        for topic in ("sim/odom", "estimation/pose"):  # both: a trial may switch (reset {node.pose_topic})
             self.subscribe(topic, self._pose_handler(topic))
-        self.subscribe("estimation/state", self.on_estimator_state)   # stalls (used with memory on)
+        self.subscribe("estimation/state", self.on_estimator_state)  # stalls (used with memory on)
         source = self.p.node.source
         if source in ("lidar", "patch"):
             self.subscribe(f"sim/{source}", self.on_scan)
@@ -52,7 +52,7 @@ class MappingNode(Node):
     def reset_state(self) -> None:
         self.grid = SemanticGrid(self.p.grid, list(self.p.node.class_names))
         self.poses: deque[tuple[int, tuple[float, float, float]]] = deque(maxlen=200)  # (stamp, odom pose)
-        self.scans: deque = deque(maxlen=8)        # scans waiting for their pose (lockstep)
+        self.scans: deque = deque(maxlen=8)  # scans waiting for their pose (lockstep)
         self.true_pose: tuple[float, float, float] | None = None
         self.truth: tuple | None = None
         self.last_publish_ns = -1
@@ -76,9 +76,11 @@ class MappingNode(Node):
     # ----- inputs --------------------------------------------------------------------------------
     def _pose_handler(self, topic: str) -> Callable[[Any, Received], None]:
         """on_odom for `topic` while it is the configured pose topic; the other pose topic is ignored."""
+
         def handle(msg: Any, info: Received) -> None:
             if topic == self.p.node.pose_topic:
                 self.on_odom(msg, info)
+
         return handle
 
     def on_odom(self, msg, info: Received) -> None:
@@ -151,15 +153,29 @@ class MappingNode(Node):
         labels = self.grid.labels()
         extra = {}
         if self.p.memory.enabled:
-            extra[STALL_MEMORY_FIELD] = self.memory.layer(self.grid.origin, self.grid.resolution, labels.shape,
-                                                          stamp * 1e-9)
-        msg = semantic_grid_to_msg(labels, self.grid.probabilities(), list(self.p.node.class_names),
-                                   self.grid.origin, self.grid.resolution, stamp_ns=stamp,
-                                   frame_id=self.p.node.frame_id, extra_fields=extra)
+            extra[STALL_MEMORY_FIELD] = self.memory.layer(
+                self.grid.origin, self.grid.resolution, labels.shape, stamp * 1e-9
+            )
+        msg = semantic_grid_to_msg(
+            labels,
+            self.grid.probabilities(),
+            list(self.p.node.class_names),
+            self.grid.origin,
+            self.grid.resolution,
+            stamp_ns=stamp,
+            frame_id=self.p.node.frame_id,
+            extra_fields=extra,
+        )
         self.map_pub.publish(msg, stamp)
-        self.info_pub.publish(bw.SemanticMapInfo(stamp_ns=stamp, class_names=list(self.p.node.class_names),
-                                                 unknown_label=self.p.grid.unknown_label,
-                                                 source=self.p.node.source), stamp)
+        self.info_pub.publish(
+            bw.SemanticMapInfo(
+                stamp_ns=stamp,
+                class_names=list(self.p.node.class_names),
+                unknown_label=self.p.grid.unknown_label,
+                source=self.p.node.source,
+            ),
+            stamp,
+        )
         self.last_publish_ns = stamp
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:

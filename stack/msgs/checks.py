@@ -12,13 +12,13 @@ import math
 
 import numpy as np
 
-MAX_GRID_SIDE = 4096            # cells per side
-MAX_GRID_CELLS = 1 << 22        # 4 Mi cells (2048 × 2048)
+MAX_GRID_SIDE = 4096  # cells per side
+MAX_GRID_CELLS = 1 << 22  # 4 Mi cells (2048 × 2048)
 MIN_RESOLUTION_M = 1e-3
 MAX_RESOLUTION_M = 1e3
-MAX_COORD_M = 1e7               # |x|, |y| of any position, origin or goal (10 000 km)
-MAX_SPEED = 100.0               # m/s: s_max of a speed map, speeds of a sample
-MAX_STAMP_S = 1e10              # |stamp| in seconds (year 2286): beyond it protobuf Timestamps overflow
+MAX_COORD_M = 1e7  # |x|, |y| of any position, origin or goal (10 000 km)
+MAX_SPEED = 100.0  # m/s: s_max of a speed map, speeds of a sample
+MAX_STAMP_S = 1e10  # |stamp| in seconds (year 2286): beyond it protobuf Timestamps overflow
 
 
 class InsaneMessage(ValueError):
@@ -35,8 +35,7 @@ def stamp_ns(timestamp, field: str = "timestamp") -> int:
     """A google.protobuf.Timestamp → int ns, refusing values the library cannot convert or no robot sees."""
     s, n = timestamp.seconds, timestamp.nanos
     if abs(s) > MAX_STAMP_S or not 0 <= n < 1_000_000_000:
-        raise InsaneMessage(f"{field} = {s} s + {n} ns: out of range (|seconds| <= {MAX_STAMP_S:g}, "
-                            "0 <= nanos < 1e9)")
+        raise InsaneMessage(f"{field} = {s} s + {n} ns: out of range (|seconds| <= {MAX_STAMP_S:g}, 0 <= nanos < 1e9)")
     return s * 1_000_000_000 + n
 
 
@@ -49,11 +48,13 @@ def check_int_stamp(value: int, field: str = "stamp_ns") -> int:
 def check_grid_geometry(width: int, height: int, resolution: float, origin: tuple[float, float]) -> None:
     """Grid size, cell size and origin bounds (called by msgs.grid.msg_to_grid for every grid read)."""
     if not (0 < width <= MAX_GRID_SIDE and 0 < height <= MAX_GRID_SIDE and width * height <= MAX_GRID_CELLS):
-        raise InsaneMessage(f"grid of {height}×{width} cells: each side must be 1..{MAX_GRID_SIDE} and at most "
-                            f"{MAX_GRID_CELLS} cells")
+        raise InsaneMessage(
+            f"grid of {height}×{width} cells: each side must be 1..{MAX_GRID_SIDE} and at most {MAX_GRID_CELLS} cells"
+        )
     if not (math.isfinite(resolution) and MIN_RESOLUTION_M <= resolution <= MAX_RESOLUTION_M):
-        raise InsaneMessage(f"grid cell_size = {resolution!r}: must be in [{MIN_RESOLUTION_M:g}, "
-                            f"{MAX_RESOLUTION_M:g}] m")
+        raise InsaneMessage(
+            f"grid cell_size = {resolution!r}: must be in [{MIN_RESOLUTION_M:g}, {MAX_RESOLUTION_M:g}] m"
+        )
     finite_coord(origin[0], "grid origin x")
     finite_coord(origin[1], "grid origin y")
 

@@ -50,10 +50,14 @@ def labelled_points_to_msg(xyz: np.ndarray, labels: np.ndarray, frame_id: str, s
     msg.timestamp.FromNanoseconds(int(stamp_ns))
     msg.pose.orientation.w = 1.0
     f32, u8 = PackedElementField.FLOAT32, PackedElementField.UINT8
-    msg.fields.extend([PackedElementField(name="x", offset=0, type=f32),
-                       PackedElementField(name="y", offset=4, type=f32),
-                       PackedElementField(name="z", offset=8, type=f32),
-                       PackedElementField(name="label", offset=12, type=u8)])
+    msg.fields.extend(
+        [
+            PackedElementField(name="x", offset=0, type=f32),
+            PackedElementField(name="y", offset=4, type=f32),
+            PackedElementField(name="z", offset=8, type=f32),
+            PackedElementField(name="label", offset=12, type=u8),
+        ]
+    )
     return msg
 
 
@@ -99,6 +103,7 @@ def tf_tree(world_base: Pose2, odom_base: Pose2, stamp_ns: int) -> FrameTransfor
     """world → odom → base_link from the true pose and the odometry estimate (odom drifts in world)."""
     world_odom = compose(world_base, invert(odom_base))
     msg = FrameTransforms()
-    msg.transforms.extend([transform("world", "odom", *world_odom, stamp_ns),
-                           transform("odom", "base_link", *odom_base, stamp_ns)])
+    msg.transforms.extend(
+        [transform("world", "odom", *world_odom, stamp_ns), transform("odom", "base_link", *odom_base, stamp_ns)]
+    )
     return msg

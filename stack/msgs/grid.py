@@ -32,13 +32,20 @@ _TYPE_TO_DTYPE: dict[int, np.dtype] = {v: k for k, v in _DTYPE_TO_TYPE.items()}
 def _wire_dtype(array: np.ndarray, name: str) -> np.dtype:
     dtype = array.dtype.newbyteorder("<") if array.dtype.byteorder == ">" else array.dtype
     if dtype not in _DTYPE_TO_TYPE:
-        raise ValueError(f"grid field '{name}': dtype {array.dtype} has no foxglove numeric type "
-                         f"(use one of {', '.join(str(d) for d in _DTYPE_TO_TYPE)})")
+        raise ValueError(
+            f"grid field '{name}': dtype {array.dtype} has no foxglove numeric type "
+            f"(use one of {', '.join(str(d) for d in _DTYPE_TO_TYPE)})"
+        )
     return np.dtype(dtype).newbyteorder("<")
 
 
-def grid_to_msg(fields: dict[str, np.ndarray], origin: tuple[float, float], resolution: float,
-                frame_id: str = "odom", stamp_ns: int = 0) -> Grid:
+def grid_to_msg(
+    fields: dict[str, np.ndarray],
+    origin: tuple[float, float],
+    resolution: float,
+    frame_id: str = "odom",
+    stamp_ns: int = 0,
+) -> Grid:
     """Pack H×W layers (one per field, same shape, any foxglove numeric dtype) into a foxglove.Grid."""
     if not fields:
         raise ValueError("grid_to_msg needs at least one field")
@@ -80,8 +87,9 @@ def msg_to_grid(msg: Grid) -> tuple[dict[str, np.ndarray], tuple[float, float], 
         raise ValueError(f"grid cells must be square and positive, got {msg.cell_size.x}×{msg.cell_size.y}")
     width, cell_stride, row_stride = msg.column_count, msg.cell_stride, msg.row_stride
     if width <= 0 or cell_stride <= 0 or row_stride < width * cell_stride:
-        raise ValueError(f"inconsistent grid layout: column_count={width}, cell_stride={cell_stride}, "
-                         f"row_stride={row_stride}")
+        raise ValueError(
+            f"inconsistent grid layout: column_count={width}, cell_stride={cell_stride}, row_stride={row_stride}"
+        )
     if len(msg.data) % row_stride:
         raise ValueError(f"grid data length {len(msg.data)} is not a multiple of row_stride {row_stride}")
     height = len(msg.data) // row_stride

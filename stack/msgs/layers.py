@@ -32,16 +32,24 @@ STALL_MEMORY_FIELD = "stall_memory"  # optional semantic-grid field: 0..1 per ce
 # ----- semantic grid ---------------------------------------------------------------------------------
 def class_names_of(field_names: Sequence[str]) -> list[str]:
     """The class names of a semantic grid's "p_<class>" fields, in field order."""
-    return [name[len(PROB_PREFIX):] for name in field_names if name.startswith(PROB_PREFIX)]
+    return [name[len(PROB_PREFIX) :] for name in field_names if name.startswith(PROB_PREFIX)]
 
 
-def semantic_grid_to_msg(labels: np.ndarray, probs: np.ndarray, class_names: Sequence[str],
-                         origin: tuple[float, float], resolution: float, stamp_ns: int = 0,
-                         frame_id: str = "odom", extra_fields: dict[str, np.ndarray] | None = None) -> Grid:
+def semantic_grid_to_msg(
+    labels: np.ndarray,
+    probs: np.ndarray,
+    class_names: Sequence[str],
+    origin: tuple[float, float],
+    resolution: float,
+    stamp_ns: int = 0,
+    frame_id: str = "odom",
+    extra_fields: dict[str, np.ndarray] | None = None,
+) -> Grid:
     """H×W int8 labels + C×H×W probabilities (+ optional H×W float32 fields, e.g. stall_memory) → foxglove.Grid."""
     if probs.shape[0] != len(class_names) or probs.shape[1:] != labels.shape:
-        raise ValueError(f"probabilities {probs.shape} do not match labels {labels.shape} "
-                         f"and {len(class_names)} classes")
+        raise ValueError(
+            f"probabilities {probs.shape} do not match labels {labels.shape} and {len(class_names)} classes"
+        )
     fields: dict[str, np.ndarray] = {LABEL_FIELD: labels.astype(np.int8, copy=False)}
     for k, name in enumerate(class_names):
         fields[PROB_PREFIX + name] = probs[k].astype(np.float32, copy=False)
@@ -64,11 +72,13 @@ def msg_to_semantic_grid(msg: Grid) -> tuple[np.ndarray, np.ndarray, list[str], 
     return labels, probs, class_names, origin, resolution
 
 
-def label_grid_to_msg(labels: np.ndarray, origin: tuple[float, float], resolution: float, frame_id: str = "world",
-                      stamp_ns: int = 0) -> Grid:
+def label_grid_to_msg(
+    labels: np.ndarray, origin: tuple[float, float], resolution: float, frame_id: str = "world", stamp_ns: int = 0
+) -> Grid:
     """H×W class indices alone (sim/truth_map: the world's ground truth, no probabilities) → foxglove.Grid."""
-    return grid_to_msg({LABEL_FIELD: np.asarray(labels, dtype=np.int8)}, origin, resolution, frame_id=frame_id,
-                       stamp_ns=stamp_ns)
+    return grid_to_msg(
+        {LABEL_FIELD: np.asarray(labels, dtype=np.int8)}, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns
+    )
 
 
 def msg_to_label_grid(msg: Grid) -> tuple[np.ndarray, tuple[float, float], float]:
@@ -93,7 +103,7 @@ def speed_layer_names(names: Sequence[str]) -> list[str]:
 
 def hazard_field_names(num_layers: int, s_max: float) -> list[str]:
     """'hazard@0.00-0.50' …: the stall hazard of each speed layer (same ranges as the speed fields)."""
-    return [HAZARD_PREFIX + name[len(LAYER_PREFIX):] for name in layer_field_names(num_layers, s_max)]
+    return [HAZARD_PREFIX + name[len(LAYER_PREFIX) :] for name in layer_field_names(num_layers, s_max)]
 
 
 def hazard_layer_names(names: Sequence[str]) -> list[str]:
@@ -109,15 +119,25 @@ def parse_layer_fields(names: Sequence[str]) -> float:
     return float(layers[-1].split("-")[-1])
 
 
-def speed_map_to_msg(layers: np.ndarray, s_max: float, origin: tuple[float, float], resolution: float,
-                     ood: np.ndarray | None = None, stamp_ns: int = 0, frame_id: str = "odom",
-                     hazard: np.ndarray | None = None) -> Grid:
+def speed_map_to_msg(
+    layers: np.ndarray,
+    s_max: float,
+    origin: tuple[float, float],
+    resolution: float,
+    ood: np.ndarray | None = None,
+    stamp_ns: int = 0,
+    frame_id: str = "odom",
+    hazard: np.ndarray | None = None,
+) -> Grid:
     """K×H×W risk-adjusted speeds (m/s) [+ H×W uint8 OOD annotation] [+ K×H×W stall hazard] → foxglove.Grid."""
-    fields: dict[str, np.ndarray] = {name: np.asarray(layers[k], dtype=np.float32)
-                                     for k, name in enumerate(layer_field_names(len(layers), s_max))}
+    fields: dict[str, np.ndarray] = {
+        name: np.asarray(layers[k], dtype=np.float32) for k, name in enumerate(layer_field_names(len(layers), s_max))
+    }
     if hazard is not None:
-        fields.update((name, np.asarray(hazard[k], dtype=np.float32))
-                      for k, name in enumerate(hazard_field_names(len(layers), s_max)))
+        fields.update(
+            (name, np.asarray(hazard[k], dtype=np.float32))
+            for k, name in enumerate(hazard_field_names(len(layers), s_max))
+        )
     if ood is not None:
         fields[OOD_FIELD] = np.asarray(ood, dtype=np.uint8)
     return grid_to_msg(fields, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
@@ -133,8 +153,9 @@ def msg_to_speed_map(msg: Grid) -> tuple[np.ndarray, float, tuple[float, float],
     return layers, s_max, origin, resolution, fields.get(OOD_FIELD)
 
 
-def msg_to_speed_map_with_hazard(msg: Grid) -> tuple[np.ndarray, float, tuple[float, float], float,
-                                                       np.ndarray | None, np.ndarray | None]:
+def msg_to_speed_map_with_hazard(
+    msg: Grid,
+) -> tuple[np.ndarray, float, tuple[float, float], float, np.ndarray | None, np.ndarray | None]:
     """msg_to_speed_map plus the K×H×W stall-hazard layers (None when the map has none).
 
     ValueError when hazard layers are present but do not match the speed layers or are not finite."""
@@ -147,6 +168,8 @@ def msg_to_speed_map_with_hazard(msg: Grid) -> tuple[np.ndarray, float, tuple[fl
     if hazard_names:
         hazard = np.stack([fields[n] for n in hazard_names]).astype(np.float32, copy=False)
         if hazard.shape != layers.shape or not np.isfinite(hazard).all():
-            raise ValueError(f"speed map hazard fields: {len(hazard_names)} finite layers like the "
-                             f"{layers.shape[0]} speed layers expected")
+            raise ValueError(
+                f"speed map hazard fields: {len(hazard_names)} finite layers like the "
+                f"{layers.shape[0]} speed layers expected"
+            )
     return layers, s_max, origin, resolution, fields.get(OOD_FIELD), hazard

@@ -74,9 +74,21 @@ def ros1_typestore() -> Typestore:
     return register_extra_types(get_typestore(Stores.ROS1_NOETIC))
 
 
-_NUMPY_BASE = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
-               "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32, "int64": np.int64,
-               "uint64": np.uint64, "float32": np.float32, "float64": np.float64}
+_NUMPY_BASE = {
+    "bool": np.bool_,
+    "byte": np.uint8,
+    "char": np.uint8,
+    "int8": np.int8,
+    "uint8": np.uint8,
+    "int16": np.int16,
+    "uint16": np.uint16,
+    "int32": np.int32,
+    "uint32": np.uint32,
+    "int64": np.int64,
+    "uint64": np.uint64,
+    "float32": np.float32,
+    "float64": np.float64,
+}
 
 
 def _default(store: Typestore, kind: int, detail: Any) -> Any:
@@ -100,10 +112,11 @@ def new_message(store: Typestore, typename: str, **fields: Any) -> Any:
     """A message of `typename` with every field zero / empty unless given (rosbags messages are dataclasses
     whose constructors want every field)."""
     _, definition = store.fielddefs[typename]
-    values = {name: fields[name] if name in fields else _default(store, kind, detail)
-              for name, (kind, detail) in definition}
+    values = {
+        name: fields[name] if name in fields else _default(store, kind, detail) for name, (kind, detail) in definition
+    }
     if typename == "geometry_msgs/msg/Quaternion" and "w" not in fields:
-        values["w"] = 1.0      # the identity, as the .msg default says
+        values["w"] = 1.0  # the identity, as the .msg default says
     unknown = set(fields) - set(values)
     if unknown:
         raise TypeError(f"{typename} has no field(s) {sorted(unknown)}")

@@ -15,8 +15,15 @@ def _stamp(entity: SceneEntity, stamp_ns: int) -> None:
     entity.timestamp.FromNanoseconds(int(stamp_ns))
 
 
-def lines_update(entity_id: str, frame_id: str, paths: Sequence[np.ndarray], stamp_ns: int,
-                 rgba: tuple[float, float, float, float], thickness: float = 0.05, z: float = 0.2) -> SceneUpdate:
+def lines_update(
+    entity_id: str,
+    frame_id: str,
+    paths: Sequence[np.ndarray],
+    stamp_ns: int,
+    rgba: tuple[float, float, float, float],
+    thickness: float = 0.05,
+    z: float = 0.2,
+) -> SceneUpdate:
     """One entity holding a line strip per path (each an (N, ≥2) array of x, y)."""
     update = SceneUpdate()
     entity = update.entities.add(id=entity_id, frame_id=frame_id)
@@ -31,8 +38,15 @@ def lines_update(entity_id: str, frame_id: str, paths: Sequence[np.ndarray], sta
     return update
 
 
-def discs_update(entity_id: str, frame_id: str, centres: np.ndarray, radii: np.ndarray, stamp_ns: int,
-                 rgba: tuple[float, float, float, float], height: float = 0.3) -> SceneUpdate:
+def discs_update(
+    entity_id: str,
+    frame_id: str,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    stamp_ns: int,
+    rgba: tuple[float, float, float, float],
+    height: float = 0.3,
+) -> SceneUpdate:
     """Cylinders standing at (x, y) with given radii: goals, bushes."""
     update = SceneUpdate()
     entity = update.entities.add(id=entity_id, frame_id=frame_id)

@@ -12,8 +12,18 @@ from google.protobuf.message import Message
 ENCODING_PREFIX = "application/protobuf;"
 
 # Full type name → module holding it. Foxglove schemas come from foxglove-schemas-protobuf.
-_FOXGLOVE = ["Grid", "PoseInFrame", "PosesInFrame", "FrameTransform", "FrameTransforms", "Odometry",
-             "PointCloud", "SceneUpdate", "Log", "LaserScan"]
+_FOXGLOVE = [
+    "Grid",
+    "PoseInFrame",
+    "PosesInFrame",
+    "FrameTransform",
+    "FrameTransforms",
+    "Odometry",
+    "PointCloud",
+    "SceneUpdate",
+    "Log",
+    "LaserScan",
+]
 _MODULES = {f"foxglove.{name}": f"foxglove_schemas_protobuf.{name}_pb2" for name in _FOXGLOVE}
 _PROJECT_MODULE = "stack.msgs.bushwhack_pb2"
 
@@ -42,7 +52,7 @@ def encoding_for(cls_or_name: type[Message] | str) -> str:
 def type_from_encoding(encoding: str) -> str | None:
     """'application/protobuf;foxglove.Grid' → 'foxglove.Grid'; None for other encodings."""
     if encoding.startswith(ENCODING_PREFIX):
-        return encoding[len(ENCODING_PREFIX):] or None
+        return encoding[len(ENCODING_PREFIX) :] or None
     return None
 
 

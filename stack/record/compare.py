@@ -25,13 +25,22 @@ from stack.msgs.grid import msg_to_grid
 from stack.record.patterns import TopicFilter, topic_path
 from stack.record.reading import decode, iter_messages
 
-IGNORED = {"timestamp", "stamp_ns", "stamp", "published", "uptime_s", "pid", "compute_s", "compute_ms", "file",
-           "line"}
-NUMERIC_TYPES = {FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT, FieldDescriptor.TYPE_INT32,
-                 FieldDescriptor.TYPE_INT64, FieldDescriptor.TYPE_UINT32, FieldDescriptor.TYPE_UINT64,
-                 FieldDescriptor.TYPE_SINT32, FieldDescriptor.TYPE_SINT64, FieldDescriptor.TYPE_FIXED32,
-                 FieldDescriptor.TYPE_FIXED64, FieldDescriptor.TYPE_SFIXED32, FieldDescriptor.TYPE_SFIXED64,
-                 FieldDescriptor.TYPE_BOOL}
+IGNORED = {"timestamp", "stamp_ns", "stamp", "published", "uptime_s", "pid", "compute_s", "compute_ms", "file", "line"}
+NUMERIC_TYPES = {
+    FieldDescriptor.TYPE_DOUBLE,
+    FieldDescriptor.TYPE_FLOAT,
+    FieldDescriptor.TYPE_INT32,
+    FieldDescriptor.TYPE_INT64,
+    FieldDescriptor.TYPE_UINT32,
+    FieldDescriptor.TYPE_UINT64,
+    FieldDescriptor.TYPE_SINT32,
+    FieldDescriptor.TYPE_SINT64,
+    FieldDescriptor.TYPE_FIXED32,
+    FieldDescriptor.TYPE_FIXED64,
+    FieldDescriptor.TYPE_SFIXED32,
+    FieldDescriptor.TYPE_SFIXED64,
+    FieldDescriptor.TYPE_BOOL,
+}
 GRID_MEMORY_MB = 512.0  # the original's grids kept for cell-by-cell differences; beyond it, grids go unpaired
 MAX_DEPTH = 3  # nested singular messages are flattened this deep (pose.position.x)
 
@@ -102,9 +111,9 @@ class _Topic:
         self.messages: list[bytes] = []
         self.numbers: dict[str, list[float]] = defaultdict(list)
         self.labels: dict[str, Counter] = defaultdict(Counter)
-        self.by_stamp: dict[int, dict[str, float]] = {}   # the last message of each stamp, non-grid topics
-        self.grids: dict[int, tuple] = {}                   # original's grids by stamp: (origin, res, layers)
-        self.grid_pairs = 0                                 # new's grids paired with an original one
+        self.by_stamp: dict[int, dict[str, float]] = {}  # the last message of each stamp, non-grid topics
+        self.grids: dict[int, tuple] = {}  # original's grids by stamp: (origin, res, layers)
+        self.grid_pairs = 0  # new's grids paired with an original one
         self.grid_diff: dict[str, list[float]] = defaultdict(lambda: [0.0, 0])  # layer → [Σ|Δ|, cells]
 
 
@@ -115,8 +124,9 @@ class _Budget:
         self.left = limit
 
 
-def _pair_grid(t: _Topic, ref: _Topic | None, stamp: int, origin, resolution: float,
-               fields: dict[str, np.ndarray]) -> None:
+def _pair_grid(
+    t: _Topic, ref: _Topic | None, stamp: int, origin, resolution: float, fields: dict[str, np.ndarray]
+) -> None:
     """Accumulate |new − original| over the cells known in both grids of one stamp (same geometry)."""
     if ref is None or stamp not in ref.grids:
         return
@@ -137,8 +147,9 @@ def _pair_grid(t: _Topic, ref: _Topic | None, stamp: int, origin, resolution: fl
     t.grid_pairs += paired
 
 
-def _load(path: str | Path, keep: TopicFilter, reference: dict[str, _Topic] | None = None,
-          budget: _Budget | None = None) -> dict[str, _Topic]:
+def _load(
+    path: str | Path, keep: TopicFilter, reference: dict[str, _Topic] | None = None, budget: _Budget | None = None
+) -> dict[str, _Topic]:
     """One log's topics. The original (`budget` given) keeps its grids by stamp; the new one
     (`reference` = the original) pairs each grid with the original's of the same stamp."""
     topics: dict[str, _Topic] = defaultdict(_Topic)
@@ -209,10 +220,16 @@ def _matched_differences(ta: _Topic, tb: _Topic) -> tuple[int, dict[str, float]]
     return len(stamps), out
 
 
-def compare(original: str | Path, new: str | Path, include: list[str] | None = None,
-            exclude: list[str] | None = None, grid_memory_mb: float = GRID_MEMORY_MB) -> dict[str, Any]:
-    keep = TopicFilter(include or [], (exclude or []) + ["*/status", "*/ack", "*/node_event", "recorder/*",
-                                                         "player/*"])  # live-graph state, pids: not outputs
+def compare(
+    original: str | Path,
+    new: str | Path,
+    include: list[str] | None = None,
+    exclude: list[str] | None = None,
+    grid_memory_mb: float = GRID_MEMORY_MB,
+) -> dict[str, Any]:
+    keep = TopicFilter(
+        include or [], (exclude or []) + ["*/status", "*/ack", "*/node_event", "recorder/*", "player/*"]
+    )  # live-graph state, pids: not outputs
     a = _load(original, keep, budget=_Budget(int(grid_memory_mb * 1e6)))
     b = _load(new, keep, reference=a)
     empty = _Topic()
@@ -223,14 +240,25 @@ def compare(original: str | Path, new: str | Path, include: list[str] | None = N
         fields = {}
         for k in dict.fromkeys([*ta.numbers, *tb.numbers]):  # declaration order
             va, vb = _mean(ta.numbers.get(k)), _mean(tb.numbers.get(k))
-            fields[k] = {"original": va, "new": vb,
-                         "delta": None if va is None or vb is None else vb - va}
-        labels = {k: {"original": _mode(ta.labels.get(k)), "new": _mode(tb.labels.get(k))}
-                  for k in dict.fromkeys([*ta.labels, *tb.labels])}
+            fields[k] = {"original": va, "new": vb, "delta": None if va is None or vb is None else vb - va}
+        labels = {
+            k: {"original": _mode(ta.labels.get(k)), "new": _mode(tb.labels.get(k))}
+            for k in dict.fromkeys([*ta.labels, *tb.labels])
+        }
         matched, abs_diff = _matched_differences(ta, tb)
-        rows.append({"topic": topic, "type": ta.type or tb.type, "original": len(ta.messages),
-                     "new": len(tb.messages), "identical": same, "fields": fields, "labels": labels,
-                     "matched": matched, "mean_abs_diff": abs_diff})
+        rows.append(
+            {
+                "topic": topic,
+                "type": ta.type or tb.type,
+                "original": len(ta.messages),
+                "new": len(tb.messages),
+                "identical": same,
+                "fields": fields,
+                "labels": labels,
+                "matched": matched,
+                "mean_abs_diff": abs_diff,
+            }
+        )
     return {"original": str(original), "new": str(new), "topics": rows}
 
 
@@ -260,7 +288,7 @@ def describe_row(row: dict[str, Any], max_fields: int = 4) -> str:
         if k in diffs:
             text += f" (|Δ| {diffs[k]:.3g})"
         parts.append(text)
-    for k, v in list(row.get("labels", {}).items())[:max(1, max_fields - len(parts))]:
+    for k, v in list(row.get("labels", {}).items())[: max(1, max_fields - len(parts))]:
         parts.append(f"{k} {_label(v['original'], na)}→{_label(v['new'], nb)}")
     if not parts:
         side = "original" if na == 0 else "new" if nb == 0 else ""
@@ -271,9 +299,13 @@ def describe_row(row: dict[str, Any], max_fields: int = 4) -> str:
 def format_compare(report: dict[str, Any]) -> str:
     lines = [f"original: {report['original']}", f"new:      {report['new']}", ""]
     width = max([len(r["topic"]) for r in report["topics"]] + [5])
-    lines.append(f"{'topic':<{width}}  {'original':>8}  {'new':>8}  {'identical':>9}  {'matched':>7}  "
-                 "fields: original → new (mean |Δ| over matched stamps)")
+    lines.append(
+        f"{'topic':<{width}}  {'original':>8}  {'new':>8}  {'identical':>9}  {'matched':>7}  "
+        "fields: original → new (mean |Δ| over matched stamps)"
+    )
     for r in report["topics"]:
-        lines.append(f"{r['topic']:<{width}}  {r['original']:>8}  {r['new']:>8}  {r['identical']:>9}  "
-                     f"{r['matched']:>7}  {describe_row(r)}")
+        lines.append(
+            f"{r['topic']:<{width}}  {r['original']:>8}  {r['new']:>8}  {r['identical']:>9}  "
+            f"{r['matched']:>7}  {describe_row(r)}"
+        )
     return "\n".join(lines)

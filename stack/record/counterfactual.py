@@ -34,7 +34,7 @@ from stack.runtime.client import GraphClient
 def source_robot(path: str | Path) -> str:
     with open_log(path) as reader:
         summary = reader.get_summary()
-    for channel in (summary.channels.values() if summary else []):
+    for channel in summary.channels.values() if summary else []:
         robot = key_robot(channel.topic)
         if robot:
             return robot
@@ -57,8 +57,8 @@ class TickOrdered(Playback):
 
     def events(self) -> Iterator[Event]:
         clock: Event | None = None
-        moved: list[Event] = []   # stamped as the held tick
-        rest: list[Event] = []    # everything else after it, in order
+        moved: list[Event] = []  # stamped as the held tick
+        rest: list[Event] = []  # everything else after it, in order
         for event in super().events():
             if event.is_clock:
                 yield from ((*moved, clock, *rest) if clock is not None else rest)
@@ -80,32 +80,43 @@ def _module_cmd(spec: str, namespace: str, lockstep: bool, after: str | None = N
     return cmd
 
 
-def _start_modules(modules: list[str], procs: list[subprocess.Popen], namespace: str, lockstep: bool,
-                   recorder: subprocess.Popen, env: dict[str, str], sink: Any, module_log: Path,
-                   timeout_s: float = 60.0) -> None:
+def _start_modules(
+    modules: list[str],
+    procs: list[subprocess.Popen],
+    namespace: str,
+    lockstep: bool,
+    recorder: subprocess.Popen,
+    env: dict[str, str],
+    sink: Any,
+    module_log: Path,
+    timeout_s: float = 60.0,
+) -> None:
     """Start the modules and wait until each is alive. In lockstep they start one at a time, each
     handling a tick after the node started before it (as a launch file's `after:`), so the fresh
     pipeline sees its inputs in the original's order, whatever the machine's speed; the node names
     come from the liveliness tokens that appear. Started processes go into `procs` (the caller stops them)."""
     with GraphClient(namespace) as client:
+
         def wait_for(count: int) -> list[str]:
             deadline = time.monotonic() + timeout_s
             while len(names := client.alive(0.5)) < count:
                 dead = [p.args for p in [recorder, *procs] if p.poll() is not None]
                 if dead or time.monotonic() > deadline:
-                    raise RuntimeError(f"counterfactual: modules did not start ({dead or 'timeout'}); "
-                                       f"see {module_log}")
+                    raise RuntimeError(f"counterfactual: modules did not start ({dead or 'timeout'}); see {module_log}")
                 time.sleep(0.1)
             return names
+
         if not lockstep:
-            procs += [subprocess.Popen(_module_cmd(m, namespace, False), env=env, stdout=sink, stderr=sink)
-                      for m in modules]
+            procs += [
+                subprocess.Popen(_module_cmd(m, namespace, False), env=env, stdout=sink, stderr=sink) for m in modules
+            ]
             wait_for(1 + len(procs))
             return
         known, previous = set(wait_for(1)), None
         for spec in modules:
-            procs.append(subprocess.Popen(_module_cmd(spec, namespace, True, previous), env=env, stdout=sink,
-                                          stderr=sink))
+            procs.append(
+                subprocess.Popen(_module_cmd(spec, namespace, True, previous), env=env, stdout=sink, stderr=sink)
+            )
             names = set(wait_for(len(known) + 1))
             previous = min(names - known) if names - known else previous
             known = names
@@ -122,11 +133,23 @@ def _stop(proc: subprocess.Popen, timeout_s: float) -> int:
     return proc.returncode
 
 
-def run_counterfactual(log: str | Path, output: str | Path, inputs: list[str], modules: list[str], *,
-                       namespace: str | None = None, rate: float = 1.0, lockstep: bool = False,
-                       allow_actuation: bool = False, settle_s: float = 1.0, compare_topics: list[str] | None = None,
-                       start_s: float | None = None, end_s: float | None = None,
-                       progress: bool = True, replay_command_inputs: bool = True) -> dict[str, Any]:
+def run_counterfactual(
+    log: str | Path,
+    output: str | Path,
+    inputs: list[str],
+    modules: list[str],
+    *,
+    namespace: str | None = None,
+    rate: float = 1.0,
+    lockstep: bool = False,
+    allow_actuation: bool = False,
+    settle_s: float = 1.0,
+    compare_topics: list[str] | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    progress: bool = True,
+    replay_command_inputs: bool = True,
+) -> dict[str, Any]:
     """Run it end to end; returns the comparison report (plus where the module output went)."""
     log, output = Path(log), Path(output)
     if replay_command_inputs:
@@ -138,13 +161,24 @@ def run_counterfactual(log: str | Path, output: str | Path, inputs: list[str], m
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs: list[subprocess.Popen] = []
     with open(module_log, "w") as sink:
-        recorder = subprocess.Popen([sys.executable, "-m", "stack.record.recorder", "--robot", namespace,
-                                     "--set", f"output={output}"], env=env, stdout=sink, stderr=sink)
+        recorder = subprocess.Popen(
+            [sys.executable, "-m", "stack.record.recorder", "--robot", namespace, "--set", f"output={output}"],
+            env=env,
+            stdout=sink,
+            stderr=sink,
+        )
         try:
             _start_modules(modules, procs, namespace, lockstep, recorder, env, sink, module_log)
-            options = PlayOptions(rate=rate, include=inputs, remaps=[(f"bw/{original}/", f"bw/{namespace}/")],
-                                  allow_actuation=allow_actuation, lockstep=lockstep, delay_s=1.0,
-                                  start_s=start_s, end_s=end_s)
+            options = PlayOptions(
+                rate=rate,
+                include=inputs,
+                remaps=[(f"bw/{original}/", f"bw/{namespace}/")],
+                allow_actuation=allow_actuation,
+                lockstep=lockstep,
+                delay_s=1.0,
+                start_s=start_s,
+                end_s=end_s,
+            )
             player = Player(str(log), options, robot=namespace, progress=progress, keyboard=False)
             if lockstep:
                 player.playback = TickOrdered(log, options)
@@ -159,6 +193,14 @@ def run_counterfactual(log: str | Path, output: str | Path, inputs: list[str], m
     if rec_code != 0:
         raise RuntimeError(f"counterfactual: the recorder failed (exit {rec_code}); see {module_log}")
     report = compare(log, output, include=compare_topics)
-    report.update({"namespace": namespace, "inputs": inputs, "modules": modules, "module_exit_codes": codes,
-                   "module_log": str(module_log), "replayed": player.published})
+    report.update(
+        {
+            "namespace": namespace,
+            "inputs": inputs,
+            "modules": modules,
+            "module_exit_codes": codes,
+            "module_log": str(module_log),
+            "replayed": player.published,
+        }
+    )
     return report

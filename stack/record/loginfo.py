@@ -24,7 +24,7 @@ class _PublisherSeqs:
     first: int | None = None
     last: int = 0
     distinct: set = field(default_factory=set)
-    base: int = 0          # added to unwrap the 32-bit MCAP sequence
+    base: int = 0  # added to unwrap the 32-bit MCAP sequence
     previous: int = 0
 
     def add(self, seq: int) -> None:
@@ -94,23 +94,41 @@ def summarise(path: str | Path) -> dict[str, Any]:
     rows = []
     for topic, t in sorted(topics.items()):
         span = (t.last_ns - t.first_ns) * 1e-9
-        pubs = [{"publisher_id": pid, "count": s.count, "first_seq": s.first, "last_seq": s.last, "lost": s.lost}
-                for pid, s in sorted(t.publishers.items())]
-        rows.append({
-            "topic": topic, "type": t.type, "message_encoding": t.encoding, "count": t.count, "bytes": t.bytes,
-            "rate_hz": (t.count - 1) / span if span > 0 else 0.0,
-            "first_s": (t.first_ns - start) * 1e-9, "last_s": (t.last_ns - start) * 1e-9,
-            "max_gap_s": t.max_gap_ns * 1e-9, "max_gap_at_s": (t.max_gap_at_ns - start) * 1e-9 if t.max_gap_ns else 0,
-            "stamp_regressions": t.stamp_regressions,
-            "lost": sum(p["lost"] for p in pubs), "publishers": pubs,
-        })
+        pubs = [
+            {"publisher_id": pid, "count": s.count, "first_seq": s.first, "last_seq": s.last, "lost": s.lost}
+            for pid, s in sorted(t.publishers.items())
+        ]
+        rows.append(
+            {
+                "topic": topic,
+                "type": t.type,
+                "message_encoding": t.encoding,
+                "count": t.count,
+                "bytes": t.bytes,
+                "rate_hz": (t.count - 1) / span if span > 0 else 0.0,
+                "first_s": (t.first_ns - start) * 1e-9,
+                "last_s": (t.last_ns - start) * 1e-9,
+                "max_gap_s": t.max_gap_ns * 1e-9,
+                "max_gap_at_s": (t.max_gap_at_ns - start) * 1e-9 if t.max_gap_ns else 0,
+                "stamp_regressions": t.stamp_regressions,
+                "lost": sum(p["lost"] for p in pubs),
+                "publishers": pubs,
+            }
+        )
     return {
-        "file": str(path), "size_bytes": sum(os.path.getsize(m) for m in files),
+        "file": str(path),
+        "size_bytes": sum(os.path.getsize(m) for m in files),
         "has_summary": all(s is not None for s in summaries),
         "chunks": sum(_chunk_count(s) or 0 for s in summaries if s) if summary else None,
-        "split_set": set_summary(path) if len(files) > 1 else [], "damaged": damaged,
-        "start_ns": start, "end_ns": end or 0, "duration_s": duration, "messages": total,
-        "lost": sum(r["lost"] for r in rows), "topics": rows, "metadata": meta,
+        "split_set": set_summary(path) if len(files) > 1 else [],
+        "damaged": damaged,
+        "start_ns": start,
+        "end_ns": end or 0,
+        "duration_s": duration,
+        "messages": total,
+        "lost": sum(r["lost"] for r in rows),
+        "topics": rows,
+        "metadata": meta,
     }
 
 
@@ -126,24 +144,34 @@ def _chunk_count(summary: Any) -> int | None:
 def format_info(info: dict[str, Any]) -> str:
     """The human-readable table."""
     meta = info["metadata"]
-    lines = [f"file:      {info['file']} ({info['size_bytes'] / 1e6:.1f} MB, "
-             f"{info['chunks'] if info['chunks'] is not None else '?'} chunks"
-             f"{'' if info['has_summary'] else ', no summary: read end to end; log recover writes an indexed copy'})",
-             f"duration:  {info['duration_s']:.3f} s, {info['messages']} messages, {info['lost']} lost"]
+    lines = [
+        f"file:      {info['file']} ({info['size_bytes'] / 1e6:.1f} MB, "
+        f"{info['chunks'] if info['chunks'] is not None else '?'} chunks"
+        f"{'' if info['has_summary'] else ', no summary: read end to end; log recover writes an indexed copy'})",
+        f"duration:  {info['duration_s']:.3f} s, {info['messages']} messages, {info['lost']} lost",
+    ]
     if meta:
-        lines.append(f"recorded:  robot {meta.get('robot', '?')}, git {meta.get('git_revision', '')[:12] or '?'}"
-                     f"{' (dirty)' if meta.get('git_dirty') == 'true' else ''}, launch "
-                     f"{meta.get('launch_file') or '-'}, seeds {meta.get('seeds') or '-'}")
+        lines.append(
+            f"recorded:  robot {meta.get('robot', '?')}, git {meta.get('git_revision', '')[:12] or '?'}"
+            f"{' (dirty)' if meta.get('git_dirty') == 'true' else ''}, launch "
+            f"{meta.get('launch_file') or '-'}, seeds {meta.get('seeds') or '-'}"
+        )
     for m in info.get("split_set", []):
-        lines.append(f"member:    {m['file']} ({m['size_bytes'] / 1e6:.1f} MB, {m['reason'] or '?'}"
-                     f"{', continues ' + m['continues'] if m['continues'] else ''})")
+        lines.append(
+            f"member:    {m['file']} ({m['size_bytes'] / 1e6:.1f} MB, {m['reason'] or '?'}"
+            f"{', continues ' + m['continues'] if m['continues'] else ''})"
+        )
     lines += [f"damaged:   {d}" for d in info.get("damaged", [])]
     width = max([len(r["topic"]) for r in info["topics"]] + [5])
     tw = max([len(r["type"]) for r in info["topics"]] + [4])
     lines.append("")
-    lines.append(f"{'topic':<{width}}  {'type':<{tw}}  {'count':>7}  {'rate Hz':>8}  {'MB':>7}  "
-                 f"{'max gap s':>9}  {'lost':>5}  pubs")
+    lines.append(
+        f"{'topic':<{width}}  {'type':<{tw}}  {'count':>7}  {'rate Hz':>8}  {'MB':>7}  "
+        f"{'max gap s':>9}  {'lost':>5}  pubs"
+    )
     for r in info["topics"]:
-        lines.append(f"{r['topic']:<{width}}  {r['type']:<{tw}}  {r['count']:>7}  {r['rate_hz']:>8.1f}  "
-                     f"{r['bytes'] / 1e6:>7.2f}  {r['max_gap_s']:>9.3f}  {r['lost']:>5}  {len(r['publishers'])}")
+        lines.append(
+            f"{r['topic']:<{width}}  {r['type']:<{tw}}  {r['count']:>7}  {r['rate_hz']:>8.1f}  "
+            f"{r['bytes'] / 1e6:>7.2f}  {r['max_gap_s']:>9.3f}  {r['lost']:>5}  {len(r['publishers'])}"
+        )
     return "\n".join(lines)

@@ -22,12 +22,14 @@ METADATA_NAME = "bushwhack"
 
 def git_revision() -> dict[str, str]:
     """HEAD of the project's checkout and whether the tree has local changes ('' when unknown)."""
+
     def git(*args: str) -> str:
         try:
             out = subprocess.run(["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, timeout=3)
         except (OSError, subprocess.SubprocessError):
             return ""
         return out.stdout.strip() if out.returncode == 0 else ""
+
     rev = git("rev-parse", "HEAD")
     dirty = git("status", "--porcelain", "--untracked-files=no") if rev else ""
     return {"git_revision": rev, "git_dirty": "true" if dirty else ("false" if rev else "")}
@@ -43,8 +45,14 @@ def _env_json(name: str) -> Any:
         return [s.strip() for s in text.split(",") if s.strip()]
 
 
-def build_metadata(robot: str, launch_file: str = "", configs: dict | None = None, seeds: dict | None = None,
-                   class_names: list | None = None, recorder: dict | None = None) -> dict[str, str]:
+def build_metadata(
+    robot: str,
+    launch_file: str = "",
+    configs: dict | None = None,
+    seeds: dict | None = None,
+    class_names: list | None = None,
+    recorder: dict | None = None,
+) -> dict[str, str]:
     """String-valued fields (MCAP metadata is str → str); structured values are JSON."""
     configs = configs or _env_json("BW_CONFIGS") or {}
     seeds = seeds or _env_json("BW_SEEDS") or {}

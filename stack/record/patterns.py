@@ -43,8 +43,9 @@ class TopicFilter:
     def __call__(self, key: str) -> bool:
         hit = self._cache.get(key)
         if hit is None:
-            hit = ((not self.include or any(matches(p, key) for p in self.include))
-                   and not any(matches(p, key) for p in self.exclude))
+            hit = (not self.include or any(matches(p, key) for p in self.include)) and not any(
+                matches(p, key) for p in self.exclude
+            )
             self._cache[key] = hit
         return hit
 
@@ -61,6 +62,7 @@ def parse_remap(spec: str) -> tuple[str, str]:
     def prefix(p: str) -> str:
         p = p if p.startswith(f"{PREFIX}/") else f"{PREFIX}/{p}"
         return p.rstrip("/") + "/"
+
     return prefix(src), prefix(dst)
 
 
@@ -68,5 +70,5 @@ def remap_key(key: str, remaps: list[tuple[str, str]]) -> str:
     """Apply the first matching prefix remap."""
     for src, dst in remaps:
         if key.startswith(src):
-            return dst + key[len(src):]
+            return dst + key[len(src) :]
     return key

@@ -29,10 +29,10 @@ class PlayOptions:
     end_s: float | None = None
     include: list[str] = dataclasses.field(default_factory=list)
     exclude: list[str] = dataclasses.field(default_factory=list)
-    all_topics: bool = False             # also replay */status and */ack
+    all_topics: bool = False  # also replay */status and */ack
     remaps: list[tuple[str, str]] = dataclasses.field(default_factory=list)
     allow_actuation: bool = False
-    clock_hz: float = 20.0               # synthesised clock when the log has none (0 = no clock)
+    clock_hz: float = 20.0  # synthesised clock when the log has none (0 = no clock)
     lockstep: bool = False
     lockstep_timeout_s: float = 10.0
     wait_for: list[str] = dataclasses.field(default_factory=list)
@@ -46,7 +46,7 @@ class Route:
     key: str
     encoding: str
     is_clock: bool
-    skip: str = ""   # reason, '' = replayed
+    skip: str = ""  # reason, '' = replayed
 
 
 @dataclasses.dataclass
@@ -83,13 +83,17 @@ class Playback:
         self.filter = TopicFilter(options.include, exclude)
         index = read_index(path)  # LogError naming the file when it is damaged or was cut short
         self.log_start_ns, self.log_end_ns = index.start_ns, index.end_ns
-        self.routes: dict[int, Route] = {cid: self._route(index.schemas.get(ch.schema_id), ch)
-                                         for cid, ch in index.channels.items()}
+        self.routes: dict[int, Route] = {
+            cid: self._route(index.schemas.get(ch.schema_id), ch) for cid, ch in index.channels.items()
+        }
         self.counts = dict(index.message_counts)
         self.has_clock = any(r.is_clock and not r.skip for r in self.routes.values())
         self.start_ns = self.log_start_ns + int((options.start_s or 0.0) * 1e9)
-        self.end_ns = (self.log_end_ns if options.end_s is None
-                       else min(self.log_end_ns, self.log_start_ns + int(options.end_s * 1e9)))
+        self.end_ns = (
+            self.log_end_ns
+            if options.end_s is None
+            else min(self.log_end_ns, self.log_start_ns + int(options.end_s * 1e9))
+        )
         self.skipped_actuators = sorted({r.key for r in self.routes.values() if r.skip == "actuator"})
 
     def _route(self, schema: Schema | None, channel: Channel) -> Route:
@@ -130,8 +134,7 @@ class Playback:
             while period and next_tick < message.log_time:
                 yield self._tick(tick, next_tick)
                 tick, next_tick = tick + 1, next_tick + period
-            yield Event(message.log_time, route.key, route.encoding, message.data, message.publish_time,
-                        route.is_clock)
+            yield Event(message.log_time, route.key, route.encoding, message.data, message.publish_time, route.is_clock)
         while period and next_tick <= self.end_ns:  # the clock runs to the end of the selected span
             yield self._tick(tick, next_tick)
             tick, next_tick = tick + 1, next_tick + period
@@ -152,8 +155,11 @@ class PlaybackSet:
         self.log_start_ns = min(p.log_start_ns for p in self.parts)
         self.log_end_ns = max(p.log_end_ns for p in self.parts)
         self.start_ns = self.log_start_ns + int((options.start_s or 0.0) * 1e9)
-        self.end_ns = (self.log_end_ns if options.end_s is None
-                       else min(self.log_end_ns, self.log_start_ns + int(options.end_s * 1e9)))
+        self.end_ns = (
+            self.log_end_ns
+            if options.end_s is None
+            else min(self.log_end_ns, self.log_start_ns + int(options.end_s * 1e9))
+        )
         self.skipped_actuators = sorted({k for p in self.parts for k in p.skipped_actuators})
 
     @property
@@ -183,5 +189,6 @@ class PlaybackSet:
 def open_playback(path: str | Path, options: PlayOptions) -> Playback | PlaybackSet:
     """A Playback of one file, or of every member of the split set `path` names."""
     from stack.record.splitset import members
+
     files = members(path)
     return Playback(files[0], options) if len(files) == 1 else PlaybackSet(files, options)

@@ -35,15 +35,24 @@ SLICE_S = 0.05
 
 @dataclasses.dataclass
 class PlayerParams:
-    rate: NonNegFloat = 1.0   # × recorded speed; 0 = as fast as possible
+    rate: NonNegFloat = 1.0  # × recorded speed; 0 = as fast as possible
 
 
 class Player(Node):
     module = "player"
     Params = PlayerParams
 
-    def __init__(self, path: str, options: PlayOptions, name: str | None = None, *, robot: str | None = None,
-                 progress: bool = True, keyboard: bool = True, **kwargs: Any):
+    def __init__(
+        self,
+        path: str,
+        options: PlayOptions,
+        name: str | None = None,
+        *,
+        robot: str | None = None,
+        progress: bool = True,
+        keyboard: bool = True,
+        **kwargs: Any,
+    ):
         self.playback = open_playback(path, options)
         self.options = options
         self.progress_enabled = progress
@@ -65,8 +74,7 @@ class Player(Node):
         self._anchor_wall, self._anchor_log = time.monotonic(), self.playback.start_ns
         self._last_progress = 0.0
         self._alive: set[str] = set()
-        self.coordinator = (LockstepCoordinator(self, self.options.lockstep_timeout_s)
-                            if self.options.lockstep else None)
+        self.coordinator = LockstepCoordinator(self, self.options.lockstep_timeout_s) if self.options.lockstep else None
         self.clock_pub = self.raw_publisher(self.key(CLOCK_PATH), CLOCK_ENCODING) if not self.coordinator else None
         self.service("control", self._on_control)
         if self.options.wait_for:
@@ -98,9 +106,14 @@ class Player(Node):
         return {"ok": True, "op": op, **self.status()}
 
     def status(self) -> dict[str, Any]:
-        return {"paused": self.paused, "position_s": (self.position_ns - self.playback.log_start_ns) * 1e-9,
-                "duration_s": (self.playback.log_end_ns - self.playback.log_start_ns) * 1e-9,
-                "published": self.published, "rate": self.p.rate, "loops": self.loops}
+        return {
+            "paused": self.paused,
+            "position_s": (self.position_ns - self.playback.log_start_ns) * 1e-9,
+            "duration_s": (self.playback.log_end_ns - self.playback.log_start_ns) * 1e-9,
+            "published": self.published,
+            "rate": self.p.rate,
+            "loops": self.loops,
+        }
 
     def _on_control(self, request: dict) -> dict:
         return self.control(str(request.get("op", "status")))
@@ -140,8 +153,7 @@ class Player(Node):
         deadline = time.monotonic() + 30.0
         while not self.quit and not all(n in self._alive for n in names):
             if time.monotonic() > deadline:
-                self.log.warning("replay: %s not alive after 30 s; playing anyway",
-                                 sorted(set(names) - self._alive))
+                self.log.warning("replay: %s not alive after 30 s; playing anyway", sorted(set(names) - self._alive))
                 return
             self.spin_once(SLICE_S)
         if self.coordinator is not None:
@@ -153,7 +165,7 @@ class Player(Node):
         if self.loops:
             period_ns = int(1e9 / self.options.clock_hz) if self.options.clock_hz > 0 else 50_000_000
             first = next((e for e in self.playback.events() if e.is_clock), None)
-            first_stamp, first_tick = (self._first_clock(first) if first is not None else (0, 0))
+            first_stamp, first_tick = self._first_clock(first) if first is not None else (0, 0)
             last = self._last_clock_ns if self._last_clock_ns is not None else self._last_stamp_ns
             self._loop_shift_ns = last + period_ns - first_stamp  # the next pass starts one period on
             self._loop_tick_shift = self._last_tick + 1 - first_tick
@@ -239,8 +251,10 @@ class Player(Node):
         self._last_progress = now
         s = self.status()
         state = "PAUSED " if self.paused else ""
-        line = (f"replay {state}{s['position_s']:7.2f} / {s['duration_s']:.2f} s  {self.published} msgs  "
-                f"rate {s['rate']:g}x" + (f"  loop {self.loops}" if self.options.loop else ""))
+        line = (
+            f"replay {state}{s['position_s']:7.2f} / {s['duration_s']:.2f} s  {self.published} msgs  "
+            f"rate {s['rate']:g}x" + (f"  loop {self.loops}" if self.options.loop else "")
+        )
         sys.stderr.write(("\r" + line + "   ") if sys.stderr.isatty() else line + "\n")
         sys.stderr.flush()
 
@@ -251,6 +265,7 @@ class _Keyboard:
     def __init__(self, player: Player):
         import termios
         import tty
+
         self.player = player
         self.fd = sys.stdin.fileno()
         self.saved = termios.tcgetattr(self.fd)
@@ -270,9 +285,11 @@ class _Keyboard:
 
     def restore(self) -> None:
         import termios
+
         termios.tcsetattr(self.fd, termios.TCSADRAIN, self.saved)
 
 
 if __name__ == "__main__":
     from stack.record.cli import replay_main
+
     sys.exit(replay_main())

@@ -38,6 +38,7 @@ def collect(path: str | Path, robot: str | None = None) -> dict[str, Any]:
 
     def pick(topic: str) -> bool:
         return topic_path(topic) in wanted and (robot is None or topic.startswith(f"bw/{robot}/"))
+
     poses: dict[str, list[tuple[float, float]]] = {TRUE_POSE: [], EST_POSE: []}
     speed: list[tuple[int, float, float]] = []
     maps: dict[str, Any] = {}
@@ -60,11 +61,21 @@ def collect(path: str | Path, robot: str | None = None) -> dict[str, Any]:
             except ValueError:
                 continue
             if LABEL_FIELD in fields:
-                grid = {"topic": name, "label": fields[LABEL_FIELD], "origin": origin, "resolution": res,
-                        "frame": maps[name].frame_id}
+                grid = {
+                    "topic": name,
+                    "label": fields[LABEL_FIELD],
+                    "origin": origin,
+                    "resolution": res,
+                    "frame": maps[name].frame_id,
+                }
                 break
-    return {"true": np.array(poses[TRUE_POSE]).reshape(-1, 2), "estimated": np.array(poses[EST_POSE]).reshape(-1, 2),
-            "speed": np.array(speed, dtype=float).reshape(-1, 3), "map": grid, "classes": class_names(path, maps)}
+    return {
+        "true": np.array(poses[TRUE_POSE]).reshape(-1, 2),
+        "estimated": np.array(poses[EST_POSE]).reshape(-1, 2),
+        "speed": np.array(speed, dtype=float).reshape(-1, 3),
+        "map": grid,
+        "classes": class_names(path, maps),
+    }
 
 
 def _draw_classes(ax, grid: dict[str, Any], names: list[str]) -> list[str]:
@@ -81,16 +92,29 @@ def _draw_classes(ax, grid: dict[str, Any], names: list[str]) -> list[str]:
     h, w = labels.shape
     ox, oy = grid["origin"]
     ext = [ox, ox + w * grid["resolution"], oy, oy + h * grid["resolution"]]
-    ax.imshow(np.ma.masked_less(labels, 0), origin="lower", extent=ext, interpolation="nearest", alpha=0.6,
-              cmap=ListedColormap(colours), norm=BoundaryNorm(np.arange(top + 1) - 0.5, top))
+    ax.imshow(
+        np.ma.masked_less(labels, 0),
+        origin="lower",
+        extent=ext,
+        interpolation="nearest",
+        alpha=0.6,
+        cmap=ListedColormap(colours),
+        norm=BoundaryNorm(np.arange(top + 1) - 0.5, top),
+    )
     present = sorted(set(np.unique(labels[labels >= 0]).tolist()))
     entries = [names[i] if i < len(names) else f"class {i}" for i in present]
     handles = [Patch(facecolor=colours[i], alpha=0.6, label=entry) for i, entry in zip(present, entries)]
     if (labels < 0).any():
         handles.append(Patch(facecolor="white", edgecolor="0.6", label="unknown"))
     if handles:
-        legend = ax.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.85,
-                           title=f"class ({grid['topic']}, {grid['frame'] or '?'})", title_fontsize=8)
+        legend = ax.legend(
+            handles=handles,
+            loc="lower right",
+            fontsize=8,
+            framealpha=0.85,
+            title=f"class ({grid['topic']}, {grid['frame'] or '?'})",
+            title_fontsize=8,
+        )
         ax.add_artist(legend)  # the trajectory legend comes on top of it, not instead of it
     return entries
 
@@ -98,6 +122,7 @@ def _draw_classes(ax, grid: dict[str, Any], names: list[str]) -> list[str]:
 def plot(path: str | Path, output: str | Path, robot: str | None = None) -> dict[str, Any]:
     """Write the PNG; returns what was drawn (counts per series)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -105,8 +130,10 @@ def plot(path: str | Path, output: str | Path, robot: str | None = None) -> dict
     fig, (ax_map, ax_speed) = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
     grid = data["map"]
     drawn_classes = _draw_classes(ax_map, grid, data["classes"]) if grid is not None else []
-    for key, style, name in (("true", "k-", "true (sim/ground_truth, world)"),
-                             ("estimated", "r--", "estimated (sim/odom, odom)")):
+    for key, style, name in (
+        ("true", "k-", "true (sim/ground_truth, world)"),
+        ("estimated", "r--", "estimated (sim/odom, odom)"),
+    ):
         xy = data[key]
         if len(xy):
             ax_map.plot(xy[:, 0], xy[:, 1], style, lw=1.5, label=name)
@@ -130,5 +157,11 @@ def plot(path: str | Path, output: str | Path, robot: str | None = None) -> dict
     fig.tight_layout()
     fig.savefig(output, dpi=110)
     plt.close(fig)
-    return {"output": str(output), "true_poses": len(data["true"]), "estimated_poses": len(data["estimated"]),
-            "speed_samples": len(sp), "map": grid["topic"] if grid else None, "classes": drawn_classes}
+    return {
+        "output": str(output),
+        "true_poses": len(data["true"]),
+        "estimated_poses": len(data["estimated"]),
+        "speed_samples": len(sp),
+        "map": grid["topic"] if grid else None,
+        "classes": drawn_classes,
+    }

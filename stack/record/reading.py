@@ -39,8 +39,19 @@ class LogError(RuntimeError):
 # What damaged bytes make the mcap readers raise: their own errors, and whatever struct, the
 # decompressors (zstd, lz4: RuntimeError) and dict lookups of ids that were never defined raise.
 READ_ERRORS: tuple[type[BaseException], ...] = (
-    McapError, EOFError, ValueError, struct.error, KeyError, IndexError, OverflowError, MemoryError,
-    RuntimeError, zlib.error, zstandard.ZstdError, OSError)
+    McapError,
+    EOFError,
+    ValueError,
+    struct.error,
+    KeyError,
+    IndexError,
+    OverflowError,
+    MemoryError,
+    RuntimeError,
+    zlib.error,
+    zstandard.ZstdError,
+    OSError,
+)
 
 
 def _why(e: BaseException) -> str:
@@ -49,8 +60,10 @@ def _why(e: BaseException) -> str:
 
 
 def damaged(path: str | Path, e: BaseException) -> LogError:
-    return LogError(f"'{path}' is damaged or truncated ({_why(e)}); "
-                    f"see 'bushwhack log info --verify {path}', salvage with 'bushwhack log recover {path}'")
+    return LogError(
+        f"'{path}' is damaged or truncated ({_why(e)}); "
+        f"see 'bushwhack log info --verify {path}', salvage with 'bushwhack log recover {path}'"
+    )
 
 
 @contextmanager
@@ -88,10 +101,13 @@ def read_summary(reader: McapReader, path: str | Path) -> Summary | None:
         return reader.get_summary()
     except READ_ERRORS as e:
         if not _ends_in_magic(Path(path)):
-            raise LogError(f"'{path}' ends without a footer (was the recorder killed, or the file cut short?); "
-                           f"run 'bushwhack log recover {path}'") from None
-        raise LogError(f"'{path}' has a damaged footer or summary ({_why(e)}); "
-                       f"run 'bushwhack log recover {path}'") from None
+            raise LogError(
+                f"'{path}' ends without a footer (was the recorder killed, or the file cut short?); "
+                f"run 'bushwhack log recover {path}'"
+            ) from None
+        raise LogError(
+            f"'{path}' has a damaged footer or summary ({_why(e)}); run 'bushwhack log recover {path}'"
+        ) from None
 
 
 def _ends_in_magic(path: Path) -> bool:
@@ -121,8 +137,8 @@ class LogIndex:
 
     schemas: dict[int, Schema]
     channels: dict[int, Channel]
-    message_counts: dict[int, int]        # channel id → messages
-    start_ns: int                         # first and last log time (0, 0 without messages)
+    message_counts: dict[int, int]  # channel id → messages
+    start_ns: int  # first and last log time (0, 0 without messages)
     end_ns: int
     has_summary: bool
 
@@ -139,8 +155,14 @@ def read_index(path: str | Path) -> LogIndex:
     stats = summary.statistics if summary is not None else None
     if summary is not None and stats is not None and summary_is_complete(summary):
         indexed = {cid: stats.channel_message_counts.get(cid, 0) for cid in summary.channels}
-        return LogIndex(dict(summary.schemas), dict(summary.channels), indexed, stats.message_start_time,
-                        stats.message_end_time, True)
+        return LogIndex(
+            dict(summary.schemas),
+            dict(summary.channels),
+            indexed,
+            stats.message_start_time,
+            stats.message_end_time,
+            True,
+        )
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     counts: Counter[int] = Counter()
@@ -212,8 +234,9 @@ def bushwhack_metadata(reader: McapReader) -> dict[str, Any]:
     return out
 
 
-def iter_messages(path: str | Path, topics: Any = None, start_ns: int | None = None,
-                  end_ns: int | None = None) -> Iterator[tuple[Schema | None, Channel, McapMessage]]:
+def iter_messages(
+    path: str | Path, topics: Any = None, start_ns: int | None = None, end_ns: int | None = None
+) -> Iterator[tuple[Schema | None, Channel, McapMessage]]:
     """(schema, channel, message) of [start_ns, end_ns); `topics` is a predicate on the channel topic.
 
     In log-time order through the chunk index; in file order when the summary is incomplete (a
@@ -228,7 +251,8 @@ def iter_messages(path: str | Path, topics: Any = None, start_ns: int | None = N
             else:
                 stream.seek(0)
                 messages = NonSeekingReader(stream, validate_crcs=True).iter_messages(
-                    starting_at=start_ns, ending_before=end_ns, log_time_order=False)
+                    starting_at=start_ns, ending_before=end_ns, log_time_order=False
+                )
             for schema, channel, message in messages:
                 if topics is None or topics(channel.topic):
                     yield schema, channel, message

@@ -72,21 +72,32 @@ class Recorder(Node):
         set_id = new_set_id(os.environ.get("BW_LAUNCH_ID", ""), self.name)
         first_index, previous = continuation(self.output, set_id)
         try:
-            self.writer: LogWriter | None = LogWriter(self.output, p.writer_options(), {METADATA_NAME: meta},
-                                                      set_id=set_id, first_index=first_index, previous=previous)
+            self.writer: LogWriter | None = LogWriter(
+                self.output,
+                p.writer_options(),
+                {METADATA_NAME: meta},
+                set_id=set_id,
+                first_index=first_index,
+                previous=previous,
+            )
         except RecordError as e:  # reported by the caller (node.error), which closes the node
             self.writer, self.error = None, str(e)
             return
         self._pending: list[Item] = []
-        self.sub = self.subscribe(p.key_expr or f"bw/{self.robot}/**", self._on_message, raw=True,
-                                  queue="fifo", depth=p.queue_depth)
+        self.sub = self.subscribe(
+            p.key_expr or f"bw/{self.robot}/**", self._on_message, raw=True, queue="fifo", depth=p.queue_depth
+        )
         self._dropped_seen = 0
         self.every(p.batch_period_s, self.write_pending)
         self.every(1.0, self._check_drops)
         if p.duration_s > 0:
             self.every(p.duration_s, self.stop)
-        self.log.info("recording %s to %s%s", self.sub.key, self.writer.path,
-                      f" (continuing {previous.name}: restarted)" if previous else "")
+        self.log.info(
+            "recording %s to %s%s",
+            self.sub.key,
+            self.writer.path,
+            f" (continuing {previous.name}: restarted)" if previous else "",
+        )
 
     def _on_message(self, payload: bytes, info: Received) -> None:  # the hot path: append only
         self._pending.append((info.key, info.encoding, info.header, info.receipt_ns, payload))
@@ -125,8 +136,11 @@ class Recorder(Node):
             return
         dropped = self.sub.dropped
         if dropped > self._dropped_seen:
-            self.log.warning("recorder queue overflowed: %d messages dropped (queue_depth %d)",
-                             dropped - self._dropped_seen, self.p.queue_depth)
+            self.log.warning(
+                "recorder queue overflowed: %d messages dropped (queue_depth %d)",
+                dropped - self._dropped_seen,
+                self.p.queue_depth,
+            )
             self._dropped_seen = dropped
 
     def _failed(self, reason: str) -> None:
@@ -147,27 +161,42 @@ class Recorder(Node):
         self.sub.drain()  # messages that arrived before stop() but were not handled yet
         self.write_pending()
         try:
-            self.writer.add_metadata(f"{METADATA_NAME}.end", {
-                "messages": str(self.writer.messages), "bytes": str(self.writer.bytes),
-                "dropped_by_recorder": str(self.sub.dropped), "error": self.error or ""})
+            self.writer.add_metadata(
+                f"{METADATA_NAME}.end",
+                {
+                    "messages": str(self.writer.messages),
+                    "bytes": str(self.writer.bytes),
+                    "dropped_by_recorder": str(self.sub.dropped),
+                    "error": self.error or "",
+                },
+            )
             files = self.writer.close()
         except RecordError as e:
             self.error = self.error or str(e)
             self.log.error("closing the log failed: %s", e)
             return
-        self.log.info("wrote %d messages (%.1f MB) to %s", self.writer.messages, self.writer.bytes / 1e6,
-                      ", ".join(map(str, files)))
+        self.log.info(
+            "wrote %d messages (%.1f MB) to %s",
+            self.writer.messages,
+            self.writer.bytes / 1e6,
+            ", ".join(map(str, files)),
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Like the runtime's node_main, but the exit status says whether the log was written."""
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        stream=sys.stderr)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     args = node_arg_parser("recorder").parse_args(argv)
     try:
         overrides = dict(parse_override(s) for s in args.set)
-        node = Recorder(args.name, robot=args.robot, params_file=args.params, overrides=overrides,
-                        zenoh_config=args.zenoh, time_source=args.time)
+        node = Recorder(
+            args.name,
+            robot=args.robot,
+            params_file=args.params,
+            overrides=overrides,
+            zenoh_config=args.zenoh,
+            time_source=args.time,
+        )
     except ConfigError as e:
         print(f"recorder: configuration error: {e}", file=sys.stderr)
         return 2

@@ -31,11 +31,11 @@ class RecoveryReport:
     chunks: int = 0
     bad_chunks: int = 0
     channels: int = 0
-    complete: bool = False        # the source had its footer and nothing was skipped
-    stopped_at: int = 0           # byte offset where reading stopped
+    complete: bool = False  # the source had its footer and nothing was skipped
+    stopped_at: int = 0  # byte offset where reading stopped
     source_bytes: int = 0
     reason: str = ""
-    orphan_messages: int = 0      # messages dropped: their channel record was lost with the damage
+    orphan_messages: int = 0  # messages dropped: their channel record was lost with the damage
     skipped: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # {offset, end, reason}
 
     def as_dict(self) -> dict[str, Any]:
@@ -49,8 +49,13 @@ def default_output(path: Path) -> Path:
 class _Copier:
     """Re-numbers schemas and channels into the new file as they are met."""
 
-    def __init__(self, writer: Writer, report: RecoveryReport, spare_schemas: dict[int, Schema],
-                 spare_channels: dict[int, Channel]):
+    def __init__(
+        self,
+        writer: Writer,
+        report: RecoveryReport,
+        spare_schemas: dict[int, Schema],
+        spare_channels: dict[int, Channel],
+    ):
         self.writer, self.report = writer, report
         self.schemas: dict[int, int] = {}
         self.channels: dict[int, int] = {}
@@ -64,9 +69,9 @@ class _Copier:
         elif isinstance(record, Channel) and record.id not in self.channels:
             if record.schema_id and record.schema_id not in self.schemas and record.schema_id in self.spare_schemas:
                 self.add(self.spare_schemas[record.schema_id])
-            self.channels[record.id] = w.register_channel(record.topic, record.message_encoding,
-                                                          self.schemas.get(record.schema_id, 0),
-                                                          dict(record.metadata))
+            self.channels[record.id] = w.register_channel(
+                record.topic, record.message_encoding, self.schemas.get(record.schema_id, 0), dict(record.metadata)
+            )
             self.report.channels += 1
         elif isinstance(record, Message):
             if record.channel_id not in self.channels and record.channel_id in self.spare_channels:
@@ -123,23 +128,31 @@ def recover(source: str | Path, output: str | Path | None = None) -> RecoveryRep
         if hasattr(buf, "close"):
             buf.close()
         # the recorder died mid-write: the unreadable stretch runs to the end of the file
-        torn = last is not None and bool(last.problem) and last.end == report.source_bytes \
+        torn = (
+            last is not None
+            and bool(last.problem)
+            and last.end == report.source_bytes
             and not last.problem.startswith("chunk")
-        reasons = ([f"torn tail at byte {last.offset} of {report.source_bytes}: {last.problem}"]
-                   if torn and last is not None else [])
+        )
+        reasons = (
+            [f"torn tail at byte {last.offset} of {report.source_bytes}: {last.problem}"]
+            if torn and last is not None
+            else []
+        )
         if report.bad_chunks:
             reasons.append(f"{report.bad_chunks} corrupt chunks skipped")
         other = len(report.skipped) - report.bad_chunks - (1 if torn else 0)
         if other > 0:
-            reasons.append(f"{other} damaged stretches skipped (first: bytes {report.skipped[0]['offset']}-"
-                           f"{report.skipped[0]['end']}: {report.skipped[0]['reason']})")
+            reasons.append(
+                f"{other} damaged stretches skipped (first: bytes {report.skipped[0]['offset']}-"
+                f"{report.skipped[0]['end']}: {report.skipped[0]['reason']})"
+            )
         if report.orphan_messages:
             reasons.append(f"{report.orphan_messages} messages dropped (their channel record was lost)")
         if not report.messages and not report.chunks and not report.complete:
             reasons.append("no MCAP records found" if not report.skipped else "nothing readable")
         report.reason = "; ".join(reasons)
-        writer.add_metadata("bushwhack.recovered", {k: str(v) for k, v in report.as_dict().items()
-                                                    if k != "skipped"})
+        writer.add_metadata("bushwhack.recovered", {k: str(v) for k, v in report.as_dict().items() if k != "skipped"})
         writer.finish()
     return report
 

@@ -62,14 +62,17 @@ def load_scenario(log: str | Path) -> Scenario:
         raise RerunError(f"'{log}': no 'bushwhack' metadata record (not written by the Bushwhack recorder)")
     recorded = meta.get("launch_file", "")
     if not recorded:
-        raise RerunError(f"'{log}': metadata field launch_file is empty (the run was not started with "
-                         f"'bushwhack launch', so its scenario is unknown)")
+        raise RerunError(
+            f"'{log}': metadata field launch_file is empty (the run was not started with "
+            f"'bushwhack launch', so its scenario is unknown)"
+        )
     configs = meta.get("configs")
     if not isinstance(configs, dict) or not configs:
         raise RerunError(f"'{log}': metadata field configs is missing or not a JSON object")
     launch_file = Path(recorded)
     if not launch_file.exists():
         from stack.launcher.spec import LAUNCH_DIR
+
         local = LAUNCH_DIR / launch_file.name  # a log from another checkout: the same file of this one
         if not local.exists():
             raise RerunError(f"'{log}': metadata launch_file '{recorded}' does not exist here (nor {local})")
@@ -87,8 +90,9 @@ def yaml_text(value: Any) -> str:
     return text.removesuffix("...").strip()
 
 
-def _differences(recorded: dict[str, Any], current: dict[str, Any], prefix: str = ""
-                 ) -> tuple[list[tuple[str, Any]], list[str]]:
+def _differences(
+    recorded: dict[str, Any], current: dict[str, Any], prefix: str = ""
+) -> tuple[list[tuple[str, Any]], list[str]]:
     """(dotted keys whose recorded value differs from the current one, keys only the current has)."""
     changed: list[tuple[str, Any]] = []
     unrecorded: list[str] = []
@@ -120,11 +124,13 @@ def restore_overrides(scenario: Scenario) -> tuple[list[str], list[str]]:
             notes.append(f"module '{mid}' of the recorded run is not in {scenario.launch_file.name}: not started")
             continue
         changed, unrecorded = _differences(recorded, current[mid])
-        sets += [f"{mid}.{key}={yaml_text(value)}" for key, value in changed
-                 if (mid, key) not in RUN_OWN_KEYS]
+        sets += [f"{mid}.{key}={yaml_text(value)}" for key, value in changed if (mid, key) not in RUN_OWN_KEYS]
         notes += [f"{mid}.{key} was not recorded: the launch file's value is used" for key in unrecorded]
-    notes += [f"module '{mid}' was not in the recorded run: started as the launch file says"
-              for mid in current if mid not in scenario.configs]
+    notes += [
+        f"module '{mid}' was not in the recorded run: started as the launch file says"
+        for mid in current
+        if mid not in scenario.configs
+    ]
     return sets, notes
 
 
@@ -135,15 +141,23 @@ def module_swap_file(launch_file: Path, swaps: list[str], path: Path, module_ids
         mid, sep, what = text.partition("=")
         words = shlex.split(what)
         if not sep or not mid.strip() or not words:
-            raise RerunError(f"--module '{text}': expected ID=python.module [args], e.g. "
-                             f"control=stack.control.node")
+            raise RerunError(f"--module '{text}': expected ID=python.module [args], e.g. control=stack.control.node")
         if mid.strip() not in module_ids:
-            raise RerunError(f"--module '{text}': {launch_file.name} has no module '{mid.strip()}' "
-                             f"(modules: {', '.join(sorted(module_ids))})")
+            raise RerunError(
+                f"--module '{text}': {launch_file.name} has no module '{mid.strip()}' "
+                f"(modules: {', '.join(sorted(module_ids))})"
+            )
         entries.append({"id": mid.strip(), "module": words[0], "args": words[1:]})
-    path.write_text(yaml.safe_dump({"include": str(launch_file.resolve()),
-                                    "description": f"re-run of {launch_file.name} with modules swapped",
-                                    "modules": entries}, sort_keys=False))
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "include": str(launch_file.resolve()),
+                "description": f"re-run of {launch_file.name} with modules swapped",
+                "modules": entries,
+            },
+            sort_keys=False,
+        )
+    )
     return path
 
 
@@ -158,6 +172,7 @@ def run_outcome(log: str | Path) -> dict[str, Any]:
 
     def wanted(topic: str) -> bool:
         return topic_path(topic) in (STATUS, TRUE_POSE) or topic_path(topic).endswith("/log")
+
     for schema, channel, message in iter_messages(log, wanted):
         msg = decode(schema, message)
         if msg is None:
@@ -178,30 +193,42 @@ def run_outcome(log: str | Path) -> dict[str, Any]:
     upto = t <= status_stamp
     t, p = t[upto], p[upto]
     state = _STATES.get(status.state, str(status.state))
-    return {"state": state, "success": state == "succeeded", "message": status.message,
-            "time_s": status.time_to_goal_s if state == "succeeded" else status.elapsed_s,
-            "distance_m": status.distance_travelled_m, "average_speed": status.average_speed,
-            "final_position": p[-1].tolist() if len(p) else None, "end_stamp_ns": int(status_stamp),
-            "lockstep_warnings": late,
-            "trajectory": {"stamps_ns": t, "xy": p}}
+    return {
+        "state": state,
+        "success": state == "succeeded",
+        "message": status.message,
+        "time_s": status.time_to_goal_s if state == "succeeded" else status.elapsed_s,
+        "distance_m": status.distance_travelled_m,
+        "average_speed": status.average_speed,
+        "final_position": p[-1].tolist() if len(p) else None,
+        "end_stamp_ns": int(status_stamp),
+        "lockstep_warnings": late,
+        "trajectory": {"stamps_ns": t, "xy": p},
+    }
 
 
-def divergence(a: dict[str, np.ndarray], b: dict[str, np.ndarray], tolerance_m: float = DIVERGENCE_M
-               ) -> dict[str, Any]:
+def divergence(a: dict[str, np.ndarray], b: dict[str, np.ndarray], tolerance_m: float = DIVERGENCE_M) -> dict[str, Any]:
     """Where two true trajectories part: the first common stamp at which they are more than
     `tolerance_m` apart (seconds after the first common stamp), and their largest separation."""
     common, ia, ib = np.intersect1d(a["stamps_ns"], b["stamps_ns"], assume_unique=False, return_indices=True)
     if not len(common):
         return {"matched": 0, "diverged": None, "max_separation_m": None}
     gap = np.linalg.norm(a["xy"][ia] - b["xy"][ib], axis=1)
-    out: dict[str, Any] = {"matched": int(len(common)), "tolerance_m": tolerance_m,
-                           "max_separation_m": float(gap.max())}
+    out: dict[str, Any] = {
+        "matched": int(len(common)),
+        "tolerance_m": tolerance_m,
+        "max_separation_m": float(gap.max()),
+    }
     apart = np.flatnonzero(gap > tolerance_m)
     out["diverged"] = bool(len(apart))
     if len(apart):
         k = int(apart[0])
-        out.update(t_s=float((common[k] - common[0]) * 1e-9), original=a["xy"][ia[k]].tolist(),
-                   new=b["xy"][ib[k]].tolist(), separation_m=float(gap[k]))
+        out.update(
+            t_s=float((common[k] - common[0]) * 1e-9),
+            original=a["xy"][ia[k]].tolist(),
+            new=b["xy"][ib[k]].tolist(),
+            separation_m=float(gap[k]),
+        )
     return out
 
 
@@ -210,8 +237,13 @@ def public(outcome: dict[str, Any]) -> dict[str, Any]:
 
 
 # ----- the re-run ----------------------------------------------------------------------------------
-def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: list[str] | None = None,
-               result_file: Path | None = None) -> dict[str, Any]:
+def plan_rerun(
+    log: str | Path,
+    output: str | Path,
+    changes: list[str],
+    swaps: list[str] | None = None,
+    result_file: Path | None = None,
+) -> dict[str, Any]:
     """Everything the re-run will start, checked (the launch file loads with every override)."""
     from stack.launcher.spec import load_launch
 
@@ -239,14 +271,20 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
         raise RerunError(f"{e}") from None
     for needed in ("sim", "recorder", "mission"):
         if needed not in present:
-            raise RerunError(f"'{log}': launch file {launch_file.name} has no '{needed}' module, so a "
-                             f"closed-loop re-run cannot drive, record and judge it")
+            raise RerunError(
+                f"'{log}': launch file {launch_file.name} has no '{needed}' module, so a "
+                f"closed-loop re-run cannot drive, record and judge it"
+            )
     if swaps:
         output.parent.mkdir(parents=True, exist_ok=True)
         launch_file = module_swap_file(launch_file, swaps, output.with_suffix(".launch.yaml"), present)
     result_file = result_file or Path(tempfile.gettempdir()) / f"bw_rerun_{uuid.uuid4().hex[:8]}.json"
-    own = [f"recorder.output={output}", f"mission.result_file={result_file}", "mission.exit_when_done=true",
-           *PATIENT_SIM]
+    own = [
+        f"recorder.output={output}",
+        f"mission.result_file={result_file}",
+        "mission.exit_when_done=true",
+        *PATIENT_SIM,
+    ]
     sets = [*restored, *changes, *own]
     try:
         # entry points are looked up only for swapped-in modules (finding sim.node imports pybullet)
@@ -254,15 +292,31 @@ def plan_rerun(log: str | Path, output: str | Path, changes: list[str], swaps: l
     except ConfigError as e:
         raise RerunError(f"{e}") from None
     mission_timeout = float(spec.provenance()["configs"]["mission"]["params"].get("timeout", 40.0) or 40.0)
-    return {"scenario": scenario, "launch_file": launch_file, "restored": restored, "changes": list(changes),
-            "swaps": list(swaps or []), "sets": sets, "notes": notes, "output": output,
-            "result_file": result_file, "mission_timeout_s": mission_timeout}
+    return {
+        "scenario": scenario,
+        "launch_file": launch_file,
+        "restored": restored,
+        "changes": list(changes),
+        "swaps": list(swaps or []),
+        "sets": sets,
+        "notes": notes,
+        "output": output,
+        "result_file": result_file,
+        "mission_timeout_s": mission_timeout,
+    }
 
 
-def run_rerun(log: str | Path, output: str | Path, changes: list[str] | None = None,
-              swaps: list[str] | None = None, *, tolerance_m: float = DIVERGENCE_M,
-              wall_timeout_s: float | None = None, echo: Callable[[str], None] | None = None,
-              say: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_rerun(
+    log: str | Path,
+    output: str | Path,
+    changes: list[str] | None = None,
+    swaps: list[str] | None = None,
+    *,
+    tolerance_m: float = DIVERGENCE_M,
+    wall_timeout_s: float | None = None,
+    echo: Callable[[str], None] | None = None,
+    say: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
     """Re-run LOG's scenario with `changes` (module.param=value) and module `swaps`, record it to
     `output`, and return both outcomes and the divergence of the true trajectories."""
     from stack.experiments.trial import LaunchRun
@@ -273,8 +327,10 @@ def run_rerun(log: str | Path, output: str | Path, changes: list[str] | None = N
     original = run_outcome(log)
     say = say or (lambda _text: None)
     robot = "rerun" + uuid.uuid4().hex[:8]
-    say(f"rerun: {plan['launch_file'].name} in namespace {robot}, {len(plan['restored'])} recorded parameters "
-        f"restored, changes: {' '.join(plan['changes'] + plan['swaps']) or 'none'}")
+    say(
+        f"rerun: {plan['launch_file'].name} in namespace {robot}, {len(plan['restored'])} recorded parameters "
+        f"restored, changes: {' '.join(plan['changes'] + plan['swaps']) or 'none'}"
+    )
     for note in plan["notes"]:
         say(f"rerun: note: {note}")
     timeout = wall_timeout_s or 120.0 + 10.0 * plan["mission_timeout_s"]
@@ -284,23 +340,35 @@ def run_rerun(log: str | Path, output: str | Path, changes: list[str] | None = N
             echo(line)
         elif line.startswith("[mission]") or "failed" in line or "Traceback" in line:
             say("    " + line)
+
     run = LaunchRun(str(plan["launch_file"]), plan["sets"], robot, str(output.parent), show).start()
     try:
         finished = run.wait_until(result_file.exists, timeout)
     finally:
         code = run.stop()
     if not finished:
-        raise RuntimeError(f"rerun: the mission did not end within {timeout:.0f} s (launch exit {code}):\n"
-                           + "\n".join(run.lines[-15:]))
+        raise RuntimeError(
+            f"rerun: the mission did not end within {timeout:.0f} s (launch exit {code}):\n"
+            + "\n".join(run.lines[-15:])
+        )
     result_file.unlink(missing_ok=True)
     if not output.exists():
         raise RuntimeError(f"rerun: the recorder wrote no {output} (launch exit {code})")
     new = run_outcome(output)
-    return {"original_log": str(log), "new_log": str(output), "launch_file": str(plan["launch_file"]),
-            "namespace": robot, "changes": plan["changes"], "swaps": plan["swaps"], "restored": plan["restored"],
-            "notes": plan["notes"], "original": public(original), "new": public(new),
-            "same_outcome": original["state"] == new["state"] and original["final_position"] == new["final_position"],
-            "divergence": divergence(original["trajectory"], new["trajectory"], tolerance_m)}
+    return {
+        "original_log": str(log),
+        "new_log": str(output),
+        "launch_file": str(plan["launch_file"]),
+        "namespace": robot,
+        "changes": plan["changes"],
+        "swaps": plan["swaps"],
+        "restored": plan["restored"],
+        "notes": plan["notes"],
+        "original": public(original),
+        "new": public(new),
+        "same_outcome": original["state"] == new["state"] and original["final_position"] == new["final_position"],
+        "divergence": divergence(original["trajectory"], new["trajectory"], tolerance_m),
+    }
 
 
 def format_rerun(report: dict[str, Any]) -> str:
@@ -308,30 +376,42 @@ def format_rerun(report: dict[str, Any]) -> str:
 
     def pos(p: list[float] | None) -> str:
         return "-" if p is None else f"({p[0]:.2f}, {p[1]:.2f})"
-    rows = [("outcome", a["state"], b["state"]),
-            ("time s", f"{a['time_s']:.2f}", f"{b['time_s']:.2f}"),
-            ("distance m", f"{a['distance_m']:.2f}", f"{b['distance_m']:.2f}"),
-            ("average speed m/s", f"{a['average_speed']:.2f}", f"{b['average_speed']:.2f}"),
-            ("final position m", pos(a["final_position"]), pos(b["final_position"]))]
+
+    rows = [
+        ("outcome", a["state"], b["state"]),
+        ("time s", f"{a['time_s']:.2f}", f"{b['time_s']:.2f}"),
+        ("distance m", f"{a['distance_m']:.2f}", f"{b['distance_m']:.2f}"),
+        ("average speed m/s", f"{a['average_speed']:.2f}", f"{b['average_speed']:.2f}"),
+        ("final position m", pos(a["final_position"]), pos(b["final_position"])),
+    ]
     w0 = max(len(r[0]) for r in rows)
     w1 = max([len(r[1]) for r in rows] + [len("original")])
-    lines = [f"original: {report['original_log']}",
-             f"re-run:   {report['new_log']}  (changes: {' '.join(report['changes'] + report['swaps']) or 'none'})",
-             "", f"{'':<{w0}}  {'original':<{w1}}  re-run"]
+    lines = [
+        f"original: {report['original_log']}",
+        f"re-run:   {report['new_log']}  (changes: {' '.join(report['changes'] + report['swaps']) or 'none'})",
+        "",
+        f"{'':<{w0}}  {'original':<{w1}}  re-run",
+    ]
     lines += [f"{name:<{w0}}  {x:<{w1}}  {y}" for name, x, y in rows]
     d = report["divergence"]
     if not d["matched"]:
         lines.append("trajectories: no common stamps to compare")
     elif d["diverged"]:
-        lines.append(f"trajectories part at t = {d['t_s']:.2f} s (more than {d['tolerance_m']:g} m apart): "
-                     f"{pos(d['original'])} vs {pos(d['new'])}; largest separation {d['max_separation_m']:.2f} m")
+        lines.append(
+            f"trajectories part at t = {d['t_s']:.2f} s (more than {d['tolerance_m']:g} m apart): "
+            f"{pos(d['original'])} vs {pos(d['new'])}; largest separation {d['max_separation_m']:.2f} m"
+        )
     else:
-        lines.append(f"trajectories identical within {d['tolerance_m']:g} m over {d['matched']} common stamps "
-                     f"(largest separation {d['max_separation_m']:.3g} m)")
+        lines.append(
+            f"trajectories identical within {d['tolerance_m']:g} m over {d['matched']} common stamps "
+            f"(largest separation {d['max_separation_m']:.3g} m)"
+        )
     if report["same_outcome"]:
         lines.append("same outcome and final position as the original")
     for side, name in ((a, "original"), (b, "re-run")):
         if side.get("lockstep_warnings"):
-            lines.append(f"note: the {name} logged {side['lockstep_warnings']} lockstep warnings (a late module "
-                         f"stepped past, or an input lost): that run depended on machine speed")
+            lines.append(
+                f"note: the {name} logged {side['lockstep_warnings']} lockstep warnings (a late module "
+                f"stepped past, or an input lost): that run depended on machine speed"
+            )
     return "\n".join(lines)

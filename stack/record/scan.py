@@ -43,18 +43,26 @@ from mcap.stream_reader import breakup_chunk
 from stack.record.reading import LogError
 
 MAGIC = b"\x89MCAP0\r\n"
-FRAME = 9                      # opcode (1 byte) + record length (8 bytes)
+FRAME = 9  # opcode (1 byte) + record length (8 bytes)
 CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # a chunk body without its compression name and records
 COMPRESSIONS = ("", "zstd", "lz4")
-MAX_CHUNK_BYTES = 1 << 30      # the recorder closes chunks at 1 MiB; other writers' are far below this
+MAX_CHUNK_BYTES = 1 << 30  # the recorder closes chunks at 1 MiB; other writers' are far below this
 
 _READERS: dict[int, Callable[[ReadDataStream], McapRecord]] = {
-    Opcode.HEADER: Header.read, Opcode.FOOTER: Footer.read, Opcode.SCHEMA: Schema.read,
-    Opcode.CHANNEL: Channel.read, Opcode.CHUNK: Chunk.read, Opcode.MESSAGE_INDEX: MessageIndex.read,
-    Opcode.CHUNK_INDEX: ChunkIndex.read, Opcode.ATTACHMENT: Attachment.read,
-    Opcode.ATTACHMENT_INDEX: AttachmentIndex.read, Opcode.STATISTICS: Statistics.read,
-    Opcode.METADATA: Metadata.read, Opcode.METADATA_INDEX: MetadataIndex.read,
-    Opcode.SUMMARY_OFFSET: SummaryOffset.read, Opcode.DATA_END: DataEnd.read,
+    Opcode.HEADER: Header.read,
+    Opcode.FOOTER: Footer.read,
+    Opcode.SCHEMA: Schema.read,
+    Opcode.CHANNEL: Channel.read,
+    Opcode.CHUNK: Chunk.read,
+    Opcode.MESSAGE_INDEX: MessageIndex.read,
+    Opcode.CHUNK_INDEX: ChunkIndex.read,
+    Opcode.ATTACHMENT: Attachment.read,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex.read,
+    Opcode.STATISTICS: Statistics.read,
+    Opcode.METADATA: Metadata.read,
+    Opcode.METADATA_INDEX: MetadataIndex.read,
+    Opcode.SUMMARY_OFFSET: SummaryOffset.read,
+    Opcode.DATA_END: DataEnd.read,
 }
 
 
@@ -66,8 +74,8 @@ class Piece:
     end: int
     opcode: int = 0
     record: McapRecord | None = None
-    inner: list[McapRecord] | None = None   # a chunk's records
-    problem: str = ""                       # why [offset, end) was skipped ('' = read fine)
+    inner: list[McapRecord] | None = None  # a chunk's records
+    problem: str = ""  # why [offset, end) was skipped ('' = read fine)
 
 
 def parse_record(opcode: int, body: bytes | memoryview) -> McapRecord | None:
@@ -109,7 +117,7 @@ def _plausible_chunk_header(buf: Any, at: int) -> bool:
     (name_len,) = struct.unpack_from("<I", buf, body + 28)
     if name_len > 4 or body + 32 + name_len + 8 > n:
         return False
-    if bytes(buf[body + 32: body + 32 + name_len]) not in (b"", b"zstd", b"lz4"):
+    if bytes(buf[body + 32 : body + 32 + name_len]) not in (b"", b"zstd", b"lz4"):
         return False
     (records_len,) = struct.unpack_from("<Q", buf, body + 32 + name_len)
     return records_len == length - CHUNK_FIXED - name_len
@@ -128,7 +136,7 @@ def next_intact_chunk(buf: Any, start: int) -> Piece | None:
             (length,) = struct.unpack_from("<Q", buf, at + 1)
             end = at + FRAME + length
             try:
-                chunk = parse_record(Opcode.CHUNK, buf[at + FRAME: end])
+                chunk = parse_record(Opcode.CHUNK, buf[at + FRAME : end])
                 inner = open_chunk(chunk)  # type: ignore[arg-type]
             except Exception:  # not a chunk after all: a byte that happened to be 0x06
                 pass
@@ -140,10 +148,10 @@ def next_intact_chunk(buf: Any, start: int) -> Piece | None:
 def _footer_at_end(buf: Any, after: int) -> Piece | None:
     """The footer of a finished file (footer + magic are its last 37 bytes), if it lies after `after`."""
     at = len(buf) - FRAME - 20 - len(MAGIC)
-    if at <= after or buf[at] != Opcode.FOOTER or bytes(buf[-len(MAGIC):]) != MAGIC:
+    if at <= after or buf[at] != Opcode.FOOTER or bytes(buf[-len(MAGIC) :]) != MAGIC:
         return None
     try:
-        return Piece(at, at + FRAME + 20, Opcode.FOOTER, parse_record(Opcode.FOOTER, buf[at + FRAME: at + FRAME + 20]))
+        return Piece(at, at + FRAME + 20, Opcode.FOOTER, parse_record(Opcode.FOOTER, buf[at + FRAME : at + FRAME + 20]))
     except Exception:  # damaged bytes make the parsers raise anything
         return None
 
@@ -163,7 +171,7 @@ def walk(buf: Any) -> Iterator[Piece]:
     next intact chunk or the footer.
     """
     n = len(buf)
-    if bytes(buf[:len(MAGIC)]) == MAGIC:
+    if bytes(buf[: len(MAGIC)]) == MAGIC:
         pos = len(MAGIC)
     else:
         found = _resync(buf, -1)
@@ -186,7 +194,7 @@ def walk(buf: Any) -> Iterator[Piece]:
             else:
                 framed_end = end
                 try:
-                    record = parse_record(opcode, buf[pos + FRAME: end])
+                    record = parse_record(opcode, buf[pos + FRAME : end])
                     inner = open_chunk(record) if isinstance(record, Chunk) else None
                 except Exception as e:  # damaged bytes make the parsers raise anything
                     kind = "chunk" if opcode == Opcode.CHUNK else f"record (opcode 0x{opcode:02x})"
@@ -230,4 +238,4 @@ def data_section_crc(buf: Any, data_end_offset: int) -> int:
 def summary_crc(buf: Any, summary_start: int, footer_offset: int) -> int:
     """CRC32 from the summary's start (or the footer's, without a summary) through summary_offset_start."""
     start = summary_start or footer_offset
-    return zlib.crc32(buf[start: footer_offset + FRAME + 16])
+    return zlib.crc32(buf[start : footer_offset + FRAME + 16])

@@ -68,6 +68,7 @@ def read_split_info(path: Path) -> dict[str, str] | None:
 def file_summary(path: Path) -> Any:
     """The MCAP summary of one file, or None when it has none (a recorder killed while writing it)."""
     from mcap.reader import make_reader
+
     try:
         with open(path, "rb") as f:
             return make_reader(f).get_summary()
@@ -125,8 +126,7 @@ def next_free_index(base: Path, start: int) -> int:
 
 
 def split_record(set_id: str, index: int, previous: Path | None, reason: str) -> dict[str, str]:
-    return {"set_id": set_id, "index": str(index), "continues": previous.name if previous else "",
-            "reason": reason}
+    return {"set_id": set_id, "index": str(index), "continues": previous.name if previous else "", "reason": reason}
 
 
 def set_summary(path: str | Path) -> list[dict[str, Any]]:
@@ -134,17 +134,30 @@ def set_summary(path: str | Path) -> list[dict[str, Any]]:
     rows = []
     for p in members(path):
         info = read_split_info(p) or {}
-        rows.append({"file": str(p), "index": int(info.get("index", "0") or 0), "continues": info.get("continues", ""),
-                     "reason": info.get("reason", ""), "size_bytes": p.stat().st_size if p.exists() else 0})
+        rows.append(
+            {
+                "file": str(p),
+                "index": int(info.get("index", "0") or 0),
+                "continues": info.get("continues", ""),
+                "reason": info.get("reason", ""),
+                "size_bytes": p.stat().st_size if p.exists() else 0,
+            }
+        )
     return rows
 
 
-def iter_set_messages(path: str | Path, topics: Any = None, start_ns: int | None = None,
-                      end_ns: int | None = None, damaged: list[str] | None = None) -> Iterator[tuple]:
+def iter_set_messages(
+    path: str | Path,
+    topics: Any = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    damaged: list[str] | None = None,
+) -> Iterator[tuple]:
     """(schema, channel, message) of every member in turn, each in log-time order. A member a crash
     left without a summary is read record by record up to its tear (reported in `damaged`); a plain
     file goes through the per-file reader unchanged."""
     from stack.record.reading import iter_messages
+
     files = members(path)
     if len(files) == 1:
         yield from iter_messages(files[0], topics, start_ns, end_ns)
@@ -154,8 +167,11 @@ def iter_set_messages(path: str | Path, topics: Any = None, start_ns: int | None
             yield from iter_messages(member, topics, start_ns, end_ns)
             continue
         for schema, channel, message in _read_to_tear(member, damaged):
-            if ((topics is None or topics(channel.topic)) and (start_ns is None or message.log_time >= start_ns)
-                    and (end_ns is None or message.log_time < end_ns)):
+            if (
+                (topics is None or topics(channel.topic))
+                and (start_ns is None or message.log_time >= start_ns)
+                and (end_ns is None or message.log_time < end_ns)
+            ):
                 yield schema, channel, message
 
 
@@ -166,6 +182,7 @@ def _read_to_tear(path: Path, damaged: list[str] | None) -> Iterator[tuple]:
 
     from mcap.exceptions import McapError
     from mcap.stream_reader import breakup_chunk
+
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
 
@@ -177,6 +194,7 @@ def _read_to_tear(path: Path, damaged: list[str] | None) -> Iterator[tuple]:
                     yield from sorted(batch, key=lambda r: r.log_time if isinstance(r, Message) else -1)
                 else:
                     yield record
+
     try:
         for record in records():
             if isinstance(record, Schema):
@@ -201,6 +219,7 @@ def recover_set(path: str | Path, output: str | Path | None = None) -> dict[str,
 
     from stack.record.reading import LogError
     from stack.record.recover import default_output, recover
+
     files = members(path)
     output = Path(output) if output else default_output(base_of(files[0]))
     if any(output.resolve() == f.resolve() for f in files):
@@ -231,10 +250,17 @@ def recover_set(path: str | Path, output: str | Path | None = None) -> dict[str,
                             if ident not in schemas:
                                 schemas[ident] = writer.register_schema(schema.name, schema.encoding, schema.data)
                             sid = schemas[ident]
-                        channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
-                                                                       sid, dict(channel.metadata))
-                    writer.add_message(channels[channel.id], message.log_time, message.data,
-                                       message.publish_time, message.sequence)
+                        channels[channel.id] = writer.register_channel(
+                            channel.topic, channel.message_encoding, sid, dict(channel.metadata)
+                        )
+                    writer.add_message(
+                        channels[channel.id], message.log_time, message.data, message.publish_time, message.sequence
+                    )
         writer.finish()
-    return {"source": str(path), "output": str(output), "members": reports,
-            "messages": sum(r["messages"] for r in reports), "complete": all(r["complete"] for r in reports)}
+    return {
+        "source": str(path),
+        "output": str(output),
+        "members": reports,
+        "messages": sum(r["messages"] for r in reports),
+        "complete": all(r["complete"] for r in reports),
+    }

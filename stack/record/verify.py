@@ -21,9 +21,17 @@ def verify(path: str | Path) -> dict[str, Any]:
     """Problems found (empty = every CRC matched and every byte was read), with counts of what was read."""
     path = Path(path)
     buf = map_file(path)
-    report: dict[str, Any] = {"file": str(path), "size_bytes": len(buf), "chunks": 0, "messages": 0,
-                              "data_crc": "absent", "summary_crc": "absent", "footer": False,
-                              "bad_chunks": [], "problems": []}
+    report: dict[str, Any] = {
+        "file": str(path),
+        "size_bytes": len(buf),
+        "chunks": 0,
+        "messages": 0,
+        "data_crc": "absent",
+        "summary_crc": "absent",
+        "footer": False,
+        "bad_chunks": [],
+        "problems": [],
+    }
     try:
         for piece in walk(buf):
             if piece.problem:
@@ -42,8 +50,9 @@ def verify(path: str | Path) -> dict[str, Any]:
                 report["data_crc"] = _check(piece.record.data_section_crc, data_section_crc(buf, piece.offset))
             elif isinstance(piece.record, Footer):
                 report["footer"] = True
-                report["summary_crc"] = _check(piece.record.summary_crc,
-                                               summary_crc(buf, piece.record.summary_start, piece.offset))
+                report["summary_crc"] = _check(
+                    piece.record.summary_crc, summary_crc(buf, piece.record.summary_start, piece.offset)
+                )
     finally:
         if isinstance(buf, mmap.mmap):
             buf.close()
@@ -58,15 +67,16 @@ def verify(path: str | Path) -> dict[str, Any]:
 
 def _check(expected: int, actual: int) -> str:
     if expected == 0:
-        return "absent"   # the writer chose not to compute it (allowed by the format)
+        return "absent"  # the writer chose not to compute it (allowed by the format)
     return "ok" if expected == actual else "mismatch"
 
 
 def format_verify(report: dict[str, Any]) -> str:
-    lines = [f"verify:    {report['chunks']} chunks and {report['messages']} messages read; data CRC "
-             f"{report['data_crc']}, summary CRC {report['summary_crc']}; "
-             + ("OK" if report["ok"] else f"{len(report['problems'])} problems"
-                f" ({len(report['bad_chunks'])} bad chunks)")]
+    lines = [
+        f"verify:    {report['chunks']} chunks and {report['messages']} messages read; data CRC "
+        f"{report['data_crc']}, summary CRC {report['summary_crc']}; "
+        + ("OK" if report["ok"] else f"{len(report['problems'])} problems ({len(report['bad_chunks'])} bad chunks)")
+    ]
     for p in report["problems"]:
         where = f"bytes {p['offset']}-{p['end']}: " if "offset" in p else ""
         span = ""

@@ -40,14 +40,13 @@ class WriterOptions:
     compression: Literal["zstd", "lz4", "none"] = "zstd"
     flush_period_s: Annotated[float, in_range(0, 60, open_lo=True)] = 0.5  # close the open chunk and flush
     #                                  at least this often
-    split_size_mb: NonNegFloat = 0.0   # start a new file past this size (0 = never)
+    split_size_mb: NonNegFloat = 0.0  # start a new file past this size (0 = never)
     split_duration_s: NonNegFloat = 0.0  # start a new file past this much log time (0 = never)
-    fsync: bool = False                # also fsync at each flush (survives power loss, costs I/O)
+    fsync: bool = False  # also fsync at each flush (survives power loss, costs I/O)
 
 
 # (key, encoding, header or None, receipt_ns, payload)
 Item = tuple[str, str, Header | None, int, bytes]
-
 
 
 def _compression(name: str) -> CompressionType:
@@ -64,9 +63,17 @@ class LogWriter:
     and a writer that continues one (`first_index` > 0, `previous` = its last file) writes numbered
     files from there on, skipping any that exist, so it never overwrites."""
 
-    def __init__(self, path: str | Path, options: WriterOptions | None = None,
-                 metadata: dict[str, dict[str, str]] | None = None, clock: Callable[[], float] = time.monotonic,
-                 *, set_id: str = "", first_index: int = 0, previous: Path | None = None):
+    def __init__(
+        self,
+        path: str | Path,
+        options: WriterOptions | None = None,
+        metadata: dict[str, dict[str, str]] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        *,
+        set_id: str = "",
+        first_index: int = 0,
+        previous: Path | None = None,
+    ):
         self.base = Path(path)
         self.set_id = set_id or new_set_id()
         self._index = first_index
@@ -104,11 +111,13 @@ class LogWriter:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._stream = open(path, "wb")  # noqa: SIM115 - closed in _close_current
-            self._writer = Writer(self._stream, chunk_size=self.options.chunk_size,
-                                  compression=_compression(self.options.compression))
+            self._writer = Writer(
+                self._stream, chunk_size=self.options.chunk_size, compression=_compression(self.options.compression)
+            )
             self._writer.start(profile="", library=LIBRARY)
-            self._writer.add_metadata(SPLIT_METADATA, split_record(self.set_id, self._index, self._previous,
-                                                                   self._reason))
+            self._writer.add_metadata(
+                SPLIT_METADATA, split_record(self.set_id, self._index, self._previous, self._reason)
+            )
             for name, data in self.metadata.items():
                 self._writer.add_metadata(name, data)
             self._stream.flush()
@@ -154,14 +163,16 @@ class LogWriter:
                 cls = None
             if cls is not None:
                 schema_id = self._schemas.get(type_name) or self._writer.register_schema(
-                    name=type_name, encoding="protobuf", data=file_descriptor_set(cls))
+                    name=type_name, encoding="protobuf", data=file_descriptor_set(cls)
+                )
                 self._schemas[type_name] = schema_id
                 message_encoding = "protobuf"
         meta = {"encoding": encoding}
         if pid is not None:
             meta["publisher_id"] = str(pid)
-        channel = self._writer.register_channel(topic=key, message_encoding=message_encoding,
-                                                schema_id=schema_id, metadata=meta)
+        channel = self._writer.register_channel(
+            topic=key, message_encoding=message_encoding, schema_id=schema_id, metadata=meta
+        )
         self._channels[ident] = channel
         return channel
 
@@ -180,8 +191,9 @@ class LogWriter:
                     stamp, seq = receipt_ns, 0
                 else:
                     stamp, seq = header.stamp_ns, header.seq % SEQ_MOD
-                self._writer.add_message(channel_id=channel, log_time=receipt_ns, data=payload,
-                                         publish_time=stamp, sequence=seq)
+                self._writer.add_message(
+                    channel_id=channel, log_time=receipt_ns, data=payload, publish_time=stamp, sequence=seq
+                )
                 if self._file_start_ns is None:
                     self._file_start_ns = receipt_ns
                 self.messages += 1
@@ -195,8 +207,9 @@ class LogWriter:
         o = self.options
         if self._file_start_ns is None:
             return False
-        return ((o.split_size_mb > 0 and self._file_bytes >= o.split_size_mb * 1e6) or
-                (o.split_duration_s > 0 and receipt_ns - self._file_start_ns >= o.split_duration_s * 1e9))
+        return (o.split_size_mb > 0 and self._file_bytes >= o.split_size_mb * 1e6) or (
+            o.split_duration_s > 0 and receipt_ns - self._file_start_ns >= o.split_duration_s * 1e9
+        )
 
     def maybe_flush(self, force: bool = False) -> None:
         """Close the open chunk and hand everything to the OS if `flush_period_s` has passed."""

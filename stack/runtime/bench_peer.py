@@ -54,6 +54,7 @@ def receive(mode: str, robot: str, count: int, timeout_s: float) -> dict:
             msg = bw.SpeedDistributionMap()
             msg.ParseFromString(sample.payload.to_bytes())
             record(msg.stamp_ns)
+
         sub = session.declare_subscriber(key, on_sample)
         print("ready", flush=True)
         done.wait(timeout_s)
@@ -68,15 +69,19 @@ def receive(mode: str, robot: str, count: int, timeout_s: float) -> dict:
             node.spin_once(0.05)
         node.close()
     span = (first_last[1] - first_last[0]) * 1e-9
-    return {"received": len(latencies), "latencies_ns": latencies,
-            "rate_hz": (len(latencies) - 1) / span if span > 0 and len(latencies) > 1 else 0.0}
+    return {
+        "received": len(latencies),
+        "latencies_ns": latencies,
+        "rate_hz": (len(latencies) - 1) / span if span > 0 and len(latencies) > 1 else 0.0,
+    }
 
 
 def send(mode: str, robot: str, count: int, size: int, interval_s: float) -> None:
     if mode == "raw":
         session = open_session(load_settings())
-        pub = session.declare_publisher(f"bw/{robot}/{TOPIC}", encoding=zenoh.Encoding(
-            encoding_for("bushwhack.SpeedDistributionMap")))
+        pub = session.declare_publisher(
+            f"bw/{robot}/{TOPIC}", encoding=zenoh.Encoding(encoding_for("bushwhack.SpeedDistributionMap"))
+        )
         put = pub.put
         time.sleep(0.5)
         for _ in range(count):

@@ -30,12 +30,25 @@ def cmd_nodes(args: argparse.Namespace) -> int:
     rows = []
     for name in alive:
         st = statuses.get(name)
-        rows.append({"node": name, "module": st.module if st else "", "state": st.state if st else "?",
-                     "pid": st.pid if st else 0, "lockstep": name in lockstep,
-                     "uptime_s": round(st.uptime_s, 1) if st else None,
-                     "topics": {t.topic: {"rate_hz": round(t.rate_hz, 2), "dropped": t.dropped,
-                                          "decode_errors": t.decode_errors, "publisher": t.publisher}
-                                for t in (st.topics if st else [])}})
+        rows.append(
+            {
+                "node": name,
+                "module": st.module if st else "",
+                "state": st.state if st else "?",
+                "pid": st.pid if st else 0,
+                "lockstep": name in lockstep,
+                "uptime_s": round(st.uptime_s, 1) if st else None,
+                "topics": {
+                    t.topic: {
+                        "rate_hz": round(t.rate_hz, 2),
+                        "dropped": t.dropped,
+                        "decode_errors": t.decode_errors,
+                        "publisher": t.publisher,
+                    }
+                    for t in (st.topics if st else [])
+                },
+            }
+        )
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
@@ -44,8 +57,11 @@ def cmd_nodes(args: argparse.Namespace) -> int:
         return 0
     print(f"{'node':<16} {'module':<10} {'state':<9} {'pid':>7} {'lockstep':>8}  rates (Hz)")
     for r in rows:
-        rates = ", ".join(f"{k}:{v['rate_hz']:.1f}" for k, v in r["topics"].items()
-                          if v["publisher"] and not k.endswith(("/status", "/log")))
+        rates = ", ".join(
+            f"{k}:{v['rate_hz']:.1f}"
+            for k, v in r["topics"].items()
+            if v["publisher"] and not k.endswith(("/status", "/log"))
+        )
         print(f"{r['node']:<16} {r['module']:<10} {r['state']:<9} {r['pid']:>7} {str(r['lockstep']):>8}  {rates}")
     return 0
 
@@ -86,8 +102,17 @@ def cmd_echo(args: argparse.Namespace) -> int:
         for key, header, msg in c.echo(args.topic, args.count, args.timeout):
             body = message_to_dict(msg)
             if args.json:
-                print(json.dumps({"key": key, "stamp_ns": header.stamp_ns if header else None,
-                                  "seq": header.seq if header else None, "msg": body}), flush=True)
+                print(
+                    json.dumps(
+                        {
+                            "key": key,
+                            "stamp_ns": header.stamp_ns if header else None,
+                            "seq": header.seq if header else None,
+                            "msg": body,
+                        }
+                    ),
+                    flush=True,
+                )
             else:
                 stamp = f" stamp={header.stamp_ns} seq={header.seq}" if header else ""
                 print(f"--- {key}{stamp}\n{yaml.safe_dump(body, sort_keys=False).rstrip()}", flush=True)

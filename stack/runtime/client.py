@@ -30,8 +30,13 @@ class ServiceError(RuntimeError):
 
 
 class GraphClient:
-    def __init__(self, robot: str = "warthog", zenoh_config: str | None = None, identity: str | None = None,
-                 hub: str | None = None):
+    def __init__(
+        self,
+        robot: str = "warthog",
+        zenoh_config: str | None = None,
+        identity: str | None = None,
+        hub: str | None = None,
+    ):
         """`identity`: which keystore identity to present when $BW_SECURITY_DIR secures the session
         (default: $BW_IDENTITY, else the operator). `hub`: another hub endpoint than the configured one."""
         self.robot = robot
@@ -58,7 +63,7 @@ class GraphClient:
         names = []
         for reply in self.session.liveliness().get(prefix + "*", timeout=timeout_s):
             if reply.ok is not None:
-                names.append(str(reply.ok.key_expr)[len(prefix):])
+                names.append(str(reply.ok.key_expr)[len(prefix) :])
         return sorted(set(names))
 
     def lockstep_participants(self, timeout_s: float = 1.0) -> list[str]:
@@ -66,6 +71,7 @@ class GraphClient:
 
     def _collect_statuses(self, out: dict[str, bw.NodeStatus], lock: threading.Lock) -> Any:
         """Subscribe to every node's status, keeping the latest per node in `out` (under `lock`)."""
+
         def on(sample: zenoh.Sample) -> None:
             msg = bw.NodeStatus()
             try:
@@ -74,6 +80,7 @@ class GraphClient:
                 return
             with lock:
                 out[msg.node] = msg
+
         return self.session.declare_subscriber(self.key("*/status"), on)
 
     def statuses(self, listen_s: float = 1.3) -> dict[str, bw.NodeStatus]:
@@ -110,8 +117,9 @@ class GraphClient:
 
     def topics(self, listen_s: float = 2.0) -> list[dict[str, Any]]:
         """Every key heard under the namespace within `listen_s`: type, count, rate, bytes, lost."""
-        stats: dict[str, dict[str, Any]] = defaultdict(lambda: {"count": 0, "bytes": 0, "type": "", "lost": 0,
-                                                                "last_seq": {}})
+        stats: dict[str, dict[str, Any]] = defaultdict(
+            lambda: {"count": 0, "bytes": 0, "type": "", "lost": 0, "last_seq": {}}
+        )
         lock = threading.Lock()
 
         def on(sample: zenoh.Sample) -> None:
@@ -128,14 +136,24 @@ class GraphClient:
                     if last is not None and header.seq > last + 1:
                         s["lost"] += header.seq - last - 1
                     s["last_seq"][header.publisher_id] = header.seq
+
         sub = self.session.declare_subscriber(f"bw/{self.robot}/**", on)
         time.sleep(listen_s)
         sub.undeclare()
         rows = []
         for key, s in sorted(stats.items()):
             split = split_key(key)
-            rows.append({"topic": split[1] if split else key, "key": key, "type": s["type"], "count": s["count"],
-                         "rate_hz": s["count"] / listen_s, "bytes_per_s": s["bytes"] / listen_s, "lost": s["lost"]})
+            rows.append(
+                {
+                    "topic": split[1] if split else key,
+                    "key": key,
+                    "type": s["type"],
+                    "count": s["count"],
+                    "rate_hz": s["count"] / listen_s,
+                    "bytes_per_s": s["bytes"] / listen_s,
+                    "lost": s["lost"],
+                }
+            )
         return rows
 
     def subscribe(self, topic: str, callback: Callable[[str, Any, Any], None]) -> Callable[[], None]:
@@ -149,6 +167,7 @@ class GraphClient:
                 sub.undeclare()
             except zenoh.ZError:
                 pass
+
         return undeclare
 
     def echo(self, topic: str, count: int | None = None, timeout_s: float | None = None):
@@ -194,8 +213,9 @@ class GraphClient:
         return self._get_json(self.key(f"{node}/{PARAM}") + f"?op=get;name={name}", None, timeout_s)
 
     def param_set(self, node: str, name: str, value: Any, timeout_s: float = 5.0, source: str = "cli") -> dict:
-        return self._get_json(self.key(f"{node}/{PARAM_SET}") + f"?name={name};source={source}",
-                              json.dumps(value).encode(), timeout_s)
+        return self._get_json(
+            self.key(f"{node}/{PARAM_SET}") + f"?name={name};source={source}", json.dumps(value).encode(), timeout_s
+        )
 
     def call(self, node: str, service: str, request: dict | None = None, timeout_s: float = 10.0) -> dict:
         return self._get_json(self.key(f"{node}/{SERVICE}/{service}"), json.dumps(request or {}).encode(), timeout_s)

@@ -21,9 +21,19 @@ from stack.runtime.transport import Handle, Transport, undeclare_quietly
 
 
 class Endpoints:
-    def __init__(self, transport: Transport, robot: str, module: str, *, now_ns: Callable[[], int], publisher_id: int,
-                 arrivals: Arrivals, warnings: RateLimitedWarning, wake: Callable[[Any], None],
-                 submit: Callable[[Callable[[], None]], None]):
+    def __init__(
+        self,
+        transport: Transport,
+        robot: str,
+        module: str,
+        *,
+        now_ns: Callable[[], int],
+        publisher_id: int,
+        arrivals: Arrivals,
+        warnings: RateLimitedWarning,
+        wake: Callable[[Any], None],
+        submit: Callable[[Callable[[], None]], None],
+    ):
         self.transport, self.robot, self.module = transport, robot, module
         self.now_ns, self.publisher_id = now_ns, publisher_id
         self.arrivals, self.warnings, self.wake, self.submit = arrivals, warnings, wake, submit
@@ -31,6 +41,22 @@ class Endpoints:
         self.publishers: dict[str, RawPublisher] = {}
         self._handles: list[Handle] = []
         self._tokens: list[Handle] = []
+
+    @classmethod
+    def for_node(cls, node: Any) -> Endpoints:
+        """The endpoints of a Node: its transport, namespace and module, clock, publisher id, arrivals
+        ledger, warnings and worker (set up before the endpoints)."""
+        return cls(
+            node.transport,
+            node.robot,
+            node.module,
+            now_ns=node.now_ns,
+            publisher_id=node.publisher_id,
+            arrivals=node.arrivals,
+            warnings=node.warnings,
+            wake=node.worker.wake,
+            submit=node.worker.submit,
+        )
 
     def key(self, path: str) -> str:
         """'module/topic' → bw/<robot>/module/topic."""
@@ -56,16 +82,25 @@ class Endpoints:
             pub = self.publishers[key] = RawPublisher(self.transport, key, encoding, self.now_ns, self.publisher_id)
         return pub
 
-    def subscribe(self, topic: str, handler: Callable, queue: str | None, depth: int | None,
-                  raw: bool) -> Subscription:
+    def subscribe(self, topic: str, handler: Callable, queue: str | None, depth: int | None, raw: bool) -> Subscription:
         if raw:
             key, label, cls, queue, depth = topic, topic, None, queue or "fifo", depth or 1024
         else:
             label, key = self.resolve(topic)
             spec = lookup_topic(label)
             cls, queue, depth = message_class(spec.type), queue or spec.queue, depth or spec.depth
-        sub = Subscription(self.transport, key, cls, handler, queue, depth, label, arrivals=self.arrivals,
-                           warnings=self.warnings, wake=self.wake)
+        sub = Subscription(
+            self.transport,
+            key,
+            cls,
+            handler,
+            queue,
+            depth,
+            label,
+            arrivals=self.arrivals,
+            warnings=self.warnings,
+            wake=self.wake,
+        )
         self.subscriptions.append(sub)
         self.arrivals.subscribed(key)
         return sub
@@ -76,8 +111,11 @@ class Endpoints:
 
     def watch_alive(self, prefix: str, handler: Callable[[str, bool], None]) -> None:
         """handler(name, alive) on the worker for tokens `prefix`<name> appearing or going."""
-        self.own(self.transport.watch_tokens(prefix + "*", lambda key, alive: self.submit(
-            lambda: handler(key[len(prefix):], alive))))
+        self.own(
+            self.transport.watch_tokens(
+                prefix + "*", lambda key, alive: self.submit(lambda: handler(key[len(prefix) :], alive))
+            )
+        )
 
     def own(self, handle: Handle) -> Handle:
         """Undeclare `handle` on close."""
@@ -90,8 +128,9 @@ class Endpoints:
 
     def published_seqs(self, exclude: set[str]) -> list[bw.PublishedSeq]:
         """Last sequence number of each key published on (those in `exclude` left out)."""
-        return [bw.PublishedSeq(key=p.key, seq=p.seq) for p in self.publishers.values()
-                if p.seq and p.key not in exclude]
+        return [
+            bw.PublishedSeq(key=p.key, seq=p.seq) for p in self.publishers.values() if p.seq and p.key not in exclude
+        ]
 
     def topics(self, exclude: Any = None) -> list[Any]:
         """Subscriptions and publishers (but `exclude`) for the status message."""

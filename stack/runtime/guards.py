@@ -27,12 +27,12 @@ class Rejected(ValueError):
 
 @dataclass(frozen=True)
 class Bounds:
-    max_tick: int = 1 << 40             # first clock heard: 2^40 ticks = 1.7 million years at 20 Hz
-    max_tick_step: int = 1000           # ticks a clock may advance at once (lost clocks in between)
-    max_stamp_step_s: float = 600.0     # sim seconds a clock may advance at once
-    max_seq: int = 1 << 48              # first sequence number heard from a publisher on a key
-    max_seq_step: int = 100_000         # messages a publisher may have sent since the last one heard
-    reanchor_after: int = 3             # consistent rejected clocks from one publisher → follow them
+    max_tick: int = 1 << 40  # first clock heard: 2^40 ticks = 1.7 million years at 20 Hz
+    max_tick_step: int = 1000  # ticks a clock may advance at once (lost clocks in between)
+    max_stamp_step_s: float = 600.0  # sim seconds a clock may advance at once
+    max_seq: int = 1 << 48  # first sequence number heard from a publisher on a key
+    max_seq_step: int = 100_000  # messages a publisher may have sent since the last one heard
+    reanchor_after: int = 3  # consistent rejected clocks from one publisher → follow them
 
     @property
     def max_stamp_step_ns(self) -> int:
@@ -47,10 +47,10 @@ class ClockGuard:
 
     def __init__(self, bounds: Bounds | None = None):
         self.bounds = bounds or Bounds()
-        self.tick: int | None = None        # newest accepted tick
-        self.stamp_ns: int | None = None    # its stamp
+        self.tick: int | None = None  # newest accepted tick
+        self.stamp_ns: int | None = None  # its stamp
         self._suspects: list[tuple[int, int, int]] = []  # rejected (tick, stamp, publisher id) in a row
-        self.reanchored = 0                 # times it followed a jump (see Bounds.reanchor_after)
+        self.reanchored = 0  # times it followed a jump (see Bounds.reanchor_after)
 
     def check(self, tick: int, stamp_ns: int, publisher_id: int) -> str | None:
         """None when the clock may be used (state updated), else the reason it is rejected. Ticks at or
@@ -58,16 +58,22 @@ class ClockGuard:
         b = self.bounds
         if self.tick is None:
             if tick > b.max_tick or abs(stamp_ns) > MAX_STAMP_NS:
-                return self._reject(tick, stamp_ns, publisher_id, f"first clock out of range (tick {tick}, "
-                                    f"stamp {stamp_ns} ns; at most tick {b.max_tick})")
+                return self._reject(
+                    tick,
+                    stamp_ns,
+                    publisher_id,
+                    f"first clock out of range (tick {tick}, stamp {stamp_ns} ns; at most tick {b.max_tick})",
+                )
             return self._accept(tick, stamp_ns)
         if tick <= self.tick:
             return None
         if tick - self.tick > b.max_tick_step:
             reason = f"tick {tick} jumps {tick - self.tick} ticks past {self.tick} (at most {b.max_tick_step})"
         elif stamp_ns - self.stamp_ns > b.max_stamp_step_ns:
-            reason = (f"stamp jumps {(stamp_ns - self.stamp_ns) * 1e-9:.3g} s ahead at tick {tick} "
-                      f"(at most {b.max_stamp_step_s:g} s)")
+            reason = (
+                f"stamp jumps {(stamp_ns - self.stamp_ns) * 1e-9:.3g} s ahead at tick {tick} "
+                f"(at most {b.max_stamp_step_s:g} s)"
+            )
         else:
             return self._accept(tick, stamp_ns)
         return self._reject(tick, stamp_ns, publisher_id, reason)
@@ -79,8 +85,12 @@ class ClockGuard:
     def _reject(self, tick: int, stamp_ns: int, publisher_id: int, reason: str) -> str | None:
         b = self.bounds
         s = self._suspects
-        if s and (s[-1][2] != publisher_id or not 0 < tick - s[-1][0] <= b.max_tick_step
-                  or stamp_ns - s[-1][1] > b.max_stamp_step_ns or tick > b.max_tick):
+        if s and (
+            s[-1][2] != publisher_id
+            or not 0 < tick - s[-1][0] <= b.max_tick_step
+            or stamp_ns - s[-1][1] > b.max_stamp_step_ns
+            or tick > b.max_tick
+        ):
             s.clear()
         s.append((tick, stamp_ns, publisher_id))
         if len(s) >= b.reanchor_after and tick <= b.max_tick and abs(stamp_ns) <= MAX_STAMP_NS:

@@ -70,8 +70,10 @@ class TickBreakdown:
 
     def per_tick_ms(self) -> dict[str, dict[str, float]]:
         """participant → mean per tick (ms) of response, transport, waiting and handler time."""
-        return {name: {k.replace("_s", "_ms"): 1e3 * v / self.counts[name] for k, v in s.items()}
-                for name, s in sorted(self.sums.items())}
+        return {
+            name: {k.replace("_s", "_ms"): 1e3 * v / self.counts[name] for k, v in s.items()}
+            for name, s in sorted(self.sums.items())
+        }
 
 
 class LockstepParticipant:
@@ -81,10 +83,23 @@ class LockstepParticipant:
     runs after every other message (an input a pending tick was waiting for). A clock driver (the
     simulator) has none: it makes the clock."""
 
-    def __init__(self, name: str, *, lockstep: bool, after: list[str], clock_guard: ClockGuard, arrivals: Arrivals,
-                 on_tick: Callable[[int, int], None], ack: Callable[[bw.TickAck, int], Any] | None,
-                 published_seqs: Callable[[], list], handler_time: Callable[[], float], failures: FailureLog,
-                 warnings: RateLimitedWarning, log: logging.Logger, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        name: str,
+        *,
+        lockstep: bool,
+        after: list[str],
+        clock_guard: ClockGuard,
+        arrivals: Arrivals,
+        on_tick: Callable[[int, int], None],
+        ack: Callable[[bw.TickAck, int], Any] | None,
+        published_seqs: Callable[[], list],
+        handler_time: Callable[[], float],
+        failures: FailureLog,
+        warnings: RateLimitedWarning,
+        log: logging.Logger,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.name, self.lockstep, self.after = name, lockstep, list(after)
         self.clock_guard, self.arrivals, self.on_tick, self.ack = clock_guard, arrivals, on_tick, ack
         self.published_seqs, self.handler_time = published_seqs, handler_time
@@ -105,10 +120,21 @@ class LockstepParticipant:
         """The participant of `node`: it hears sim/clock when the node runs on sim time, acks on <node>/ack
         in lockstep, and waits for the node's `after` nodes (their acks, their lockstep tokens)."""
         ack = node.publisher(f"{node.name}/ack").publish if node.lockstep else None
-        part = cls(node.name, lockstep=node.lockstep, after=node.after, clock_guard=node.clock_guard,
-                   arrivals=node.arrivals, on_tick=node.on_tick, ack=ack, published_seqs=node.published_seqs,
-                   handler_time=node.worker.take_handler_time, failures=node.failures, warnings=node.warnings,
-                   log=node.log, clock=clock)
+        part = cls(
+            node.name,
+            lockstep=node.lockstep,
+            after=node.after,
+            clock_guard=node.clock_guard,
+            arrivals=node.arrivals,
+            on_tick=node.on_tick,
+            ack=ack,
+            published_seqs=node.published_seqs,
+            handler_time=node.worker.take_handler_time,
+            failures=node.failures,
+            warnings=node.warnings,
+            log=node.log,
+            clock=clock,
+        )
         if node.lockstep:
             node.worker.after_delivery = part.after_delivery
         if node.after and node.lockstep:
@@ -139,8 +165,12 @@ class LockstepParticipant:
         if reason is not None:
             raise Rejected(f"clock {reason}")
         if self.clock_guard.reanchored != jumps:
-            self.log.warning("clock jumped to tick %d (stamp %d ns), %d clocks in a row from one publisher: "
-                             "following it", msg.tick, msg.stamp_ns, self.clock_guard.bounds.reanchor_after)
+            self.log.warning(
+                "clock jumped to tick %d (stamp %d ns), %d clocks in a row from one publisher: following it",
+                msg.tick,
+                msg.stamp_ns,
+                self.clock_guard.bounds.reanchor_after,
+            )
         self.sim_ns = max(self.sim_ns, msg.stamp_ns)
         if not self.lockstep:
             return
@@ -154,11 +184,16 @@ class LockstepParticipant:
             # ack not in yet), which is simply waited for. Only an input still missing LOST_INPUT_S after
             # every announcement of the tick came in was lost: handle the tick without it (and warn).
             tick, since = self._announced
-            if (self._pending[0][0] == msg.tick == tick and msg.tick not in self._forced
-                    and self.clock() - since >= LOST_INPUT_S):
+            if (
+                self._pending[0][0] == msg.tick == tick
+                and msg.tick not in self._forced
+                and self.clock() - since >= LOST_INPUT_S
+            ):
                 self._forced.add(msg.tick)
-                self.warnings.warn("lost-input", f"lockstep: inputs announced for tick {msg.tick} did not arrive; "
-                                   "handling it without them")
+                self.warnings.warn(
+                    "lost-input",
+                    f"lockstep: inputs announced for tick {msg.tick} did not arrive; handling it without them",
+                )
                 self.run_ready_ticks()
             return
         if not self._pending:
@@ -201,8 +236,9 @@ class LockstepParticipant:
             if any(dep_tick < tick for dep_tick, _, _ in deps):
                 return  # an upstream node has not finished this tick: wait for it, however long it takes
             seen = self.arrivals.has_seen
-            if not forced and not (seen(clock_pid, clock_published)
-                                   and all(seen(pid, published) for _, pid, published in deps)):
+            if not forced and not (
+                seen(clock_pid, clock_published) and all(seen(pid, published) for _, pid, published in deps)
+            ):
                 if self._announced[0] != tick:  # all announced; what they name is on its way (see LOST_INPUT_S)
                     self._announced = (tick, self.clock())
                 return
@@ -217,9 +253,16 @@ class LockstepParticipant:
             except Exception as e:
                 self.failures.report("on_tick", f"on_tick({tick}) failed", e)
             compute_s = time.perf_counter() - t0
-            self.last_ack = bw.TickAck(stamp_ns=stamp, tick=tick, node=self.name, compute_s=compute_s,
-                                       published=self.published_seqs(), handler_s=self.handler_time(),
-                                       clock_received_ns=clock_received_ns, ready_ns=ready_ns)
+            self.last_ack = bw.TickAck(
+                stamp_ns=stamp,
+                tick=tick,
+                node=self.name,
+                compute_s=compute_s,
+                published=self.published_seqs(),
+                handler_s=self.handler_time(),
+                clock_received_ns=clock_received_ns,
+                ready_ns=ready_ns,
+            )
             self.last_tick_done = tick
             if self.ack is not None:
                 self.ack(self.last_ack, stamp)
@@ -228,8 +271,9 @@ class LockstepParticipant:
         """Whether a tick has waited more than `stall_s` without being handled (logged once per stall)."""
         stalled = bool(self._pending) and self.clock() - self._progress_at > stall_s
         if stalled and not self._stalled_reported:
-            self.log.warning("stalled: tick %d waiting for its inputs for more than %.0f s", self._pending[0][0],
-                             stall_s)
+            self.log.warning(
+                "stalled: tick %d waiting for its inputs for more than %.0f s", self._pending[0][0], stall_s
+            )
         self._stalled_reported = stalled
         return stalled
 
@@ -247,10 +291,10 @@ class LockstepCoordinator:
         self._participants: set[str] = set()
         self._joined: dict[str, float] = {}  # participant → when its token appeared (monotonic)
         self._acked: dict[str, tuple[int, int, list]] = {}  # participant → (tick, publisher id, published)
-        self.late: dict[str, int] = {}   # participant → ticks it missed the timeout on
-        self.rejected = 0                # acks refused: a tick not clocked yet, impossible sequence numbers
-        self._current = 0                # the tick being waited for: no ack may be for a later one
-        self._clock_sent_ns = 0          # wall time the current tick's clock went out
+        self.late: dict[str, int] = {}  # participant → ticks it missed the timeout on
+        self.rejected = 0  # acks refused: a tick not clocked yet, impossible sequence numbers
+        self._current = 0  # the tick being waited for: no ack may be for a later one
+        self._clock_sent_ns = 0  # wall time the current tick's clock went out
         self.breakdown = TickBreakdown()
         self.clock_pub = node.publisher("sim/clock")
         prefix = node.key(f"{LOCKSTEP}/")
@@ -259,7 +303,7 @@ class LockstepCoordinator:
         node.own(node.transport.subscribe(node.key("*/ack"), self._on_ack))
 
     def _on_token(self, key: str, alive: bool) -> None:  # transport thread; bookkeeping only
-        name = key[len(self._prefix):]
+        name = key[len(self._prefix) :]
         with self._cond:
             if alive:
                 self._participants.add(name)
@@ -295,8 +339,11 @@ class LockstepCoordinator:
         if reason is not None:
             self.rejected += 1
             key = sample.key
-            self.node.submit(lambda: self.node.warn(
-                f"ack:{name}", f"lockstep: rejected ack on '{key}': {reason} ({self.rejected} rejected)"))
+            self.node.submit(
+                lambda: self.node.warn(
+                    f"ack:{name}", f"lockstep: rejected ack on '{key}': {reason} ({self.rejected} rejected)"
+                )
+            )
 
     def participants(self) -> set[str]:
         with self._cond:
@@ -349,8 +396,9 @@ class LockstepCoordinator:
             # RESEND_S); before that it may take part, but a lost first message must not hold the tick.
             now = time.monotonic()
             expected = {n for n in self._participants if now - self._joined.get(n, now) >= JOIN_SETTLE_S}
-        clock = bw.Clock(stamp_ns=stamp_ns, tick=tick, period_s=self.period_s, lockstep=True,
-                         published=self.node.published_seqs())
+        clock = bw.Clock(
+            stamp_ns=stamp_ns, tick=tick, period_s=self.period_s, lockstep=True, published=self.node.published_seqs()
+        )
         with self._cond:
             self._clock_sent_ns = time.time_ns()
             self.breakdown.ticks += 1
@@ -379,6 +427,8 @@ class LockstepCoordinator:
                 self.node.warn("barrier", f"lockstep: outputs announced for tick {tick} did not arrive")
         for name in missing:
             self.late[name] = self.late.get(name, 0) + 1
-            self.node.warn(f"late:{name}", f"lockstep: no ack from '{name}' for tick {tick} within "
-                                 f"{self.timeout_s:.1f} s; stepping on")
+            self.node.warn(
+                f"late:{name}",
+                f"lockstep: no ack from '{name}' for tick {tick} within {self.timeout_s:.1f} s; stepping on",
+            )
         return missing

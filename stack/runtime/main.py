@@ -34,16 +34,22 @@ def node_arg_parser(prog: str) -> argparse.ArgumentParser:
 
 def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: object) -> int:
     """Parse the common flags, build the node, run it until SIGINT/SIGTERM, close cleanly."""
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-                        stream=sys.stderr)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     args = node_arg_parser(node_cls.module).parse_args(argv)
     label = args.name or os.environ.get("BW_NODE") or node_cls.module  # the id the user knows it by
     try:
         overrides = dict(parse_override(s) for s in args.set)
-        node = node_cls(args.name, robot=args.robot, params_file=args.params, overrides=overrides,
-                        zenoh_config=args.zenoh, lockstep=args.lockstep,
-                        after=None if args.after is None else [a for a in args.after.split(",") if a],
-                        time_source=args.time, **extra)
+        node = node_cls(
+            args.name,
+            robot=args.robot,
+            params_file=args.params,
+            overrides=overrides,
+            zenoh_config=args.zenoh,
+            lockstep=args.lockstep,
+            after=None if args.after is None else [a for a in args.after.split(",") if a],
+            time_source=args.time,
+            **extra,
+        )
     except ConfigError as e:
         print(f"{label}: configuration error: {e}", file=sys.stderr)
         return 2

@@ -153,10 +153,12 @@ class MemoryBus:
     def put(self, key: str, sample: MemorySample) -> None:
         targets = self.matching("sub", key)
         if targets:
+
             def job() -> None:
                 for t in targets:
                     if t.active:
                         t.callback(sample)
+
             self.later(job)
 
     def token_changed(self, key: str, delta: int) -> None:
@@ -184,8 +186,10 @@ class _Publisher:
     def put(self, payload: bytes, *, attachment: bytes | None = None) -> None:
         if not self.active or self.session.closed:
             raise TransportError(f"publisher on '{self.key}' is undeclared")
-        self.session.bus.put(self.key, MemorySample(self.key, bytes(payload), self.encoding,
-                                                     None if attachment is None else bytes(attachment)))
+        self.session.bus.put(
+            self.key,
+            MemorySample(self.key, bytes(payload), self.encoding, None if attachment is None else bytes(attachment)),
+        )
 
     def undeclare(self) -> None:
         self.active = False

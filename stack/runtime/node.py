@@ -8,6 +8,7 @@ queue, and the node's single worker (the thread that calls `run()`) runs handler
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -28,16 +29,16 @@ from stack.runtime.session import ZenohSettings
 from stack.runtime.status import FailureLog, RateLimitedWarning, StatusReporter
 from stack.runtime.transport import Handle, Transport
 from stack.runtime.unique import claim_id
-from stack.runtime.worker import Worker, install_signal_handlers
+from stack.runtime.worker import Worker, WorkerCalls, install_signal_handlers
 from stack.runtime.zenoh_transport import ZenohTransport
 
-__all__ = ["ALIVE", "LOCKSTEP", "LOST_INPUT_S", "PARAM", "PARAM_SET", "SERVICE", "STALL_S", "Node",
-           "RateLimitedWarning", "Received", "install_signal_handlers"]
+__all__ = ["ALIVE", "LOCKSTEP", "LOST_INPUT_S", "PARAM", "PARAM_SET", "SERVICE", "STALL_S", "Node"]
+__all__ += ["RateLimitedWarning", "Received", "install_signal_handlers"]  # re-exported for module nodes
 
 STATUS_PERIOD_S = 1.0
 
 
-class Node:
+class Node(WorkerCalls):
     """Base class of every Bushwhack process. Subclasses set `module` and `Params`, and declare
     their publishers/subscriptions in `setup()`. `transport`: a session of the node's own (it closes
     it), e.g. `MemoryBus().session()`; default a Zenoh session from the settings."""
@@ -48,17 +49,28 @@ class Node:
     drives_clock: bool = False  # the simulator / player: publishes sim/clock, never acknowledges it
     stall_s: float = STALL_S  # see reported_state()
 
-    def __init__(self, name: str | None = None, *, robot: str | None = None, params_file: str | None = None,
-                 overrides: dict[str, Any] | None = None, zenoh_settings: ZenohSettings | None = None,
-                 zenoh_config: str | None = None, lockstep: bool | None = None, after: list[str] | None = None,
-                 time_source: str | None = None, transport: Transport | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        name: str | None = None,
+        *,
+        robot: str | None = None,
+        params_file: str | None = None,
+        overrides: dict[str, Any] | None = None,
+        zenoh_settings: ZenohSettings | None = None,
+        zenoh_config: str | None = None,
+        lockstep: bool | None = None,
+        after: list[str] | None = None,
+        time_source: str | None = None,
+        transport: Transport | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         env = os.environ
         self.name = name or env.get("BW_NODE") or self.module
         self.robot = robot or env.get("BW_ROBOT", "warthog")
         # a clock driver (drives_clock) runs the lockstep it was asked for instead of joining it
-        self.lockstep_requested = env.get("BW_LOCKSTEP", "").lower() in ("1", "true", "yes", "on") \
-            if lockstep is None else lockstep
+        self.lockstep_requested = (
+            env.get("BW_LOCKSTEP", "").lower() in ("1", "true", "yes", "on") if lockstep is None else lockstep
+        )
         self.lockstep = self.lockstep_requested and not self.drives_clock
         self.after = list(after) if after is not None else [a for a in env.get("BW_AFTER", "").split(",") if a]
         self.time_source = time_source or env.get("BW_TIME", "sim" if self.lockstep else "wall")
@@ -73,12 +85,11 @@ class Node:
         self.worker = Worker(self.failures.report, clock=clock)
         self._closed = False
         self.transport = transport = transport or ZenohTransport.open(
-            zenoh_settings, zenoh_config, self.name, block_when_congested=self.lockstep_requested)
+            zenoh_settings, zenoh_config, self.name, block_when_congested=self.lockstep_requested
+        )
         self.session = getattr(transport, "session", None)  # the zenoh.Session (tests forge traffic with it)
         self.arrivals = Arrivals(self.seq_guard, transport.intersects)
-        self.endpoints = Endpoints(transport, self.robot, self.module, now_ns=self.now_ns, arrivals=self.arrivals,
-                                   publisher_id=self.publisher_id, warnings=self.warnings, wake=self.worker.wake,
-                                   submit=self.worker.submit)
+        self.endpoints = Endpoints.for_node(self)
         claim_id(transport, self.key(f"{ALIVE}/{self.name}"), f"node '{self.name}' in namespace '{self.robot}'")
         self._event_pub = self.publisher(f"{self.name}/node_event")
         self.participant = LockstepParticipant.for_node(self, clock)
@@ -125,8 +136,15 @@ class Node:
         """Publisher for an arbitrary key expression and encoding (payloads already serialised)."""
         return self.endpoints.raw_publisher(key, encoding)
 
-    def subscribe(self, topic: str, handler: Callable[[Any, Received], None], *, queue: str | None = None,
-                  depth: int | None = None, raw: bool = False) -> Subscription:
+    def subscribe(
+        self,
+        topic: str,
+        handler: Callable[[Any, Received], None],
+        *,
+        queue: str | None = None,
+        depth: int | None = None,
+        raw: bool = False,
+    ) -> Subscription:
         """Subscribe a catalog topic; with raw=True, any key expression (wildcards allowed) and the
         handler gets the payload bytes plus Received (key, header, receipt time, encoding)."""
         return self.endpoints.subscribe(topic, handler, queue, depth, raw)
@@ -140,11 +158,13 @@ class Node:
         """A JSON request/reply service at bw/<robot>/<node>/@srv/<name>, handled on the worker."""
         self.endpoints.service(self.key(f"{self.name}/{SERVICE}/{name}"), handler)
 
-    def event(self, kind: int, detail: str = "", *, about: str | None = None, pid: int | None = None,
-              **fields: Any) -> None:
+    def event(
+        self, kind: int, detail: str = "", *, about: str | None = None, pid: int | None = None, **fields: Any
+    ) -> None:
         """A NodeEvent on this node's node_event topic: about itself, or (a launcher) about module `about`."""
-        self._event_pub.publish(bw.NodeEvent(stamp_ns=self.now_ns(), node=about or self.name, kind=kind,
-                                             detail=detail, pid=os.getpid() if pid is None else pid, **fields))
+        pid = os.getpid() if pid is None else pid
+        msg = bw.NodeEvent(stamp_ns=self.now_ns(), node=about or self.name, kind=kind, detail=detail, pid=pid, **fields)
+        self._event_pub.publish(msg)
 
     def own(self, handle: Handle) -> Handle:
         """Undeclare `handle` (something declared on this node's transport) when the node closes."""
@@ -186,36 +206,6 @@ class Node:
         """A warning rate-limited per `key` (one per 5 s, with the count of those suppressed)."""
         self.warnings.warn(key, message)
 
-    # ----- worker ------------------------------------------------------------------------------
-    def submit(self, job: Callable[[], None]) -> None:
-        """Run `job` on the worker, in order with the messages (safe from any thread)."""
-        self.worker.submit(job)
-
-    def every(self, period_s: float, fn: Callable[[], None]) -> None:
-        """Run `fn` on the worker every `period_s` seconds of wall time."""
-        self.worker.every(period_s, fn)
-
-    def spin_once(self, timeout: float | None = 0.0) -> bool:
-        """Run one queued handler (waiting up to `timeout`); False if nothing ran."""
-        return self.worker.spin_once(timeout)
-
-    def process_pending(self) -> int:
-        """Run every handler already queued (e.g. after a lockstep wait); returns how many ran."""
-        return self.worker.process_pending()
-
-    def run(self, duration_s: float | None = None) -> None:
-        """The worker loop: handle messages, timers and queries until stopped (or for duration_s)."""
-        self.worker.run(duration_s)
-
-    @property
-    def stopping(self) -> bool:
-        """True once stop() was called: loops of subclasses (the simulator's) end on it."""
-        return self.worker.stopping
-
-    def stop(self) -> None:
-        """Ask the worker to stop. Safe from signal handlers and from other threads."""
-        self.worker.stop()
-
     # ----- status and shutdown -----------------------------------------------------------------
     def reported_state(self) -> str:
         """The lifecycle state, or "stalled": a lockstep tick has waited `stall_s` without being handled."""
@@ -234,10 +224,8 @@ class Node:
             self.on_shutdown()
         except Exception:
             self.log.exception("on_shutdown failed")
-        try:
+        with contextlib.suppress(Exception):  # the transport is already gone: nothing to tell
             self.event(bw.NodeEvent.STOPPED, "clean shutdown")
-        except Exception:  # the transport is already gone: nothing to tell
-            pass
         self._closed = True
         self.endpoints.close()
 
@@ -247,4 +235,3 @@ class Node:
     def __exit__(self, *exc: object) -> None:
         self.stop()
         self.close()
-

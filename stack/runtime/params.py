@@ -23,8 +23,13 @@ class NoParams:
 
 
 class ParamSet(Generic[P]):
-    def __init__(self, cls: type[P], path: str | Path | None = None, overrides: dict[str, Any] | None = None,
-                 section: str | None = None):
+    def __init__(
+        self,
+        cls: type[P],
+        path: str | Path | None = None,
+        overrides: dict[str, Any] | None = None,
+        section: str | None = None,
+    ):
         self.cls = cls
         self.path = path
         self.values: P = load_dataclass(cls, path, overrides, section)

@@ -29,8 +29,16 @@ def reason_of(e: Exception) -> str:
 
 
 class ParamServer:
-    def __init__(self, params: ParamSet, node: str, *, publish_event: Callable[[bw.ParamEvent], Any],
-                 now_ns: Callable[[], int], on_change: Callable[[str, Any, Any], None], log: logging.Logger):
+    def __init__(
+        self,
+        params: ParamSet,
+        node: str,
+        *,
+        publish_event: Callable[[bw.ParamEvent], Any],
+        now_ns: Callable[[], int],
+        on_change: Callable[[str, Any, Any], None],
+        log: logging.Logger,
+    ):
         """`on_change(name, old, new)` may raise ValueError to refuse a change."""
         self.params, self.node, self.publish_event = params, node, publish_event
         self.now_ns, self.on_change, self.log = now_ns, on_change, log
@@ -38,17 +46,26 @@ class ParamServer:
     @classmethod
     def for_node(cls, node: Node) -> ParamServer:
         """`node`'s parameter server: its ParamSet and on_param_change hook, served on its transport."""
-        server = cls(node.params, node.name, publish_event=node.publisher(f"{node.name}/param_event").publish,
-                     now_ns=node.now_ns, on_change=node.on_param_change, log=node.log)
+        server = cls(
+            node.params,
+            node.name,
+            publish_event=node.publisher(f"{node.name}/param_event").publish,
+            now_ns=node.now_ns,
+            on_change=node.on_param_change,
+            log=node.log,
+        )
         for handle in server.serve(node.transport, node.key, node.submit):
             node.own(handle)
         return server
 
-    def serve(self, transport: Transport, key: Callable[[str], str],
-              submit: Callable[[Callable[[], None]], None]) -> list[Handle]:
+    def serve(
+        self, transport: Transport, key: Callable[[str], str], submit: Callable[[Callable[[], None]], None]
+    ) -> list[Handle]:
         """Declare the two queryables; `submit` runs a set on the node's worker."""
-        return [transport.queryable(key(f"{self.node}/{PARAM}"), self.on_query),
-                transport.queryable(key(f"{self.node}/{PARAM_SET}"), lambda q: submit(lambda: self.on_set_query(q)))]
+        return [
+            transport.queryable(key(f"{self.node}/{PARAM}"), self.on_query),
+            transport.queryable(key(f"{self.node}/{PARAM_SET}"), lambda q: submit(lambda: self.on_set_query(q))),
+        ]
 
     def set(self, name: str, value: Any, source: str = "local") -> tuple[bool, str]:
         """Validate, apply, run the hook and publish the event. Returns (ok, reason)."""
@@ -64,9 +81,16 @@ class ParamServer:
         except ValueError as e:
             self.params.commit(previous)
             return False, str(e)
-        self.publish_event(bw.ParamEvent(stamp_ns=self.now_ns(), node=self.node, name=name,
-                                         old_value_json=to_json(old), new_value_json=to_json(new_value),
-                                         source=source))
+        self.publish_event(
+            bw.ParamEvent(
+                stamp_ns=self.now_ns(),
+                node=self.node,
+                name=name,
+                old_value_json=to_json(old),
+                new_value_json=to_json(new_value),
+                source=source,
+            )
+        )
         self.log.info("parameter %s: %s -> %s (%s)", name, to_json(old), to_json(new_value), source)
         return True, ""
 
@@ -75,15 +99,24 @@ class ParamServer:
         op = params.get("op", "list")
         if op in ("list", "get"):
             try:
-                body = ({"ok": True, "node": self.node, "params": self.params.as_dict()} if op == "list" else
-                        {"ok": True, "node": self.node, "name": params.get("name", ""),
-                         "value": self.params.get(params.get("name", ""))})
+                body = (
+                    {"ok": True, "node": self.node, "params": self.params.as_dict()}
+                    if op == "list"
+                    else {
+                        "ok": True,
+                        "node": self.node,
+                        "name": params.get("name", ""),
+                        "value": self.params.get(params.get("name", "")),
+                    }
+                )
             except KeyError as e:
                 body = {"ok": False, "error": reason_of(e)}
             reply_json(query, body)
             return
-        reply_json(query, {"ok": False, "error": f"op '{op}': {PARAM} lists and gets; set through "
-                                                 f"{self.node}/{PARAM_SET}?name=NAME"})
+        reply_json(
+            query,
+            {"ok": False, "error": f"op '{op}': {PARAM} lists and gets; set through {self.node}/{PARAM_SET}?name=NAME"},
+        )
 
     def on_set_query(self, query: Query) -> None:  # worker
         params = query.parameters
@@ -94,8 +127,15 @@ class ParamServer:
             reply_json(query, {"ok": False, "error": f"value is not JSON: {e}"})
             return
         ok, reason = self.set(name, value, source=params.get("source", "service"))
-        reply_json(query, {"ok": ok, "node": self.node, "name": name,
-                           **({"value": self.params.get(name)} if ok else {"error": reason})})
+        reply_json(
+            query,
+            {
+                "ok": ok,
+                "node": self.node,
+                "name": name,
+                **({"value": self.params.get(name)} if ok else {"error": reason}),
+            },
+        )
 
 
 def answer_json(query: Query, handler: Callable[[dict], dict]) -> None:

@@ -36,9 +36,20 @@ class Received:
 class Subscription:
     """One subscribed key: its queue, counters and handler. `wake(self)` tells the worker it has an item."""
 
-    def __init__(self, transport: Transport, key: str, cls: type[Message] | None, handler: Callable, queue: str,
-                 depth: int, label: str, *, arrivals: Arrivals, warnings: RateLimitedWarning,
-                 wake: Callable[[Any], None]):
+    def __init__(
+        self,
+        transport: Transport,
+        key: str,
+        cls: type[Message] | None,
+        handler: Callable,
+        queue: str,
+        depth: int,
+        label: str,
+        *,
+        arrivals: Arrivals,
+        warnings: RateLimitedWarning,
+        wake: Callable[[Any], None],
+    ):
         self.key, self.cls, self.handler = key, cls, handler
         self.queue_policy, self.label = queue, label
         self.arrivals, self.warnings, self.wake = arrivals, warnings, wake
@@ -95,16 +106,20 @@ class Subscription:
             return
         if encoding != self.expected_encoding:
             self.decode_errors += 1
-            self.warnings.warn(f"type:{self.key}", f"dropped message on '{info.key}': encoding "
-                               f"'{encoding}', expected '{self.expected_encoding}'")
+            self.warnings.warn(
+                f"type:{self.key}",
+                f"dropped message on '{info.key}': encoding '{encoding}', expected '{self.expected_encoding}'",
+            )
             return
         msg = self.cls()
         try:
             msg.ParseFromString(payload)
         except (DecodeError, ValueError, RuntimeError) as e:
             self.decode_errors += 1
-            self.warnings.warn(f"decode:{self.key}", f"dropped malformed {self.cls.DESCRIPTOR.full_name} on "
-                               f"'{info.key}' ({len(payload)} bytes): {e}")
+            self.warnings.warn(
+                f"decode:{self.key}",
+                f"dropped malformed {self.cls.DESCRIPTOR.full_name} on '{info.key}' ({len(payload)} bytes): {e}",
+            )
             return
         try:
             self.handler(msg, info)
@@ -116,8 +131,9 @@ class Subscription:
     def reject(self, key: str, reason: str) -> None:
         """Count a message that decoded but is not sane; one warning per topic per period."""
         self.rejected += 1
-        self.warnings.warn(f"rejected:{self.key}", f"rejected message on '{key}': {reason} "
-                           f"({self.rejected} rejected on {self.label})")
+        self.warnings.warn(
+            f"rejected:{self.key}", f"rejected message on '{key}': {reason} ({self.rejected} rejected on {self.label})"
+        )
 
     def drain(self) -> int:
         """Handle every message still queued (e.g. at shutdown, after the worker stopped); returns how many."""
@@ -128,14 +144,25 @@ class Subscription:
         return n
 
     def counters(self) -> dict[str, int]:
-        return {"received": self.received, "dropped": self.dropped, "decode_errors": self.decode_errors,
-                "rejected": self.rejected, "handled": self.handled}
+        return {
+            "received": self.received,
+            "dropped": self.dropped,
+            "decode_errors": self.decode_errors,
+            "rejected": self.rejected,
+            "handled": self.handled,
+        }
 
     def stats(self, dt: float) -> bw.TopicStats:
         rate = (self.received - self._last_count) / dt if dt > 0 else 0.0
         self._last_count = self.received
-        return bw.TopicStats(topic=self.label, publisher=False, count=self.received, rate_hz=rate,
-                             dropped=self.dropped, decode_errors=self.decode_errors + self.rejected)
+        return bw.TopicStats(
+            topic=self.label,
+            publisher=False,
+            count=self.received,
+            rate_hz=rate,
+            dropped=self.dropped,
+            decode_errors=self.decode_errors + self.rejected,
+        )
 
     def close(self) -> None:
         undeclare_quietly(self._handle)
@@ -145,8 +172,15 @@ class RawPublisher:
     """Publishes pre-encoded payloads on any key with a given encoding (the MCAP player, bridges).
     Stamps come from `now_ns` unless given; sequence numbers count from 1."""
 
-    def __init__(self, transport: Transport, key: str, encoding: str, now_ns: Callable[[], int], publisher_id: int,
-                 label: str | None = None):
+    def __init__(
+        self,
+        transport: Transport,
+        key: str,
+        encoding: str,
+        now_ns: Callable[[], int],
+        publisher_id: int,
+        label: str | None = None,
+    ):
         self.key, self.encoding, self.label = key, encoding, label or key
         self.now_ns, self.publisher_id = now_ns, publisher_id
         self.seq = 0
@@ -171,8 +205,15 @@ class RawPublisher:
 class TypedPublisher(RawPublisher):
     """Publishes one message type on one catalog topic; stamps and sequence-numbers every message."""
 
-    def __init__(self, transport: Transport, key: str, cls: type[Message], label: str, now_ns: Callable[[], int],
-                 publisher_id: int):
+    def __init__(
+        self,
+        transport: Transport,
+        key: str,
+        cls: type[Message],
+        label: str,
+        now_ns: Callable[[], int],
+        publisher_id: int,
+    ):
         super().__init__(transport, key, encoding_for(cls), now_ns, publisher_id, label)
         self.cls = cls
 

@@ -24,10 +24,10 @@ from stack.config import ConfigError, each, load_dataclass, matches
 from stack.security.layout import ENV_IDENTITY, OPERATOR, Keystore, keystore_from_env
 
 DEFAULT_CONFIG = "zenoh/default.yaml"
-ENV_CONFIG = "BW_ZENOH_CONFIG"   # path of a zenoh config file
-ENV_HUB = "BW_ZENOH_HUB"         # hub endpoint override (tests use a private port)
+ENV_CONFIG = "BW_ZENOH_CONFIG"  # path of a zenoh config file
+ENV_HUB = "BW_ZENOH_HUB"  # hub endpoint override (tests use a private port)
 ENV_CONNECT = "BW_ZENOH_CONNECT"  # comma-separated extra endpoints to connect to
-ENV_LISTEN = "BW_ZENOH_LISTEN"   # comma-separated listen endpoints
+ENV_LISTEN = "BW_ZENOH_LISTEN"  # comma-separated listen endpoints
 
 
 ENDPOINT = matches(lambda ep: "/" in ep, "must look like tcp/HOST:PORT")
@@ -84,18 +84,27 @@ def _secure(cfg: zenoh.Config, security: Security) -> None:
     mode, acl = ks.manifest()["mode"], ks.compiled()
     names = {n for s in acl.get("subjects", []) for n in [*s.get("cert_common_names", []), *s.get("usernames", [])]}
     if ident not in names:
-        raise ConfigError(f"identity '{ident}' is not in the policy of {ks.root} (add it with `bushwhack security "
-                          f"add {ks.root} {ident}`)", file=ks.compiled_path)
+        raise ConfigError(
+            f"identity '{ident}' is not in the policy of {ks.root} (add it with `bushwhack security "
+            f"add {ks.root} {ident}`)",
+            file=ks.compiled_path,
+        )
     if mode == "mtls":
         for f in (ks.ca_cert, ks.cert(ident), ks.key(ident)):
             if not f.is_file():
-                raise ConfigError(f"identity '{ident}': missing {f.name} (`bushwhack security add {ks.root} {ident}`)",
-                                  file=f)
+                raise ConfigError(
+                    f"identity '{ident}': missing {f.name} (`bushwhack security add {ks.root} {ident}`)", file=f
+                )
         cert, key = str(ks.cert(ident)), str(ks.key(ident))
-        tls = {"root_ca_certificate": str(ks.ca_cert), "enable_mtls": True,
-               "listen_certificate": cert, "listen_private_key": key,
-               "connect_certificate": cert, "connect_private_key": key,
-               "verify_name_on_connect": bool(ks.manifest().get("verify_name_on_connect", True))}
+        tls = {
+            "root_ca_certificate": str(ks.ca_cert),
+            "enable_mtls": True,
+            "listen_certificate": cert,
+            "listen_private_key": key,
+            "connect_certificate": cert,
+            "connect_private_key": key,
+            "verify_name_on_connect": bool(ks.manifest().get("verify_name_on_connect", True)),
+        }
         cfg.insert_json5("transport/link/tls", json.dumps(tls))
         cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))
     else:
@@ -103,10 +112,13 @@ def _secure(cfg: zenoh.Config, security: Security) -> None:
         try:
             password = password_file.read_text().strip()
         except OSError as e:
-            raise ConfigError(f"identity '{ident}': cannot read its password ({e.strerror or e})",
-                              file=password_file) from None
-        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": ident, "password": password,
-                                                              "dictionary_file": str(ks.users_path)}))
+            raise ConfigError(
+                f"identity '{ident}': cannot read its password ({e.strerror or e})", file=password_file
+            ) from None
+        cfg.insert_json5(
+            "transport/auth/usrpwd",
+            json.dumps({"user": ident, "password": password, "dictionary_file": str(ks.users_path)}),
+        )
     cfg.insert_json5("access_control", json.dumps(acl))
 
 

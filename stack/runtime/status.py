@@ -58,8 +58,9 @@ class TopicLogHandler(logging.Handler):
 
     LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4, logging.CRITICAL: 5}
 
-    def __init__(self, name: str, publish: Callable[[Any, int], Any], now_ns: Callable[[], int],
-                 is_open: Callable[[], bool]):
+    def __init__(
+        self, name: str, publish: Callable[[Any, int], Any], now_ns: Callable[[], int], is_open: Callable[[], bool]
+    ):
         super().__init__(level=logging.INFO)
         self.node_name, self.publish, self.now_ns, self.is_open = name, publish, now_ns, is_open
         self._cls = message_class("foxglove.Log")
@@ -71,8 +72,13 @@ class TopicLogHandler(logging.Handler):
         self._busy.on = True  # a log line raised while publishing one must not recurse
         try:
             stamp = self.now_ns()
-            msg = self._cls(message=record.getMessage(), name=self.node_name, file=record.pathname,
-                            line=record.lineno, level=self.LEVELS.get(record.levelno, 2))
+            msg = self._cls(
+                message=record.getMessage(),
+                name=self.node_name,
+                file=record.pathname,
+                line=record.lineno,
+                level=self.LEVELS.get(record.levelno, 2),
+            )
             msg.timestamp.FromNanoseconds(stamp)
             self.publish(msg, stamp)
         except Exception:  # logging must never take the node down
@@ -84,9 +90,16 @@ class TopicLogHandler(logging.Handler):
 class StatusReporter:
     """Builds and publishes the node's NodeStatus: state, pid, uptime and per-topic counters and rates."""
 
-    def __init__(self, name: str, module: str, publish: Callable[[bw.NodeStatus], Any], now_ns: Callable[[], int],
-                 state: Callable[[], str], topics: Callable[[], Iterable[Any]],
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        name: str,
+        module: str,
+        publish: Callable[[bw.NodeStatus], Any],
+        now_ns: Callable[[], int],
+        state: Callable[[], str],
+        topics: Callable[[], Iterable[Any]],
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.name, self.module, self.publish, self.now_ns = name, module, publish, now_ns
         self.state, self.topics, self.clock = state, topics, clock
         self.started = self._last = clock()
@@ -95,8 +108,15 @@ class StatusReporter:
     def for_node(cls, node: Node, period_s: float, clock: Callable[[], float] = time.monotonic) -> StatusReporter:
         """`node`'s status every `period_s` on <node>/status, and its log records on <node>/log."""
         status_pub, log_pub = node.publisher(f"{node.name}/status"), node.publisher(f"{node.name}/log")
-        reporter = cls(node.name, node.module, status_pub.publish, node.now_ns, node.reported_state,
-                       lambda: node.endpoints.topics(status_pub), clock)
+        reporter = cls(
+            node.name,
+            node.module,
+            status_pub.publish,
+            node.now_ns,
+            node.reported_state,
+            lambda: node.endpoints.topics(status_pub),
+            clock,
+        )
         node.log.addHandler(TopicLogHandler(node.name, log_pub.publish, node.now_ns, lambda: not node.closed))
         node.log.setLevel(logging.INFO)
         node.every(period_s, reporter.report)
@@ -106,8 +126,14 @@ class StatusReporter:
         """Publish one status (rates over the time since the previous one) and return it."""
         now = self.clock()
         dt, self._last = now - self._last, now
-        msg = bw.NodeStatus(stamp_ns=self.now_ns(), node=self.name, module=self.module, state=self.state(),
-                            pid=os.getpid(), uptime_s=now - self.started)
+        msg = bw.NodeStatus(
+            stamp_ns=self.now_ns(),
+            node=self.name,
+            module=self.module,
+            state=self.state(),
+            pid=os.getpid(),
+            uptime_s=now - self.started,
+        )
         msg.topics.extend(t.stats(dt) for t in self.topics())
         self.publish(msg)
         return msg

@@ -25,8 +25,9 @@ class DuplicateNode(RuntimeError):
     """Another node with this id is alive in this namespace (exit code 2, the message names it)."""
 
 
-def ensure_unique(transport: Transport, key: str, what: str, opened_at: float,
-                  wait_s: float = DUPLICATE_WAIT_S) -> None:
+def ensure_unique(
+    transport: Transport, key: str, what: str, opened_at: float, wait_s: float = DUPLICATE_WAIT_S
+) -> None:
     """Raise DuplicateNode if `key` is taken and stays so for `wait_s` (unless this process replaces the
     holder); `opened_at` (monotonic) is when the session opened (see DISCOVERY_S)."""
     if os.environ.get(ENV_REPLACES, "") in ("1", "true", "yes"):
@@ -37,8 +38,10 @@ def ensure_unique(transport: Transport, key: str, what: str, opened_at: float,
         if transport.tokens(key, 0.3):
             first_seen = now if first_seen is None else first_seen
             if now - first_seen >= wait_s:
-                raise DuplicateNode(f"{what} is already alive ({key}): refusing to start a second one "
-                                    "(stop it, or choose another --name or --robot)")
+                raise DuplicateNode(
+                    f"{what} is already alive ({key}): refusing to start a second one "
+                    "(stop it, or choose another --name or --robot)"
+                )
             time.sleep(0.2)
         elif now - opened_at >= transport.discovery_s:
             return

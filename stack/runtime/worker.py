@@ -26,9 +26,12 @@ class Inbox(Protocol):
 
 
 class Worker:
-    def __init__(self, on_failure: Callable[[str, str, BaseException], None],
-                 after_delivery: Callable[[Inbox], None] | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        on_failure: Callable[[str, str, BaseException], None],
+        after_delivery: Callable[[Inbox], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         """`on_failure(key, what, exc)` hears every handler that raised; `after_delivery(inbox)` runs after
         each delivered message (the lockstep participant checks whether a tick became ready)."""
         self.on_failure, self.after_delivery, self.clock = on_failure, after_delivery, clock
@@ -131,7 +134,44 @@ class Worker:
 
 def install_signal_handlers(node: Any) -> None:
     """SIGINT/SIGTERM → `node.stop()` (a Node or a Worker); `run()` then returns and the caller closes the node."""
+
     def handler(signum: int, frame: object) -> None:
         node.stop()
+
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+
+
+class WorkerCalls:
+    """The worker's share of a Node's public API, handed on to `self.worker` (the Node's Worker)."""
+
+    worker: Worker
+
+    def submit(self, job: Callable[[], None]) -> None:
+        """Run `job` on the worker, in order with the messages (safe from any thread)."""
+        self.worker.submit(job)
+
+    def every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Run `fn` on the worker every `period_s` seconds of wall time."""
+        self.worker.every(period_s, fn)
+
+    def spin_once(self, timeout: float | None = 0.0) -> bool:
+        """Run one queued handler (waiting up to `timeout`); False if nothing ran."""
+        return self.worker.spin_once(timeout)
+
+    def process_pending(self) -> int:
+        """Run every handler already queued (e.g. after a lockstep wait); returns how many ran."""
+        return self.worker.process_pending()
+
+    def run(self, duration_s: float | None = None) -> None:
+        """The worker loop: handle messages, timers and queries until stopped (or for duration_s)."""
+        self.worker.run(duration_s)
+
+    @property
+    def stopping(self) -> bool:
+        """True once stop() was called: loops of subclasses (the simulator's) end on it."""
+        return self.worker.stopping
+
+    def stop(self) -> None:
+        """Ask the worker to stop. Safe from signal handlers and from other threads."""
+        self.worker.stop()

@@ -80,13 +80,19 @@ class ZenohTransport:
         self.congestion = zenoh.CongestionControl.BLOCK if block_when_congested else zenoh.CongestionControl.DROP
 
     @classmethod
-    def open(cls, settings: ZenohSettings | None = None, zenoh_config: str | None = None,
-             identity: str | None = None, block_when_congested: bool = False) -> ZenohTransport:
+    def open(
+        cls,
+        settings: ZenohSettings | None = None,
+        zenoh_config: str | None = None,
+        identity: str | None = None,
+        block_when_congested: bool = False,
+    ) -> ZenohTransport:
         return cls(open_session(settings or load_settings(zenoh_config, identity=identity)), block_when_congested)
 
     def publisher(self, key: str, encoding: str) -> Publisher:
-        return self.session.declare_publisher(key, encoding=zenoh.Encoding(encoding),
-                                              congestion_control=self.congestion)
+        return self.session.declare_publisher(
+            key, encoding=zenoh.Encoding(encoding), congestion_control=self.congestion
+        )
 
     def subscribe(self, key: str, callback: Callable[[Sample], None]) -> Handle:
         return self.session.declare_subscriber(key, lambda sample: callback(ZenohSample(sample)))
@@ -100,6 +106,7 @@ class ZenohTransport:
     def watch_tokens(self, key: str, callback: Callable[[str, bool], None]) -> Handle:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
         return self.session.liveliness().declare_subscriber(key, on_sample, history=True)
 
     def tokens(self, key: str, timeout_s: float) -> list[str]:

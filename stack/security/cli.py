@@ -16,20 +16,42 @@ from stack.security.layout import Keystore
 def add_security(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("security", help="identities, certificates and the access-control policy")
     ops = p.add_subparsers(dest="op", required=True)
-    init = ops.add_parser("init", help="create a CA, one identity per module of a launch file (+ operator), "
-                                       "and the policy")
+    init = ops.add_parser(
+        "init", help="create a CA, one identity per module of a launch file (+ operator), and the policy"
+    )
     init.add_argument("dir", help="keystore folder (created; must not hold a keystore yet)")
-    init.add_argument("--launch", action="append", default=[], metavar="FILE",
-                      help="launch file whose modules get identities (repeatable)")
-    init.add_argument("--identity", action="append", default=[], metavar="ID",
-                      help="an extra identity (repeatable); 'player' (bushwhack replay) and 'viewer' (bushwhack "
-                           "view) get those roles")
-    init.add_argument("--allow-actuation", action="store_true",
-                      help="let the player identity publish control/wheel_cmd (bushwhack replay --allow-actuation)")
-    init.add_argument("--mode", choices=pol.MODES, default="mtls",
-                      help="mtls (default): certificates, every link TLS; usrpwd: user/password, plain TCP")
-    init.add_argument("--host", action="append", default=[],
-                      help="host name or address the peers are reached at besides loopback (repeatable)")
+    init.add_argument(
+        "--launch",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="launch file whose modules get identities (repeatable)",
+    )
+    init.add_argument(
+        "--identity",
+        action="append",
+        default=[],
+        metavar="ID",
+        help="an extra identity (repeatable); 'player' (bushwhack replay) and 'viewer' (bushwhack "
+        "view) get those roles",
+    )
+    init.add_argument(
+        "--allow-actuation",
+        action="store_true",
+        help="let the player identity publish control/wheel_cmd (bushwhack replay --allow-actuation)",
+    )
+    init.add_argument(
+        "--mode",
+        choices=pol.MODES,
+        default="mtls",
+        help="mtls (default): certificates, every link TLS; usrpwd: user/password, plain TCP",
+    )
+    init.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        help="host name or address the peers are reached at besides loopback (repeatable)",
+    )
     init.set_defaults(func=cmd_init)
     add = ops.add_parser("add", help="issue (or re-issue) one identity")
     add.add_argument("dir")
@@ -73,9 +95,9 @@ def cmd_init(args: argparse.Namespace) -> int:
     try:
         modules = launch_modules(args.launch) + [
             pol.Module(i, pol.role_of(None, [], i), allow_actuation=args.allow_actuation and i == "player")
-            for i in args.identity]
-        ks = keystore.init(Path(args.dir), modules, args.mode, args.host, ",".join(args.launch),
-                           _time_sim(args.launch))
+            for i in args.identity
+        ]
+        ks = keystore.init(Path(args.dir), modules, args.mode, args.host, ",".join(args.launch), _time_sim(args.launch))
     except ConfigError as e:
         return _fail("init", e)
     names = ks.manifest()["identities"]
@@ -109,8 +131,10 @@ def cmd_policy(args: argparse.Namespace) -> int:
         keystore.write_policy(ks, policy)
     except ConfigError as e:
         return _fail("policy", e)
-    print(f"policy {ks.policy_path}: {len(policy.identities)} identities" +
-          (f" (issued {', '.join(missing)})" if missing else ""))
+    print(
+        f"policy {ks.policy_path}: {len(policy.identities)} identities"
+        + (f" (issued {', '.join(missing)})" if missing else "")
+    )
     return 0
 
 

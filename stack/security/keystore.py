@@ -23,13 +23,21 @@ from stack.security.layout import OPERATOR, Keystore, KeystoreError
 PRIVATE_MODE = 0o600
 
 
-def init(root: Path, modules: list[pol.Module], mode: str = "mtls", hosts: list[str] | None = None,
-         launch_file: str = "", time_sim: bool = True) -> Keystore:
+def init(
+    root: Path,
+    modules: list[pol.Module],
+    mode: str = "mtls",
+    hosts: list[str] | None = None,
+    launch_file: str = "",
+    time_sim: bool = True,
+) -> Keystore:
     """A new keystore at `root` for these modules (+ operator). Refuses to overwrite an existing one."""
     ks = Keystore(root)
     if ks.manifest_path.exists():
-        raise KeystoreError(f"{ks.manifest_path}: a keystore already exists here (use `bushwhack security add` "
-                            f"or `policy`, or choose another folder)")
+        raise KeystoreError(
+            f"{ks.manifest_path}: a keystore already exists here (use `bushwhack security add` "
+            f"or `policy`, or choose another folder)"
+        )
     if mode not in pol.MODES:
         raise KeystoreError(f"mode must be one of {', '.join(pol.MODES)}, got {mode!r}")
     root.mkdir(parents=True, exist_ok=True)
@@ -37,8 +45,14 @@ def init(root: Path, modules: list[pol.Module], mode: str = "mtls", hosts: list[
     names = [m.id for m in modules] + [OPERATOR]
     if mode == "mtls":
         certs.create_ca(ks.ca_cert, ks.ca_key)
-    manifest = {"mode": mode, "hosts": list(hosts or []), "verify_name_on_connect": True,
-                "identities": [], "launch_file": launch_file, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    manifest = {
+        "mode": mode,
+        "hosts": list(hosts or []),
+        "verify_name_on_connect": True,
+        "identities": [],
+        "launch_file": launch_file,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
     _write_manifest(ks, manifest)
     for name in names:
         add_identity(ks, name)
@@ -88,8 +102,9 @@ def check(ks: Keystore, modules: list[pol.Module] | None = None) -> tuple[pol.Po
         needed = [ks.cert(name), ks.key(name)] if manifest["mode"] == "mtls" else [ks.password_path(name)]
         for f in needed:
             if not f.is_file():
-                problems.append(f"identities.{name}: no {f.name} in {f.parent} (`bushwhack security add {ks.root} "
-                                f"{name}`)")
+                problems.append(
+                    f"identities.{name}: no {f.name} in {f.parent} (`bushwhack security add {ks.root} {name}`)"
+                )
             elif f.suffix != ".pem" or f.name == "key.pem":
                 problems += [f"identities.{name}: {p}" for p in _private(f)]
         if manifest["mode"] == "mtls" and ks.cert(name).is_file():

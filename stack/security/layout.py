@@ -23,9 +23,9 @@ from typing import Any
 
 from stack.config import ConfigError
 
-ENV_DIR = "BW_SECURITY_DIR"       # keystore folder: set → every session is secured
-ENV_IDENTITY = "BW_IDENTITY"      # which identity this process presents (default: the node id)
-OPERATOR = "operator"             # the identity of the command-line tools (param set, swap, goal, ...)
+ENV_DIR = "BW_SECURITY_DIR"  # keystore folder: set → every session is secured
+ENV_IDENTITY = "BW_IDENTITY"  # which identity this process presents (default: the node id)
+OPERATOR = "operator"  # the identity of the command-line tools (param set, swap, goal, ...)
 MANIFEST = "keystore.json"
 POLICY = "policy.yaml"
 COMPILED = "access_control.json"
@@ -81,8 +81,9 @@ class Keystore:
         try:
             data = json.loads(self.manifest_path.read_text())
         except FileNotFoundError:
-            raise KeystoreError(f"{self.manifest_path}: not a keystore (run `bushwhack security init "
-                                f"{self.root}`)") from None
+            raise KeystoreError(
+                f"{self.manifest_path}: not a keystore (run `bushwhack security init {self.root}`)"
+            ) from None
         except (OSError, ValueError) as e:
             raise KeystoreError(f"{self.manifest_path}: unreadable ({e})") from None
         if data.get("mode") not in ("mtls", "usrpwd"):
@@ -93,8 +94,9 @@ class Keystore:
         try:
             return json.loads(self.compiled_path.read_text())
         except FileNotFoundError:
-            raise KeystoreError(f"{self.compiled_path}: no compiled policy (run `bushwhack security policy "
-                                f"{self.root}`)") from None
+            raise KeystoreError(
+                f"{self.compiled_path}: no compiled policy (run `bushwhack security policy {self.root}`)"
+            ) from None
         except (OSError, ValueError) as e:
             raise KeystoreError(f"{self.compiled_path}: unreadable ({e})") from None
 

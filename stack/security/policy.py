@@ -32,8 +32,8 @@ from stack.msgs.catalog import CATALOG, NODE_TOPICS
 VERSION = 1
 MODES = ("mtls", "usrpwd")
 OPERATOR = "operator"
-LAUNCHER_SERVICES = ("swap", "start", "stop")     # operator only
-OPEN_LAUNCHER_SERVICES = ("status", "result")     # read-only: every identity
+LAUNCHER_SERVICES = ("swap", "start", "stop")  # operator only
+OPEN_LAUNCHER_SERVICES = ("status", "result")  # read-only: every identity
 PARAM_READ = "@param"
 PARAM_SET = "@param/set"
 ROLES = sorted({s.module for s in CATALOG.values()})
@@ -43,25 +43,47 @@ PATH_PATTERN = re.compile(r"^(\*\*|\*|@?[A-Za-z0-9_\-]+)(/(\*\*|\*|@?[A-Za-z0-9_
 
 # Which role a module entry point plays (its Node's `module`): decides the catalog topics it publishes.
 ENTRY_ROLES = {
-    "sim.node": "sim", "stack.mapping.node": "mapping", "stack.speedmap.node": "speedmap",
-    "stack.control.node": "control", "stack.estimation.node": "estimation", "stack.control.mission_node": "mission",
-    "stack.record.recorder": "recorder", "stack.foxglove.bridge": "viewer", "stack.record.player": "player",
+    "sim.node": "sim",
+    "stack.mapping.node": "mapping",
+    "stack.speedmap.node": "speedmap",
+    "stack.control.node": "control",
+    "stack.estimation.node": "estimation",
+    "stack.control.mission_node": "mission",
+    "stack.record.recorder": "recorder",
+    "stack.foxglove.bridge": "viewer",
+    "stack.record.player": "player",
 }
 # What each role reads (its subscriptions); roles not listed (recorder, viewer, player, operator, and
 # modules the catalog does not know) may subscribe to the whole namespace.
 READS: dict[str, list[str]] = {
     "sim": ["control/wheel_cmd"],
     "estimation": ["sim/imu", "sim/wheels", "sim/odom"],
-    "mapping": ["sim/odom", "estimation/pose", "estimation/state", "sim/patch", "sim/lidar", "sim/truth_map",
-                "sim/ground_truth"],
+    "mapping": [
+        "sim/odom",
+        "estimation/pose",
+        "estimation/state",
+        "sim/patch",
+        "sim/lidar",
+        "sim/truth_map",
+        "sim/ground_truth",
+    ],
     "speedmap": ["mapping/semantic_map", "estimation/state", "control/wheel_cmd"],
     "control": ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map", "mission/goal"],
     "mission": ["sim/ground_truth"],
     "launcher": ["*/status", "*/node_event"],
 }
 EVERYTHING = ["**"]
-ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
-                "liveliness_query", "declare_liveliness_subscriber"]
+ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
 # `**` never matches a chunk starting with '@' (Zenoh's verbatim chunks): name those keys explicitly.
 VERBATIM_KEYS = ["@alive/*", "@lockstep/*", f"*/{PARAM_READ}", f"*/{PARAM_SET}", "*/@srv/*"]
 
@@ -74,8 +96,8 @@ class Module:
     role: str | None = None
     lockstep: bool = False
     after: list[str] = field(default_factory=list)
-    allow_actuation: bool = False   # the player may publish actuator topics
-    allow_params: bool = False      # the Foxglove bridge may set parameters
+    allow_actuation: bool = False  # the player may publish actuator topics
+    allow_params: bool = False  # the Foxglove bridge may set parameters
 
 
 @dataclass
@@ -111,9 +133,16 @@ def modules_of_launch(spec: Any) -> list[Module]:
     out = [Module(spec.name, "launcher")]
     for m in spec.modules:
         flags = [str(a) for a in m.args]
-        out.append(Module(m.id, role_of(m.module, flags, m.id), m.lockstep, list(m.after),
-                          allow_actuation="--allow-actuation" in flags or bool(m.set.get("allow_actuation")),
-                          allow_params="--allow-params" in flags or bool(m.set.get("allow_params"))))
+        out.append(
+            Module(
+                m.id,
+                role_of(m.module, flags, m.id),
+                m.lockstep,
+                list(m.after),
+                allow_actuation="--allow-actuation" in flags or bool(m.set.get("allow_actuation")),
+                allow_params="--allow-params" in flags or bool(m.set.get("allow_params")),
+            )
+        )
     return out
 
 
@@ -146,15 +175,28 @@ def grant_for(module: Module, time_sim: bool = True) -> Grant:
     if role == "viewer" and module.allow_params:
         call.append(f"*/{PARAM_SET}")
     liveliness = [f"@alive/{node}", *([f"@lockstep/{node}"] if module.lockstep or role in ("sim", "player") else [])]
-    return Grant(role=role, publish=_unique(publish), subscribe=_unique(subscribe),
-                 serve=[f"{node}/{PARAM_READ}", f"{node}/{PARAM_SET}", f"{node}/@srv/*"], call=call,
-                 liveliness=liveliness, allow_actuation=module.allow_actuation, allow_params=module.allow_params)
+    return Grant(
+        role=role,
+        publish=_unique(publish),
+        subscribe=_unique(subscribe),
+        serve=[f"{node}/{PARAM_READ}", f"{node}/{PARAM_SET}", f"{node}/@srv/*"],
+        call=call,
+        liveliness=liveliness,
+        allow_actuation=module.allow_actuation,
+        allow_params=module.allow_params,
+    )
 
 
 def operator_grant() -> Grant:
     """The command-line tools: read everything, set parameters, call every service."""
-    return Grant(role=OPERATOR, publish=_per_node(OPERATOR), subscribe=list(EVERYTHING), serve=[],
-                 call=[f"*/{PARAM_READ}", f"*/{PARAM_SET}", "*/@srv/*"], liveliness=[])
+    return Grant(
+        role=OPERATOR,
+        publish=_per_node(OPERATOR),
+        subscribe=list(EVERYTHING),
+        serve=[],
+        call=[f"*/{PARAM_READ}", f"*/{PARAM_SET}", "*/@srv/*"],
+        liveliness=[],
+    )
 
 
 def generate(modules: list[Module], mode: str = "mtls", time_sim: bool = True) -> Policy:
@@ -198,8 +240,9 @@ def load(path: Path) -> Policy:
         raise ConfigError(f"cannot read ({e.strerror or e})", file=path) from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
-        raise ConfigError(f"invalid YAML: {getattr(e, 'problem', None) or e}", file=path,
-                          line=mark.line + 1 if mark else None) from None
+        raise ConfigError(
+            f"invalid YAML: {getattr(e, 'problem', None) or e}", file=path, line=mark.line + 1 if mark else None
+        ) from None
     if not isinstance(data, dict):
         raise ConfigError("top level must be a mapping (version, mode, identities)", file=path)
     unknown = set(data) - {"version", "mode", "identities"}
@@ -217,23 +260,31 @@ def load(path: Path) -> Policy:
     for name, entry in identities.items():
         where = f"identities.{name}"
         if not isinstance(entry, dict):
-            raise ConfigError("expected a mapping (role, publish, subscribe, serve, call, liveliness)", file=path,
-                              field=where)
+            raise ConfigError(
+                "expected a mapping (role, publish, subscribe, serve, call, liveliness)", file=path, field=where
+            )
         known = {"role", *KINDS, "allow_actuation", "allow_params"}
         extra = set(entry) - known
         if extra:
-            raise ConfigError(f"unknown key (known: {', '.join(sorted(known))})", file=path,
-                              field=f"{where}.{sorted(extra)[0]}")
-        grant = Grant(role=entry.get("role"), allow_actuation=bool(entry.get("allow_actuation", False)),
-                      allow_params=bool(entry.get("allow_params", False)))
+            raise ConfigError(
+                f"unknown key (known: {', '.join(sorted(known))})", file=path, field=f"{where}.{sorted(extra)[0]}"
+            )
+        grant = Grant(
+            role=entry.get("role"),
+            allow_actuation=bool(entry.get("allow_actuation", False)),
+            allow_params=bool(entry.get("allow_params", False)),
+        )
         for kind in KINDS:
             values = entry.get(kind) or []
             if not isinstance(values, list) or not all(isinstance(v, str) for v in values):
                 raise ConfigError("expected a list of topic paths", file=path, field=f"{where}.{kind}")
             for i, v in enumerate(values):
                 if not PATH_PATTERN.match(v):
-                    raise ConfigError(f"{v!r} is not a topic path like 'sim/odom', '*/status' or 'sim/@srv/*'",
-                                      file=path, field=f"{where}.{kind}[{i}]")
+                    raise ConfigError(
+                        f"{v!r} is not a topic path like 'sim/odom', '*/status' or 'sim/@srv/*'",
+                        file=path,
+                        field=f"{where}.{kind}[{i}]",
+                    )
             setattr(grant, kind, list(values))
         policy.identities[str(name)] = grant
     return policy
@@ -254,11 +305,15 @@ def check(policy: Policy, modules: list[Module] | None = None) -> list[str]:
             if path in owner:
                 spec = CATALOG[path]
                 if spec.actuator and not (g.role == "control" or (g.role == "player" and g.allow_actuation)):
-                    problems.append(f"{where}.publish: '{path}' is an actuator: only the controller (or the player "
-                                    f"with allow_actuation) may publish it")
+                    problems.append(
+                        f"{where}.publish: '{path}' is an actuator: only the controller (or the player "
+                        f"with allow_actuation) may publish it"
+                    )
                 elif not spec.actuator and spec.module != g.role and not (g.role == "player" and spec.module == "sim"):
-                    problems.append(f"{where}.publish: '{path}' belongs to the '{spec.module}' module "
-                                    f"(catalog), not to role '{g.role}'")
+                    problems.append(
+                        f"{where}.publish: '{path}' belongs to the '{spec.module}' module "
+                        f"(catalog), not to role '{g.role}'"
+                    )
             elif head == name and (topic in NODE_TOPICS or head not in ROLES):
                 continue  # its own per-node topics (status, log, ...) and, outside the catalog roles, extras
             elif head in ROLES:
@@ -274,8 +329,10 @@ def check(policy: Policy, modules: list[Module] | None = None) -> list[str]:
             if path.endswith(PARAM_SET) and not (g.role == "viewer" and g.allow_params):
                 problems.append(f"{where}.call: '{path}': setting parameters is for the operator only")
             elif "/@srv/" in path and path.rpartition("/")[2] not in OPEN_LAUNCHER_SERVICES:
-                problems.append(f"{where}.call: '{path}': services other than "
-                                f"{'/'.join(OPEN_LAUNCHER_SERVICES)} are for the operator only")
+                problems.append(
+                    f"{where}.call: '{path}': services other than "
+                    f"{'/'.join(OPEN_LAUNCHER_SERVICES)} are for the operator only"
+                )
         for path in g.liveliness:
             if path.partition("/")[2] != name:
                 problems.append(f"{where}.liveliness: '{path}': an identity declares only its own tokens")
@@ -297,15 +354,31 @@ def compile_acl(policy: Policy) -> dict[str, Any]:
     subject_key = "cert_common_names" if policy.mode == "mtls" else "usernames"
     names = list(policy.identities)
     rules: list[dict[str, Any]] = [
-        {"id": "to-members", "messages": ALL_MESSAGES, "flows": ["egress"], "permission": "allow",
-         "key_exprs": _keys(["**", *VERBATIM_KEYS])},
-        {"id": "watch-liveliness", "messages": ["liveliness_query", "declare_liveliness_subscriber"],
-         "flows": ["ingress"], "permission": "allow", "key_exprs": _keys(["@alive/*", "@lockstep/*"])},
+        {
+            "id": "to-members",
+            "messages": ALL_MESSAGES,
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": _keys(["**", *VERBATIM_KEYS]),
+        },
+        {
+            "id": "watch-liveliness",
+            "messages": ["liveliness_query", "declare_liveliness_subscriber"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": _keys(["@alive/*", "@lockstep/*"]),
+        },
     ]
-    policies: list[dict[str, Any]] = [{"id": "members", "rules": ["to-members", "watch-liveliness"],
-                                       "subjects": [f"id-{n}" for n in names]}]
-    messages = {"publish": ["put", "delete"], "subscribe": ["declare_subscriber"],
-                "serve": ["declare_queryable", "reply"], "call": ["query"], "liveliness": ["liveliness_token"]}
+    policies: list[dict[str, Any]] = [
+        {"id": "members", "rules": ["to-members", "watch-liveliness"], "subjects": [f"id-{n}" for n in names]}
+    ]
+    messages = {
+        "publish": ["put", "delete"],
+        "subscribe": ["declare_subscriber"],
+        "serve": ["declare_queryable", "reply"],
+        "call": ["query"],
+        "liveliness": ["liveliness_token"],
+    }
     for n, g in policy.identities.items():
         own = []
         for kind in KINDS:
@@ -313,16 +386,28 @@ def compile_acl(policy: Policy) -> dict[str, Any]:
             if not paths:
                 continue
             rule_id = f"{n}-{kind}"
-            rules.append({"id": rule_id, "messages": messages[kind], "flows": ["ingress"], "permission": "allow",
-                          "key_exprs": _keys(paths)})
+            rules.append(
+                {
+                    "id": rule_id,
+                    "messages": messages[kind],
+                    "flows": ["ingress"],
+                    "permission": "allow",
+                    "key_exprs": _keys(paths),
+                }
+            )
             own.append(rule_id)
         if own:
             policies.append({"id": f"grants-{n}", "rules": own, "subjects": [f"id-{n}"]})
     # Zenoh's user/password authentication is one-way (the listener checks the connector), so in usrpwd
     # mode a process cannot tell which user the peer it connected to is: per-identity rules would drop
     # every message from a listener. There the keystore only admits password holders; rules need mtls.
-    return {"enabled": policy.mode == "mtls", "default_permission": "deny", "rules": rules,
-            "subjects": [{"id": f"id-{n}", subject_key: [n]} for n in names], "policies": policies}
+    return {
+        "enabled": policy.mode == "mtls",
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": [{"id": f"id-{n}", subject_key: [n]} for n in names],
+        "policies": policies,
+    }
 
 
 def write_compiled(policy: Policy, path: Path) -> None:

@@ -34,7 +34,7 @@ from stack.speedmap.online_beta import first_order
 def conservative_prior(pmf_table: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """[K, B]: per layer, the PMF of the known class with the lowest mean speed."""
     centres = 0.5 * (np.asarray(edges)[1:] + np.asarray(edges)[:-1])
-    means = pmf_table @ centres                                            # [K, C]
+    means = pmf_table @ centres  # [K, C]
     worst = means.argmin(axis=1)
     return pmf_table[np.arange(pmf_table.shape[0]), worst]
 
@@ -55,7 +55,7 @@ class DirichletAdaptation:
         table = table / table.sum(axis=-1, keepdims=True)
         unseen = conservative_prior(table, self.edges)[:, None] * self.config.unseen_prior_strength_s
         self.prior = np.concatenate([table * self.config.prior_strength_s, unseen], axis=1)  # [K, C+1, B]
-        self.counts = np.zeros_like(self.prior)                              # seconds per bin
+        self.counts = np.zeros_like(self.prior)  # seconds per bin
         self.command = 0.0
         self.last_stamp: float | None = None
         self.used = 0
@@ -64,8 +64,14 @@ class DirichletAdaptation:
     def unseen_column(self) -> int:
         return self.prior.shape[1] - 1
 
-    def update(self, stamps_s: np.ndarray, commanded: np.ndarray, realized: np.ndarray, class_index: np.ndarray,
-               yaw_rate: np.ndarray | None = None) -> int:
+    def update(
+        self,
+        stamps_s: np.ndarray,
+        commanded: np.ndarray,
+        realized: np.ndarray,
+        class_index: np.ndarray,
+        yaw_rate: np.ndarray | None = None,
+    ) -> int:
         """N time-ordered samples; class_index in [0, C] (C = unseen class), −1 = unknown (skipped).
         Returns the number of samples used."""
         cfg = self.config

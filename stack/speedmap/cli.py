@@ -28,19 +28,34 @@ def _add_json(parser: argparse.ArgumentParser) -> None:
 
 def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """`bushwhack train LOG... -o MODEL`: learn the speed distribution model from MCAP logs."""
-    p = subparsers.add_parser("train", help="train the speed-distribution model from MCAP logs or ROS bags",
-                              description="Extract (commanded speed, terrain class, realized speed) "
-                                          "tuples from the logs' /sim/speed channels (or, with --ros, from ROS "
-                                          "bags through a topic-mapping file) and fit the model.")
-    p.add_argument("logs", nargs="+", metavar="LOG", help="MCAP log files (with --ros: ROS 1 .bag files, rosbag2 "
-                                                          "folders or their .mcap/.db3 files)")
+    p = subparsers.add_parser(
+        "train",
+        help="train the speed-distribution model from MCAP logs or ROS bags",
+        description="Extract (commanded speed, terrain class, realized speed) "
+        "tuples from the logs' /sim/speed channels (or, with --ros, from ROS "
+        "bags through a topic-mapping file) and fit the model.",
+    )
+    p.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOG",
+        help="MCAP log files (with --ros: ROS 1 .bag files, rosbag2 folders or their .mcap/.db3 files)",
+    )
     p.add_argument("--ros", action="store_true", help="the inputs are ROS bags (needs --topics)")
-    p.add_argument("--topics", metavar="FILE.yaml", help="with --ros: which topics hold the command, the realized "
-                                                         "speed and the terrain (see configs/ros_topics/)")
+    p.add_argument(
+        "--topics",
+        metavar="FILE.yaml",
+        help="with --ros: which topics hold the command, the realized speed and the terrain (see configs/ros_topics/)",
+    )
     p.add_argument("-o", "--output", required=True, metavar="MODEL", help="model file to write")
     p.add_argument("--config", default=DEFAULT_CONFIG, help="speed-map config (default configs/speedmap.yaml)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value, e.g. --set training.epochs=20 (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set training.epochs=20 (repeatable)",
+    )
     p.add_argument("--epochs", type=int, help="training epochs (default 10)")
     p.add_argument("--lr", type=float, help="Adam learning rate (default 0.005)")
     p.add_argument("--batch-size", type=int)
@@ -90,9 +105,13 @@ class ProgressLine:
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     out = dict(parse_override(text) for text in args.set)
-    for attr, key in (("epochs", "training.epochs"), ("lr", "training.learning_rate"),
-                      ("batch_size", "training.batch_size"), ("seed", "training.seed"),
-                      ("val_fraction", "training.val_fraction")):
+    for attr, key in (
+        ("epochs", "training.epochs"),
+        ("lr", "training.learning_rate"),
+        ("batch_size", "training.batch_size"),
+        ("seed", "training.seed"),
+        ("val_fraction", "training.val_fraction"),
+    ):
         value = getattr(args, attr, None)
         if value is not None:
             out[key] = value
@@ -102,8 +121,10 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def run_train(args: argparse.Namespace) -> int:
     """Extract, train, save; a summary on stdout (JSON with --json). 2 on bad input."""
     if bool(args.ros) != bool(args.topics):
-        print("bushwhack train: --ros and --topics FILE.yaml go together (ROS bags need the topic mapping)",
-              file=sys.stderr)
+        print(
+            "bushwhack train: --ros and --topics FILE.yaml go together (ROS bags need the topic mapping)",
+            file=sys.stderr,
+        )
         return 2
     report = None
     try:
@@ -122,38 +143,54 @@ def run_train(args: argparse.Namespace) -> int:
     except (ConfigError, DatasetError) as e:
         print(f"bushwhack train: {e}", file=sys.stderr)
         return 2
-    if report is not None:   # not progress: shown with --quiet too
+    if report is not None:  # not progress: shown with --quiet too
         for line in report.problems():
             print(f"bushwhack train: {line}", file=sys.stderr)
     stats = asdict(dataset.stats)
     if not args.quiet:
         counts = ", ".join(f"{n} {c}" for n, c in zip(dataset.class_counts(), dataset.class_names, strict=True))
-        print(f"data set: {len(dataset)} samples ({counts}) from {len(dataset.sources)} log(s); dropped "
-              f"{stats['stops']} stops, {stats['transients']} transients, {stats['unknown_class']} unknown "
-              f"terrain, {stats['decode_errors']} malformed", file=sys.stderr)
+        print(
+            f"data set: {len(dataset)} samples ({counts}) from {len(dataset.sources)} log(s); dropped "
+            f"{stats['stops']} stops, {stats['transients']} transients, {stats['unknown_class']} unknown "
+            f"terrain, {stats['decode_errors']} malformed",
+            file=sys.stderr,
+        )
     if len(dataset) == 0:
         print("bushwhack train: no usable samples in the logs (see the counts above)", file=sys.stderr)
         return 2
     model = train_model(dataset, config.model, config.training, None if args.quiet else ProgressLine())
-    if not args.ros:   # the estimator's stalls in the same logs (stack/speedmap/hazard.py)
+    if not args.ros:  # the estimator's stalls in the same logs (stack/speedmap/hazard.py)
         from stack.speedmap.hazard import stall_hazard_from_logs
 
         model.stall_hazard = stall_hazard_from_logs(args.logs, model.class_names, model.edges)
     path = model.save(args.output)
     hazard = model.stall_hazard
-    summary = {"model": str(path), "class_names": list(model.class_names), "samples": len(dataset),
-               "val_nll": model.training.val_nll, "train_nll": model.training.train_nll,
-               "extraction": stats,
-               "stall_hazard": None if hazard is None else {
-                   "stalls": int(np.sum(hazard.stalls)), "metres": float(np.sum(hazard.metres))}}
+    summary = {
+        "model": str(path),
+        "class_names": list(model.class_names),
+        "samples": len(dataset),
+        "val_nll": model.training.val_nll,
+        "train_nll": model.training.train_nll,
+        "extraction": stats,
+        "stall_hazard": None
+        if hazard is None
+        else {"stalls": int(np.sum(hazard.stalls)), "metres": float(np.sum(hazard.metres))},
+    }
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         val = f"{model.training.val_nll:.4f}" if model.training.val_nll is not None else "n/a"
-        print(f"wrote {path}: {len(dataset)} samples, classes {', '.join(model.class_names)}, "
-              f"validation NLL {val} nats")
-        print("stall hazard: " + ("none (no estimation/state in the logs)" if hazard is None else
-                                  f"{int(np.sum(hazard.stalls))} stalls over {np.sum(hazard.metres):.0f} m driven"))
+        print(
+            f"wrote {path}: {len(dataset)} samples, classes {', '.join(model.class_names)}, validation NLL {val} nats"
+        )
+        print(
+            "stall hazard: "
+            + (
+                "none (no estimation/state in the logs)"
+                if hazard is None
+                else f"{int(np.sum(hazard.stalls))} stalls over {np.sum(hazard.metres):.0f} m driven"
+            )
+        )
     return 0
 
 
@@ -179,16 +216,23 @@ def run_model_show(args: argparse.Namespace) -> int:
     t = model.training
     print(f"model      {args.model}  (format {metadata['format']} v{metadata['format_version']})")
     print(f"classes    {', '.join(model.class_names)}")
-    print(f"speed bins {model.num_bins} over [0, {model.s_max:g}] m/s; hidden layers {list(model.hidden_sizes)}; "
-          f"{metadata['parameters']} parameters")
+    print(
+        f"speed bins {model.num_bins} over [0, {model.s_max:g}] m/s; hidden layers {list(model.hidden_sizes)}; "
+        f"{metadata['parameters']} parameters"
+    )
     if t.class_counts:
         counts = ", ".join(f"{c}: {n}" for c, n in zip(model.class_names, t.class_counts, strict=True))
         print(f"trained on {t.num_train} + {t.num_val} validation samples ({counts})")
-        print(f"sources    {', '.join(t.sources) or '-'}; seed {t.seed}; {t.epochs} epochs, lr {t.learning_rate}, "
-              f"batch {t.batch_size}")
+        print(
+            f"sources    {', '.join(t.sources) or '-'}; seed {t.seed}; {t.epochs} epochs, lr {t.learning_rate}, "
+            f"batch {t.batch_size}"
+        )
         val = f"{t.val_nll:.4f}" if t.val_nll is not None else "n/a"
-        print(f"NLL        validation {val}, train {t.train_nll:.4f} (nats)" if t.train_nll is not None
-              else f"NLL        validation {val}")
+        print(
+            f"NLL        validation {val}, train {t.train_nll:.4f} (nats)"
+            if t.train_nll is not None
+            else f"NLL        validation {val}"
+        )
     else:
         print("untrained (no training summary)")
     print_stall_hazard(model)
@@ -205,10 +249,14 @@ def print_stall_hazard(model: SpeedModel) -> None:
         return
     edges = hazard.commanded_speed_edges
     rate = hazard.rate()
-    print(f"stall hazard (stalls per 100 m; prior {hazard.prior_stalls:g} stalls / {hazard.prior_metres:g} m; "
-          f"from {', '.join(hazard.sources) or '-'}):")
+    print(
+        f"stall hazard (stalls per 100 m; prior {hazard.prior_stalls:g} stalls / {hazard.prior_metres:g} m; "
+        f"from {', '.join(hazard.sources) or '-'}):"
+    )
     print("  cmd m/s    " + "".join(f"{name:>24}" for name in hazard.class_names))
     for k in range(len(edges) - 1):
-        cells = "".join(f"{100 * rate[c, k]:>9.3f} ({hazard.stalls[c][k]:>2d}/{hazard.metres[c][k]:>6.0f} m)"
-                        for c in range(len(hazard.class_names)))
+        cells = "".join(
+            f"{100 * rate[c, k]:>9.3f} ({hazard.stalls[c][k]:>2d}/{hazard.metres[c][k]:>6.0f} m)"
+            for c in range(len(hazard.class_names))
+        )
         print(f"  {edges[k]:4.1f}-{edges[k + 1]:<4.1f}  {cells}")

@@ -15,8 +15,8 @@ DEFAULT_CONFIG = "speedmap.yaml"
 class ModelConfig:
     """Shape of p_θ(s | s_cmd, o): the paper's network by default."""
 
-    s_max: PosFloat = 5.0                                # m/s, top of the speed bins
-    num_bins: Annotated[int, ge(2)] = 10                 # B speed bins over [0, s_max]
+    s_max: PosFloat = 5.0  # m/s, top of the speed bins
+    num_bins: Annotated[int, ge(2)] = 10  # B speed bins over [0, s_max]
     hidden_sizes: Annotated[tuple[int, ...], each(ge(1))] = (64, 64)  # ReLU hidden layers (units each)
 
 
@@ -24,11 +24,11 @@ class ModelConfig:
 class DatasetConfig:
     """Rules for turning SpeedSample streams into (commanded, class, realized) training tuples."""
 
-    topic_suffix: str = "/sim/speed"        # any robot namespace: bw/<robot>/sim/speed
+    topic_suffix: str = "/sim/speed"  # any robot namespace: bw/<robot>/sim/speed
     min_commanded_speed: NonNegFloat = 0.1  # m/s; below = a commanded stop (or reverse): dropped
-    step_threshold: NonNegFloat = 0.3       # m/s; a command change larger than this starts a transient
-    settle_time: NonNegFloat = 1.0          # s dropped after a step (and after a gap in the stream)
-    max_gap: NonNegFloat = 0.25             # s without samples that counts as a discontinuity
+    step_threshold: NonNegFloat = 0.3  # m/s; a command change larger than this starts a transient
+    settle_time: NonNegFloat = 1.0  # s dropped after a step (and after a gap in the stream)
+    max_gap: NonNegFloat = 0.25  # s without samples that counts as a discontinuity
     reverse: Literal["clip", "drop"] = "clip"  # negative realized speed → 0 m/s (stuck/sliding back)
 
 
@@ -51,19 +51,19 @@ class OnlineBetaConfig:
     """Online β from speed surprise (stack/speedmap/online_beta.py, rule in ONLINE_BETA.md)."""
 
     enabled: bool = False
-    beta_min: Fraction = 0.3         # β when the realized speeds match the model (relax toward it)
-    beta_max: Fraction = 1.0         # β when they sit persistently in the model's lower tail
+    beta_min: Fraction = 0.3  # β when the realized speeds match the model (relax toward it)
+    beta_max: Fraction = 1.0  # β when they sit persistently in the model's lower tail
     tail: Annotated[float, in_range(0, 1, open_lo=True, open_hi=True)] = 0.1  # lower-tail level: a realized
     #                                  speed below the predicted `tail` quantile
-    tau_s: PosFloat = 3.0            # s of driving: time constant of the tail-rate moving average
-    gain: NonNegFloat = 3.0          # β per unit of tail rate above `tail`
-    rise_rate: PosFloat = 0.5        # β/s at most while raising β (be careful fast) ...
-    relax_rate: PosFloat = 0.05      # ... and while relaxing it (trust again slowly)
-    step: PosFloat = 0.02            # set (and publish) β when it moved by at least this
+    tau_s: PosFloat = 3.0  # s of driving: time constant of the tail-rate moving average
+    gain: NonNegFloat = 3.0  # β per unit of tail rate above `tail`
+    rise_rate: PosFloat = 0.5  # β/s at most while raising β (be careful fast) ...
+    relax_rate: PosFloat = 0.05  # ... and while relaxing it (trust again slowly)
+    step: PosFloat = 0.02  # set (and publish) β when it moved by at least this
     min_commanded_speed: NonNegFloat = 0.3  # m/s; slower commands say little about the terrain: skipped
-    max_yaw_rate: PosFloat = 1.5     # rad/s; harder commanded turns (beyond the training driver's) skipped
+    max_yaw_rate: PosFloat = 1.5  # rad/s; harder commanded turns (beyond the training driver's) skipped
     response_time_s: NonNegFloat = 0.4  # s; the command is low-passed with this before picking the layer
-    max_dt_s: PosFloat = 0.1         # s; a longer gap between used samples weighs as this much
+    max_dt_s: PosFloat = 0.1  # s; a longer gap between used samples weighs as this much
 
     def validate(self) -> None:
         if self.beta_min > self.beta_max:
@@ -75,13 +75,13 @@ class AdaptationConfig:
     """Dirichlet posteriors of the speed PMFs (stack/speedmap/adaptation.py; configs/speedmap.yaml `map.adaptation`)."""
 
     enabled: bool = False
-    prior_strength_s: float = 10.0        # s of driving the learned PMF is worth, per (layer, class)
+    prior_strength_s: float = 10.0  # s of driving the learned PMF is worth, per (layer, class)
     unseen_prior_strength_s: float = 2.0  # s, for classes the model never saw (conservative prior mean)
-    min_commanded_speed: float = 0.3      # m/s; slower commands say little about the terrain
-    max_yaw_rate: float = 1.5             # rad/s; harder commanded turns are skipped (skid-steer scrub)
-    response_time_s: float = 0.4          # s; the command is low-passed with this to pick the layer
-    transient_speed: float = 0.5          # m/s; |command − low-passed| above this: still accelerating, skipped
-    max_dt_s: float = 0.1                 # s; a sample weighs its gap to the previous one, at most this
+    min_commanded_speed: float = 0.3  # m/s; slower commands say little about the terrain
+    max_yaw_rate: float = 1.5  # rad/s; harder commanded turns are skipped (skid-steer scrub)
+    response_time_s: float = 0.4  # s; the command is low-passed with this to pick the layer
+    transient_speed: float = 0.5  # m/s; |command − low-passed| above this: still accelerating, skipped
+    max_dt_s: float = 0.1  # s; a sample weighs its gap to the previous one, at most this
 
     def validate(self) -> None:
         for name in ("prior_strength_s", "unseen_prior_strength_s", "max_dt_s", "transient_speed"):
@@ -98,11 +98,11 @@ class OodConfig:
     commanded-speed layer) pairs with less than `min_samples` training samples, get the fallback."""
 
     enabled: bool = True
-    min_samples: NonNegInt = 0           # training samples a (class, layer) pair needs; 0 = no support check
+    min_samples: NonNegInt = 0  # training samples a (class, layer) pair needs; 0 = no support check
     fallback_speed: Annotated[float | None, ge(0)] = None  # m/s for OOD cells (capped at each layer's
     #                                      commanded speed);
     #                                      None = the unknown value (0 m/s to the planner, as in the paper)
-    unseen_as: str = ""                  # enabled: false → classes the model lacks read as this model
+    unseen_as: str = ""  # enabled: false → classes the model lacks read as this model
     #                                      class ("" = the model's first class), i.e. no OOD handling
 
 
@@ -111,13 +111,13 @@ class MapConfig:
     """Map building: layers, risk and what unknown cells hold."""
 
     model_path: str = ""
-    num_layers: PosInt = 10                 # K commanded-speed layers over [0, s_max]
+    num_layers: PosInt = 10  # K commanded-speed layers over [0, s_max]
     alpha: Annotated[float, in_range(0, 1, open_lo=True)] = 0.1  # CVaR level
-    beta: Fraction = 0.5                    # risk weight: β·CVaR + (1 − β)·mean
-    unknown_value: float = -1.0             # negative marks unknown (the planner reads 0 m/s)
+    beta: Fraction = 0.5  # risk weight: β·CVaR + (1 − β)·mean
+    unknown_value: float = -1.0  # negative marks unknown (the planner reads 0 m/s)
     publish_distribution: bool = False
-    publish_hazard: bool = True             # 'hazard@LO-HI' fields (the model's stall hazard), if it has one
-    stall_memory_threshold: float = 0.5     # semantic-map stall_memory at or above this → 0 m/s (an obstacle)
+    publish_hazard: bool = True  # 'hazard@LO-HI' fields (the model's stall hazard), if it has one
+    stall_memory_threshold: float = 0.5  # semantic-map stall_memory at or above this → 0 m/s (an obstacle)
     online_beta: OnlineBetaConfig = field(default_factory=OnlineBetaConfig)
     adaptation: AdaptationConfig = field(default_factory=AdaptationConfig)  # Dirichlet posteriors of the PMFs
     ood: OodConfig = field(default_factory=OodConfig)
@@ -131,7 +131,6 @@ class SpeedMapConfig:
     map: MapConfig = field(default_factory=MapConfig)
 
 
-def load_config(path: str | Path | None = DEFAULT_CONFIG,
-                overrides: dict[str, Any] | None = None) -> SpeedMapConfig:
+def load_config(path: str | Path | None = DEFAULT_CONFIG, overrides: dict[str, Any] | None = None) -> SpeedMapConfig:
     """configs/speedmap.yaml (or `path`) plus dotted overrides like {'training.epochs': 3}."""
     return load_dataclass(SpeedMapConfig, path, overrides)

@@ -60,14 +60,14 @@ class DatasetError(ValueError):
 class ExtractionStats:
     """What happened to the messages on the way to training tuples."""
 
-    messages: int = 0            # SpeedSample messages seen on matching channels
-    decode_errors: int = 0       # payloads that did not parse
-    non_finite: int = 0          # NaN/inf speeds
+    messages: int = 0  # SpeedSample messages seen on matching channels
+    decode_errors: int = 0  # payloads that did not parse
+    non_finite: int = 0  # NaN/inf speeds
     wrong_type_channels: int = 0  # matching topics with another schema
     truncated_files: int = 0
-    unknown_class: int = 0       # terrain -1, or a name outside the class list
-    stops: int = 0               # commanded speed below the threshold
-    transients: int = 0          # within the settle time of a command change
+    unknown_class: int = 0  # terrain -1, or a name outside the class list
+    stops: int = 0  # commanded speed below the threshold
+    transients: int = 0  # within the settle time of a command change
     reverse_clipped: int = 0
     reverse_dropped: int = 0
     kept: int = 0
@@ -86,8 +86,8 @@ class SpeedSamples:
     commanded_speed: np.ndarray
     realized_speed: np.ndarray
     terrain_class: np.ndarray
-    terrain_name: np.ndarray          # str objects ('' when unset)
-    class_names: list[str] | None     # from the log's metadata, if any
+    terrain_name: np.ndarray  # str objects ('' when unset)
+    class_names: list[str] | None  # from the log's metadata, if any
     stats: ExtractionStats
     source: str
 
@@ -116,7 +116,8 @@ class SpeedDataset:
         bins = np.clip(np.searchsorted(edges, self.commanded_speed, side="right") - 1, 0, len(edges) - 2)
         flat = self.class_index * (len(edges) - 1) + bins
         return np.bincount(flat, minlength=len(self.class_names) * (len(edges) - 1)).reshape(
-            len(self.class_names), len(edges) - 1)
+            len(self.class_names), len(edges) - 1
+        )
 
 
 def read_speed_samples(path: str | Path, topic_suffix: str = "/sim/speed") -> SpeedSamples:
@@ -137,12 +138,16 @@ def read_speed_samples(path: str | Path, topic_suffix: str = "/sim/speed") -> Sp
                 elif isinstance(record, Channel):
                     if record.topic.endswith(topic_suffix):
                         schema = schemas.get(record.schema_id)
-                        ok = (schema is not None and schema.name == SPEED_SAMPLE_TYPE
-                              and record.message_encoding == "protobuf")
+                        ok = (
+                            schema is not None
+                            and schema.name == SPEED_SAMPLE_TYPE
+                            and record.message_encoding == "protobuf"
+                        )
                         if not ok and record.id not in wanted:
                             stats.wrong_type_channels += 1
-                            log.warning("log %s: topic %s is not protobuf %s; skipped", path, record.topic,
-                                        SPEED_SAMPLE_TYPE)
+                            log.warning(
+                                "log %s: topic %s is not protobuf %s; skipped", path, record.topic, SPEED_SAMPLE_TYPE
+                            )
                         wanted[record.id] = ok
                 elif isinstance(record, Message):
                     if not wanted.get(record.channel_id, False):
@@ -154,24 +159,44 @@ def read_speed_samples(path: str | Path, topic_suffix: str = "/sim/speed") -> Sp
                         stats.decode_errors += 1
                         continue
                     stamp = record.publish_time or msg.stamp_ns or record.log_time  # 0 = unset
-                    rows.append((stamp, record.channel_id, msg.commanded_speed, msg.realized_speed,
-                                 msg.terrain_class, msg.terrain_name))
+                    rows.append(
+                        (
+                            stamp,
+                            record.channel_id,
+                            msg.commanded_speed,
+                            msg.realized_speed,
+                            msg.terrain_class,
+                            msg.terrain_name,
+                        )
+                    )
                 elif isinstance(record, Metadata) and record.name == METADATA_NAME:
                     class_names = _metadata_class_names(record, path) or class_names
         except Exception as e:  # noqa: BLE001 - a damaged tail must not lose what was read
             stats.truncated_files += 1
-            log.warning("log %s: stopped reading at damaged data (%s: %s); kept %d samples", path,
-                        type(e).__name__, e, len(rows))
+            log.warning(
+                "log %s: stopped reading at damaged data (%s: %s); kept %d samples",
+                path,
+                type(e).__name__,
+                e,
+                len(rows),
+            )
     if stats.decode_errors:
         log.warning("log %s: skipped %d malformed SpeedSample messages", path, stats.decode_errors)
     if rows:
         stamp, channel, cmd, real, cls, names = zip(*rows, strict=True)
     else:
         stamp = channel = cmd = real = cls = names = ()
-    samples = SpeedSamples(np.asarray(stamp, np.int64), np.asarray(channel, np.int64),
-                           np.asarray(cmd, np.float64), np.asarray(real, np.float64),
-                           np.asarray(cls, np.int64), np.asarray(names, dtype=object), class_names,
-                           stats, path.name)
+    samples = SpeedSamples(
+        np.asarray(stamp, np.int64),
+        np.asarray(channel, np.int64),
+        np.asarray(cmd, np.float64),
+        np.asarray(real, np.float64),
+        np.asarray(cls, np.int64),
+        np.asarray(names, dtype=object),
+        class_names,
+        stats,
+        path.name,
+    )
     finite = np.isfinite(samples.commanded_speed) & np.isfinite(samples.realized_speed)
     stats.non_finite = int(np.count_nonzero(~finite))
     order = np.lexsort((samples.stamp_ns, samples.channel))
@@ -225,8 +250,9 @@ def observed_class_names(all_samples: Sequence[SpeedSamples]) -> list[str]:
     return sorted(pairs, key=lambda n: (pairs[n], n))
 
 
-def transient_mask(stamp_ns: np.ndarray, segment: np.ndarray, commanded: np.ndarray,
-                   config: DatasetConfig) -> np.ndarray:
+def transient_mask(
+    stamp_ns: np.ndarray, segment: np.ndarray, commanded: np.ndarray, config: DatasetConfig
+) -> np.ndarray:
     """True for samples inside a command transient (see the module docstring); arrays ordered by
     (segment, time), times in integer ns (exact comparisons). Vectorised: the time of the latest
     step is carried forward with a running maximum; the ramp check looks up the command settle_time
@@ -254,8 +280,9 @@ def transient_mask(stamp_ns: np.ndarray, segment: np.ndarray, commanded: np.ndar
     return after_step | ramp
 
 
-def extract(samples: SpeedSamples, class_names: Sequence[str], config: DatasetConfig
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, ExtractionStats]:
+def extract(
+    samples: SpeedSamples, class_names: Sequence[str], config: DatasetConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, ExtractionStats]:
     """Apply the extraction rules to one log's samples → (commanded, class index, realized, stats)."""
     stats = samples.stats
     lookup = {name: i for i, name in enumerate(class_names)}
@@ -264,8 +291,12 @@ def extract(samples: SpeedSamples, class_names: Sequence[str], config: DatasetCo
     index = np.asarray([lookup.get(n, -1) for n in unique], np.int64)[inverse.reshape(-1)]
     strange = sorted(set(unique) - set(lookup) - {""})
     if strange:
-        log.warning("log %s: classes %s are not in the class list %s; their samples are dropped",
-                    samples.source, strange, list(class_names))
+        log.warning(
+            "log %s: classes %s are not in the class list %s; their samples are dropped",
+            samples.source,
+            strange,
+            list(class_names),
+        )
     cmd, real = samples.commanded_speed, samples.realized_speed.copy()
     transient = transient_mask(samples.stamp_ns, samples.channel, cmd, config)
     stop = cmd < config.min_commanded_speed
@@ -285,8 +316,9 @@ def extract(samples: SpeedSamples, class_names: Sequence[str], config: DatasetCo
     return cmd[keep], index[keep], real[keep], stats
 
 
-def load_dataset(paths: Iterable[str | Path], class_names: Sequence[str] | None = None,
-                 config: DatasetConfig | None = None) -> SpeedDataset:
+def load_dataset(
+    paths: Iterable[str | Path], class_names: Sequence[str] | None = None, config: DatasetConfig | None = None
+) -> SpeedDataset:
     """Training tuples from one or more MCAP logs (rules in the module docstring)."""
     config = config or DatasetConfig()
     raw = [read_speed_samples(p, config.topic_suffix) for p in paths]
@@ -294,8 +326,10 @@ def load_dataset(paths: Iterable[str | Path], class_names: Sequence[str] | None 
         raise DatasetError("no logs given")
     names = list(class_names) if class_names is not None else observed_class_names(raw)
     if not names:
-        raise DatasetError(f"no terrain class names in {[r.source for r in raw]} (no metadata, no "
-                           "terrain_name values); pass the class names explicitly")
+        raise DatasetError(
+            f"no terrain class names in {[r.source for r in raw]} (no metadata, no "
+            "terrain_name values); pass the class names explicitly"
+        )
     parts = [extract(r, names, config) for r in raw]
     dataset = join_parts(parts, names, [r.source for r in raw], asdict(config))
     stats = dataset.stats
@@ -312,18 +346,28 @@ def join_parts(parts: Sequence[tuple], names: Sequence[str], sources: list[str],
         commanded_speed=np.concatenate([p[0] for p in parts]).astype(np.float32),
         class_index=np.concatenate([p[1] for p in parts]).astype(np.int64),
         realized_speed=np.concatenate([p[2] for p in parts]).astype(np.float32),
-        class_names=tuple(names), sources=sources, stats=stats, rules=rules)
+        class_names=tuple(names),
+        sources=sources,
+        stats=stats,
+        rules=rules,
+    )
 
 
-def synthetic_dataset(rng: np.random.Generator, num_samples: int, class_names: Sequence[str],
-                      sampler: Any, s_max: float = 5.0) -> SpeedDataset:
+def synthetic_dataset(
+    rng: np.random.Generator, num_samples: int, class_names: Sequence[str], sampler: Any, s_max: float = 5.0
+) -> SpeedDataset:
     """Data set from a known model: commanded speeds uniform on [0.1, s_max], classes uniform, realized
     speeds from ``sampler(rng, class_index, commanded) -> realized`` (for tests and experiments)."""
     commanded = rng.uniform(0.1, s_max, num_samples)
     index = rng.integers(0, len(class_names), num_samples)
     realized = sampler(rng, index, commanded)
-    return SpeedDataset(commanded.astype(np.float32), index.astype(np.int64),
-                        np.asarray(realized, np.float32), tuple(class_names), ["synthetic"])
+    return SpeedDataset(
+        commanded.astype(np.float32),
+        index.astype(np.int64),
+        np.asarray(realized, np.float32),
+        tuple(class_names),
+        ["synthetic"],
+    )
 
 
 def finite_or_none(x: float | None) -> float | None:

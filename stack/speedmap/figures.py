@@ -16,7 +16,7 @@ def learned_map_figure(model: SpeedModel, path: str | Path, num_layers: int = 10
     commanded-speed bins (y, at their centre speeds), colour = probability mass."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    table = model.pmf_table(layer_speeds(num_layers, model.s_max))          # [K, C, B]
+    table = model.pmf_table(layer_speeds(num_layers, model.s_max))  # [K, C, B]
     c = model.num_classes
     fig = Figure(figsize=(3.2 * c + 0.8, 3.4), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
@@ -24,8 +24,16 @@ def learned_map_figure(model: SpeedModel, path: str | Path, num_layers: int = 10
     vmax = float(table.max())
     image = None
     for k, (ax, name) in enumerate(zip(axes, model.class_names, strict=True)):
-        image = ax.imshow(table[:, k, :], origin="lower", aspect="auto", cmap="viridis", vmin=0, vmax=vmax,
-                          extent=(0, model.s_max, 0, model.s_max), interpolation="nearest")
+        image = ax.imshow(
+            table[:, k, :],
+            origin="lower",
+            aspect="auto",
+            cmap="viridis",
+            vmin=0,
+            vmax=vmax,
+            extent=(0, model.s_max, 0, model.s_max),
+            interpolation="nearest",
+        )
         ax.plot([0, model.s_max], [0, model.s_max], color="white", lw=0.6, ls="--", alpha=0.6)
         ax.set_title(name)
         ax.set_xlabel("realized speed (m/s)")

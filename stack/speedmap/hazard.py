@@ -36,8 +36,8 @@ STATE_TYPE = "bushwhack.EstimatorState"
 SAMPLE_TYPE = "bushwhack.SpeedSample"
 PRIOR_STALLS = 0.5
 PRIOR_METRES = 500.0
-MIN_COMMANDED_SPEED = 0.1   # m/s: below it (stopped, reversing) nothing is charged
-MAX_STATE_GAP_S = 0.5       # s: a longer gap between estimator states adds no distance
+MIN_COMMANDED_SPEED = 0.1  # m/s: below it (stopped, reversing) nothing is charged
+MAX_STATE_GAP_S = 0.5  # s: a longer gap between estimator states adds no distance
 
 
 @dataclass
@@ -45,17 +45,18 @@ class StallHazard:
     """Counts per (class, commanded-speed bin) and the rate they give (see the module docstring)."""
 
     class_names: list[str]
-    commanded_speed_edges: list[float]          # [K+1] m/s
-    metres: list[list[float]]                   # [C][K] distance driven
-    stalls: list[list[int]]                     # [C][K] stalls detected
+    commanded_speed_edges: list[float]  # [K+1] m/s
+    metres: list[list[float]]  # [C][K] distance driven
+    stalls: list[list[int]]  # [C][K] stalls detected
     prior_stalls: float = PRIOR_STALLS
     prior_metres: float = PRIOR_METRES
     sources: list[str] = field(default_factory=list)
 
     def rate(self) -> np.ndarray:
         """λ [C, K] in stalls per metre (Gamma posterior mean)."""
-        return (np.asarray(self.stalls, float) + self.prior_stalls) / (np.asarray(self.metres, float)
-                                                                      + self.prior_metres)
+        return (np.asarray(self.stalls, float) + self.prior_stalls) / (
+            np.asarray(self.metres, float) + self.prior_metres
+        )
 
     def rate_at(self, commanded_speeds: np.ndarray) -> np.ndarray:
         """λ [C, K'] at the given commanded speeds (each in its bin; outside → the end bins)."""
@@ -64,29 +65,39 @@ class StallHazard:
         return self.rate()[:, bins]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"class_names": [str(c) for c in self.class_names],
-                "commanded_speed_edges": [float(e) for e in self.commanded_speed_edges],
-                "metres": [list(map(float, r)) for r in self.metres],
-                "stalls": [list(map(int, r)) for r in self.stalls],
-                "prior_stalls": float(self.prior_stalls), "prior_metres": float(self.prior_metres),
-                "sources": list(self.sources)}
+        return {
+            "class_names": [str(c) for c in self.class_names],
+            "commanded_speed_edges": [float(e) for e in self.commanded_speed_edges],
+            "metres": [list(map(float, r)) for r in self.metres],
+            "stalls": [list(map(int, r)) for r in self.stalls],
+            "prior_stalls": float(self.prior_stalls),
+            "prior_metres": float(self.prior_metres),
+            "sources": list(self.sources),
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> StallHazard:
         """From a model file's `stall_hazard` entry; ValueError says what is wrong."""
         try:
-            hazard = cls(list(data["class_names"]), [float(e) for e in data["commanded_speed_edges"]],
-                         [[float(v) for v in row] for row in data["metres"]],
-                         [[int(v) for v in row] for row in data["stalls"]],
-                         float(data.get("prior_stalls", PRIOR_STALLS)), float(data.get("prior_metres", PRIOR_METRES)),
-                         list(data.get("sources", [])))
+            hazard = cls(
+                list(data["class_names"]),
+                [float(e) for e in data["commanded_speed_edges"]],
+                [[float(v) for v in row] for row in data["metres"]],
+                [[int(v) for v in row] for row in data["stalls"]],
+                float(data.get("prior_stalls", PRIOR_STALLS)),
+                float(data.get("prior_metres", PRIOR_METRES)),
+                list(data.get("sources", [])),
+            )
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"stall_hazard: malformed ({type(e).__name__}: {e})") from None
         c, k = len(hazard.class_names), len(hazard.commanded_speed_edges) - 1
         if k < 1 or np.shape(hazard.metres) != (c, k) or np.shape(hazard.stalls) != (c, k):
             raise ValueError(f"stall_hazard: metres and stalls must be [{c}][{k}]")
-        if (np.asarray(hazard.metres) < 0).any() or (np.asarray(hazard.stalls) < 0).any() or not (
-                hazard.prior_metres > 0 and hazard.prior_stalls > 0):
+        if (
+            (np.asarray(hazard.metres) < 0).any()
+            or (np.asarray(hazard.stalls) < 0).any()
+            or not (hazard.prior_metres > 0 and hazard.prior_stalls > 0)
+        ):
             raise ValueError("stall_hazard: counts must be >= 0 and the prior > 0")
         return hazard
 
@@ -113,8 +124,9 @@ def _read_log(path: Path) -> tuple[list[tuple[int, float, int, str]], list[tuple
                     try:
                         if kinds[record.channel_id] == "sample":
                             s = SpeedSample.FromString(record.data)
-                            samples.append((s.stamp_ns or record.log_time, s.commanded_speed, s.terrain_class,
-                                            s.terrain_name))
+                            samples.append(
+                                (s.stamp_ns or record.log_time, s.commanded_speed, s.terrain_class, s.terrain_name)
+                            )
                         else:
                             e = EstimatorState.FromString(record.data)
                             states.append((e.stamp_ns or record.log_time, e.forward_speed, e.stall_count))
@@ -125,8 +137,9 @@ def _read_log(path: Path) -> tuple[list[tuple[int, float, int, str]], list[tuple
     return samples, states
 
 
-def stall_hazard_from_logs(paths: Iterable[str | Path], class_names: Sequence[str],
-                           commanded_speed_edges: np.ndarray) -> StallHazard | None:
+def stall_hazard_from_logs(
+    paths: Iterable[str | Path], class_names: Sequence[str], commanded_speed_edges: np.ndarray
+) -> StallHazard | None:
     """Count metres and stalls per (class, commanded-speed bin) over the logs; None if no log has both
     estimator states and speed tuples (e.g. logs recorded without the estimator)."""
     names = list(class_names)
@@ -144,8 +157,10 @@ def stall_hazard_from_logs(paths: Iterable[str | Path], class_names: Sequence[st
         states.sort(key=lambda s: s[0])
         sample_t = np.array([s[0] for s in samples], np.int64)
         cmd = np.array([s[1] for s in samples])
-        cls = np.array([names.index(s[3]) if s[3] in names else (s[2] if 0 <= s[2] < c and not s[3] else -1)
-                        for s in samples], np.int64)
+        cls = np.array(
+            [names.index(s[3]) if s[3] in names else (s[2] if 0 <= s[2] < c and not s[3] else -1) for s in samples],
+            np.int64,
+        )
         state_t = np.array([s[0] for s in states], np.int64)
         speed = np.abs(np.array([s[1] for s in states]))
         count = np.array([s[2] for s in states], np.int64)
@@ -159,7 +174,7 @@ def stall_hazard_from_logs(paths: Iterable[str | Path], class_names: Sequence[st
         dt = np.diff(state_t, prepend=state_t[0]) * 1e-9
         driven = np.where((dt > 0) & (dt <= MAX_STATE_GAP_S), speed * dt, 0.0)
         np.add.at(metres, (state_cls[usable], bins[usable]), driven[usable])
-        new_stalls = np.diff(count, prepend=count[0]).clip(min=0)      # (a reset to 0 is no stall)
+        new_stalls = np.diff(count, prepend=count[0]).clip(min=0)  # (a reset to 0 is no stall)
         hit = usable & (new_stalls > 0)
         np.add.at(stalls, (state_cls[hit], bins[hit]), new_stalls[hit])
     if not sources:

@@ -41,19 +41,25 @@ DEFAULT_UNKNOWN_VALUE = -1.0
 class SpeedMapResult:
     """Output of one map build."""
 
-    risk_map: np.ndarray                    # [K, H, W] float32; unknown cells = unknown_value
-    unknown: np.ndarray                     # [H, W] bool
+    risk_map: np.ndarray  # [K, H, W] float32; unknown cells = unknown_value
+    unknown: np.ndarray  # [H, W] bool
     distribution: np.ndarray | None = None  # [K, H, W, B] float32; unknown cells all zero
-    invalid_count: int = 0                  # cells marked unknown because their input was bad
-    ood: np.ndarray | None = None           # [H, W] uint8 (ood.OOD_*), label path only
-    hazard: np.ndarray | None = None        # [K, H, W] float32 stalls per metre (model's λ); unknown −1
+    invalid_count: int = 0  # cells marked unknown because their input was bad
+    ood: np.ndarray | None = None  # [H, W] uint8 (ood.OOD_*), label path only
+    hazard: np.ndarray | None = None  # [K, H, W] float32 stalls per metre (model's λ); unknown −1
 
 
 class SpeedMapBuilder:
     """The speed-map service core: model + risk setting + unknown policy → maps from semantic grids."""
 
-    def __init__(self, model: SpeedModel, alpha: float = 0.1, beta: float = 0.5, num_layers: int = 10,
-                 unknown_value: float = DEFAULT_UNKNOWN_VALUE):
+    def __init__(
+        self,
+        model: SpeedModel,
+        alpha: float = 0.1,
+        beta: float = 0.5,
+        num_layers: int = 10,
+        unknown_value: float = DEFAULT_UNKNOWN_VALUE,
+    ):
         if num_layers < 1:
             raise ValueError(f"num_layers must be >= 1, got {num_layers}")
         self.alpha = risk.check_alpha(alpha)
@@ -61,9 +67,9 @@ class SpeedMapBuilder:
         self.num_layers = int(num_layers)
         self.unknown_value = float(unknown_value)
         self._model = model
-        self._low_support: np.ndarray | None = None    # [K, C] bool: (layer, class) pairs to fall back
-        self._fallback: np.ndarray | None = None       # [K] value of OOD entries; None = unknown_value
-        self._adapted: np.ndarray | None = None        # [K, C+1, B] online posterior PMFs (adaptation.py)
+        self._low_support: np.ndarray | None = None  # [K, C] bool: (layer, class) pairs to fall back
+        self._fallback: np.ndarray | None = None  # [K] value of OOD entries; None = unknown_value
+        self._adapted: np.ndarray | None = None  # [K, C+1, B] online posterior PMFs (adaptation.py)
         self._invalidate_table()
 
     # -- settings -------------------------------------------------------------------------------
@@ -154,11 +160,11 @@ class SpeedMapBuilder:
         return model
 
     def _invalidate_table(self) -> None:
-        self._pmf_table: np.ndarray | None = None       # [K, C, B]
-        self._pmf_table_ext: np.ndarray | None = None   # [K, C+2, B], columns C, C+1 = unknown, OOD (zeros)
-        self._risk_table: np.ndarray | None = None      # [K, C+2], columns C, C+1 = unknown, OOD value
+        self._pmf_table: np.ndarray | None = None  # [K, C, B]
+        self._pmf_table_ext: np.ndarray | None = None  # [K, C+2, B], columns C, C+1 = unknown, OOD (zeros)
+        self._risk_table: np.ndarray | None = None  # [K, C+2], columns C, C+1 = unknown, OOD value
         self._mix_tables: tuple[np.ndarray, np.ndarray] | None = None
-        self._hazard_table: np.ndarray | None = None    # [K, C+2]; columns C, C+1 = unknown (−1), OOD
+        self._hazard_table: np.ndarray | None = None  # [K, C+2]; columns C, C+1 = unknown (−1), OOD
 
     # -- cached tables --------------------------------------------------------------------------
     def pmf_table(self) -> np.ndarray:
@@ -180,7 +186,7 @@ class SpeedMapBuilder:
         if self._risk_table is None:
             table = risk.risk_adjusted(self.pmf_table(), self.edges, self.alpha, self.beta).astype(np.float32)
             fallback = self.fallback_values()
-            if self._adapted is not None:   # unseen classes: the posterior of their conservative prior
+            if self._adapted is not None:  # unseen classes: the posterior of their conservative prior
                 unseen = risk.risk_adjusted(self._adapted[:, -1], self.edges, self.alpha, self.beta)
                 fallback = unseen.astype(np.float32)
             elif self._low_support is not None:
@@ -198,8 +204,9 @@ class SpeedMapBuilder:
             if table is None:
                 return None
             unknown = np.full((self.num_layers, 1), -1.0)
-            self._hazard_table = np.concatenate([table, unknown, table.max(axis=1, keepdims=True)],
-                                                axis=1).astype(np.float32)
+            self._hazard_table = np.concatenate([table, unknown, table.max(axis=1, keepdims=True)], axis=1).astype(
+                np.float32
+            )
         return self._hazard_table
 
     def ood_codes(self) -> np.ndarray:
@@ -228,23 +235,29 @@ class SpeedMapBuilder:
         out = (labels < 0) | too_high
         if class_lut is None:
             return np.where(out, c, labels), invalid
-        lut = np.append(np.asarray(class_lut, np.int64), c)                  # label M (out of range) → unknown
+        lut = np.append(np.asarray(class_lut, np.int64), c)  # label M (out of range) → unknown
         return lut[np.where(out, m, labels)], invalid
 
-    def build_from_labels(self, labels: np.ndarray, with_distribution: bool = False,
-                          class_lut: np.ndarray | None = None) -> SpeedMapResult:
+    def build_from_labels(
+        self, labels: np.ndarray, with_distribution: bool = False, class_lut: np.ndarray | None = None
+    ) -> SpeedMapResult:
         """Risk-adjusted map [K, H, W] from a label grid [H, W] (negative = unknown): one gather.
         ``class_lut``: see _label_index (a map with its own class list, OOD classes → ood_column)."""
         index, invalid = self._label_index(labels, class_lut)
         table = self.risk_table()
-        risk_map = table[:, index]                                          # [K, H, W]
+        risk_map = table[:, index]  # [K, H, W]
         distribution = self._pmf_table_ext[:, index] if with_distribution else None  # [K, H, W, B]
         hazard = self.hazard_table()
-        return SpeedMapResult(risk_map, index == self._model.num_classes, distribution, invalid,
-                              self.ood_codes()[index], None if hazard is None else hazard[:, index])
+        return SpeedMapResult(
+            risk_map,
+            index == self._model.num_classes,
+            distribution,
+            invalid,
+            self.ood_codes()[index],
+            None if hazard is None else hazard[:, index],
+        )
 
-    def _check_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None
-                     ) -> tuple[np.ndarray, np.ndarray, int]:
+    def _check_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
         """(probabilities [C, H, W] normalised per cell, unknown [H, W], count of invalid cells)."""
         probs = np.asarray(probs, dtype=np.float32)
         c = self._model.num_classes
@@ -266,8 +279,9 @@ class SpeedMapBuilder:
         scale = np.where(unknown, 0.0, 1.0 / np.where(unknown, 1.0, total)).astype(np.float32)
         return np.nan_to_num(probs, nan=0.0, posinf=0.0, neginf=0.0) * scale, unknown, invalid
 
-    def distribution_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None
-                                ) -> tuple[np.ndarray, np.ndarray, int]:
+    def distribution_from_probs(
+        self, probs: np.ndarray, unknown_mask: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, int]:
         """Mixture distribution map [K, H, W, B] (unknown cells zero), unknown [H, W], invalid count."""
         probs, unknown, invalid = self._check_probs(probs, unknown_mask)
         return self._mix(probs), unknown, invalid
@@ -275,15 +289,15 @@ class SpeedMapBuilder:
     def _mix(self, probs: np.ndarray) -> np.ndarray:
         """[K, H, W, B] = Σ_c P(c) · table[k, c, :] for checked probabilities [C, H, W]."""
         c, h, w = probs.shape
-        flat = probs.reshape(c, h * w).T                                    # [H·W, C]
-        mixture = np.matmul(flat[None], self.pmf_table())                   # [K, H·W, B]
+        flat = probs.reshape(c, h * w).T  # [H·W, C]
+        mixture = np.matmul(flat[None], self.pmf_table())  # [K, H·W, B]
         return mixture.reshape(self.num_layers, h, w, -1)
 
     def _cumulative_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-class tables that mix linearly: [K, 3, B, C] (PMF, CDF at each bin's upper edge, partial
         mean Σ_{j<=i} p_j·centre_j) and the per-class mean [K, C]. Cached with the PMF table."""
         if self._mix_tables is None:
-            table = np.moveaxis(self.pmf_table().astype(np.float64), 1, 2)    # [K, B, C]
+            table = np.moveaxis(self.pmf_table().astype(np.float64), 1, 2)  # [K, B, C]
             centres = risk.bin_centres(self.edges)[None, :, None]
             partial_mean = np.cumsum(table * centres, axis=1)
             stacked = np.stack([table, np.cumsum(table, axis=1), partial_mean], axis=1)
@@ -299,26 +313,27 @@ class SpeedMapBuilder:
         their partial mean M(i*−1), and the crossing bin contributes c·(lo + w·c/(2p)), c = α − F_lo.
         """
         tables, class_means = self._cumulative_tables()
-        mean = class_means @ flat_probs                                     # [K, N], linear in P(c)
+        mean = class_means @ flat_probs  # [K, N], linear in P(c)
         if self.beta == 0:
             return mean
         alpha, num_bins = self.alpha, tables.shape[2]
-        mixed = np.matmul(tables, flat_probs)                               # [K, 3, B, N]
-        crossing = np.count_nonzero(mixed[:, 1] <= alpha, axis=1)          # [K, N] = i*
-        beyond = crossing >= num_bins                                       # α ≥ total mass (α = 1)
+        mixed = np.matmul(tables, flat_probs)  # [K, 3, B, N]
+        crossing = np.count_nonzero(mixed[:, 1] <= alpha, axis=1)  # [K, N] = i*
+        beyond = crossing >= num_bins  # α ≥ total mass (α = 1)
         index = np.minimum(crossing, num_bins - 1)
         at = np.take_along_axis(mixed, index[:, None, None, :], axis=2)[:, :, 0]  # [K, 3, N]
         p, cdf_hi, partial_hi = at[:, 0], at[:, 1], at[:, 2]
         lo, widths = self.edges[:-1].astype(np.float32), np.diff(self.edges).astype(np.float32)
         centres = lo + widths / 2
-        below = partial_hi - p * centres[index]                             # M before the crossing bin
+        below = partial_hi - p * centres[index]  # M before the crossing bin
         covered = np.minimum(np.maximum(alpha - (cdf_hi - p), 0), p)
         crossing_part = covered * (lo[index] + widths[index] * 0.5 * covered / np.maximum(p, 1e-30))
         cvar = np.where(beyond, mean, (below + crossing_part) / alpha)
         return self.beta * cvar + (1 - self.beta) * mean
 
-    def build_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None,
-                         with_distribution: bool = False) -> SpeedMapResult:
+    def build_from_probs(
+        self, probs: np.ndarray, unknown_mask: np.ndarray | None = None, with_distribution: bool = False
+    ) -> SpeedMapResult:
         """Risk-adjusted map [K, H, W] of the exact class mixture; unknown / invalid cells marked."""
         probs, unknown, invalid = self._check_probs(probs, unknown_mask)
         c, h, w = probs.shape
@@ -329,16 +344,17 @@ class SpeedMapBuilder:
         return SpeedMapResult(risk_map, unknown, distribution, invalid)
 
     # -- naive reference paths ------------------------------------------------------------------
-    def _naive(self, class_probs: np.ndarray, unknown: np.ndarray, invalid: int,
-               with_distribution: bool) -> SpeedMapResult:
+    def _naive(
+        self, class_probs: np.ndarray, unknown: np.ndarray, invalid: int, with_distribution: bool
+    ) -> SpeedMapResult:
         """Network on every (layer, cell) with features [K·H·W, C+1], then mean and CVaR per cell."""
         c, h, w = class_probs.shape
         k = self.num_layers
-        cells = torch.from_numpy(np.ascontiguousarray(class_probs.reshape(c, h * w).T))   # [H·W, C]
-        probs = cells.repeat(k, 1)                                                      # [K·H·W, C]
+        cells = torch.from_numpy(np.ascontiguousarray(class_probs.reshape(c, h * w).T))  # [H·W, C]
+        probs = cells.repeat(k, 1)  # [K·H·W, C]
         cmd = torch.from_numpy(self.commanded_speeds.astype(np.float32)).repeat_interleave(h * w)
         with torch.no_grad():
-            pmf = torch.softmax(self._model.logits(probs, cmd), dim=-1)                 # [K·H·W, B]
+            pmf = torch.softmax(self._model.logits(probs, cmd), dim=-1)  # [K·H·W, B]
         edges = torch.from_numpy(self.edges.astype(np.float32))
         mean = risk.mean(pmf, edges)
         risk_speed = risk.cvar(pmf, edges, self.alpha)
@@ -352,11 +368,12 @@ class SpeedMapBuilder:
         """Reference: one-hot every cell and evaluate the network on all K×H×W inputs."""
         index, invalid = self._label_index(labels)
         c = self._model.num_classes
-        one_hot = np.eye(c + 1, dtype=np.float32)[index][..., :c]            # unknown → all zeros
+        one_hot = np.eye(c + 1, dtype=np.float32)[index][..., :c]  # unknown → all zeros
         return self._naive(np.moveaxis(one_hot, -1, 0), index == c, invalid, with_distribution)
 
-    def naive_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None,
-                         with_distribution: bool = False) -> SpeedMapResult:
+    def naive_from_probs(
+        self, probs: np.ndarray, unknown_mask: np.ndarray | None = None, with_distribution: bool = False
+    ) -> SpeedMapResult:
         """Reference: class probabilities of every cell straight into the network (K×H×W inputs).
 
         Note: this feeds the probabilities as the network input (what a naive pipeline does); it equals
@@ -365,30 +382,30 @@ class SpeedMapBuilder:
         probs, unknown, invalid = self._check_probs(probs, unknown_mask)
         return self._naive(probs, unknown, invalid, with_distribution)
 
-    def naive_mixture_from_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None = None,
-                                 with_distribution: bool = False) -> SpeedMapResult:
+    def naive_mixture_from_probs(
+        self, probs: np.ndarray, unknown_mask: np.ndarray | None = None, with_distribution: bool = False
+    ) -> SpeedMapResult:
         """Reference for the mixture: network on every (layer, cell, class), mix, then mean and CVaR."""
         probs, unknown, invalid = self._check_probs(probs, unknown_mask)
         c, h, w = probs.shape
         k = self.num_layers
-        one_hot = torch.eye(c).repeat(k * h * w, 1)                                     # [K·H·W·C, C]
+        one_hot = torch.eye(c).repeat(k * h * w, 1)  # [K·H·W·C, C]
         cmd = torch.from_numpy(self.commanded_speeds.astype(np.float32)).repeat_interleave(h * w * c)
         with torch.no_grad():
             per_class = torch.softmax(self._model.logits(one_hot, cmd), dim=-1).reshape(k, h, w, c, -1)
-        weights = torch.from_numpy(np.moveaxis(probs, 0, -1).copy())                   # [H, W, C]
-        pmf = (per_class * weights[None, ..., None]).sum(dim=3)                         # [K, H, W, B]
+        weights = torch.from_numpy(np.moveaxis(probs, 0, -1).copy())  # [H, W, C]
+        pmf = (per_class * weights[None, ..., None]).sum(dim=3)  # [K, H, W, B]
         edges = torch.from_numpy(self.edges.astype(np.float32))
-        values = (self.beta * risk.cvar(pmf, edges, self.alpha)
-                  + (1 - self.beta) * risk.mean(pmf, edges)).numpy()
+        values = (self.beta * risk.cvar(pmf, edges, self.alpha) + (1 - self.beta) * risk.mean(pmf, edges)).numpy()
         pmf_np = pmf.numpy()
         values[:, unknown] = self.unknown_value
         pmf_np[:, unknown] = 0.0
-        return SpeedMapResult(values.astype(np.float32), unknown, pmf_np if with_distribution else None,
-                              invalid)
+        return SpeedMapResult(values.astype(np.float32), unknown, pmf_np if with_distribution else None, invalid)
 
     # -- per-cell continuous features ----------------------------------------------------------
-    def build_from_features(self, features: np.ndarray, unknown_mask: np.ndarray | None = None,
-                            batch_cells: int = 16384) -> SpeedMapResult:
+    def build_from_features(
+        self, features: np.ndarray, unknown_mask: np.ndarray | None = None, batch_cells: int = 16384
+    ) -> SpeedMapResult:
         """General path: per-cell input vectors [C, H, W] (e.g. soft scores) through the network in
         batches of cells, all K layers per batch; then the risk per cell."""
         feats = np.asarray(features, dtype=np.float32)
@@ -406,9 +423,9 @@ class SpeedMapBuilder:
         cmd = self.commanded_speeds.astype(np.float32)
         pmf = np.empty((k, h * w, b), np.float32)
         for start in range(0, h * w, batch_cells):  # batches of cells (not a loop over cells)
-            block = cells[start:start + batch_cells]
+            block = cells[start : start + batch_cells]
             n = block.shape[0]
-            pmf[:, start:start + n] = self._model.pmf(np.tile(block, (k, 1)), np.repeat(cmd, n)).reshape(k, n, b)
+            pmf[:, start : start + n] = self._model.pmf(np.tile(block, (k, 1)), np.repeat(cmd, n)).reshape(k, n, b)
         pmf = pmf.reshape(k, h, w, b)
         values = risk.risk_adjusted(pmf, self.edges, self.alpha, self.beta).astype(np.float32)
         values[:, unknown] = self.unknown_value
@@ -417,6 +434,12 @@ class SpeedMapBuilder:
 
     def describe(self) -> dict[str, Any]:
         """Current settings (for status/parameter listings)."""
-        return {"alpha": self.alpha, "beta": self.beta, "num_layers": self.num_layers,
-                "unknown_value": self.unknown_value, "class_names": list(self.class_names),
-                "s_max": self._model.s_max, "num_bins": self._model.num_bins}
+        return {
+            "alpha": self.alpha,
+            "beta": self.beta,
+            "num_layers": self.num_layers,
+            "unknown_value": self.unknown_value,
+            "class_names": list(self.class_names),
+            "s_max": self._model.s_max,
+            "num_bins": self._model.num_bins,
+        }

@@ -41,8 +41,17 @@ from stack.speedmap.hazard import StallHazard
 FORMAT = "bushwhack.speedmap.model"
 FORMAT_VERSION = 1
 INPUT_ENCODING = "class_probs+commanded_speed/s_max"
-_REQUIRED_KEYS = ("format", "format_version", "class_names", "bin_edges", "s_max", "hidden_sizes",
-                  "input_encoding", "state_dict", "training")
+_REQUIRED_KEYS = (
+    "format",
+    "format_version",
+    "class_names",
+    "bin_edges",
+    "s_max",
+    "hidden_sizes",
+    "input_encoding",
+    "state_dict",
+    "training",
+)
 
 
 class ModelFileError(ValueError):
@@ -57,10 +66,10 @@ class ModelFileError(ValueError):
 class TrainingSummary:
     """What the model was trained on; a later OOD check compares map inputs with these counts."""
 
-    class_counts: list[int] = field(default_factory=list)           # [C] samples per class
+    class_counts: list[int] = field(default_factory=list)  # [C] samples per class
     commanded_speed_edges: list[float] = field(default_factory=list)  # [Kc+1] m/s
     class_speed_counts: list[list[int]] = field(default_factory=list)  # [C][Kc] per (class, cmd bin)
-    sources: list[str] = field(default_factory=list)               # log file names
+    sources: list[str] = field(default_factory=list)  # log file names
     seed: int | None = None
     num_train: int = 0
     num_val: int = 0
@@ -69,7 +78,7 @@ class TrainingSummary:
     epochs: int = 0
     learning_rate: float | None = None
     batch_size: int | None = None
-    extraction: dict[str, Any] = field(default_factory=dict)       # data-set rules and drop counts
+    extraction: dict[str, Any] = field(default_factory=dict)  # data-set rules and drop counts
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -110,10 +119,17 @@ class SpeedDistributionNet(nn.Module):
 class SpeedModel:
     """The network plus everything needed to use it correctly: class names, bins, s_max, provenance."""
 
-    def __init__(self, class_names: Sequence[str], s_max: float = 5.0, num_bins: int = 10,
-                 hidden_sizes: Sequence[int] = (64, 64), net: SpeedDistributionNet | None = None,
-                 training: TrainingSummary | None = None, seed: int | None = None,
-                 stall_hazard: StallHazard | None = None):
+    def __init__(
+        self,
+        class_names: Sequence[str],
+        s_max: float = 5.0,
+        num_bins: int = 10,
+        hidden_sizes: Sequence[int] = (64, 64),
+        net: SpeedDistributionNet | None = None,
+        training: TrainingSummary | None = None,
+        seed: int | None = None,
+        stall_hazard: StallHazard | None = None,
+    ):
         if len(class_names) < 1 or len(set(class_names)) != len(class_names):
             raise ValueError(f"class_names must be non-empty and unique, got {list(class_names)}")
         if not s_max > 0 or num_bins < 2:
@@ -153,8 +169,7 @@ class SpeedModel:
         return self.net(self.features(class_probs, commanded_speed))
 
     @torch.no_grad()
-    def pmf(self, class_probs: np.ndarray | torch.Tensor, commanded_speed: np.ndarray | torch.Tensor
-            ) -> np.ndarray:
+    def pmf(self, class_probs: np.ndarray | torch.Tensor, commanded_speed: np.ndarray | torch.Tensor) -> np.ndarray:
         """PMF [N, B] (float32) for N (class probabilities [N, C], commanded speed [N]) inputs."""
         param = next(self.net.parameters())
         probs = torch.as_tensor(class_probs, dtype=param.dtype, device=param.device)
@@ -165,8 +180,8 @@ class SpeedModel:
         """Per-class PMF table [K, C, B] for K commanded speeds: one batch of K·C one-hot inputs."""
         speeds = np.asarray(commanded_speeds, dtype=np.float32)
         k, c = speeds.shape[0], self.num_classes
-        one_hot = np.tile(np.eye(c, dtype=np.float32), (k, 1))            # [K·C, C]
-        cmd = np.repeat(speeds, c)                                         # [K·C]
+        one_hot = np.tile(np.eye(c, dtype=np.float32), (k, 1))  # [K·C, C]
+        cmd = np.repeat(speeds, c)  # [K·C]
         return self.pmf(one_hot, cmd).reshape(k, c, self.num_bins)
 
     def metadata(self) -> dict[str, Any]:
@@ -195,15 +210,19 @@ class SpeedModel:
         return path
 
     @classmethod
-    def load(cls, path: str | Path, expected_class_names: Sequence[str] | None = None,
-             expected_s_max: float | None = None, expected_num_bins: int | None = None) -> SpeedModel:
+    def load(
+        cls,
+        path: str | Path,
+        expected_class_names: Sequence[str] | None = None,
+        expected_s_max: float | None = None,
+        expected_num_bins: int | None = None,
+    ) -> SpeedModel:
         """Read and check a model file; ModelFileError names the file and the reason on any problem."""
         path = Path(path)
         payload = read_model_file(path)
         names = list(payload["class_names"])
         if expected_class_names is not None and list(expected_class_names) != names:
-            raise ModelFileError(path, f"class names {names} do not match the expected "
-                                       f"{list(expected_class_names)}")
+            raise ModelFileError(path, f"class names {names} do not match the expected {list(expected_class_names)}")
         if expected_s_max is not None and not math.isclose(payload["s_max"], expected_s_max):
             raise ModelFileError(path, f"s_max {payload['s_max']} does not match the expected {expected_s_max}")
         num_bins = len(payload["bin_edges"]) - 1
@@ -226,9 +245,15 @@ class SpeedModel:
                     raise ValueError(f"stall_hazard: classes {hazard.class_names} are not the model's {names}")
             except (ValueError, AttributeError) as e:
                 raise ModelFileError(path, str(e)) from None
-        return cls(names, payload["s_max"], num_bins, payload["hidden_sizes"], net=net,
-                   training=TrainingSummary.from_dict(training if isinstance(training, dict) else {}),
-                   stall_hazard=hazard)
+        return cls(
+            names,
+            payload["s_max"],
+            num_bins,
+            payload["hidden_sizes"],
+            net=net,
+            training=TrainingSummary.from_dict(training if isinstance(training, dict) else {}),
+            stall_hazard=hazard,
+        )
 
 
 def read_model_file(path: str | Path) -> dict[str, Any]:
@@ -241,21 +266,28 @@ def read_model_file(path: str | Path) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises many kinds for a corrupt file
-        raise ModelFileError(path, f"corrupt or not a model file ({type(e).__name__}: "
-                                   f"{str(e).splitlines()[0] if str(e) else ''})") from None
+        raise ModelFileError(
+            path, f"corrupt or not a model file ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ModelFileError(path, f"not a Bushwhack speed-map model (format marker '{FORMAT}' missing)")
     missing = [k for k in _REQUIRED_KEYS if k not in payload]
     if missing:
         raise ModelFileError(path, f"missing metadata: {', '.join(missing)}")
     if payload["format_version"] != FORMAT_VERSION:
-        raise ModelFileError(path, f"format version {payload['format_version']!r} is not supported "
-                                   f"(this code reads version {FORMAT_VERSION})")
+        raise ModelFileError(
+            path,
+            f"format version {payload['format_version']!r} is not supported (this code reads version {FORMAT_VERSION})",
+        )
     if payload["input_encoding"] != INPUT_ENCODING:
         raise ModelFileError(path, f"input encoding {payload['input_encoding']!r} is not {INPUT_ENCODING!r}")
     names = payload["class_names"]
-    if (not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names)
-            or len(set(names)) != len(names)):
+    if (
+        not isinstance(names, list)
+        or not names
+        or not all(isinstance(n, str) for n in names)
+        or len(set(names)) != len(names)
+    ):
         raise ModelFileError(path, f"class_names must be a non-empty list of unique strings, got {names!r}")
     s_max = payload["s_max"]
     if isinstance(s_max, bool) or not isinstance(s_max, (int, float)) or not s_max > 0:

@@ -43,28 +43,31 @@ class SpeedMapNode(Node):
 
     def setup(self) -> None:
         if not self.p.model_path:
-            raise ConfigError("no model file given (set model_path, e.g. --set model_path=logs/model.pt)",
-                              field="map.model_path")
+            raise ConfigError(
+                "no model file given (set model_path, e.g. --set model_path=logs/model.pt)", field="map.model_path"
+            )
         try:
             model = SpeedModel.load(self.p.model_path)
         except ModelFileError as e:
             raise ConfigError(str(e), field="map.model_path") from None
         self.builder = SpeedMapBuilder(model, self.p.alpha, self.p.beta, self.p.num_layers, self.p.unknown_value)
-        self.online = OnlineBeta(self.p.online_beta, self.builder.pmf_table(), self.builder.edges, model.s_max,
-                                 self.p.beta)
+        self.online = OnlineBeta(
+            self.p.online_beta, self.builder.pmf_table(), self.builder.edges, model.s_max, self.p.beta
+        )
         try:
             self.apply_ood_policy()
         except ValueError as e:
             raise ConfigError(str(e), field="map.ood.unseen_as") from None
-        self.adaptation = DirichletAdaptation(self.p.adaptation, self.builder.model_pmf_table(), self.builder.edges,
-                                              model.s_max)
+        self.adaptation = DirichletAdaptation(
+            self.p.adaptation, self.builder.model_pmf_table(), self.builder.edges, model.s_max
+        )
         self.start_adaptation()
         self.geometry = load_vehicle_geometry()
         self.pending: tuple | None = None
         self.bad_maps = 0
         self.samples: list[tuple[float, float, float, int, float]] = []
-        self.wheel_cmd: tuple[float, float] | None = None     # the command being driven (rad/s)
-        self.class_grid: tuple | None = None                  # (table columns H×W, origin, resolution)
+        self.wheel_cmd: tuple[float, float] | None = None  # the command being driven (rad/s)
+        self.class_grid: tuple | None = None  # (table columns H×W, origin, resolution)
         self.map_pub = self.publisher("speed_map")
         self.dist_pub = self.publisher("speed_distribution")
         self.risk_pub = self.publisher("risk")
@@ -87,8 +90,9 @@ class SpeedMapNode(Node):
                 ok, reason = self.set_param(name, request[name], source="trial")
                 if not ok:
                     return {"ok": False, "error": reason}
-        self.online = OnlineBeta(self.p.online_beta, self.builder.pmf_table(), self.builder.edges,
-                                 self.builder.model.s_max, self.p.beta)
+        self.online = OnlineBeta(
+            self.p.online_beta, self.builder.pmf_table(), self.builder.edges, self.builder.model.s_max, self.p.beta
+        )
         self.apply_ood_policy()
         self.start_adaptation()
         self.pending = None
@@ -113,8 +117,11 @@ class SpeedMapNode(Node):
             never = unseen_classes(model.training, model.class_names)
             low = low_support(model.training, c, k, model.s_max, cfg.min_samples)
             if cfg.min_samples > 0 and low is None:
-                self.warn("support", f"model {self.p.model_path} has no training summary: "
-                                "support check off (unseen classes are still OOD)")
+                self.warn(
+                    "support",
+                    f"model {self.p.model_path} has no training summary: "
+                    "support check off (unseen classes are still OOD)",
+                )
             if never:
                 unused = np.isin(np.array(model.class_names), never)[None, :].repeat(k, 0)
                 low = unused if low is None else low | unused
@@ -123,8 +130,7 @@ class SpeedMapNode(Node):
         self.never_seen = never
         fallback = fallback_layers(cfg.fallback_speed, self.p.unknown_value, self.builder.commanded_speeds)
         self.builder.set_ood(low, None if cfg.fallback_speed is None else fallback)
-        self.online.set_model(self.builder.pmf_table(), self.builder.edges, model.s_max,
-                              None if low is None else ~low)
+        self.online.set_model(self.builder.pmf_table(), self.builder.edges, model.s_max, None if low is None else ~low)
         self.class_maps: dict[tuple[str, ...], ClassMapping] = {}
 
     def class_mapping(self, names: list[str]) -> ClassMapping:
@@ -133,16 +139,28 @@ class SpeedMapNode(Node):
         mapping = self.class_maps.get(key)
         if mapping is None:
             cfg = self.p.ood
-            mapping = map_classes(names, self.builder.class_names, self.builder.ood_column, enabled=cfg.enabled,
-                                  unseen_as=cfg.unseen_as, never_seen=self.never_seen)
+            mapping = map_classes(
+                names,
+                self.builder.class_names,
+                self.builder.ood_column,
+                enabled=cfg.enabled,
+                unseen_as=cfg.unseen_as,
+                never_seen=self.never_seen,
+            )
             self.class_maps[key] = mapping
             if mapping.ood_names:
-                self.log.info("semantic map classes %s are out of distribution for the model %s: fallback %s",
-                              list(mapping.ood_names), list(self.builder.class_names),
-                              "unknown" if cfg.fallback_speed is None else f"{cfg.fallback_speed} m/s")
+                self.log.info(
+                    "semantic map classes %s are out of distribution for the model %s: fallback %s",
+                    list(mapping.ood_names),
+                    list(self.builder.class_names),
+                    "unknown" if cfg.fallback_speed is None else f"{cfg.fallback_speed} m/s",
+                )
             if mapping.aliased:
-                self.log.info("semantic map classes %s are unknown to the model; OOD handling is off: read as %s",
-                              list(mapping.aliased), cfg.unseen_as or self.builder.class_names[0])
+                self.log.info(
+                    "semantic map classes %s are unknown to the model; OOD handling is off: read as %s",
+                    list(mapping.aliased),
+                    cfg.unseen_as or self.builder.class_names[0],
+                )
         return mapping
 
     def ood_field_wanted(self, mapping: ClassMapping) -> bool:
@@ -167,9 +185,12 @@ class SpeedMapNode(Node):
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic
         self.pending = (stamp, labels, mapping, origin, resolution, blocked)
-        lut = np.append(np.asarray(mapping.lut, np.int64), self.builder.model.num_classes)   # −1 → unknown
-        self.class_grid = (lut[np.where((labels >= 0) & (labels < len(mapping.lut)), labels, len(mapping.lut))],
-                           origin, resolution)
+        lut = np.append(np.asarray(mapping.lut, np.int64), self.builder.model.num_classes)  # −1 → unknown
+        self.class_grid = (
+            lut[np.where((labels >= 0) & (labels < len(mapping.lut)), labels, len(mapping.lut))],
+            origin,
+            resolution,
+        )
         if not self.lockstep:
             self.publish_pending()
 
@@ -187,8 +208,15 @@ class SpeedMapNode(Node):
             raise InsaneMessage("estimator state: x, y and forward_speed must be finite")
         r, track = self.geometry.wheel_radius, self.geometry.track_width
         left, right = self.wheel_cmd
-        self.samples.append((msg.stamp_ns * 1e-9, r * (left + right) / 2.0, msg.forward_speed,
-                             self.class_under(msg.x, msg.y), r * (right - left) / track))
+        self.samples.append(
+            (
+                msg.stamp_ns * 1e-9,
+                r * (left + right) / 2.0,
+                msg.forward_speed,
+                self.class_under(msg.x, msg.y),
+                r * (right - left) / track,
+            )
+        )
         if not self.lockstep:
             self.update_beta()
 
@@ -220,7 +248,7 @@ class SpeedMapNode(Node):
             self.builder.set_adapted_pmfs(self.adaptation.predictive())
         if not self.p.online_beta.enabled:
             return
-        known = np.where(cls < self.builder.model.num_classes, cls, -1)    # the rule compares known classes only
+        known = np.where(cls < self.builder.model.num_classes, cls, -1)  # the rule compares known classes only
         self.online.update(t, cmd, real, known, yaw)
         cfg, new, current = self.p.online_beta, round(self.online.beta, 4), self.p.beta
         at_bound = new in (round(cfg.beta_min, 4), round(cfg.beta_max, 4))
@@ -235,21 +263,45 @@ class SpeedMapNode(Node):
             return
         stamp, labels, mapping, origin, resolution, blocked = self.pending
         self.pending = None
-        result = self.builder.build_from_labels(labels, with_distribution=self.p.publish_distribution,
-                                                class_lut=mapping.lut)
-        if blocked is not None and blocked.any():   # remembered stall places: obstacles at every speed
+        result = self.builder.build_from_labels(
+            labels, with_distribution=self.p.publish_distribution, class_lut=mapping.lut
+        )
+        if blocked is not None and blocked.any():  # remembered stall places: obstacles at every speed
             result.risk_map = np.where(blocked[None], np.float32(0.0), result.risk_map)
         ood = result.ood if self.ood_field_wanted(mapping) else None
         hazard = result.hazard if self.p.publish_hazard else None
-        self.map_pub.publish(speed_map_to_msg(result.risk_map, self.builder.model.s_max, origin, resolution, ood,
-                                              stamp_ns=stamp, frame_id="odom", hazard=hazard), stamp)
+        self.map_pub.publish(
+            speed_map_to_msg(
+                result.risk_map,
+                self.builder.model.s_max,
+                origin,
+                resolution,
+                ood,
+                stamp_ns=stamp,
+                frame_id="odom",
+                hazard=hazard,
+            ),
+            stamp,
+        )
         self.risk_pub.publish(bw.RiskParams(stamp_ns=stamp, alpha=self.builder.alpha, beta=self.builder.beta), stamp)
         if self.p.publish_distribution and result.distribution is not None:
             k, h, w, b = result.distribution.shape
-            self.dist_pub.publish(bw.SpeedDistributionMap(
-                stamp_ns=stamp, frame_id="odom", origin_x=origin[0], origin_y=origin[1], resolution=resolution,
-                width=w, height=h, layers=k, bin_edges=list(map(float, self.builder.edges)),
-                pmf=result.distribution.astype(np.float32).tobytes(), s_max=float(self.builder.model.s_max)), stamp)
+            self.dist_pub.publish(
+                bw.SpeedDistributionMap(
+                    stamp_ns=stamp,
+                    frame_id="odom",
+                    origin_x=origin[0],
+                    origin_y=origin[1],
+                    resolution=resolution,
+                    width=w,
+                    height=h,
+                    layers=k,
+                    bin_edges=list(map(float, self.builder.edges)),
+                    pmf=result.distribution.astype(np.float32).tobytes(),
+                    s_max=float(self.builder.model.s_max),
+                ),
+                stamp,
+            )
 
     def on_param_change(self, name: str, old, new) -> None:
         group = name.split(".")[0]

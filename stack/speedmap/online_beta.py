@@ -45,8 +45,9 @@ def tail_probability(pmf: np.ndarray, edges: np.ndarray, speed: np.ndarray, leve
     for speeds drawn from the PMFs."""
     _, cdf_lo, p = _bin_of(pmf, edges, speed)
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(p > 0, np.clip((level - cdf_lo) / np.where(p > 0, p, 1.0), 0.0, 1.0),
-                     (cdf_lo < level).astype(np.float64))
+        z = np.where(
+            p > 0, np.clip((level - cdf_lo) / np.where(p > 0, p, 1.0), 0.0, 1.0), (cdf_lo < level).astype(np.float64)
+        )
     return z
 
 
@@ -69,13 +70,13 @@ def first_order(x0: float, targets: np.ndarray, dts: np.ndarray, tau: float) -> 
     if tau <= 0:
         return targets.copy()
     for start in range(0, targets.shape[0], _CHUNK):  # blocks of samples, each one matrix product
-        v = targets[start:start + _CHUNK]
-        s = np.cumsum(np.asarray(dts[start:start + _CHUNK], np.float64)) / tau
+        v = targets[start : start + _CHUNK]
+        s = np.cumsum(np.asarray(dts[start : start + _CHUNK], np.float64)) / tau
         # x_i = x·e^{−S_i} + Σ_{j≤i} (1 − e^{−Δ_j}) v_j e^{−(S_i − S_j)}
         weight = -np.expm1(-np.diff(s, prepend=0.0))
         decay = np.exp(np.where(np.tri(len(v), dtype=bool), s[None, :] - s[:, None], -np.inf))
         block = x * np.exp(-s) + decay @ (weight * v)
-        out[start:start + len(v)] = block
+        out[start : start + len(v)] = block
         x = float(block[-1])
     return out
 
@@ -84,30 +85,38 @@ def first_order(x0: float, targets: np.ndarray, dts: np.ndarray, tau: float) -> 
 class BetaUpdate:
     """What one update saw and did."""
 
-    used: int                  # samples that counted
-    skipped: int               # samples without weight (slow command, unusable class/layer)
-    tail_rate: float           # r after the update
-    target: float              # β*
-    beta: float                # β after the update
-    surprise: np.ndarray       # z of the used samples
-    cdf: np.ndarray            # u = F(s_r) of the used samples
+    used: int  # samples that counted
+    skipped: int  # samples without weight (slow command, unusable class/layer)
+    tail_rate: float  # r after the update
+    target: float  # β*
+    beta: float  # β after the update
+    surprise: np.ndarray  # z of the used samples
+    cdf: np.ndarray  # u = F(s_r) of the used samples
 
 
 class OnlineBeta:
     """State of the online-β rule for one robot. Feed samples with update(); read `beta`."""
 
-    def __init__(self, config: OnlineBetaConfig, pmf_table: np.ndarray, edges: np.ndarray, s_max: float,
-                 beta: float, usable: np.ndarray | None = None):
+    def __init__(
+        self,
+        config: OnlineBetaConfig,
+        pmf_table: np.ndarray,
+        edges: np.ndarray,
+        s_max: float,
+        beta: float,
+        usable: np.ndarray | None = None,
+    ):
         self.config = config
         self.set_model(pmf_table, edges, s_max, usable)
         self.tail_rate = config.tail
         self.beta = float(np.clip(beta, config.beta_min, config.beta_max))
-        self.command = 0.0                 # low-passed commanded speed
-        self.last_stamp: float | None = None       # s, previous sample (any)
-        self.last_used: float | None = None        # s, previous used sample
+        self.command = 0.0  # low-passed commanded speed
+        self.last_stamp: float | None = None  # s, previous sample (any)
+        self.last_used: float | None = None  # s, previous used sample
 
-    def set_model(self, pmf_table: np.ndarray, edges: np.ndarray, s_max: float,
-                  usable: np.ndarray | None = None) -> None:
+    def set_model(
+        self, pmf_table: np.ndarray, edges: np.ndarray, s_max: float, usable: np.ndarray | None = None
+    ) -> None:
         """The map's per-(layer, class) PMFs [K, C, B] and which pairs are usable [K, C] (default all)."""
         self.table = np.asarray(pmf_table, np.float64)
         self.edges = np.asarray(edges, np.float64)
@@ -123,8 +132,14 @@ class OnlineBeta:
         """β set from outside (an operator): the rule continues from there (kept within the bounds)."""
         self.beta = float(np.clip(beta, self.config.beta_min, self.config.beta_max))
 
-    def update(self, stamps_s: np.ndarray, commanded: np.ndarray, realized: np.ndarray,
-               class_index: np.ndarray, yaw_rate: np.ndarray | None = None) -> BetaUpdate:
+    def update(
+        self,
+        stamps_s: np.ndarray,
+        commanded: np.ndarray,
+        realized: np.ndarray,
+        class_index: np.ndarray,
+        yaw_rate: np.ndarray | None = None,
+    ) -> BetaUpdate:
         """Process N time-ordered samples (class_index −1 = unknown/OOD terrain; yaw_rate = commanded,
         rad/s, default 0) and move β once."""
         cfg = self.config
@@ -152,7 +167,7 @@ class OnlineBeta:
         first = tu[0] if self.last_used is None else self.last_used
         dts = np.clip(np.diff(tu, prepend=first), 0.0, cfg.max_dt_s)
         self.last_used = float(tu[-1])
-        pmf = self.table[layer[use], cls[use]]                                  # [N_used, B]
+        pmf = self.table[layer[use], cls[use]]  # [N_used, B]
         z = tail_probability(pmf, self.edges, real[use], cfg.tail)
         u = predicted_cdf(pmf, self.edges, real[use])
         self.tail_rate = float(first_order(self.tail_rate, z, dts, cfg.tau_s)[-1])

@@ -24,9 +24,9 @@ import numpy as np
 from stack.speedmap.model import TrainingSummary
 
 # Values of the published "ood" grid field (uint8).
-OOD_NONE = 0          # in distribution (or unknown cell)
-OOD_CLASS = 1         # class never seen in training: every layer holds the fallback
-OOD_SUPPORT = 2       # class seen, but some commanded-speed layers lack support: those hold the fallback
+OOD_NONE = 0  # in distribution (or unknown cell)
+OOD_CLASS = 1  # class never seen in training: every layer holds the fallback
+OOD_SUPPORT = 2  # class seen, but some commanded-speed layers lack support: those hold the fallback
 
 
 def layer_support(training: TrainingSummary, num_classes: int, num_layers: int, s_max: float) -> np.ndarray | None:
@@ -36,15 +36,16 @@ def layer_support(training: TrainingSummary, num_classes: int, num_layers: int, 
     if counts.ndim != 2 or counts.shape[0] != num_classes or edges.shape != (counts.shape[1] + 1,):
         return None
     layer_edges = np.linspace(0.0, s_max, num_layers + 1)
-    lo = np.maximum(layer_edges[:-1, None], edges[None, :-1])            # [K, Kc]
+    lo = np.maximum(layer_edges[:-1, None], edges[None, :-1])  # [K, Kc]
     hi = np.minimum(layer_edges[1:, None], edges[None, 1:])
     widths = np.maximum(np.diff(edges), 1e-12)
-    overlap = np.clip(hi - lo, 0.0, None) / widths[None, :]              # fraction of bin j inside layer k
-    return overlap @ counts.T                                            # [K, C]
+    overlap = np.clip(hi - lo, 0.0, None) / widths[None, :]  # fraction of bin j inside layer k
+    return overlap @ counts.T  # [K, C]
 
 
-def low_support(training: TrainingSummary, num_classes: int, num_layers: int, s_max: float,
-                min_samples: int) -> np.ndarray | None:
+def low_support(
+    training: TrainingSummary, num_classes: int, num_layers: int, s_max: float, min_samples: int
+) -> np.ndarray | None:
     """[K, C] True where the pair has fewer than min_samples training samples; None = no check possible
     (min_samples 0, or a model without a training summary)."""
     if min_samples <= 0:
@@ -65,13 +66,20 @@ def unseen_classes(training: TrainingSummary, class_names: Sequence[str]) -> lis
 class ClassMapping:
     """Semantic-map label → column of the speed-map tables: a model class index, or ``ood_column``."""
 
-    lut: np.ndarray            # [M] int64 for the map's M classes
+    lut: np.ndarray  # [M] int64 for the map's M classes
     ood_names: tuple[str, ...]  # map classes treated as OOD
-    aliased: tuple[str, ...]   # map classes read as `unseen_as` (OOD handling off)
+    aliased: tuple[str, ...]  # map classes read as `unseen_as` (OOD handling off)
 
 
-def map_classes(map_names: Sequence[str], model_names: Sequence[str], ood_column: int, *, enabled: bool = True,
-                unseen_as: str = "", never_seen: Sequence[str] = ()) -> ClassMapping:
+def map_classes(
+    map_names: Sequence[str],
+    model_names: Sequence[str],
+    ood_column: int,
+    *,
+    enabled: bool = True,
+    unseen_as: str = "",
+    never_seen: Sequence[str] = (),
+) -> ClassMapping:
     """Match map classes to model classes by name (see the module docstring).
 
     ``never_seen``: model classes with no training samples, OOD like absent ones when enabled.

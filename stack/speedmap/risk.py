@@ -77,8 +77,9 @@ def _prepare(pmf: Any, edges: Any) -> tuple[Any, Any, Any, bool]:
     if e.ndim != 1 or e.shape[0] < 2:
         raise ValueError(f"edges must be 1-D with B+1 >= 2 entries, got shape {tuple(e.shape)}")
     if p.ndim < 1 or p.shape[-1] != e.shape[0] - 1:
-        raise ValueError(f"pmf's last axis must have B = len(edges) - 1 = {e.shape[0] - 1} bins, "
-                         f"got shape {tuple(p.shape)}")
+        raise ValueError(
+            f"pmf's last axis must have B = len(edges) - 1 = {e.shape[0] - 1} bins, got shape {tuple(p.shape)}"
+        )
     widths = e[1:] - e[:-1]
     if bool((widths <= 0).any()):
         raise ValueError("edges must be strictly increasing")
@@ -121,12 +122,10 @@ def var(pmf: ArrayT, edges: Any, alpha: float) -> ArrayT:
     if is_torch:
         import torch
 
-        frac = torch.where(p > 0, ((a - cdf_lo) / torch.where(p > 0, p, 1)).clamp(0, 1),
-                           (cdf_lo <= a).to(p.dtype))
+        frac = torch.where(p > 0, ((a - cdf_lo) / torch.where(p > 0, p, 1)).clamp(0, 1), (cdf_lo <= a).to(p.dtype))
     else:
         with np.errstate(divide="ignore", invalid="ignore"):
-            frac = np.where(p > 0, np.clip((a - cdf_lo) / np.where(p > 0, p, 1), 0, 1),
-                            (cdf_lo <= a).astype(p.dtype))
+            frac = np.where(p > 0, np.clip((a - cdf_lo) / np.where(p > 0, p, 1), 0, 1), (cdf_lo <= a).astype(p.dtype))
     return _out(lo[0] + (frac * widths).sum(-1), is_torch)
 
 

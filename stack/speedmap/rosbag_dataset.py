@@ -47,14 +47,7 @@ import numpy as np
 
 from stack.config import ConfigError, NonNegFloat, PosFloat, from_dict, load_yaml, resolve_config_path
 from stack.speedmap.config import DatasetConfig
-from stack.speedmap.dataset import (
-    DatasetError,
-    ExtractionStats,
-    SpeedDataset,
-    SpeedSamples,
-    extract,
-    join_parts,
-)
+from stack.speedmap.dataset import DatasetError, ExtractionStats, SpeedDataset, SpeedSamples, extract, join_parts
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +61,9 @@ GRID_MAP = "grid_map_msgs/msg/GridMap"
 STRING = "std_msgs/msg/String"
 ACKERMANN = "ackermann_msgs/msg/AckermannDrive"
 ACKERMANN_STAMPED = "ackermann_msgs/msg/AckermannDriveStamped"
-INTEGER_TYPES = {f"std_msgs/msg/{t}" for t in ("UInt8", "Int8", "UInt16", "Int16", "UInt32", "Int32", "UInt64",
-                                               "Int64")}
+INTEGER_TYPES = {
+    f"std_msgs/msg/{t}" for t in ("UInt8", "Int8", "UInt16", "Int16", "UInt32", "Int32", "UInt64", "Int64")
+}
 
 COMMAND_TYPES = (TWIST, TWIST_STAMPED, ACKERMANN, ACKERMANN_STAMPED)
 REALIZED_TYPES = (ODOMETRY, TWIST_STAMPED)
@@ -82,7 +76,7 @@ CLASS_TYPES = (STRING, *sorted(INTEGER_TYPES))
 @dataclass(frozen=True)
 class CommandTopic:
     topic: str = ""
-    type: str = ""          # optional; when given, the bag's type must match
+    type: str = ""  # optional; when given, the bag's type must match
     hold_s: PosFloat = 0.5  # a command stays in effect this long without a new one
 
     def validate(self) -> None:
@@ -96,7 +90,7 @@ class CommandTopic:
 class RealizedTopic:
     topic: str = ""
     type: str = ""
-    from_poses: bool = False   # forward speed from successive poses instead of the message's twist
+    from_poses: bool = False  # forward speed from successive poses instead of the message's twist
 
     def validate(self) -> None:
         if not self.topic:
@@ -109,15 +103,15 @@ class RealizedTopic:
 @dataclass(frozen=True)
 class TerrainSource:
     source: Literal["topic", "map", "raster"] = "topic"
-    topic: str = ""                 # topic: the class topic; map: the semantic-map topic
+    topic: str = ""  # topic: the class topic; map: the semantic-map topic
     type: str = ""
-    layer: str = "label"            # map (GridMap): the layer holding class indices
-    pose_topic: str = ""            # map/raster: where the robot is (default: the realized-speed topic)
-    file: str = ""                  # raster: PNG/PGM/NPY file (relative to the topic file)
-    resolution: float = 0.0         # raster: metres per cell
+    layer: str = "label"  # map (GridMap): the layer holding class indices
+    pose_topic: str = ""  # map/raster: where the robot is (default: the realized-speed topic)
+    file: str = ""  # raster: PNG/PGM/NPY file (relative to the topic file)
+    resolution: float = 0.0  # raster: metres per cell
     origin: list[float] = field(default_factory=lambda: [0.0, 0.0])  # raster: (x, y) of the lower-left corner
-    frame_id: str = ""              # raster: its frame; checked against the pose's frame when both are set
-    unknown_value: int = 255        # raster: cell value for unknown terrain
+    frame_id: str = ""  # raster: its frame; checked against the pose's frame when both are set
+    unknown_value: int = 255  # raster: cell value for unknown terrain
     max_map_age_s: PosFloat = 30.0  # map: a map older than this at the sample's stamp is not used
 
     def validate(self) -> None:
@@ -142,19 +136,20 @@ class RosTopicsConfig:
     command: CommandTopic = field(default_factory=CommandTopic)
     realized: RealizedTopic = field(default_factory=RealizedTopic)
     terrain: TerrainSource = field(default_factory=TerrainSource)
-    classes: list[str] = field(default_factory=list)          # class names, in index order
+    classes: list[str] = field(default_factory=list)  # class names, in index order
     unknown_names: list[str] = field(default_factory=lambda: ["", "unknown"])  # class names meaning unknown
     tolerance_s: NonNegFloat = 0.05  # class message / pose within this of the sample's stamp
-    stamps: Literal["header", "bag"] = "header"   # header stamps (bag time when none), or the bag's record time
-    dataset: dict[str, Any] = field(default_factory=dict)   # overrides of configs/speedmap.yaml `dataset:`
-    base_dir: str = ""               # set on load: the topic file's folder (relative raster paths)
+    stamps: Literal["header", "bag"] = "header"  # header stamps (bag time when none), or the bag's record time
+    dataset: dict[str, Any] = field(default_factory=dict)  # overrides of configs/speedmap.yaml `dataset:`
+    base_dir: str = ""  # set on load: the topic file's folder (relative raster paths)
 
     def validate(self) -> None:
         if len(set(self.classes)) != len(self.classes):
             raise ValueError(f"classes: names must be unique, got {self.classes}")
         if self.terrain.source != "topic" and not self.classes:
-            raise ValueError(f"classes: required for terrain source '{self.terrain.source}' (the cell values "
-                             "are indices into it)")
+            raise ValueError(
+                f"classes: required for terrain source '{self.terrain.source}' (the cell values are indices into it)"
+            )
 
 
 def load_topics_config(path: str | Path) -> RosTopicsConfig:
@@ -167,7 +162,7 @@ def load_topics_config(path: str | Path) -> RosTopicsConfig:
         if key not in data:
             raise ConfigError("required", file=p, field=key)
     config = from_dict(RosTopicsConfig, {**data, "base_dir": str(p.parent)}, file=p)
-    from_dict(DatasetConfig, config.dataset, file=p, prefix="dataset.")   # the same rules as for MCAP logs
+    from_dict(DatasetConfig, config.dataset, file=p, prefix="dataset.")  # the same rules as for MCAP logs
     return config
 
 
@@ -183,16 +178,16 @@ class RosImportReport:
     """Per bag and topic: what was read, what could not be used, and why."""
 
     bags: list[str] = field(default_factory=list)
-    messages: dict[str, int] = field(default_factory=dict)        # topic → messages read
-    decode_errors: dict[str, int] = field(default_factory=dict)   # topic → messages that did not decode
-    missing_topics: dict[str, list[str]] = field(default_factory=dict)   # bag → wanted topics not in it
-    wrong_type: dict[str, str] = field(default_factory=dict)      # topic → "its type (wanted ...)"
+    messages: dict[str, int] = field(default_factory=dict)  # topic → messages read
+    decode_errors: dict[str, int] = field(default_factory=dict)  # topic → messages that did not decode
+    missing_topics: dict[str, list[str]] = field(default_factory=dict)  # bag → wanted topics not in it
+    wrong_type: dict[str, str] = field(default_factory=dict)  # topic → "its type (wanted ...)"
     truncated_bags: list[str] = field(default_factory=list)
-    samples: int = 0            # realized-speed samples
-    no_command: int = 0         # no command at or before the sample within hold_s (dropped)
-    no_class: int = 0           # no class message / pose / map for the sample (kept as unknown → dropped)
-    frame_mismatch: int = 0     # map or raster and pose in different frames
-    outside_map: int = 0        # pose outside the map or raster
+    samples: int = 0  # realized-speed samples
+    no_command: int = 0  # no command at or before the sample within hold_s (dropped)
+    no_class: int = 0  # no class message / pose / map for the sample (kept as unknown → dropped)
+    frame_mismatch: int = 0  # map or raster and pose in different frames
+    outside_map: int = 0  # pose outside the map or raster
     non_finite: int = 0
 
     def add_count(self, table: dict[str, int], topic: str, n: int = 1) -> None:
@@ -204,10 +199,13 @@ class RosImportReport:
         out += [f"topic {t}: {n} message(s) did not decode" for t, n in self.decode_errors.items() if n]
         out += [f"topic {t}: type {what}" for t, what in self.wrong_type.items()]
         out += [f"{bag}: damaged; kept what was read before the damage" for bag in self.truncated_bags]
-        for name, n in (("had no command within hold_s", self.no_command),
-                        ("found no terrain class (no class message, pose or map in time)", self.no_class),
-                        ("had the map and the pose in different frames", self.frame_mismatch),
-                        ("were outside the map", self.outside_map), ("were not finite", self.non_finite)):
+        for name, n in (
+            ("had no command within hold_s", self.no_command),
+            ("found no terrain class (no class message, pose or map in time)", self.no_class),
+            ("had the map and the pose in different frames", self.frame_mismatch),
+            ("were outside the map", self.outside_map),
+            ("were not finite", self.non_finite),
+        ):
             if n:
                 out.append(f"{n} of {self.samples} samples {name}")
         return out
@@ -237,8 +235,9 @@ def _frame(msg: Any) -> str:
     return header.frame_id.lstrip("/") if header is not None else ""
 
 
-def _read_bag(path: Path, topics: set[str], config: RosTopicsConfig, report: RosImportReport
-              ) -> tuple[dict[str, _Stream], dict[str, str]]:
+def _read_bag(
+    path: Path, topics: set[str], config: RosTopicsConfig, report: RosImportReport
+) -> tuple[dict[str, _Stream], dict[str, str]]:
     """Decode the given topics of one bag → ({topic: stream}, {topic: its type}); missing topics are reported."""
     from rosbags.highlevel import AnyReader
 
@@ -279,13 +278,20 @@ def _read_bag(path: Path, topics: set[str], config: RosTopicsConfig, report: Ros
     streams = {}
     for topic, (stamps, values, frames) in rows.items():
         order = np.argsort(np.asarray(stamps, np.int64), kind="stable")
-        streams[topic] = _Stream(np.asarray(stamps, np.int64)[order], [values[i] for i in order],
-                                 [frames[i] for i in order])
+        streams[topic] = _Stream(
+            np.asarray(stamps, np.int64)[order], [values[i] for i in order], [frames[i] for i in order]
+        )
     return streams, types
 
 
-def _role(streams: dict[str, _Stream], types: dict[str, str], topic: str, allowed: tuple[str, ...], role: str,
-          report: RosImportReport) -> _Stream:
+def _role(
+    streams: dict[str, _Stream],
+    types: dict[str, str],
+    topic: str,
+    allowed: tuple[str, ...],
+    role: str,
+    report: RosImportReport,
+) -> _Stream:
     """The stream of `topic` if its type can serve as `role`, else an empty one (reported)."""
     stream = streams[topic]
     if topic in types and types[topic] not in allowed:
@@ -362,7 +368,7 @@ def latest_within(source_ns: np.ndarray, query_ns: np.ndarray, max_age_ns: int) 
 class ClassGrid:
     """A class raster in a frame: values [H, W] (row 0 at the lower y edge), origin corner (x, y), yaw."""
 
-    values: np.ndarray        # float64; NaN or negative = unknown
+    values: np.ndarray  # float64; NaN or negative = unknown
     origin: tuple[float, float]
     resolution: float
     yaw: float = 0.0
@@ -389,8 +395,13 @@ def occupancy_grid_classes(msg: Any) -> ClassGrid:
         raise ValueError(f"OccupancyGrid data has {values.shape[0]} cells, info says {info.width}×{info.height}")
     q = info.origin.orientation
     yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-    return ClassGrid(values.reshape(info.height, info.width), (info.origin.position.x, info.origin.position.y),
-                     float(info.resolution), yaw, _frame(msg))
+    return ClassGrid(
+        values.reshape(info.height, info.width),
+        (info.origin.position.x, info.origin.position.y),
+        float(info.resolution),
+        yaw,
+        _frame(msg),
+    )
 
 
 def grid_map_classes(msg: Any, layer: str) -> ClassGrid:
@@ -403,9 +414,9 @@ def grid_map_classes(msg: Any, layer: str) -> ClassGrid:
     data = np.asarray(msg.data[list(msg.layers).index(layer)].data, np.float64)
     if data.shape[0] != size_x * size_y:
         raise ValueError(f"GridMap layer '{layer}' has {data.shape[0]} cells, info says {size_x}×{size_y}")
-    storage = data.reshape(size_y, size_x)           # [j, i] (column-major storage of M[i, j])
+    storage = data.reshape(size_y, size_x)  # [j, i] (column-major storage of M[i, j])
     storage = np.roll(storage, (-int(msg.inner_start_index), -int(msg.outer_start_index)), axis=(0, 1))
-    values = storage[::-1, ::-1]                     # [row along +y, col along +x]
+    values = storage[::-1, ::-1]  # [row along +y, col along +x]
     p = msg.info.pose.position
     q = msg.info.pose.orientation
     if abs(q.x) > 1e-9 or abs(q.y) > 1e-9 or abs(q.z) > 1e-9:
@@ -426,20 +437,27 @@ def load_class_raster(terrain: TerrainSource, base_dir: str) -> ClassGrid:
             from PIL import Image
 
             with Image.open(path) as image:
-                values = np.asarray(image.convert("L") if image.mode not in ("L", "I", "I;16") else image,
-                                    np.float64)[::-1]    # image row 0 is the top (map_server)
+                values = np.asarray(image.convert("L") if image.mode not in ("L", "I", "I;16") else image, np.float64)[
+                    ::-1
+                ]  # image row 0 is the top (map_server)
     except (OSError, ValueError) as e:
         raise DatasetError(f"terrain raster {path}: cannot read ({e})") from None
     if values.ndim != 2:
         raise DatasetError(f"terrain raster {path}: expected a 2-D class raster, got shape {values.shape}")
     values = np.where(values == terrain.unknown_value, -1.0, values)
-    return ClassGrid(values, (float(terrain.origin[0]), float(terrain.origin[1])), terrain.resolution, 0.0,
-                     terrain.frame_id)
+    return ClassGrid(
+        values, (float(terrain.origin[0]), float(terrain.origin[1])), terrain.resolution, 0.0, terrain.frame_id
+    )
 
 
 # ----- one bag → raw samples -------------------------------------------------------------------------
-def read_bag_samples(path: str | Path, config: RosTopicsConfig, class_names: Sequence[str],
-                     report: RosImportReport, raster: ClassGrid | None = None) -> SpeedSamples:
+def read_bag_samples(
+    path: str | Path,
+    config: RosTopicsConfig,
+    class_names: Sequence[str],
+    report: RosImportReport,
+    raster: ClassGrid | None = None,
+) -> SpeedSamples:
     """Decode and align one bag (rules in the module docstring) into raw samples before the dataset rules."""
     path = Path(path)
     if not path.exists():
@@ -449,10 +467,16 @@ def read_bag_samples(path: str | Path, config: RosTopicsConfig, class_names: Seq
     pose_topic = terrain.pose_topic or config.realized.topic
     # the message types each role accepts (a topic may serve several roles, e.g. odometry: speed and pose)
     command_types = (_normal_type(config.command.type),) if config.command.type else COMMAND_TYPES
-    realized_types = ((_normal_type(config.realized.type),) if config.realized.type else
-                      POSE_TYPES if config.realized.from_poses else REALIZED_TYPES)
-    terrain_types = ((_normal_type(terrain.type),) if terrain.type else
-                     CLASS_TYPES if terrain.source == "topic" else MAP_TYPES)
+    realized_types = (
+        (_normal_type(config.realized.type),)
+        if config.realized.type
+        else POSE_TYPES
+        if config.realized.from_poses
+        else REALIZED_TYPES
+    )
+    terrain_types = (
+        (_normal_type(terrain.type),) if terrain.type else CLASS_TYPES if terrain.source == "topic" else MAP_TYPES
+    )
     topics = {config.command.topic, config.realized.topic}
     topics |= {terrain.topic} if terrain.source in ("topic", "map") else set()
     topics |= {pose_topic} if terrain.source in ("map", "raster") else set()
@@ -481,8 +505,9 @@ def read_bag_samples(path: str | Path, config: RosTopicsConfig, class_names: Seq
         pick = nearest_within(stream.stamp_ns, t, tolerance_ns)
         found = pick >= 0
         if any(kind == STRING for kind, _ in stream.values):
-            names = np.asarray([str(m.data) if kind == STRING else "" for kind, m in stream.values] + [""],
-                               dtype=object)
+            names = np.asarray(
+                [str(m.data) if kind == STRING else "" for kind, m in stream.values] + [""], dtype=object
+            )
             class_name = names[np.where(found, pick, len(stream.values))]
         else:
             values = np.asarray([int(m.data) for _, m in stream.values] + [-1], np.int64)
@@ -490,25 +515,45 @@ def read_bag_samples(path: str | Path, config: RosTopicsConfig, class_names: Seq
         report.no_class += int(np.count_nonzero(~found))
     else:
         poses = _role(streams, types, pose_topic, POSE_TYPES, "pose", report)
-        maps = (_role(streams, types, terrain.topic, terrain_types, "semantic map", report)
-                if terrain.source == "map" else None)
+        maps = (
+            _role(streams, types, terrain.topic, terrain_types, "semantic map", report)
+            if terrain.source == "map"
+            else None
+        )
         class_index = _classes_from_map(t, poses, maps, terrain, raster, tolerance_ns, report)
 
     class_name = np.where(np.isin(class_name, list(config.unknown_names)), "", class_name).astype(object)
     finite = np.isfinite(speed) & (np.isfinite(commanded) | ~has_command)
     report.non_finite += int(np.count_nonzero(~finite))
     keep = has_command & finite
-    stats = ExtractionStats(messages=int(t.shape[0]),
-                            decode_errors=sum(report.decode_errors.values()) - decode_errors_before,
-                            non_finite=int(np.count_nonzero(~finite)),
-                            truncated_files=int(path.name in report.truncated_bags))
-    return SpeedSamples(t[keep], np.zeros(int(np.count_nonzero(keep)), np.int64), commanded[keep], speed[keep],
-                        np.where(class_name[keep] == "", class_index[keep], 0), class_name[keep],
-                        list(class_names) or None, stats, path.name)
+    stats = ExtractionStats(
+        messages=int(t.shape[0]),
+        decode_errors=sum(report.decode_errors.values()) - decode_errors_before,
+        non_finite=int(np.count_nonzero(~finite)),
+        truncated_files=int(path.name in report.truncated_bags),
+    )
+    return SpeedSamples(
+        t[keep],
+        np.zeros(int(np.count_nonzero(keep)), np.int64),
+        commanded[keep],
+        speed[keep],
+        np.where(class_name[keep] == "", class_index[keep], 0),
+        class_name[keep],
+        list(class_names) or None,
+        stats,
+        path.name,
+    )
 
 
-def _classes_from_map(t: np.ndarray, poses: _Stream, maps: _Stream | None, terrain: TerrainSource,
-                      raster: ClassGrid | None, tolerance_ns: int, report: RosImportReport) -> np.ndarray:
+def _classes_from_map(
+    t: np.ndarray,
+    poses: _Stream,
+    maps: _Stream | None,
+    terrain: TerrainSource,
+    raster: ClassGrid | None,
+    tolerance_ns: int,
+    report: RosImportReport,
+) -> np.ndarray:
     """Class index per sample [N] (−1 unknown): the map cell under the robot's pose."""
     out = np.full(t.shape[0], -1, np.int64)
     pose_index = nearest_within(poses.stamp_ns, t, tolerance_ns)
@@ -523,8 +568,9 @@ def _classes_from_map(t: np.ndarray, poses: _Stream, maps: _Stream | None, terra
         grids = []
         for kind, msg in maps.values:
             try:
-                grids.append(occupancy_grid_classes(msg) if kind == OCCUPANCY_GRID else
-                             grid_map_classes(msg, terrain.layer))
+                grids.append(
+                    occupancy_grid_classes(msg) if kind == OCCUPANCY_GRID else grid_map_classes(msg, terrain.layer)
+                )
             except ValueError as e:
                 report.add_count(report.decode_errors, terrain.topic)
                 log.warning("topic %s: map not usable (%s)", terrain.topic, e)
@@ -532,7 +578,7 @@ def _classes_from_map(t: np.ndarray, poses: _Stream, maps: _Stream | None, terra
         grid_index = latest_within(maps.stamp_ns, t, int(round(terrain.max_map_age_s * 1e9)))
         grid_index = np.where(has_pose, grid_index, -1)
     report.no_class += int(np.count_nonzero(grid_index < 0))
-    for g in np.unique(grid_index[grid_index >= 0]):     # a loop over maps, not over samples
+    for g in np.unique(grid_index[grid_index >= 0]):  # a loop over maps, not over samples
         grid = grids[g]
         rows = np.flatnonzero(grid_index == g)
         if grid is None:
@@ -549,8 +595,12 @@ def _classes_from_map(t: np.ndarray, poses: _Stream, maps: _Stream | None, terra
 
 
 # ----- bags → data set -----------------------------------------------------------------------------
-def load_ros_dataset(paths: Iterable[str | Path], topics: RosTopicsConfig, class_names: Sequence[str] | None = None,
-                     config: DatasetConfig | None = None) -> tuple[SpeedDataset, RosImportReport]:
+def load_ros_dataset(
+    paths: Iterable[str | Path],
+    topics: RosTopicsConfig,
+    class_names: Sequence[str] | None = None,
+    config: DatasetConfig | None = None,
+) -> tuple[SpeedDataset, RosImportReport]:
     """Training tuples from ROS bags (rules in the module docstring) and the report of what was skipped.
     `config`: the extraction rules; when None, the defaults with the topic file's `dataset:` overrides (the CLI
     applies those itself, below its --set options)."""
@@ -563,20 +613,26 @@ def load_ros_dataset(paths: Iterable[str | Path], topics: RosTopicsConfig, class
     raster = load_class_raster(topics.terrain, topics.base_dir) if topics.terrain.source == "raster" else None
     report = RosImportReport()
     raw = [read_bag_samples(p, topics, names, report, raster) for p in paths]
-    if not names:   # class names as strings on a class topic: the names seen, by first appearance
+    if not names:  # class names as strings on a class topic: the names seen, by first appearance
         seen = np.concatenate([r.terrain_name for r in raw]) if raw else np.zeros(0, object)
         unique, first = np.unique(seen[seen != ""].astype(str), return_index=True)
         names = [str(n) for n in unique[np.argsort(first)]]
     if not names:
         problems = "; ".join(report.problems()) or "no class names in the bags"
-        raise DatasetError(f"no terrain classes in {[r.source for r in raw]} ({problems}); give `classes:` in the "
-                           "topic file or --classes")
+        raise DatasetError(
+            f"no terrain classes in {[r.source for r in raw]} ({problems}); give `classes:` in the "
+            "topic file or --classes"
+        )
     parts = [extract(r, names, config) for r in raw]
     if not sum(p[0].shape[0] for p in parts):
         problems = "; ".join(report.problems()) or "every sample was a stop, a transient or of unknown terrain"
         raise DatasetError(f"no usable samples in {[r.source for r in raw]}: {problems}")
-    dataset = join_parts(parts, names, [r.source for r in raw],
-                         {**asdict(config), "ros": ros_rules(topics), "ros_report": asdict(report)})
+    dataset = join_parts(
+        parts,
+        names,
+        [r.source for r in raw],
+        {**asdict(config), "ros": ros_rules(topics), "ros_report": asdict(report)},
+    )
     return dataset, report
 
 

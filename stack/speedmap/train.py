@@ -30,8 +30,8 @@ class TrainProgress:
     epochs: int
     batch: int
     num_batches: int
-    train_nll: float          # running mean over the epoch so far
-    val_nll: float | None     # set at the end of an epoch
+    train_nll: float  # running mean over the epoch so far
+    val_nll: float | None  # set at the end of an epoch
     seconds: float
     done: bool
 
@@ -45,8 +45,7 @@ def _tensors(dataset: SpeedDataset, model: SpeedModel) -> tuple[torch.Tensor, to
     index = torch.from_numpy(dataset.class_index)
     one_hot = torch.nn.functional.one_hot(index, model.num_classes).float()
     cmd = torch.from_numpy(dataset.commanded_speed.astype(np.float32))
-    target = speed_bin_index(torch.from_numpy(dataset.realized_speed.astype(np.float32)), model.s_max,
-                             model.num_bins)
+    target = speed_bin_index(torch.from_numpy(dataset.realized_speed.astype(np.float32)), model.s_max, model.num_bins)
     return one_hot, cmd, target
 
 
@@ -67,14 +66,23 @@ def split(dataset: SpeedDataset, val_fraction: float, seed: int) -> tuple[np.nda
 
 
 def subset(dataset: SpeedDataset, index: np.ndarray) -> SpeedDataset:
-    return SpeedDataset(dataset.commanded_speed[index], dataset.class_index[index],
-                        dataset.realized_speed[index], dataset.class_names, dataset.sources,
-                        dataset.stats, dataset.rules)
+    return SpeedDataset(
+        dataset.commanded_speed[index],
+        dataset.class_index[index],
+        dataset.realized_speed[index],
+        dataset.class_names,
+        dataset.sources,
+        dataset.stats,
+        dataset.rules,
+    )
 
 
-def train_model(dataset: SpeedDataset, model_config: ModelConfig | None = None,
-                train_config: TrainConfig | None = None,
-                progress: Callable[[TrainProgress], None] | None = None) -> SpeedModel:
+def train_model(
+    dataset: SpeedDataset,
+    model_config: ModelConfig | None = None,
+    train_config: TrainConfig | None = None,
+    progress: Callable[[TrainProgress], None] | None = None,
+) -> SpeedModel:
     """Train a new model on `dataset`; the returned model carries its training summary."""
     model_config = model_config or ModelConfig()
     cfg = train_config or TrainConfig()
@@ -83,8 +91,9 @@ def train_model(dataset: SpeedDataset, model_config: ModelConfig | None = None,
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         net = SpeedDistributionNet(len(dataset.class_names), model_config.num_bins, model_config.hidden_sizes)
-    model = SpeedModel(dataset.class_names, model_config.s_max, model_config.num_bins,
-                       model_config.hidden_sizes, net=net)
+    model = SpeedModel(
+        dataset.class_names, model_config.s_max, model_config.num_bins, model_config.hidden_sizes, net=net
+    )
     train_index, val_index = split(dataset, cfg.val_fraction, cfg.seed)
     train_set, val_set = subset(dataset, train_index), subset(dataset, val_index)
     one_hot, cmd, target = _tensors(train_set, model)
@@ -93,8 +102,11 @@ def train_model(dataset: SpeedDataset, model_config: ModelConfig | None = None,
     generator = torch.Generator().manual_seed(cfg.seed)
     n = features.shape[0]
     num_batches = max(1, math.ceil(n / cfg.batch_size))
-    schedule = (torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=cfg.epochs * num_batches)
-                if cfg.lr_schedule == "cosine" else None)
+    schedule = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=cfg.epochs * num_batches)
+        if cfg.lr_schedule == "cosine"
+        else None
+    )
     start = time.perf_counter()
     train_nll = val_nll = float("nan")
     for epoch in range(1, cfg.epochs + 1):
@@ -102,7 +114,7 @@ def train_model(dataset: SpeedDataset, model_config: ModelConfig | None = None,
         order = torch.randperm(n, generator=generator)
         total, seen = 0.0, 0
         for batch in range(num_batches):
-            rows = order[batch * cfg.batch_size:(batch + 1) * cfg.batch_size]
+            rows = order[batch * cfg.batch_size : (batch + 1) * cfg.batch_size]
             loss = nn.functional.cross_entropy(model.net(features[rows]), target[rows])
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -112,21 +124,48 @@ def train_model(dataset: SpeedDataset, model_config: ModelConfig | None = None,
             total += float(loss.detach()) * rows.shape[0]
             seen += rows.shape[0]
             if progress is not None and (batch + 1) % 50 == 0:
-                progress(TrainProgress(epoch, cfg.epochs, batch + 1, num_batches, total / seen, None,
-                                       time.perf_counter() - start, False))
+                progress(
+                    TrainProgress(
+                        epoch,
+                        cfg.epochs,
+                        batch + 1,
+                        num_batches,
+                        total / seen,
+                        None,
+                        time.perf_counter() - start,
+                        False,
+                    )
+                )
         model.net.eval()
         train_nll = total / max(seen, 1)
         val_nll = evaluate_nll(model, val_set) if len(val_set) else float("nan")
         if progress is not None:
-            progress(TrainProgress(epoch, cfg.epochs, num_batches, num_batches, train_nll,
-                                   finite_or_none(val_nll), time.perf_counter() - start, True))
+            progress(
+                TrainProgress(
+                    epoch,
+                    cfg.epochs,
+                    num_batches,
+                    num_batches,
+                    train_nll,
+                    finite_or_none(val_nll),
+                    time.perf_counter() - start,
+                    True,
+                )
+            )
     edges = model.edges
     model.training = TrainingSummary(
         class_counts=[int(x) for x in dataset.class_counts()],
         commanded_speed_edges=[float(e) for e in edges],
         class_speed_counts=dataset.class_speed_counts(edges).tolist(),
-        sources=list(dataset.sources), seed=cfg.seed, num_train=len(train_set), num_val=len(val_set),
-        train_nll=finite_or_none(train_nll), val_nll=finite_or_none(val_nll), epochs=cfg.epochs,
-        learning_rate=cfg.learning_rate, batch_size=cfg.batch_size,
-        extraction={"rules": dict(dataset.rules), "counts": asdict(dataset.stats)})
+        sources=list(dataset.sources),
+        seed=cfg.seed,
+        num_train=len(train_set),
+        num_val=len(val_set),
+        train_nll=finite_or_none(train_nll),
+        val_nll=finite_or_none(val_nll),
+        epochs=cfg.epochs,
+        learning_rate=cfg.learning_rate,
+        batch_size=cfg.batch_size,
+        extraction={"rules": dict(dataset.rules), "counts": asdict(dataset.stats)},
+    )
     return model

@@ -36,11 +36,11 @@ class NoParams:
 class PlanningInputs:
     """What the controller currently knows besides the rollouts: the map (with any extra layers) and goal."""
 
-    speed_map: Any                            # stack.control.costs.SpeedMapLookup
-    layers: np.ndarray                        # K×H×W risk-adjusted speed (m/s; negative = unknown)
+    speed_map: Any  # stack.control.costs.SpeedMapLookup
+    layers: np.ndarray  # K×H×W risk-adjusted speed (m/s; negative = unknown)
     origin_xy: tuple[float, float]
-    resolution: float                         # m per cell
-    s_max: float                              # m/s, top of the commanded-speed layers
+    resolution: float  # m per cell
+    s_max: float  # m/s, top of the commanded-speed layers
     goal: tuple[float, float] | None = None
     extra_layers: dict[str, np.ndarray] = field(default_factory=dict)  # e.g. 'stall_hazard': K×H×W per m
 
@@ -54,7 +54,7 @@ class Critic:
     def __init__(self, weight: float, params: Any, mppi: Any, dtype: torch.dtype, device: torch.device):
         self.weight = float(weight)
         self.params = params
-        self.mppi = mppi                     # the MppiConfig (dt, goal tolerance, s_default, ...)
+        self.mppi = mppi  # the MppiConfig (dt, goal tolerance, s_default, ...)
         self.dtype, self.device = dtype, device
 
     def update(self, inputs: PlanningInputs) -> None:
@@ -111,8 +111,9 @@ class CriticSet:
             self.critics.append(registry[name](weight, params, mppi, dtype, torch.device(device)))
 
     @classmethod
-    def from_weights(cls, weights: dict[str, float], mppi: Any | None = None,
-                     dtype: torch.dtype = torch.float32) -> CriticSet:
+    def from_weights(
+        cls, weights: dict[str, float], mppi: Any | None = None, dtype: torch.dtype = torch.float32
+    ) -> CriticSet:
         """Critics from a {name: weight} table (tests, benchmarks) on an otherwise default config."""
         from stack.control.config import MppiConfig
 

@@ -18,7 +18,7 @@ from stack.control.critics.paper import straight_time_to_go
 
 @dataclass
 class MapTimeToGoParams:
-    coarsening: int | None = None   # field cells per map cell side; None = mppi.time_to_go_coarsening
+    coarsening: int | None = None  # field cells per map cell side; None = mppi.time_to_go_coarsening
 
     def validate(self) -> None:
         if self.coarsening is not None and self.coarsening < 1:
@@ -49,10 +49,12 @@ class MapTimeToGo(Critic):
             factor = max(1, self.params.coarsening or self.mppi.time_to_go_coarsening)
             best, _ = coarsen_best_speed(inputs.layers, factor)
             resolution = inputs.resolution * factor
-            field = time_to_go_field(best, inputs.origin_xy, resolution, inputs.goal, self.mppi.goal_tolerance,
-                                     self.mppi.s_default)
-            self.lookup = TimeToGoLookup(field, inputs.origin_xy, resolution, inputs.goal, self.mppi.s_default,
-                                         self.dtype, self.device)
+            field = time_to_go_field(
+                best, inputs.origin_xy, resolution, inputs.goal, self.mppi.goal_tolerance, self.mppi.s_default
+            )
+            self.lookup = TimeToGoLookup(
+                field, inputs.origin_xy, resolution, inputs.goal, self.mppi.s_default, self.dtype, self.device
+            )
         return self.lookup
 
     def cost(self, batch) -> torch.Tensor:

@@ -1,7 +1,7 @@
 """The paper's min-time cost (Cai et al. 2022, eq. 5): stage time + straight-line time-to-go.
 
-    q_t = s_t·Δ / S(M, p_{t+1}, s_t) · (1 − done(x_{0:t}))     stage time of step t
-    φ   = ‖p_goal − p_T‖ / s_default · (1 − done(x_{0:T}))       time-to-go at the horizon
+q_t = s_t·Δ / S(M, p_{t+1}, s_t) · (1 − done(x_{0:t}))     stage time of step t
+φ   = ‖p_goal − p_T‖ / s_default · (1 − done(x_{0:T}))       time-to-go at the horizon
 """
 
 from __future__ import annotations

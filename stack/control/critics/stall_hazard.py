@@ -29,10 +29,10 @@ HAZARD_LAYER = "stall_hazard"
 @dataclass
 class StallHazardParams:
     mode: Literal["expected", "chance"] = "expected"
-    failure_cost_s: float = 30.0     # s, time a stall costs (backing out and replanning, or the trial)
-    delta: float = 0.05              # chance mode: allowed stall probability over a rollout
+    failure_cost_s: float = 30.0  # s, time a stall costs (backing out and replanning, or the trial)
+    delta: float = 0.05  # chance mode: allowed stall probability over a rollout
     violation_cost_s: float = 100.0  # chance mode: cost of a rollout over the bound
-    unknown_hazard: float = 0.0      # stalls per m for cells without a hazard (unknown or off the map)
+    unknown_hazard: float = 0.0  # stalls per m for cells without a hazard (unknown or off the map)
 
     def validate(self) -> None:
         if not 0.0 < self.delta < 1.0:
@@ -42,8 +42,7 @@ class StallHazardParams:
                 raise ValueError(f"{name}: must be >= 0")
 
 
-def stall_probability(hazard_per_m: torch.Tensor, speed: torch.Tensor, active: torch.Tensor,
-                      dt: float) -> torch.Tensor:
+def stall_probability(hazard_per_m: torch.Tensor, speed: torch.Tensor, active: torch.Tensor, dt: float) -> torch.Tensor:
     """P (N,) = 1 − exp(−Σ_t λ_t·s_t·Δ over active steps), from λ (N, T) per m and s (N, T) m/s."""
     exposure = (hazard_per_m * speed).masked_fill_(~active, 0.0).sum(dim=1).mul_(dt)
     return -torch.expm1(-exposure)
@@ -64,9 +63,19 @@ class StallHazard(Critic):
         from stack.control.costs import SpeedMapLookup  # (costs imports this package)
 
         hazard = inputs.extra_layers.get(HAZARD_LAYER)
-        self.lookup = None if hazard is None else SpeedMapLookup(
-            hazard, inputs.origin_xy, inputs.resolution, inputs.s_max, unknown_speed=self.params.unknown_hazard,
-            dtype=self.dtype, device=self.device)
+        self.lookup = (
+            None
+            if hazard is None
+            else SpeedMapLookup(
+                hazard,
+                inputs.origin_xy,
+                inputs.resolution,
+                inputs.s_max,
+                unknown_speed=self.params.unknown_hazard,
+                dtype=self.dtype,
+                device=self.device,
+            )
+        )
 
     def probability(self, batch) -> torch.Tensor:
         """(N,) stall probability of each rollout (0 without hazard layers)."""
@@ -83,4 +92,5 @@ class StallHazard(Critic):
             return probability * (self.weight * p.failure_cost_s)
         excess = (probability - p.delta).div_(1.0 - p.delta)
         return torch.where(probability > p.delta, 1.0 + excess, torch.zeros_like(excess)) * (
-            self.weight * p.violation_cost_s)
+            self.weight * p.violation_cost_s
+        )

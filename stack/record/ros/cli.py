@@ -8,10 +8,13 @@ import sys
 
 
 def add_export(cmds: argparse._SubParsersAction) -> None:
-    p = cmds.add_parser("export", help="write the log as a rosbag2 (MCAP storage, standard ROS 2 types)",
-                        description="Convert a Bushwhack MCAP log into a rosbag2 folder (metadata.yaml + MCAP, CDR): "
-                                    "odometry, tf, cmd_vel, speeds, terrain class, point clouds, occupancy grids and "
-                                    "grid maps, /rosout. The other topics are listed as not exported.")
+    p = cmds.add_parser(
+        "export",
+        help="write the log as a rosbag2 (MCAP storage, standard ROS 2 types)",
+        description="Convert a Bushwhack MCAP log into a rosbag2 folder (metadata.yaml + MCAP, CDR): "
+        "odometry, tf, cmd_vel, speeds, terrain class, point clouds, occupancy grids and "
+        "grid maps, /rosout. The other topics are listed as not exported.",
+    )
     p.add_argument("log", help="Bushwhack MCAP log")
     p.add_argument("--ros2", action="store_true", help="rosbag2 with MCAP storage (the only format so far)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="rosbag2 folder to create (must not exist)")
@@ -33,8 +36,13 @@ def cmd_export(args: argparse.Namespace) -> int:
         sys.stderr.flush()
 
     try:
-        report = export_ros2(args.log, args.output, args.namespace, args.vehicle,
-                             progress if sys.stderr.isatty() and not args.json else None)
+        report = export_ros2(
+            args.log,
+            args.output,
+            args.namespace,
+            args.vehicle,
+            progress if sys.stderr.isatty() and not args.json else None,
+        )
     except (LogError, ExportError) as e:
         print(f"bushwhack log export: {e}", file=sys.stderr)
         return 1

@@ -73,9 +73,9 @@ class ExportError(RuntimeError):
 
 @dataclass
 class TopicExport:
-    source: str          # Bushwhack topic (full key)
-    topic: str           # ROS topic
-    type: str            # ROS type
+    source: str  # Bushwhack topic (full key)
+    topic: str  # ROS topic
+    type: str  # ROS type
     count: int = 0
 
 
@@ -84,14 +84,20 @@ class ExportReport:
     log: str
     output: str
     vehicle: str
-    exported: dict[str, TopicExport] = field(default_factory=dict)     # ROS topic → what it holds
-    skipped: dict[str, dict[str, Any]] = field(default_factory=dict)   # Bushwhack topic → {type, count, reason}
-    errors: dict[str, int] = field(default_factory=dict)               # Bushwhack topic → undecodable messages
+    exported: dict[str, TopicExport] = field(default_factory=dict)  # ROS topic → what it holds
+    skipped: dict[str, dict[str, Any]] = field(default_factory=dict)  # Bushwhack topic → {type, count, reason}
+    errors: dict[str, int] = field(default_factory=dict)  # Bushwhack topic → undecodable messages
 
     def as_dict(self) -> dict[str, Any]:
-        return {"log": self.log, "output": self.output, "vehicle": self.vehicle,
-                "exported": [vars(t) for t in self.exported.values()], "skipped": self.skipped,
-                "errors": self.errors, "messages": sum(t.count for t in self.exported.values())}
+        return {
+            "log": self.log,
+            "output": self.output,
+            "vehicle": self.vehicle,
+            "exported": [vars(t) for t in self.exported.values()],
+            "skipped": self.skipped,
+            "errors": self.errors,
+            "messages": sum(t.count for t in self.exported.values()),
+        }
 
 
 # ----- conversions (protobuf → rosbags message objects) ------------------------------------------
@@ -100,8 +106,9 @@ def _stamp_ns(ts: Any) -> int:
 
 
 def _quaternion(S: Any, q: Any) -> Any:
-    return S.types["geometry_msgs/msg/Quaternion"](x=q.x, y=q.y, z=q.z, w=q.w if (q.x, q.y, q.z, q.w) != (0, 0, 0, 0)
-                                                  else 1.0)
+    return S.types["geometry_msgs/msg/Quaternion"](
+        x=q.x, y=q.y, z=q.z, w=q.w if (q.x, q.y, q.z, q.w) != (0, 0, 0, 0) else 1.0
+    )
 
 
 def _vector(S: Any, x: float = 0.0, y: float = 0.0, z: float = 0.0) -> Any:
@@ -132,23 +139,33 @@ def odometry(S: Any, pose_msg: Any, child: str, twist: tuple[float, float, float
     """foxglove.PoseInFrame + body twist (vx, vy, ωz) → nav_msgs/Odometry."""
     p, q = pose_msg.pose.position, pose_msg.pose.orientation
     T = S.types
-    pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=p.x, y=p.y, z=p.z),
-                                       orientation=_quaternion(S, q))
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=p.x, y=p.y, z=p.z), orientation=_quaternion(S, q)
+    )
     body = T["geometry_msgs/msg/Twist"](linear=_vector(S, twist[0], twist[1]), angular=_vector(S, z=twist[2]))
-    return new_message(S, ODOMETRY, header=header_msg(S, _stamp_ns(pose_msg.timestamp), pose_msg.frame_id),
-                       child_frame_id=child,
-                       pose=new_message(S, "geometry_msgs/msg/PoseWithCovariance", pose=pose),
-                       twist=new_message(S, "geometry_msgs/msg/TwistWithCovariance", twist=body))
+    return new_message(
+        S,
+        ODOMETRY,
+        header=header_msg(S, _stamp_ns(pose_msg.timestamp), pose_msg.frame_id),
+        child_frame_id=child,
+        pose=new_message(S, "geometry_msgs/msg/PoseWithCovariance", pose=pose),
+        twist=new_message(S, "geometry_msgs/msg/TwistWithCovariance", twist=body),
+    )
 
 
 def tf_message(S: Any, msg: Any) -> Any:
     T = S.types
-    transforms = [T["geometry_msgs/msg/TransformStamped"](
-        header=header_msg(S, _stamp_ns(t.timestamp), t.parent_frame_id), child_frame_id=t.child_frame_id,
-        transform=T["geometry_msgs/msg/Transform"](translation=_vector(S, t.translation.x, t.translation.y,
-                                                                       t.translation.z),
-                                                   rotation=_quaternion(S, t.rotation)))
-        for t in msg.transforms]
+    transforms = [
+        T["geometry_msgs/msg/TransformStamped"](
+            header=header_msg(S, _stamp_ns(t.timestamp), t.parent_frame_id),
+            child_frame_id=t.child_frame_id,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=_vector(S, t.translation.x, t.translation.y, t.translation.z),
+                rotation=_quaternion(S, t.rotation),
+            ),
+        )
+        for t in msg.transforms
+    ]
     return T[TF](transforms=transforms)
 
 
@@ -160,8 +177,9 @@ def wheel_twist(S: Any, left: float, right: float, geometry: VehicleGeometry) ->
 
 
 def twist_stamped(S: Any, stamp_ns: int, frame: str, v: float, omega: float) -> Any:
-    return S.types[TWIST_STAMPED](header=header_msg(S, stamp_ns, frame),
-                                  twist=S.types[TWIST](linear=_vector(S, v), angular=_vector(S, z=omega)))
+    return S.types[TWIST_STAMPED](
+        header=header_msg(S, stamp_ns, frame), twist=S.types[TWIST](linear=_vector(S, v), angular=_vector(S, z=omega))
+    )
 
 
 def point_cloud2(S: Any, msg: Any) -> Any:
@@ -176,18 +194,31 @@ def point_cloud2(S: Any, msg: Any) -> Any:
     for f in msg.fields:
         if f.type not in POINT_FIELD_TYPE:
             raise ValueError(f"point cloud field '{f.name}' has unsupported type {f.type}")
-        fields.append(S.types["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset,
-                                                            datatype=POINT_FIELD_TYPE[f.type], count=1))
+        fields.append(
+            S.types["sensor_msgs/msg/PointField"](
+                name=f.name, offset=f.offset, datatype=POINT_FIELD_TYPE[f.type], count=1
+            )
+        )
     n = len(msg.data) // stride
-    return S.types[POINT_CLOUD2](header=header_msg(S, _stamp_ns(msg.timestamp), msg.frame_id), height=1, width=n,
-                                 fields=fields, is_bigendian=False, point_step=stride, row_step=stride * n,
-                                 data=np.frombuffer(msg.data, np.uint8).copy(), is_dense=True)
+    return S.types[POINT_CLOUD2](
+        header=header_msg(S, _stamp_ns(msg.timestamp), msg.frame_id),
+        height=1,
+        width=n,
+        fields=fields,
+        is_bigendian=False,
+        point_step=stride,
+        row_step=stride * n,
+        data=np.frombuffer(msg.data, np.uint8).copy(),
+        is_dense=True,
+    )
 
 
 def _origin_pose(S: Any, x: float, y: float) -> Any:
     T = S.types
-    return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
-                                       orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+    return T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+    )
 
 
 def occupancy_grid(S: Any, msg: Any, labels: np.ndarray, origin: tuple[float, float], resolution: float) -> Any:
@@ -195,8 +226,13 @@ def occupancy_grid(S: Any, msg: Any, labels: np.ndarray, origin: tuple[float, fl
     stamp = _stamp_ns(msg.timestamp)
     height, width = labels.shape
     data = np.where(labels < 0, -1, np.clip(labels, 0, 127)).astype(np.int8).reshape(-1)
-    info = S.types["nav_msgs/msg/MapMetaData"](map_load_time=time_msg(S, stamp), resolution=float(resolution),
-                                               width=width, height=height, origin=_origin_pose(S, *origin))
+    info = S.types["nav_msgs/msg/MapMetaData"](
+        map_load_time=time_msg(S, stamp),
+        resolution=float(resolution),
+        width=width,
+        height=height,
+        origin=_origin_pose(S, *origin),
+    )
     return S.types[OCCUPANCY_GRID](header=header_msg(S, stamp, msg.frame_id), info=info, data=data)
 
 
@@ -206,9 +242,13 @@ def grid_map(S: Any, msg: Any, layers: dict[str, np.ndarray], origin: tuple[floa
     grid flipped on both axes, read row by row; negative values (Bushwhack's unknown) become NaN."""
     T = S.types
     height, width = next(iter(layers.values())).shape
-    layout = T["std_msgs/msg/MultiArrayLayout"](dim=[
-        T["std_msgs/msg/MultiArrayDimension"](label="column_index", size=height, stride=height * width),
-        T["std_msgs/msg/MultiArrayDimension"](label="row_index", size=width, stride=width)], data_offset=0)
+    layout = T["std_msgs/msg/MultiArrayLayout"](
+        dim=[
+            T["std_msgs/msg/MultiArrayDimension"](label="column_index", size=height, stride=height * width),
+            T["std_msgs/msg/MultiArrayDimension"](label="row_index", size=width, stride=width),
+        ],
+        data_offset=0,
+    )
     data = []
     for values in layers.values():
         v = values.astype(np.float32)
@@ -216,16 +256,27 @@ def grid_map(S: Any, msg: Any, layers: dict[str, np.ndarray], origin: tuple[floa
         flipped = np.ascontiguousarray(v[::-1, ::-1]).reshape(-1)
         data.append(T["std_msgs/msg/Float32MultiArray"](layout=layout, data=flipped))
     info = T["grid_map_msgs/msg/GridMapInfo"](
-        resolution=float(resolution), length_x=width * resolution, length_y=height * resolution,
-        pose=_origin_pose(S, origin[0] + 0.5 * width * resolution, origin[1] + 0.5 * height * resolution))
-    return T[GRID_MAP](header=header_msg(S, _stamp_ns(msg.timestamp), msg.frame_id), info=info, layers=list(layers),
-                       basic_layers=[], data=data, outer_start_index=0, inner_start_index=0)
+        resolution=float(resolution),
+        length_x=width * resolution,
+        length_y=height * resolution,
+        pose=_origin_pose(S, origin[0] + 0.5 * width * resolution, origin[1] + 0.5 * height * resolution),
+    )
+    return T[GRID_MAP](
+        header=header_msg(S, _stamp_ns(msg.timestamp), msg.frame_id),
+        info=info,
+        layers=list(layers),
+        basic_layers=[],
+        data=data,
+        outer_start_index=0,
+        inner_start_index=0,
+    )
 
 
 def imu(S: Any, msg: Any, stamp_ns: int, frame: str) -> Any:
     """A Bushwhack IMU message with sensor_msgs/Imu's field names (orientation, angular_velocity,
     linear_acceleration as x/y/z(/w) sub-messages) → sensor_msgs/Imu. A missing orientation is marked unknown
     (orientation_covariance[0] = −1), as the ROS message defines."""
+
     def vec(name: str) -> Any:
         v = getattr(msg, name)
         return _vector(S, v.x, v.y, v.z)
@@ -235,14 +286,28 @@ def imu(S: Any, msg: Any, stamp_ns: int, frame: str) -> Any:
         orientation = _quaternion(S, msg.orientation)
     else:
         orientation, orientation_cov[0] = S.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0), -1.0
-    return new_message(S, IMU, header=header_msg(S, stamp_ns, getattr(msg, "frame_id", "") or frame),
-                       orientation=orientation, orientation_covariance=orientation_cov,
-                       angular_velocity=vec("angular_velocity"), linear_acceleration=vec("linear_acceleration"))
+    return new_message(
+        S,
+        IMU,
+        header=header_msg(S, stamp_ns, getattr(msg, "frame_id", "") or frame),
+        orientation=orientation,
+        orientation_covariance=orientation_cov,
+        angular_velocity=vec("angular_velocity"),
+        linear_acceleration=vec("linear_acceleration"),
+    )
 
 
 def rosout(S: Any, msg: Any) -> Any:
-    return new_message(S, LOG, stamp=time_msg(S, _stamp_ns(msg.timestamp)), level=LOG_LEVEL.get(msg.level, 0),
-                       name=msg.name, msg=msg.message, file=msg.file, line=int(msg.line))
+    return new_message(
+        S,
+        LOG,
+        stamp=time_msg(S, _stamp_ns(msg.timestamp)),
+        level=LOG_LEVEL.get(msg.level, 0),
+        name=msg.name,
+        msg=msg.message,
+        file=msg.file,
+        line=int(msg.line),
+    )
 
 
 # ----- the export ----------------------------------------------------------------------------------
@@ -269,11 +334,16 @@ def _vehicle_path(log: str | Path, vehicle: str | None) -> str:
         return "vehicle/warthog.yaml"
 
 
-Converted = Iterator[tuple[str, str, Any]]   # (ROS topic, ROS type, message)
+Converted = Iterator[tuple[str, str, Any]]  # (ROS topic, ROS type, message)
 
 
-def export_ros2(log: str | Path, output: str | Path, namespace: str | None = None, vehicle: str | None = None,
-                progress: Callable[[int], None] | None = None) -> ExportReport:
+def export_ros2(
+    log: str | Path,
+    output: str | Path,
+    namespace: str | None = None,
+    vehicle: str | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> ExportReport:
     """Write `log` as a rosbag2 folder `output` (which must not exist). Raises LogError / ExportError."""
     from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
@@ -289,8 +359,9 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
     velocities = _true_velocities(log)
     robots = _robots(log)
     if namespace is not None and len(robots) > 1:
-        raise ExportError(f"--namespace needs a one-robot log (the robots' topics would collide); this one has "
-                          f"{sorted(robots)}")
+        raise ExportError(
+            f"--namespace needs a one-robot log (the robots' topics would collide); this one has {sorted(robots)}"
+        )
     report = ExportReport(str(log), str(output), vehicle_path)
     pose_rates: dict[str, _PoseVelocity] = defaultdict(_PoseVelocity)
 
@@ -315,10 +386,16 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
         elif kind == "bushwhack.WheelCommand":
             yield ros_name(robot, "cmd_vel"), TWIST, wheel_twist(S, msg.left, msg.right, geometry)
         elif kind == "bushwhack.SpeedSample":
-            yield (ros_name(robot, "speed/commanded"), TWIST_STAMPED,
-                   twist_stamped(S, msg.stamp_ns, "base_link", msg.commanded_speed, msg.commanded_yaw_rate))
-            yield (ros_name(robot, "speed/realized"), TWIST_STAMPED,
-                   twist_stamped(S, msg.stamp_ns, "base_link", msg.realized_speed, msg.realized_yaw_rate))
+            yield (
+                ros_name(robot, "speed/commanded"),
+                TWIST_STAMPED,
+                twist_stamped(S, msg.stamp_ns, "base_link", msg.commanded_speed, msg.commanded_yaw_rate),
+            )
+            yield (
+                ros_name(robot, "speed/realized"),
+                TWIST_STAMPED,
+                twist_stamped(S, msg.stamp_ns, "base_link", msg.realized_speed, msg.realized_yaw_rate),
+            )
             yield ros_name(robot, "terrain/class"), STRING, S.types[STRING](data=msg.terrain_name)
         elif name == "imu" and all(hasattr(msg, f) for f in ("angular_velocity", "linear_acceleration")):
             yield ros_name(robot, "imu"), IMU, imu(S, msg, stamp, "base_link")
@@ -327,8 +404,11 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
         elif kind == "foxglove.Grid":
             layers, origin, resolution = msg_to_grid(msg)
             if LABEL_FIELD in layers:
-                yield ros_name(robot, name), OCCUPANCY_GRID, occupancy_grid(S, msg, layers[LABEL_FIELD], origin,
-                                                                            resolution)
+                yield (
+                    ros_name(robot, name),
+                    OCCUPANCY_GRID,
+                    occupancy_grid(S, msg, layers[LABEL_FIELD], origin, resolution),
+                )
             if len(layers) > 1 or LABEL_FIELD not in layers:
                 yield ros_name(robot, f"{name}/grid_map"), GRID_MAP, grid_map(S, msg, layers, origin, resolution)
         elif kind == "foxglove.Log":
@@ -343,7 +423,7 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
     written = 0
     from mcap_protobuf.decoder import DecoderFactory
 
-    schema_decoders = DecoderFactory()   # for protobuf types this version's stack.msgs does not know (sim/imu)
+    schema_decoders = DecoderFactory()  # for protobuf types this version's stack.msgs does not know (sim/imu)
 
     def decode_any(schema: Any, channel: Any, message: Any) -> Any:
         msg = decode(schema, message)
@@ -367,12 +447,19 @@ def export_ros2(log: str | Path, output: str | Path, namespace: str | None = Non
                 undecodable = parts is not None and schema is not None and schema.encoding == "protobuf"
                 if undecodable:
                     report.errors[channel.topic] = report.errors.get(channel.topic, 0) + 1
-                skip(channel.topic, kind, "message does not decode" if undecodable else
-                     "not a Bushwhack key" if parts is None else "raw payload")
+                skip(
+                    channel.topic,
+                    kind,
+                    "message does not decode"
+                    if undecodable
+                    else "not a Bushwhack key"
+                    if parts is None
+                    else "raw payload",
+                )
                 continue
             try:
                 converted = list(convert(parts[0], parts[1], kind, msg, message.publish_time))
-            except ValueError as e:      # a message that decodes but cannot be represented (reported, skipped)
+            except ValueError as e:  # a message that decodes but cannot be represented (reported, skipped)
                 report.errors[channel.topic] = report.errors.get(channel.topic, 0) + 1
                 skip(channel.topic, kind, f"not convertible: {e}")
                 continue
@@ -404,8 +491,11 @@ def _robots(log: Path) -> set[str]:
             summary = reader.get_summary()
         except Exception:  # noqa: BLE001 - a damaged summary: fall back to reading the channels
             summary = None
-    topics = ([c.topic for c in summary.channels.values()] if summary is not None else
-              {c.topic for _, c, _ in iter_messages(log)})
+    topics = (
+        [c.topic for c in summary.channels.values()]
+        if summary is not None
+        else {c.topic for _, c, _ in iter_messages(log)}
+    )
     return {p[0] for t in topics if (p := split_key(t)) is not None}
 
 
@@ -414,13 +504,17 @@ def format_report(report: ExportReport) -> str:
     rows = sorted(report.exported.values(), key=lambda t: t.topic)
     width = max([len(t.topic) for t in rows] + [9])
     tw = max([len(t.type) for t in rows] + [4])
-    lines = [f"wrote {report.output} (rosbag2, MCAP storage, CDR) from {report.log}; vehicle {report.vehicle}", "",
-             f"{'ROS topic':<{width}}  {'type':<{tw}}  {'count':>7}  from"]
+    lines = [
+        f"wrote {report.output} (rosbag2, MCAP storage, CDR) from {report.log}; vehicle {report.vehicle}",
+        "",
+        f"{'ROS topic':<{width}}  {'type':<{tw}}  {'count':>7}  from",
+    ]
     lines += [f"{t.topic:<{width}}  {t.type:<{tw}}  {t.count:>7}  {t.source}" for t in rows]
     if report.skipped:
         lines += ["", "not exported:"]
-        lines += [f"  {topic} ({s['type']}, {s['count']}): {s['reason']}"
-                  for topic, s in sorted(report.skipped.items())]
+        lines += [
+            f"  {topic} ({s['type']}, {s['count']}): {s['reason']}" for topic, s in sorted(report.skipped.items())
+        ]
     if report.errors:
         lines += ["", "undecodable messages: " + ", ".join(f"{t}: {n}" for t, n in sorted(report.errors.items()))]
     return "\n".join(lines)
