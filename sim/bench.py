@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Literal
 
 from sim.config import SimOptions, load_world_config
 from sim.driver import DataCollectionDriver
@@ -19,7 +20,7 @@ from sim.simulator import Simulator
 
 def measure(
     world: str = "worlds/default.yaml",
-    perception: str = "patch",
+    perception: Literal["lidar", "patch", "both", "none"] = "patch",
     physics_hz: float = 100.0,
     duration: float = 30.0,
     period: float = 0.05,

@@ -122,7 +122,7 @@ def vegetation_lines(world, count: int = 8, length: float = 17.0) -> list[tuple[
     rigid = b.position[b.rigid]
     r = b.radius[b.rigid]
     x0 = 70.0
-    lines = []
+    lines: list[tuple[float, float]] = []
     for y in np.arange(6.0, 25.0, 0.5):  # a few dozen candidate lines
         near = (rigid[:, 0] > x0 - 2) & (rigid[:, 0] < x0 + length + 4)
         if near.any() and (np.abs(rigid[near, 1] - y) - r[near]).min() < 1.6:

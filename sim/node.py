@@ -23,7 +23,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, cast
 
 from sim.config import SimOptions, load_world_config
 from sim.driver import DataCollectionDriver
@@ -182,7 +182,9 @@ class SimNode(Node):
         try:
             seed = self.sim.seed if seed is None else int(seed)
             world = None if world is None else self.world_for(str(world), seed)
-            self.sim.reset(world, seed, None if not start else tuple(float(v) for v in start))
+            self.sim.reset(
+                world, seed, None if not start else cast(tuple[float, float, float], tuple(float(v) for v in start))
+            )
         except (ConfigError, ValueError, TypeError) as e:
             return {"ok": False, "error": str(e)}
         if self.mode == "lockstep" and self.tick:

@@ -92,7 +92,7 @@ class Simulator:
             world = World(cfg, seed)
         same_scene = getattr(self, "world", None) is world and getattr(self, "vehicle", None) is not None
         self.world: World = world
-        self.seed = int(seed)
+        self.seed: int = int(seed)
         cid = self.client
         if same_scene:
             self._rebuild_vehicle()

@@ -76,7 +76,7 @@ def bush_trial(
                 first = t
             if settle <= t - first <= settle + 1.5:
                 speeds.append(gt.forward_speed)
-    contact_time = sum(
+    contact_time: float = sum(
         1 for gt in out.ground_truth if _footprint_gap(sim, gt.position, gt.yaw, centre, float(b.radius[bush])) < 0.05
     )
     contact_time /= sim.vehicle_config.sensors.ground_truth_rate_hz

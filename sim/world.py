@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -30,7 +31,7 @@ class SemanticGrid:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.labels.shape  # type: ignore[return-value]
+        return self.labels.shape
 
     def class_at(self, xy: np.ndarray) -> np.ndarray:
         """Labels at world points xy[..., 2] (nearest cell; -1 outside)."""
@@ -106,7 +107,7 @@ class World:
         self.seed = int(seed)
         self.classes: tuple[str, ...] = tuple(config.classes)
         self.size = (float(config.size[0]), float(config.size[1]))
-        self.areas: dict[str, Bounds] = {k: tuple(map(float, v)) for k, v in config.areas.items()}
+        self.areas: dict[str, Bounds] = {k: cast(Bounds, tuple(map(float, v))) for k, v in config.areas.items()}
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x5EED]))
         self.height_resolution = float(config.terrain.resolution)
         self.heights = self._make_heights(rng)

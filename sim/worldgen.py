@@ -33,7 +33,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, cast
 
 import numpy as np
 import yaml
@@ -488,7 +488,7 @@ def check_routes(
 def _plain(value: object) -> object:
     """Dataclass values as YAML-safe plain types (tuples → lists, None fields dropped)."""
     if dataclasses.is_dataclass(value):
-        return {k: _plain(v) for k, v in dataclasses.asdict(value).items() if v is not None}
+        return {k: _plain(v) for k, v in dataclasses.asdict(cast(Any, value)).items() if v is not None}
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items() if v is not None}
     if isinstance(value, (list, tuple)):
@@ -498,6 +498,7 @@ def _plain(value: object) -> object:
 
 def _region_plain(region: RegionConfig) -> dict:
     if region.shape == "circle":
+        assert region.center is not None  # checked by RegionConfig
         return {"fill": region.fill, "shape": "circle", "center": list(region.center), "radius": region.radius}
     return _plain(region)  # type: ignore[return-value]
 

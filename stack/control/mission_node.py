@@ -15,6 +15,7 @@ import math
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, cast
 
 from stack.control.config import MissionConfig
 from stack.control.mission import Mission, MissionState
@@ -86,7 +87,7 @@ class MissionNode(Node):
         {"goals": [[x, y], ...], "timeout": s (default: the parameter), "result_file": path or ""}."""
         goals = request.get("goals")
         try:
-            goals = [(float(x), float(y)) for x, y in goals]
+            goals = [(float(x), float(y)) for x, y in cast(Any, goals)]  # None: the TypeError below
             timeout = float(request.get("timeout", self.p.timeout))
         except (TypeError, ValueError):
             return {"ok": False, "error": "request needs goals: [[x, y], ...] and a numeric timeout"}

@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     class_names = [DEFAULT_CLASSES[k] if k < len(DEFAULT_CLASSES) else f"class{k}" for k in range(args.classes)]
     grid = SemanticGrid(config.grid, class_names)
     rng = np.random.default_rng(args.seed)
-    timings = {stage: [] for stage in (*STAGES, "total")}
+    timings: dict[str, list[float]] = {stage: [] for stage in (*STAGES, "total")}
     payload_bytes = 0
     for i, (xyz, labels, pose) in enumerate(
         _scans(rng, args.warmup + args.iterations, args.hits, args.classes, config.grid.max_range)

@@ -20,6 +20,7 @@ import statistics
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -207,11 +208,13 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    reference = None
+    reference: ModuleType | None = None
     note = ""
     if not args.no_reference:
         try:
-            import pytorch_mppi as reference
+            import pytorch_mppi
+
+            reference = pytorch_mppi
         except ImportError:
             note = f"pytorch_mppi not installed: timing ours only (to compare: {INSTALL_HINT})"
     results = [run_size(rollouts, steps, args, reference) for rollouts, steps in sizes]

@@ -41,7 +41,7 @@ def _cpu_seconds(pid: int) -> float:
 def run(args: argparse.Namespace) -> int:
     robot = "bench" + uuid.uuid4().hex[:6]
     tmp = None if args.output else tempfile.TemporaryDirectory(prefix="bw-bench-record-")
-    out = Path(args.output) if args.output else Path(tmp.name) / "bench.mcap"
+    out = Path(args.output) if tmp is None else Path(tmp.name) / "bench.mcap"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     rec_cmd = [sys.executable, "-m", "stack.record.recorder", "--robot", robot, "--set", f"output={out}"]
     for s in args.set:

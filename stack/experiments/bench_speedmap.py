@@ -138,10 +138,10 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"{'path':<22}{'median ms':>11}{'p90 ms':>9}{'target':>9}{'vs naive':>10}{'max |Δ|':>10}")
     for name, row in rows.items():
-        target = f"≤{row['target_ms']:g}" if "target_ms" in row else ""
+        target_text = f"≤{row['target_ms']:g}" if "target_ms" in row else ""
         speedup = f"{row['speedup_vs_naive']:.0f}×" if "speedup_vs_naive" in row else ""
         diff = f"{row['max_abs_diff_vs_naive']:.1e}" if "max_abs_diff_vs_naive" in row else ""
-        print(f"{name:<22}{row['median_ms']:>11.3f}{row['p90_ms']:>9.3f}{target:>9}{speedup:>10}{diff:>10}")
+        print(f"{name:<22}{row['median_ms']:>11.3f}{row['p90_ms']:>9.3f}{target_text:>9}{speedup:>10}{diff:>10}")
     return 0
 
 

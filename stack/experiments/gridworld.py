@@ -25,7 +25,7 @@ import heapq
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, cast
 
 import numpy as np
 
@@ -100,7 +100,9 @@ def parse_map(text: str) -> GridWorld:
     if len(starts) != 1 or len(goals) != 1:
         raise ValueError("grid-world map needs exactly one S (start) and one G (goal)")
     codes = np.vectorize(_CELL_CODES.__getitem__, otypes=[np.int8])(chars)
-    return GridWorld(codes, tuple(int(v) for v in starts[0]), tuple(int(v) for v in goals[0]))
+    start = cast(tuple[int, int], tuple(int(v) for v in starts[0]))
+    goal = cast(tuple[int, int], tuple(int(v) for v in goals[0]))
+    return GridWorld(codes, start, goal)
 
 
 def speed_pmfs(config: GridWorldConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -152,7 +154,7 @@ def plan_min_time(
         return [], float("inf")
     path = [goal]
     while path[-1] != start:
-        path.append(tuple(int(v) for v in parent[path[-1]]))
+        path.append(cast(tuple[int, int], tuple(int(v) for v in parent[path[-1]])))
     return path[::-1], float(best[goal])
 
 

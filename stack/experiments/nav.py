@@ -32,6 +32,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -253,7 +254,8 @@ def generated_worlds(
     skipped and reported), written to OUT/worlds/."""
     from sim.worldgen import RouteCriteria, generate_world, write_world
 
-    worlds, skipped = [], []
+    worlds: list[BenchWorld] = []
+    skipped: list[dict] = []
     seed = first_seed
     while len(worlds) < count:
         if seed - first_seed > 5 * count + 20:
@@ -401,8 +403,8 @@ def run(args: argparse.Namespace) -> int:
                     world=str(w.path),
                     world_name=w.name,
                     route=route.name,
-                    start=tuple(route.start),
-                    goal=tuple(route.goal),
+                    start=cast(tuple[float, float, float], tuple(route.start)),
+                    goal=cast(tuple[float, float], tuple(route.goal)),
                     seed=seed,
                     beta=args.variant_beta if variants else beta,
                     alpha=args.alpha,
@@ -414,7 +416,7 @@ def run(args: argparse.Namespace) -> int:
                     extra_sets=tuple([*(record_sets if record else []), *extra]),
                     launch_file=None if record else trial_launch,
                     record=record,
-                    variant=beta if variants else None,
+                    variant=cast(str, beta) if variants else None,  # betas = variants then
                 )
             )
     settings = settings_key(args, worlds, model)
@@ -492,7 +494,9 @@ def run(args: argparse.Namespace) -> int:
             "complete": final and len(results) == len(specs),
             "planned_trials": len(specs),
             "finished_trials": len(results),
-            "summary": summarise(results, betas, args.timeout, betas[0] if variants else None),
+            "summary": summarise(
+                results, cast("list[float | str]", betas), args.timeout, betas[0] if variants else None
+            ),
             "throughput": throughput_summary(
                 new, time.monotonic() - t0, args.timeout, {"jobs": args.jobs, **executor.stats()}
             ),

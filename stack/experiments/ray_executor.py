@@ -20,6 +20,7 @@ import os
 from collections import deque
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 from stack.experiments.stackpool import ExecutorError, TrialWorker, trial_record
 from stack.experiments.trial import TrialSpec
@@ -83,7 +84,7 @@ class RayExecutor:
                 raise ExecutorError(f"cannot start or join {where}: {str(e).strip().splitlines()[0]}") from None
         actor = ray.remote(num_cpus=CPUS_PER_STACK, max_restarts=1, max_task_retries=1)(StackActor)
         log_dir = str(Path(log_dir).resolve())
-        self.actors = [actor.remote(f"{robot_prefix}{i}", log_dir, wall_timeout_s) for i in range(self.jobs)]
+        self.actors: list[Any] = [actor.remote(f"{robot_prefix}{i}", log_dir, wall_timeout_s) for i in range(self.jobs)]
 
     def cluster_nodes(self) -> int:
         return sum(1 for n in self.ray.nodes() if n.get("Alive"))

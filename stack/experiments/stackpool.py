@@ -28,11 +28,15 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from stack.config import resolve_config_path
 from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, unclean_line, yaml_value
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.lockstep import JOIN_SETTLE_S
+
+if TYPE_CHECKING:
+    from stack.runtime.client import GraphClient
 
 STARTUP_TIMEOUT_S = 180.0  # a stack that is not serving within this long has failed to start
 SERVICE_TIMEOUT_S = 30.0  # one reset/start call (the sim's reset rebuilds the world)
@@ -106,7 +110,7 @@ class TrialStack:
     def __init__(self, key: StackKey, robot: str, log_dir: str, echo: Callable[[str], None] | None = None):
         self.key, self.robot, self.log_dir, self.echo = key, robot, log_dir, echo
         self.run_: LaunchRun | None = None
-        self.client = None
+        self.client: GraphClient | None = None
         self.broken: str | None = None
         self.trials = 0
         self.startup_s: float | None = None
@@ -124,6 +128,7 @@ class TrialStack:
         self.run_ = LaunchRun(
             self.key.launch_file, [*SERVING_SETS, *self.key.sets], self.robot, self.log_dir, self.echo
         ).start()
+        assert self.run_.proc is not None  # set by start()
         self.client = GraphClient(self.robot, hub=self.run_.hub)
         self._unsubscribe = [
             self.client.subscribe("mission/nav_status", self._on_status),
@@ -175,6 +180,7 @@ class TrialStack:
 
     def pids(self) -> dict[str, int]:
         """node → process id, from the nodes' status (for tests that kill a module)."""
+        assert self.client is not None  # started
         return {name: status.pid for name, status in self.client.statuses().items()}
 
     # ----- Zenoh threads ------------------------------------------------------------------------------
@@ -191,6 +197,7 @@ class TrialStack:
     def _call(self, node: str, service: str, request: dict | None = None) -> dict:
         from stack.runtime.client import ServiceError
 
+        assert self.client is not None  # started
         try:
             reply = self.client.call(node, service, request or {}, timeout_s=SERVICE_TIMEOUT_S)
         except ServiceError as e:
@@ -208,6 +215,7 @@ class TrialStack:
             raise StackFailure(self.broken)
         t0 = time.monotonic()
         parts: dict[str, float] = {}
+        assert self.run_ is not None and self.run_.proc is not None  # started
         lines_before = len(self.run_.lines)  # this trial's launch output starts here
 
         def step(node: str, service: str, request: dict | None = None) -> dict:

@@ -38,6 +38,7 @@ def learned_map_figure(model: SpeedModel, path: str | Path, num_layers: int = 10
         ax.set_title(name)
         ax.set_xlabel("realized speed (m/s)")
     axes[0].set_ylabel("commanded speed (m/s)")
+    assert image is not None  # at least one class
     fig.colorbar(image, ax=list(axes), label="probability mass", shrink=0.9)
     fig.savefig(path)
     return path

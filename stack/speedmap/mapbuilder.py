@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -95,7 +95,7 @@ class SpeedMapBuilder:
         a, b = risk.check_alpha(alpha), risk.check_beta(beta)
         if (a, b) != (self.alpha, self.beta):
             self.alpha, self.beta = a, b
-            self._risk_table = None
+            self._risk_table: np.ndarray | None = None  # [K, C+2] (see _invalidate_table)
 
     def set_unknown_value(self, value: float) -> None:
         self.unknown_value = float(value)
@@ -162,7 +162,7 @@ class SpeedMapBuilder:
     def _invalidate_table(self) -> None:
         self._pmf_table: np.ndarray | None = None  # [K, C, B]
         self._pmf_table_ext: np.ndarray | None = None  # [K, C+2, B], columns C, C+1 = unknown, OOD (zeros)
-        self._risk_table: np.ndarray | None = None  # [K, C+2], columns C, C+1 = unknown, OOD value
+        self._risk_table = None  # [K, C+2], columns C, C+1 = unknown, OOD value
         self._mix_tables: tuple[np.ndarray, np.ndarray] | None = None
         self._hazard_table: np.ndarray | None = None  # [K, C+2]; columns C, C+1 = unknown (−1), OOD
 
@@ -246,7 +246,7 @@ class SpeedMapBuilder:
         index, invalid = self._label_index(labels, class_lut)
         table = self.risk_table()
         risk_map = table[:, index]  # [K, H, W]
-        distribution = self._pmf_table_ext[:, index] if with_distribution else None  # [K, H, W, B]
+        distribution = cast(np.ndarray, self._pmf_table_ext)[:, index] if with_distribution else None  # [K, H, W, B]
         hazard = self.hazard_table()
         return SpeedMapResult(
             risk_map,
@@ -359,10 +359,10 @@ class SpeedMapBuilder:
         mean = risk.mean(pmf, edges)
         risk_speed = risk.cvar(pmf, edges, self.alpha)
         values = (self.beta * risk_speed + (1 - self.beta) * mean).reshape(k, h, w).numpy()
-        pmf = pmf.reshape(k, h, w, -1).numpy()
+        pmf_cells = pmf.reshape(k, h, w, -1).numpy()
         values[:, unknown] = self.unknown_value
-        pmf[:, unknown] = 0.0
-        return SpeedMapResult(values.astype(np.float32), unknown, pmf if with_distribution else None, invalid)
+        pmf_cells[:, unknown] = 0.0
+        return SpeedMapResult(values.astype(np.float32), unknown, pmf_cells if with_distribution else None, invalid)
 
     def naive_from_labels(self, labels: np.ndarray, with_distribution: bool = False) -> SpeedMapResult:
         """Reference: one-hot every cell and evaluate the network on all K×H×W inputs."""

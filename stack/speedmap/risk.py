@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import sys
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 
@@ -62,6 +62,8 @@ def _is_torch(x: Any) -> bool:
 
 def _prepare(pmf: Any, edges: Any) -> tuple[Any, Any, Any, bool]:
     """(pmf as float array/tensor, lower edges, widths, is_torch), shapes checked."""
+    p: Any
+    e: Any
     if _is_torch(pmf):
         import torch
 
@@ -92,7 +94,8 @@ def _out(x: Any, is_torch: bool) -> Any:
 
 def bin_centres(edges: ArrayT) -> ArrayT:
     """Midpoints of the bins, shape [B]."""
-    return (edges[1:] + edges[:-1]) / 2
+    e = cast(Any, edges)
+    return cast(ArrayT, (e[1:] + e[:-1]) / 2)
 
 
 def mean(pmf: ArrayT, edges: Any) -> ArrayT:

@@ -560,6 +560,7 @@ def _classes_from_map(
     xy = poses_array(poses)[:, :2] if poses.values else np.zeros((0, 2))
     pose_frames = np.asarray(poses.frame + [""], dtype=object)[np.where(pose_index >= 0, pose_index, len(poses.frame))]
     has_pose = pose_index >= 0
+    grids: list[ClassGrid | None]
     if terrain.source == "raster":
         assert raster is not None
         grids, grid_index = [raster], np.where(has_pose, 0, -1)
