@@ -131,8 +131,9 @@ class FoxgloveBridge(Node):
         try:
             super().__init__(name, params_file=params_file or DEFAULT_PARAMS, lockstep=False, **kwargs)
         except ConfigError:
-            if getattr(self, "session", None) is not None:  # the port was refused after the session opened
-                self.session.close()
+            session = getattr(self, "session", None)
+            if session is not None:  # the port was refused after the session opened
+                session.close()
             raise
 
     def setup(self) -> None:
@@ -217,7 +218,8 @@ class FoxgloveBridge(Node):
         if entry is None:
             channel = self._open_channel(key, info.encoding)
         elif entry[0] != info.encoding:
-            channel = self._skip(key, info.encoding, f"the channel carries '{entry[0]}'")
+            self._skip(key, info.encoding, f"the channel carries '{entry[0]}'")
+            channel = None
         else:
             channel = entry[1]
         if channel is None:
@@ -243,18 +245,21 @@ class FoxgloveBridge(Node):
             return None
         expected = _catalog_encoding(key)
         if expected is not None and encoding != expected:
-            return self._skip(key, encoding, f"the topic catalog gives it '{expected}'")
+            self._skip(key, encoding, f"the topic catalog gives it '{expected}'")
+            return None
         type_name = type_from_encoding(encoding)
         if type_name is not None:
             try:
                 schema = self._schema(type_name)
             except KeyError:
-                return self._skip(key, encoding, f"unknown protobuf type '{type_name}'")
+                self._skip(key, encoding, f"unknown protobuf type '{type_name}'")
+                return None
             channel = foxglove.Channel(key, message_encoding="protobuf", schema=schema, context=self.context)
         elif encoding.startswith("application/json"):
             channel = foxglove.Channel(key, message_encoding="json", context=self.context)
         else:
-            return self._skip(key, encoding, "Foxglove decodes protobuf or JSON only")
+            self._skip(key, encoding, "Foxglove decodes protobuf or JSON only")
+            return None
         self.channels[key] = (encoding, channel)
         self.log.debug("channel %s (%s)", key, type_name or encoding)
         return channel

@@ -119,7 +119,7 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
         "explicitAlpha": 0.9,
         "frameLocked": True,
     }
-    plan = {
+    plan: dict[str, dict[str, Any]] = {
         k("speedmap/speed_map"): {
             "visible": True,
             "colorMode": "gradient",
@@ -135,7 +135,7 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
         k("sim/scene"): {"visible": True, "color": SOFT_BUSH_RGBA},
         k("sim/odom"): robot_arrow,
     }
-    semantic = {
+    semantic: dict[str, dict[str, Any]] = {
         k("mapping/semantic_map"): {"visible": True, **label_colours},
         k("sim/patch"): {
             "visible": True,
@@ -158,7 +158,7 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
         k("control/trajectory"): {"visible": True},
         k("sim/odom"): robot_arrow,
     }
-    truth = {
+    truth: dict[str, dict[str, Any]] = {
         k("sim/truth_map"): {"visible": True, **label_colours},
         k("sim/scene"): {"visible": True},  # soft bushes green, rigid ones red: only in this view
         k("sim/ground_truth"): robot_arrow,

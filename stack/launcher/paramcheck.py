@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import importlib
 import inspect
+from typing import TYPE_CHECKING
 
 from stack.config import ConfigError
 from stack.launcher.spec import LaunchSpec, ModuleSpec
 
+if TYPE_CHECKING:
+    from stack.runtime.node import Node
 
-def node_class(module: ModuleSpec) -> type | None:
+
+def node_class(module: ModuleSpec) -> type[Node] | None:
     """The Node subclass a `module:` entry runs, or None when it cannot be told (a `command:`)."""
     if not module.module:
         return None

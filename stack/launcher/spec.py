@@ -20,7 +20,7 @@ import sys
 import uuid
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, cast
 
 import yaml
 
@@ -349,6 +349,8 @@ def _load_with_includes(file: Path, chain: list[Path]) -> LocDict:
             raise error(f"include cycle through '{name}'", doc.loc("include"))
         base = _load_with_includes(base_file, [*chain, file])
         merged = base if merged is None else _overlay(merged, base)
+    if merged is None:
+        raise error("include: expected a file name or a list of file names", doc.loc("include"))
     return _overlay(merged, doc)
 
 
@@ -366,7 +368,7 @@ def _overlay(base: LocDict, over: LocDict) -> LocDict:
         if key in ("env", "defaults") and isinstance(value, dict) and isinstance(out.get(key), dict):
             merged = out[key].copy()
             merged.update(value)
-            merged.key_where.update(value.key_where)
+            merged.key_where.update(cast(LocDict, value).key_where)
             value = merged
         out[key] = value
         out.key_where[key] = over.loc(key)
@@ -379,7 +381,7 @@ def _overlay(base: LocDict, over: LocDict) -> LocDict:
         raise error("remove: expected a list of module ids", over.loc("remove"))
     for index, module_id in enumerate(removed):
         if module_id not in by_id:
-            raise error(f"remove: no module '{module_id}' in the included files", removed.loc(index))
+            raise error(f"remove: no module '{module_id}' in the included files", cast(LocList, removed).loc(index))
     keep = [i for i, m in enumerate(modules) if not (isinstance(m, LocDict) and m.get("id") in removed)]
     result = LocList([modules[i] for i in keep], where=modules.where)
     result.item_where = [modules.loc(i) for i in keep]
@@ -471,7 +473,7 @@ def _get(d: LocDict, key: str, kind: type | tuple[type, ...], default: Any, what
     return float(value) if float in kinds and not isinstance(value, bool) and isinstance(value, int) else value
 
 
-def _str_list(d: LocDict, key: str, what: str) -> list[str]:
+def _str_list(d: LocDict, key: str, what: str | None) -> list[str]:
     value = _get(d, key, list, [], what)
     for i, item in enumerate(value):
         if not isinstance(item, (str, int, float)) or isinstance(item, bool):
@@ -479,7 +481,7 @@ def _str_list(d: LocDict, key: str, what: str) -> list[str]:
     return [str(v) for v in value]
 
 
-def _str_map(d: LocDict, key: str, what: str) -> dict[str, str]:
+def _str_map(d: LocDict, key: str, what: str | None) -> dict[str, str]:
     value = _get(d, key, dict, {}, what)
     out = {}
     for k, v in value.items():

@@ -471,7 +471,7 @@ class Launcher(Node):
     # ----- status ---------------------------------------------------------------------------------
     def module_status(self, run: ModuleRun) -> dict[str, Any]:
         inst = run.instance
-        status = inst.last_status if inst else None
+        status: Any = inst.last_status if inst else None  # a bw.NodeStatus (process.py leaves it untyped)
         own = f"{run.id}/"
         topics = [t for t in (status.topics if status else []) if not t.topic.startswith(own)]
         swap = self.swaps.get(run.id)

@@ -72,6 +72,7 @@ class Swap:
         if self.phase == "acking":
             if new.acked_tick:
                 return ""
+            assert new.alive_at is not None  # the "acking" phase starts once it is alive
             if now - new.alive_at > timeout:
                 return f"new instance did not acknowledge a lockstep tick within {timeout:.1f} s of coming alive"
         return None

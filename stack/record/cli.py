@@ -73,12 +73,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     if node.error:
         node.close()
         return _exit(f"bushwhack record: {node.error}", 1)
+    writer = node.writer
+    assert writer is not None  # None only when setup failed, reported by node.error above
     install_signal_handlers(node)
     if not args.quiet:
 
         def progress() -> None:
             tty = sys.stderr.isatty()
-            line = f"recording {node.output}: {node.writer.messages} msgs, {node.writer.bytes / 1e6:.1f} MB"
+            line = f"recording {node.output}: {writer.messages} msgs, {writer.bytes / 1e6:.1f} MB"
             sys.stderr.write(("\r" + line + "   ") if tty else line + "\n")
             sys.stderr.flush()
 
@@ -87,7 +89,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         node.run()
     finally:
         node.close()
-    print(f"\nrecorded {node.writer.messages} messages to {', '.join(map(str, node.writer.paths))}", file=sys.stderr)
+    print(f"\nrecorded {writer.messages} messages to {', '.join(map(str, writer.paths))}", file=sys.stderr)
     return _exit(f"bushwhack record: {node.error}" if node.error else "", 1 if node.error else 0)
 
 
@@ -366,6 +368,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     if not args.verify:
         if error is not None:
             return _fail("info", error)
+        assert info is not None  # summarise returned
         print(json.dumps(info, indent=2) if args.json else format_info(info))
         return 0
     try:

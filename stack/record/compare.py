@@ -164,8 +164,8 @@ def _load(
         numbers, labels = summarise_message(msg)
         for k, v in numbers.items():
             t.numbers[k].append(v)
-        for k, v in labels.items():
-            t.labels[k][v] += 1
+        for k, label in labels.items():
+            t.labels[k][label] += 1
         if msg.DESCRIPTOR.full_name != "foxglove.Grid":
             t.by_stamp[message.publish_time] = numbers
             continue

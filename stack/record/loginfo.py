@@ -94,7 +94,7 @@ def summarise(path: str | Path) -> dict[str, Any]:
     rows = []
     for topic, t in sorted(topics.items()):
         span = (t.last_ns - t.first_ns) * 1e-9
-        pubs = [
+        pubs: list[dict[str, Any]] = [
             {"publisher_id": pid, "count": s.count, "first_seq": s.first, "last_seq": s.last, "lost": s.lost}
             for pid, s in sorted(t.publishers.items())
         ]

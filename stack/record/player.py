@@ -240,6 +240,7 @@ class Player(Node):
         del msg.published[:]  # the recorded barrier names the simulator's numbers; ours are what count
         msg.published.extend(p for p in self.published_seqs() if not p.key.endswith("/" + CLOCK_PATH))
         pub = self.clock_pub if event.synthetic else self.raw_publisher(event.key, event.encoding)
+        assert pub is not None  # clock_pub is None only with a coordinator, handled above
         pub.publish_bytes(msg.SerializeToString(), msg.stamp_ns)
 
     def _progress(self, force: bool = False) -> None:

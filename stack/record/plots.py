@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -87,7 +87,7 @@ def _draw_classes(ax, grid: dict[str, Any], names: list[str]) -> list[str]:
 
     labels = np.asarray(grid["label"]).astype(int)
     top = max(int(labels.max()) + 1 if labels.size else 0, len(names), 1)
-    palette = plt.get_cmap("tab10").colors
+    palette: Any = cast(ListedColormap, plt.get_cmap("tab10")).colors
     colours = [palette[i % len(palette)] for i in range(top)]
     h, w = labels.shape
     ox, oy = grid["origin"]

@@ -109,6 +109,7 @@ class Recorder(Node):
             return
         batch, self._pending = self._pending, []
         keep = self.filter
+        assert self.writer is not None  # None only with self.error set
         try:
             self.writer.write_batch(item for item in batch if keep(item[0]))
         except RecordError as e:
@@ -121,6 +122,7 @@ class Recorder(Node):
         self.sub.drain()
         self.write_pending()
         if not self.error:
+            assert self.writer is not None  # None only with self.error set
             try:
                 self.writer.maybe_flush(force=True)
             except RecordError as e:
@@ -129,6 +131,7 @@ class Recorder(Node):
     def _check_drops(self) -> None:
         if self.error:
             return
+        assert self.writer is not None  # None only with self.error set
         try:
             self.writer.maybe_flush()
         except RecordError as e:

@@ -18,7 +18,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import yaml
@@ -81,7 +81,9 @@ def load_scenario(log: str | Path) -> Scenario:
     if bad := [mid for mid, p in params.items() if not isinstance(p, dict)]:
         raise RerunError(f"'{log}': metadata configs.{bad[0]}.params is missing or not an object")
     seeds = meta.get("seeds") if isinstance(meta.get("seeds"), dict) else {}
-    return Scenario(log, launch_file, params, meta.get("robot", ""), seeds)
+    return Scenario(
+        log, launch_file, cast(dict[str, dict[str, Any]], params), meta.get("robot", ""), cast(dict[str, Any], seeds)
+    )
 
 
 def yaml_text(value: Any) -> str:
@@ -186,6 +188,7 @@ def run_outcome(log: str | Path) -> dict[str, Any]:
             xy.append((msg.pose.position.x, msg.pose.position.y))
     if status is None:
         raise RerunError(f"'{log}': no {STATUS} messages (no mission ran, so there is no outcome)")
+    assert status_stamp is not None  # set together with status
     t = np.asarray(stamps, dtype=np.int64)
     p = np.asarray(xy, dtype=float).reshape(-1, 2)
     order = np.argsort(t, kind="stable")
@@ -322,7 +325,7 @@ def run_rerun(
     from stack.experiments.trial import LaunchRun
 
     plan = plan_rerun(log, output, changes or [], swaps)
-    output, result_file = plan["output"], plan["result_file"]
+    output, result_file = cast(Path, plan["output"]), cast(Path, plan["result_file"])
     output.parent.mkdir(parents=True, exist_ok=True)
     original = run_outcome(log)
     say = say or (lambda _text: None)

@@ -134,6 +134,7 @@ class LogWriter:
         if self._writer is None:
             return
         writer, stream, self._writer, self._stream = self._writer, self._stream, None, None
+        assert stream is not None  # opened together with the writer
         try:
             writer.finish()
             stream.flush()
@@ -162,12 +163,14 @@ class LogWriter:
             except KeyError:
                 cls = None
             if cls is not None:
+                assert self._writer is not None  # a file is open while messages are written
                 schema_id = self._schemas.get(type_name) or self._writer.register_schema(
                     name=type_name, encoding="protobuf", data=file_descriptor_set(cls)
                 )
                 self._schemas[type_name] = schema_id
                 message_encoding = "protobuf"
         meta = {"encoding": encoding}
+        assert self._writer is not None  # a file is open while messages are written
         if pid is not None:
             meta["publisher_id"] = str(pid)
         channel = self._writer.register_channel(
@@ -191,6 +194,7 @@ class LogWriter:
                     stamp, seq = receipt_ns, 0
                 else:
                     stamp, seq = header.stamp_ns, header.seq % SEQ_MOD
+                assert self._writer is not None  # a file is open while messages are written
                 self._writer.add_message(
                     channel_id=channel, log_time=receipt_ns, data=payload, publish_time=stamp, sequence=seq
                 )
@@ -220,6 +224,7 @@ class LogWriter:
         try:
             self._writer.flush()
             if self.options.fsync:
+                assert self._stream is not None  # opened together with the writer
                 os.fsync(self._stream.fileno())
         except OSError as e:
             raise self._fail(self.path, e) from None

@@ -92,11 +92,11 @@ def send(mode: str, robot: str, count: int, size: int, interval_s: float) -> Non
         session.close()
     else:
         node = _BenchNode("bench_send", robot=robot)
-        pub = node.publisher(TOPIC)
+        typed_pub = node.publisher(TOPIC)
         time.sleep(0.5)
         padding = b"\0" * max(0, size - 16)
         for _ in range(count):
-            pub.publish(bw.SpeedDistributionMap(stamp_ns=time.monotonic_ns(), pmf=padding))
+            typed_pub.publish(bw.SpeedDistributionMap(stamp_ns=time.monotonic_ns(), pmf=padding))
             if interval_s:
                 time.sleep(interval_s)
         time.sleep(0.5)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 import yaml
 
@@ -27,7 +28,7 @@ def cmd_nodes(args: argparse.Namespace) -> int:
     with GraphClient(args.robot, args.zenoh) as c:
         alive, statuses = c.alive_with_status()  # waits for every alive token's status
         lockstep = set(c.lockstep_participants())
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name in alive:
         st = statuses.get(name)
         rows.append(

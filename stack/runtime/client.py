@@ -199,6 +199,7 @@ class GraphClient:
             for reply in self.session.get(selector, payload=payload, timeout=max(0.1, deadline - started)):
                 if reply.ok is not None:
                     return json.loads(reply.ok.payload.to_bytes())
+                assert reply.err is not None  # a zenoh reply is either ok or err
                 raise ServiceError(f"{selector}: {reply.err.payload.to_string()}")
             if time.monotonic() >= deadline:
                 break

@@ -64,7 +64,9 @@ class ClockGuard:
                     publisher_id,
                     f"first clock out of range (tick {tick}, stamp {stamp_ns} ns; at most tick {b.max_tick})",
                 )
-            return self._accept(tick, stamp_ns)
+            self._accept(tick, stamp_ns)
+            return None
+        assert self.stamp_ns is not None  # set together with self.tick
         if tick <= self.tick:
             return None
         if tick - self.tick > b.max_tick_step:
@@ -75,7 +77,8 @@ class ClockGuard:
                 f"(at most {b.max_stamp_step_s:g} s)"
             )
         else:
-            return self._accept(tick, stamp_ns)
+            self._accept(tick, stamp_ns)
+            return None
         return self._reject(tick, stamp_ns, publisher_id, reason)
 
     def _accept(self, tick: int, stamp_ns: int) -> None:

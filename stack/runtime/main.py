@@ -13,6 +13,7 @@ import logging
 import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from stack.config import ConfigError, parse_override
 from stack.runtime.node import Node, install_signal_handlers
@@ -32,7 +33,7 @@ def node_arg_parser(prog: str) -> argparse.ArgumentParser:
     return ap
 
 
-def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: object) -> int:
+def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: Any) -> int:
     """Parse the common flags, build the node, run it until SIGINT/SIGTERM, close cleanly."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     args = node_arg_parser(node_cls.module).parse_args(argv)
@@ -71,6 +72,7 @@ def node_main(node_cls: type[Node], argv: Sequence[str] | None = None, **extra: 
         node.close()
         if profiler is not None:
             profiler.disable()
+            assert profile_dir is not None  # profiling only with BW_PROFILE set
             os.makedirs(profile_dir, exist_ok=True)
             profiler.dump_stats(os.path.join(profile_dir, f"{node.robot}.{node.name}.prof"))
     sys.stdout.flush()

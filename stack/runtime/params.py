@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, TypeVar, cast
 
 from stack.config import ConfigError, from_dict, load_dataclass, set_dotted, to_dict
 
@@ -38,7 +38,7 @@ class ParamSet(Generic[P]):
         return to_dict(self.values)
 
     def names(self) -> list[str]:
-        return [f.name for f in dataclasses.fields(self.cls)]
+        return [f.name for f in dataclasses.fields(cast(Any, self.cls))]
 
     def get(self, name: str) -> Any:
         """A parameter by name; nested parameter groups by dotted name ('grid.resolution')."""

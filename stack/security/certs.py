@@ -13,6 +13,7 @@ import datetime as dt
 import ipaddress
 import os
 from pathlib import Path
+from typing import cast
 
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
@@ -110,7 +111,10 @@ def issue(
 ) -> None:
     """An identity certificate (CN = identity) signed by the CA, for both TLS roles."""
     ca_cert = x509.load_pem_x509_certificate(ca_cert_path.read_bytes())
-    ca_key = serialization.load_pem_private_key(ca_key_path.read_bytes(), password=None)
+    # the CA key is one create_ca wrote (an EC key)
+    ca_key = cast(
+        ec.EllipticCurvePrivateKey, serialization.load_pem_private_key(ca_key_path.read_bytes(), password=None)
+    )
     key = ec.generate_private_key(ec.SECP256R1())
     now = dt.datetime.now(dt.UTC)
     cert = (
@@ -149,7 +153,7 @@ def issue(
 
 def common_name(cert_path: Path) -> str:
     cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
-    return cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+    return cast(str, cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value)  # a CN is a string
 
 
 def signed_by(cert_path: Path, ca_cert_path: Path) -> bool:

@@ -219,7 +219,7 @@ HEADER = """\
 
 
 def dump(policy: Policy) -> str:
-    body = {"version": VERSION, "mode": policy.mode, "identities": {}}
+    body: dict[str, Any] = {"version": VERSION, "mode": policy.mode, "identities": {}}
     for name, g in policy.identities.items():
         entry: dict[str, Any] = {"role": g.role}
         for kind in KINDS:

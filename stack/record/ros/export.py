@@ -327,7 +327,7 @@ def _vehicle_path(log: str | Path, vehicle: str | None) -> str:
     if vehicle:
         return vehicle
     with open_log(log) as reader:
-        configs = bushwhack_metadata(reader).get("configs")
+        configs: Any = bushwhack_metadata(reader).get("configs")  # None or malformed: TypeError below
     try:
         return str(configs["sim"]["params"]["vehicle"])
     except (TypeError, KeyError):
