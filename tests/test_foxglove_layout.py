@@ -81,6 +81,7 @@ def test_layout_opens_a_recorded_run_and_the_live_bridge_serves_the_same_topics(
         "--set",
         "truth_map_period_s=1.0",
     )
+    spawn("stack.estimation.node", "--robot", robot, "--params", "estimation.yaml")  # the pose mapping and control use
     spawn("stack.mapping.node", "--robot", robot, "--params", "mapping.yaml")
     spawn("stack.speedmap.node", "--robot", robot, "--params", "speedmap.yaml", "--set", f"model_path={model}")
     spawn("stack.control.node", "--robot", robot, "--params", "mppi.yaml", "--set", "mppi.num_rollouts=200")

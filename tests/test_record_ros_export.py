@@ -109,6 +109,7 @@ def test_exported_bag_reads_back_with_every_message_as_log_info_counts(
         f"/{ROBOT}/speed/commanded": ("geometry_msgs/msg/TwistStamped", [f"{key}/sim/speed"]),
         f"/{ROBOT}/speed/realized": ("geometry_msgs/msg/TwistStamped", [f"{key}/sim/speed"]),
         f"/{ROBOT}/terrain/class": ("std_msgs/msg/String", [f"{key}/sim/speed"]),
+        f"/{ROBOT}/imu": ("sensor_msgs/msg/Imu", [f"{key}/sim/imu"]),
         "/rosout": ("rcl_interfaces/msg/Log", [t for t in info if t.endswith("/log")]),
     }
     counts, types, messages = read_back_rosbags(bag)

@@ -12,7 +12,7 @@ Topics (``/<ns>`` is the robot namespace of the key; ``--namespace`` changes it)
   config's geometry
 - sim/speed → /<ns>/speed/commanded and /<ns>/speed/realized, geometry_msgs/TwistStamped (base_link): the
   applied command and the true body velocity; and /<ns>/terrain/class, std_msgs/String (class under the robot)
-- sim/imu (only when the log has it; the IMU does not exist yet) → /<ns>/imu, sensor_msgs/Imu
+- sim/imu (when the log has it; logs from before the IMU do not) → /<ns>/imu, sensor_msgs/Imu
 - point clouds (sim/patch, sim/lidar) → /<ns>/<name>, sensor_msgs/PointCloud2 with the cloud's fields
   (x, y, z float32, label uint8)
 - grids with a ``label`` field (sim/truth_map, mapping/semantic_map) → /<ns>/<name>, nav_msgs/OccupancyGrid
