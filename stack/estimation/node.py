@@ -47,6 +47,7 @@ class EstimationNode(Node):
     def reset_state(self) -> None:
         self.estimator = StateEstimator(self.p.filter, self.geometry.wheel_radius)
         self.started = False
+        self.start_stamp = -1  # the sim/odom stamp the estimate started from: older samples are not fed
         self.pending: list[tuple[int, int, tuple]] = []  # (stamp, 0 imu | 1 wheels, data)
 
     def on_reset(self, request: dict) -> dict:
@@ -62,7 +63,7 @@ class EstimationNode(Node):
         if not all(math.isfinite(v) for v in (x, y, yaw)):
             raise InsaneMessage(f"sim/odom pose {(x, y, yaw)} is not finite")
         self.estimator.reset(x, y, yaw, stamp)
-        self.pending = [p for p in self.pending if p[0] > stamp]
+        self.start_stamp = stamp
         self.started = True
 
     def on_imu(self, msg: bw.Imu, info: Received) -> None:
@@ -84,7 +85,11 @@ class EstimationNode(Node):
     def feed_pending(self) -> None:
         if not self.started:
             return
+        # samples up to the start pose are dropped here, not when the pose arrives: IMU, wheels and odometry
+        # come on separate subscriptions, so which of them is queued first varies from run to run
         for stamp, kind, data in sorted(self.pending, key=lambda p: (p[0], p[1])):
+            if stamp <= self.start_stamp:
+                continue
             if kind == 0:
                 self.estimator.imu(stamp, *data)
             else:
