@@ -85,9 +85,14 @@ class TrialCounters:
     inputs_s: float = 0.0  # handling what arrived (wheel command, services)
     started: float = field(default_factory=time.perf_counter)
     ended: float | None = None
+    cpu_started: float = field(default_factory=time.process_time)  # this process, every thread
+    cpu_ended: float | None = None
 
     def finish(self, tick: int) -> None:
-        self.end_tick, self.ended = tick, time.perf_counter()
+        self.end_tick, self.ended, self.cpu_ended = tick, time.perf_counter(), time.process_time()
+
+    def cpu_s(self) -> float:
+        return (self.cpu_ended if self.cpu_ended is not None else time.process_time()) - self.cpu_started
 
     def wall_s(self) -> float:
         return (self.ended if self.ended is not None else time.perf_counter()) - self.started
@@ -262,6 +267,7 @@ class SimNode(Node):
             "sim_publish_ms": 1e3 * t.publish_s / ticks if ticks else None,
             "sim_wait_ms": 1e3 * t.wait_s / ticks if ticks else None,
             "sim_inputs_ms": 1e3 * t.inputs_s / ticks if ticks else None,
+            "sim_cpu_ms": 1e3 * t.cpu_s() / ticks if ticks else None,
             "modules": self.coordinator.breakdown.per_tick_ms() if self.coordinator else {},
         }
 

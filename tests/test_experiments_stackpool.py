@@ -146,15 +146,23 @@ def test_tick_breakdown_splits_clock_to_ack_into_handler_waiting_and_transport()
     b = TickBreakdown()
     ms = 1_000_000
     # clock out at 0; the node got it at 1 ms, its inputs were in at 4 ms, 2 ms of handlers, ack back at 8 ms
-    b.add("control", 0, bw.TickAck(tick=1, clock_received_ns=1 * ms, ready_ns=4 * ms, handler_s=0.002), 8 * ms)
+    b.add(
+        "control",
+        0,
+        bw.TickAck(tick=1, clock_received_ns=1 * ms, ready_ns=4 * ms, handler_s=0.002, process_cpu_s=10.0),
+        8 * ms,
+    )
     b.add(
         "control",
         100 * ms,
-        bw.TickAck(tick=2, clock_received_ns=101 * ms, ready_ns=101 * ms, handler_s=0.004),
+        bw.TickAck(tick=2, clock_received_ns=101 * ms, ready_ns=101 * ms, handler_s=0.004, process_cpu_s=10.006),
         106 * ms,
     )
     row = b.per_tick_ms()["control"]
-    assert row == pytest.approx({"response_ms": 7.0, "waiting_ms": 1.5, "handler_ms": 3.0, "transport_ms": 2.5})
+    # process CPU: from the first ack's reading to the last one's, over the ticks in between (6 ms / 1)
+    assert row == pytest.approx(
+        {"response_ms": 7.0, "waiting_ms": 1.5, "handler_ms": 3.0, "transport_ms": 2.5, "cpu_ms": 6.0}
+    )
 
 
 def test_throughput_counts_simulated_seconds_over_the_run_wall_time():

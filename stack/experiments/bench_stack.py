@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
                     "tick_ms": 1e3 * stats["wall_s"] / stats["ticks"] if stats["ticks"] else None,
                     "sim": {
                         k2.removeprefix("sim_"): stats[k2]
-                        for k2 in ("sim_step_ms", "sim_publish_ms", "sim_wait_ms", "sim_inputs_ms")
+                        for k2 in ("sim_step_ms", "sim_publish_ms", "sim_wait_ms", "sim_inputs_ms", "sim_cpu_ms")
                     },
                     "modules": stats["modules"],
                 }
@@ -152,15 +152,20 @@ def table(report: dict) -> str:
         f"  with start-up: {report['rtf_with_startup']:.1f}x real time",
         f"per tick (trial {last['trial']}, ms): sim physics {last['sim']['step_ms']:.2f}, publish "
         f"{last['sim']['publish_ms']:.2f}, wait for acks {last['sim']['wait_ms']:.2f}, "
-        f"inputs {last['sim']['inputs_ms']:.2f}",
-        "| module | clock → ack | handler | waiting (inputs, upstream) | transport |",
-        "|---|---|---|---|---|",
+        f"inputs {last['sim']['inputs_ms']:.2f}; its process's CPU {last['sim']['cpu_ms']:.2f}",
+        "| module | clock → ack | handler | waiting (inputs, upstream) | transport | process CPU |",
+        "|---|---|---|---|---|---|",
     ]
     for name, m in last["modules"].items():
         lines.append(
             f"| {name} | {m['response_ms']:.2f} | {m['handler_ms']:.2f} | {m['waiting_ms']:.2f} | "
-            f"{m['transport_ms']:.2f} |"
+            f"{m['transport_ms']:.2f} | {m.get('cpu_ms', float('nan')):.2f} |"
         )
+    cpu = [last["sim"]["cpu_ms"], *(m.get("cpu_ms", 0.0) for m in last["modules"].values())]
+    lines.append(
+        f"CPU per tick, every process of the stack: {sum(cpu):.1f} ms "
+        f"({sum(cpu) / last['tick_ms']:.2f} cores busy on average)"
+    )
     if "fresh_stack" in report:
         f = report["fresh_stack"]
         lines.append(

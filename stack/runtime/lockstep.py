@@ -45,7 +45,8 @@ class TickBreakdown:
 
     For each tick and participant (wall clock, one machine): transport = clock published → clock
     received plus ack sent → ack received; waiting = clock received → its inputs and upstream acks in;
-    handler = its handlers' time since its previous ack (messages and on_tick)."""
+    handler = its handlers' time since its previous ack (messages and on_tick); cpu = the CPU time of
+    its whole process (every thread: transport, runtime, handlers) between its first and last ack."""
 
     FIELDS = ("response_s", "transport_s", "waiting_s", "handler_s")
 
@@ -56,6 +57,7 @@ class TickBreakdown:
         self.ticks = 0
         self.sums: dict[str, dict[str, float]] = {}
         self.counts: dict[str, int] = {}
+        self.cpu: dict[str, tuple[float, float]] = {}  # name → (process CPU s at its first ack, at its last)
 
     def add(self, name: str, clock_sent_ns: int, ack: bw.TickAck, ack_received_ns: int) -> None:
         response = (ack_received_ns - clock_sent_ns) * 1e-9
@@ -67,13 +69,19 @@ class TickBreakdown:
         s["handler_s"] += handler
         s["transport_s"] += max(0.0, response - waiting - handler)
         self.counts[name] = self.counts.get(name, 0) + 1
+        if ack.process_cpu_s > 0:
+            self.cpu[name] = (self.cpu.get(name, (ack.process_cpu_s, 0.0))[0], ack.process_cpu_s)
 
     def per_tick_ms(self) -> dict[str, dict[str, float]]:
-        """participant → mean per tick (ms) of response, transport, waiting and handler time."""
-        return {
+        """participant → mean per tick (ms) of response, transport, waiting, handler and process CPU time."""
+        out = {
             name: {k.replace("_s", "_ms"): 1e3 * v / self.counts[name] for k, v in s.items()}
             for name, s in sorted(self.sums.items())
         }
+        for name, (first, last) in self.cpu.items():
+            if self.counts[name] > 1:  # the first ack's CPU is the baseline: count the ticks after it
+                out[name]["cpu_ms"] = 1e3 * (last - first) / (self.counts[name] - 1)
+        return out
 
 
 class LockstepParticipant:
@@ -262,6 +270,7 @@ class LockstepParticipant:
                 handler_s=self.handler_time(),
                 clock_received_ns=clock_received_ns,
                 ready_ns=ready_ns,
+                process_cpu_s=time.process_time(),
             )
             self.last_tick_done = tick
             if self.ack is not None:
