@@ -126,3 +126,35 @@ def test_load_model_validates_before_swapping(builder: SpeedMapBuilder, tmp_path
     assert builder.class_names == ("dirt", "vegetation")
     after = builder.build_from_labels(np.array([[0, 1]])).risk_map
     assert not np.allclose(before, after)  # the new model's table, not the cache
+
+
+@pytest.mark.parametrize("with_blocked", [False, True])
+def test_table_map_encodes_the_same_message_as_the_gathered_layers(with_blocked: bool) -> None:
+    """The speed map node packs one cell record per table column and gathers whole records; the bytes must
+    be those of packing the gathered speed, hazard and OOD layers field by field."""
+    from stack.msgs.layers import msg_to_speed_map_with_hazard, speed_map_from_table, speed_map_to_msg
+    from stack.speedmap.hazard import StallHazard
+
+    hazard = StallHazard(
+        ["dirt", "grass"], list(np.linspace(0, 5, 11)), [[100.0] * 10, [50.0] * 10], [[0] * 10, [0] * 5 + [2] * 5]
+    )
+    builder = SpeedMapBuilder(SpeedModel(["dirt", "grass"], seed=3, stall_hazard=hazard), 0.1, 0.5, num_layers=10)
+    rng = np.random.default_rng(7)
+    labels = rng.integers(-1, 3, (30, 40))  # −1 unknown, 2: a class the model never saw
+    lut = np.array([0, 1, builder.ood_column])
+    blocked = rng.random((30, 40)) < 0.1 if with_blocked else None
+    result = builder.build_from_labels(labels, class_lut=lut)
+    layers = result.risk_map if blocked is None else np.where(blocked[None], np.float32(0.0), result.risk_map)
+    gathered = speed_map_to_msg(layers, 5.0, (1.5, -2.0), 0.4, result.ood, stamp_ns=77, hazard=result.hazard)
+    cells = builder.build_table_map(labels, class_lut=lut, blocked=blocked)
+    table = speed_map_from_table(
+        cells.speeds, cells.index, 5.0, (1.5, -2.0), 0.4, cells.ood_codes, stamp_ns=77, hazard_table=cells.hazard
+    )
+    assert table.SerializeToString() == gathered.SerializeToString()
+    np.testing.assert_array_equal(cells.risk_map(), layers)
+    speeds, _, _, _, ood, hazard_layers = msg_to_speed_map_with_hazard(table)
+    np.testing.assert_array_equal(speeds, layers)
+    np.testing.assert_array_equal(hazard_layers, result.hazard)
+    if blocked is not None:
+        assert (speeds[:, blocked] == 0).all() and blocked.any()
+        np.testing.assert_array_equal(ood, result.ood)  # a remembered stall keeps its class's OOD mark

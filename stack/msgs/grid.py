@@ -74,6 +74,58 @@ def grid_to_msg(
     return msg
 
 
+def grid_from_cell_records(
+    field_types: list[tuple[str, np.dtype]],
+    records: np.ndarray,
+    index: np.ndarray,
+    origin: tuple[float, float],
+    resolution: float,
+    frame_id: str = "odom",
+    stamp_ns: int = 0,
+) -> Grid:
+    """A foxglove.Grid whose cell (r, c) is the packed record `records[index[r, c]]`.
+
+    For maps that are a lookup per cell (a speed map is a function of the cell's class): the packing of
+    grid_to_msg done once per distinct record, then one gather of whole records — the same bytes as
+    grid_to_msg on the gathered fields, without a strided write per field and cell.
+    `field_types`: (name, dtype) in cell order; `records`: (N, cell size) uint8 packed as grid_to_msg
+    packs a cell (pack_cell_records); `index`: H×W integers in [0, N)."""
+    cell_dtype = np.dtype([(name, _wire_dtype(np.empty(0, dtype), name)) for name, dtype in field_types])
+    if records.dtype != np.uint8 or records.ndim != 2 or records.shape[1] != cell_dtype.itemsize:
+        raise ValueError(f"cell records must be (N, {cell_dtype.itemsize}) uint8, got {records.dtype} {records.shape}")
+    if index.ndim != 2:
+        raise ValueError(f"cell index must be H×W, got shape {index.shape}")
+    height, width = index.shape
+    msg = Grid()
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(stamp_ns), 1_000_000_000)
+    msg.frame_id = frame_id
+    msg.pose.position.x, msg.pose.position.y = float(origin[0]), float(origin[1])
+    msg.pose.orientation.w = 1.0
+    msg.column_count = width
+    msg.cell_size.x = msg.cell_size.y = float(resolution)
+    msg.cell_stride = cell_dtype.itemsize
+    msg.row_stride = cell_dtype.itemsize * width
+    assert cell_dtype.fields is not None
+    for name, (dtype, offset, *_) in cell_dtype.fields.items():
+        msg.fields.add(name=name, offset=offset, type=_DTYPE_TO_TYPE[dtype])
+    msg.data = records[index].tobytes()  # (H, W, cell size): row-major cells, as grid_to_msg writes them
+    return msg
+
+
+def pack_cell_records(fields: dict[str, np.ndarray]) -> tuple[list[tuple[str, np.dtype]], np.ndarray]:
+    """N packed cell records from per-field (N,) arrays: ((name, wire dtype) list, (N, cell size) uint8)."""
+    cell_dtype = np.dtype([(name, _wire_dtype(np.asarray(a), name)) for name, a in fields.items()])
+    count = {np.shape(a) for a in fields.values()}
+    if len(count) != 1 or len(next(iter(count))) != 1:
+        raise ValueError(f"cell record fields must all be (N,) arrays of one length, got {sorted(count)}")
+    cells = np.empty(next(iter(count)), dtype=cell_dtype)
+    for name, array in fields.items():
+        cells[name] = array
+    assert cell_dtype.fields is not None
+    types = [(name, cell_dtype.fields[name][0]) for name in fields]
+    return types, cells.view(np.uint8).reshape(len(cells), cell_dtype.itemsize)
+
+
 def msg_to_grid(msg: Grid) -> tuple[dict[str, np.ndarray], tuple[float, float], float]:
     """Unpack a foxglove.Grid into ({field: H×W array}, origin (x, y), resolution).
 

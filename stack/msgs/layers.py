@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 from foxglove_schemas_protobuf.Grid_pb2 import Grid
 
-from stack.msgs.grid import grid_to_msg, msg_to_grid
+from stack.msgs.grid import grid_from_cell_records, grid_to_msg, msg_to_grid, pack_cell_records
 
 LABEL_FIELD = "label"
 PROB_PREFIX = "p_"
@@ -60,16 +60,23 @@ def semantic_grid_to_msg(
 
 def msg_to_semantic_grid(msg: Grid) -> tuple[np.ndarray, np.ndarray, list[str], tuple[float, float], float]:
     """foxglove.Grid → (labels H×W int8, probs C×H×W float32, class_names, origin, resolution)."""
+    return msg_to_semantic_grid_and_extras(msg)[:5]
+
+
+def msg_to_semantic_grid_and_extras(
+    msg: Grid,
+) -> tuple[np.ndarray, np.ndarray, list[str], tuple[float, float], float, dict[str, np.ndarray]]:
+    """msg_to_semantic_grid plus the grid's other fields by name (e.g. stall_memory), from one decode."""
     fields, origin, resolution = msg_to_grid(msg)
     if LABEL_FIELD not in fields:
         raise ValueError(f"semantic grid has no '{LABEL_FIELD}' field (fields: {', '.join(fields)})")
     class_names = class_names_of(list(fields))
-    labels = fields[LABEL_FIELD].astype(np.int8, copy=False)
+    labels = fields.pop(LABEL_FIELD).astype(np.int8, copy=False)
     if class_names:
-        probs = np.stack([fields[PROB_PREFIX + name].astype(np.float32, copy=False) for name in class_names])
+        probs = np.stack([fields.pop(PROB_PREFIX + name).astype(np.float32, copy=False) for name in class_names])
     else:
         probs = np.zeros((0, *labels.shape), dtype=np.float32)
-    return labels, probs, class_names, origin, resolution
+    return labels, probs, class_names, origin, resolution, fields
 
 
 def label_grid_to_msg(
@@ -141,6 +148,34 @@ def speed_map_to_msg(
     if ood is not None:
         fields[OOD_FIELD] = np.asarray(ood, dtype=np.uint8)
     return grid_to_msg(fields, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
+
+
+def speed_map_from_table(
+    table: np.ndarray,
+    index: np.ndarray,
+    s_max: float,
+    origin: tuple[float, float],
+    resolution: float,
+    ood_codes: np.ndarray | None = None,
+    stamp_ns: int = 0,
+    frame_id: str = "odom",
+    hazard_table: np.ndarray | None = None,
+) -> Grid:
+    """The speed map of a per-cell lookup: cell (r, c) takes column index[r, c] of the K×N tables (speeds,
+    stall hazard) and ood_codes[index[r, c]]. The same message as speed_map_to_msg(table[:, index], …,
+    ood_codes[index], hazard=hazard_table[:, index]), packed once per column instead of once per cell."""
+    k = len(table)
+    fields: dict[str, np.ndarray] = {
+        name: np.asarray(table[j], dtype=np.float32) for j, name in enumerate(layer_field_names(k, s_max))
+    }
+    if hazard_table is not None:
+        fields.update(
+            (name, np.asarray(hazard_table[j], dtype=np.float32)) for j, name in enumerate(hazard_field_names(k, s_max))
+        )
+    if ood_codes is not None:
+        fields[OOD_FIELD] = np.asarray(ood_codes, dtype=np.uint8)
+    types, records = pack_cell_records(fields)
+    return grid_from_cell_records(types, records, index, origin, resolution, frame_id=frame_id, stamp_ns=stamp_ns)
 
 
 def msg_to_speed_map(msg: Grid) -> tuple[np.ndarray, float, tuple[float, float], float, np.ndarray | None]:

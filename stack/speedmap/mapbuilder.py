@@ -49,6 +49,21 @@ class SpeedMapResult:
     hazard: np.ndarray | None = None  # [K, H, W] float32 stalls per metre (model's λ); unknown −1
 
 
+@dataclass
+class TableMap:
+    """A label map as a lookup: cell (r, c) is column index[r, c] of the K×N tables (what a speed map from
+    labels is, before it is gathered; stack.msgs.layers.speed_map_from_table encodes it without gathering)."""
+
+    index: np.ndarray  # [H, W] int column
+    speeds: np.ndarray  # [K, N] float32 risk-adjusted speed per column
+    ood_codes: np.ndarray  # [N] uint8
+    hazard: np.ndarray | None = None  # [K, N] float32 stalls per metre
+
+    def risk_map(self) -> np.ndarray:
+        """[K, H, W], as SpeedMapResult.risk_map."""
+        return self.speeds[:, self.index]
+
+
 class SpeedMapBuilder:
     """The speed-map service core: model + risk setting + unknown policy → maps from semantic grids."""
 
@@ -256,6 +271,21 @@ class SpeedMapBuilder:
             self.ood_codes()[index],
             None if hazard is None else hazard[:, index],
         )
+
+    def build_table_map(
+        self, labels: np.ndarray, class_lut: np.ndarray | None = None, blocked: np.ndarray | None = None
+    ) -> TableMap:
+        """build_from_labels as a lookup table and a column per cell; `blocked` [H, W] cells (remembered
+        stalls) read 0 m/s at every speed, keeping their class's hazard and OOD mark."""
+        index, _ = self._label_index(labels, class_lut)
+        speeds, codes, hazard = self.risk_table(), self.ood_codes(), self.hazard_table()
+        if blocked is not None and blocked.any():  # a blocked twin of every column, after the originals
+            n = speeds.shape[1]
+            index = np.where(blocked, index + n, index)
+            speeds = np.concatenate([speeds, np.zeros_like(speeds)], axis=1)
+            codes = np.concatenate([codes, codes])
+            hazard = None if hazard is None else np.concatenate([hazard, hazard], axis=1)
+        return TableMap(index, speeds, codes, hazard)
 
     def _check_probs(self, probs: np.ndarray, unknown_mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
         """(probabilities [C, H, W] normalised per cell, unknown [H, W], count of invalid cells)."""

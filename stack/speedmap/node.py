@@ -24,8 +24,7 @@ import numpy as np
 from stack.config import ConfigError, load_vehicle_geometry
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
-from stack.msgs.grid import msg_to_grid
-from stack.msgs.layers import STALL_MEMORY_FIELD, msg_to_semantic_grid, speed_map_to_msg
+from stack.msgs.layers import STALL_MEMORY_FIELD, msg_to_semantic_grid_and_extras, speed_map_from_table
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 from stack.speedmap.adaptation import DirichletAdaptation
@@ -171,13 +170,13 @@ class SpeedMapNode(Node):
     def on_semantic_map(self, msg, info: Received) -> None:
         try:
             stamp = stamp_ns(msg.timestamp, "semantic map timestamp")
-            labels, probs, names, origin, resolution = msg_to_semantic_grid(msg)
+            labels, probs, names, origin, resolution, extras = msg_to_semantic_grid_and_extras(msg)
             if probs.size and not (np.isfinite(probs).all() and probs.min() >= 0 and probs.max() <= 1 + 1e-6):
                 raise InsaneMessage("semantic map probabilities must be finite and in [0, 1]")
             mapping = self.class_mapping(list(names))
             blocked = None
-            if any(f.name == STALL_MEMORY_FIELD for f in msg.fields):
-                memory = msg_to_grid(msg)[0][STALL_MEMORY_FIELD]
+            if STALL_MEMORY_FIELD in extras:
+                memory = extras[STALL_MEMORY_FIELD]
                 if not np.isfinite(memory).all():
                     raise InsaneMessage(f"semantic map {STALL_MEMORY_FIELD} must be finite")
                 blocked = memory >= self.p.stall_memory_threshold
@@ -263,29 +262,29 @@ class SpeedMapNode(Node):
             return
         stamp, labels, mapping, origin, resolution, blocked = self.pending
         self.pending = None
-        result = self.builder.build_from_labels(
-            labels, with_distribution=self.p.publish_distribution, class_lut=mapping.lut
-        )
-        if blocked is not None and blocked.any():  # remembered stall places: obstacles at every speed
-            result.risk_map = np.where(blocked[None], np.float32(0.0), result.risk_map)
-        ood = result.ood if self.ood_field_wanted(mapping) else None
-        hazard = result.hazard if self.p.publish_hazard else None
+        cells = self.builder.build_table_map(labels, class_lut=mapping.lut, blocked=blocked)
         self.map_pub.publish(
-            speed_map_to_msg(
-                result.risk_map,
+            speed_map_from_table(
+                cells.speeds,
+                cells.index,
                 self.builder.model.s_max,
                 origin,
                 resolution,
-                ood,
+                cells.ood_codes if self.ood_field_wanted(mapping) else None,
                 stamp_ns=stamp,
                 frame_id="odom",
-                hazard=hazard,
+                hazard_table=cells.hazard if self.p.publish_hazard else None,
             ),
             stamp,
         )
         self.risk_pub.publish(bw.RiskParams(stamp_ns=stamp, alpha=self.builder.alpha, beta=self.builder.beta), stamp)
-        if self.p.publish_distribution and result.distribution is not None:
-            k, h, w, b = result.distribution.shape
+        distribution = (
+            self.builder.build_from_labels(labels, with_distribution=True, class_lut=mapping.lut).distribution
+            if self.p.publish_distribution
+            else None
+        )
+        if distribution is not None:
+            k, h, w, b = distribution.shape
             self.dist_pub.publish(
                 bw.SpeedDistributionMap(
                     stamp_ns=stamp,
@@ -297,7 +296,7 @@ class SpeedMapNode(Node):
                     height=h,
                     layers=k,
                     bin_edges=list(map(float, self.builder.edges)),
-                    pmf=result.distribution.astype(np.float32).tobytes(),
+                    pmf=distribution.astype(np.float32).tobytes(),
                     s_max=float(self.builder.model.s_max),
                 ),
                 stamp,
