@@ -11,7 +11,7 @@ from sim.worldgen import generate_world, write_world
 from stack.control.node import ControllerNode
 from stack.experiments.nav import BenchWorld, shifted_worlds, summarise, table
 from stack.experiments.stats import mcnemar_p
-from stack.experiments.variants import VARIANTS, configured_critics, parse_variants
+from stack.experiments.variants import VARIANTS, configured_critics, parse_variants, variant_beta, variant_of
 from stack.mapping.node import MappingNode
 
 
@@ -34,6 +34,18 @@ def test_variants_parse_and_switch_exactly_their_feature():
     assert no_adapt["speedmap"] == {"adaptation.enabled": False} and no_adapt["control"]["recovery.enabled"]
     assert VARIANTS["full-no-estimator"].requests({})["mapping"]["node.pose_topic"] == "sim/odom"
     assert configured_critics()["stage_time"] == 1.0
+
+
+def test_a_variant_label_may_carry_its_own_beta():
+    assert parse_variants("paper,paper@1,full") == ["paper", "paper@1", "full"]
+    assert variant_beta("paper@1", 0.3) == 1.0 and variant_beta("paper", 0.3) == 0.3
+    assert variant_beta("full@0.45", 0.3) == 0.45 and variant_of("paper@1") is VARIANTS["paper"]
+    with pytest.raises(ValueError, match=r"variant 'paper@x': β after '@' must be a number, got 'x'"):
+        parse_variants("paper@x")
+    with pytest.raises(ValueError, match=r"variant 'paper@2': β must be in \[0, 1\], got 2"):
+        parse_variants("paper@2")
+    with pytest.raises(ValueError, match=r"unknown variant\(s\) \['papr@1'\]"):
+        parse_variants("papr@1")
 
 
 def test_a_variants_reset_sets_the_controller_and_mapping_and_refuses_other_keys(robot):

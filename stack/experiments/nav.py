@@ -38,6 +38,7 @@ import numpy as np
 
 from stack.experiments.stats import mcnemar_exact, mean_time_with_failures, sct, wilson_interval
 from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, run_trial, yaml_value
+from stack.experiments.variants import parse_variants, variant_beta, variant_of
 
 HEADLINE_BETAS = [0.0, 0.15, 0.3, 0.45, 0.6, 0.8, 1.0]
 QUICK_BETAS = [0.0, 0.3, 0.6, 1.0]
@@ -172,7 +173,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="NAMES",
         help="ablation instead of a β sweep: comma-separated stack variants (paper, full, "
         "full-no-estimator, full-no-hazard, full-no-recovery, full-no-adapt; "
-        "stack/experiments/variants.py), all at --variant-beta, paired on the same triples",
+        "stack/experiments/variants.py), all at --variant-beta unless a label says NAME@BETA "
+        "(e.g. paper,paper@1,full), paired on the same triples",
     )
     p.add_argument(
         "--variant-beta",
@@ -327,8 +329,6 @@ def run(args: argparse.Namespace) -> int:
     betas = args.betas or (QUICK_BETAS if args.quick else HEADLINE_BETAS)
     variants: list[str] = []
     if args.variants:
-        from stack.experiments.variants import parse_variants
-
         try:
             variants = parse_variants(args.variants)
         except ValueError as e:
@@ -406,7 +406,7 @@ def run(args: argparse.Namespace) -> int:
                     start=cast(tuple[float, float, float], tuple(route.start)),
                     goal=cast(tuple[float, float], tuple(route.goal)),
                     seed=seed,
-                    beta=args.variant_beta if variants else beta,
+                    beta=variant_beta(cast(str, beta), args.variant_beta) if variants else beta,
                     alpha=args.alpha,
                     model=str(model),
                     robot=f"nav{len(specs)}",
@@ -470,9 +470,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ood:
         meta["ood"] = {"launch": OOD_LAUNCH, "sets": record_sets}
     if variants:
-        from stack.experiments.variants import VARIANTS
-
-        meta["variants"] = {n: VARIANTS[n].__dict__ for n in variants}
+        meta["variants"] = {n: {**variant_of(n).__dict__, "beta": variant_beta(n, args.variant_beta)} for n in variants}
         meta["variant_beta"] = args.variant_beta
     if args.shift:
         meta["shift"] = args.shift

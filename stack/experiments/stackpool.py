@@ -99,9 +99,9 @@ def variant_requests(name: str | None) -> dict[str, dict]:
     """The per-module reset requests of a stack variant (none for the plain β trials)."""
     if name is None:
         return {}
-    from stack.experiments.variants import VARIANTS, configured_critics
+    from stack.experiments.variants import configured_critics, variant_of
 
-    return VARIANTS[name].requests(configured_critics())
+    return variant_of(name).requests(configured_critics())
 
 
 class TrialStack:

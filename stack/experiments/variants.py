@@ -7,7 +7,9 @@ services (so one running stack serves every variant; nothing is relaunched):
   - hazard:    the stall_hazard critic (weight 1, configs/mppi.yaml critic_params) — path-level stall risk;
   - recovery:  back out on a stall (control) and remember the place as an obstacle (mapping memory);
   - adapt:     Dirichlet posteriors of the speed PMFs (speed map `adaptation`).
-`paper` is the paper's stack (all off) at the benchmark's fixed β; `full` has everything on.
+`paper` is the paper's stack (all off) at the benchmark's fixed β; `full` has everything on. A label
+`NAME@BETA` (e.g. `paper@1`) is that variant at its own β instead of the sweep's --variant-beta, so the
+paper stack at several β can be paired with the Bushwhack stack on the same triples.
 """
 
 from __future__ import annotations
@@ -54,15 +56,40 @@ VARIANTS: dict[str, Variant] = {
 }
 
 
+def split_label(label: str) -> tuple[str, float | None]:
+    """'paper@1' → ('paper', 1.0); 'full' → ('full', None). ValueError for a β that is not in [0, 1]."""
+    name, at, beta_text = label.partition("@")
+    if not at:
+        return name, None
+    try:
+        beta = float(beta_text)
+    except ValueError:
+        raise ValueError(f"variant {label!r}: β after '@' must be a number, got {beta_text!r}") from None
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError(f"variant {label!r}: β must be in [0, 1], got {beta:g}")
+    return name, beta
+
+
+def variant_of(label: str) -> Variant:
+    """The Variant of a label (with or without '@β')."""
+    return VARIANTS[split_label(label)[0]]
+
+
+def variant_beta(label: str, default: float) -> float:
+    """The β a label runs at: its own '@β', else `default` (the sweep's --variant-beta)."""
+    beta = split_label(label)[1]
+    return default if beta is None else beta
+
+
 def parse_variants(text: str) -> list[str]:
-    """'paper,full,full-no-adapt' → names; ValueError names an unknown one."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    unknown = [n for n in names if n not in VARIANTS]
-    if unknown or not names:
-        raise ValueError(f"unknown variant(s) {unknown or text!r} (known: {', '.join(VARIANTS)})")
-    if len(set(names)) != len(names):
+    """'paper,paper@1,full' → labels; ValueError names an unknown variant or a bad β."""
+    labels = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in labels if split_label(n)[0] not in VARIANTS]
+    if unknown or not labels:
+        raise ValueError(f"unknown variant(s) {unknown or text!r} (known: {', '.join(VARIANTS)}; NAME@BETA for a β)")
+    if len(set(labels)) != len(labels):
         raise ValueError(f"variants listed twice in {text!r}")
-    return names
+    return labels
 
 
 def configured_critics() -> dict[str, float]:
