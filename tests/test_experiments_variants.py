@@ -93,6 +93,51 @@ def test_variant_summary_is_paired_against_the_paper_stack():
     assert "| full (best) | 9 / 10 | 90% (60%–98%) | 0.0312 |" in text
 
 
+def _sweep(out, variants, trials, model="m.pt"):
+    import json
+
+    out.mkdir()
+    report = {
+        "variants": {v: {} for v in variants},
+        "betas": variants,
+        "worlds": [{"name": "w", "file": str(out / "worlds" / "w.yaml"), "generator_seed": 100000, "routes": ["r0"]}],
+        "model": model,
+        "alpha": 0.1,
+        "seeds": [0],
+        "timeout_s": 40.0,
+        "goal_tolerance_m": 3.0,
+        "trials": trials,
+    }
+    (out / "results.json").write_text(json.dumps(report))
+    return out
+
+
+def test_summarise_with_pairs_a_later_sweep_on_the_triples_both_ran(tmp_path, capsys):
+    import argparse
+
+    from stack.experiments.nav import add_arguments, run
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+
+    def main_args(argv):
+        return parser.parse_args(argv)
+
+    first = _sweep(
+        tmp_path / "a",
+        ["paper", "full"],
+        [_trial(f"r{i}", "paper", i < 3) for i in range(10)] + [_trial(f"r{i}", "full", i < 9) for i in range(10)],
+    )
+    later = _sweep(tmp_path / "b", ["paper@1"], [_trial(f"r{i}", "paper@1", i < 6) for i in range(8)])  # stopped early
+    assert run(main_args(["--summarise", "--out", str(first), "--with", str(later)])) == 0
+    out = capsys.readouterr().out
+    assert "| variant | successes / trials |" in out and "8 triples paired across 2 sweeps" in out
+    assert "| paper | 3 / 8 |" in out and "| full (best) | 8 / 8 |" in out and "| paper@1 | 6 / 8 |" in out
+    other_model = _sweep(tmp_path / "c", ["paper@1"], [], model="other.pt")
+    assert run(main_args(["--summarise", "--out", str(first), "--with", str(other_model)])) == 2
+    assert f"{other_model / 'results.json'} differs from {first / 'results.json'} in model" in capsys.readouterr().err
+
+
 def test_shifted_worlds_double_the_rigid_fraction_and_keep_the_rigid_bushes(tmp_path):
     path = tmp_path / "w7.yaml"
     write_world(generate_world(7), path)

@@ -161,6 +161,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="run nothing: summarise OUT/results.json (e.g. of a sweep stopped early) and redraw figures",
     )
     p.add_argument(
+        "--with",
+        dest="with_dirs",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="with --summarise: pair the variants of DIR/results.json too (a later sweep of other variants on "
+        "the same worlds, seeds, model and timeout) on the triples both ran; prints the joint table",
+    )
+    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -323,6 +332,8 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     if args.summarise:
+        if args.with_dirs:
+            return summarise_joint([out, *map(Path, args.with_dirs)], args.json)
         return summarise_file(out, args.json)
     out.mkdir(parents=True, exist_ok=True)
     preset = QUICK if args.quick else HEADLINE
@@ -655,6 +666,53 @@ def summarise_file(out: Path, as_json: bool) -> int:
         if as_json
         else f"{table(summary)}\n{report['finished_trials']} of {report['planned_trials']} trials; wrote {wrote}"
     )
+    return 0
+
+
+JOINT_KEYS = ("model", "alpha", "seeds", "timeout_s", "goal_tolerance_m", "shift", "ood")
+
+
+def _world_keys(report: dict) -> list[tuple]:
+    """What makes two sweeps' worlds the same (not the path they were generated into)."""
+    return [(w.get("name"), w.get("generator_seed"), tuple(w.get("routes", []))) for w in report.get("worlds", [])]
+
+
+def summarise_joint(outs: list[Path], as_json: bool) -> int:
+    """One paired table over the variants of several sweeps of the same triples (read only, writes nothing)."""
+    reports = []
+    for out in outs:
+        path = out / "results.json"
+        try:
+            reports.append((path, json.loads(path.read_text())))
+        except (OSError, ValueError) as e:
+            _say(f"bushwhack experiment nav --summarise: cannot read {path}: {e}")
+            return 2
+    first_path, first = reports[0]
+    labels: list[float | str] = []
+    trials: list[dict] = []
+    for path, report in reports:
+        if not report.get("variants"):
+            _say(f"bushwhack experiment nav --summarise --with: {path} is a β sweep, not a --variants sweep")
+            return 2
+        differ = [k for k in JOINT_KEYS if report.get(k) != first.get(k)]
+        differ += ["worlds"] if _world_keys(report) != _world_keys(first) else []
+        if differ:
+            _say(
+                f"bushwhack experiment nav --summarise --with: {path} differs from {first_path} in "
+                f"{', '.join(differ)}: its trials are not paired with those"
+            )
+            return 2
+        clash = [b for b in report["betas"] if b in labels]
+        if clash:
+            _say(f"bushwhack experiment nav --summarise --with: variant(s) {clash} of {path} are in two sweeps")
+            return 2
+        labels += report["betas"]
+        trials += report["trials"]
+    summary = summarise(trials, labels, float(first["timeout_s"]), labels[0])
+    if as_json:
+        print(json.dumps({"sweeps": [str(p) for p, _ in reports], "summary": summary}, indent=2))
+    else:
+        print(f"{table(summary)}\n{len(complete_triples(trials, labels))} triples paired across {len(reports)} sweeps")
     return 0
 
 
