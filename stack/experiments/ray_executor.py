@@ -22,8 +22,8 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from stack.experiments.stackpool import ExecutorError, TrialWorker, trial_record
-from stack.experiments.trial import TrialSpec
+from stack.experiments.stackpool import ExecutorError, TrialWorker
+from stack.experiments.trial import TrialSpec, trial_record
 
 CPUS_PER_STACK = 1.0  # one stack per CPU Ray offers (a stack is six light processes; one core here runs one)
 

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from stack.config import resolve_config_path
-from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, unclean_line, yaml_value
+from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, trial_record, unclean_line, yaml_value
 from stack.msgs import bushwhack_pb2 as bw
 from stack.runtime.lockstep import JOIN_SETTLE_S
 
@@ -271,37 +271,6 @@ class TrialStack:
             stack_trial=self.trials,
         )
         return result
-
-
-def trial_record(spec: TrialSpec, res: dict) -> dict:
-    """A trial's record in results.json (the same keys as `trial.run_trial`, plus the stack's counters)."""
-    final = res.get("results", [{}])[-1] if res.get("results") else {}
-    stats = res.get("stats") or {}
-    return {
-        "world": spec.world_name,
-        "route": spec.route,
-        "seed": spec.seed,
-        "beta": spec.variant if spec.variant else spec.beta,
-        "variant": spec.variant,
-        "risk_beta": spec.beta,
-        "ok": res.get("ok", False),
-        "success": res.get("state") == "succeeded",
-        "time_s": final.get("time_s"),
-        "distance_m": final.get("distance_m"),
-        "average_speed": final.get("average_speed"),
-        "reference_time_s": spec.reference_time_s,
-        "final_position": res.get("final_position"),
-        "wall_s": res.get("wall_s"),
-        "error": res.get("error"),
-        "ticks": stats.get("ticks"),
-        "sim_s": stats.get("sim_s"),
-        "messages": stats.get("published"),
-        "wheel_commands": stats.get("wheel_commands"),
-        "overhead_s": res.get("overhead_s"),
-        "stack_trial": res.get("stack_trial"),
-        "attempts": res.get("attempts", 1),
-        "retried_because": res.get("retried_because"),
-    }
 
 
 class TrialWorker:

@@ -251,12 +251,21 @@ def run_trial(spec: TrialSpec) -> dict:
         write_layout_beside(spec.record)
     if res.get("ok") and res.get("lockstep_warnings"):
         res.update(ok=False, error=f"not a clean lockstep run: {res['lockstep_warnings'][0].strip()}")
+    return trial_record(spec, res)
+
+
+def trial_record(spec: TrialSpec, res: dict) -> dict:
+    """A trial's record in results.json from its spec and what its run returned (fresh launch or serving
+    stack; the stack's counters are None for a fresh launch)."""
     final = res.get("results", [{}])[-1] if res.get("results") else {}
+    stats = res.get("stats") or {}
     return {
         "world": spec.world_name,
         "route": spec.route,
         "seed": spec.seed,
-        "beta": spec.beta,
+        "beta": spec.variant if spec.variant else spec.beta,
+        "variant": spec.variant,
+        "risk_beta": spec.beta,
         "ok": res.get("ok", False),
         "success": res.get("state") == "succeeded",
         "time_s": final.get("time_s"),
@@ -267,4 +276,12 @@ def run_trial(spec: TrialSpec) -> dict:
         "early_lost_inputs": res.get("early_lost_inputs"),
         "wall_s": res.get("wall_s"),
         "error": res.get("error"),
+        "ticks": stats.get("ticks"),
+        "sim_s": stats.get("sim_s"),
+        "messages": stats.get("published"),
+        "wheel_commands": stats.get("wheel_commands"),
+        "overhead_s": res.get("overhead_s"),
+        "stack_trial": res.get("stack_trial"),
+        "attempts": res.get("attempts", 1),
+        "retried_because": res.get("retried_because"),
     }
