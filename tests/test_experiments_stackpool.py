@@ -117,10 +117,9 @@ def test_ray_is_not_imported_unless_chosen():
     assert out.stdout.strip() == "False", out.stderr
 
 
-# Slow (not in the default run): it failed 1 of 2 clean CI runs here and twice in a worktree, the Ray run ending
-# at another final position than the local run (75.06 vs 74.70). A suspected cause, the estimator dropping
-# pre-start samples by arrival order, is fixed; its reproducibility is not yet shown over repeated runs.
-@pytest.mark.slow
+# In the default run (issue 17: CI runs the Ray test). Before ac1347c (the estimator dropped pre-start samples by
+# arrival order) the Ray trial ended at another final position than the local one in 1 of 2 clean CI runs; after
+# it, 3 consecutive runs passed at load 9-13 (one earlier run, while stack/experiments was being edited, failed).
 def test_ray_executor_on_a_local_cluster_gives_the_local_results(trials, local_runs):
     from stack.experiments.ray_executor import RayExecutor  # the cluster extra: pip install -e '.[cluster]'
 
