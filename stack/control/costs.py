@@ -15,7 +15,9 @@ owning their parameters and precomputed state); the config gives them weights (`
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +25,42 @@ import torch
 
 from stack.control.critics import CriticSet
 from stack.control.dynamics import Trajectories
+
+
+def _tensor_view(array: np.ndarray) -> torch.Tensor:
+    """A float32 map as a tensor without a copy (read only: nothing writes to it); other dtypes in float64."""
+    array = np.asarray(array)
+    if array.dtype != np.float32:  # (also a byte-swapped float32) as before: float64
+        return torch.from_numpy(np.array(array, np.float64))
+    if array.flags.writeable:
+        return torch.from_numpy(array)
+    with warnings.catch_warnings():  # torch warns that a read-only array could be written: this one is not
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.from_numpy(array)
+
+
+def _float_at_least(value: float, dtype: torch.dtype) -> float:
+    """The smallest number of `dtype` that is >= value (so `v < it` in dtype means v < value exactly)."""
+    if dtype == torch.float64:
+        return value
+    rounded = torch.tensor(value, dtype=dtype)
+    if float(rounded) < value:
+        rounded = torch.nextafter(rounded, torch.tensor(math.inf, dtype=dtype))
+    return float(rounded)
+
+
+def _inverse_speed(padded: torch.Tensor, known: torch.Tensor, speed_eps: float, unknown_speed: float) -> torch.Tensor:
+    """1 / max(S, eps) over the padded map in its dtype, with the same bits as in float64 and then rounded.
+
+    For a float32 cell v ≥ eps, float32's 1/v is correctly rounded, and rounding 1/v to float64 first and
+    then to float32 gives that same number (53 ≥ 2·24 + 2 bits: double rounding is innocuous for a
+    division), so the float64 round trip was no work. Floored and unknown cells get 1/eps and
+    1/max(unknown_speed, eps) from float64, and `v < eps` is decided exactly, whatever eps is."""
+    inverse = torch.reciprocal(padded)
+    below = padded < _float_at_least(float(speed_eps), padded.dtype)
+    inverse.masked_fill_(below, 1.0 / float(speed_eps))
+    inverse.masked_fill_(~known, 1.0 / max(float(unknown_speed), float(speed_eps)))
+    return inverse
 
 
 class SpeedMapLookup:
@@ -45,18 +83,25 @@ class SpeedMapLookup:
         dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
     ):
-        speeds = speed_map if torch.is_tensor(speed_map) else torch.from_numpy(np.array(speed_map, np.float64))
+        speeds = speed_map if torch.is_tensor(speed_map) else _tensor_view(speed_map)
         if speeds.ndim == 2:
             speeds = speeds.unsqueeze(0)
         if speeds.ndim != 3 or min(speeds.shape) < 1:
             raise ValueError(f"speed map must be K×H×W, got shape {tuple(speeds.shape)}")
         if not resolution > 0 or not s_max > 0:
             raise ValueError("resolution and s_max must be > 0")
-        speeds = speeds.to(device=device, dtype=torch.float64)
-        known = torch.isfinite(speeds) & (speeds >= 0)
-        speeds = torch.where(known, speeds, torch.full_like(speeds, unknown_speed))
         self.layers, self.rows, self.cols = (int(n) for n in speeds.shape)
-        padded = torch.nn.functional.pad(speeds, (1, 1, 1, 1), value=float(unknown_speed))
+        # A float32 map for a float32 planner (what the speed-map module sends) is worked on in float32;
+        # anything else in float64 and cast at the end, as before. The tables hold the same bits either
+        # way: see _inverse_speed.
+        exact = speeds.dtype == torch.float32 and dtype == torch.float32
+        work_dtype = torch.float32 if exact else torch.float64
+        # the border is NaN, so it is unknown like the map's own unknown cells (negative or not finite)
+        padded = torch.nn.functional.pad(speeds.to(device=device, dtype=work_dtype), (1, 1, 1, 1), value=math.nan)
+        self._known = torch.isfinite(padded) & (padded >= 0)
+        self._padded = padded.masked_fill_(~self._known, float(unknown_speed))
+        self._dtype = dtype
+        self.unknown_speed = float(unknown_speed)
         if padded.numel() >= 2**24 and dtype == torch.float32:
             dtype_index = torch.float64  # flat indices must stay exact
         else:
@@ -65,14 +110,25 @@ class SpeedMapLookup:
         self.origin_x, self.origin_y = float(origin_xy[0]), float(origin_xy[1])
         self.resolution, self.s_max = float(resolution), float(s_max)
         self.speed_eps = float(speed_eps)
-        self.speed_flat = padded.reshape(-1).to(dtype)
-        self.inverse_speed_flat = (1.0 / padded.clamp_min(speed_eps)).reshape(-1).to(dtype)
         # cell coordinate + 1 (the border) = position * scale + offset, clamped to [0, W+1] / [0, H+1]
         self._scale = 1.0 / self.resolution
         self._col_offset = 1.0 - self.origin_x * self._scale
         self._row_offset = 1.0 - self.origin_y * self._scale
         self._row_stride = float(self.cols + 2)
         self._layer_stride = float((self.rows + 2) * (self.cols + 2))
+
+    # Each table is built on first use: the stall-hazard lookup reads only speeds, the stage time only
+    # inverse speeds.
+    @functools.cached_property
+    def speed_flat(self) -> torch.Tensor:
+        """K·(H+2)·(W+2) speeds (m/s) of the padded map, flat; unknown cells hold unknown_speed."""
+        return self._padded.reshape(-1).to(self._dtype)
+
+    @functools.cached_property
+    def inverse_speed_flat(self) -> torch.Tensor:
+        """1 / max(speed_flat, eps) (s/m), flat."""
+        inverse = _inverse_speed(self._padded, self._known, self.speed_eps, self.unknown_speed)
+        return inverse.reshape(-1).to(self._dtype)
 
     def cell_index(self, x: torch.Tensor, y: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         """Flat index into the padded map (int64, shape of x) for positions (m) and speeds (m/s)."""

@@ -80,6 +80,7 @@ class ControllerBase(ABC):
         self.goal_tolerance = float(goal_tolerance)
         self.goal: tuple[float, float] | None = None
         self.has_map = False
+        self.extra_layers_read: frozenset[str] = frozenset()  # set_map's extra layers it uses (decode only those)
         self.last_command: Command = stop(ControlStatus.NO_MAP, "not started")
 
     @abstractmethod

@@ -28,6 +28,17 @@ from stack.control.dynamics import DiffDriveModel, Trajectories
 from stack.control.interface import Command, ControllerBase, ControlStatus
 
 
+def hold_knots(knots: torch.Tensor, hold: int) -> torch.Tensor:
+    """(N, M, 2) draws → (N, M·hold, 2), each draw repeated `hold` times along the steps.
+
+    The values of `knots.repeat_interleave(hold, dim=1)`, as one broadcast copy into a new tensor
+    (repeat_interleave builds an index tensor and gathers, several times slower at MPPI sizes)."""
+    count, knot_count, width = knots.shape
+    held = knots.new_empty((count, knot_count * hold, width))
+    held.view(count, knot_count, hold, width).copy_(knots.unsqueeze(2))
+    return held
+
+
 class MppiController(ControllerBase):
     """Sampling MPC over wheel speeds minimising time to goal on the risk-adjusted speed map.
 
@@ -61,6 +72,7 @@ class MppiController(ControllerBase):
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(self.seed)
         self.critics = CriticSet(config, self.dtype, self.device)
+        self.extra_layers_read = self.critics.layers_read()
         self.speed_map: SpeedMapLookup | None = None
         self.inputs: PlanningInputs | None = None
         self.nominal = self._initial_controls()
@@ -154,7 +166,7 @@ class MppiController(ControllerBase):
         noise = torch.empty((cfg.num_rollouts, knots, 2), dtype=self.dtype, device=self.device)
         noise.normal_(0.0, cfg.noise_std, generator=self.generator)
         if hold > 1:  # zero-order hold: each draw lasts `hold` steps (same per-step std, coherent exploration)
-            noise = noise.repeat_interleave(hold, dim=1)[:, : cfg.horizon_steps]
+            noise = hold_knots(noise, hold)[:, : cfg.horizon_steps]
         wheels = noise.add_(self.nominal).clamp_(self.wheel_min, self.wheel_max)
         first = 0
         if cfg.include_nominal_rollout:

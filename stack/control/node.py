@@ -23,6 +23,7 @@ import torch
 from stack.config import load_vehicle_geometry
 from stack.control.baselines import make_controller
 from stack.control.config import ControllerConfig
+from stack.control.critics.stall_hazard import HAZARD_LAYER
 from stack.control.interface import ControlStatus
 from stack.control.recovery import Recovery
 from stack.msgs import bushwhack_pb2 as bw
@@ -108,10 +109,11 @@ class ControllerNode(Node):
     def on_map(self, msg, info: Received) -> None:
         try:
             stamp = stamp_ns(msg.timestamp, "speed map timestamp")
-            # the planner ignores 'ood'
-            layers, s_max, origin, resolution, _ood, hazard = msg_to_speed_map_with_hazard(msg)
+            # the planner ignores 'ood', and the hazard layers unless a critic reads them (decoding is work)
+            with_hazard = HAZARD_LAYER in self.controller.extra_layers_read
+            layers, s_max, origin, resolution, _ood, hazard = msg_to_speed_map_with_hazard(msg, hazard=with_hazard)
             check_speed_layers(layers, s_max)
-            extra = {} if hazard is None else {"stall_hazard": hazard}
+            extra = {} if hazard is None else {HAZARD_LAYER: hazard}
         except ValueError:
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic

@@ -80,6 +80,16 @@ def msg_to_grid(msg: Grid) -> tuple[dict[str, np.ndarray], tuple[float, float], 
     Raises ValueError on a grid this stack cannot interpret (rotated pose, non-square cells,
     sizes that do not add up), so a malformed message is reported instead of misread.
     """
+    cells, origin, resolution = msg_to_cells(msg)
+    assert cells.dtype.names is not None  # a structured dtype, one name per field
+    fields = {name: np.ascontiguousarray(cells[name]) for name in cells.dtype.names}
+    return fields, origin, resolution
+
+
+def msg_to_cells(msg: Grid) -> tuple[np.ndarray, tuple[float, float], float]:
+    """A foxglove.Grid as (H×W structured read-only view of its data, one named field per grid field,
+    origin (x, y), resolution), checked as msg_to_grid does: for readers that want only some fields
+    (nothing is copied when rows are not padded)."""
     q = msg.pose.orientation
     if not np.allclose([q.x, q.y, q.z], 0.0, atol=1e-9):  # w = 0 (unset) or ±1 both mean identity
         raise ValueError("grid pose must be axis-aligned (identity orientation)")
@@ -107,5 +117,4 @@ def msg_to_grid(msg: Grid) -> tuple[dict[str, np.ndarray], tuple[float, float], 
     cell_dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": cell_stride})
     rows = np.frombuffer(msg.data, dtype=np.uint8).reshape(height, row_stride)[:, : width * cell_stride]
     cells = np.ascontiguousarray(rows).view(cell_dtype).reshape(height, width)
-    fields = {name: np.ascontiguousarray(cells[name]) for name in names}
-    return fields, (msg.pose.position.x, msg.pose.position.y), float(msg.cell_size.x)
+    return cells, (msg.pose.position.x, msg.pose.position.y), float(msg.cell_size.x)

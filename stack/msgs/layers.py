@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 from foxglove_schemas_protobuf.Grid_pb2 import Grid
 
-from stack.msgs.grid import grid_to_msg, msg_to_grid
+from stack.msgs.grid import grid_to_msg, msg_to_cells, msg_to_grid
 
 LABEL_FIELD = "label"
 PROB_PREFIX = "p_"
@@ -147,29 +147,54 @@ def msg_to_speed_map(msg: Grid) -> tuple[np.ndarray, float, tuple[float, float],
     """foxglove.Grid → (layers K×H×W float32, s_max, origin, resolution, ood H×W or None).
 
     ValueError when the grid has no 'speed@LO-HI' layers (or is malformed, see msg_to_grid)."""
-    fields, origin, resolution = msg_to_grid(msg)
-    s_max = parse_layer_fields(list(fields))
-    layers = np.stack([fields[n] for n in speed_layer_names(list(fields))]).astype(np.float32, copy=False)
-    return layers, s_max, origin, resolution, fields.get(OOD_FIELD)
+    layers, s_max, origin, resolution, ood, _hazard = msg_to_speed_map_with_hazard(msg, hazard=False)
+    return layers, s_max, origin, resolution, ood
 
 
 def msg_to_speed_map_with_hazard(
-    msg: Grid,
+    msg: Grid, hazard: bool = True
 ) -> tuple[np.ndarray, float, tuple[float, float], float, np.ndarray | None, np.ndarray | None]:
-    """msg_to_speed_map plus the K×H×W stall-hazard layers (None when the map has none).
+    """msg_to_speed_map plus the K×H×W stall-hazard layers (None when the map has none, or `hazard` is
+    False: a reader without a use for them skips their decoding and their check).
 
     ValueError when hazard layers are present but do not match the speed layers or are not finite."""
-    fields, origin, resolution = msg_to_grid(msg)
-    names = list(fields)
+    cells, origin, resolution = msg_to_cells(msg)
+    names = list(cells.dtype.names or ())
     s_max = parse_layer_fields(names)
-    layers = np.stack([fields[n] for n in speed_layer_names(names)]).astype(np.float32, copy=False)
+    layers = _stacked_fields(cells, speed_layer_names(names))
     hazard_names = hazard_layer_names(names)
-    hazard = None
-    if hazard_names:
-        hazard = np.stack([fields[n] for n in hazard_names]).astype(np.float32, copy=False)
-        if hazard.shape != layers.shape or not np.isfinite(hazard).all():
+    hazard_layers = None
+    if hazard_names and len(hazard_names) != len(layers):
+        raise ValueError(
+            f"speed map hazard fields: {len(hazard_names)} finite layers like the "
+            f"{layers.shape[0]} speed layers expected"
+        )
+    if hazard_names and hazard:
+        hazard_layers = _stacked_fields(cells, hazard_names)
+        if not np.isfinite(hazard_layers).all():
             raise ValueError(
                 f"speed map hazard fields: {len(hazard_names)} finite layers like the "
                 f"{layers.shape[0]} speed layers expected"
             )
-    return layers, s_max, origin, resolution, fields.get(OOD_FIELD), hazard
+    ood = np.ascontiguousarray(cells[OOD_FIELD]) if OOD_FIELD in names else None
+    return layers, s_max, origin, resolution, ood, hazard_layers
+
+
+def _stacked_fields(cells: np.ndarray, names: Sequence[str]) -> np.ndarray:
+    """The named fields of a structured H×W cell view as one K×H×W float32 array, in one copy.
+
+    speed_map_to_msg packs a map's K layers side by side in each cell (float32 at offsets o, o+4, ...):
+    those are read as one (H, W, K) sub-array and transposed while copying, instead of K field copies
+    and a stack. Any other layout (other types or order) goes field by field, cast to float32."""
+    fields = cells.dtype.fields
+    assert fields is not None
+    start = fields[names[0]][1]
+    side_by_side = all(
+        fields[name][0] == np.dtype("<f4") and fields[name][1] == start + 4 * k for k, name in enumerate(names)
+    )
+    if not side_by_side:
+        return np.stack([cells[name] for name in names]).astype(np.float32, copy=False)
+    block = np.dtype(
+        {"names": ["block"], "formats": [("<f4", (len(names),))], "offsets": [start], "itemsize": cells.dtype.itemsize}
+    )
+    return np.ascontiguousarray(cells.view(block)["block"].transpose(2, 0, 1))

@@ -7,6 +7,7 @@ optionally their parameters (`mppi.critic_params: {name: {field: value}}`, parse
 critic is one new file here: the registry imports every module of the package.
 
 A critic sees:
+  - `reads_layers`: the extra map layers it needs (e.g. 'stall_hazard'); the node decodes only those;
   - `update(inputs)` whenever the map or the goal changes (`PlanningInputs`: the speed map lookup, the
     raw layers the speed-map module sent, the goal): rebuild or invalidate precomputed state here;
   - `cost(batch)` for every batch of rollouts (`stack.control.costs.RolloutBatch`) → (N,) tensor,
@@ -50,6 +51,7 @@ class Critic:
 
     name: ClassVar[str] = ""
     Params: ClassVar[type] = NoParams
+    reads_layers: ClassVar[tuple[str, ...]] = ()  # the PlanningInputs.extra_layers it needs (the rest are not decoded)
 
     def __init__(self, weight: float, params: Any, mppi: Any, dtype: torch.dtype, device: torch.device):
         self.weight = float(weight)
@@ -122,6 +124,10 @@ class CriticSet:
 
     def __iter__(self):
         return iter(self.critics)
+
+    def layers_read(self) -> frozenset[str]:
+        """Names of the extra map layers that some critic of the set reads (weight ≠ 0)."""
+        return frozenset(layer for critic in self.critics for layer in critic.reads_layers)
 
     def get(self, name: str) -> Critic | None:
         return next((c for c in self.critics if c.name == name), None)

@@ -54,6 +54,7 @@ class StallHazard(Critic):
 
     name = "stall_hazard"
     Params = StallHazardParams
+    reads_layers = (HAZARD_LAYER,)
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
