@@ -190,3 +190,24 @@ def test_decoding_the_hazard_only_when_read_plans_as_decoding_it_always(weight):
     eager.set_map(layers, (0.0, 0.0), RES, S_MAX, {"stall_hazard": hazard})
     assert drive(lazy) == drive(eager)
     assert np.array_equal(lazy.rollout_costs_last(), eager.rollout_costs_last())
+
+
+def test_grid_checks_without_numpy_accept_and_refuse_what_they_did():
+    """msg_to_cells tests pose and cell size with plain floats, as np.allclose/np.isclose did."""
+    _, _, _, msg = speed_map_message()
+    for size_y, accepted in ((RES, True), (RES + 1e-7, True), (RES * 1.001, False), (float("nan"), False)):
+        msg.cell_size.y = size_y
+        assert np.isclose(msg.cell_size.x, msg.cell_size.y) == accepted  # the rule as it was
+        if accepted:
+            assert msg_to_grid(msg)[2] == pytest.approx(RES)
+        else:
+            with pytest.raises(ValueError, match="grid cells must be square and positive"):
+                msg_to_grid(msg)
+    msg.cell_size.y = RES
+    for tilt, accepted in ((5e-10, True), (1e-6, False), (float("nan"), False)):
+        msg.pose.orientation.z = tilt
+        if accepted:
+            msg_to_speed_map(msg)
+        else:
+            with pytest.raises(ValueError, match="grid pose must be axis-aligned"):
+                msg_to_speed_map(msg)

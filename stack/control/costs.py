@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import functools
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,39 +26,41 @@ from stack.control.critics import CriticSet
 from stack.control.dynamics import Trajectories
 
 
-def _tensor_view(array: np.ndarray) -> torch.Tensor:
-    """A float32 map as a tensor without a copy (read only: nothing writes to it); other dtypes in float64."""
-    array = np.asarray(array)
-    if array.dtype != np.float32:  # (also a byte-swapped float32) as before: float64
-        return torch.from_numpy(np.array(array, np.float64))
-    if array.flags.writeable:
-        return torch.from_numpy(array)
-    with warnings.catch_warnings():  # torch warns that a read-only array could be written: this one is not
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.from_numpy(array)
+def _as_work_array(speed_map: np.ndarray | torch.Tensor, dtype: torch.dtype) -> np.ndarray:
+    """The map as a numpy array to build the tables from, without a copy where that is exact: a float32
+    map for a float32 planner stays float32 (what the speed-map module sends); anything else is float64."""
+    array = speed_map.detach().cpu().numpy() if torch.is_tensor(speed_map) else np.asarray(speed_map)
+    if array.dtype == np.float32 and dtype == torch.float32:
+        return array
+    return np.asarray(array, np.float64)
 
 
-def _float_at_least(value: float, dtype: torch.dtype) -> float:
-    """The smallest number of `dtype` that is >= value (so `v < it` in dtype means v < value exactly)."""
-    if dtype == torch.float64:
-        return value
-    rounded = torch.tensor(value, dtype=dtype)
-    if float(rounded) < value:
-        rounded = torch.nextafter(rounded, torch.tensor(math.inf, dtype=dtype))
-    return float(rounded)
+def _padded_speeds(speeds: np.ndarray, unknown_speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """(K×(H+2)×(W+2) speeds with a one-cell border, unknown cells and border = unknown_speed; the
+    K×H×W mask of known cells: finite and ≥ 0). Leaves `speeds` as it is (it may be a read-only view)."""
+    with np.errstate(invalid="ignore"):
+        known = np.isfinite(speeds) & (speeds >= 0)
+    layers, rows, cols = speeds.shape
+    padded = np.full((layers, rows + 2, cols + 2), unknown_speed, dtype=speeds.dtype)
+    np.copyto(padded[:, 1:-1, 1:-1], speeds, where=known)
+    return padded, known
 
 
-def _inverse_speed(padded: torch.Tensor, known: torch.Tensor, speed_eps: float, unknown_speed: float) -> torch.Tensor:
-    """1 / max(S, eps) over the padded map in its dtype, with the same bits as in float64 and then rounded.
+def _inverse_speeds(padded: np.ndarray, known: np.ndarray, speed_eps: float, unknown_speed: float) -> np.ndarray:
+    """1 / max(S, eps) over the padded map, in its dtype, with the bits of doing it in float64 and rounding.
 
-    For a float32 cell v ≥ eps, float32's 1/v is correctly rounded, and rounding 1/v to float64 first and
-    then to float32 gives that same number (53 ≥ 2·24 + 2 bits: double rounding is innocuous for a
-    division), so the float64 round trip was no work. Floored and unknown cells get 1/eps and
-    1/max(unknown_speed, eps) from float64, and `v < eps` is decided exactly, whatever eps is."""
-    inverse = torch.reciprocal(padded)
-    below = padded < _float_at_least(float(speed_eps), padded.dtype)
-    inverse.masked_fill_(below, 1.0 / float(speed_eps))
-    inverse.masked_fill_(~known, 1.0 / max(float(unknown_speed), float(speed_eps)))
+    For float32 v, float32's 1/v is correctly rounded, and 1/v rounded to float64 and then to float32 is
+    that same number (53 ≥ 2·24 + 2 bits: double rounding is innocuous for a division), so a float64
+    round trip was no work. The floor is min(1/v, 1/eps) with 1/eps from float64: rounding is monotone,
+    so that is 1/eps exactly where v < eps and 1/v elsewhere, with no mask."""
+    work = padded.dtype.type
+    with np.errstate(divide="ignore"):
+        inverse = np.reciprocal(padded)  # v = 0 → inf → floored below
+    np.minimum(inverse, work(1.0 / speed_eps), out=inverse)
+    if work(unknown_speed) != unknown_speed:  # not exact in float32: unknown cells from float64 too
+        unknown = np.ones(padded.shape, dtype=bool)
+        unknown[:, 1:-1, 1:-1] = ~known
+        inverse[unknown] = work(1.0 / max(unknown_speed, speed_eps))
     return inverse
 
 
@@ -83,26 +84,21 @@ class SpeedMapLookup:
         dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
     ):
-        speeds = speed_map if torch.is_tensor(speed_map) else _tensor_view(speed_map)
+        speeds = _as_work_array(speed_map, dtype)
         if speeds.ndim == 2:
-            speeds = speeds.unsqueeze(0)
+            speeds = speeds[None]
         if speeds.ndim != 3 or min(speeds.shape) < 1:
             raise ValueError(f"speed map must be K×H×W, got shape {tuple(speeds.shape)}")
         if not resolution > 0 or not s_max > 0:
             raise ValueError("resolution and s_max must be > 0")
         self.layers, self.rows, self.cols = (int(n) for n in speeds.shape)
-        # A float32 map for a float32 planner (what the speed-map module sends) is worked on in float32;
-        # anything else in float64 and cast at the end, as before. The tables hold the same bits either
-        # way: see _inverse_speed.
-        exact = speeds.dtype == torch.float32 and dtype == torch.float32
-        work_dtype = torch.float32 if exact else torch.float64
-        # the border is NaN, so it is unknown like the map's own unknown cells (negative or not finite)
-        padded = torch.nn.functional.pad(speeds.to(device=device, dtype=work_dtype), (1, 1, 1, 1), value=math.nan)
-        self._known = torch.isfinite(padded) & (padded >= 0)
-        self._padded = padded.masked_fill_(~self._known, float(unknown_speed))
-        self._dtype = dtype
+        # the tables are built in numpy (its masks and selections are several times faster than torch's
+        # on CPU at these sizes) and handed to torch without a copy
+        padded, self._known = _padded_speeds(speeds, float(unknown_speed))
+        self._padded = padded
+        self._dtype, self._device = dtype, torch.device(device)
         self.unknown_speed = float(unknown_speed)
-        if padded.numel() >= 2**24 and dtype == torch.float32:
+        if padded.size >= 2**24 and dtype == torch.float32:
             dtype_index = torch.float64  # flat indices must stay exact
         else:
             dtype_index = dtype
@@ -122,13 +118,13 @@ class SpeedMapLookup:
     @functools.cached_property
     def speed_flat(self) -> torch.Tensor:
         """K·(H+2)·(W+2) speeds (m/s) of the padded map, flat; unknown cells hold unknown_speed."""
-        return self._padded.reshape(-1).to(self._dtype)
+        return torch.from_numpy(self._padded.reshape(-1)).to(device=self._device, dtype=self._dtype)
 
     @functools.cached_property
     def inverse_speed_flat(self) -> torch.Tensor:
         """1 / max(speed_flat, eps) (s/m), flat."""
-        inverse = _inverse_speed(self._padded, self._known, self.speed_eps, self.unknown_speed)
-        return inverse.reshape(-1).to(self._dtype)
+        inverse = _inverse_speeds(self._padded, self._known, self.speed_eps, self.unknown_speed)
+        return torch.from_numpy(inverse.reshape(-1)).to(device=self._device, dtype=self._dtype)
 
     def cell_index(self, x: torch.Tensor, y: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         """Flat index into the padded map (int64, shape of x) for positions (m) and speeds (m/s)."""

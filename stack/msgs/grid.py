@@ -90,19 +90,22 @@ def msg_to_cells(msg: Grid) -> tuple[np.ndarray, tuple[float, float], float]:
     """A foxglove.Grid as (H×W structured read-only view of its data, one named field per grid field,
     origin (x, y), resolution), checked as msg_to_grid does: for readers that want only some fields
     (nothing is copied when rows are not padded)."""
+    # plain floats, not np.allclose/np.isclose (the same tests, NaN failing them, at a tenth of the cost)
     q = msg.pose.orientation
-    if not np.allclose([q.x, q.y, q.z], 0.0, atol=1e-9):  # w = 0 (unset) or ±1 both mean identity
+    if not all(abs(c) <= 1e-9 for c in (q.x, q.y, q.z)):  # w = 0 (unset) or ±1 both mean identity
         raise ValueError("grid pose must be axis-aligned (identity orientation)")
-    if not msg.cell_size.x > 0 or not np.isclose(msg.cell_size.x, msg.cell_size.y):
+    size_x, size_y = msg.cell_size.x, msg.cell_size.y
+    if not size_x > 0 or not (size_x == size_y or abs(size_x - size_y) <= 1e-8 + 1e-5 * abs(size_y)):
         raise ValueError(f"grid cells must be square and positive, got {msg.cell_size.x}×{msg.cell_size.y}")
     width, cell_stride, row_stride = msg.column_count, msg.cell_stride, msg.row_stride
     if width <= 0 or cell_stride <= 0 or row_stride < width * cell_stride:
         raise ValueError(
             f"inconsistent grid layout: column_count={width}, cell_stride={cell_stride}, row_stride={row_stride}"
         )
-    if len(msg.data) % row_stride:
-        raise ValueError(f"grid data length {len(msg.data)} is not a multiple of row_stride {row_stride}")
-    height = len(msg.data) // row_stride
+    data = msg.data  # (each read of the field makes a new bytes object)
+    if len(data) % row_stride:
+        raise ValueError(f"grid data length {len(data)} is not a multiple of row_stride {row_stride}")
+    height = len(data) // row_stride
     check_grid_geometry(width, height, float(msg.cell_size.x), (msg.pose.position.x, msg.pose.position.y))
     names, formats, offsets = [], [], []
     for field in msg.fields:
@@ -115,6 +118,6 @@ def msg_to_cells(msg: Grid) -> tuple[np.ndarray, tuple[float, float], float]:
         formats.append(dtype)
         offsets.append(field.offset)
     cell_dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": cell_stride})
-    rows = np.frombuffer(msg.data, dtype=np.uint8).reshape(height, row_stride)[:, : width * cell_stride]
+    rows = np.frombuffer(data, dtype=np.uint8).reshape(height, row_stride)[:, : width * cell_stride]
     cells = np.ascontiguousarray(rows).view(cell_dtype).reshape(height, width)
     return cells, (msg.pose.position.x, msg.pose.position.y), float(msg.cell_size.x)
