@@ -76,11 +76,12 @@ def test_a_read_only_float32_map_is_used_without_a_copy_or_a_warning():
     np.testing.assert_array_equal(frozen, speeds, strict=True)  # the map itself is left as it was
 
 
-@pytest.mark.parametrize(("knots", "hold"), [(7, 1), (7, 3), (7, 10), (1, 10)])
-def test_held_noise_by_a_broadcast_copy_is_repeat_interleave(knots, hold):
-    draws = torch.randn((50, knots, 2), generator=torch.Generator().manual_seed(hold))
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize(("knots", "hold", "width"), [(7, 1, 2), (7, 3, 2), (7, 10, 2), (1, 10, 2), (7, 3, 3)])
+def test_held_noise_by_a_broadcast_copy_is_repeat_interleave(knots, hold, width, dtype):
+    draws = torch.randn((50, knots, width), generator=torch.Generator().manual_seed(hold), dtype=dtype)
     held = hold_knots(draws, hold)
-    assert held.shape == (50, knots * hold, 2)
+    assert held.shape == (50, knots * hold, width) and held.dtype == dtype and held.is_contiguous()
     assert torch.equal(held, draws.repeat_interleave(hold, dim=1))
     before = draws.clone()
     held.add_(1.0)  # its own memory (MPPI adds the nominal controls in place), the draws unchanged

@@ -27,13 +27,20 @@ from stack.control.critics import CriticSet, PlanningInputs
 from stack.control.dynamics import DiffDriveModel, Trajectories
 from stack.control.interface import Command, ControllerBase, ControlStatus
 
+# A (left, right) draw seen as one element twice as wide, so a held copy moves whole draws: torch's
+# broadcast copy over rows of two floats is about ten times slower at MPPI sizes (bench mppi).
+_PAIR_DTYPE = {torch.float32: torch.int64, torch.float64: torch.complex128}
+
 
 def hold_knots(knots: torch.Tensor, hold: int) -> torch.Tensor:
-    """(N, M, 2) draws → (N, M·hold, 2), each draw repeated `hold` times along the steps.
+    """(N, M, 2) draws → (N, M·hold, 2) in new memory, each draw repeated `hold` times along the steps.
 
-    The values of `knots.repeat_interleave(hold, dim=1)`, as one broadcast copy into a new tensor
-    (repeat_interleave builds an index tensor and gathers, several times slower at MPPI sizes)."""
+    The values (the bits) of `knots.repeat_interleave(hold, dim=1)`, from one broadcast copy."""
     count, knot_count, width = knots.shape
+    pair = _PAIR_DTYPE.get(knots.dtype)
+    if width == 2 and pair is not None and knots.is_contiguous():
+        words = knots.view(pair).expand(count, knot_count, hold).clone(memory_format=torch.contiguous_format)
+        return words.view(knots.dtype).view(count, knot_count * hold, width)
     held = knots.new_empty((count, knot_count * hold, width))
     held.view(count, knot_count, hold, width).copy_(knots.unsqueeze(2))
     return held
