@@ -22,6 +22,7 @@ def test_bench_prints_json_for_each_size(capsys):
     report = json.loads(capsys.readouterr().out)
     assert [(r["rollouts"], r["steps"]) for r in report["results"]] == [(64, 10), (32, 5)]
     assert all(r["ours_ms"] > 0 and r["ours_shipped_config_ms"] > 0 for r in report["results"])
+    assert all(r["ours_new_map_ms"] > 0 for r in report["results"])
 
 
 def test_bench_rejects_a_malformed_size(capsys):

@@ -14,7 +14,8 @@ import torch
 
 from stack.config import load_vehicle_geometry
 from stack.control.config import load_controller_config
-from stack.control.costs import SpeedMapLookup
+from stack.control.costs import SpeedMapLookup, goal_activity
+from stack.control.dynamics import DiffDriveModel
 from stack.control.mppi import MppiController, hold_knots
 from stack.msgs.grid import grid_to_msg, msg_to_grid
 from stack.msgs.layers import (
@@ -179,15 +180,13 @@ def test_only_a_critic_that_reads_the_hazard_makes_the_planner_ask_for_it():
 
 @pytest.mark.parametrize("weight", [0.0, 1.0])
 def test_decoding_the_hazard_only_when_read_plans_as_decoding_it_always(weight):
-    """The node's decode (hazard only if the planner reads it) against eager decoding of every layer."""
+    """The node's decode (set_map_from_msg: hazard only if the planner reads it) against every layer given."""
     layers, hazard, _, msg = speed_map_message(hazard_value=0.2)
     layers = np.maximum(layers, 0.5)  # open ground, so the hazard is what differs between rollouts
     msg = speed_map_to_msg(layers, S_MAX, (0.0, 0.0), RES, hazard=hazard)
     lazy, eager = controller(stall_hazard=weight), controller(stall_hazard=weight)
-    with_hazard = "stall_hazard" in lazy.extra_layers_read
-    assert with_hazard == (weight > 0)
-    decoded, s_max, origin, resolution, _, hazard_decoded = msg_to_speed_map_with_hazard(msg, hazard=with_hazard)
-    lazy.set_map(decoded, origin, resolution, s_max, {} if hazard_decoded is None else {"stall_hazard": hazard_decoded})
+    lazy.set_map_from_msg(msg)  # what the node does
+    assert set(lazy.inputs.extra_layers) == ({"stall_hazard"} if weight > 0 else set())
     eager.set_map(layers, (0.0, 0.0), RES, S_MAX, {"stall_hazard": hazard})
     assert drive(lazy) == drive(eager)
     assert np.array_equal(lazy.rollout_costs_last(), eager.rollout_costs_last())
@@ -212,3 +211,16 @@ def test_grid_checks_without_numpy_accept_and_refuse_what_they_did():
         else:
             with pytest.raises(ValueError, match="grid pose must be axis-aligned"):
                 msg_to_speed_map(msg)
+
+
+def test_goal_activity_in_reach_but_missed_by_all_and_reached_by_some():
+    """Rollouts east from the origin, both wheels at 5 rad/s for 5 s: a goal 7 m north is within reach
+    and missed by all (all active: the shortcut); one 6 m east is reached on the way by every rollout."""
+    wheels = torch.full((3, 100, 2), 5.0, dtype=torch.float64)
+    traj = DiffDriveModel(GEOMETRY).rollout(torch.zeros(3, dtype=torch.float64), wheels, 0.05)
+    stage, terminal = goal_activity(traj, 0.0, 7.0, 1.0, max_travel=7.5)
+    assert bool(stage.all()) and bool(terminal.all()) and stage.shape == (3, 100) and terminal.shape == (3,)
+    stage, terminal = goal_activity(traj, 6.0, 0.0, 1.0, max_travel=7.5)
+    first_near = int(np.argmax(np.abs(traj.x[0].numpy() - 6.0) <= 1.0))  # index of x_{t+1} within 1 m
+    assert stage[0].tolist() == [True] * (first_near + 1) + [False] * (99 - first_near)
+    assert not bool(terminal.any())

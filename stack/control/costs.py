@@ -181,6 +181,9 @@ def goal_activity(
     dx = traj.x - goal_x
     dy = traj.y - goal_y
     near = dx.square_().add_(dy.square_()) <= tolerance * tolerance  # near x_{t+1}
+    if not bool(near.any()):  # nobody got there after all: as above, without the running test
+        active = torch.ones_like(near)
+        return active, active[:, -1]
     reached = torch.cumsum(near, dim=1, dtype=torch.int32) > 0  # any of x_1..x_{t+1}
     stage_active = torch.ones_like(reached)
     stage_active[:, 1:] = ~reached[:, :-1]  # none of x_1..x_t

@@ -11,6 +11,11 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+
+from stack.control.critics.stall_hazard import HAZARD_LAYER
+from stack.msgs.checks import check_speed_layers
+from stack.msgs.layers import msg_to_speed_map_with_hazard
 
 
 class ControlStatus(StrEnum):
@@ -93,6 +98,16 @@ class ControllerBase(ABC):
         extra_layers: dict[str, np.ndarray] | None = None,
     ) -> None:
         """Use a new K×H×W risk-adjusted speed map (m/s; negative = unknown)."""
+
+    def set_map_from_msg(self, msg: Grid) -> None:
+        """Decode and check a speedmap/speed_map grid, then `set_map` it; its hazard layers are decoded
+        only when the planner reads them (decoding is most of a map update's work).
+
+        ValueError (or InsaneMessage) for a map that does not decode or fails its checks."""
+        with_hazard = HAZARD_LAYER in self.extra_layers_read
+        layers, s_max, origin, resolution, _ood, hazard = msg_to_speed_map_with_hazard(msg, hazard=with_hazard)
+        check_speed_layers(layers, s_max)
+        self.set_map(layers, origin, resolution, s_max, extra_layers={} if hazard is None else {HAZARD_LAYER: hazard})
 
     @abstractmethod
     def _plan(self, state: np.ndarray) -> Command:

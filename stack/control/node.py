@@ -23,13 +23,11 @@ import torch
 from stack.config import load_vehicle_geometry
 from stack.control.baselines import make_controller
 from stack.control.config import ControllerConfig
-from stack.control.critics.stall_hazard import HAZARD_LAYER
 from stack.control.interface import ControlStatus
 from stack.control.recovery import Recovery
 from stack.msgs import bushwhack_pb2 as bw
-from stack.msgs.checks import InsaneMessage, check_speed_layers, finite_coord, stamp_ns
+from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
 from stack.msgs.geometry import pose_from_msg
-from stack.msgs.layers import msg_to_speed_map_with_hazard
 from stack.msgs.scene import lines_update
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
@@ -109,15 +107,10 @@ class ControllerNode(Node):
     def on_map(self, msg, info: Received) -> None:
         try:
             stamp = stamp_ns(msg.timestamp, "speed map timestamp")
-            # the planner ignores 'ood', and the hazard layers unless a critic reads them (decoding is work)
-            with_hazard = HAZARD_LAYER in self.controller.extra_layers_read
-            layers, s_max, origin, resolution, _ood, hazard = msg_to_speed_map_with_hazard(msg, hazard=with_hazard)
-            check_speed_layers(layers, s_max)
-            extra = {} if hazard is None else {HAZARD_LAYER: hazard}
+            self.controller.set_map_from_msg(msg)  # the planner ignores 'ood'
         except ValueError:
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic
-        self.controller.set_map(layers, origin, resolution, s_max, extra_layers=extra)
         self.map_stamp = self.received_stamp(stamp) * 1e-9
 
     def on_goal(self, msg: bw.Goal, info: Received) -> None:

@@ -7,6 +7,8 @@ wheel limits, temperature and Williams' λ·uᵀΣ⁻¹ε term. pytorch_mppi ste
 (its design); ours integrates the horizon with cumulative sums in one batch. The benchmark first checks
 that both compute the same rollout costs for the same sampled controls, then times `command()` of each
 (one iteration incl. sampling, rollout, cost, update and shift) and reports medians and the ratio.
+A last column times what the control node does on a new speed map, then one iteration, with the
+shipped config: decode the map message (K speed and K stall-hazard layers), check it, set_map, command.
 
 pytorch_mppi is not a project dependency: `pip install pytorch_mppi==0.9.1` to compare; without it
 only our controller is timed.
@@ -31,6 +33,7 @@ from stack.control.config import MppiConfig, load_controller_config
 from stack.control.costs import SpeedMapLookup
 from stack.control.dynamics import DiffDriveModel
 from stack.control.mppi import MppiController
+from stack.msgs.layers import speed_map_to_msg
 
 INSTALL_HINT = "pip install pytorch_mppi==0.9.1"
 MAP_LAYERS, MAP_CELLS, MAP_RESOLUTION, MAP_S_MAX = 10, 100, 0.4, 5.0  # the paper's 10-layer 100×100 map
@@ -142,9 +145,18 @@ def run_size(rollouts: int, steps: int, args: argparse.Namespace, reference: Any
 
     controller = ours(same)
     extras = ours(shipped)
+    remapped = ours(shipped)
+    hazard = np.full(speed_map.shape, 0.01, dtype=np.float32)  # stalls per m, as a model with a hazard sends
+    map_msg = speed_map_to_msg(speed_map, MAP_S_MAX, (0.0, 0.0), MAP_RESOLUTION, hazard=hazard)
+
+    def new_map_and_iteration() -> None:
+        remapped.set_map_from_msg(map_msg)
+        remapped.command(state)
+
     solvers: dict[str, Callable[[], Any]] = {
         "ours": lambda: controller.command(state),
         "ours_shipped_config": lambda: extras.command(state),
+        "ours_new_map": new_map_and_iteration,
     }
     if reference is not None:
         assert controller.speed_map is not None
@@ -231,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"MPPI iteration, median of {args.repeats} (torch {meta['torch']}, {meta['threads']} threads)")
     header = (
         f"{'rollouts x steps':>17} {'ours ms':>9} {'pytorch_mppi ms':>16} {'speedup':>8} "
-        f"{'cost rel diff':>14} {'ours shipped cfg ms':>20}"
+        f"{'cost rel diff':>14} {'ours shipped cfg ms':>20} {'new map + iteration ms':>23}"
     )
     print(header)
     for r in results:
@@ -240,12 +252,16 @@ def run(args: argparse.Namespace) -> int:
             if "pytorch_mppi_ms" in r
             else f"{'-':>16} {'-':>8} {'-':>14}"
         )
-        print(f"{r['rollouts']:>8} x {r['steps']:<6} {r['ours_ms']:9.2f} {ref} {r['ours_shipped_config_ms']:20.2f}")
+        print(
+            f"{r['rollouts']:>8} x {r['steps']:<6} {r['ours_ms']:9.2f} {ref} {r['ours_shipped_config_ms']:20.2f} "
+            f"{r['ours_new_map_ms']:23.2f}"
+        )
     if note:
         print(note)
     print(
         "ours: identical problem (white noise, paper cost, Williams control term); "
-        "shipped cfg: configs/mppi.yaml sampling (held noise, primitives)"
+        "shipped cfg: configs/mppi.yaml sampling (held noise, primitives); new map: the control node's "
+        "decode + check + set_map of a 10-layer map with hazard layers, then one shipped-config iteration"
     )
     return 0
 
