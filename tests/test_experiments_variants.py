@@ -43,6 +43,7 @@ def test_a_variants_reset_sets_the_controller_and_mapping_and_refuses_other_keys
         assert control.on_reset(request["control"])["ok"]
         assert control.p.pose_topic == "estimation/pose" and control.p.recovery.enabled
         assert control.p.mppi.critics["stall_hazard"] == 1.0 and control.controller.critics.get("stall_hazard")
+        assert control.controller.extra_layers_read == {"stall_hazard"}  # its maps' hazard layers are decoded
         assert control.recovery.config.enabled  # the rebuilt planner state uses them
         refused = control.on_reset({"mppi.num_rollouts": 10})
         assert not refused["ok"] and "reset takes" in refused["error"]
