@@ -15,6 +15,7 @@ owning their parameters and precomputed state); the config gives them weights (`
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -23,6 +24,44 @@ import torch
 
 from stack.control.critics import CriticSet
 from stack.control.dynamics import Trajectories
+
+
+def _as_work_array(speed_map: np.ndarray | torch.Tensor, dtype: torch.dtype) -> np.ndarray:
+    """The map as a numpy array to build the tables from, without a copy where that is exact: a float32
+    map for a float32 planner stays float32 (what the speed-map module sends); anything else is float64."""
+    array = speed_map.detach().cpu().numpy() if torch.is_tensor(speed_map) else np.asarray(speed_map)
+    if array.dtype == np.float32 and dtype == torch.float32:
+        return array
+    return np.asarray(array, np.float64)
+
+
+def _padded_speeds(speeds: np.ndarray, unknown_speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """(K×(H+2)×(W+2) speeds with a one-cell border, unknown cells and border = unknown_speed; the
+    K×H×W mask of known cells: finite and ≥ 0). Leaves `speeds` as it is (it may be a read-only view)."""
+    with np.errstate(invalid="ignore"):
+        known = np.isfinite(speeds) & (speeds >= 0)
+    layers, rows, cols = speeds.shape
+    padded = np.full((layers, rows + 2, cols + 2), unknown_speed, dtype=speeds.dtype)
+    np.copyto(padded[:, 1:-1, 1:-1], speeds, where=known)
+    return padded, known
+
+
+def _inverse_speeds(padded: np.ndarray, known: np.ndarray, speed_eps: float, unknown_speed: float) -> np.ndarray:
+    """1 / max(S, eps) over the padded map, in its dtype, with the bits of doing it in float64 and rounding.
+
+    For float32 v, float32's 1/v is correctly rounded, and 1/v rounded to float64 and then to float32 is
+    that same number (53 ≥ 2·24 + 2 bits: double rounding is innocuous for a division), so a float64
+    round trip was no work. The floor is min(1/v, 1/eps) with 1/eps from float64: rounding is monotone,
+    so that is 1/eps exactly where v < eps and 1/v elsewhere, with no mask."""
+    work = padded.dtype.type
+    with np.errstate(divide="ignore"):
+        inverse = np.reciprocal(padded)  # v = 0 → inf → floored below
+    np.minimum(inverse, work(1.0 / speed_eps), out=inverse)
+    if work(unknown_speed) != unknown_speed:  # not exact in float32: unknown cells from float64 too
+        unknown = np.ones(padded.shape, dtype=bool)
+        unknown[:, 1:-1, 1:-1] = ~known
+        inverse[unknown] = work(1.0 / max(unknown_speed, speed_eps))
+    return inverse
 
 
 class SpeedMapLookup:
@@ -45,19 +84,21 @@ class SpeedMapLookup:
         dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
     ):
-        speeds = speed_map if torch.is_tensor(speed_map) else torch.from_numpy(np.array(speed_map, np.float64))
+        speeds = _as_work_array(speed_map, dtype)
         if speeds.ndim == 2:
-            speeds = speeds.unsqueeze(0)
+            speeds = speeds[None]
         if speeds.ndim != 3 or min(speeds.shape) < 1:
             raise ValueError(f"speed map must be K×H×W, got shape {tuple(speeds.shape)}")
         if not resolution > 0 or not s_max > 0:
             raise ValueError("resolution and s_max must be > 0")
-        speeds = speeds.to(device=device, dtype=torch.float64)
-        known = torch.isfinite(speeds) & (speeds >= 0)
-        speeds = torch.where(known, speeds, torch.full_like(speeds, unknown_speed))
         self.layers, self.rows, self.cols = (int(n) for n in speeds.shape)
-        padded = torch.nn.functional.pad(speeds, (1, 1, 1, 1), value=float(unknown_speed))
-        if padded.numel() >= 2**24 and dtype == torch.float32:
+        # the tables are built in numpy (its masks and selections are several times faster than torch's
+        # on CPU at these sizes) and handed to torch without a copy
+        padded, self._known = _padded_speeds(speeds, float(unknown_speed))
+        self._padded = padded
+        self._dtype, self._device = dtype, torch.device(device)
+        self.unknown_speed = float(unknown_speed)
+        if padded.size >= 2**24 and dtype == torch.float32:
             dtype_index = torch.float64  # flat indices must stay exact
         else:
             dtype_index = dtype
@@ -65,14 +106,25 @@ class SpeedMapLookup:
         self.origin_x, self.origin_y = float(origin_xy[0]), float(origin_xy[1])
         self.resolution, self.s_max = float(resolution), float(s_max)
         self.speed_eps = float(speed_eps)
-        self.speed_flat = padded.reshape(-1).to(dtype)
-        self.inverse_speed_flat = (1.0 / padded.clamp_min(speed_eps)).reshape(-1).to(dtype)
         # cell coordinate + 1 (the border) = position * scale + offset, clamped to [0, W+1] / [0, H+1]
         self._scale = 1.0 / self.resolution
         self._col_offset = 1.0 - self.origin_x * self._scale
         self._row_offset = 1.0 - self.origin_y * self._scale
         self._row_stride = float(self.cols + 2)
         self._layer_stride = float((self.rows + 2) * (self.cols + 2))
+
+    # Each table is built on first use: the stall-hazard lookup reads only speeds, the stage time only
+    # inverse speeds.
+    @functools.cached_property
+    def speed_flat(self) -> torch.Tensor:
+        """K·(H+2)·(W+2) speeds (m/s) of the padded map, flat; unknown cells hold unknown_speed."""
+        return torch.from_numpy(self._padded.reshape(-1)).to(device=self._device, dtype=self._dtype)
+
+    @functools.cached_property
+    def inverse_speed_flat(self) -> torch.Tensor:
+        """1 / max(speed_flat, eps) (s/m), flat."""
+        inverse = _inverse_speeds(self._padded, self._known, self.speed_eps, self.unknown_speed)
+        return torch.from_numpy(inverse.reshape(-1)).to(device=self._device, dtype=self._dtype)
 
     def cell_index(self, x: torch.Tensor, y: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         """Flat index into the padded map (int64, shape of x) for positions (m) and speeds (m/s)."""
@@ -129,6 +181,9 @@ def goal_activity(
     dx = traj.x - goal_x
     dy = traj.y - goal_y
     near = dx.square_().add_(dy.square_()) <= tolerance * tolerance  # near x_{t+1}
+    if not bool(near.any()):  # nobody got there after all: as above, without the running test
+        active = torch.ones_like(near)
+        return active, active[:, -1]
     reached = torch.cumsum(near, dim=1, dtype=torch.int32) > 0  # any of x_1..x_{t+1}
     stage_active = torch.ones_like(reached)
     stage_active[:, 1:] = ~reached[:, :-1]  # none of x_1..x_t

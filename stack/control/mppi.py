@@ -27,6 +27,24 @@ from stack.control.critics import CriticSet, PlanningInputs
 from stack.control.dynamics import DiffDriveModel, Trajectories
 from stack.control.interface import Command, ControllerBase, ControlStatus
 
+# A (left, right) draw seen as one element twice as wide, so a held copy moves whole draws: torch's
+# broadcast copy over rows of two floats is about ten times slower (0.1 vs 1.1 ms CPU for 500 × 100 steps).
+_PAIR_DTYPE = {torch.float32: torch.int64, torch.float64: torch.complex128}
+
+
+def hold_knots(knots: torch.Tensor, hold: int) -> torch.Tensor:
+    """(N, M, 2) draws → (N, M·hold, 2) in new memory, each draw repeated `hold` times along the steps.
+
+    The values (the bits) of `knots.repeat_interleave(hold, dim=1)`, from one broadcast copy."""
+    count, knot_count, width = knots.shape
+    pair = _PAIR_DTYPE.get(knots.dtype)
+    if width == 2 and pair is not None and knots.is_contiguous():
+        words = knots.view(pair).expand(count, knot_count, hold).clone(memory_format=torch.contiguous_format)
+        return words.view(knots.dtype).view(count, knot_count * hold, width)
+    held = knots.new_empty((count, knot_count * hold, width))
+    held.view(count, knot_count, hold, width).copy_(knots.unsqueeze(2))
+    return held
+
 
 class MppiController(ControllerBase):
     """Sampling MPC over wheel speeds minimising time to goal on the risk-adjusted speed map.
@@ -61,6 +79,7 @@ class MppiController(ControllerBase):
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(self.seed)
         self.critics = CriticSet(config, self.dtype, self.device)
+        self.extra_layers_read = self.critics.layers_read()
         self.speed_map: SpeedMapLookup | None = None
         self.inputs: PlanningInputs | None = None
         self.nominal = self._initial_controls()
@@ -154,7 +173,7 @@ class MppiController(ControllerBase):
         noise = torch.empty((cfg.num_rollouts, knots, 2), dtype=self.dtype, device=self.device)
         noise.normal_(0.0, cfg.noise_std, generator=self.generator)
         if hold > 1:  # zero-order hold: each draw lasts `hold` steps (same per-step std, coherent exploration)
-            noise = noise.repeat_interleave(hold, dim=1)[:, : cfg.horizon_steps]
+            noise = hold_knots(noise, hold)[:, : cfg.horizon_steps]
         wheels = noise.add_(self.nominal).clamp_(self.wheel_min, self.wheel_max)
         first = 0
         if cfg.include_nominal_rollout:
