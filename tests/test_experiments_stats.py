@@ -55,3 +55,18 @@ def test_sct_and_mean_time_with_failures():
         sct(True, None, 10.0)
     assert mean_time_with_failures([True, False, True], [10.0, None, 20.0], 40.0) == pytest.approx(70 / 3)
     assert math.isclose(mean_time_with_failures([False], [12.0], 40.0), 40.0)
+
+
+def test_paired_time_ratio_against_hand_computed_cases():
+    from stack.experiments.stats import paired_time_ratio
+
+    # every pair halves: each bootstrap resample has ratio 0.5; sign flips of d = (−10, −20) give |mean| 15 or 5
+    half = paired_time_ratio([10.0, 20.0], [20.0, 40.0])
+    assert half["ratio"] == 0.5 and half["ci95"] == [0.5, 0.5] and half["pairs"] == 2
+    assert half["p"] == pytest.approx(0.5, abs=0.02)  # P(|mean of flipped d| ≥ 15) = 2/4
+    same = paired_time_ratio([12.0, 40.0, 7.5], [12.0, 40.0, 7.5])
+    assert same["ratio"] == 1.0 and same["p"] == 1.0
+    many = paired_time_ratio([5.0] * 100, [10.0] * 100)
+    assert many["p"] < 0.001 and many["ci95"] == [0.5, 0.5]
+    with pytest.raises(ValueError, match="equal 1-D lengths"):
+        paired_time_ratio([1.0], [1.0, 2.0])

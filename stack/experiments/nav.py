@@ -36,7 +36,7 @@ from typing import cast
 
 import numpy as np
 
-from stack.experiments.stats import mcnemar_exact, mean_time_with_failures, sct, wilson_interval
+from stack.experiments.stats import mcnemar_exact, mean_time_with_failures, paired_time_ratio, sct, wilson_interval
 from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, run_trial, yaml_value
 from stack.experiments.variants import parse_variants, variant_beta, variant_of
 
@@ -752,6 +752,10 @@ def summarise(
     success = {b: [bool(r["success"]) for r in rs] for b, rs in outcome.items()}
     best = max(betas, key=lambda b: (sum(success[b]), -beta_order(b)[0])) if keys else None
     errors = {b: sum(1 for r in results if str(r["beta"]) == str(b) and not r["ok"]) for b in betas}
+    times = {
+        b: [r["time_s"] if r["success"] and r["time_s"] is not None else timeout_s for r in rs]
+        for b, rs in outcome.items()
+    }
     rows = []
     for beta in betas:
         rs, ok = outcome[beta], success[beta]
@@ -762,6 +766,7 @@ def summarise(
         base = reference if reference is not None else 0.0
         vs0 = mcnemar_exact(ok, success[base]) if base in success and n else None
         vs_best = mcnemar_exact(ok, success[best]) if best is not None and n else None
+        time_vs = paired_time_ratio(times[beta], times[base]) if base in times and n else None
         rows.append(
             {
                 "beta": beta,
@@ -779,6 +784,9 @@ def summarise(
                 "mean_time_with_failures_s": mean_time_with_failures(ok, [r["time_s"] for r in rs], timeout_s)
                 if n
                 else None,
+                "time_ratio_vs_beta0": time_vs["ratio"] if time_vs else None,  # mean time / the reference's
+                "time_ratio_ci95": time_vs["ci95"] if time_vs else None,
+                "time_p_vs_beta0": time_vs["p"] if time_vs else None,
                 "sct": float(np.mean(scts)) if scts else None,
                 "average_speed": float(np.mean(speeds)) if speeds else None,
                 "average_speed_std": float(np.std(speeds)) if speeds else None,
@@ -795,8 +803,9 @@ def table(summary: list[dict]) -> str:
     lines = [
         f"| {'β' if versus == 'β=0' else 'variant'} | successes / trials | success rate (95 % CI) | "
         f"McNemar p vs {versus} | p vs best | "
-        "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) |",
-        "|---|---|---|---|---|---|---|---|",
+        "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) | "
+        f"mean time / {versus}'s (95 % CI), paired p |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
 
     def f(value, spec: str) -> str:
@@ -810,9 +819,18 @@ def table(summary: list[dict]) -> str:
             f"| {fmt_beta(r['beta'], '')}{best} | {r['successes']} / {r['trials']} | {rate} | "
             f"{f(r['mcnemar_p_vs_beta0'], '.3g')} | {f(r['mcnemar_p_vs_best'], '.3g')} | "
             f"{f(r['mean_time_with_failures_s'], '.1f')} | {f(r['sct'], '.3f')} | "
-            f"{f(r['average_speed'], '.2f')} |"
+            f"{f(r['average_speed'], '.2f')} | {time_ratio_text(r)} |"
         )
     return "\n".join(lines)
+
+
+def time_ratio_text(row: dict) -> str:
+    ratio, ci = row.get("time_ratio_vs_beta0"), row.get("time_ratio_ci95")
+    if ratio is None or ci is None:
+        return "-"
+    if row["beta"] == row.get("reference"):
+        return "1"
+    return f"{ratio:.3f} ({ci[0]:.3f}–{ci[1]:.3f}), p {row['time_p_vs_beta0']:.3g}"
 
 
 def plot_summary(summary: list[dict], path: Path) -> Path:

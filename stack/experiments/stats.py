@@ -9,12 +9,17 @@ Pure functions over plain numbers (no numpy needed), so the benchmark's summary 
   p = min(1, 2·P[Binomial(b + c, 1/2) ≤ min(b, c)]) (two-sided).
 - SCT, success weighted by completion time (Yokoyama et al. 2021): per trial S·t_ref / max(t, t_ref),
   with t_ref the route's shortest-time reference; a failure scores 0.
+- Paired comparison of mean times (failures at the timeout): the ratio of the means with a percentile
+  bootstrap interval over the pairs, and a two-sided paired permutation test (random sign flips of the
+  per-pair differences) of the difference of the means. Numpy, seeded: the same data give the same figures.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+
+import numpy as np
 
 Z95 = 1.959963984540054  # two-sided 95 % standard-normal quantile
 
@@ -68,3 +73,26 @@ def mean_time_with_failures(success: Sequence[bool], time_s: Sequence[float | No
         raise ValueError("no trials")
     values = [t if ok and t is not None else timeout_s for ok, t in zip(success, time_s)]
     return sum(values) / len(values)
+
+
+def paired_time_ratio(
+    times: Sequence[float], reference: Sequence[float], resamples: int = 10000, seed: int = 0
+) -> dict:
+    """mean(times) / mean(reference) over paired trials, with a 95 % percentile-bootstrap interval (pairs
+    resampled together) and the paired permutation p-value of mean(times − reference) = 0.
+
+    Returns {"ratio", "ci95": [low, high], "p", "pairs"}."""
+    a, b = np.asarray(times, dtype=float), np.asarray(reference, dtype=float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired times need equal 1-D lengths, got {a.shape} and {b.shape}")
+    if a.size == 0 or not b.sum() > 0:
+        raise ValueError("need at least one pair and a positive reference mean")
+    rng = np.random.default_rng(seed)
+    index = rng.integers(0, a.size, (resamples, a.size))
+    ratios = a[index].mean(axis=1) / np.maximum(b[index].mean(axis=1), 1e-12)
+    diff = a - b
+    signs = rng.integers(0, 2, (resamples, a.size)) * 2 - 1
+    null = np.abs((signs * diff).mean(axis=1))
+    p = (np.count_nonzero(null >= abs(diff.mean()) - 1e-12) + 1) / (resamples + 1)
+    low, high = np.percentile(ratios, [2.5, 97.5])
+    return {"ratio": float(a.mean() / b.mean()), "ci95": [float(low), float(high)], "p": float(p), "pairs": int(a.size)}
