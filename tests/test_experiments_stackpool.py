@@ -199,3 +199,35 @@ def test_trial_parameters_go_to_the_speed_map_and_launch_settings_pick_the_stack
 
     recorded = replace(fixed, record=str(tmp_path / "x.mcap"))
     assert stack_key(recorded).launch_file == "nav.yaml" and stack_key(recorded) != stack_key(fixed)
+
+
+def test_a_private_ray_whose_raylet_times_out_starting_is_started_again():
+    # Ray's own 30 s raylet wait ran out at load 19 here; the condition cannot be produced on demand, so a
+    # stand-in for the ray module plays it (the real Ray is the test above)
+    from stack.experiments.ray_executor import RayExecutor
+
+    class SlowRay:
+        def __init__(self, failures: int, message: str = "The current node timed out during startup. ..."):
+            self.failures, self.message, self.inits, self.shutdowns = failures, message, 0, 0
+
+        def init(self, **kwargs):
+            self.inits += 1
+            assert kwargs["_node_ip_address"] == "127.0.0.1" and kwargs["include_dashboard"] is False
+            if self.inits <= self.failures:
+                raise Exception(self.message)
+
+        def shutdown(self):
+            self.shutdowns += 1
+
+    executor = RayExecutor.__new__(RayExecutor)
+    executor.jobs = 2
+    executor.ray = SlowRay(failures=2)
+    executor._start_private_ray()
+    assert (executor.ray.inits, executor.ray.shutdowns) == (3, 2)
+    executor.ray = SlowRay(failures=3)
+    with pytest.raises(RuntimeError, match="timed out during startup"):
+        executor._start_private_ray()
+    executor.ray = SlowRay(failures=1, message="port 6379 in use")
+    with pytest.raises(RuntimeError, match="port 6379 in use"):
+        executor._start_private_ray()
+    assert executor.ray.inits == 1  # anything else is not retried

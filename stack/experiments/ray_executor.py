@@ -70,13 +70,7 @@ class RayExecutor:
         if not ray.is_initialized():
             try:
                 if address is None:  # a private instance: loopback only, no dashboard, one CPU per stack
-                    ray.init(
-                        num_cpus=int(self.jobs * CPUS_PER_STACK),
-                        include_dashboard=False,
-                        _node_ip_address="127.0.0.1",
-                        log_to_driver=False,
-                        configure_logging=False,
-                    )
+                    self._start_private_ray()
                 else:
                     ray.init(address=address, log_to_driver=False, configure_logging=False)
             except (ConnectionError, RuntimeError, ValueError) as e:
@@ -85,6 +79,24 @@ class RayExecutor:
         actor = ray.remote(num_cpus=CPUS_PER_STACK, max_restarts=1, max_task_retries=1)(StackActor)
         log_dir = str(Path(log_dir).resolve())
         self.actors: list[Any] = [actor.remote(f"{robot_prefix}{i}", log_dir, wall_timeout_s) for i in range(self.jobs)]
+
+    def _start_private_ray(self, attempts: int = 3) -> None:
+        """ray.init of a private instance. Ray gives its raylet a fixed 30 s to register and then raises a
+        bare Exception; on a busy machine (seen at load 19 on 2 cores) that is not enough, so try again."""
+        for attempt in range(1, attempts + 1):
+            try:
+                self.ray.init(
+                    num_cpus=int(self.jobs * CPUS_PER_STACK),
+                    include_dashboard=False,
+                    _node_ip_address="127.0.0.1",
+                    log_to_driver=False,
+                    configure_logging=False,
+                )
+                return
+            except Exception as e:  # Ray raises a plain Exception for this
+                if "timed out during startup" not in str(e) or attempt == attempts:
+                    raise RuntimeError(str(e)) from None
+                self.ray.shutdown()
 
     def cluster_nodes(self) -> int:
         return sum(1 for n in self.ray.nodes() if n.get("Alive"))
