@@ -188,6 +188,19 @@ def test_arrivals_wait_only_for_keys_subscribed_and_see_queued_before_handled():
     assert not arrivals.wait_enqueued(7, [bw.PublishedSeq(key="bw/r/sim/pose", seq=3)], 0.01)
 
 
+def test_arrivals_given_up_are_not_waited_for_again_and_a_late_one_still_counts():
+    arrivals = Arrivals(SeqGuard(), intersects)
+    arrivals.subscribed("bw/r/sim/*")
+    lost = [bw.PublishedSeq(key="bw/r/sim/truth_map", seq=1), bw.PublishedSeq(key="bw/r/sim/pose", seq=4)]
+    arrivals.handled(("bw/r/sim/pose", 7), 4)
+    assert not arrivals.has_seen(7, lost)  # the truth map never came
+    arrivals.give_up(7, lost)  # its tick was handled without it
+    assert arrivals.has_seen(7, lost)  # the next tick's announcement names it again: not waited for
+    assert not arrivals.has_seen(7, [bw.PublishedSeq(key="bw/r/sim/truth_map", seq=2)])  # a newer one is
+    arrivals.handled(("bw/r/sim/truth_map", 7), 1)  # the late message itself arrives after all
+    assert arrivals.has_seen(7, lost)
+
+
 def test_param_server_validates_refuses_and_rolls_back_and_publishes_each_change():
     events: list[bw.ParamEvent] = []
 

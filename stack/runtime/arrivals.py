@@ -61,6 +61,13 @@ class Arrivals:
         if seq > self._handled.get(key_pid, 0):
             self._handled[key_pid] = seq
 
+    def give_up(self, publisher_id: int, published: Iterable[Announced]) -> None:
+        """Inputs declared lost (their tick was handled without them): later ticks, whose announcements
+        name them again, do not wait for them once more. A late arrival still counts as handled."""
+        for p in published:
+            if self.covers(p.key):
+                self.handled((p.key, publisher_id), p.seq)
+
     def has_seen(self, publisher_id: int, published: Iterable[Announced], *, queued: bool = False) -> bool:
         """True when every listed (key, seq) this node subscribes to has been handled (or, with
         queued=True, has arrived in a queue)."""

@@ -252,6 +252,10 @@ class LockstepParticipant:
                 return
             self._pending.popleft()
             self._forced.discard(tick)
+            if forced:  # one lost message must not stall every later tick that announces it again
+                self.arrivals.give_up(clock_pid, clock_published)
+                for _, pid, published in deps:
+                    self.arrivals.give_up(pid, published)
             ready_ns = time.time_ns()
             t0 = time.perf_counter()
             self._progress_at = self.clock()
