@@ -39,6 +39,25 @@ def _wire_dtype(array: np.ndarray, name: str) -> np.dtype:
     return np.dtype(dtype).newbyteorder("<")
 
 
+def _grid_without_data(
+    cell_dtype: np.dtype, width: int, origin: tuple[float, float], resolution: float, frame_id: str, stamp_ns: int
+) -> Grid:
+    """A foxglove.Grid's header, geometry and field table for cells of `cell_dtype` (structured); no data."""
+    msg = Grid()
+    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(stamp_ns), 1_000_000_000)
+    msg.frame_id = frame_id
+    msg.pose.position.x, msg.pose.position.y = float(origin[0]), float(origin[1])
+    msg.pose.orientation.w = 1.0
+    msg.column_count = width
+    msg.cell_size.x = msg.cell_size.y = float(resolution)
+    msg.cell_stride = cell_dtype.itemsize
+    msg.row_stride = cell_dtype.itemsize * width
+    assert cell_dtype.fields is not None
+    for name, (dtype, offset, *_) in cell_dtype.fields.items():
+        msg.fields.add(name=name, offset=offset, type=_DTYPE_TO_TYPE[dtype])
+    return msg
+
+
 def grid_to_msg(
     fields: dict[str, np.ndarray],
     origin: tuple[float, float],
@@ -58,18 +77,7 @@ def grid_to_msg(
     for name, array in fields.items():
         cells[name] = array
 
-    msg = Grid()
-    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(stamp_ns), 1_000_000_000)
-    msg.frame_id = frame_id
-    msg.pose.position.x, msg.pose.position.y = float(origin[0]), float(origin[1])
-    msg.pose.orientation.w = 1.0
-    msg.column_count = width
-    msg.cell_size.x = msg.cell_size.y = float(resolution)
-    msg.cell_stride = cell_dtype.itemsize
-    msg.row_stride = cell_dtype.itemsize * width
-    assert cell_dtype.fields is not None  # a structured dtype, built just above
-    for name, (dtype, offset, *_) in cell_dtype.fields.items():
-        msg.fields.add(name=name, offset=offset, type=_DTYPE_TO_TYPE[dtype])
+    msg = _grid_without_data(cell_dtype, width, origin, resolution, frame_id, stamp_ns)
     msg.data = cells.tobytes()
     return msg
 
@@ -96,18 +104,7 @@ def grid_from_cell_records(
     if index.ndim != 2:
         raise ValueError(f"cell index must be H×W, got shape {index.shape}")
     height, width = index.shape
-    msg = Grid()
-    msg.timestamp.seconds, msg.timestamp.nanos = divmod(int(stamp_ns), 1_000_000_000)
-    msg.frame_id = frame_id
-    msg.pose.position.x, msg.pose.position.y = float(origin[0]), float(origin[1])
-    msg.pose.orientation.w = 1.0
-    msg.column_count = width
-    msg.cell_size.x = msg.cell_size.y = float(resolution)
-    msg.cell_stride = cell_dtype.itemsize
-    msg.row_stride = cell_dtype.itemsize * width
-    assert cell_dtype.fields is not None
-    for name, (dtype, offset, *_) in cell_dtype.fields.items():
-        msg.fields.add(name=name, offset=offset, type=_DTYPE_TO_TYPE[dtype])
+    msg = _grid_without_data(cell_dtype, width, origin, resolution, frame_id, stamp_ns)
     msg.data = records[index].tobytes()  # (H, W, cell size): row-major cells, as grid_to_msg writes them
     return msg
 
