@@ -70,7 +70,6 @@ def test_a_trial_in_a_reused_stack_runs_as_in_a_fresh_one(local_runs):
     assert other["success"] and not first["success"]  # y is short enough to reach; x times out at 4 s
 
 
-@pytest.mark.slow  # a second stack start-up (~20 s idle)
 def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local_runs):
     tmp, x, _ = trials
     (clean, *_), _ = local_runs
@@ -199,6 +198,23 @@ def test_trial_parameters_go_to_the_speed_map_and_launch_settings_pick_the_stack
 
     recorded = replace(fixed, record=str(tmp_path / "x.mcap"))
     assert stack_key(recorded).launch_file == "nav.yaml" and stack_key(recorded) != stack_key(fixed)
+
+
+def test_recorded_trials_are_handed_out_last_and_the_rest_keep_their_order(tmp_path):
+    # a recorded trial closes its stack after it: handed out early, it made a worker start its serving
+    # stack again (a 56-trial sweep here started 5 stacks for 2 jobs)
+    from dataclasses import replace
+
+    from stack.experiments.stackpool import reuse_order
+
+    specs = [
+        _spec(tmp_path, "m.pt", f"r{i}", (0.0, 0.0, 0.0), (1.0, 1.0), seed=i, beta=b)
+        for i, b in enumerate((0.0, 0.3, 0.6, 1.0))
+    ]
+    specs[0] = replace(specs[0], record=str(tmp_path / "example_beta0.mcap"))
+    specs[2] = replace(specs[2], record=str(tmp_path / "example_beta0.6.mcap"))
+    assert [s.route for s in reuse_order(specs)] == ["r1", "r3", "r0", "r2"]
+    assert reuse_order(specs[1::2]) == specs[1::2]
 
 
 def test_a_private_ray_whose_raylet_times_out_starting_is_started_again():

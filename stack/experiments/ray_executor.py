@@ -22,7 +22,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from stack.experiments.stackpool import ExecutorError, TrialWorker
+from stack.experiments.stackpool import ExecutorError, TrialWorker, reuse_order
 from stack.experiments.trial import TrialSpec, trial_record
 
 CPUS_PER_STACK = 1.0  # one stack per CPU Ray offers (a stack is six light processes; one core here runs one)
@@ -107,7 +107,7 @@ class RayExecutor:
         from ray.exceptions import RayError
 
         ray = self.ray
-        todo = deque(specs)
+        todo = deque(reuse_order(specs))
         idle = list(self.actors)
         running: dict = {}  # object ref → (actor, spec)
         while todo or running:

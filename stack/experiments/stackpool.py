@@ -17,7 +17,9 @@ the record says so (`attempts`, `retried_because`).
 
 Executors run a list of `TrialSpec`s and yield the records as they finish: `LocalExecutor` (default)
 keeps `jobs` workers, each with its own stack, namespace and Zenoh hub on loopback;
-`stack.experiments.ray_executor.RayExecutor` does the same with Ray actors on a cluster.
+`stack.experiments.ray_executor.RayExecutor` does the same with Ray actors on a cluster. Both hand
+out the trials in `reuse_order`: a recorded trial needs a stack of its own, closed after it, so the
+recorded ones go last and never make a worker start its serving stack again.
 """
 
 from __future__ import annotations
@@ -273,6 +275,13 @@ class TrialStack:
         return result
 
 
+def reuse_order(specs: Iterable[TrialSpec]) -> list[TrialSpec]:
+    """The trials in the order to hand out: those that leave a reusable stack first, the recorded ones
+    (each on a stack that is closed after it) last; otherwise as given. The order changes no trial's
+    result: a serving stack gives every trial the result of a fresh one."""
+    return sorted(specs, key=lambda spec: spec.record is not None)
+
+
 class TrialWorker:
     """Runs trials on one stack of its own, restarting it when needed and retrying a failed trial once."""
 
@@ -341,7 +350,7 @@ class LocalExecutor:
     def run(self, specs: Iterable[TrialSpec]) -> Iterator[dict]:
         """Yield each trial's record as it finishes (any order)."""
         todo: queue.SimpleQueue = queue.SimpleQueue()
-        specs = list(specs)
+        specs = reuse_order(specs)
         for spec in specs:
             todo.put(spec)
         done: queue.SimpleQueue = queue.SimpleQueue()
