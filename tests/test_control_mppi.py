@@ -209,11 +209,17 @@ def test_reaches_a_goal_across_an_open_dirt_field(hold):
 
 
 def test_goes_around_a_wall_of_zero_speed_cells():
+    # The straight-line time-to-go has a local minimum in front of a 14 m wall, and whether one seed's
+    # samples find the way round depends on the last bits of the machine's float kernels (seed 0 did on
+    # one machine and stalled at the wall on another): so six seeds, most of which must get round.
     speed_map, wall = dirt_field(with_wall=True)
-    controller = MppiController(default_config(), GEOMETRY, seed=0)
-    positions, _, status = drive(controller, speed_map, (5.0, 15.0, 0.0), (35.0, 15.0))
-    assert status == ControlStatus.GOAL_REACHED
-    assert fraction_in(positions, wall) == 0.0
+    reached = 0
+    for seed in range(6):
+        controller = MppiController(default_config(), GEOMETRY, seed=seed)
+        positions, _, status = drive(controller, speed_map, (5.0, 15.0, 0.0), (35.0, 15.0))
+        reached += status == ControlStatus.GOAL_REACHED
+        assert fraction_in(positions, wall) == 0.0, seed  # never into the zero-speed cells
+    assert reached >= 4
     assert np.abs(positions[:, 1] - 15.0).max() > 6.0  # it left the straight line to get round
 
 

@@ -210,3 +210,39 @@ def test_estimation_node_refuses_insane_sensor_messages_with_the_topic_and_reaso
         assert node.pending == [] and not node.started  # nothing of them was kept
     finally:
         node.close()
+
+
+def test_the_estimate_has_the_same_bits_whatever_the_stamp_epoch():
+    # a serving stack's trials run at ever later stamps (each reset moves the epoch on to the next whole
+    # second): the same samples stamped 3 717 s later must give the same estimate, bit for bit. With
+    # float seconds of the absolute stamp the wheel-speed derivative rounded differently (up to 29fc647).
+    with Simulator("worlds/bush_field.yaml", seed=0, perception="none") as sim:
+        bushes = sim.world.bushes
+        rigid = next(i for i in isolated_bushes(sim.world, clearance=5.0) if bushes.rigid[i])
+        centre = bushes.position[rigid]
+        sim.place(float(centre[0] - bushes.radius[rigid] - sim._foot[0] - 4.0), float(centre[1]), 0.0)
+        odom = sim.odometry()
+        start_ns = sim.time_ns
+        wheel = SPEED / sim.vehicle_config.wheel_radius
+        out = sim.step(5.0, command=(wheel, wheel))
+        radius = sim.vehicle_config.wheel_radius
+    samples = sorted(
+        [(s.stamp_ns, 0, s) for s in out.imu] + [(o.stamp_ns, 1, o) for o in out.odometry], key=lambda e: e[:2]
+    )
+
+    def run(epoch_ns: int) -> list:
+        est = StateEstimator(FilterConfig(), radius)
+        est.reset(odom.x, odom.y, odom.yaw, start_ns + epoch_ns)
+        trace = []
+        for stamp, kind, s in samples:
+            if kind == 0:
+                est.imu(stamp + epoch_ns, s.linear_acceleration, s.angular_velocity)
+            else:
+                est.wheels(stamp + epoch_ns, s.wheel_speeds)
+                o = est.output()
+                trace.append((o.x, o.y, o.yaw, o.forward_speed, o.traction, o.stall_count, o.stalled_s))
+        return trace
+
+    first, later = run(0), run(3_717 * 10**9)
+    assert first[-1][5] == 1  # the drive ends in a stall: the timers ran
+    assert later == first

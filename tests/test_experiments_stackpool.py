@@ -35,8 +35,11 @@ def _spec(tmp, model, name, start, goal, seed, beta, timeout_s=4.0):
 def trials(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stackpool")
     model = SpeedModel(["dirt", "vegetation"], seed=1).save(tmp / "model.pt")  # untrained: plumbing, not skill
-    x = _spec(tmp, model, "x", (66.0, 8.0, 0.679), (92.0, 29.0), seed=3, beta=0.6)
-    y = _spec(tmp, model, "y", (70.0, 12.0, 0.2), (80.0, 14.0), seed=5, beta=0.0)  # short: reaches its goal
+    # x times out after 12 s; y reaches its goal after about 14 s. Stamps count on across a serving stack's
+    # trials, so x after y runs 15 s later on the wire than x first: with float seconds of the absolute
+    # stamps that changed x's last bits (up to 29fc647), enough to move a trajectory elsewhere.
+    x = _spec(tmp, model, "x", (66.0, 8.0, 0.679), (92.0, 29.0), seed=3, beta=0.6, timeout_s=12.0)
+    y = _spec(tmp, model, "y", (70.0, 12.0, 0.2), (95.0, 40.0), seed=5, beta=0.0, timeout_s=20.0)
     return tmp, x, y
 
 
@@ -67,7 +70,7 @@ def test_a_trial_in_a_reused_stack_runs_as_in_a_fresh_one(local_runs):
     # the same trial, fresh and fortieth alike: same pose (bit for bit), ticks and message counts
     for k in ("final_position", "ticks", "messages", "wheel_commands", "success", "time_s", "distance_m"):
         assert again[k] == first[k] == same_world[k], k
-    assert other["success"] and not first["success"]  # y is short enough to reach; x times out at 4 s
+    assert other["success"] and not first["success"]  # y reaches its goal; x times out at 12 s
 
 
 def test_a_trial_whose_module_was_killed_is_retried_on_a_new_stack(trials, local_runs):

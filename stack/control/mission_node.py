@@ -22,6 +22,7 @@ from stack.control.mission import Mission, MissionState
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import MAX_COORD_M, InsaneMessage
 from stack.msgs.geometry import pose_from_msg
+from stack.msgs.trialtime import TrialSeconds
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
@@ -44,6 +45,7 @@ class MissionNode(Node):
         self.position: tuple[float, float] | None = None
         self.goal_id = 0
         self.last_state = self.mission.state
+        self.seconds = TrialSeconds()  # stamps as the mission's seconds (stack/msgs/trialtime.py)
         self.tick_base: int | None = None  # the tick before this mission's first (ticks count from 1)
         self.tick_now = 0
         self.result_file = self.p.result_file
@@ -100,6 +102,7 @@ class MissionNode(Node):
         self.goal_id += 1
         self.last_state = self.mission.state
         self.tick_base = None
+        self.seconds.reset()
         self.result = None
         self.result_file = str(request.get("result_file", self.p.result_file))
         return {"ok": True, "goal_id": self.goal_id * 1000}
@@ -141,7 +144,7 @@ class MissionNode(Node):
         if self.position is None:
             return
         index_before = self.mission.index
-        status = self.mission.update(stamp * 1e-9, self.position)
+        status = self.mission.update(self.seconds(stamp), self.position)
         msg = bw.NavStatus(
             stamp_ns=stamp,
             state=_STATE[status.state],

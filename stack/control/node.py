@@ -29,6 +29,7 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
 from stack.msgs.geometry import pose_from_msg
 from stack.msgs.scene import lines_update
+from stack.msgs.trialtime import TrialSeconds
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
@@ -69,6 +70,7 @@ class ControllerNode(Node):
         self.pose_stamp: float | None = None
         self.map_stamp: float | None = None
         self.last_visual = -1e18
+        self.seconds = TrialSeconds()  # stamps as the trial's seconds (stack/msgs/trialtime.py)
 
     def on_reset(self, request: dict) -> dict:
         """A new trial; {pose_topic, recovery.enabled, mppi.critics} where given (parameter events) apply."""
@@ -102,7 +104,7 @@ class ControllerNode(Node):
         if not np.all(np.isfinite(pose)):
             raise InsaneMessage(f"pose {pose} is not finite")
         finite_coord(pose[0], "pose x"), finite_coord(pose[1], "pose y")
-        self.pose, self.pose_stamp = pose, self.received_stamp(stamp) * 1e-9
+        self.pose, self.pose_stamp = pose, self.seconds(self.received_stamp(stamp))
 
     def on_map(self, msg, info: Received) -> None:
         try:
@@ -111,7 +113,7 @@ class ControllerNode(Node):
         except ValueError:
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic
-        self.map_stamp = self.received_stamp(stamp) * 1e-9
+        self.map_stamp = self.seconds(self.received_stamp(stamp))
 
     def on_goal(self, msg: bw.Goal, info: Received) -> None:
         # frame "none" clears the goal (the mission has none); any other goal must be a real place
@@ -125,16 +127,17 @@ class ControllerNode(Node):
         pose = (finite_coord(msg.x, "estimator x"), finite_coord(msg.y, "estimator y"), msg.yaw)
         if not math.isfinite(msg.yaw):
             raise InsaneMessage(f"estimator yaw {msg.yaw} is not finite")
-        if self.recovery.on_stall_count(msg.stall_count, msg.stamp_ns * 1e-9, pose):
+        if self.recovery.on_stall_count(msg.stall_count, self.seconds(msg.stamp_ns), pose):
             self.log.info("stall %d detected at (%.1f, %.1f): backing out", self.recovery.count, pose[0], pose[1])
 
     def control_step(self, stamp_ns: int | None = None) -> None:
         stamp = self.now_ns() if stamp_ns is None else stamp_ns
         t0 = time.perf_counter()
         state = self.pose if self.pose is not None else (0.0, 0.0, 0.0)
-        command = self.recovery_command(state, stamp * 1e-9)
+        now = self.seconds(stamp)
+        command = self.recovery_command(state, now)
         if command is None:
-            command = self.controller.command(state, stamp * 1e-9, self.pose_stamp, self.map_stamp)
+            command = self.controller.command(state, now, self.pose_stamp, self.map_stamp)
         # the planner computes in float32: clip in float64 so the limits hold exactly on the wire
         limit = self.geometry.max_wheel_speed
         left, right = (float(np.clip(w, -limit, limit)) for w in command.wheels)

@@ -100,7 +100,10 @@ class StateEstimator:
         self.stall_started: float | None = None
         self.stall_sign = 0.0  # direction the wheels drove when the stall began
         self.stall_xy = (math.nan, math.nan)
-        self.now_s = 0.0 if stamp_ns is None else stamp_ns * 1e-9
+        # seconds count from the reset's stamp (or the first one fed): float seconds of the absolute stamp
+        # round differently as a serving stack's epoch grows from trial to trial (stack/msgs/trialtime.py)
+        self.origin_ns: int | None = None if stamp_ns is None else int(stamp_ns)
+        self.now_s = 0.0
 
     # ---- inputs ---------------------------------------------------------------------------------
     def imu(self, stamp_ns: int, accel: np.ndarray | list[float], gyro: np.ndarray | list[float]) -> None:
@@ -109,7 +112,7 @@ class StateEstimator:
         wx, wy, wz = (float(w) for w in gyro)
         dt = self._advance(stamp_ns)
         self.yaw_rate = wz
-        now = stamp_ns * 1e-9
+        now = self._seconds(stamp_ns)
         self.shake.append((now, math.sqrt(fx * fx + fy * fy + fz * fz)))
         while self.shake and self.shake[0][0] < now - self.config.still_window_s:
             self.shake.popleft()
@@ -140,7 +143,7 @@ class StateEstimator:
         """Correct with the encoders' wheel speeds (rad/s; the mean over wheels is the forward speed)."""
         speeds = [float(w) for w in wheel_speeds]
         wheel_v = self.wheel_radius * sum(speeds) / max(1, len(speeds))
-        now = stamp_ns * 1e-9
+        now = self._seconds(stamp_ns)
         if self.wheel_stamp_s is not None and now > self.wheel_stamp_s:
             raw = (wheel_v - self.wheel_v) / (now - self.wheel_stamp_s)
             self.wheel_accel += 0.2 * (raw - self.wheel_accel)
@@ -197,8 +200,13 @@ class StateEstimator:
             return 0.0
         dt = (stamp_ns - self.stamp_ns) * 1e-9
         self.stamp_ns = stamp_ns
-        self.now_s = max(self.now_s, stamp_ns * 1e-9)
+        self.now_s = max(self.now_s, self._seconds(stamp_ns))
         return dt
+
+    def _seconds(self, stamp_ns: int) -> float:
+        if self.origin_ns is None:
+            self.origin_ns = int(stamp_ns)
+        return (int(stamp_ns) - self.origin_ns) * 1e-9
 
     def _integrate_pose(self, dt: float, yaw_rate: float) -> None:
         mid = self.yaw + 0.5 * yaw_rate * dt

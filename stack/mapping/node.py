@@ -23,6 +23,7 @@ from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
 from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
 from stack.msgs.layers import STALL_MEMORY_FIELD, msg_to_label_grid, semantic_grid_to_msg
+from stack.msgs.trialtime import TrialSeconds
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 
@@ -57,6 +58,7 @@ class MappingNode(Node):
         self.truth: tuple | None = None
         self.last_publish_ns = -1
         self.memory = StallMemory(self.p.memory)
+        self.seconds = TrialSeconds()  # the trial's seconds, for the grid's decay and the stall memory
 
     TRIAL_PARAMS = ("node.pose_topic", "memory.enabled")
 
@@ -94,7 +96,7 @@ class MappingNode(Node):
         pose = (finite_coord(msg.x, "estimator x"), finite_coord(msg.y, "estimator y"), msg.yaw)
         if not math.isfinite(msg.yaw):
             raise InsaneMessage(f"estimator yaw {msg.yaw} is not finite")
-        if self.memory.on_stall_count(msg.stall_count, pose, msg.stamp_ns * 1e-9):
+        if self.memory.on_stall_count(msg.stall_count, pose, self.seconds(msg.stamp_ns)):
             self.log.info("stall %d at (%.1f, %.1f): marked as an obstacle", msg.stall_count, pose[0], pose[1])
 
     def on_scan(self, msg, info: Received) -> None:
@@ -134,7 +136,7 @@ class MappingNode(Node):
             if pose is None:
                 return  # its pose has not arrived yet
             self.scans.popleft()
-            self.grid.fuse(xyz, labels, pose, stamp_s=stamp * 1e-9)
+            self.grid.fuse(xyz, labels, pose, stamp_s=self.seconds(stamp))
 
     def fill_from_truth(self) -> None:
         if self.truth is None or self.true_pose is None or not self.poses:
@@ -154,7 +156,7 @@ class MappingNode(Node):
         extra = {}
         if self.p.memory.enabled:
             extra[STALL_MEMORY_FIELD] = self.memory.layer(
-                self.grid.origin, self.grid.resolution, labels.shape, stamp * 1e-9
+                self.grid.origin, self.grid.resolution, labels.shape, self.seconds(stamp)
             )
         msg = semantic_grid_to_msg(
             labels,

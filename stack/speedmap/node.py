@@ -25,6 +25,7 @@ from stack.config import ConfigError, load_vehicle_geometry
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
 from stack.msgs.layers import STALL_MEMORY_FIELD, msg_to_semantic_grid_and_extras, speed_map_from_table
+from stack.msgs.trialtime import TrialSeconds
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
 from stack.speedmap.adaptation import DirichletAdaptation
@@ -65,6 +66,7 @@ class SpeedMapNode(Node):
         self.pending: tuple | None = None
         self.bad_maps = 0
         self.samples: list[tuple[float, float, float, int, float]] = []
+        self.seconds = TrialSeconds()  # sample times as the trial's seconds (stack/msgs/trialtime.py)
         self.wheel_cmd: tuple[float, float] | None = None  # the command being driven (rad/s)
         self.class_grid: tuple | None = None  # (table columns H×W, origin, resolution)
         self.map_pub = self.publisher("speed_map")
@@ -96,6 +98,7 @@ class SpeedMapNode(Node):
         self.start_adaptation()
         self.pending = None
         self.samples.clear()
+        self.seconds.reset()
         self.wheel_cmd = self.class_grid = None
         return {"ok": True, "beta": self.p.beta, "alpha": self.p.alpha}
 
@@ -209,7 +212,7 @@ class SpeedMapNode(Node):
         left, right = self.wheel_cmd
         self.samples.append(
             (
-                msg.stamp_ns * 1e-9,
+                self.seconds(msg.stamp_ns),
                 r * (left + right) / 2.0,
                 msg.forward_speed,
                 self.class_under(msg.x, msg.y),
