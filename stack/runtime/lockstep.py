@@ -26,7 +26,7 @@ from stack.runtime.arrivals import Arrivals
 from stack.runtime.guards import ClockGuard, Rejected, check_ack, node_of_ack_key
 from stack.runtime.keys import LOCKSTEP
 from stack.runtime.status import FailureLog, RateLimitedWarning
-from stack.runtime.transport import Sample
+from stack.runtime.transport import Links, Sample
 from stack.runtime.wire import unpack_header
 
 if TYPE_CHECKING:
@@ -107,11 +107,13 @@ class LockstepParticipant:
         warnings: RateLimitedWarning,
         log: logging.Logger,
         clock: Callable[[], float] = time.monotonic,
+        links: Callable[[], Links] | None = None,
     ):
         self.name, self.lockstep, self.after = name, lockstep, list(after)
         self.clock_guard, self.arrivals, self.on_tick, self.ack = clock_guard, arrivals, on_tick, ack
         self.published_seqs, self.handler_time = published_seqs, handler_time
         self.failures, self.warnings, self.log, self.clock = failures, warnings, log, clock
+        self.links = links  # the session's direct links, reported in tick 0's ack (the start-up mesh proof)
         self.sim_ns = 0  # newest accepted clock stamp
         self.last_tick_done = -1
         self.last_ack: bw.TickAck | None = None
@@ -119,6 +121,7 @@ class LockstepParticipant:
         self._forced: set[int] = set()
         self._announced: tuple[int, float] = (-1, 0.0)  # (tick, when its last announcement came in)
         self._acked: dict[str, tuple[int, int, list]] = {}  # dep → (tick, publisher id, published seqs)
+        self.seen_participants: set[str] = set()  # lockstep tokens present (the start-up mesh proof)
         self._deps_gone: set[str] = set()  # `after` nodes whose lockstep token went away: not waited for
         self._progress_at = clock()  # last tick handled, or when the pending one started waiting
         self._stalled_reported = False
@@ -142,10 +145,11 @@ class LockstepParticipant:
             warnings=node.warnings,
             log=node.log,
             clock=clock,
+            links=node.transport.links,
         )
         if node.lockstep:
             node.worker.after_delivery = part.after_delivery
-        if node.after and node.lockstep:
+        if node.lockstep:
             node.watch_alive(part.on_dep_token, LOCKSTEP)
         return part
 
@@ -185,6 +189,8 @@ class LockstepParticipant:
         if msg.tick <= self.last_tick_done:
             # the coordinator re-sends a clock whose ack it missed: acknowledge again, don't redo the work
             if msg.tick == self.last_tick_done and self.last_ack is not None and self.ack is not None:
+                if msg.tick == 0:  # the handshake, re-sent until the mesh is complete: report the links now
+                    self._report_links(self.last_ack)
                 self.ack(self.last_ack, self.last_ack.stamp_ns)
             return
         if any(t == msg.tick for t, *_ in self._pending):
@@ -222,6 +228,10 @@ class LockstepParticipant:
         self.run_ready_ticks()
 
     def on_dep_token(self, name: str, alive: bool) -> None:
+        if alive:
+            self.seen_participants.add(name)
+        else:
+            self.seen_participants.discard(name)
         if name not in self.after:
             return
         if alive:
@@ -276,9 +286,20 @@ class LockstepParticipant:
                 ready_ns=ready_ns,
                 process_cpu_s=time.process_time(),
             )
+            if tick == 0:
+                self._report_links(self.last_ack)
             self.last_tick_done = tick
             if self.ack is not None:
                 self.ack(self.last_ack, stamp)
+
+    def _report_links(self, ack: bw.TickAck) -> None:
+        if self.links is None:
+            return
+        links = self.links()
+        ack.links, ack.session_id = links.kind, links.session_id
+        del ack.linked_sessions[:], ack.seen_participants[:]
+        ack.linked_sessions.extend(sorted(links.peers))
+        ack.seen_participants.extend(sorted(self.seen_participants))
 
     def stalled(self, stall_s: float) -> bool:
         """Whether a tick has waited more than `stall_s` without being handled (logged once per stall)."""
@@ -293,18 +314,26 @@ class LockstepParticipant:
 
 RESEND_S = 0.5  # re-publish a tick's clock if an acknowledgement is this late
 JOIN_SETTLE_S = 1.0  # a newly seen participant is waited for from this long after its token appeared
+MESH_TIMEOUT_S = 5.0  # start-up: how long tick 0 is repeated for the participants to link up pairwise
+HANDSHAKE_RESEND_S = 0.05  # tick 0 is re-sent this often while the handshake waits
 
 
 class LockstepCoordinator:
     """The clock driver's side: publishes sim/clock and waits for every participant's acknowledgement."""
 
-    def __init__(self, node: Node, timeout_s: float = 10.0, period_s: float = 0.05):
-        self.node, self.timeout_s, self.period_s = node, timeout_s, period_s
+    def __init__(
+        self, node: Node, timeout_s: float = 10.0, period_s: float = 0.05, mesh_timeout_s: float = MESH_TIMEOUT_S
+    ):
+        self.node, self.timeout_s, self.period_s, self.mesh_timeout_s = node, timeout_s, period_s, mesh_timeout_s
         self._cond = threading.Condition()
         self._participants: set[str] = set()
         self._joined: dict[str, float] = {}  # participant → when its token appeared (monotonic)
         self._acked: dict[str, tuple[int, int, list]] = {}  # participant → (tick, publisher id, published)
+        # participant → its tick-0 (links kind, session id, linked session ids, lockstep tokens it has)
+        self._links: dict[str, tuple[str, str, frozenset[str], frozenset[str]]] = {}
         self.late: dict[str, int] = {}  # participant → ticks it missed the timeout on
+        self.unmeshed: list[str] = []  # participants not linked to every other one when tick 1 started
+        self.mesh_wait_s = 0.0  # start-up: how long tick 0 was repeated after every participant had acked it
         self.rejected = 0  # acks refused: a tick not clocked yet, impossible sequence numbers
         self._current = 0  # the tick being waited for: no ack may be for a later one
         self._clock_sent_ns = 0  # wall time the current tick's clock went out
@@ -344,6 +373,9 @@ class LockstepCoordinator:
                 reason = self.node.seq_guard.check_published(pid, msg.published)
             else:
                 reason = None
+            if reason is None and msg.tick == 0:  # every re-sent handshake: the links as they are now
+                links = (msg.links, msg.session_id, frozenset(msg.linked_sessions), frozenset(msg.seen_participants))
+                self._links[name] = links
             if reason is None and msg.tick > self._acked.get(name, (-1,))[0]:
                 self._acked[name] = (msg.tick, pid, list(msg.published))
                 if msg.tick == self._current and msg.tick > 0:
@@ -378,25 +410,94 @@ class LockstepCoordinator:
         return missing
 
     def _handshake(self, names: list[str], timeout_s: float) -> list[str]:
-        """Tick 0, re-sent until every named participant has acknowledged it: once a participant's ack
-        for it is back, the routes both ways exist, so data published from now on reaches it (a token is
-        seen before the routes are there, and what is published in between is lost). Participants
-        acknowledge tick 0 without handling it. Returns the names that never answered."""
+        """Tick 0, re-sent until every named participant has acknowledged it, then until they and this
+        node reach each other pairwise. An ack for tick 0 proves the routes between this node and its
+        sender, and along `after` edges (a token is seen before the routes are there, and what is published
+        in between is lost); it proves nothing about two participants with no edge between them (estimation
+        → recorder), and in Zenoh's peer-to-peer routing a peer sends only over direct links to the peers
+        whose subscriptions it has: each tick-0 ack lists its session's direct links and the lockstep
+        tokens it has (see `_unlinked`), and tick 1 starts once every pair is proven (or after
+        `mesh_timeout_s`, the unproven ones reported by name). Participants acknowledge tick 0 without
+        handling it. Returns the names that never answered."""
         deadline = time.monotonic() + timeout_s
         clock = bw.Clock(stamp_ns=0, tick=0, period_s=self.period_s, lockstep=True)
         with self._cond:
             self._current = max(self._current, 0)
+            next_resend = 0.0
             while True:
                 missing = [n for n in names if self._acked.get(n, (-1,))[0] < 0]
                 now = time.monotonic()
                 if not missing or now >= deadline:
                     break
-                self.clock_pub.publish(clock, 0)
-                self._cond.wait(min(0.2, deadline - now))
+                if now >= next_resend:
+                    self.clock_pub.publish(clock, 0)
+                    next_resend = now + HANDSHAKE_RESEND_S
+                self._cond.wait(max(0.0, min(next_resend, deadline) - now))
+            present = [n for n in names if n not in missing]
+            mesh_start = time.monotonic()
+            mesh_deadline = mesh_start + self.mesh_timeout_s
+            while True:
+                unlinked, unproven = self._unlinked(present)
+                now = time.monotonic()
+                if not unlinked or now >= mesh_deadline:
+                    break
+                if now >= next_resend:  # the acks of the re-sent tick 0 report the links as they are then
+                    self.clock_pub.publish(clock, 0)
+                    next_resend = now + HANDSHAKE_RESEND_S
+                self._cond.wait(max(0.0, min(next_resend, mesh_deadline) - now))
             now = time.monotonic()
+            self.mesh_wait_s = now - mesh_start
             for n in names:  # they have answered: wait for them from the first tick on
                 self._joined[n] = now - JOIN_SETTLE_S
+        self.unmeshed = sorted({n for pair in unlinked for n in pair})
+        if present and not unlinked:
+            self.node.log.info(
+                "lockstep: %d participants linked pairwise after %.3f s more", len(present), self.mesh_wait_s
+            )
+        for a, b in unlinked:
+            self.node.log.warning(
+                "lockstep: '%s' and '%s' are not linked (a direct link, each other's declarations) after %.1f s; "
+                "messages between them on the first ticks may be lost; starting anyway",
+                a,
+                b,
+                self.mesh_timeout_s,
+            )
+        for n in unproven:
+            self.node.log.warning(
+                "lockstep: '%s' reaches the others through a router (or did not report its links): its "
+                "routes to the other participants are not proven before tick 1",
+                n,
+            )
         return missing
+
+    def _unlinked(self, names: list[str]) -> tuple[list[tuple[str, str]], list[str]]:
+        """Pairs among this node and the named participants (those on direct links: peer mode) not yet
+        proven to reach each other; and the participants whose links prove nothing (routed through a
+        router, e.g. client mode, or not reported). Two participants reach each other once both list the
+        other's session as a direct link AND both have the other's lockstep token: a link is listed before
+        the declarations sent over it arrive (seen: a tick-1 message lost with both links listed), and a
+        node declares its token after its subscriptions (which Zenoh passes on in order). This node's own
+        pairs need only the links: its tick-0 round trips proved the rest. Caller holds the lock."""
+        own = self.node.transport.links()
+        members: dict[str, tuple[str, frozenset[str], frozenset[str] | None]] = {}
+        if own.kind == "peer":
+            members[self.node.name] = (own.session_id, own.peers, None)
+        unproven = []
+        for n in names:
+            kind, session_id, peers, seen = self._links.get(n, ("", "", frozenset(), frozenset()))
+            if kind == "peer" and session_id:
+                members[n] = (session_id, peers, seen)
+            elif kind != "shared":
+                unproven.append(n)
+        ordered = sorted(members.items())
+        unlinked = []
+        for i, (a, (id_a, peers_a, seen_a)) in enumerate(ordered):
+            for b, (id_b, peers_b, seen_b) in ordered[i + 1 :]:
+                linked = id_b in peers_a and id_a in peers_b
+                declared = seen_a is None or seen_b is None or (b in seen_a and a in seen_b)
+                if not (linked and declared):
+                    unlinked.append((a, b))
+        return unlinked, unproven
 
     def tick(self, tick: int, stamp_ns: int) -> list[str]:
         """Publish the clock for `tick` and wait for the acknowledgements; returns the late participants.

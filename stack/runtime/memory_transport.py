@@ -17,7 +17,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from stack.runtime.transport import Handle, Query, Sample, TransportError, parse_selector
+from stack.runtime.transport import Handle, Links, Query, Sample, TransportError, parse_selector
 
 IDLE_EXIT_S = 1.0  # a bus's delivery thread ends after this long without work
 
@@ -272,6 +272,9 @@ class MemoryTransport:
 
     def intersects(self, pattern: str, key: str) -> bool:
         return intersects(pattern, key)
+
+    def links(self) -> Links:
+        return Links("shared")  # one bus: every session reaches every other, nothing to prove
 
     def close(self) -> None:
         if self.closed:

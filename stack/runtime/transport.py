@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol
 
 
 class TransportError(RuntimeError):
@@ -61,6 +62,20 @@ class Publisher(Handle, Protocol):
     def put(self, payload: bytes, *, attachment: bytes | None = None) -> None: ...
 
 
+@dataclass(frozen=True)
+class Links:
+    """How this session reaches the others, for the lockstep start-up proof (stack/runtime/lockstep.py).
+
+    kind "peer": data goes only over direct links to the sessions listed in `peers` (Zenoh peer-to-peer:
+    nothing is forwarded for others), so a route between two sessions exists once both list each other;
+    "routed": through a router (client mode), which links cannot prove; "shared": one in-process bus,
+    where every session reaches every other."""
+
+    kind: Literal["peer", "routed", "shared"]
+    session_id: str = ""
+    peers: frozenset[str] = frozenset()
+
+
 class Transport(Protocol):
     """One session on the graph. Key expressions are Zenoh's: `*` one chunk, `**` any number."""
 
@@ -90,6 +105,10 @@ class Transport(Protocol):
         ...
 
     def intersects(self, pattern: str, key: str) -> bool: ...
+
+    def links(self) -> Links:
+        """This session's id and the sessions it has a direct link to, now."""
+        ...
 
     def close(self) -> None: ...
 

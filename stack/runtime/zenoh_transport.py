@@ -13,7 +13,7 @@ from collections.abc import Callable
 import zenoh
 
 from stack.runtime.session import ZenohSettings, load_settings, open_session
-from stack.runtime.transport import Handle, Publisher, Query, Sample, TransportError
+from stack.runtime.transport import Handle, Links, Publisher, Query, Sample, TransportError
 from stack.runtime.unique import DISCOVERY_S
 
 
@@ -72,8 +72,9 @@ class ZenohTransport:
 
     discovery_s = DISCOVERY_S
 
-    def __init__(self, session: zenoh.Session, block_when_congested: bool = False):
+    def __init__(self, session: zenoh.Session, block_when_congested: bool = False, mode: str = "peer"):
         self.session = session
+        self.mode = mode  # peer: data only over direct links; client/router: through routers
         # Lockstep: a publisher waits for room in a full transmit queue rather than drop (Zenoh's default):
         # under heavy load a slow reader (the recorder) backed the simulator's queue up, and the dropped
         # samples held that reader's ticks (and were missing from its log). Realtime nodes keep dropping.
@@ -87,7 +88,8 @@ class ZenohTransport:
         identity: str | None = None,
         block_when_congested: bool = False,
     ) -> ZenohTransport:
-        return cls(open_session(settings or load_settings(zenoh_config, identity=identity)), block_when_congested)
+        settings = settings or load_settings(zenoh_config, identity=identity)
+        return cls(open_session(settings), block_when_congested, settings.mode)
 
     def publisher(self, key: str, encoding: str) -> Publisher:
         return self.session.declare_publisher(
@@ -122,6 +124,12 @@ class ZenohTransport:
 
     def intersects(self, pattern: str, key: str) -> bool:
         return zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(key))
+
+    def links(self) -> Links:
+        if self.mode != "peer":
+            return Links("routed", str(self.session.info.zid()))
+        peers = frozenset(str(z) for z in self.session.info.peers_zid())
+        return Links("peer", str(self.session.info.zid()), peers)
 
     def close(self) -> None:
         time.sleep(0.05)  # let the last puts leave: closing the session at once can drop them
