@@ -436,8 +436,11 @@ class LockstepCoordinator:
             present = [n for n in names if n not in missing]
             mesh_start = time.monotonic()
             mesh_deadline = mesh_start + self.mesh_timeout_s
+            first_unlinked: list[tuple[str, str]] | None = None
             while True:
                 unlinked, unproven = self._unlinked(present)
+                if first_unlinked is None:
+                    first_unlinked = unlinked
                 now = time.monotonic()
                 if not unlinked or now >= mesh_deadline:
                     break
@@ -452,7 +455,12 @@ class LockstepCoordinator:
         self.unmeshed = sorted({n for pair in unlinked for n in pair})
         if present and not unlinked:
             self.node.log.info(
-                "lockstep: %d participants linked pairwise after %.3f s more", len(present), self.mesh_wait_s
+                "lockstep: %d participants linked pairwise after %.3f s more%s",
+                len(present),
+                self.mesh_wait_s,
+                f" (not yet when all had acked tick 0: {', '.join(f'{a}-{b}' for a, b in first_unlinked)})"
+                if first_unlinked
+                else "",
             )
         for a, b in unlinked:
             self.node.log.warning(
