@@ -483,9 +483,11 @@ class LockstepCoordinator:
         proven to reach each other; and the participants whose links prove nothing (routed through a
         router, e.g. client mode, or not reported). Two participants reach each other once both list the
         other's session as a direct link AND both have the other's lockstep token: a link is listed before
-        the declarations sent over it arrive (seen: a tick-1 message lost with both links listed), and a
-        node declares its token after its subscriptions (which Zenoh passes on in order). This node's own
-        pairs need only the links: its tick-0 round trips proved the rest. Caller holds the lock."""
+        the declarations sent over it arrive (seen: a tick-1 message lost with both links listed), and on a
+        new link a Zenoh peer sends its subscribers, then its queryables, then its tokens (zenoh 1.x,
+        hat/p2p_peer/mod.rs `new_transport_unicast_face`), so the other's token means its subscriptions
+        are in. This node's own pairs need only the links: its tick-0 round trips proved the rest. Caller
+        holds the lock."""
         own = self.node.transport.links()
         members: dict[str, tuple[str, frozenset[str], frozenset[str] | None]] = {}
         if own.kind == "peer":
