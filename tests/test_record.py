@@ -9,6 +9,7 @@ import subprocess
 import sys
 from collections import defaultdict
 
+import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -66,7 +67,11 @@ def test_file_from_running_nodes_reads_back_with_the_mcap_reader(robot, spawn, t
         assert c.param_set("control", "left", 2.0)["ok"]
     out_text, _ = gen.communicate(timeout=30)
     sent = json.loads(out_text.strip().splitlines()[-1])
-    assert wait_until(lambda: all(len(recorded_so_far(out).get(k, [])) >= n for k, n in sent.items()), 20, 0.1)
+    if not wait_until(lambda: all(len(recorded_so_far(out).get(k, [])) >= n for k, n in sent.items()), 20, 0.1):
+        have = {k: len(recorded_so_far(out).get(k, [])) for k in sent}
+        rec.send_signal(signal.SIGINT)
+        log = rec.communicate(timeout=15)[0]
+        pytest.fail(f"sent {sent}, recorded {have}; recorder said:\n{log}")
     talker.send_signal(signal.SIGINT)
     talker.wait(10)
 

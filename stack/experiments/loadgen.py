@@ -25,6 +25,9 @@ RAW_ENCODING = "application/x-bushwhack-test"
 
 class LoadGen(Node):
     module = "loadgen"
+    # what it sends must leave it: a put dropped at its own full queue (Zenoh's default for a realtime
+    # node) would count as the recorder's loss (one in about five test runs lost the first blob so)
+    blocks_when_congested = True
 
 
 def wait_for_nodes(node: Node, names: list[str], timeout_s: float) -> bool:

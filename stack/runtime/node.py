@@ -47,6 +47,7 @@ class Node(WorkerCalls):
     Params: type = NoParams
     params_section: str | None = None  # read only this top-level section of the parameter file
     drives_clock: bool = False  # the simulator / player: publishes sim/clock, never acknowledges it
+    blocks_when_congested: bool = False  # realtime puts drop at a full queue (stale data); lockstep ones block
     stall_s: float = STALL_S  # see reported_state()
 
     def __init__(
@@ -85,7 +86,10 @@ class Node(WorkerCalls):
         self.worker = Worker(self.failures.report, clock=clock)
         self._closed = False
         self.transport = transport = transport or ZenohTransport.open(
-            zenoh_settings, zenoh_config, self.name, block_when_congested=self.lockstep_requested
+            zenoh_settings,
+            zenoh_config,
+            self.name,
+            block_when_congested=self.lockstep_requested or self.blocks_when_congested,
         )
         self.session = getattr(transport, "session", None)  # the zenoh.Session (tests forge traffic with it)
         self.arrivals = Arrivals(self.seq_guard, transport.intersects)
