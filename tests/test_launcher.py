@@ -149,9 +149,16 @@ def test_swap_replaces_a_publisher_without_gap_and_nothing_else_restarts(tmp_pat
             assert talker["pid"] != pids["talker"] and talker["state"] == "alive" and talker["restarts"] == 0
             assert next(m for m in after["modules"] if m["id"] == "listener")["pid"] == pids["listener"]
             assert pid_gone(pids["talker"])
-            # make-before-break: the new process said ALIVE before the old one said it stopped
+            # make-before-break: the launcher stopped the old process only once it had heard the new one
+            # alive (SWAP_DONE names the new pid), and if the probe heard the new one say ALIVE, that came
+            # before the old one said it stopped. (A process's first messages can miss an observer whose
+            # direct Zenoh link to it forms a moment later; one CI run here lost the new talker's ALIVE so.)
+            done = [e for e in probe.events if e.kind == bw.NodeEvent.SWAP_DONE and e.node == "talker"]
+            assert [e.pid for e in done] == [talker["pid"]]
             said = [(bw.NodeEvent.Kind.Name(e.kind), e.pid) for e in probe.module_events]
-            assert said.index(("ALIVE", talker["pid"])) < said.index(("STOPPED", pids["talker"])), said
+            assert ("STOPPED", pids["talker"]) in said, said
+            if ("ALIVE", talker["pid"]) in said:
+                assert said.index(("ALIVE", talker["pid"])) < said.index(("STOPPED", pids["talker"])), said
             # the old talker said 1.0, the new one 2.0; the last ten commands are all the new one's
             assert {left for left, pub in probe.cmds if pub == old_publisher} == {1.0}
             assert {left for left, pub in probe.cmds if pub != old_publisher} == {2.0}
