@@ -114,9 +114,10 @@ class SimNode(Node):
             p.vehicle,
             seed=p.seed,
             options=SimOptions(physics_rate_hz=p.physics_rate_hz, perception=p.perception, gui=p.gui),
+            # settled at the start once, as a serving stack's reset does (not at the spawn pose, then moved):
+            # a trial of its own launch then runs as the same trial through a serving stack
+            pose=cast(tuple[float, float, float], tuple(p.start)) if p.start else None,
         )
-        if p.start:
-            self.sim.place(*p.start)
         # added to every stamp: the wall clock's epoch in realtime; in lockstep 0, moved on by each reset
         self.wall_base_ns = time.time_ns() if self.mode == "realtime" else 0
         self.command = (0.0, 0.0)

@@ -46,7 +46,10 @@ class Simulator:
         options: SimOptions | None = None,
         gui: bool | None = None,
         perception: str | None = None,
+        pose: tuple[float, float, float] | None = None,
     ):
+        """`pose` (x, y, yaw): where the vehicle starts, settled there once as a `reset` into the world
+        would (default the world's spawn pose)."""
         self.options = options or SimOptions()
         if gui is not None or perception is not None:
             from sim.config import replace
@@ -64,7 +67,7 @@ class Simulator:
             raise RuntimeError("could not connect to pybullet")
         # a second, terrain-only client for the lidar's ground rays (see SemanticLidar)
         self.ray_client = p.connect(p.DIRECT)
-        self.initial_output = self.reset(world, seed)
+        self.initial_output = self.reset(world, seed, pose)
 
     # ------------------------------------------------------------------ lifecycle
 
