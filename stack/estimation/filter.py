@@ -35,6 +35,7 @@ from enum import IntEnum
 import numpy as np
 
 from stack.estimation.config import FilterConfig
+from stack.msgs.trialtime import TrialSeconds
 
 GRAVITY = 9.81
 MAX_TILT = 0.35  # rad: the accelerometer's tilt reading is clipped to slopes the robot drives
@@ -100,9 +101,9 @@ class StateEstimator:
         self.stall_started: float | None = None
         self.stall_sign = 0.0  # direction the wheels drove when the stall began
         self.stall_xy = (math.nan, math.nan)
-        # seconds count from the reset's stamp (or the first one fed): float seconds of the absolute stamp
+        # seconds count from the reset's stamp (else the first one fed): float seconds of the absolute stamp
         # round differently as a serving stack's epoch grows from trial to trial (stack/msgs/trialtime.py)
-        self.origin_ns: int | None = None if stamp_ns is None else int(stamp_ns)
+        self._seconds = TrialSeconds(stamp_ns)
         self.now_s = 0.0
 
     # ---- inputs ---------------------------------------------------------------------------------
@@ -202,11 +203,6 @@ class StateEstimator:
         self.stamp_ns = stamp_ns
         self.now_s = max(self.now_s, self._seconds(stamp_ns))
         return dt
-
-    def _seconds(self, stamp_ns: int) -> float:
-        if self.origin_ns is None:
-            self.origin_ns = int(stamp_ns)
-        return (int(stamp_ns) - self.origin_ns) * 1e-9
 
     def _integrate_pose(self, dt: float, yaw_rate: float) -> None:
         mid = self.yaw + 0.5 * yaw_rate * dt

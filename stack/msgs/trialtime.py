@@ -16,10 +16,11 @@ class TrialSeconds:
     """`seconds(stamp_ns)`: float seconds since the whole second of the first stamp seen after `reset`.
 
     A trial's epoch is a whole second and its first messages are stamped within its first second (the
-    t = 0 samples), so every node takes the same origin whichever message it happens to see first."""
+    t = 0 samples), so every node takes the same origin whichever message it happens to see first.
+    `origin_ns`, where given, is the origin as it is (e.g. the stamp a filter was reset at)."""
 
-    def __init__(self) -> None:
-        self.origin_ns: int | None = None
+    def __init__(self, origin_ns: int | None = None) -> None:
+        self.origin_ns = None if origin_ns is None else int(origin_ns)
 
     def reset(self) -> None:
         self.origin_ns = None
