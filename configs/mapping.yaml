@@ -11,10 +11,14 @@ grid:
   dirichlet_prior: 0.0     # per-class pseudo-count when turning evidence into probabilities
   decay_half_life_s: 0.0   # s; 0 = keep evidence forever (static world)
   forget_below: 0.05       # with decay: a cell whose total evidence falls below this is unknown again
+  observation_weight: 0.5  # segmentation: log-evidence per view (views of a cell are correlated; grid.py)
+  max_log_odds: 4.0        # segmentation: clamp, so contradicting views can still turn a cell
+  probability_floor: 0.001 # segmentation: probabilities below this count as this
   unknown_label: -1        # label of never-observed cells
 node:
   rate_hz: 10.0            # semantic grid publishing rate (realtime mode)
-  source: patch            # lidar | patch | ground_truth (match the sim perception in configs/sim.yaml)
+  source: segmentation     # segmentation (sim perception realistic) | patch (ideal) | lidar | ground_truth
+  diagnostics: true        # mapping/map_quality: the map against the truth (a diagnostic no planner reads)
   frame_id: odom
   class_names: [dirt, vegetation]   # label i of the sensor hits is class_names[i] (the world's class list)
   pose_topic: estimation/pose       # the fused estimate (stack/estimation); sim/odom = wheel odometry alone

@@ -5,7 +5,10 @@ seed: 0
 mode: auto                 # auto: lockstep when launched in lockstep, else realtime | lockstep | realtime | freerun
 control_period_s: 0.05     # one tick = one control period (20 Hz, the MPPI rate)
 physics_rate_hz: 200.0
-perception: patch          # patch (ground-truth classes around the robot, fast) | lidar | both | none
+perception: realistic      # realistic: segmentation (camera + lidar views, errors, occlusion; sim/segmentation)
+                           # ideal: the true classes of a 40 m square around the robot (sim/patch, the paper's
+                           # setting; the same as patch) | lidar | patch | both | none
+                           # (match mapping.yaml node.source: segmentation for realistic, patch for ideal)
 start: []                  # [x, y, yaw] in the world; [] = the world's spawn pose (training area)
 driver: false              # true: the data-collection driver drives (wheel commands are ignored)
 duration_s: 0.0            # exit after this much sim time; 0 = run until stopped

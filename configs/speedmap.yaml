@@ -26,6 +26,8 @@ map:
   alpha: 0.1              # CVaR level (lower tail)
   beta: 0.5               # β·CVaR + (1 − β)·mean
   unknown_value: -1.0     # value of unknown cells; negative = unknown (0 m/s to the planner)
+  input: probabilities    # probabilities: the exact mixture Σ_c P(c)·p(s | c) of the fused class posterior;
+                          # labels: the most likely class per cell (the paper's; the ideal perception's)
   publish_distribution: false
   stall_memory_threshold: 0.5  # cells the mapping remembers a stall at (stall_memory ≥ this) → 0 m/s obstacles
   publish_hazard: true    # 'hazard@LO-HI' fields: the model's stall hazard (stalls/m) per layer, for the stall_hazard critic

@@ -21,5 +21,6 @@ modules:
   - id: mission
     depends_on: [sim]            # (stack.yaml starts it after control; here control waits for it)
     lockstep: true
+    after: [mapping]             # the map quality of tick t is in before the mission handles t
     set: {exit_when_done: true, result_file: logs/nav_result.json}
     restart: never

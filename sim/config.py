@@ -8,6 +8,7 @@ by `World`, so configs built in code are checked the same way.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -245,6 +246,60 @@ class PatchConfig:
 
 
 @dataclass(frozen=True)
+class SegmentationConfig:
+    """A segmentation network's output (sim/segmentation.py): what it sees and how it errs.
+
+    Views: a forward camera-like frustum (`fov_deg` x `max_range`, sampled every `spacing` metres on the
+    ground, one pybullet ray per sample from the camera `mount`) and, with `lidar: true`, the 360 deg lidar's
+    hits (LidarConfig). What a ray hits first is what is seen: nothing behind a bush or beyond a crest.
+
+    Error model, per seen point at horizontal range r: accuracy a(r) falls linearly from
+    `accuracy_near` at `range_near` to `accuracy_far` at `range_far` (clamped outside). Class i is misread
+    with probability e_i(r) = min(1, error_scale[i] * (1 - a(r))), as class j with weight confusion[i][j]
+    (row normalised; a class missing from the table errs uniformly to the others). Whether a point is
+    misread comes from a latent Gaussian field anchored in the world, smooth over
+    `correlation_length_m` and evolving over `correlation_time_s` (AR(1)), so a patch is misread
+    consistently for a while, as a network misreads a region, not i.i.d. per point.
+
+    Sources for the defaults: RELLIS-3D (Jiang et al., ICRA 2021) reports a mean IoU of about 0.53 for
+    camera and 0.43 for lidar off-road segmentation, with errors growing with range and coming in
+    regions; modern networks are over-confident (Guo et al., ICML 2017), hence `calibration`.
+    """
+
+    rate_hz: PosFloat = 5.0  # scans per second (each view), a segmentation network's typical rate on a robot
+    fov_deg: Annotated[float, in_range(1.0, 360.0)] = 90.0  # horizontal field of view of the camera
+    max_range: PosFloat = 25.0  # m, farthest ground sample
+    min_range: NonNegFloat = 1.0  # m, nearest ground sample (the camera does not see under the bumper)
+    spacing: PosFloat = 0.5  # m between ground samples along range and across (jittered per scan)
+    mount: tuple[float, float, float] = (0.4, 0.0, 1.0)  # camera origin in base_link (m)
+    lidar: bool = True  # also segment the 360 deg lidar's hits (sensors.lidar) with the same error model
+    accuracy_near: Fraction = 0.95
+    range_near: NonNegFloat = 2.0  # m
+    accuracy_far: Fraction = 0.70
+    range_far: PosFloat = 25.0  # m
+    error_scale: dict[str, NonNegFloat] = field(default_factory=lambda: {"vegetation": 1.2, "dirt": 0.8})
+    confusion: dict[str, dict[str, NonNegFloat]] = field(
+        default_factory=lambda: {"vegetation": {"dirt": 1.0}, "dirt": {"vegetation": 1.0}}
+    )  # given a misread of the row class, relative weights of what it is read as
+    correlation_length_m: PosFloat = 3.0  # m, std of the field's Gaussian smoothing kernel
+    correlation_time_s: PosFloat = 2.0  # s, time constant of the field's AR(1) evolution
+    field_resolution: PosFloat = 1.0  # m per cell of the latent error field
+    calibration: Literal["calibrated", "overconfident"] = "calibrated"
+    overconfidence: Fraction = 0.2  # overconfident: the reported error mass is this fraction of the calibrated
+    ideal: bool = False  # true: no errors (every seen point reads its true class with probability 1)
+
+    def validate(self) -> None:
+        if self.min_range >= self.max_range:
+            raise ValueError(f"max_range: must be > min_range, got {self.max_range} <= {self.min_range}")
+        if self.range_near >= self.range_far:
+            raise ValueError(f"range_far: must be > range_near, got {self.range_far} <= {self.range_near}")
+        for name, row in self.confusion.items():
+            for other, weight in row.items():
+                if not (isinstance(weight, (int, float)) and weight >= 0 and math.isfinite(weight)):
+                    raise ValueError(f"confusion.{name}.{other}: must be a finite weight >= 0, got {weight!r}")
+
+
+@dataclass(frozen=True)
 class ImuConfig:
     """IMU (sim/imu.py): rate, per-axis bias (drawn per reset) and white noise per sample."""
 
@@ -267,6 +322,7 @@ class SensorsConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     patch: PatchConfig = field(default_factory=PatchConfig)
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
 
 
 @dataclass(frozen=True)
@@ -306,12 +362,26 @@ def load_vehicle_config(
     return load_dataclass(VehicleConfig, path, overrides)
 
 
+# realistic: the segmentation sensor (sim/segmentation.py, topic sim/segmentation); ideal: the true classes of
+# a square around the robot (the semantic patch, as in the paper's setting); lidar/patch/both: labelled
+# true classes from the lidar and/or the patch; none: no semantic sensor
+Perception = Literal["realistic", "ideal", "lidar", "patch", "both", "none"]
+SCAN_SOURCES: dict[str, tuple[str, ...]] = {
+    "realistic": ("segmentation",),
+    "ideal": ("patch",),
+    "lidar": ("lidar",),
+    "patch": ("patch",),
+    "both": ("lidar", "patch"),
+    "none": (),
+}
+
+
 @dataclass(frozen=True)
 class SimOptions:
     """How the simulator runs (not what it simulates)."""
 
     physics_rate_hz: Annotated[float, ge(100)] = 200.0
-    perception: Literal["lidar", "patch", "both", "none"] = "patch"
+    perception: Perception = "patch"
     solver_iterations: PosInt = 10
     gui: bool = False
 

@@ -25,14 +25,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal, cast
 
-from sim.config import SimOptions, load_world_config
+from sim.config import SCAN_SOURCES, Perception, SimOptions, load_world_config
 from sim.driver import DataCollectionDriver
 from sim.pacing import RealtimePacer
 from sim.simulator import Simulator
 from sim.world import World
 from stack.config import ConfigError, NonNegFloat, PosFloat, matches
 from stack.msgs import bushwhack_pb2 as bw
-from stack.msgs.geometry import labelled_points_to_msg, pose_msg, tf_tree
+from stack.msgs.geometry import class_points_to_msg, labelled_points_to_msg, pose_msg, tf_tree
 from stack.msgs.layers import label_grid_to_msg
 from stack.msgs.scene import discs_update
 from stack.runtime.lockstep import LockstepCoordinator
@@ -48,7 +48,7 @@ class SimParams:
     mode: Literal["auto", "lockstep", "realtime", "freerun"] = "auto"  # auto: lockstep if launched so
     control_period_s: PosFloat = 0.05  # one tick (20 Hz, the controller's rate)
     physics_rate_hz: float = 200.0
-    perception: Literal["lidar", "patch", "both", "none"] = "patch"
+    perception: Perception = "patch"  # configs/sim.yaml: realistic (segmentation) | ideal (the paper's) | ...
     start: Annotated[list[float], matches(lambda v: len(v) in (0, 3), "must be [x, y, yaw] (or empty)")] = field(
         default_factory=list
     )  # [x, y, yaw]; empty = the world's spawn pose
@@ -128,7 +128,20 @@ class SimNode(Node):
         self.driver = self._make_driver() if p.driver else None
         self.pubs = {
             name: self.publisher(name)
-            for name in ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene", "imu", "wheels")
+            for name in (
+                "ground_truth",
+                "odom",
+                "speed",
+                "lidar",
+                "patch",
+                "tf",
+                "truth_map",
+                "scene",
+                "imu",
+                "wheels",
+                # only when it publishes: an ideal-perception trial's message counts stay as they were
+                *(("segmentation",) if "segmentation" in SCAN_SOURCES[p.perception] else ()),
+            )
         }
         # before the coordinator's ack subscription: a node whose ack reaches us knows this one too
         self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
@@ -311,10 +324,13 @@ class SimNode(Node):
                 base + s.stamp_ns,
             )
         for scan in out.scans:
-            self.pubs[scan.source].publish(
-                labelled_points_to_msg(scan.points_base, scan.labels, "base_link", base + scan.stamp_ns),
-                base + scan.stamp_ns,
-            )
+            if scan.probabilities is not None:
+                msg = class_points_to_msg(
+                    scan.points_base, scan.probabilities, self.sim.world.classes, "base_link", base + scan.stamp_ns
+                )
+            else:
+                msg = labelled_points_to_msg(scan.points_base, scan.labels, "base_link", base + scan.stamp_ns)
+            self.pubs[scan.source].publish(msg, base + scan.stamp_ns)
         if out.ground_truth and out.odometry:
             gt, od = out.ground_truth[-1], out.odometry[-1]
             self.pubs["tf"].publish(

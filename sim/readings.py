@@ -57,7 +57,8 @@ class ImuSample:
 
 @dataclass(frozen=True)
 class SemanticScan:
-    """Semantically labelled 3-D points, from the lidar (`source='lidar'`) or the patch sensor.
+    """Semantically labelled 3-D points, from the lidar (`source='lidar'`), the patch sensor or the
+    segmentation sensor (`source='segmentation'`, sim/segmentation.py: read classes with probabilities).
 
     points_world and points_base hold the same N points in the world and base_link frames;
     labels are class indices (int8); bush_index says which bush a point lies on (-1: ground).
@@ -71,6 +72,11 @@ class SemanticScan:
     labels: np.ndarray  # (N,) int8
     bush_index: np.ndarray  # (N,) int32
     sensor_origin: np.ndarray  # (3,) sensor origin in base_link (m)
+    # segmentation (source 'segmentation'): the network's class probabilities (N, C) float32, labels being
+    # their argmax; the true classes (never published: for the perception benchmark); the view it came from
+    probabilities: np.ndarray | None = None
+    true_labels: np.ndarray | None = None
+    view: str = ""
 
     def __len__(self) -> int:
         return int(self.labels.shape[0])

@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from sim.config import SimOptions, VehicleConfig, WorldConfig, load_vehicle_config, load_world_config
+from sim.config import SCAN_SOURCES, SimOptions, VehicleConfig, WorldConfig, load_vehicle_config, load_world_config
 from sim.imu import Imu
 from sim.readings import GroundTruth, ImuSample, Odometry, SemanticScan, SpeedSample, StepOutput
 from sim.scene import build_scene, build_terrain_mesh
+from sim.segmentation import SegmentationSensor
 from sim.sensors import SemanticLidar, WheelOdometry, semantic_patch, yaw_of
 from sim.vehicle import SkidSteerVehicle
 from sim.world import World
@@ -111,10 +112,15 @@ class Simulator:
         self.imu = Imu(s.imu, np.random.default_rng(np.random.SeedSequence([self.seed, 0x1A0])))  # own stream
         ray_client = self.ray_client if s.lidar.backend == "fast" else cid
         self.lidar = SemanticLidar(cid, s.lidar, world, self.scene, ray_client=ray_client)
-        perception = self.options.perception
-        self._scan_sources = {"lidar": ("lidar",), "patch": ("patch",), "both": ("lidar", "patch"), "none": ()}[
-            perception
-        ]
+        self._scan_sources = SCAN_SOURCES[self.options.perception]
+        # its own stream (as the IMU's): adding the sensor changes no other sensor's draws
+        self.segmentation = SegmentationSensor(
+            s.segmentation,
+            world,
+            self.lidar,
+            self.ray_client,
+            np.random.default_rng(np.random.SeedSequence([self.seed, 0x5E6])),
+        )
         self._bush_xy = world.bushes.position
         soft = ~world.bushes.rigid
         self._soft_index = np.flatnonzero(soft)
@@ -226,6 +232,7 @@ class Simulator:
             "speed": _period_ns(s.speed_label_rate_hz),
             "lidar": _period_ns(s.lidar.rate_hz),
             "patch": _period_ns(s.patch.rate_hz),
+            "segmentation": _period_ns(s.segmentation.rate_hz),
             "imu": _period_ns(s.imu.rate_hz),
         }
         self._schedule_after(self.time_ns)
@@ -323,7 +330,7 @@ class Simulator:
         nxt = self._next
         if t < min(nxt.values()):
             return
-        for key in ("gt", "odom", "speed", "imu", "lidar", "patch"):
+        for key in ("gt", "odom", "speed", "imu", "lidar", "patch", "segmentation"):
             if t >= nxt[key]:
                 period = self._period[key]
                 nxt[key] += period * ((t - nxt[key]) // period + 1)
@@ -336,7 +343,7 @@ class Simulator:
                 elif key == "imu":
                     out.imu.append(self.imu_sample())
                 elif key in self._scan_sources:
-                    out.scans.append(self.lidar_scan() if key == "lidar" else self.patch_scan())
+                    out.scans += self.scans_of(key)
 
     # ------------------------------------------------------------------ sensors (sample now)
 
@@ -346,7 +353,7 @@ class Simulator:
             self.time_ns, [self.ground_truth()], [self.odometry()], [], [self.speed_sample()], [self.imu_sample()]
         )
         for source in self._scan_sources:
-            out.scans.append(self.lidar_scan() if source == "lidar" else self.patch_scan())
+            out.scans += self.scans_of(source)
         self._schedule_after(self.time_ns)
         return out
 
@@ -402,6 +409,19 @@ class Simulator:
             gt.yaw_rate,
             (left, right),
         )
+
+    def scans_of(self, source: str) -> list[SemanticScan]:
+        """The scans of one semantic source now: lidar, patch, or segmentation (one per view)."""
+        if source == "lidar":
+            return [self.lidar_scan()]
+        if source == "patch":
+            return [self.patch_scan()]
+        return self.segmentation_scans()
+
+    def segmentation_scans(self) -> list[SemanticScan]:
+        """The segmentation sensor's scans now (camera, then lidar), whatever the perception option."""
+        pos, orn = p.getBasePositionAndOrientation(self.vehicle.body, physicsClientId=self.client)
+        return self.segmentation.scan(self.time_ns, np.asarray(pos, dtype=float), np.asarray(orn, dtype=float))
 
     def lidar_scan(self) -> SemanticScan:
         """A semantic lidar scan now (whatever the perception option)."""

@@ -91,14 +91,18 @@ class RepeatingMapping(FakeMapping):
 
 
 class FakeSim(Node):
-    """Stands in for the simulator's sensor outputs: publishers for sim/odom, sim/lidar and sim/speed."""
+    """Stands in for the simulator's sensor outputs: publishers for sim/odom, sim/lidar, sim/segmentation,
+    sim/speed and the truth (sim/ground_truth, sim/truth_map)."""
 
     module = "sim"
 
     def setup(self) -> None:
         self.odom = self.publisher("odom")
         self.lidar = self.publisher("lidar")
+        self.segmentation = self.publisher("segmentation")
         self.speed_pub = self.publisher("speed")
+        self.ground_truth = self.publisher("ground_truth")
+        self.truth_map = self.publisher("truth_map")
 
     def send_speeds(
         self, t0: float, seconds: float, realized: Callable[[], float], cmd: float = 3.0, name: str = "dirt"

@@ -14,6 +14,10 @@ from stack.speedmap.model import SpeedModel
 GROUND_TRUTH = {"sim/ground_truth", "sim/speed", "sim/truth_map", "sim/tf", "sim/scene"}
 JUDGES = {"sim", "mission"}  # the simulator itself, and the mission that judges success on the true pose
 RECORDERS = {"recorder"}  # records every topic for analysis; drives nothing
+# the mapping reads the truth for one diagnostic, mapping/map_quality (tests/test_mapping_node.py shows its
+# map does not change with the truth); what is measured against the truth is ground truth too
+DIAGNOSTIC_READERS = {"mapping": {"sim/truth_map", "sim/ground_truth"}}
+DIAGNOSTICS = {"mapping/map_quality"}
 
 
 def node_class(module_name: str) -> type[Node]:
@@ -46,8 +50,16 @@ def test_only_the_simulator_and_the_mission_subscribe_to_ground_truth(robot, tmp
             node.close()
     assert set(subscriptions) == {m.id for m in spec.modules} - RECORDERS
     assert {"estimation", "mapping", "speedmap", "control"} <= set(subscriptions)
-    readers = {name for name, topics in subscriptions.items() if topics & GROUND_TRUTH}
+    readers = {
+        name
+        for name, topics in subscriptions.items()
+        if (topics & (GROUND_TRUTH | DIAGNOSTICS)) - DIAGNOSTIC_READERS.get(name, set())
+    }
     assert readers <= JUDGES, {name: sorted(subscriptions[name] & GROUND_TRUTH) for name in readers - JUDGES}
+    assert subscriptions["mapping"] & GROUND_TRUTH == DIAGNOSTIC_READERS["mapping"]  # (diagnostics are on)
+    planners = {"estimation", "mapping", "speedmap", "control"}
+    assert not any(subscriptions[name] & DIAGNOSTICS for name in planners), "a planning module reads map_quality"
+    assert "mapping/map_quality" in subscriptions["mission"]  # the judge averages it into the trial record
     assert "sim/ground_truth" in subscriptions["mission"]  # (the test does look at subscriptions)
     assert {"sim/imu", "sim/wheels"} <= subscriptions["estimation"]
     assert "estimation/pose" in subscriptions["control"] and "estimation/pose" in subscriptions["mapping"]

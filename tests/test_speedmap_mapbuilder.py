@@ -158,3 +158,38 @@ def test_table_map_encodes_the_same_message_as_the_gathered_layers(with_blocked:
     if blocked is not None:
         assert (speeds[:, blocked] == 0).all() and blocked.any()
         np.testing.assert_array_equal(ood, result.ood)  # a remembered stall keeps its class's OOD mark
+
+
+def test_mixture_map_of_a_posterior_by_hand() -> None:
+    """The speed map from a fused class posterior: per cell the risk of the mixture PMF Σ_c P(c)·p(s | c)
+    (computed here by building that PMF and calling risk.cvar / risk.mean), the expected stall hazard
+    Σ_c P(c)·λ(c), blocked cells 0 m/s, unknown cells the unknown value (−1)."""
+    from stack.speedmap.hazard import StallHazard
+
+    hazard = StallHazard(
+        ["dirt", "grass"], list(np.linspace(0, 5, 11)), [[100.0] * 10, [50.0] * 10], [[0] * 10, [0] * 5 + [2] * 5]
+    )
+    builder = SpeedMapBuilder(SpeedModel(["dirt", "grass"], seed=3, stall_hazard=hazard), 0.1, 0.6, num_layers=10)
+    probs = np.zeros((2, 2, 3), dtype=np.float32)
+    probs[:, 0, 0] = [0.3, 0.7]
+    probs[:, 0, 1] = [1.0, 0.0]
+    probs[:, 0, 2] = [0.5, 0.5]  # blocked
+    probs[:, 1, 0] = [0.9, 0.1]
+    unknown = np.zeros((2, 3), bool)
+    unknown[1, 1:] = True
+    blocked = np.zeros((2, 3), bool)
+    blocked[0, 2] = True
+    result = builder.build_mixture_map(probs, unknown_mask=unknown, blocked=blocked)
+    table = builder.pmf_table()  # [K, C, B]
+    lam = builder.hazard_table()[:, :2]
+    for r, c in [(0, 0), (0, 1), (1, 0)]:
+        mixture = np.einsum("c,kcb->kb", probs[:, r, c].astype(np.float64), table.astype(np.float64))
+        expected = 0.6 * risk.cvar(mixture, builder.edges, 0.1) + 0.4 * risk.mean(mixture, builder.edges)
+        np.testing.assert_allclose(result.risk_map[:, r, c], expected, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(result.hazard[:, r, c], lam @ probs[:, r, c], rtol=1e-5)
+    assert (result.risk_map[:, 0, 2] == 0).all()  # a remembered stall
+    assert (result.risk_map[:, 1, 1:] == -1).all() and (result.hazard[:, 1, 1:] == -1).all()
+    # one-hot posteriors give the label map's values
+    labels_result = builder.build_from_labels(np.array([[0, 1]]))
+    onehot = builder.build_mixture_map(np.eye(2, dtype=np.float32)[:, None, :])
+    np.testing.assert_allclose(onehot.risk_map, labels_result.risk_map, rtol=1e-5, atol=1e-6)

@@ -43,3 +43,27 @@ sensors:
     rate_hz: 10.0
     half_size: 20.0            # m, square window around the robot (world-aligned)
     resolution: 0.4            # m, one labelled point per cell
+  segmentation:                # sim/segmentation: a segmentation network's output (sim/segmentation.py)
+    rate_hz: 5.0               # scans per second of each view
+    fov_deg: 90.0              # camera: horizontal field of view ...
+    max_range: 25.0            # m ... and reach (ground samples every `spacing` m, jittered per scan)
+    min_range: 1.0             # m
+    spacing: 0.5               # m
+    mount: [0.4, 0.0, 1.0]     # camera origin in base_link (m)
+    lidar: true                # also segment the 360° lidar's hits (sensors.lidar rays, same error model)
+    # Accuracy falls with range: RELLIS-3D (Jiang et al., ICRA 2021) off-road segmentation reaches a mean
+    # IoU of ~0.53 (camera) and ~0.43 (lidar), worse far away; 0.95 near to 0.70 at 25 m is in that range.
+    accuracy_near: 0.95
+    range_near: 2.0            # m
+    accuracy_far: 0.70
+    range_far: 25.0            # m
+    error_scale: {vegetation: 1.2, dirt: 0.8}   # vegetation is misread more often (read as dirt: the dangerous error)
+    confusion:                 # given a misread, what the class is read as (relative weights)
+      vegetation: {dirt: 1.0}
+      dirt: {vegetation: 1.0}
+      mud: {dirt: 0.7, vegetation: 0.3}
+    correlation_length_m: 3.0  # errors come in patches of a few metres ...
+    correlation_time_s: 2.0    # ... and persist for a while (an AR(1) latent field in the world)
+    field_resolution: 1.0      # m
+    calibration: calibrated    # calibrated | overconfident (networks are over-confident: Guo et al., ICML 2017)
+    overconfidence: 0.2        # overconfident: the reported error mass is this fraction of the calibrated one

@@ -1,7 +1,9 @@
 """Mission module: a goal or a sequence of goals (configs/mission.yaml, or `bushwhack goal X Y`) →
 mission/goal for the controller; success within the tolerance, failure at the timeout, judged on
 the TRUE pose (sim/ground_truth) so that a drifting estimate cannot fake a success; mission/nav_status
-with time to goal, distance travelled and average speed.
+with time to goal, distance travelled and average speed. It also averages the mapping's diagnostic
+mapping/map_quality over the mission (`map_accuracy`, `seen_fraction` in the result), for trial records;
+it judges, so it may read the truth and what is measured against it.
 
 Serving many trials: the `start` service begins a new mission (goals, timeout, result file) from the
 next tick on, exactly as a freshly started node would (its ticks count from 1 again); `result`
@@ -53,6 +55,8 @@ class MissionNode(Node):
         self.goal_pub = self.publisher("goal")
         self.status_pub = self.publisher("nav_status")
         self.subscribe("sim/ground_truth", self.on_true_pose)
+        self.subscribe("mapping/map_quality", self.on_map_quality)
+        self.quality_sums = [0.0, 0.0, 0]  # Σ accuracy, Σ seen fraction, maps: the mission's averages
         self.service("goal", self.on_goal_request)
         self.service("start", self.on_start)
         self.service("result", lambda request: {"ok": self.result is not None, **(self.result or {"error": "running"})})
@@ -65,6 +69,22 @@ class MissionNode(Node):
         if not (math.isfinite(x) and math.isfinite(y)):
             raise InsaneMessage(f"true pose ({x}, {y}) is not finite")
         self.position = (x, y)
+
+    def on_map_quality(self, msg: bw.MapQuality, info: Received) -> None:
+        if self.mission.state != MissionState.ACTIVE:
+            return
+        if not (0.0 <= msg.accuracy <= 1.0 and 0.0 <= msg.seen_fraction <= 1.0):
+            raise InsaneMessage(f"map quality accuracy {msg.accuracy} / seen {msg.seen_fraction} outside [0, 1]")
+        self.quality_sums[0] += msg.accuracy if msg.cells_known else 0.0
+        self.quality_sums[1] += msg.seen_fraction
+        self.quality_sums[2] += 1
+
+    def quality_means(self) -> dict[str, float | None]:
+        total_accuracy, total_seen, maps = self.quality_sums
+        return {
+            "map_accuracy": total_accuracy / maps if maps else None,
+            "seen_fraction": total_seen / maps if maps else None,
+        }
 
     def on_goal_request(self, request: dict) -> dict:
         goals = request.get("goals")
@@ -103,6 +123,7 @@ class MissionNode(Node):
         self.last_state = self.mission.state
         self.tick_base = None
         self.seconds.reset()
+        self.quality_sums = [0.0, 0.0, 0]
         self.result = None
         self.result_file = str(request.get("result_file", self.p.result_file))
         return {"ok": True, "goal_id": self.goal_id * 1000}
@@ -186,6 +207,7 @@ class MissionNode(Node):
             "message": status.message,
             "results": results,
             "final_position": list(self.position or ()),
+            **self.quality_means(),
             "ticks": None if self.tick_base is None else self.tick_now - self.tick_base,
         }
         if self.result_file:

@@ -13,6 +13,7 @@ BENCHMARKS = {
     "speedmap": "risk-adjusted speed map from labels / class probabilities vs the naive pipeline",
     "mppi": "one MPPI iteration vs pytorch_mppi on the same problem",
     "record": "recorder throughput under load, lost sequence numbers",
+    "perception": "the segmentation sensor against the truth: accuracy by range, confusion, seen share, cost",
     "sim": "simulator realtime factor with the semantic patch and with the lidar",
     "stack": "one full stack in lockstep: real-time factor, reset overhead, per-module tick breakdown",
 }

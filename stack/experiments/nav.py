@@ -36,6 +36,7 @@ from typing import cast
 
 import numpy as np
 
+from stack.experiments.perception import DEFAULT_PERCEPTION, PERCEPTION_SETS
 from stack.experiments.stats import mcnemar_exact, mean_time_with_failures, paired_time_ratio, sct, wilson_interval
 from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, run_trial, yaml_value
 from stack.experiments.variants import parse_variants, variant_beta, variant_of
@@ -198,6 +199,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="shifted test condition: rigid2x doubles the rigid-bush fraction of every generated world "
         "(the model was trained on the unshifted training area); the mud world is --ood",
     )
+    p.add_argument(
+        "--perception",
+        choices=sorted(PERCEPTION_SETS),
+        default=DEFAULT_PERCEPTION,
+        help="realistic: the segmentation sensor (errors, occlusion, probabilities; the default); ideal: the true "
+        "classes around the robot, the paper's setting (stack/experiments/perception.py)",
+    )
     p.add_argument("--json", action="store_true")
 
 
@@ -294,6 +302,7 @@ def settings_key(args: argparse.Namespace, worlds: list[BenchWorld], model: Path
         "variants": args.variants,
         "variant_beta": args.variant_beta if args.variants else None,
         "shift": args.shift,
+        "perception": args.perception,
     }
 
 
@@ -402,7 +411,7 @@ def run(args: argparse.Namespace) -> int:
     triples = [triples[i] for i in np.random.default_rng(0).permutation(len(triples))]
     example = (triples[0][0].name, triples[0][1].name, triples[0][2]) if triples else None
     for w, route, seed in triples:
-        extra = tuple([*world_class_sets(configs[w.name].classes), *args.set])
+        extra = tuple([*PERCEPTION_SETS[args.perception], *world_class_sets(configs[w.name].classes), *args.set])
         world = world_cache.setdefault((w.name, seed), World(configs[w.name], seed))
         t_ref = route_reference_time(world, route.start[:2], route.goal)
         for beta in betas:
@@ -485,6 +494,7 @@ def run(args: argparse.Namespace) -> int:
         meta["variant_beta"] = args.variant_beta
     if args.shift:
         meta["shift"] = args.shift
+    meta["perception"] = args.perception
     if AUTO_BETA in betas:
         meta["online_beta"] = online_beta_settings(args.set)
 
@@ -669,7 +679,7 @@ def summarise_file(out: Path, as_json: bool) -> int:
     return 0
 
 
-JOINT_KEYS = ("model", "alpha", "seeds", "timeout_s", "goal_tolerance_m", "shift", "ood")
+JOINT_KEYS = ("model", "alpha", "seeds", "timeout_s", "goal_tolerance_m", "shift", "ood", "perception")
 
 
 def _world_keys(report: dict) -> list[tuple]:
@@ -762,6 +772,8 @@ def summarise(
         n, k = len(rs), sum(ok)
         wins = [r for r in rs if r["success"]]
         speeds = [r["average_speed"] for r in wins if r["average_speed"] is not None]
+        accuracy = [r["map_accuracy"] for r in rs if r.get("map_accuracy") is not None]
+        seen = [r["seen_fraction"] for r in rs if r.get("seen_fraction") is not None]
         scts = [sct(r["success"], r["time_s"], r["reference_time_s"]) for r in rs if r["reference_time_s"] is not None]
         base = reference if reference is not None else 0.0
         vs0 = mcnemar_exact(ok, success[base]) if base in success and n else None
@@ -791,6 +803,8 @@ def summarise(
                 "average_speed": float(np.mean(speeds)) if speeds else None,
                 "average_speed_std": float(np.std(speeds)) if speeds else None,
                 "time_to_goal_s": float(np.mean([r["time_s"] for r in wins])) if wins else None,
+                "map_accuracy": float(np.mean(accuracy)) if accuracy else None,  # trials' means of map_quality
+                "seen_fraction": float(np.mean(seen)) if seen else None,
             }
         )
     return rows
@@ -804,8 +818,8 @@ def table(summary: list[dict]) -> str:
         f"| {'β' if versus == 'β=0' else 'variant'} | successes / trials | success rate (95 % CI) | "
         f"McNemar p vs {versus} | p vs best | "
         "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) | "
-        f"mean time / {versus}'s (95 % CI), paired p |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"mean time / {versus}'s (95 % CI), paired p | map accuracy / seen |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def f(value, spec: str) -> str:
@@ -819,7 +833,8 @@ def table(summary: list[dict]) -> str:
             f"| {fmt_beta(r['beta'], '')}{best} | {r['successes']} / {r['trials']} | {rate} | "
             f"{f(r['mcnemar_p_vs_beta0'], '.3g')} | {f(r['mcnemar_p_vs_best'], '.3g')} | "
             f"{f(r['mean_time_with_failures_s'], '.1f')} | {f(r['sct'], '.3f')} | "
-            f"{f(r['average_speed'], '.2f')} | {time_ratio_text(r)} |"
+            f"{f(r['average_speed'], '.2f')} | {time_ratio_text(r)} | "
+            f"{f(r.get('map_accuracy'), '.3f')} / {f(r.get('seen_fraction'), '.2f')} |"
         )
     return "\n".join(lines)
 

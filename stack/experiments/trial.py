@@ -273,6 +273,8 @@ def trial_record(spec: TrialSpec, res: dict) -> dict:
         "average_speed": final.get("average_speed"),
         "reference_time_s": spec.reference_time_s,
         "final_position": res.get("final_position"),
+        "map_accuracy": res.get("map_accuracy"),  # the mission's mean of mapping/map_quality (None: no maps)
+        "seen_fraction": res.get("seen_fraction"),
         "early_lost_inputs": res.get("early_lost_inputs"),
         "wall_s": res.get("wall_s"),
         "error": res.get("error"),

@@ -25,6 +25,10 @@ class GridConfig:
     dirichlet_prior: NonNegFloat = 0.0  # pseudo-count per class added when turning evidence into probabilities
     decay_half_life_s: NonNegFloat = 0.0  # half-life of old evidence (s); 0 disables decay
     forget_below: NonNegFloat = 0.05  # a cell whose total evidence decays below this becomes unknown again
+    # probability fusion (ProbabilisticGrid, node.source segmentation): see stack/mapping/grid.py
+    observation_weight: Annotated[float, in_range(0.01, 1.0)] = 0.5  # log-evidence per view (views correlate)
+    max_log_odds: PosFloat = 4.0  # clamp: the least likely class at most e^4 ≈ 55× below the most likely
+    probability_floor: Annotated[float, in_range(1e-9, 0.5)] = 1e-3  # p below this counts as this (finite logs)
     unknown_label: Annotated[int, in_range(-128, -1)] = -1  # label of never-observed cells (a negative int8,
     #                                                        as in the paper)
 
@@ -47,7 +51,9 @@ class MappingNodeConfig:
     """The mapping node's own parameters (section `node`); the node builds on the pure grid core."""
 
     rate_hz: PosFloat = 10.0  # semantic grid publishing rate
-    source: Literal["lidar", "patch", "ground_truth"] = "lidar"  # what fills the grid
+    source: Literal["segmentation", "lidar", "patch", "ground_truth"] = "lidar"  # what fills the grid
+    diagnostics: bool = False  # publish mapping/map_quality: the map against the truth (reads sim/truth_map and
+    #                           sim/ground_truth for that only; no planning module may read the result)
     frame_id: str = "odom"
     class_names: tuple[str, ...] = ("dirt", "vegetation")  # the sim world's ground classes, in order
     pose_topic: Literal["sim/odom", "estimation/pose"] = "sim/odom"  # estimated pose the scans are placed with

@@ -6,6 +6,21 @@ resolution and the evidence of the cells that stay in view is kept exactly. Hits
 robot's `base_link` frame with the robot's ESTIMATED pose, so odometry drift shows in the map as it
 would on a real robot. Grid conventions (DESIGN.md): rows = H along y, cols = W along x, origin =
 position of the corner of cell (0, 0).
+
+`SemanticGrid` counts labelled hits (the ideal sensors' labels). `ProbabilisticGrid` fuses class
+probabilities (a segmentation network's output) into a per-cell posterior:
+Each cell keeps log-probabilities L[c] up to a constant (log-odds between classes). One scan is one view of
+a cell: the points of the scan that fall in it are averaged in log space, and the view adds
+
+    L[c] += w · mean_points log max(p_c, p_floor)
+
+with w = `observation_weight` ≤ 1, because views of one cell are not independent (the sensor misreads a
+region consistently for a while, so ten views carry less than ten views' evidence). L is then shifted
+so its largest entry is 0 and clamped at −`max_log_odds`, so no cell becomes so sure that later
+contradicting views cannot turn it (as occupancy grids clamp their log-odds). The posterior is
+softmax(L). With a decay half-life, L shrinks towards uniform and the view count fades; a cell whose
+view count falls below `forget_below` is unknown again. Cells never seen stay unknown: no class, all
+probabilities zero (never defaulted to a class).
 """
 
 from __future__ import annotations
@@ -18,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stack.mapping.config import GridConfig
+from stack.mapping.quality import truth_at_cells
 
 
 @dataclass(frozen=True)
@@ -222,24 +238,10 @@ class SemanticGrid:
         the pose (x, y, yaw) of this grid's frame in the truth's frame (default: the same frame), e.g.
         the world → odom transform when the truth map is in `world`. Returns the number of known cells.
         """
-        truth = np.asarray(truth_labels)
-        if truth.ndim != 2:
-            raise ValueError(f"truth labels must be H×W, got shape {truth.shape}")
-        if not truth_resolution > 0:
-            raise ValueError(f"truth resolution must be > 0, got {truth_resolution}")
         if center_xy is not None:
             self.recenter(float(center_xy[0]), float(center_xy[1]))
         xs, ys = self.cell_centers()
-        grid_x, grid_y = np.meshgrid(xs, ys)  # H×W each
-        if grid_to_truth is not None:
-            tx, ty, tyaw = (float(v) for v in grid_to_truth)
-            cos_yaw, sin_yaw = math.cos(tyaw), math.sin(tyaw)
-            grid_x, grid_y = (tx + cos_yaw * grid_x - sin_yaw * grid_y, ty + sin_yaw * grid_x + cos_yaw * grid_y)
-        truth_col = np.floor((grid_x - truth_origin[0]) / truth_resolution).astype(np.int64)
-        truth_row = np.floor((grid_y - truth_origin[1]) / truth_resolution).astype(np.int64)
-        inside = (truth_row >= 0) & (truth_row < truth.shape[0]) & (truth_col >= 0) & (truth_col < truth.shape[1])
-        sampled = np.full(self.shape, -1, dtype=np.int64)
-        sampled[inside] = truth[truth_row[inside], truth_col[inside]]
+        sampled = truth_at_cells(xs, ys, truth_labels, truth_origin, truth_resolution, grid_to_truth)
         known = (sampled >= 0) & (sampled < self.num_classes)
         rows, cols = np.nonzero(known)
         self._evidence[:] = 0.0
@@ -277,6 +279,161 @@ class SemanticGrid:
         """H×W int8 most likely class index; `unknown_label` (−1) where never observed."""
         out = np.argmax(self._evidence, axis=0).astype(np.int8)
         out[self._evidence.sum(axis=0) <= 0] = self.config.unknown_label
+        return out
+
+
+PROBABILITY_TOLERANCE = 1e-3  # |Σ_c p_c − 1| a point's probabilities may be off by (float32 rounding)
+
+
+def probability_problem(probs: np.ndarray, num_classes: int) -> str | None:
+    """Why an N×C array is not a set of class-probability rows for `num_classes` classes, or None."""
+    if probs.ndim != 2 or probs.shape[1] != num_classes:
+        return f"expected N×{num_classes} class probabilities, got shape {probs.shape}"
+    if probs.size == 0:
+        return None
+    if not np.isfinite(probs).all():
+        return f"{int(np.count_nonzero(~np.isfinite(probs).all(axis=1)))} points have non-finite probabilities"
+    if (probs < 0).any():
+        return f"{int(np.count_nonzero((probs < 0).any(axis=1)))} points have negative probabilities"
+    off = np.abs(probs.sum(axis=1, dtype=np.float64) - 1.0) > PROBABILITY_TOLERANCE
+    if off.any():
+        return f"{int(np.count_nonzero(off))} points have probabilities that do not sum to 1"
+    return None
+
+
+class ProbabilisticGrid(SemanticGrid):
+    """The rolling grid with a class posterior per cell (log-probabilities), fed class-probability points."""
+
+    def __init__(self, config: GridConfig, class_names: Sequence[str]):
+        super().__init__(config, class_names)
+        self._views = np.zeros(self.shape, dtype=np.float32)  # views per cell (decays with the evidence)
+
+    def recenter(self, x: float, y: float) -> bool:
+        before = self._origin_index.copy()
+        moved = super().recenter(x, y)
+        if moved:
+            shift_x, shift_y = (int(v) for v in self._origin_index - before)
+            self._views = _shifted(self._views, shift_y, shift_x)
+        return moved
+
+    def fuse_probabilities(
+        self, hits_xyz: np.ndarray, probs: np.ndarray, pose_xyyaw: Sequence[float], stamp_s: float | None = None
+    ) -> FuseStats:
+        """Add one view: hits (N×3, base_link) with class probabilities (N×C) seen from `pose` (odom).
+
+        The probabilities must be rows of C non-negative numbers summing to 1 (ValueError otherwise, so a
+        node refuses the whole scan); hits that are not finite, out of range or off the grid are counted."""
+        hits = np.asarray(hits_xyz)
+        probs = np.asarray(probs)
+        if hits.ndim != 2 or hits.shape[1] < 2:
+            raise ValueError(f"hits must be N×3 (or N×2), got shape {hits.shape}")
+        problem = probability_problem(probs, self.num_classes)
+        if problem is None and probs.shape[0] != hits.shape[0]:
+            problem = f"{probs.shape[0]} probability rows for {hits.shape[0]} hits"
+        if problem:
+            raise ValueError(problem)
+        pose = np.asarray(pose_xyyaw, dtype=np.float64)
+        if pose.shape != (3,):
+            raise ValueError(f"pose must be (x, y, yaw), got shape {pose.shape}")
+        self.counters.scans += 1
+        count = hits.shape[0]
+        if not np.isfinite(pose).all():
+            self.counters.scans_nan_pose += 1
+            self.counters.hits_nan_pose += count
+            return FuseStats(nan_pose=True)
+        if stamp_s is not None:
+            self.advance_time(stamp_s)
+        if self.config.follow_robot:
+            self.recenter(pose[0], pose[1])
+        if count == 0:
+            self.counters.scans_empty += 1
+            return FuseStats()
+        cfg = self.config
+        finite = np.isfinite(hits).all(axis=1)
+        range_sq = hits[:, 0].astype(np.float64) ** 2 + hits[:, 1].astype(np.float64) ** 2
+        with np.errstate(invalid="ignore"):
+            in_range = (range_sq >= cfg.min_range**2) & (range_sq <= cfg.max_range**2)
+        keep = finite & in_range
+        cos_yaw, sin_yaw = math.cos(pose[2]), math.sin(pose[2])
+        bx, by = hits[keep, 0].astype(np.float64), hits[keep, 1].astype(np.float64)
+        row, col = self.cell_of(pose[0] + cos_yaw * bx - sin_yaw * by, pose[1] + sin_yaw * bx + cos_yaw * by)
+        height, width = self.shape
+        inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
+        cell = row[inside] * width + col[inside]
+        if cell.size:
+            log_p = np.log(np.maximum(probs[keep][inside].astype(np.float64), cfg.probability_floor))  # [M, C]
+            points = np.bincount(cell, minlength=height * width)
+            seen = points > 0
+            sums = np.stack(
+                [np.bincount(cell, weights=log_p[:, c], minlength=height * width) for c in range(log_p.shape[1])]
+            )
+            view = (sums[:, seen] / points[seen]) * cfg.observation_weight  # [C, cells seen]
+            flat = self._evidence.reshape(self.num_classes, -1)
+            updated = flat[:, seen] + view
+            updated -= updated.max(axis=0, keepdims=True)
+            flat[:, seen] = np.maximum(updated, -cfg.max_log_odds).astype(np.float32)
+            self._views.reshape(-1)[seen] += np.float32(1.0)
+        stats = FuseStats(
+            fused=int(cell.size),
+            nan_hits=int(np.count_nonzero(~finite)),
+            out_of_range=int(np.count_nonzero(finite & ~in_range)),
+            outside_grid=int(inside.size - cell.size),
+        )
+        c = self.counters
+        c.hits_fused += stats.fused
+        c.hits_nan += stats.nan_hits
+        c.hits_out_of_range += stats.out_of_range
+        c.hits_outside_grid += stats.outside_grid
+        return stats
+
+    def fuse(self, hits_xyz, labels, pose_xyyaw, stamp_s=None) -> FuseStats:
+        """Labels as certain probabilities (one-hot, clipped to the floor by the log)."""
+        labels = np.asarray(labels)
+        ok = (labels >= 0) & (labels < self.num_classes)
+        probs = np.zeros((labels.shape[0], self.num_classes), dtype=np.float32)
+        probs[np.flatnonzero(ok), labels[ok].astype(np.int64)] = 1.0
+        probs[~ok] = 1.0 / self.num_classes
+        return self.fuse_probabilities(hits_xyz, probs, pose_xyyaw, stamp_s)
+
+    def decay(self, dt_s: float) -> None:
+        """L shrinks towards uniform and the view count fades by 0.5^(dt / half-life); faded cells are unknown."""
+        if not self.config.decays or not dt_s > 0:
+            return
+        factor = np.float32(0.5 ** (dt_s / self.config.decay_half_life_s))
+        self._evidence *= factor
+        self._views *= factor
+        faded = self._views < self.config.forget_below
+        self._evidence[:, faded] = 0.0
+        self._views[faded] = 0.0
+
+    def reset(self) -> None:
+        super().reset()
+        self._views[:] = 0.0
+
+    def fill_from_truth(self, *args, **kwargs) -> int:
+        raise NotImplementedError("a probabilistic grid is fed by views; fill a SemanticGrid from the truth")
+
+    @property
+    def views(self) -> np.ndarray:
+        """H×W (decayed) number of views per cell; a read-only view."""
+        out = self._views.view()
+        out.flags.writeable = False
+        return out
+
+    def observed(self) -> np.ndarray:
+        return self._views > 0
+
+    def probabilities(self) -> np.ndarray:
+        """C×H×W float32 posterior (softmax of L) on seen cells, all zero on cells never seen."""
+        seen = self.observed()
+        weights = np.exp(self._evidence)  # L ≤ 0, the largest 0: no overflow
+        probs = weights / weights.sum(axis=0, keepdims=True)
+        probs[:, ~seen] = 0.0
+        return probs.astype(np.float32)
+
+    def labels(self) -> np.ndarray:
+        out = np.argmax(self._evidence, axis=0).astype(np.int8)
+        out[~self.observed()] = self.config.unknown_label
         return out
 
 

@@ -1,8 +1,12 @@
-"""Mapping module: labelled hits (sim/lidar or sim/patch) + estimated pose (`node.pose_topic`:
+"""Mapping module: segmented points (sim/segmentation: class probabilities) or labelled hits (sim/lidar or
+sim/patch) + estimated pose (`node.pose_topic`:
 estimation/pose in the launch files, the wheel odometry sim/odom without an estimator) → rolling
 semantic grid (mapping/semantic_map, foxglove.Grid with label and p_<class> fields) in `odom`.
 
-Thin adapter over stack.mapping.grid.SemanticGrid. Scans are fused with the estimated pose of the
+Thin adapter over stack.mapping.grid (ProbabilisticGrid for class probabilities, SemanticGrid for labels).
+With `node.diagnostics` it also publishes mapping/map_quality, the map against the simulator's truth
+(accuracy, seen fraction); it reads sim/truth_map and sim/ground_truth for that alone, and the map it
+publishes does not depend on them. Scans are fused with the estimated pose of the
 same stamp, so odometry drift reaches the map as on a real robot. In ground-truth mode the grid is
 filled from the simulator's truth map instead (to isolate planning from perception). The `reset`
 service empties the grid and forgets poses and scans (a new trial starts from an unknown map).
@@ -17,11 +21,12 @@ from collections.abc import Callable
 from typing import Any
 
 from stack.mapping.config import MappingConfig
-from stack.mapping.grid import SemanticGrid
+from stack.mapping.grid import ProbabilisticGrid, SemanticGrid, probability_problem
 from stack.mapping.memory import StallMemory
+from stack.mapping.quality import map_quality, truth_at_cells
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, finite_coord, stamp_ns
-from stack.msgs.geometry import compose, invert, msg_to_labelled_points, pose_from_msg
+from stack.msgs.geometry import compose, invert, msg_to_class_points, msg_to_labelled_points, pose_from_msg
 from stack.msgs.layers import STALL_MEMORY_FIELD, msg_to_label_grid, semantic_grid_to_msg
 from stack.msgs.trialtime import TrialSeconds
 from stack.runtime.main import node_main
@@ -38,20 +43,23 @@ class MappingNode(Node):
         self.service("reset", self.on_reset)
         self.map_pub = self.publisher("semantic_map")
         self.info_pub = self.publisher("semantic_info")
+        self.quality_pub = self.publisher("map_quality") if self.p.node.diagnostics else None
         for topic in ("sim/odom", "estimation/pose"):  # both: a trial may switch (reset {node.pose_topic})
             self.subscribe(topic, self._pose_handler(topic))
         self.subscribe("estimation/state", self.on_estimator_state)  # stalls (used with memory on)
         source = self.p.node.source
-        if source in ("lidar", "patch"):
+        if source in ("lidar", "patch", "segmentation"):
             self.subscribe(f"sim/{source}", self.on_scan)
-        else:
+        if source == "ground_truth" or self.p.node.diagnostics:
             self.subscribe("sim/truth_map", self.on_truth_map)
             self.subscribe("sim/ground_truth", self.on_true_pose)
         if not self.lockstep:
             self.every(1.0 / self.p.node.rate_hz, self.publish_map)
 
     def reset_state(self) -> None:
-        self.grid = SemanticGrid(self.p.grid, list(self.p.node.class_names))
+        grid_type = ProbabilisticGrid if self.p.node.source == "segmentation" else SemanticGrid
+        self.grid: SemanticGrid = grid_type(self.p.grid, list(self.p.node.class_names))
+        self.true_poses: deque[tuple[int, tuple[float, float, float]]] = deque(maxlen=200)  # diagnostics only
         self.poses: deque[tuple[int, tuple[float, float, float]]] = deque(maxlen=200)  # (stamp, odom pose)
         self.scans: deque = deque(maxlen=8)  # scans waiting for their pose (lockstep)
         self.true_pose: tuple[float, float, float] | None = None
@@ -102,11 +110,21 @@ class MappingNode(Node):
     def on_scan(self, msg, info: Received) -> None:
         try:
             stamp = stamp_ns(msg.timestamp, f"sim/{self.p.node.source} timestamp")
-            xyz, labels = msg_to_labelled_points(msg)
+            if self.p.node.source == "segmentation":
+                xyz, values, names = msg_to_class_points(msg)
+                if names != list(self.p.node.class_names):
+                    raise InsaneMessage(
+                        f"segmentation classes {names} are not the map's {list(self.p.node.class_names)}"
+                    )
+                problem = probability_problem(values, len(names))
+                if problem:
+                    raise InsaneMessage(f"segmentation probabilities refused: {problem}")
+            else:
+                xyz, values = msg_to_labelled_points(msg)
         except ValueError:
             self.bad_scans += 1
-            raise  # counted and logged (once per period) as a rejection on the topic
-        self.scans.append((stamp, xyz, labels))
+            raise  # counted and logged (once per period) as a rejection on the topic; the map stays as it was
+        self.scans.append((stamp, xyz, values))
         if not self.lockstep:
             self.fuse_ready_scans()
 
@@ -115,6 +133,7 @@ class MappingNode(Node):
         if not math.isfinite(yaw):
             raise InsaneMessage(f"true pose yaw {yaw} is not finite")
         self.true_pose = (finite_coord(x, "true pose x"), finite_coord(y, "true pose y"), yaw)
+        self.true_poses.append((stamp_ns(msg.timestamp, "sim/ground_truth timestamp"), self.true_pose))
 
     def on_truth_map(self, msg, info: Received) -> None:
         self.truth = msg_to_label_grid(msg)
@@ -136,7 +155,10 @@ class MappingNode(Node):
             if pose is None:
                 return  # its pose has not arrived yet
             self.scans.popleft()
-            self.grid.fuse(xyz, labels, pose, stamp_s=self.seconds(stamp))
+            if isinstance(self.grid, ProbabilisticGrid):
+                self.grid.fuse_probabilities(xyz, labels, pose, stamp_s=self.seconds(stamp))
+            else:
+                self.grid.fuse(xyz, labels, pose, stamp_s=self.seconds(stamp))
 
     def fill_from_truth(self) -> None:
         if self.truth is None or self.true_pose is None or not self.poses:
@@ -179,6 +201,39 @@ class MappingNode(Node):
             stamp,
         )
         self.last_publish_ns = stamp
+        if self.quality_pub is not None:
+            self.publish_quality(labels, stamp)
+
+    def publish_quality(self, labels, stamp: int) -> None:
+        """mapping/map_quality: the published map's cells against the truth, placed through the true and
+        the estimated pose of the newest stamp both have (nothing until the truth map has arrived)."""
+        if self.truth is None or not self.poses or not self.true_poses:
+            return
+        true_by_stamp = dict(self.true_poses)
+        match = next(((t, pose) for t, pose in reversed(self.poses) if t in true_by_stamp), None)
+        if match is None:
+            return
+        world_odom = compose(true_by_stamp[match[0]], invert(match[1]))
+        truth_labels, origin, resolution = self.truth
+        xs, ys = self.grid.cell_centers()
+        result = map_quality(
+            labels, truth_at_cells(xs, ys, truth_labels, origin, resolution, world_odom), self.grid.num_classes
+        )
+        assert self.quality_pub is not None
+        self.quality_pub.publish(
+            bw.MapQuality(
+                stamp_ns=stamp,
+                cells_in_world=result.cells_in_world,
+                cells_known=result.cells_known,
+                cells_correct=result.cells_correct,
+                seen_fraction=result.seen_fraction,
+                accuracy=result.accuracy,
+                class_names=list(self.p.node.class_names),
+                known_per_class=list(result.known_per_class),
+                correct_per_class=list(result.correct_per_class),
+            ),
+            stamp,
+        )
 
     def on_tick(self, tick: int, stamp_ns: int) -> None:
         self.fuse_ready_scans()

@@ -41,6 +41,14 @@ CATALOG: dict[str, TopicSpec] = {
         _T("sim", "speed", "bushwhack.SpeedSample", "fifo", 256, doc="commanded vs realized speed, terrain"),
         _T("sim", "lidar", "foxglove.PointCloud", "newest", 2, doc="semantic lidar hits (x,y,z,label)"),
         _T("sim", "patch", "foxglove.PointCloud", "newest", 2, doc="ground-truth class cells around the robot"),
+        _T(
+            "sim",
+            "segmentation",
+            "foxglove.PointCloud",
+            "fifo",
+            8,
+            doc="segmented points: x,y,z,label,p_<class> (camera and lidar views, errors and occlusion)",
+        ),
         _T("sim", "truth_map", "foxglove.Grid", "newest", 1, doc="ground-truth semantic grid of the world"),
         _T("sim", "tf", "foxglove.FrameTransforms", "newest", 4, doc="world → odom → base_link"),
         _T("sim", "scene", "foxglove.SceneUpdate", "newest", 1, doc="bushes (rigid marked in truth view)"),
@@ -52,6 +60,7 @@ CATALOG: dict[str, TopicSpec] = {
         # mapping
         _T("mapping", "semantic_map", "foxglove.Grid", "newest", 1, doc="label + p_<class> fields, odom"),
         _T("mapping", "semantic_info", "bushwhack.SemanticMapInfo", "newest", 1),
+        _T("mapping", "map_quality", "bushwhack.MapQuality", "newest", 1, doc="diagnostic: the map against the truth"),
         # speed map
         _T("speedmap", "speed_map", "foxglove.Grid", "newest", 1, doc="K risk-adjusted speed layers"),
         _T("speedmap", "speed_distribution", "bushwhack.SpeedDistributionMap", "newest", 1),

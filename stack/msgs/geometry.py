@@ -4,6 +4,7 @@ poses (PoseInFrame), labelled point clouds (PointCloud with x, y, z, label) and 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -11,6 +12,8 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+from stack.msgs.layers import PROB_PREFIX
 
 # x, y, z float32 then the class label uint8: 13 bytes a point, little-endian, packed.
 POINT_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("label", "u1")])
@@ -71,6 +74,73 @@ def msg_to_labelled_points(msg: PointCloud) -> tuple[np.ndarray, np.ndarray]:
     packed = np.frombuffer(msg.data, dtype=POINT_DTYPE)
     xyz = np.stack([packed["x"], packed["y"], packed["z"]], axis=1)
     return xyz, packed["label"].copy()
+
+
+CLASS_PREFIX = PROB_PREFIX  # a point cloud's per-class probability fields, as a semantic grid's: p_<class name>
+
+
+def class_points_to_msg(
+    xyz: np.ndarray, probs: np.ndarray, class_names: Sequence[str], frame_id: str, stamp_ns: int
+) -> PointCloud:
+    """N×3 points with N×C class probabilities → foxglove.PointCloud: x, y, z float32, label uint8 (the most
+    likely class, so Foxglove colours by it), then p_<class> float32 per class, packed."""
+    xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
+    probs = np.asarray(probs, dtype=np.float32).reshape(xyz.shape[0], len(class_names))
+    dtype = class_point_dtype(class_names)
+    packed = np.empty(len(xyz), dtype=dtype)
+    packed["x"], packed["y"], packed["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    packed["label"] = np.argmax(probs, axis=1).astype(np.uint8) if len(class_names) else 0
+    for k, name in enumerate(class_names):
+        packed[CLASS_PREFIX + name] = probs[:, k]
+    msg = PointCloud(frame_id=frame_id, point_stride=dtype.itemsize, data=packed.tobytes())
+    msg.timestamp.FromNanoseconds(int(stamp_ns))
+    msg.pose.orientation.w = 1.0
+    f32, u8 = PackedElementField.FLOAT32, PackedElementField.UINT8
+    msg.fields.extend(
+        [
+            PackedElementField(name="x", offset=0, type=f32),
+            PackedElementField(name="y", offset=4, type=f32),
+            PackedElementField(name="z", offset=8, type=f32),
+            PackedElementField(name="label", offset=12, type=u8),
+            *(
+                PackedElementField(name=CLASS_PREFIX + n, offset=13 + 4 * k, type=f32)
+                for k, n in enumerate(class_names)
+            ),
+        ]
+    )
+    return msg
+
+
+def class_point_dtype(class_names: Sequence[str]) -> np.dtype:
+    return np.dtype(
+        [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("label", "u1"), *((CLASS_PREFIX + n, "<f4") for n in class_names)]
+    )
+
+
+def msg_to_class_points(msg: PointCloud) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """foxglove.PointCloud written by class_points_to_msg → (N×3 float32, N×C float32 probabilities, class
+    names). ValueError (one line) when the layout is not that; the values are not checked here."""
+    names = [f.name for f in msg.fields]
+    if names[:4] != ["x", "y", "z", "label"] or not all(n.startswith(CLASS_PREFIX) for n in names[4:]):
+        raise ValueError(f"point cloud fields {names} are not x, y, z, label, p_<class>...")
+    classes = [n[len(CLASS_PREFIX) :] for n in names[4:]]
+    if not classes or len(set(classes)) != len(classes):
+        raise ValueError(f"point cloud probability fields {names[4:]} must name each class once")
+    dtype = class_point_dtype(classes)
+    expected = [(f.name, f.offset, f.type) for f in msg.fields]
+    f32, u8 = PackedElementField.FLOAT32, PackedElementField.UINT8
+    layout = [("x", 0, f32), ("y", 4, f32), ("z", 8, f32), ("label", 12, u8)]
+    layout += [(CLASS_PREFIX + n, 13 + 4 * k, f32) for k, n in enumerate(classes)]
+    if expected != layout or msg.point_stride != dtype.itemsize:
+        raise ValueError(f"point cloud layout {expected} (stride {msg.point_stride}) is not the packed class layout")
+    if len(msg.data) % dtype.itemsize:
+        raise ValueError(
+            f"point cloud data of {len(msg.data)} bytes is not a whole number of {dtype.itemsize}-byte points"
+        )
+    packed = np.frombuffer(msg.data, dtype=dtype)
+    xyz = np.stack([packed["x"], packed["y"], packed["z"]], axis=1)
+    probs = np.stack([packed[CLASS_PREFIX + n] for n in classes], axis=1)
+    return xyz, probs, classes
 
 
 def transform(parent: str, child: str, x: float, y: float, yaw: float, stamp_ns: int, z: float = 0.0) -> FrameTransform:

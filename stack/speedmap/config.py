@@ -115,6 +115,8 @@ class MapConfig:
     alpha: Annotated[float, in_range(0, 1, open_lo=True)] = 0.1  # CVaR level
     beta: Fraction = 0.5  # risk weight: β·CVaR + (1 − β)·mean
     unknown_value: float = -1.0  # negative marks unknown (the planner reads 0 m/s)
+    input: Literal["probabilities", "labels"] = "labels"  # the semantic map's class posterior (the exact
+    #   mixture) or its most likely class per cell (the paper's; the OOD handling works on labels)
     publish_distribution: bool = False
     publish_hazard: bool = True  # 'hazard@LO-HI' fields (the model's stall hazard), if it has one
     stall_memory_threshold: float = 0.5  # semantic-map stall_memory at or above this → 0 m/s (an obstacle)

@@ -373,6 +373,25 @@ class SpeedMapBuilder:
         distribution = self._mix(probs) if with_distribution else None
         return SpeedMapResult(risk_map, unknown, distribution, invalid)
 
+    def build_mixture_map(
+        self, probs: np.ndarray, unknown_mask: np.ndarray | None = None, blocked: np.ndarray | None = None
+    ) -> SpeedMapResult:
+        """build_from_probs for the speed-map module: the exact mixture's risk [K, H, W] (blocked cells 0 m/s,
+        unknown cells the unknown value) and the expected stall hazard Σ_c P(c)·λ(k, c) [K, H, W] (unknown
+        −1) when the model has one. Hazards mix linearly: the expected stalls per metre of the cell."""
+        result = self.build_from_probs(probs, unknown_mask)
+        speeds = result.risk_map
+        if blocked is not None and blocked.any():
+            speeds[:, np.asarray(blocked, bool) & ~result.unknown] = 0.0
+        table = self.hazard_table()
+        hazard = None
+        if table is not None:
+            checked, unknown, _ = self._check_probs(probs, unknown_mask)
+            c, h, w = checked.shape
+            hazard = (table[:, :c].astype(np.float32) @ checked.reshape(c, h * w)).reshape(-1, h, w)
+            hazard[:, unknown] = -1.0
+        return SpeedMapResult(speeds, result.unknown, None, result.invalid_count, None, hazard)
+
     # -- naive reference paths ------------------------------------------------------------------
     def _naive(
         self, class_probs: np.ndarray, unknown: np.ndarray, invalid: int, with_distribution: bool

@@ -24,7 +24,12 @@ import numpy as np
 from stack.config import ConfigError, load_vehicle_geometry
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
-from stack.msgs.layers import STALL_MEMORY_FIELD, msg_to_semantic_grid_and_extras, speed_map_from_table
+from stack.msgs.layers import (
+    STALL_MEMORY_FIELD,
+    msg_to_semantic_grid_and_extras,
+    speed_map_from_table,
+    speed_map_to_msg,
+)
 from stack.msgs.trialtime import TrialSeconds
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
@@ -64,6 +69,9 @@ class SpeedMapNode(Node):
         self.start_adaptation()
         self.geometry = load_vehicle_geometry()
         self.pending: tuple | None = None
+        self.pending_probs: np.ndarray | None = (
+            None  # the pending map's posterior in model order (input: probabilities)
+        )
         self.bad_maps = 0
         self.samples: list[tuple[float, float, float, int, float]] = []
         self.seconds = TrialSeconds()  # sample times as the trial's seconds (stack/msgs/trialtime.py)
@@ -96,7 +104,7 @@ class SpeedMapNode(Node):
         )
         self.apply_ood_policy()
         self.start_adaptation()
-        self.pending = None
+        self.pending = self.pending_probs = None
         self.samples.clear()
         self.seconds.reset()
         self.wheel_cmd = self.class_grid = None
@@ -187,6 +195,7 @@ class SpeedMapNode(Node):
             self.bad_maps += 1
             raise  # counted and logged (once per period) as a rejection on the topic
         self.pending = (stamp, labels, mapping, origin, resolution, blocked)
+        self.pending_probs = self.model_probabilities(probs, names, mapping)
         lut = np.append(np.asarray(mapping.lut, np.int64), self.builder.model.num_classes)  # −1 → unknown
         self.class_grid = (
             lut[np.where((labels >= 0) & (labels < len(mapping.lut)), labels, len(mapping.lut))],
@@ -260,14 +269,41 @@ class SpeedMapNode(Node):
                 self.warn("online_beta", f"online beta: could not set beta {new}: {reason}")
 
     # ----- output ------------------------------------------------------------------------------------
+    def model_probabilities(self, probs: np.ndarray, names: list[str], mapping: ClassMapping) -> np.ndarray | None:
+        """The map's class probabilities in the model's class order [C_model, H, W], when the speed map is
+        built from them (`input: probabilities`): every map class is a class the model knows and no
+        (class, layer) pair lacks support. Otherwise None, and the map is built from the labels (the OOD
+        handling works on labels)."""
+        c = self.builder.model.num_classes
+        if self.p.input != "probabilities" or not probs.size or (mapping.lut >= c).any():
+            return None
+        low = self.builder.low_support
+        if self.p.ood.enabled and low is not None and bool(low.any()):
+            return None
+        out = np.zeros((c, *probs.shape[1:]), dtype=np.float32)
+        np.add.at(out, mapping.lut, probs)  # map class i → model column lut[i]
+        return out
+
     def publish_pending(self) -> None:
         if self.pending is None:
             return
         stamp, labels, mapping, origin, resolution, blocked = self.pending
+        probs, self.pending_probs = self.pending_probs, None
         self.pending = None
-        cells = self.builder.build_table_map(labels, class_lut=mapping.lut, blocked=blocked)
-        self.map_pub.publish(
-            speed_map_from_table(
+        if probs is not None:  # the exact mixture of the fused class posterior
+            mixed = self.builder.build_mixture_map(probs, unknown_mask=labels < 0, blocked=blocked)
+            msg = speed_map_to_msg(
+                mixed.risk_map,
+                self.builder.model.s_max,
+                origin,
+                resolution,
+                stamp_ns=stamp,
+                frame_id="odom",
+                hazard=mixed.hazard if self.p.publish_hazard else None,
+            )
+        else:
+            cells = self.builder.build_table_map(labels, class_lut=mapping.lut, blocked=blocked)
+            msg = speed_map_from_table(
                 cells.speeds,
                 cells.index,
                 self.builder.model.s_max,
@@ -277,9 +313,8 @@ class SpeedMapNode(Node):
                 stamp_ns=stamp,
                 frame_id="odom",
                 hazard_table=cells.hazard if self.p.publish_hazard else None,
-            ),
-            stamp,
-        )
+            )
+        self.map_pub.publish(msg, stamp)
         self.risk_pub.publish(bw.RiskParams(stamp_ns=stamp, alpha=self.builder.alpha, beta=self.builder.beta), stamp)
         distribution = (
             self.builder.build_from_labels(labels, with_distribution=True, class_lut=mapping.lut).distribution
