@@ -74,8 +74,11 @@ class FakeMapping(Node):
         stamp: int,
         origin: tuple[float, float] = (-6.0, -4.0),
         resolution: float = 0.4,
+        probs: np.ndarray | None = None,
     ) -> None:
-        probs = np.stack([(labels == k) for k in range(len(names))]).astype(np.float32)
+        """The map of these labels; `probs` [C, H, W] (default one-hot of the labels)."""
+        if probs is None:
+            probs = np.stack([(labels == k) for k in range(len(names))]).astype(np.float32)
         self.grid_pub.publish(
             semantic_grid_to_msg(labels, probs, list(names), origin, resolution, stamp_ns=stamp), stamp
         )

@@ -58,3 +58,30 @@ def test_speed_map_layers_and_runtime_beta_and_model_swap(robot, tmp_path):
 def test_missing_model_fails_at_start_with_reason(robot, tmp_path):
     with pytest.raises(ConfigError, match="model_path.*(no such|not found|does not exist|missing)"):
         SpeedMapNode(robot=robot, overrides={"model_path": str(tmp_path / "absent.pt")})
+
+
+def test_speed_map_from_the_class_posterior(robot, tmp_path):
+    """input: probabilities builds each cell from the map's posterior (the exact mixture); labels builds it
+    from the most likely class; the model's classes in another order than the map's are matched by name."""
+    model_path = tmp_path / "model.pt"
+    SpeedModel(["vegetation", "dirt"], seed=1).save(model_path)  # the other order than the map's
+    maps = []
+    node = SpeedMapNode(
+        robot=robot, overrides={"model_path": str(model_path), "beta": 0.5, "alpha": 0.1, "input": "probabilities"}
+    )
+    fake = FakeMapping(robot=robot)
+    fake.subscribe("speedmap/speed_map", lambda m, _: maps.append(m))
+    with Spinning(node, fake):
+        labels = half_dirt_labels()
+        probs = np.zeros((2, *labels.shape), dtype=np.float32)
+        probs[0] = np.where(labels == 0, 0.7, 0.2)  # dirt
+        probs[1] = 1.0 - probs[0]
+        probs[:, labels < 0] = 0.0
+        assert wait_until(lambda: maps or fake.send(labels, TWO_CLASSES, 1, probs=probs), 10, 0.3)
+        layers = np.stack(list(msg_to_grid(maps[-1])[0].values())[:10])
+        builder = SpeedMapBuilder(SpeedModel.load(model_path), 0.1, 0.5)
+        expected = builder.build_from_probs(probs[::-1], unknown_mask=labels < 0).risk_map  # model order
+        np.testing.assert_allclose(layers, expected, atol=1e-5)
+        by_label = builder.build_from_labels(np.where(labels >= 0, 1 - labels, -1)).risk_map
+        assert not np.allclose(layers, by_label)  # a 0.7/0.3 posterior is not the label's map
+        assert (layers[:, :3, :3] < 0).all()

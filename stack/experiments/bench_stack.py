@@ -47,6 +47,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="MODULE.PARAM=VALUE",
         help="launch overrides (e.g. control.visual_rate_hz=2 to measure the rollout scenes)",
     )
+    p.add_argument(
+        "--perception",
+        choices=["realistic", "ideal", "both"],
+        default="realistic",
+        help="the perception condition (stack/experiments/perception.py); both: ideal, then realistic, each on a "
+        "stack of its own in this run, and the ratio of their CPU per tick",
+    )
     p.add_argument("--json", action="store_true")
 
 
@@ -55,6 +62,35 @@ def _say(text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    conditions = ["ideal", "realistic"] if args.perception == "both" else [args.perception]
+    reports = {name: measure(args, name) for name in conditions}
+    if len(reports) == 2:
+        cpu = {name: cpu_per_tick(r) for name, r in reports.items()}
+        ratio = cpu["realistic"] / cpu["ideal"] if cpu["ideal"] else None
+        if args.json:
+            print(json.dumps({"perception": reports, "cpu_ms_per_tick": cpu, "realistic_over_ideal": ratio}, indent=2))
+            return 0
+        for name, r in reports.items():
+            print(f"## perception {name}\n{table(r)}\n")
+        print(f"CPU per tick: realistic {cpu['realistic']:.1f} ms / ideal {cpu['ideal']:.1f} ms = {ratio:.2f}x")
+        return 0
+    report = reports[conditions[0]]
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(table(report))
+    return 0
+
+
+def cpu_per_tick(report: dict) -> float:
+    """CPU ms per tick of every process of the stack (last trial)."""
+    last = report["trials"][-1]
+    return float(last["sim"]["cpu_ms"] + sum(m.get("cpu_ms", 0.0) for m in last["modules"].values()))
+
+
+def measure(args: argparse.Namespace, perception: str) -> dict:
+    from stack.experiments.perception import PERCEPTION_SETS
+
     tmp = Path(tempfile.mkdtemp(prefix="bw-bench-stack-"))
     model = args.model
     if model is None:
@@ -76,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         out_dir=str(tmp),
         timeout_s=args.duration,
         record=record,
-        extra_sets=tuple(args.set),
+        extra_sets=(*PERCEPTION_SETS[perception], *args.set),
     )
     worker = TrialWorker("benchstack", str(tmp / "launch"))
     trials = []
@@ -115,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
     sim_total = sum(t["sim_s"] for t in trials)
     report = {
         "launch": stack_key(spec).launch_file,
-        "sets": list(args.set),
+        "perception": perception,
+        "sets": list(spec.extra_sets),
         "duration_s": args.duration,
         "startup_s": startup,
         "trials": trials,
@@ -133,11 +170,7 @@ def run(args: argparse.Namespace) -> int:
             "error": fresh.get("error"),
             "rtf_with_startup": args.duration / fresh_wall,
         }
-    if args.json:
-        print(json.dumps(report, indent=2))
-        return 0
-    print(table(report))
-    return 0
+    return report
 
 
 def table(report: dict) -> str:
