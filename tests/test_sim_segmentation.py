@@ -90,8 +90,10 @@ def test_measured_accuracy_by_range_follows_the_configured_model():
     for row in m.accuracy_by_range:
         if row["points"] < 3000:
             continue
-        # errors come in patches, so 60 scans hold far fewer independent draws than points: a wide band
-        assert abs(row["accuracy"] - row["configured"]) < 0.05, row
+        # errors come in patches, so 60 scans hold far fewer independent draws than points: the interval is
+        # a bootstrap over poses, and the configured accuracy must lie in it
+        low, high = row["accuracy_ci95"]
+        assert low - 0.005 <= row["configured"] <= high + 0.005 and high - low < 0.12, row
     near, far = m.accuracy_by_range[0], m.accuracy_by_range[-2]
     assert near["accuracy"] > far["accuracy"] + 0.1  # it does fall with range
     dirt, vegetation = m.classes.index("dirt"), m.classes.index("vegetation")

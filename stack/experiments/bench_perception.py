@@ -24,7 +24,8 @@ RANGE_BANDS_M = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 class PerceptionMeasurement:
     scans: int
     classes: list[str]
-    accuracy_by_range: list[dict] = field(default_factory=list)  # nearest first: range_m, accuracy, configured, points
+    # nearest first: range_m, band_m, accuracy (its 95 % interval from a bootstrap over poses), configured, points
+    accuracy_by_range: list[dict] = field(default_factory=list)
     confusion: list[list[float]] = field(default_factory=list)  # [true][read] shares (rows sum to 1)
     confusion_counts: list[list[int]] = field(default_factory=list)
     seen_fraction: dict[str, float] = field(default_factory=dict)  # view → share of the 100×100 grid one scan sees
@@ -55,9 +56,8 @@ def measure_perception(
         bounds = w.config.areas[area] if area else (0.0, 0.0, *w.size)
         grid_cfg = GridConfig()
         band_edges = np.asarray(RANGE_BANDS_M)
-        correct = np.zeros(len(band_edges) - 1)
-        expected = np.zeros(len(band_edges) - 1)
-        points = np.zeros(len(band_edges) - 1)
+        bands = len(band_edges) - 1
+        correct, expected, points = np.zeros((scans, bands)), np.zeros((scans, bands)), np.zeros((scans, bands))
         confusion = np.zeros((c, c), dtype=np.int64)
         seen: dict[str, list[float]] = {}
         counts: dict[str, list[int]] = {}
@@ -92,9 +92,9 @@ def measure_perception(
                 world_origin = position + rotation_matrix(orientation) @ np.asarray(scan.sensor_origin)
                 r = np.hypot(scan.points_world[:, 0] - world_origin[0], scan.points_world[:, 1] - world_origin[1])
                 band = np.clip(np.searchsorted(band_edges, r, side="right") - 1, 0, len(band_edges) - 2)
-                np.add.at(correct, band, (true == read).astype(float))
-                np.add.at(expected, band, 1.0 - sensor.model.error_rate(true, r))
-                np.add.at(points, band, 1.0)
+                np.add.at(correct[k], band, (true == read).astype(float))
+                np.add.at(expected[k], band, 1.0 - sensor.model.error_rate(true, r))
+                np.add.at(points[k], band, 1.0)
                 np.add.at(confusion, (true, read), 1)
                 rel = scan.points_world[:, :2] - position[:2]
                 inside = (np.abs(rel) < extent).all(axis=1)
@@ -112,6 +112,11 @@ def measure_perception(
             grid.fuse_probabilities(big, big_probs, (0.0, 0.0, 0.0))
             fuse_2048.append((time.process_time() - t) * 1e3)
     rows = confusion.sum(axis=1, keepdims=True)
+    # errors come in patches, so points are not independent draws: a 95 % interval from a bootstrap over poses
+    resample = np.random.default_rng(seed + 1).integers(0, scans, (1000, scans))
+    boot = correct[resample].sum(axis=1) / np.maximum(points[resample].sum(axis=1), 1)  # [1000, bands]
+    low, high = np.percentile(boot, [2.5, 97.5], axis=0)
+    correct, expected, points = correct.sum(axis=0), expected.sum(axis=0), points.sum(axis=0)
     return PerceptionMeasurement(
         scans=scans,
         classes=classes,
@@ -120,6 +125,7 @@ def measure_perception(
                 "range_m": float((band_edges[i] + band_edges[i + 1]) / 2),
                 "band_m": [float(band_edges[i]), float(band_edges[i + 1])],
                 "accuracy": float(correct[i] / points[i]),
+                "accuracy_ci95": [float(low[i]), float(high[i])],
                 "configured": float(expected[i] / points[i]),
                 "points": int(points[i]),
             }
@@ -150,11 +156,12 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(asdict(m), indent=2))
         return 0
     print(f"segmentation sensor, {m.scans} poses in {args.world} (camera + lidar views)")
-    print("range band (m)   measured accuracy   configured   points")
+    print("range band (m)   measured accuracy (95 % CI over poses)   configured   points")
     for row in m.accuracy_by_range:
         lo, hi = row["band_m"]
+        ci = row["accuracy_ci95"]
         print(
-            f"  {lo:4.0f}-{hi:<4.0f}        {row['accuracy']:.3f}             "
+            f"  {lo:4.0f}-{hi:<4.0f}        {row['accuracy']:.3f} ({ci[0]:.3f}-{ci[1]:.3f})          "
             f"{row['configured']:.3f}      {row['points']}"
         )
     print("confusion (rows: true class, columns: read as)  " + "  ".join(m.classes))
