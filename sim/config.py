@@ -364,14 +364,15 @@ def load_vehicle_config(
 
 # realistic: the segmentation sensor (sim/segmentation.py, topic sim/segmentation); ideal: the true classes of
 # a square around the robot (the semantic patch, as in the paper's setting); lidar/patch/both: labelled
-# true classes from the lidar and/or the patch; none: no semantic sensor
-Perception = Literal["realistic", "ideal", "lidar", "patch", "both", "none"]
+# true classes from the lidar and/or the patch; all: those and the segmentation; none: no semantic sensor
+Perception = Literal["realistic", "ideal", "lidar", "patch", "both", "all", "none"]
 SCAN_SOURCES: dict[str, tuple[str, ...]] = {
     "realistic": ("segmentation",),
     "ideal": ("patch",),
     "lidar": ("lidar",),
     "patch": ("patch",),
     "both": ("lidar", "patch"),
+    "all": ("lidar", "patch", "segmentation"),  # every semantic sensor at once (views, tests)
     "none": (),
 }
 

@@ -71,9 +71,13 @@ def test_demo_runs_end_to_end_and_reports(demo):
     assert run["layout"] == str(out / "nav_corridor.layout.json")
     fitted, fit = layout_for_log(out / "nav_corridor.mcap")
     assert layout == fitted and fit["robot"] == "demo0n0" and fit["empty_panels"] == []
-    # not in the demo's log: the goal marker (drawn by a live bridge) and the lidar (the demo senses with
-    # the semantic patch; the 3D panel shows the lidar when a run has it)
-    assert set(layout_topics(layout)) - topics == {"bw/demo0n0/viewer/goal_marker", "bw/demo0n0/sim/lidar"}
+    # not in the demo's log: the goal marker (drawn by a live bridge), the lidar and the patch (the demo
+    # senses with the segmentation sensor; the 3D panel shows whichever a run has)
+    assert set(layout_topics(layout)) - topics == {
+        "bw/demo0n0/viewer/goal_marker",
+        "bw/demo0n0/sim/lidar",
+        "bw/demo0n0/sim/patch",
+    }
     # the launcher told the recorder what ran: launch file, effective configs, seeds
     with open(out / "collect.mcap", "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}["bushwhack"]

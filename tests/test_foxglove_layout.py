@@ -75,7 +75,7 @@ def test_layout_opens_a_recorded_run_and_the_live_bridge_serves_the_same_topics(
         "--set",
         "mode=realtime",
         "--set",
-        "perception=both",
+        "perception=all",
         "--set",
         "start=[62.0, 30.0, 0.0]",
         "--set",
@@ -171,7 +171,7 @@ def test_log_layout_picks_the_namespace_in_the_log_and_says_what_is_missing(tmp_
     res = subprocess.run(
         [sys.executable, "-m", "stack.cli", "log", "layout", str(log)], capture_output=True, text=True, timeout=60
     )
-    assert res.returncode == 0 and "layout for robot 'demo0n0', 2 of 14 layout topics" in res.stdout
+    assert res.returncode == 0 and "layout for robot 'demo0n0', 2 of 15 layout topics" in res.stdout
     assert json.loads((tmp_path / "nav.layout.json").read_text()) == layout
     plain = tmp_path / "plain.mcap"
     w = LogWriter(plain)

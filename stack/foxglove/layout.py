@@ -155,6 +155,15 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
             "maxValue": classes - 1,
             "pointSize": 3,
         },
+        k("sim/segmentation"): {  # what the segmentation sensor read (its most likely class per point)
+            "visible": True,
+            "colorMode": "colormap",
+            "colorMap": "turbo",
+            "colorField": "label",
+            "minValue": -1,
+            "maxValue": classes - 1,
+            "pointSize": 3,
+        },
         k("control/trajectory"): {"visible": True},
         k("sim/odom"): robot_arrow,
     }
