@@ -144,3 +144,27 @@ def test_segmentation_is_fused_and_bad_probabilities_are_refused_keeping_the_map
         sim_thread.join(5)
         mapping.close()
         sim.close()
+
+
+def test_poses_without_scans_warn_which_perception_the_source_needs(robot, caplog):
+    mapping = MappingNode(robot=robot, overrides={"node.source": "segmentation"})
+    thread = threading.Thread(target=mapping.run, daemon=True)
+    thread.start()
+    sim = FakeSim(robot=robot)
+    sim_thread = threading.Thread(target=sim.run, daemon=True)
+    sim_thread.start()
+    try:
+        with caplog.at_level("WARNING", logger="bw.mapping"):
+            for second in range(8):
+                stamp = second * 10**9
+                sim.odom.publish(pose_msg(0.0, 0.0, 0.0, "odom", stamp), stamp)
+                threading.Event().wait(0.05)
+            assert wait_until(lambda: "no scan on sim/segmentation" in caplog.text, 5), caplog.text
+        assert "needs sim.perception realistic" in caplog.text
+    finally:
+        for node in (mapping, sim):
+            node.stop()
+        thread.join(5)
+        sim_thread.join(5)
+        mapping.close()
+        sim.close()

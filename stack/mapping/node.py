@@ -65,6 +65,8 @@ class MappingNode(Node):
         self.true_pose: tuple[float, float, float] | None = None
         self.truth: tuple | None = None
         self.last_publish_ns = -1
+        self.first_pose_ns: int | None = None  # for the no-scans warning
+        self.scans_seen = False
         self.memory = StallMemory(self.p.memory)
         self.seconds = TrialSeconds()  # the trial's seconds, for the grid's decay and the stall memory
 
@@ -95,8 +97,27 @@ class MappingNode(Node):
 
     def on_odom(self, msg, info: Received) -> None:
         self.poses.append((stamp_ns(msg.timestamp, f"{self.p.node.pose_topic} timestamp"), pose_from_msg(msg)))
+        self.warn_without_scans(self.poses[-1][0])
         if not self.lockstep:
             self.fuse_ready_scans()
+
+    NO_SCANS_S = 5.0
+
+    def warn_without_scans(self, stamp: int) -> None:
+        """Poses but no scan for NO_SCANS_S of their time: most likely the simulator's perception does not
+        publish what this mapping fuses (realistic → sim/segmentation, ideal → sim/patch)."""
+        if self.scans_seen or self.p.node.source == "ground_truth":
+            return
+        if self.first_pose_ns is None:
+            self.first_pose_ns = stamp
+        elif stamp - self.first_pose_ns > self.NO_SCANS_S * 1e9:
+            source = self.p.node.source
+            needs = {"segmentation": "realistic", "patch": "ideal (or patch)"}.get(source, source)
+            self.warn(
+                "no_scans",
+                f"no scan on sim/{source} in {self.NO_SCANS_S:g} s of poses: node.source {source} needs "
+                f"sim.perception {needs}",
+            )
 
     def on_estimator_state(self, msg: bw.EstimatorState, info: Received) -> None:
         if not self.p.memory.enabled:
@@ -125,6 +146,7 @@ class MappingNode(Node):
             self.bad_scans += 1
             raise  # counted and logged (once per period) as a rejection on the topic; the map stays as it was
         self.scans.append((stamp, xyz, values))
+        self.scans_seen = True
         if not self.lockstep:
             self.fuse_ready_scans()
 
