@@ -378,19 +378,23 @@ class SpeedMapBuilder:
     ) -> SpeedMapResult:
         """build_from_probs for the speed-map module: the exact mixture's risk [K, H, W] (blocked cells 0 m/s,
         unknown cells the unknown value) and the expected stall hazard Σ_c P(c)·λ(k, c) [K, H, W] (unknown
-        −1) when the model has one. Hazards mix linearly: the expected stalls per metre of the cell."""
-        result = self.build_from_probs(probs, unknown_mask)
-        speeds = result.risk_map
-        if blocked is not None and blocked.any():
-            speeds[:, np.asarray(blocked, bool) & ~result.unknown] = 0.0
+        −1) when the model has one; hazards mix linearly, the expected stalls per metre of the cell. Only
+        the known cells are evaluated (a partly seen map is mostly unknown)."""
+        checked, unknown, invalid = self._check_probs(probs, unknown_mask)
+        c, h, w = checked.shape
+        known = np.flatnonzero(~unknown.reshape(-1))
+        cells = checked.reshape(c, h * w)[:, known]  # [C, N known]
+        speeds = np.full((self.num_layers, h * w), self.unknown_value, dtype=np.float32)
+        speeds[:, known] = self._mixture_risk(cells)
+        if blocked is not None:
+            speeds[:, np.asarray(blocked, bool).reshape(-1) & ~unknown.reshape(-1)] = 0.0
         table = self.hazard_table()
         hazard = None
         if table is not None:
-            checked, unknown, _ = self._check_probs(probs, unknown_mask)
-            c, h, w = checked.shape
-            hazard = (table[:, :c].astype(np.float32) @ checked.reshape(c, h * w)).reshape(-1, h, w)
-            hazard[:, unknown] = -1.0
-        return SpeedMapResult(speeds, result.unknown, None, result.invalid_count, None, hazard)
+            hazard = np.full((self.num_layers, h * w), -1.0, dtype=np.float32)
+            hazard[:, known] = table[:, :c].astype(np.float32) @ cells
+            hazard = hazard.reshape(-1, h, w)
+        return SpeedMapResult(speeds.reshape(-1, h, w), unknown, None, invalid, None, hazard)
 
     # -- naive reference paths ------------------------------------------------------------------
     def _naive(
