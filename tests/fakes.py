@@ -604,3 +604,122 @@ class Downstream(Node):
 
 class Sim(Node):
     module = "sim"
+
+
+# ----- decompression bombs -----------------------------------------------------------------------------
+def zstd_zeros_frame(n_bytes: int, declare: bool = True, prefix: bytes = b"") -> bytes:
+    """A zstd frame of `prefix` then zeros, n_bytes in all, built from RLE blocks (4 bytes per 128 KiB of
+    output): 4 GiB in 131 KB. `declare` writes the frame content size into its header."""
+    block = 1 << 17
+    head = struct.pack("<I", 0xFD2FB528) + bytes([0xC0 if declare else 0x00, 0x38])  # window 128 KiB
+    if declare:
+        head += struct.pack("<Q", n_bytes)
+    blocks = []
+    if prefix:
+        blocks.append((0, len(prefix), prefix))  # a raw block
+    full, rest = divmod(n_bytes - len(prefix), block)
+    blocks += [(1, block, b"\0")] * full + ([(1, rest, b"\0")] if rest else [])
+    body = b"".join(
+        (int(i == len(blocks) - 1) | (kind << 1) | (size << 3)).to_bytes(3, "little") + content
+        for i, (kind, size, content) in enumerate(blocks)
+    )
+    return head + body
+
+
+def _xxh32(data: bytes, seed: int = 0) -> int:
+    """xxHash32 (the lz4 frame header's checksum)."""
+    p1, p2, p3, p4, p5, m = 2654435761, 2246822519, 3266489917, 668265263, 374761393, 0xFFFFFFFF
+
+    def rotl(x: int, r: int) -> int:
+        return ((x << r) | (x >> (32 - r))) & m
+
+    n, i = len(data), 0
+    if n >= 16:
+        v = [(seed + p1 + p2) & m, (seed + p2) & m, seed & m, (seed - p1) & m]
+        while i + 16 <= n:
+            for k in range(4):
+                lane = struct.unpack_from("<I", data, i + 4 * k)[0]
+                v[k] = (rotl((v[k] + lane * p2) & m, 13) * p1) & m
+            i += 16
+        h = (rotl(v[0], 1) + rotl(v[1], 7) + rotl(v[2], 12) + rotl(v[3], 18)) & m
+    else:
+        h = (seed + p5) & m
+    h = (h + n) & m
+    while i + 4 <= n:
+        h = (rotl((h + struct.unpack_from("<I", data, i)[0] * p3) & m, 17) * p4) & m
+        i += 4
+    while i < n:
+        h = (rotl((h + data[i] * p5) & m, 11) * p1) & m
+        i += 1
+    h ^= h >> 15
+    h = (h * p2) & m
+    h ^= h >> 13
+    h = (h * p3) & m
+    return h ^ (h >> 16)
+
+
+def lz4_declaring_frame(declared: int, data: bytes = b"\0" * 1024) -> bytes:
+    """An lz4 frame whose header declares `declared` bytes of content around a small payload."""
+    import lz4.frame
+
+    frame = bytearray(lz4.frame.compress(data, store_size=True, content_checksum=False))
+    assert frame[4] & 0x08  # FLG: content size present, 8 bytes after FLG and BD
+    frame[6:14] = struct.pack("<Q", declared)
+    frame[14] = (_xxh32(bytes(frame[4:14])) >> 8) & 0xFF
+    return bytes(frame)
+
+
+def write_chunk_log(path: Path, compression: str, data: bytes, uncompressed_size: int, indexed: bool = True) -> Path:
+    """An MCAP file with one schema, one channel and one chunk of the given bytes (a bomb, or damage); with
+    `indexed` a summary (chunk index, statistics) points at the chunk, so readers open it by the index."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk, ChunkIndex, DataEnd, Footer, Header, Schema, Statistics
+
+    magic = b"\x89MCAP0\r\n"
+    b = RecordBuilder()
+    Header(profile="", library="bomb").write(b)
+    schema = Schema(id=1, name="bushwhack.SpeedSample", encoding="protobuf", data=b"")
+    channel = Channel(id=1, schema_id=1, topic="bw/x/sim/speed", message_encoding="protobuf", metadata={})
+    schema.write(b)
+    channel.write(b)
+    chunk_at = len(magic) + b.count
+    Chunk(
+        message_start_time=0,
+        message_end_time=0,
+        uncompressed_size=uncompressed_size,
+        uncompressed_crc=0,
+        compression=compression,
+        data=data,
+    ).write(b)
+    chunk_len = len(magic) + b.count - chunk_at
+    DataEnd(data_section_crc=0).write(b)
+    summary_at = 0
+    if indexed:
+        summary_at = len(magic) + b.count
+        schema.write(b)
+        channel.write(b)
+        ChunkIndex(
+            message_start_time=0,
+            message_end_time=0,
+            chunk_start_offset=chunk_at,
+            chunk_length=chunk_len,
+            message_index_offsets={1: chunk_at + chunk_len},
+            message_index_length=0,
+            compression=compression,
+            compressed_size=len(data),
+            uncompressed_size=uncompressed_size,
+        ).write(b)
+        Statistics(
+            message_count=1,
+            schema_count=1,
+            channel_count=1,
+            attachment_count=0,
+            metadata_count=0,
+            chunk_count=1,
+            message_start_time=0,
+            message_end_time=0,
+            channel_message_counts={1: 1},
+        ).write(b)
+    Footer(summary_start=summary_at, summary_offset_start=0, summary_crc=0).write(b)
+    path.write_bytes(magic + b.end() + magic)
+    return path

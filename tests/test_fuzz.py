@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 import random
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -28,7 +30,7 @@ from stack.runtime.wire import pack_header
 from stack.speedmap.model import SpeedModel
 from stack.speedmap.node import SpeedMapNode
 from tests.conftest import Spinning, wait_until
-from tests.fakes import TruthSim
+from tests.fakes import TruthSim, lz4_declaring_frame, write_chunk_log, zstd_zeros_frame
 
 DOUBLES = [math.nan, math.inf, -math.inf, 1e30, -1e300, 5e-324, 0.0, 1.0]
 INTS = {
@@ -207,3 +209,141 @@ def test_fuzzed_stack_stays_alive_counts_rejections_and_still_drives(robot, tmp_
 @pytest.mark.slow
 def test_fuzzed_stack_long(robot, tmp_path):
     _run_fuzz(robot, tmp_path, per_case=40, seed=1515)
+
+
+# ----- decompression bombs: every MCAP reader decompresses within the chunk limit ---------------------------
+BOMB_MB = 8  # what each in-process bomb decompresses to; the limit is lowered to 1 MiB for them
+
+
+def _bombs() -> dict[str, tuple[str, bytes, int]]:
+    """name → (compression, chunk data, the chunk's declared uncompressed size)."""
+    import lz4.frame
+
+    n = BOMB_MB << 20
+    return {
+        "zstd-declared": ("zstd", zstd_zeros_frame(n), 4096),  # the frame states its size, the chunk lies
+        "zstd-chunk-declared": ("zstd", zstd_zeros_frame(n), n),  # the chunk states it
+        "zstd-undeclared": ("zstd", zstd_zeros_frame(n, declare=False), 4096),  # only decompressing finds out
+        "lz4-declared": ("lz4", lz4_declaring_frame(n), 4096),
+        "lz4-undeclared": ("lz4", lz4.frame.compress(b"\0" * n, store_size=False), 4096),
+    }
+
+
+@pytest.mark.parametrize("indexed", [True, False], ids=["indexed", "streamed"])
+@pytest.mark.parametrize("bomb", list(_bombs()))
+def test_every_mcap_reader_refuses_a_chunk_beyond_the_limit(bomb, indexed, tmp_path, monkeypatch, caplog):
+    from stack.record.loginfo import summarise
+    from stack.record.playback import Playback, PlayOptions
+    from stack.record.reading import CHUNK_LIMIT_ENV, LogError, iter_messages
+    from stack.record.recover import recover
+    from stack.record.verify import verify
+    from stack.speedmap.dataset import read_speed_samples
+
+    monkeypatch.setenv(CHUNK_LIMIT_ENV, "1")
+    compression, data, declared = _bombs()[bomb]
+    path = write_chunk_log(tmp_path / "bomb.mcap", compression, data, declared, indexed=indexed)
+    for name, read in (
+        ("info", summarise),
+        ("messages", lambda p: list(iter_messages(p))),
+        ("play", lambda p: list(Playback(p, PlayOptions(rate=0)).events())),
+    ):
+        with pytest.raises(LogError) as e:
+            read(path)
+        assert "over the 1 MiB chunk limit" in str(e.value) and str(path) in str(e.value), (name, str(e.value))
+        assert "\n" not in str(e.value)
+    report = verify(path)
+    assert not report["ok"] and "chunk limit" in report["bad_chunks"][0]["reason"], report
+    salvage = recover(path, tmp_path / "out.mcap")
+    assert (salvage.messages, salvage.bad_chunks) == (0, 1) and "corrupt chunks" in salvage.reason
+    with caplog.at_level("WARNING"):
+        samples = read_speed_samples(path)  # `train`: a damaged tail keeps what was read before it
+    assert samples.stats.truncated_files == 1 and "chunk limit" in caplog.text
+
+
+def test_the_chunk_limit_is_configurable_and_a_chunk_within_it_reads(tmp_path, monkeypatch):
+    from stack.record.reading import CHUNK_LIMIT_ENV, LogError, chunk_limit, decompress_chunk
+
+    n = 3 << 20
+    frame = zstd_zeros_frame(n)
+    monkeypatch.setenv(CHUNK_LIMIT_ENV, "2")
+    assert chunk_limit() == 2 << 20
+    with pytest.raises(Exception, match="over the 2 MiB chunk limit"):
+        decompress_chunk("zstd", frame, n)
+    monkeypatch.setenv(CHUNK_LIMIT_ENV, "4")
+    assert decompress_chunk("zstd", frame, n) == b"\0" * n
+    monkeypatch.setenv(CHUNK_LIMIT_ENV, "lots")
+    with pytest.raises(LogError, match="BW_MCAP_CHUNK_LIMIT_MB: expected a size in MiB"):
+        chunk_limit()
+    monkeypatch.delenv(CHUNK_LIMIT_ENV)
+    assert chunk_limit() == 64 << 20
+
+
+def test_no_module_reads_mcap_around_the_bounded_reader():
+    """Every MCAP read goes through stack.record.reading (which bounds decompression): no other module
+    imports the mcap library's readers."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    offenders = []
+    for path in sorted(p for d in ("stack", "sim") for p in (root / d).rglob("*.py")):
+        if path.name == "reading.py" and path.parent.name == "record":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module in ("mcap.reader", "mcap.stream_reader"):
+                offenders.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert not offenders
+
+
+LOG_TOOLS = [
+    ["log", "info"],
+    ["log", "info", "--verify"],
+    ["log", "recover", "-o", "{tmp}/out.mcap"],
+    ["log", "plot", "-o", "{tmp}/out.png"],
+    ["log", "export", "--ros2", "-o", "{tmp}/ros2"],
+    ["log", "compare", "{log}"],
+    ["replay", "--rate", "0", "--no-keys"],
+    ["train", "--classes", "dirt,vegetation", "-o", "{tmp}/model.pt"],
+]
+
+
+def _peak_rss_run(argv: list[str], tmp_path) -> tuple[int, str, float]:
+    """(exit code, stderr, peak RSS in MB) of one command, its memory measured alone (in a fresh parent) and
+    capped at 2 GiB of address space, so that a reader without a bound fails instead of taking the machine."""
+    wrapper = (
+        "import resource, subprocess, sys\n"
+        "def cap():\n"
+        "    resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))\n"
+        "r = subprocess.run(sys.argv[1:], preexec_fn=cap, capture_output=True, text=True, timeout=120)\n"
+        "sys.stderr.write(r.stderr)\n"
+        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024)\n"
+        "sys.exit(r.returncode)\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", wrapper, sys.executable, "-m", "stack.cli", *argv],
+        capture_output=True,
+        text=True,
+        timeout=150,
+        cwd=tmp_path,
+    )
+    return run.returncode, run.stderr, float(run.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tool", LOG_TOOLS, ids=lambda t: " ".join(w for w in t if not w.startswith(("{", "-o"))))
+def test_log_tools_on_a_4_gib_zstd_bomb_end_in_one_line_within_512_mb(tool, tmp_path):
+    """The issue's 131 KB file: a zstd chunk whose frame declares 4 GiB of zeros."""
+    log = write_chunk_log(tmp_path / "bomb.mcap", "zstd", zstd_zeros_frame(4 << 30), 4096)
+    assert log.stat().st_size < 140_000
+    argv = [w.format(tmp=tmp_path, log=log) for w in tool]
+    code, err, peak_mb = _peak_rss_run(
+        [*argv[:2], str(log), *argv[2:]] if argv[0] == "log" else [argv[0], str(log), *argv[1:]], tmp_path
+    )
+    lines = [line for line in err.strip().splitlines() if line.strip()]
+    # (`--verify` is a report: it reads what it can and exits 1 when it found problems)
+    assert code == (1 if "--verify" in argv else 2) and "Traceback" not in err, (code, err)
+    if argv[0] == "train":  # train reports the damaged tail (it keeps what it read before it), then its counts
+        assert "chunk limit" in lines[0] and lines[-1].startswith("bushwhack train: no usable samples"), lines
+    else:
+        assert len(lines) == 1 and "bomb.mcap" in lines[0] and "chunk limit" in lines[0], lines
+    assert peak_mb <= 512, peak_mb

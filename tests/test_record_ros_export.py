@@ -324,7 +324,7 @@ def test_cli_export_and_its_errors(tmp_path: Path, capsys: pytest.CaptureFixture
     assert "exists already" in capsys.readouterr().err
     assert run_log_cli(["log", "export", str(log), "-o", str(tmp_path / "c")]) == 2
     assert "--ros2" in capsys.readouterr().err
-    assert run_log_cli(["log", "export", str(tmp_path / "none.mcap"), "--ros2", "-o", str(tmp_path / "d")]) == 1
+    assert run_log_cli(["log", "export", str(tmp_path / "none.mcap"), "--ros2", "-o", str(tmp_path / "d")]) == 2
     assert "none.mcap" in capsys.readouterr().err and not (tmp_path / "d").exists()
     assert run_log_cli(["log", "export", str(log), "--ros2", "-o", str(tmp_path / "e"), "--namespace", ""]) == 0
     assert "/semantic_map " in capsys.readouterr().out

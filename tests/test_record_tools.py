@@ -119,7 +119,7 @@ def test_recover_a_torn_file_keeps_every_complete_chunk(tmp_path):
     again = recover(whole, tmp_path / "again.mcap")  # a complete file round-trips whole
     assert again.complete and again.messages == len(items)
     bad = _cli("log", "recover", str(tmp_path / "missing.mcap"))
-    assert bad.returncode == 1 and "missing.mcap" in bad.stderr
+    assert bad.returncode == 2 and "missing.mcap" in bad.stderr
 
 
 def test_compare_matches_topics_across_namespaces(tmp_path):

@@ -15,7 +15,7 @@ import pytest
 import torch
 import yaml
 from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -145,12 +145,15 @@ def write_ros1_bag(path: Path, drive: Drive, garbage: bool = False) -> None:
                 w.write(odom, int(ns) + 4_000_000, b"\x01\x02")
 
 
-def write_ros2_bag(path: Path, drive: Drive, with_map: bool = False) -> None:
+def write_ros2_bag(path: Path, drive: Drive, with_map: bool = False, zstd_chunks: bool = False) -> None:
     """ROS 2 (MCAP storage, CDR): /cmd_vel TwistStamped at 20 Hz, /odometry/filtered Odometry at 50 Hz,
     /terrain/class String at 50 Hz; with_map: a /semantic_map OccupancyGrid every 5 s."""
     store = get_typestore(Stores.ROS2_HUMBLE)
     T = store.types
-    with Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+    bag = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if zstd_chunks:
+        bag.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with bag as w:
         cmd = w.add_connection("/cmd_vel", "geometry_msgs/msg/TwistStamped", typestore=store)
         odom = w.add_connection("/odometry/filtered", "nav_msgs/msg/Odometry", typestore=store)
         cls = w.add_connection("/terrain/class", "std_msgs/msg/String", typestore=store)
@@ -421,6 +424,35 @@ def test_bad_bags_and_topics_are_reported_by_name_and_count(tmp_path: Path, driv
     (tmp_path / "junk.bag").write_bytes(b"not a bag at all")
     with pytest.raises(DatasetError, match="junk.bag: cannot read"):
         load_ros_dataset([tmp_path / "junk.bag"], load_topics_config(topics_file(tmp_path, "ok.yaml", ROS1_TOPICS)))
+
+
+def test_a_decompression_bomb_in_a_ros2_bag_is_refused_within_the_chunk_limit(
+    tmp_path: Path, drive: Drive, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A chunk of a rosbag2 MCAP file replaced by a zstd frame that declares 32 MiB of zeros (padded with a
+    skippable frame to the chunk's length): refused by the chunk limit, the bag reported as damaged."""
+    import struct
+
+    from stack.record.reading import CHUNK_LIMIT_ENV, make_reader
+    from tests.fakes import zstd_zeros_frame
+
+    write_ros2_bag(tmp_path / "bomb", drive, zstd_chunks=True)
+    (mcap,) = (tmp_path / "bomb").glob("*.mcap")
+    with open(mcap, "rb") as f:
+        index = make_reader(f).get_summary().chunk_indexes[0]
+    assert index.compression == "zstd"
+    data_at = index.chunk_start_offset + 9 + 8 + 8 + 8 + 4 + 4 + len(index.compression) + 8
+    bomb = zstd_zeros_frame(32 << 20)
+    pad = index.compressed_size - len(bomb) - 8
+    assert pad >= 0
+    raw = bytearray(mcap.read_bytes())
+    raw[data_at : data_at + index.compressed_size] = bomb + struct.pack("<II", 0x184D2A50, pad) + b"\0" * pad
+    mcap.write_bytes(bytes(raw))
+    monkeypatch.setenv(CHUNK_LIMIT_ENV, "4")
+    topics = load_topics_config(topics_file(tmp_path, "t.yaml", ROS2_TOPICS))
+    with caplog.at_level("WARNING"), pytest.raises(DatasetError, match="bomb: damaged"):
+        load_ros_dataset([tmp_path / "bomb"], topics)  # (its one chunk was the bomb: nothing else to keep)
+    assert "over the 4 MiB chunk limit" in caplog.text, caplog.text
 
 
 def test_topic_file_errors_name_the_field(tmp_path: Path) -> None:

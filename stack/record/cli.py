@@ -200,9 +200,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     install_signal_handlers(player)
     try:
         player.run()
-    except LogError as e:
+    except LogError as e:  # a damaged log: refused input, as at start
         print(f"bushwhack replay: {e}", file=sys.stderr)
-        return 1
+        return 2
     finally:
         player.close()
     return 0
@@ -351,7 +351,8 @@ def add_log(sub: argparse._SubParsersAction) -> None:
     add_export(cmds)  # `log export LOG --ros2 -o DIR` (stack/record/ros/)
 
 
-def _fail(command: str, e: Exception, code: int = 1) -> int:
+def _fail(command: str, e: Exception, code: int = 2) -> int:
+    """One line on stderr; exit 2 for an input the tool refuses (unreadable, damaged, over a limit)."""
     print(f"bushwhack log {command}: {e}", file=sys.stderr)
     return code
 
@@ -381,7 +382,7 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(json.dumps({**(info or {"file": args.log, "error": str(error)}), "verify": check}, indent=2))
     else:
         print((format_info(info) + "\n" if info else "") + format_verify(check))
-    return 0 if check["ok"] and error is None else 1
+    return 0 if check["ok"] and error is None else 1  # a report: 1 = it found problems
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -453,7 +454,9 @@ def cmd_recover(args: argparse.Namespace) -> int:
             f"recovered {report.messages} messages in {report.chunks} chunks ({report.channels} channels) "
             f"to {report.output}; {state}"
         )
-    return 0 if report.messages or report.complete else 1
+    if not (report.messages or report.complete):
+        return _fail("recover", LogError(f"nothing recovered from '{args.log}' ({report.reason or 'no messages'})"))
+    return 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -488,8 +491,10 @@ def cmd_counterfactual(args: argparse.Namespace) -> int:
             progress=not args.json,
             replay_command_inputs=not args.no_command_inputs,
         )
-    except (LogError, RuntimeError) as e:
+    except LogError as e:
         return _fail("counterfactual", e)
+    except RuntimeError as e:
+        return _fail("counterfactual", e, 1)
     print(json.dumps(report, indent=2) if args.json else format_compare(report))
     return 0
 

@@ -5,35 +5,151 @@ summary describes every channel and schema, and from a streaming read of the who
 (no summary, or a summary without the channel and schema records — both valid). Chunk CRCs are
 checked as chunks are opened. A damaged file ends in LogError, one line naming the file and the
 reason, whatever the mcap library, the decompressor or struct raised underneath.
+
+Every chunk decompresses with a bound (`chunk_limit()`: 64 MiB, or $BW_MCAP_CHUNK_LIMIT_MB): a chunk
+that declares more, or whose compressed frame declares or produces more, is refused before the
+memory is taken (ChunkTooLarge). zstandard's one-shot `decompress` trusts a frame's own content size
+over the limit it is given, and lz4's allocates what its frame declares, so both are streamed here
+instead. This module installs that decompressor into the mcap library (its one chunk-opening
+function, which every mcap reader calls) and, through `bound_rosbags()`, into rosbags' MCAP storage;
+every other module reads MCAP through this one (tests/test_fuzz.py checks the imports).
 """
 
 from __future__ import annotations
 
+import bz2
 import dataclasses
+import functools
+import io
 import json
+import math
+import os
 import struct
 import zlib
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
+import lz4.frame
+import mcap.stream_reader
 import zstandard
 from google.protobuf.message import DecodeError, Message
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, NonSeekingReader, make_reader
-from mcap.records import Channel, Schema
+from mcap.records import Channel, Chunk, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.summary import Summary
 
 from stack.msgs import encoding_for, message_class
 from stack.record.metadata import METADATA_NAME
 
+__all__ = ["StreamReader", "breakup_chunk", "make_reader"]  # the mcap readers, bounded (import them from here)
+
 
 class LogError(RuntimeError):
     """A log cannot be read; the message names the file and the reason."""
+
+
+CHUNK_LIMIT_ENV = "BW_MCAP_CHUNK_LIMIT_MB"
+DEFAULT_CHUNK_LIMIT_MB = 64  # the recorder closes chunks at 1 MiB; rosbag2 and Foxglove write a few MiB
+
+
+class ChunkTooLarge(McapError):
+    """A chunk would decompress beyond the limit."""
+
+
+def chunk_limit() -> int:
+    """Bytes one chunk may decompress to: $BW_MCAP_CHUNK_LIMIT_MB MiB, default 64 MiB."""
+    raw = os.environ.get(CHUNK_LIMIT_ENV)
+    if raw is None or not raw.strip():
+        return DEFAULT_CHUNK_LIMIT_MB << 20
+    try:
+        mb = float(raw)
+    except ValueError:
+        mb = math.nan
+    if not (math.isfinite(mb) and 0 < mb <= 1 << 20):
+        raise LogError(f"${CHUNK_LIMIT_ENV}: expected a size in MiB in (0, 1048576], got {raw!r}")
+    return int(mb * (1 << 20))
+
+
+def _too_large(what: str, size: int, limit: int) -> ChunkTooLarge:
+    return ChunkTooLarge(
+        f"a {what} {size} bytes uncompressed, over the {limit >> 20} MiB chunk limit (${CHUNK_LIMIT_ENV} raises it)"
+    )
+
+
+def decompress_chunk(compression: str, data: bytes, declared: int, limit: int | None = None) -> bytes:
+    """A chunk's records, decompressed without ever holding more than `limit` (+1) bytes of output."""
+    limit = chunk_limit() if limit is None else limit
+    if declared > limit:
+        raise _too_large("chunk declares", declared, limit)
+    if compression == "":
+        return data
+    if compression == "zstd":
+        framed = zstandard.frame_content_size(data)  # -1 when the frame does not say
+        if framed > limit:
+            raise _too_large("zstd frame declares", framed, limit)
+        window = 1 << max(20, min(27, (limit - 1).bit_length()))
+        reader = zstandard.ZstdDecompressor(max_window_size=window).stream_reader(
+            io.BytesIO(data), read_across_frames=True
+        )
+        parts, total = [], 0
+        while total <= limit:
+            part = reader.read(min(1 << 20, limit + 1 - total))
+            if not part:
+                break
+            parts.append(part)
+            total += len(part)
+        if total > limit:
+            raise _too_large("zstd chunk decompresses to over", limit, limit)
+        return b"".join(parts)
+    if compression == "lz4":
+        framed = lz4.frame.get_frame_info(data).get("content_size") or 0
+        if framed > limit:
+            raise _too_large("lz4 frame declares", framed, limit)
+        out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=limit + 1)
+        if len(out) > limit:
+            raise _too_large("lz4 chunk decompresses to over", limit, limit)
+        return out
+    if compression == "bz2":  # ROS 1 bags
+        out = bz2.BZ2Decompressor().decompress(data, max_length=limit + 1)
+        if len(out) > limit:
+            raise _too_large("bz2 chunk decompresses to over", limit, limit)
+        return out
+    raise McapError(f"unsupported chunk compression {compression!r}")
+
+
+def _chunk_data_stream(chunk: Chunk, validate_crc: bool = False) -> tuple[ReadDataStream, int]:
+    """mcap.stream_reader.get_chunk_data_stream, bounded."""
+    data = decompress_chunk(chunk.compression, chunk.data, chunk.uncompressed_size)
+    if validate_crc and chunk.uncompressed_crc != 0:
+        crc = zlib.crc32(data)
+        if crc != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+    return ReadDataStream(io.BytesIO(data)), len(data)
+
+
+mcap.stream_reader.get_chunk_data_stream = _chunk_data_stream  # breakup_chunk, and so every mcap reader, calls it
+
+
+def bound_rosbags() -> None:
+    """Give rosbags' MCAP storage (ROS 2 bags) and ROS 1 bag chunks the same bounded decompression.
+    (rosbag2's sqlite3 storage with file or message compression is not bounded here.)"""
+    from rosbags.rosbag1 import reader as rosbag1_reader
+    from rosbags.rosbag2 import storage_mcap
+
+    for name in ("bz2", "lz4"):
+        rosbag1_reader.decompressors[name] = functools.partial(decompress_chunk, name, declared=0)
+
+    def bounded(compression: str) -> Callable[[bytes, int], bytes]:
+        return lambda data, size: decompress_chunk(compression, data, size)
+
+    for name in ("zstd", "lz4"):
+        storage_mcap.DECOMPRESSORS[name] = bounded(name)
 
 
 # What damaged bytes make the mcap readers raise: their own errors, and whatever struct, the
@@ -60,6 +176,8 @@ def _why(e: BaseException) -> str:
 
 
 def damaged(path: str | Path, e: BaseException) -> LogError:
+    if isinstance(e, ChunkTooLarge):
+        return LogError(f"'{path}' refused: {e}")
     return LogError(
         f"'{path}' is damaged or truncated ({_why(e)}); "
         f"see 'bushwhack log info --verify {path}', salvage with 'bushwhack log recover {path}'"

@@ -15,11 +15,10 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from stack.record.reading import READ_ERRORS, LogError
+from stack.record.reading import READ_ERRORS, LogError, make_reader
 from stack.record.scan import map_file, walk
 
 
@@ -140,7 +139,11 @@ def recover(source: str | Path, output: str | Path | None = None) -> RecoveryRep
             else []
         )
         if report.bad_chunks:
-            reasons.append(f"{report.bad_chunks} corrupt chunks skipped")
+            first = next(s for s in report.skipped if s["reason"].startswith("chunk"))
+            reasons.append(
+                f"{report.bad_chunks} corrupt chunks skipped (first: bytes {first['offset']}-{first['end']}: "
+                f"{first['reason']})"
+            )
         other = len(report.skipped) - report.bad_chunks - (1 if torn else 0)
         if other > 0:
             reasons.append(

@@ -38,15 +38,13 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.stream_reader import breakup_chunk
 
-from stack.record.reading import LogError
+from stack.record.reading import LogError, breakup_chunk
 
 MAGIC = b"\x89MCAP0\r\n"
 FRAME = 9  # opcode (1 byte) + record length (8 bytes)
 CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # a chunk body without its compression name and records
 COMPRESSIONS = ("", "zstd", "lz4")
-MAX_CHUNK_BYTES = 1 << 30  # the recorder closes chunks at 1 MiB; other writers' are far below this
 
 _READERS: dict[int, Callable[[ReadDataStream], McapRecord]] = {
     Opcode.HEADER: Header.read,
@@ -92,9 +90,7 @@ def open_chunk(chunk: Chunk) -> list[McapRecord]:
         raise ValueError(f"unknown compression '{chunk.compression}'")
     if chunk.compression == "" and chunk.uncompressed_size != len(chunk.data):
         raise ValueError(f"uncompressed size {chunk.uncompressed_size} != its {len(chunk.data)} bytes")
-    if chunk.uncompressed_size > MAX_CHUNK_BYTES:  # a damaged size must not make the decompressor allocate it
-        raise ValueError(f"implausible uncompressed size {chunk.uncompressed_size}")
-    try:
+    try:  # (breakup_chunk decompresses within reading.chunk_limit(): a damaged size allocates nothing)
         return breakup_chunk(chunk, validate_crc=True)
     except Exception as e:  # damaged bytes make the parsers and decompressors raise anything
         raise ValueError(_reason(e)) from None

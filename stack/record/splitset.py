@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+
+from stack.record.reading import StreamReader
 
 SPLIT_METADATA = "bushwhack.split"
 _NUMBERED = re.compile(r"^(?P<stem>.+)_(?P<index>\d{3,})$")
@@ -67,7 +68,7 @@ def read_split_info(path: Path) -> dict[str, str] | None:
 
 def file_summary(path: Path) -> Any:
     """The MCAP summary of one file, or None when it has none (a recorder killed while writing it)."""
-    from mcap.reader import make_reader
+    from stack.record.reading import make_reader
 
     try:
         with open(path, "rb") as f:
@@ -181,7 +182,8 @@ def _read_to_tear(path: Path, damaged: list[str] | None) -> Iterator[tuple]:
     import zlib
 
     from mcap.exceptions import McapError
-    from mcap.stream_reader import breakup_chunk
+
+    from stack.record.reading import breakup_chunk
 
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -214,10 +216,9 @@ def recover_set(path: str | Path, output: str | Path | None = None) -> dict[str,
     in order, into one valid file (default <base>.recovered.mcap). Returns the per-member reports."""
     import tempfile
 
-    from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
-    from stack.record.reading import LogError
+    from stack.record.reading import LogError, make_reader
     from stack.record.recover import default_output, recover
 
     files = members(path)

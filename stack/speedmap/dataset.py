@@ -41,9 +41,9 @@ from typing import Any
 import numpy as np
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 
 from stack.msgs.bushwhack_pb2 import SpeedSample
+from stack.record.reading import StreamReader
 from stack.speedmap.config import DatasetConfig
 
 log = logging.getLogger(__name__)

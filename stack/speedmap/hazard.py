@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
 
 from stack.msgs.bushwhack_pb2 import EstimatorState, SpeedSample
+from stack.record.reading import StreamReader
 
 log = logging.getLogger(__name__)
 

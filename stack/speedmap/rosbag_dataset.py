@@ -242,7 +242,9 @@ def _read_bag(
     from rosbags.highlevel import AnyReader
 
     from stack.msgs.ros_types import ros2_typestore
+    from stack.record.reading import bound_rosbags
 
+    bound_rosbags()  # a chunk decompresses within the MCAP chunk limit, in ROS bags too
     rows: dict[str, tuple[list[int], list[Any], list[str]]] = {t: ([], [], []) for t in topics}
     try:
         reader = AnyReader([path], default_typestore=ros2_typestore())

@@ -43,7 +43,10 @@ def cmd_export(args: argparse.Namespace) -> int:
             args.vehicle,
             progress if sys.stderr.isatty() and not args.json else None,
         )
-    except (LogError, ExportError) as e:
+    except LogError as e:  # the log is refused (unreadable, damaged, over a limit)
+        print(f"bushwhack log export: {e}", file=sys.stderr)
+        return 2
+    except ExportError as e:
         print(f"bushwhack log export: {e}", file=sys.stderr)
         return 1
     if sys.stderr.isatty() and not args.json:
