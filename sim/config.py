@@ -8,6 +8,7 @@ by `World`, so configs built in code are checked the same way.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -31,6 +32,8 @@ from stack.config import (
 
 Bounds = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax (m, world frame)
 UNKNOWN_LABEL = -1
+MAX_GRID_CELLS = 4_000_000  # per world grid (ground classes, heightfield): 1 km x 1 km at 0.5 m
+MAX_BUSH_CANDIDATES = 1_000_000  # density x area, before spacing rejection
 RESERVED_CLASS_NAMES = ("unknown",)
 
 
@@ -187,6 +190,25 @@ def check_world_config(cfg: WorldConfig, file: str | Path | None = None) -> None
         if required not in cfg.areas:
             fail(f"areas.{required}", "missing (a world needs a train and a test area)")
     sx, sy = cfg.size
+    # sizes before anything is allocated: World builds grids of these many cells (and bush candidates)
+    for name, res, extra in (
+        ("ground.resolution", cfg.ground.resolution, 0),
+        ("terrain.resolution", cfg.terrain.resolution, 1),
+    ):
+        cells = (math.ceil(sx / res) + extra) * (math.ceil(sy / res) + extra)
+        if cells > MAX_GRID_CELLS:
+            fail(
+                name,
+                f"a {sx:g} x {sy:g} m world at {res:g} m is {cells:.3g} cells, over the limit of {MAX_GRID_CELLS:,} "
+                f"(a larger resolution or a smaller world)",
+            )
+    bushes = cfg.bushes.density * sx * sy
+    if bushes > MAX_BUSH_CANDIDATES:
+        fail(
+            "bushes.density",
+            f"{cfg.bushes.density:g} per m^2 over {sx:g} x {sy:g} m is {bushes:.3g} bushes, "
+            f"over the limit of {MAX_BUSH_CANDIDATES:,}",
+        )
 
     def inside(bounds: Bounds, x: float, y: float) -> bool:
         return bounds[0] <= x <= bounds[2] and bounds[1] <= y <= bounds[3]

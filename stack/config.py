@@ -152,15 +152,70 @@ def resolve_config_path(path: str | Path) -> Path:
     return candidate if candidate.exists() else p
 
 
+MAX_YAML_DEPTH = 64  # nested mappings/lists; the deepest shipped file nests 5
+MAX_YAML_NODES = 1_000_000  # values with every alias expanded (a billion-laughs file expands to 10^9)
+
+
+def check_yaml_bounds(text: str, file: str | Path | None = None) -> None:
+    """Refuse (ConfigError with the line) YAML nested deeper than MAX_YAML_DEPTH or holding more than
+    MAX_YAML_NODES values once its aliases are expanded, before anything is built from it: the event
+    stream is read iteratively, so neither deep nesting (a RecursionError in the composer) nor an alias
+    bomb (exponential copies in whatever walks the result) gets that far. YAML syntax errors propagate."""
+    sizes: dict[str, int] = {}
+    stack: list[list[Any]] = []  # open collections: [anchor, expanded values so far]
+    total = 0
+
+    def add(n: int, event: Any) -> None:
+        nonlocal total
+        if stack:
+            stack[-1][1] += n
+            n = stack[-1][1]
+        else:
+            total += n
+            n = total
+        if n > MAX_YAML_NODES:
+            raise ConfigError(
+                f"YAML too large: over {MAX_YAML_NODES} values with its aliases expanded",
+                file=file,
+                line=event.start_mark.line + 1,
+            )
+
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            if len(stack) >= MAX_YAML_DEPTH:
+                raise ConfigError(
+                    f"YAML nested deeper than {MAX_YAML_DEPTH} levels", file=file, line=event.start_mark.line + 1
+                )
+            stack.append([event.anchor, 1])
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            anchor, n = stack.pop()
+            if anchor is not None:
+                sizes[anchor] = n
+            add(n, event)
+        elif isinstance(event, yaml.ScalarEvent):
+            if event.anchor is not None:
+                sizes[event.anchor] = 1
+            add(1, event)
+        elif isinstance(event, yaml.AliasEvent):
+            add(sizes.get(event.anchor, 1), event)  # (an undefined alias: the composer reports it)
+
+
+def safe_yaml(text: str, file: str | Path | None = None) -> Any:
+    """yaml.safe_load within the bounds of `check_yaml_bounds`."""
+    check_yaml_bounds(text, file)
+    return yaml.safe_load(text)
+
+
 def load_yaml(path: str | Path) -> Any:
-    """Parse a YAML file; syntax errors become ConfigError with the line."""
+    """Parse a YAML file (within the bounds of `check_yaml_bounds`); syntax errors become ConfigError
+    with the line."""
     p = resolve_config_path(path)
     try:
         text = p.read_text()
     except OSError as e:
         raise ConfigError(f"cannot read file ({e.strerror or e})", file=p) from None
     try:
-        return yaml.safe_load(text)
+        return safe_yaml(text, p)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None
@@ -172,7 +227,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise ConfigError(f"override '{text}' is not of the form name=value")
     key, _, value = text.partition("=")
-    return key.strip(), yaml.safe_load(value) if value.strip() else ""
+    return key.strip(), safe_yaml(value) if value.strip() else ""
 
 
 def _coerce(tp: Any, value: Any, field: str, file: Any) -> Any:

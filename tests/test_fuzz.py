@@ -347,3 +347,74 @@ def test_log_tools_on_a_4_gib_zstd_bomb_end_in_one_line_within_512_mb(tool, tmp_
     else:
         assert len(lines) == 1 and "bomb.mcap" in lines[0] and "chunk limit" in lines[0], lines
     assert peak_mb <= 512, peak_mb
+
+
+# ----- YAML and world bombs: limits are checked before anything is built ------------------------------------
+def _laughs(levels: int = 9) -> str:
+    lines = ['a0: &a0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    lines += [f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, levels + 1)]
+    return "\n".join([*lines, f"modules: *a{levels}", ""])
+
+
+def test_yaml_bombs_are_refused_in_one_line_before_they_are_built(tmp_path):
+    from stack.config import ConfigError, load_yaml
+    from stack.launcher.spec import load_launch
+    from stack.security.policy import load as load_policy
+
+    laughs = tmp_path / "laughs.yaml"
+    laughs.write_text(_laughs())  # 10^9 strings once its aliases are expanded
+    deep = tmp_path / "deep.yaml"
+    deep.write_text("name: deep\nmodules: " + "[" * 100_000 + "]" * 100_000 + "\n")
+    for load in (load_yaml, load_launch, load_policy):
+        with pytest.raises(ConfigError, match=r"laughs.yaml:6: YAML too large: over 1000000 values"):
+            load(laughs)
+        with pytest.raises(ConfigError, match=r"deep.yaml:2: YAML nested deeper than 64 levels"):
+            load(deep)
+    # a file with a few aliases, as a launch file may share a block, still loads
+    shared = tmp_path / "shared.yaml"
+    shared.write_text(_laughs(levels=2))
+    assert len(load_yaml(shared)["modules"]) == 10
+
+
+def test_bushwhack_launch_on_yaml_bombs_exits_2_in_one_line(tmp_path):
+    (tmp_path / "laughs.yaml").write_text(_laughs())
+    (tmp_path / "deep.yaml").write_text("name: deep\nmodules: " + "[" * 100_000 + "]" * 100_000 + "\n")
+    for name in ("laughs.yaml", "deep.yaml"):
+        run = subprocess.run(
+            [sys.executable, "-m", "stack.cli", "launch", str(tmp_path / name), "--check"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+        assert f"{name}:" in run.stderr.splitlines()[0] and "YAML" in run.stderr.splitlines()[0], run.stderr
+
+
+@pytest.mark.parametrize(
+    ("size", "ground", "terrain", "density", "field"),
+    [
+        ((1e9, 1e9), 0.5, 1.0, 0.1, "ground.resolution"),  # 10^18 cells
+        ((40000.0, 25000.0), 1.0, 1.0, 0.0, "ground.resolution"),  # 10^9 cells
+        ((1000.0, 1000.0), 1.0, 0.01, 0.0, "terrain.resolution"),
+        ((1000.0, 1000.0), 1.0, 1.0, 1e6, "bushes.density"),
+    ],
+)
+def test_world_sizes_are_refused_before_anything_is_allocated(size, ground, terrain, density, field):
+    import dataclasses
+
+    from sim.config import load_world_config
+    from sim.world import World
+    from stack.config import ConfigError
+
+    cfg = load_world_config("worlds/default.yaml")
+    huge = dataclasses.replace(
+        cfg,
+        size=size,
+        areas={"train": (0.0, 0.0, 55.0, 60.0), "test": (64.0, 0.0, 120.0, 60.0)},
+        ground=dataclasses.replace(cfg.ground, resolution=ground, regions=[]),
+        terrain=dataclasses.replace(cfg.terrain, resolution=terrain),
+        bushes=dataclasses.replace(cfg.bushes, density=density),
+    )
+    with pytest.raises(ConfigError, match=rf"field '{field}': .*over the limit of") as e:
+        World(huge, seed=0)
+    assert "\n" not in str(e.value)

@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from stack.config import ConfigError
+from stack.config import ConfigError, check_yaml_bounds
 
 Location = tuple[str, int]
 
@@ -62,6 +62,7 @@ def load_located(path: Path) -> Any:
         raise ConfigError(f"cannot read launch file ({e.strerror or e})", file=path) from None
     loader = yaml.SafeLoader(text)
     try:
+        check_yaml_bounds(text, path)  # before composing: no alias bomb, no nesting beyond the composer's stack
         node = loader.get_single_node()
         return _convert(node, loader, str(path)) if node is not None else None
     except yaml.YAMLError as e:

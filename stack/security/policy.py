@@ -26,7 +26,7 @@ from typing import Any
 
 import yaml
 
-from stack.config import ConfigError
+from stack.config import ConfigError, safe_yaml
 from stack.msgs.catalog import CATALOG, NODE_TOPICS
 
 VERSION = 1
@@ -235,7 +235,7 @@ def dump(policy: Policy) -> str:
 def load(path: Path) -> Policy:
     """Parse policy.yaml; shape errors are ConfigErrors naming the file and field."""
     try:
-        data = yaml.safe_load(path.read_text())
+        data = safe_yaml(path.read_text(), path)
     except OSError as e:
         raise ConfigError(f"cannot read ({e.strerror or e})", file=path) from None
     except yaml.YAMLError as e:
