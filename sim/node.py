@@ -185,13 +185,19 @@ class SimNode(Node):
             and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in start)
         ):
             return {"ok": False, "error": f"start: expected [x, y, yaw] (finite numbers), got {start!r}"}
+        if seed is not None and not (isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**63):
+            return {"ok": False, "error": f"seed: expected an integer in [0, 2^63), got {seed!r}"}
         try:
             seed = self.sim.seed if seed is None else int(seed)
             world = None if world is None else self.world_for(str(world), seed)
+            if start:
+                sx, sy = (world or self.sim.world).size
+                if not (0.0 <= start[0] <= sx and 0.0 <= start[1] <= sy):
+                    return {"ok": False, "error": f"start: {start!r} lies outside the world [0, {sx:g}] x [0, {sy:g}]"}
             self.sim.reset(
                 world, seed, None if not start else cast(tuple[float, float, float], tuple(float(v) for v in start))
             )
-        except (ConfigError, ValueError, TypeError) as e:
+        except (ConfigError, ValueError, TypeError, ArithmeticError) as e:  # ArithmeticError: an overflow
             return {"ok": False, "error": str(e)}
         if self.mode == "lockstep" and self.tick:
             # time restarts at 0 inside the simulator; on the wire it goes on from the next whole second

@@ -418,3 +418,39 @@ def test_world_sizes_are_refused_before_anything_is_allocated(size, ground, terr
     with pytest.raises(ConfigError, match=rf"field '{field}': .*over the limit of") as e:
         World(huge, seed=0)
     assert "\n" not in str(e.value)
+
+
+# ----- a simulator reset from the network -------------------------------------------------------------------
+def test_sim_reset_refuses_starts_outside_the_world_and_insane_seeds_and_keeps_running(robot):
+    import threading
+
+    from sim.node import SimNode
+
+    sim = SimNode(robot=robot, overrides={"mode": "freerun"})
+    thread = threading.Thread(target=sim.run, daemon=True)
+    thread.start()
+    try:
+        with GraphClient(robot) as c:
+            for request, reason in (
+                ({"start": [1e308, 0.0, 0.0]}, "start: [1e+308, 0.0, 0.0] lies outside the world [0, 120] x [0, 60]"),
+                ({"start": [-0.5, 30.0, 0.0]}, "lies outside the world"),
+                ({"start": [60.0, 60.5, 0.0]}, "lies outside the world"),
+                ({"start": [30.0, 30.0, 1e308]}, None),  # a yaw is any finite angle
+                ({"seed": math.inf}, "seed: expected an integer in [0, 2^63)"),
+                ({"seed": -1}, "seed: expected an integer"),
+                ({"seed": 2**64}, "seed: expected an integer"),
+                ({"start": [30.0, 30.0, math.nan]}, "finite numbers"),
+            ):
+                reply = c.call("sim", "reset", request, 10.0)
+                if reason is None:
+                    assert reply["ok"], (request, reply)
+                else:
+                    assert not reply["ok"] and reason in reply["error"], (request, reply)
+            tick = sim.tick
+            assert wait_until(lambda: sim.tick > tick, 10), "the simulator stopped stepping"
+            good = c.call("sim", "reset", {"seed": 3, "start": [120.0, 0.0, 0.0]}, 10.0)  # the world's corner
+            assert good["ok"] and good["seed"] == 3, good
+    finally:
+        sim.stop()
+        thread.join(5)
+        sim.close()
