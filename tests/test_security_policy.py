@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import stat
 import subprocess
 import sys
@@ -11,10 +12,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from stack.launcher.cli import exposed_endpoints
 from stack.launcher.spec import load_launch
 from stack.launcher.swap import check_request
-from stack.runtime.session import ZenohSettings
+from stack.runtime.session import ZenohSettings, exposed_endpoints
 from stack.security import certs, keystore
 from stack.security import policy as pol
 from stack.security.layout import Keystore
@@ -239,6 +239,55 @@ def test_swap_requests_are_limited_to_what_the_launch_file_names(tmp_path):
     for reason, request in refusals.items():
         with pytest.raises(ValueError, match="^" + reason.replace("(", r"\(").replace(")", r"\)")):
             check_request(spec, {"module_id": "talker", **request})
+
+
+def test_swap_arguments_obey_the_rules_of_the_fields(tmp_path):
+    """The issue's request: a refused `params` smuggled in as arguments, with a zenoh config of its own."""
+    launch = tmp_path / "l.yaml"
+    launch.write_text(
+        "swap_allow: [stack.record.player]\nmodules:\n"
+        "  - {id: talker, module: stack.runtime.demo_nodes, args: [talker]}\n"
+    )
+    (tmp_path / "ok.yaml").write_text("left: 1.0\n")
+    spec = load_launch(launch)
+    base = {"module_id": "talker", "module": "stack.runtime.demo_nodes"}
+    for args in (
+        ["talker", "--set", "left=2.0"],
+        ["talker", "--set=left=2.0", "--params", "mapping.yaml"],
+        ["talker", f"--params={tmp_path / 'ok.yaml'}"],
+    ):
+        check_request(spec, {**base, "args": args})
+    refusals = {
+        "params: '/tmp/x.yaml' must be a YAML file under configs/": ["talker", "--params", "/tmp/x.yaml"],
+        "params: '/tmp/x.yaml' must be a YAML file": ["talker", "--params=/tmp/x.yaml"],
+        "args: option '--zenoh' is not accepted over the network": ["talker", "--zenoh", "/tmp/evil_zenoh.yaml"],
+        "args: option '--zen' is not accepted": ["talker", "--zen", "/tmp/evil_zenoh.yaml"],  # argparse's prefix
+        "args: option '--zenoh=/tmp/e.yaml' is not accepted": ["--zenoh=/tmp/e.yaml"],
+        "args: option '--robot' is not accepted": ["talker", "--robot", "other"],
+        "args: option '--name' is not accepted": ["--name", "sim"],
+        "args: option '--lockstep' is not accepted": ["talker", "--lockstep"],
+        "args: '--set a;b=1': expected NAME=VALUE": ["talker", "--set", "a;b=1"],
+        "args: '--params' needs a value": ["talker", "--params"],
+        "args: argument 'listener' is not accepted": ["listener"],  # a word the launch file does not give it
+    }
+    for reason, args in refusals.items():
+        with pytest.raises(ValueError, match="^" + re.escape(reason)):
+            check_request(spec, {**base, "args": args})
+    # a swap_allow entry point gets no words of its own: only --set and --params
+    with pytest.raises(ValueError, match="argument 'talker' is not accepted"):
+        check_request(spec, {"module_id": "talker", "module": "stack.record.player", "args": ["talker"]})
+
+
+def test_a_session_listening_beyond_loopback_says_so():
+    """(open_session logs this warning; no test opens a port beyond loopback.)"""
+    from stack.runtime.session import exposure_warning
+
+    wide = ZenohSettings(hub=None, listen=["tcp/127.0.0.1:0", "tcp/0.0.0.0:17999"])
+    assert exposure_warning(wide) == (
+        "zenoh: listening beyond loopback on tcp/0.0.0.0:17999 without security: anyone who reaches it can "
+        "drive the robot"
+    )
+    assert exposure_warning(ZenohSettings()) is None
 
 
 def test_exposed_endpoints_are_the_ones_beyond_loopback():

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import ipaddress
 import json
 import os
 import re
@@ -21,7 +20,7 @@ from stack.launcher.console import Console, format_table, status_header
 from stack.launcher.spec import LaunchSpec, load_launch
 
 if TYPE_CHECKING:
-    from stack.runtime.session import ZenohSettings
+    pass
 
 DEFAULT_ROBOT = os.environ.get("BW_ROBOT", "warthog")
 
@@ -100,6 +99,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
         print("nothing was started", file=sys.stderr)
         return 2
     from stack.launcher.supervisor import Launcher, launcher_settings  # imports zenoh: only when launching
+    from stack.runtime.session import exposed_endpoints
 
     exposed = exposed_endpoints(launcher_settings(spec)) if not spec.security else []
     if exposed:
@@ -171,22 +171,6 @@ def _security_problems(spec: LaunchSpec) -> list[str]:
 
     ks = Keystore(Path(spec.security))
     return [f"security: {ks.policy_path}: {p}" for p in keystore.prepare(ks, modules_of_launch(spec))]
-
-
-def exposed_endpoints(settings: ZenohSettings) -> list[str]:
-    """The endpoints a session listens on beyond loopback (hub and listen)."""
-    hub = [settings.hub] if settings.hub and settings.mode == "peer" else []
-    return [e for e in [*hub, *settings.listen] if not _loopback(e)]
-
-
-def _loopback(endpoint: str) -> bool:
-    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 # ----- talking to a running launch -----------------------------------------------------------------------

@@ -120,6 +120,7 @@ def check_request(spec: LaunchSpec, request: dict) -> None:
                 f"module '{module}' is not named by the launch file or its swap_allow list "
                 f"(allowed: {', '.join(sorted(modules)) or 'none'})"
             )
+        _check_module_args(spec, module, [str(a) for a in args])
     elif command is not None:
         words = parse_command(command) if isinstance(command, (str, list)) else None
         if words is None or [*words, *(str(a) for a in args)] not in commands:
@@ -142,6 +143,37 @@ def check_request(spec: LaunchSpec, request: dict) -> None:
         or not 0 < timeout <= 600
     ):
         raise ValueError(f"alive_timeout_s: must be a number in (0, 600], got {timeout!r}")
+
+
+def _check_module_args(spec: LaunchSpec, module: str, args: list[str]) -> None:
+    """A module's arguments from the network obey the rules of the request's fields: `--set NAME=VALUE`
+    (a parameter name, as `set`), `--params FILE` (a file under configs/ or the launch file's folder, as
+    `params`), and otherwise only words the launch file itself passes to that entry point. Every other
+    option is refused: the launcher owns a node's --name, --robot, --zenoh, --lockstep, --after and
+    --time (argparse also takes a prefix such as `--zen` for --zenoh, and the last value wins)."""
+    named = {str(a) for m in spec.modules if m.module == module for a in m.args}
+    i = 0
+    while i < len(args):
+        word = args[i]
+        flag, eq, inline = word.partition("=")
+        if flag in ("--set", "--params"):
+            if eq:
+                value = inline
+            elif i + 1 < len(args):
+                value, i = args[i + 1], i + 1
+            else:
+                raise ValueError(f"args: '{flag}' needs a value")
+            if flag == "--set" and not PARAM_NAME.match(value.partition("=")[0]):
+                raise ValueError(f"args: '--set {value}': expected NAME=VALUE with a parameter name")
+            if flag == "--params":
+                _check_params_file(spec, value)
+        elif word not in named:
+            what = "option" if word.startswith("-") else "argument"
+            raise ValueError(
+                f"args: {what} '{word}' is not accepted over the network (a swap may pass --set NAME=VALUE, "
+                f"--params FILE and the words the launch file gives {module})"
+            )
+        i += 1
 
 
 def _check_params_file(spec: LaunchSpec, params: str) -> None:

@@ -12,7 +12,9 @@ with a known user and password (admission; the per-identity rules need mTLS, see
 
 from __future__ import annotations
 
+import ipaddress
 import json
+import logging
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -24,6 +26,7 @@ from stack.config import ConfigError, each, load_dataclass, matches
 from stack.security.layout import ENV_IDENTITY, OPERATOR, Keystore, keystore_from_env
 
 DEFAULT_CONFIG = "zenoh/default.yaml"
+log = logging.getLogger(__name__)
 ENV_CONFIG = "BW_ZENOH_CONFIG"  # path of a zenoh config file
 ENV_HUB = "BW_ZENOH_HUB"  # hub endpoint override (tests use a private port)
 ENV_CONNECT = "BW_ZENOH_CONNECT"  # comma-separated extra endpoints to connect to
@@ -138,9 +141,38 @@ def _config(settings: ZenohSettings, listen: list[str], connect: list[str]) -> z
     return cfg
 
 
+def exposed_endpoints(settings: ZenohSettings) -> list[str]:
+    """The endpoints a session listens on beyond loopback (hub and listen)."""
+    hub = [settings.hub] if settings.hub and settings.mode == "peer" else []
+    return [e for e in [*hub, *settings.listen] if not _loopback(e)]
+
+
+def exposure_warning(settings: ZenohSettings) -> str | None:
+    """What a session says when its settings listen beyond loopback (None when they do not)."""
+    exposed = exposed_endpoints(settings)
+    if not exposed:
+        return None
+    unsecured = "" if settings.security else " without security: anyone who reaches it can drive the robot"
+    return f"zenoh: listening beyond loopback on {', '.join(exposed)}{unsecured}"
+
+
+def _loopback(endpoint: str) -> bool:
+    host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def open_session(settings: ZenohSettings | None = None, *, take_hub: bool = True) -> zenoh.Session:
-    """Open a session. In peer mode with a hub: listen on the hub if it is free, else connect to it."""
+    """Open a session. In peer mode with a hub: listen on the hub if it is free, else connect to it.
+    Listening beyond loopback (a config that says so) is logged as a warning, naming the endpoints."""
     settings = settings or load_settings()
+    warning = exposure_warning(settings)
+    if warning:
+        log.warning("%s", warning)
     if settings.mode == "peer" and settings.hub:
         if take_hub:
             try:
