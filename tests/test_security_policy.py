@@ -138,6 +138,44 @@ def test_check_names_each_violation_and_the_cli_exits_1(tmp_path, nav_modules):
     assert launch.returncode == 2 and "nothing was started" in launch.stderr and "actuator" in launch.stderr
 
 
+def test_check_judges_effective_grants_wildcards_expanded_and_roles_against_the_launch(tmp_path, nav_modules):
+    """The issue's two policies that passed: a wildcard reaching every node's parameter setter, and an
+    identity claiming the controller's role to publish its actuator topic."""
+    ks = keystore.init(tmp_path / "keys", nav_modules)
+    doc = yaml.safe_load(ks.policy_path.read_text())
+    doc["identities"]["mapping"]["call"] += ["*/@param/*", "**/@param/set", "*/@srv/*", "launcher/@srv/**"]
+    doc["identities"]["mapping"]["call"] += ["**", "*/@param", "*/@srv/status"]  # none reaches a setter or service
+    doc["identities"]["speedmap"]["role"] = "control"
+    doc["identities"]["speedmap"]["publish"] = ["control/wheel_cmd"]
+    ks.policy_path.write_text(yaml.safe_dump(doc))
+    _, problems = keystore.check(ks, nav_modules)
+    assert problems == [
+        "identities.mapping.call: '*/@param/*': setting parameters is for the operator only",
+        "identities.mapping.call: '**/@param/set': setting parameters is for the operator only",
+        "identities.mapping.call: '*/@srv/*': services other than status/result are for the operator only",
+        "identities.mapping.call: 'launcher/@srv/**': services other than status/result are for the operator only",
+        "identities.speedmap.role: 'control', but the launch's module 'speedmap' plays 'speedmap'",
+    ]
+    _, without_launch = keystore.check(ks)
+    assert "identities.speedmap.role: 'control' for the identity of the 'speedmap' module" in without_launch
+
+
+def test_key_expressions_intersect_as_zenoh_matches_them():
+    cases = {
+        ("*/@param/*", "*/@param/set"): True,
+        ("**/@param/set", "*/@param/set"): True,
+        ("**", "*/@param/set"): False,  # a wildcard never matches a verbatim chunk ('@...')
+        ("*/*/*", "*/@param/set"): False,
+        ("sim/@param", "*/@param/set"): False,
+        ("a/**", "a"): True,
+        ("a/*", "a"): False,
+        ("*", "@alive"): False,
+        ("**/b/**", "x/y/b"): True,
+    }
+    assert {pair: pol.intersects(*pair) for pair in cases} == cases
+    assert {pair: pol.intersects(*reversed(pair)) for pair in cases} == cases
+
+
 def test_broken_policy_file_is_one_clear_line(tmp_path, nav_modules):
     ks = keystore.init(tmp_path / "keys", nav_modules)
     ks.policy_path.write_text("version: 1\nmode: mtls\nidentities:\n  sim: {publish: [sim/odom], talk: []}\n")

@@ -291,6 +291,27 @@ def load(path: Path) -> Policy:
 
 
 # ----- checking ----------------------------------------------------------------------------------------
+CLOSED_SERVICE = "~closed~"  # a service name no grant spells out: a wildcard that matches it reaches every service
+
+
+def intersects(a: str, b: str) -> bool:
+    """Do two policy paths (Zenoh key expressions of literal chunks, `*` and `**`) share a key? As in
+    Zenoh, a wildcard never matches a verbatim chunk (one starting with '@')."""
+    return _meet(tuple(a.split("/")), tuple(b.split("/")))
+
+
+def _meet(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
+    if not a or not b:
+        return all(c == "**" for c in a + b)
+    if a[0] == "**":
+        return _meet(a[1:], b) or (not b[0].startswith("@") and _meet(a, b[1:]))
+    if b[0] == "**":
+        return _meet(b, a)
+    x, y = a[0], b[0]
+    same = x == y or (x == "*" and not y.startswith("@")) or (y == "*" and not x.startswith("@"))
+    return same and _meet(a[1:], b[1:])
+
+
 def check(policy: Policy, modules: list[Module] | None = None) -> list[str]:
     """Problems of a policy against the catalog (and a launch's modules): one line each, empty if none."""
     problems: list[str] = []
@@ -323,12 +344,14 @@ def check(policy: Policy, modules: list[Module] | None = None) -> list[str]:
         for path in g.serve:
             if path.partition("/")[0] != name:
                 problems.append(f"{where}.serve: '{path}': an identity answers only its own services ({name}/...)")
-        for path in g.call:
+        for path in g.call:  # judged by what the path reaches, wildcards expanded
             if name == OPERATOR:
                 continue
-            if path.endswith(PARAM_SET) and not (g.role == "viewer" and g.allow_params):
+            if intersects(path, f"*/{PARAM_SET}") and not (g.role == "viewer" and g.allow_params):
                 problems.append(f"{where}.call: '{path}': setting parameters is for the operator only")
-            elif "/@srv/" in path and path.rpartition("/")[2] not in OPEN_LAUNCHER_SERVICES:
+            elif intersects(path, f"*/@srv/{CLOSED_SERVICE}") or (
+                intersects(path, "*/@srv/*") and path.rpartition("/")[2] not in OPEN_LAUNCHER_SERVICES
+            ):
                 problems.append(
                     f"{where}.call: '{path}': services other than "
                     f"{'/'.join(OPEN_LAUNCHER_SERVICES)} are for the operator only"
@@ -341,6 +364,14 @@ def check(policy: Policy, modules: list[Module] | None = None) -> list[str]:
     for m in modules or []:
         if m.id not in policy.identities:
             problems.append(f"identities: launch module '{m.id}' has no identity in the policy")
+        elif policy.identities[m.id].role != m.role:
+            problems.append(
+                f"identities.{m.id}.role: '{policy.identities[m.id].role}', but the launch's module '{m.id}' "
+                f"plays {repr(m.role) if m.role else 'no catalog role'}"
+            )
+    for name, g in policy.identities.items():
+        if modules is None and name in ROLES and g.role not in (None, name):
+            problems.append(f"identities.{name}.role: '{g.role}' for the identity of the '{name}' module")
     return problems
 
 
