@@ -194,6 +194,30 @@ def test_unwritable_output_is_a_clear_error(robot, tmp_path):
     assert "'/dev/full'" in full.stderr and "No space left on device" in full.stderr
 
 
+def test_a_recorder_never_overwrites_an_existing_file(robot, tmp_path):
+    """`bushwhack record -o X` into an existing X: refused in one line, X untouched (it replaced X before)."""
+    from stack.record.writer import LogWriter, RecordError, WriterOptions
+    from tests.fakes import write_synthetic_log
+
+    existing = tmp_path / "run.mcap"
+    write_synthetic_log(existing, seconds=0.1)
+    before = existing.read_bytes()
+    with pytest.raises(RecordError, match=r"run.mcap' exists already: a recorder never overwrites"):
+        LogWriter(existing)
+    split = tmp_path / "split.mcap"
+    write_synthetic_log(tmp_path / "split_000.mcap", seconds=0.1)  # a split set's first member
+    with pytest.raises(RecordError, match=r"split_000.mcap' exists already"):
+        LogWriter(split, WriterOptions(split_size_mb=1.0))
+    run = subprocess.run(
+        [sys.executable, "-m", "stack.cli", "record", "-o", str(existing), "--robot", robot, "--duration", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert run.returncode == 1 and "exists already: a recorder never overwrites" in run.stderr, run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and existing.read_bytes() == before
+
+
 def test_sigkill_leaves_a_file_that_recover_reads_back(robot, spawn, tmp_path):
     out = tmp_path / "killed.mcap"
     rec = spawn("stack.record.recorder", "--robot", robot, "--set", f"output={out}", "--set", "flush_period_s=0.3")

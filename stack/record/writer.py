@@ -97,6 +97,9 @@ class LogWriter:
         return self.paths[-1]
 
     def _fail(self, path: Path, e: OSError | ValueError) -> RecordError:
+        if isinstance(e, FileExistsError):
+            self.failed = f"'{path}' exists already: a recorder never overwrites (choose another output, or move it)"
+            return RecordError(self.failed)
         reason = getattr(e, "strerror", None) or str(e)
         self.failed = f"cannot write '{path}': {reason}"
         return RecordError(self.failed)
@@ -110,7 +113,10 @@ class LogWriter:
         self.paths.append(path)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self._stream = open(path, "wb")  # noqa: SIM115 - closed in _close_current
+            # never overwrite: a new file only ("xb"); an existing path only when it is no regular file
+            # (/dev/null for a benchmark, /dev/full in a test)
+            special = path.exists() and not path.is_file()
+            self._stream = open(path, "wb" if special else "xb")  # noqa: SIM115 - closed in _close_current
             self._writer = Writer(
                 self._stream, chunk_size=self.options.chunk_size, compression=_compression(self.options.compression)
             )
