@@ -454,3 +454,71 @@ def test_sim_reset_refuses_starts_outside_the_world_and_insane_seeds_and_keeps_r
         sim.stop()
         thread.join(5)
         sim.close()
+
+
+# ----- forged lockstep traffic (in one process, on the in-memory transport: the coordinator's ticks) --------
+def test_a_forged_upstream_ack_ahead_of_the_clock_does_not_break_the_after_ordering():
+    """One ack on mapping/ack for tick + 999 per tick, from another process: the downstream must still
+    handle every tick only after the real upstream's output for it (before, it took the forged ack as
+    mapping being done for the next ~1000 ticks)."""
+    import threading
+
+    from stack.runtime.lockstep import LockstepCoordinator
+    from stack.runtime.memory_transport import MemoryBus
+    from tests.fakes import PATIENT_S, Downstream, Sim, Upstream
+
+    bus = MemoryBus()
+    up = Upstream("mapping", robot="r", lockstep=True, transport=bus.session())
+    down = Downstream("speedmap", robot="r", lockstep=True, after=["mapping"], transport=bus.session())
+    sim = Sim("sim", robot="r", transport=bus.session())
+    forger = bus.session().publisher("bw/r/mapping/ack", encoding_for("bushwhack.TickAck"))  # not mapping's own
+    try:
+        with Spinning(up, down):
+            coord = LockstepCoordinator(sim, timeout_s=PATIENT_S, names=["mapping", "speedmap"])
+            assert coord.wait_for_participants(["mapping", "speedmap"], PATIENT_S) == []
+            for tick in range(1, 6):
+                up.gate, up.entered = threading.Event(), threading.Event()
+                result: dict = {}
+                thread = threading.Thread(
+                    target=lambda t=tick, out=result: out.setdefault("late", coord.tick(t, t * 50_000_000))
+                )
+                thread.start()
+                assert up.entered.wait(PATIENT_S)  # the real upstream is busy with the tick: no ack yet
+                rejected = down.stats().get("mapping/ack", {}).get("rejected", 0)
+                forged = bw.TickAck(tick=tick + 999, node="mapping", stamp_ns=(tick + 999) * 50_000_000)
+                forger.put(forged.SerializeToString(), attachment=pack_header(0, tick, 0xF0))
+                assert wait_until(lambda r=rejected: down.stats()["mapping/ack"]["rejected"] > r, PATIENT_S)
+                up.gate.set()
+                thread.join(PATIENT_S)
+                assert result["late"] == []
+        assert down.ticks_with_input == [(t, str(t)) for t in range(1, 6)], "a tick ran before its upstream"
+        assert down.stats()["mapping/ack"]["rejected"] == 5
+    finally:
+        forger.undeclare()
+        sim.close()
+
+
+def test_a_lockstep_token_of_a_name_the_launch_does_not_name_is_not_waited_for(monkeypatch):
+    """A plain process holding bw/<robot>/@lockstep/ghost: the clock waited 10 s per tick for it."""
+    from stack.runtime.lockstep import ENV_LOCKSTEP_NAMES, LockstepCoordinator
+    from stack.runtime.memory_transport import MemoryBus
+    from tests.fakes import PATIENT_S, Sim, Upstream
+
+    monkeypatch.setenv(ENV_LOCKSTEP_NAMES, "mapping")  # as the launcher sets it: its lockstep modules
+    bus = MemoryBus()
+    up = Upstream("mapping", robot="r", lockstep=True, transport=bus.session())
+    sim = Sim("sim", robot="r", transport=bus.session())
+    ghost = Node("ghostly", robot="r", transport=bus.session())
+    token = ghost.transport.token("bw/r/@lockstep/ghost")
+    try:
+        with Spinning(up):
+            coord = LockstepCoordinator(sim, timeout_s=PATIENT_S)
+            assert coord.wait_for_participants(["mapping"], PATIENT_S) == []
+            for tick in range(1, 4):
+                assert coord.tick(tick, tick * 50_000_000) == []
+            assert coord.participants() == {"mapping"} and coord.ignored == {"ghost"}
+            assert coord.late == {} and up.handled == [1, 2, 3]
+    finally:
+        token.undeclare()
+        ghost.close()
+        sim.close()

@@ -244,6 +244,8 @@ class LaunchSpec:
             env["BW_CLASS_NAMES"] = json.dumps(prov["class_names"])
         if self.time == "lockstep":
             env["BW_TIME"] = "sim"
+            # the participants a clock driver waits for: these, not whoever declares a lockstep token
+            env["BW_LOCKSTEP_NAMES"] = ",".join(m.id for m in self.modules if m.lockstep)
         if self.zenoh:
             env["BW_ZENOH_CONFIG"] = self.zenoh
         if self.security:

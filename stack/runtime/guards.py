@@ -13,7 +13,8 @@ ever. The rules (documented in README, "Lockstep and clock validation"):
   most `max_seq_step` ahead of what this node has already heard from that publisher on that key
   (or, for the first one, at most `max_seq`).
 - an acknowledgement counts only for the node whose key it came on, and only for a tick that has
-  been clocked (at most `max_tick_step` ahead of the newest accepted clock).
+  been clocked (at most `max_tick_step` ahead of the newest accepted clock; for a lockstep participant
+  at most the newest clock or the tick after the last it handled, see `check_ack`).
 """
 
 from __future__ import annotations
@@ -129,9 +130,15 @@ class SeqGuard:
         return None
 
 
-def check_ack(ack_tick: int, clock_tick: int | None, bounds: Bounds) -> str | None:
-    """An acknowledgement may only be for a tick that has been (or is about to be) clocked."""
-    limit = bounds.max_tick if clock_tick is None else clock_tick + bounds.max_tick_step
+def check_ack(ack_tick: int, clock_tick: int | None, bounds: Bounds, handled: int | None = None) -> str | None:
+    """An acknowledgement may only be for a tick that has been (or is about to be) clocked. A lockstep
+    participant that has handled up to tick `handled` knows more: the coordinator clocks tick n + 1 only
+    once every participant has acknowledged n, so no honest ack can be past max(newest clock, handled + 1)
+    (an upstream's ack of the next tick may overtake that tick's clock; nothing can overtake further)."""
+    if handled is not None:
+        limit = max(-1 if clock_tick is None else clock_tick, handled + 1)
+    else:
+        limit = bounds.max_tick if clock_tick is None else clock_tick + bounds.max_tick_step
     if ack_tick > limit:
         return f"acknowledges tick {ack_tick}, never clocked (newest clock {clock_tick})"
     return None

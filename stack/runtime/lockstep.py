@@ -15,6 +15,7 @@ tick, so a make-before-break swap loses none.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -218,7 +219,7 @@ class LockstepParticipant:
     def on_dep_ack(self, msg: bw.TickAck, info: Received) -> None:
         dep = node_of_ack_key(info.key)  # the key it came on says whose it is, not the body
         pid = info.header.publisher_id if info.header else 0
-        reason = check_ack(msg.tick, self.clock_guard.tick, self.clock_guard.bounds)
+        reason = check_ack(msg.tick, self.clock_guard.tick, self.clock_guard.bounds, self.last_tick_done)
         if reason is None and msg.tick > self._acked.get(dep, (-1,))[0]:
             reason = self.arrivals.seq_guard.check_published(pid, msg.published)
         if reason is not None:
@@ -312,6 +313,7 @@ class LockstepParticipant:
         return stalled
 
 
+ENV_LOCKSTEP_NAMES = "BW_LOCKSTEP_NAMES"  # comma-separated: the launch's lockstep modules (set by the launcher)
 RESEND_S = 0.5  # re-publish a tick's clock if an acknowledgement is this late
 JOIN_SETTLE_S = 1.0  # a newly seen participant is waited for from this long after its token appeared
 MESH_TIMEOUT_S = 5.0  # start-up: how long tick 0 is repeated for the participants to link up pairwise
@@ -322,9 +324,22 @@ class LockstepCoordinator:
     """The clock driver's side: publishes sim/clock and waits for every participant's acknowledgement."""
 
     def __init__(
-        self, node: Node, timeout_s: float = 10.0, period_s: float = 0.05, mesh_timeout_s: float = MESH_TIMEOUT_S
+        self,
+        node: Node,
+        timeout_s: float = 10.0,
+        period_s: float = 0.05,
+        mesh_timeout_s: float = MESH_TIMEOUT_S,
+        names: list[str] | None = None,
     ):
+        """`names`: the participants the launch names (default: $BW_LOCKSTEP_NAMES, which the launcher
+        sets to its lockstep modules); a lockstep token of any other name is then ignored (kept in
+        `ignored`, warned once) instead of being waited for. Without either, every token present is a
+        participant (tests, ad-hoc stacks)."""
         self.node, self.timeout_s, self.period_s, self.mesh_timeout_s = node, timeout_s, period_s, mesh_timeout_s
+        if names is None and os.environ.get(ENV_LOCKSTEP_NAMES) is not None:
+            names = [n for n in os.environ[ENV_LOCKSTEP_NAMES].split(",") if n]
+        self.names = set(names) if names is not None else None
+        self.ignored: set[str] = set()  # lockstep tokens of names the launch does not name
         self._cond = threading.Condition()
         self._participants: set[str] = set()
         self._joined: dict[str, float] = {}  # participant → when its token appeared (monotonic)
@@ -346,6 +361,16 @@ class LockstepCoordinator:
 
     def _on_token(self, key: str, alive: bool) -> None:  # transport thread; bookkeeping only
         name = key[len(self._prefix) :]
+        if self.names is not None and name not in self.names:
+            if alive and name not in self.ignored:
+                self.ignored.add(name)
+                self.node.submit(
+                    lambda: self.node.warn(
+                        f"token:{name}",
+                        f"lockstep: ignoring participant '{name}': the launch names {sorted(self.names or ())}",
+                    )
+                )
+            return
         with self._cond:
             if alive:
                 self._participants.add(name)
