@@ -522,3 +522,23 @@ def test_a_lockstep_token_of_a_name_the_launch_does_not_name_is_not_waited_for(m
         token.undeclare()
         ghost.close()
         sim.close()
+
+
+def test_giving_up_a_forged_announcement_waives_only_that_sequence_number():
+    """A forged mapping/ack announcing semantic_map seq +99,999: its tick is handled without it after
+    LOST_INPUT_S, and from then on later real messages were counted as seen before they arrived."""
+    from stack.runtime.arrivals import Arrivals
+    from stack.runtime.guards import SeqGuard
+
+    arrivals = Arrivals(SeqGuard(), lambda pattern, key: False)
+    key, pid = "bw/r/mapping/semantic_map", 7
+    arrivals.subscribed(key)
+    seq = bw.PublishedSeq  # (key, seq) as a clock or ack carries it
+    arrivals.handled((key, pid), 41)
+    forged = [seq(key=key, seq=41 + 99_999)]
+    assert not arrivals.has_seen(pid, forged)
+    arrivals.give_up(pid, forged)  # its tick was handled without it
+    assert arrivals.has_seen(pid, forged), "the same announcement again is not waited for once more"
+    assert not arrivals.has_seen(pid, [seq(key=key, seq=42)]), "the next real message is still waited for"
+    arrivals.handled((key, pid), 42)
+    assert arrivals.has_seen(pid, [seq(key=key, seq=42)])

@@ -29,6 +29,7 @@ class Arrivals:
         self._intersects = intersects
         self._enqueued: dict[tuple[str, int], int] = {}
         self._handled: dict[tuple[str, int], int] = {}
+        self._given_up: dict[tuple[str, int], int] = {}  # (key, publisher) → the announced seq declared lost
         self._cond = threading.Condition()
         self._waiters = 0
         self._subscribed: set[str] = set()
@@ -63,16 +64,22 @@ class Arrivals:
 
     def give_up(self, publisher_id: int, published: Iterable[Announced]) -> None:
         """Inputs declared lost (their tick was handled without them): later ticks, whose announcements
-        name them again, do not wait for them once more. A late arrival still counts as handled."""
+        name them again, do not wait for them once more. Only the exact sequence numbers given up are
+        waived, not everything below them: a forged announcement far ahead (a plausible +99,999) must
+        not make every later real message count as seen before it arrives. A late arrival still counts."""
         for p in published:
             if self.covers(p.key):
-                self.handled((p.key, publisher_id), p.seq)
+                self._given_up[(p.key, publisher_id)] = p.seq
 
     def has_seen(self, publisher_id: int, published: Iterable[Announced], *, queued: bool = False) -> bool:
         """True when every listed (key, seq) this node subscribes to has been handled (or, with
-        queued=True, has arrived in a queue)."""
+        queued=True, has arrived in a queue), or was given up."""
         table = self._enqueued if queued else self._handled
-        return all(table.get((p.key, publisher_id), 0) >= p.seq for p in published if self.covers(p.key))
+        return all(
+            table.get((p.key, publisher_id), 0) >= p.seq or self._given_up.get((p.key, publisher_id)) == p.seq
+            for p in published
+            if self.covers(p.key)
+        )
 
     def wait_enqueued(self, publisher_id: int, published: list, timeout_s: float) -> bool:
         """Block until the listed messages have arrived in this node's queues (for the lockstep clock)."""
