@@ -122,6 +122,42 @@ def test_sigkill_restarts_by_policy_and_never_stays_down(tmp_path, robot):
         probe.close()
 
 
+@pytest.mark.slow  # ~25 s; passed 2 of 4 runs on the loaded 2-core machine (see docs/robustness.md)
+def test_a_hung_module_shows_hung_and_on_hang_restart_restarts_it(tmp_path, robot):
+    """SIGSTOP: the process lives and its liveliness token too, but its status stops (progress). It
+    stayed "alive" with its last rates and was never restarted."""
+    body = f"""\
+    modules:
+      - id: talker
+        {TALKER}
+        on_hang: restart
+        hang_timeout_s: 3
+        restart_delay_s: 0.1
+      - id: listener
+        {LISTENER}
+        hang_timeout_s: 3
+    """
+    with Launch(tmp_path, robot, body) as launch:
+        st = launch.wait_all_alive()
+        pids = {m["id"]: m["pid"] for m in st["modules"]}
+        # (watched in the launcher's output: a client session opened now would have to link with the stopped peer)
+        os.kill(pids["listener"], signal.SIGSTOP)
+        try:
+            assert wait_until(lambda: "listener: hung: no status for" in launch.output(), 30), launch.output()
+        finally:
+            os.kill(pids["listener"], signal.SIGCONT)
+        assert wait_until(lambda: "listener: status again" in launch.output(), 30), launch.output()
+        assert launch.module("listener")["pid"] == pids["listener"], "on_hang: report leaves it running"
+        assert wait_until(lambda: launch.module("listener")["state"] == "alive", 30), "status again: alive again"
+        os.kill(pids["talker"], signal.SIGSTOP)
+        assert wait_until(lambda: "talker: hung: no status for" in launch.output(), 30), launch.output()
+        assert wait_until(lambda: launch.module("talker")["pid"] not in (None, pids["talker"]), 30)
+        assert wait_until(lambda: launch.module("talker")["state"] == "alive", 30)
+        assert launch.module("talker")["restarts"] == 1 and pid_gone(pids["talker"])
+        assert "hung: no status for" in launch.output()
+        launch.terminate()
+
+
 def test_swap_replaces_a_publisher_without_gap_and_nothing_else_restarts(tmp_path, robot):
     probe = Probe(robot, modules=["talker"])
     body = f"""\

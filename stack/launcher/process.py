@@ -57,6 +57,7 @@ class Instance:
         self.alive_at: float | None = None
         self.acked_tick = False  # lockstep: its status showed at least one tick acknowledgement
         self.last_status = None
+        self.heard_at: float | None = None  # monotonic time of its last status (progress: see on_hang)
         self.reaped = False
         self.fail_reason = ""  # set when the launcher kills it for a reason (alive timeout)
         self.term_sent: float | None = None

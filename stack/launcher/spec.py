@@ -82,6 +82,8 @@ MODULE_KEYS = {
     "required",
     "alive_timeout_s",
     "alive_check",
+    "on_hang",
+    "hang_timeout_s",
 }
 DEFAULTABLE_KEYS = MODULE_KEYS - {
     "id",
@@ -126,6 +128,11 @@ class ModuleSpec:
     required: bool = True
     alive_timeout_s: PosFloat = 10.0
     alive_check: Literal["token", "process"] = "token"
+    # progress, not only liveliness: a module whose status (every 1 s) has not come for hang_timeout_s
+    # while its process lives is "hung" (SIGSTOPped, deadlocked, stuck in a handler); on_hang: restart
+    # kills it then, and its restart policy starts it again
+    on_hang: Literal["report", "restart"] = "report"
+    hang_timeout_s: PosFloat = 30.0
     description: str = ""
 
     @property
@@ -453,6 +460,8 @@ MODULE_PLAIN_KEYS = {
     "required",
     "alive_timeout_s",
     "alive_check",
+    "on_hang",
+    "hang_timeout_s",
 }
 
 

@@ -163,7 +163,10 @@ class Launcher(Node):
             return
         for inst in self._instances(run):
             if inst.owns(msg.pid):
-                inst.last_status = msg
+                inst.last_status, inst.heard_at = msg, time.monotonic()
+                if run.state == "hung" and inst is run.instance:
+                    self.log.info("%s: status again (pid %d): no longer hung", run.id, inst.pid)
+                    self._set_state(run, "alive", "")
                 if any(t.publisher and t.topic == f"{run.id}/ack" and t.count > 0 for t in msg.topics):
                     inst.acked_tick = True
                 self._heard(run, inst)
@@ -256,6 +259,8 @@ class Launcher(Node):
                 inst.fail_reason = f"not alive within {run.spec.alive_timeout_s:.1f} s"
                 self.log.warning("%s: %s; killing pid %d", run.id, inst.fail_reason, inst.pid)
                 inst.kill()
+            elif inst is not None and run.state in ("alive", "hung") and inst.heard_at is not None:
+                self._check_progress(run, inst, now)
             elif (
                 inst is not None
                 and run.state == "stopping"
@@ -271,6 +276,22 @@ class Launcher(Node):
         for swap in list(self.swaps.values()):
             self._advance_swap(swap, now)
         self._check_launch(now)
+
+    def _check_progress(self, run: ModuleRun, inst: Instance, now: float) -> None:
+        """A live process whose status stopped coming is hung: reported, and with on_hang: restart killed
+        (its exit then goes through the restart policy)."""
+        silent = now - (inst.heard_at or now)
+        if silent <= run.spec.hang_timeout_s or inst.kill_sent:
+            return
+        reason = f"hung: no status for {silent:.1f} s (hang_timeout_s {run.spec.hang_timeout_s:g})"
+        if run.state != "hung":
+            self.log.warning(
+                "%s: %s (pid %d)%s", run.id, reason, inst.pid, "; killing it" * (run.spec.on_hang == "restart")
+            )
+            self._set_state(run, "hung", reason)
+        if run.spec.on_hang == "restart":
+            inst.fail_reason = reason
+            inst.kill()
 
     def _reap_retiring(self, run: ModuleRun, now: float) -> None:
         for inst in list(run.retiring):
