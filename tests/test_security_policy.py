@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import stat
 import subprocess
 import sys
@@ -11,10 +12,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from stack.launcher.cli import exposed_endpoints
 from stack.launcher.spec import load_launch
 from stack.launcher.swap import check_request
-from stack.runtime.session import ZenohSettings
+from stack.runtime.session import ZenohSettings, exposed_endpoints
 from stack.security import certs, keystore
 from stack.security import policy as pol
 from stack.security.layout import Keystore
@@ -138,6 +138,44 @@ def test_check_names_each_violation_and_the_cli_exits_1(tmp_path, nav_modules):
     assert launch.returncode == 2 and "nothing was started" in launch.stderr and "actuator" in launch.stderr
 
 
+def test_check_judges_effective_grants_wildcards_expanded_and_roles_against_the_launch(tmp_path, nav_modules):
+    """The issue's two policies that passed: a wildcard reaching every node's parameter setter, and an
+    identity claiming the controller's role to publish its actuator topic."""
+    ks = keystore.init(tmp_path / "keys", nav_modules)
+    doc = yaml.safe_load(ks.policy_path.read_text())
+    doc["identities"]["mapping"]["call"] += ["*/@param/*", "**/@param/set", "*/@srv/*", "launcher/@srv/**"]
+    doc["identities"]["mapping"]["call"] += ["**", "*/@param", "*/@srv/status"]  # none reaches a setter or service
+    doc["identities"]["speedmap"]["role"] = "control"
+    doc["identities"]["speedmap"]["publish"] = ["control/wheel_cmd"]
+    ks.policy_path.write_text(yaml.safe_dump(doc))
+    _, problems = keystore.check(ks, nav_modules)
+    assert problems == [
+        "identities.mapping.call: '*/@param/*': setting parameters is for the operator only",
+        "identities.mapping.call: '**/@param/set': setting parameters is for the operator only",
+        "identities.mapping.call: '*/@srv/*': services other than status/result are for the operator only",
+        "identities.mapping.call: 'launcher/@srv/**': services other than status/result are for the operator only",
+        "identities.speedmap.role: 'control', but the launch's module 'speedmap' plays 'speedmap'",
+    ]
+    _, without_launch = keystore.check(ks)
+    assert "identities.speedmap.role: 'control' for the identity of the 'speedmap' module" in without_launch
+
+
+def test_key_expressions_intersect_as_zenoh_matches_them():
+    cases = {
+        ("*/@param/*", "*/@param/set"): True,
+        ("**/@param/set", "*/@param/set"): True,
+        ("**", "*/@param/set"): False,  # a wildcard never matches a verbatim chunk ('@...')
+        ("*/*/*", "*/@param/set"): False,
+        ("sim/@param", "*/@param/set"): False,
+        ("a/**", "a"): True,
+        ("a/*", "a"): False,
+        ("*", "@alive"): False,
+        ("**/b/**", "x/y/b"): True,
+    }
+    assert {pair: pol.intersects(*pair) for pair in cases} == cases
+    assert {pair: pol.intersects(*reversed(pair)) for pair in cases} == cases
+
+
 def test_broken_policy_file_is_one_clear_line(tmp_path, nav_modules):
     ks = keystore.init(tmp_path / "keys", nav_modules)
     ks.policy_path.write_text("version: 1\nmode: mtls\nidentities:\n  sim: {publish: [sim/odom], talk: []}\n")
@@ -239,6 +277,55 @@ def test_swap_requests_are_limited_to_what_the_launch_file_names(tmp_path):
     for reason, request in refusals.items():
         with pytest.raises(ValueError, match="^" + reason.replace("(", r"\(").replace(")", r"\)")):
             check_request(spec, {"module_id": "talker", **request})
+
+
+def test_swap_arguments_obey_the_rules_of_the_fields(tmp_path):
+    """The issue's request: a refused `params` smuggled in as arguments, with a zenoh config of its own."""
+    launch = tmp_path / "l.yaml"
+    launch.write_text(
+        "swap_allow: [stack.record.player]\nmodules:\n"
+        "  - {id: talker, module: stack.runtime.demo_nodes, args: [talker]}\n"
+    )
+    (tmp_path / "ok.yaml").write_text("left: 1.0\n")
+    spec = load_launch(launch)
+    base = {"module_id": "talker", "module": "stack.runtime.demo_nodes"}
+    for args in (
+        ["talker", "--set", "left=2.0"],
+        ["talker", "--set=left=2.0", "--params", "mapping.yaml"],
+        ["talker", f"--params={tmp_path / 'ok.yaml'}"],
+    ):
+        check_request(spec, {**base, "args": args})
+    refusals = {
+        "params: '/tmp/x.yaml' must be a YAML file under configs/": ["talker", "--params", "/tmp/x.yaml"],
+        "params: '/tmp/x.yaml' must be a YAML file": ["talker", "--params=/tmp/x.yaml"],
+        "args: option '--zenoh' is not accepted over the network": ["talker", "--zenoh", "/tmp/evil_zenoh.yaml"],
+        "args: option '--zen' is not accepted": ["talker", "--zen", "/tmp/evil_zenoh.yaml"],  # argparse's prefix
+        "args: option '--zenoh=/tmp/e.yaml' is not accepted": ["--zenoh=/tmp/e.yaml"],
+        "args: option '--robot' is not accepted": ["talker", "--robot", "other"],
+        "args: option '--name' is not accepted": ["--name", "sim"],
+        "args: option '--lockstep' is not accepted": ["talker", "--lockstep"],
+        "args: '--set a;b=1': expected NAME=VALUE": ["talker", "--set", "a;b=1"],
+        "args: '--params' needs a value": ["talker", "--params"],
+        "args: argument 'listener' is not accepted": ["listener"],  # a word the launch file does not give it
+    }
+    for reason, args in refusals.items():
+        with pytest.raises(ValueError, match="^" + re.escape(reason)):
+            check_request(spec, {**base, "args": args})
+    # a swap_allow entry point gets no words of its own: only --set and --params
+    with pytest.raises(ValueError, match="argument 'talker' is not accepted"):
+        check_request(spec, {"module_id": "talker", "module": "stack.record.player", "args": ["talker"]})
+
+
+def test_a_session_listening_beyond_loopback_says_so():
+    """(open_session logs this warning; no test opens a port beyond loopback.)"""
+    from stack.runtime.session import exposure_warning
+
+    wide = ZenohSettings(hub=None, listen=["tcp/127.0.0.1:0", "tcp/0.0.0.0:17999"])
+    assert exposure_warning(wide) == (
+        "zenoh: listening beyond loopback on tcp/0.0.0.0:17999 without security: anyone who reaches it can "
+        "drive the robot"
+    )
+    assert exposure_warning(ZenohSettings()) is None
 
 
 def test_exposed_endpoints_are_the_ones_beyond_loopback():
