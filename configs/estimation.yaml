@@ -19,6 +19,23 @@ filter:
   still_wheel_speed: 1.0     # m/s: ... tested while the wheels turn faster than this
   tilt_time_constant_s: 3.0  # s, complementary tilt filter (gyro short-term, gravity long-term)
   use_imu: true              # false: plain wheel odometry + the IMU gyro (ablation)
+fixes:                       # absolute position fixes (sim/gnss) → pose + covariance; docs/long-missions.md
+  enabled: true              # fuse fixes when they come (the sim sends none unless sim.gnss is set); false: dead reckoning
+  gate_chi2: 16.0            # outlier gate: d² = νᵀ(P + R)⁻¹ν above this (2 dof, ≈ 4σ) → the fix is ignored ...
+  gate_min_m: 2.0            # ... unless the innovation is at most this many metres
+  relocalize_after: 15       # gated fixes in a row that agree (innovations within relocalize_spread_m) → jump to them
+  relocalize_spread_m: 3.0
+  region: [-1000.0, -1000.0, 10000.0, 10000.0]  # m, world frame: fixes outside are refused (far outside the world)
+  future_tolerance_s: 0.05   # a fix stamped later than the newest sample by more than this is refused
+  history_s: 2.0             # s of poses kept to fuse a late fix at its stamp
+  min_std_m: 0.005           # reported fix σ floor
+  max_std_m: 100.0           # fixes reporting more (or no covariance) are refused
+  speed_noise_std: 0.05      # m/s, dead-reckoning process noise (+ speed_noise_fraction × |v|)
+  speed_noise_fraction: 0.05
+  lateral_noise_fraction: 0.05
+  yaw_noise_std: 0.01        # rad/√s, heading random walk
+  initial_position_std: 0.1  # m
+  initial_yaw_std: 0.02      # rad
 node:
   rate_hz: 50.0              # realtime publishing rate (lockstep: every tick)
   frame_id: odom

@@ -256,6 +256,32 @@ class ImuConfig:
 
 
 @dataclass(frozen=True)
+class GnssConfig:
+    """Absolute position fixes (sim/gnss.py, docs/long-missions.md): a GNSS-like receiver at `rate_hz`.
+
+    A fix is the true base position plus white noise and a slowly wandering bias (a first-order
+    Gauss-Markov process: stationary std `bias_std`, correlation time `bias_time_constant_s`), measured at
+    its stamp and delivered `latency_s` later. Whole seconds go without a fix: an outage starts in a second
+    with probability `outage_probability` and lasts `outage_s` seconds (uniform), and a second that starts
+    with the robot over a `canopy_classes` ground class loses its fixes with probability `canopy_loss`.
+    `mode`: off (no fixes: the paper's setting), standard (metre-level), rtk (the rtk_* noise and bias)."""
+
+    mode: Literal["off", "standard", "rtk"] = "off"
+    rate_hz: PosFloat = 5.0
+    noise_std: NonNegFloat = 1.2  # m per horizontal axis, white per fix (horizontal RMS 1.7 m)
+    bias_std: NonNegFloat = 0.5  # m per horizontal axis, stationary std of the wandering bias
+    bias_time_constant_s: PosFloat = 120.0  # s, correlation time of the bias
+    vertical_factor: PosFloat = 1.5  # altitude noise and bias are this many times the horizontal
+    rtk_noise_std: NonNegFloat = 0.02  # m (mode rtk)
+    rtk_bias_std: NonNegFloat = 0.01  # m (mode rtk)
+    latency_s: NonNegFloat = 0.1  # s from measurement (the fix's stamp) to delivery
+    outage_probability: Fraction = 0.01  # per second without an outage: one starts
+    outage_s: Annotated[tuple[float, float], POSITIVE_RANGE] = (2.0, 8.0)  # s, uniform, rounded up to whole s
+    canopy_classes: list[str] = field(default_factory=lambda: ["vegetation"])
+    canopy_loss: Fraction = 0.3  # probability that a second starting over canopy has no fix
+
+
+@dataclass(frozen=True)
 class SensorsConfig:
     """Rates (Hz) and noise of the vehicle's sensors."""
 
@@ -267,6 +293,7 @@ class SensorsConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     patch: PatchConfig = field(default_factory=PatchConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Literal, cast
 
+from sim.boundary import exit_reason
 from sim.config import SimOptions, load_world_config
 from sim.driver import DataCollectionDriver
 from sim.pacing import RealtimePacer
@@ -32,6 +33,7 @@ from sim.simulator import Simulator
 from sim.world import World
 from stack.config import ConfigError, NonNegFloat, PosFloat, matches
 from stack.msgs import bushwhack_pb2 as bw
+from stack.msgs.geodesy import fix_msg
 from stack.msgs.geometry import labelled_points_to_msg, pose_msg, tf_tree
 from stack.msgs.layers import label_grid_to_msg
 from stack.msgs.scene import discs_update
@@ -62,6 +64,7 @@ class SimParams:
     hold: bool = False  # serve trials: step only between `resume` and the mission's end
     reset_world_dirs: list[str] = field(default_factory=list)  # `reset` may also load worlds from these
     realtime_rate: float = 1.0  # realtime mode: sim seconds per wall second
+    gnss: Literal["", "off", "standard", "rtk"] = ""  # absolute fixes on sim/gnss; "": the vehicle file's mode
     gui: bool = False
 
 
@@ -111,7 +114,7 @@ class SimNode(Node):
         self.period_ns = int(round(p.control_period_s * 1e9))
         self.sim = Simulator(
             p.world,
-            p.vehicle,
+            _with_gnss(p.vehicle, p.gnss),
             seed=p.seed,
             options=SimOptions(physics_rate_hz=p.physics_rate_hz, perception=p.perception, gui=p.gui),
             # settled at the start once, as a serving stack's reset does (not at the spawn pose, then moved):
@@ -130,6 +133,10 @@ class SimNode(Node):
             name: self.publisher(name)
             for name in ("ground_truth", "odom", "speed", "lidar", "patch", "tf", "truth_map", "scene", "imu", "wheels")
         }
+        # off the trial's counted topics: a run without fixes counts what it counted before (sim/gnss.py)
+        self.gnss_pub = self.publisher("gnss") if self.sim.gnss is not None else None
+        self.exit_pub = self.publisher("left_world")
+        self.exited: str | None = None  # why the vehicle left the world in this run (sim/boundary.py)
         # before the coordinator's ack subscription: a node whose ack reaches us knows this one too
         self.subscribe("control/wheel_cmd", self.on_wheel_cmd)
         self.coordinator = (
@@ -204,6 +211,7 @@ class SimNode(Node):
         if self.driver is not None:
             self.driver = self._make_driver()
         self.last_truth_ns = -(10**18)
+        self.exited = None
         self.log.info("reset: world %s, seed %d", self.sim.world.config.name, self.sim.seed)
         return {
             "ok": True,
@@ -296,6 +304,12 @@ class SimNode(Node):
             )
         for imu in out.imu:
             self.pubs["imu"].publish(imu_msg(imu, base + imu.stamp_ns), base + imu.stamp_ns)
+        if self.gnss_pub is not None:
+            for fix in out.gnss:  # stamped when measured, published when delivered (after the latency)
+                x, y, z = (float(v) for v in fix.position)
+                self.gnss_pub.publish(fix_msg(x, y, z, fix.std_xy, fix.std_z, base + fix.stamp_ns), base + fix.delivered_ns)
+        if out.ground_truth and self.exited is None:
+            self.check_in_world(out.ground_truth[-1], base)
         names = self.sim.world.config.classes
         for s in out.speed_samples:
             self.pubs["speed"].publish(
@@ -324,6 +338,16 @@ class SimNode(Node):
         if self.sim.time_ns - self.last_truth_ns >= self.p.truth_map_period_s * 1e9:
             self.last_truth_ns = self.sim.time_ns
             self.publish_world(base + self.sim.time_ns)
+
+    def check_in_world(self, gt, base: int) -> None:
+        """Publish once per run that the vehicle left the world (sim/boundary.py); the mission ends the run."""
+        reason = exit_reason(self.sim.world, gt.position)
+        if reason is None:
+            return
+        self.exited = reason
+        self.log.error("%s (t = %.2f s)", reason, gt.stamp_ns * 1e-9)
+        x, y, z = (float(v) for v in gt.position)
+        self.exit_pub.publish(bw.WorldExit(stamp_ns=base + gt.stamp_ns, reason=reason, x=x, y=y, z=z), base + gt.stamp_ns)
 
     def publish_world(self, stamp: int) -> None:
         grid = self.sim.world.semantic_grid()
@@ -416,6 +440,16 @@ def imu_msg(sample, stamp_ns: int) -> bw.Imu:
         linear_acceleration=bw.Vector3(x=float(a[0]), y=float(a[1]), z=float(a[2])),
         angular_velocity=bw.Vector3(x=float(w[0]), y=float(w[1]), z=float(w[2])),
     )
+
+
+def _with_gnss(vehicle: str, mode: str):
+    """The vehicle file, or its config with the fix sensor's mode set by the launch (sim.gnss)."""
+    if not mode:
+        return vehicle
+    from sim.config import load_vehicle_config, replace
+
+    cfg = load_vehicle_config(vehicle)
+    return replace(cfg, sensors=replace(cfg.sensors, gnss=replace(cfg.sensors.gnss, mode=mode)))
 
 
 def _world_file_ok(world: str, extra_dirs: list[str]) -> bool:

@@ -89,6 +89,18 @@ class SpeedSample:
     command: tuple[float, float]  # (left, right) rad/s
 
 
+@dataclass(frozen=True)
+class GnssFix:
+    """One absolute position fix (world frame, sim/gnss.py), stamped at its measurement."""
+
+    stamp_ns: int  # when the position was measured
+    delivered_ns: int  # when the receiver hands it out (stamp + latency)
+    position: np.ndarray  # (3,) x, y, z (m, world frame), errors included
+    std_xy: float  # m, reported 1-σ per horizontal axis
+    std_z: float  # m, reported 1-σ on z
+    rtk: bool  # an RTK fix (centimetre-level)
+
+
 @dataclass
 class StepOutput:
     """Everything sampled during one `Simulator.step` (samples due in (t_start, t_end]), oldest first."""
@@ -99,6 +111,7 @@ class StepOutput:
     scans: list[SemanticScan] = field(default_factory=list)
     speed_samples: list[SpeedSample] = field(default_factory=list)
     imu: list[ImuSample] = field(default_factory=list)
+    gnss: list[GnssFix] = field(default_factory=list)  # delivered in the step (stamped when measured)
 
     @property
     def time(self) -> float:
@@ -112,3 +125,4 @@ class StepOutput:
         self.scans += other.scans
         self.speed_samples += other.speed_samples
         self.imu += other.imu
+        self.gnss += other.gnss

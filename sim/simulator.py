@@ -19,7 +19,9 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
+from sim.boundary import build_boundary
 from sim.config import SimOptions, VehicleConfig, WorldConfig, load_vehicle_config, load_world_config
+from sim.gnss import make_receiver
 from sim.imu import Imu
 from sim.readings import GroundTruth, ImuSample, Odometry, SemanticScan, SpeedSample, StepOutput
 from sim.scene import build_scene, build_terrain_mesh
@@ -109,6 +111,7 @@ class Simulator:
             self.vehicle_config.wheel_radius, sensor_rng, s.gyro_noise_std, s.gyro_bias_std, self.dt
         )
         self.imu = Imu(s.imu, np.random.default_rng(np.random.SeedSequence([self.seed, 0x1A0])))  # own stream
+        self.gnss = make_receiver(s.gnss, world.classes, self.seed)  # None when off; own stream (sim/gnss.py)
         ray_client = self.ray_client if s.lidar.backend == "fast" else cid
         self.lidar = SemanticLidar(cid, s.lidar, world, self.scene, ray_client=ray_client)
         perception = self.options.perception
@@ -154,6 +157,7 @@ class Simulator:
         self.scene = build_scene(
             cid, world, self.options.gui, soft_bodies=self.options.gui or s.lidar.backend == "bullet"
         )
+        self.boundary = build_boundary(cid, world)  # the berm at the border (sim/boundary.py)
         self.vehicle = SkidSteerVehicle(cid, self.vehicle_config, self.options.gui)
         if self.options.gui:
             p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1, physicsClientId=cid)
@@ -228,6 +232,9 @@ class Simulator:
             "patch": _period_ns(s.patch.rate_hz),
             "imu": _period_ns(s.imu.rate_hz),
         }
+        if self.gnss is not None:
+            self._period["gnss"] = _period_ns(s.gnss.rate_hz)
+            self.gnss.queue.clear()  # (a fix of where the robot was before the teleport is no use)
         self._schedule_after(self.time_ns)
 
     def _schedule_after(self, t_ns: int) -> None:
@@ -321,6 +328,9 @@ class Simulator:
     def _sample_due(self, out: StepOutput) -> None:
         t = self.time_ns
         nxt = self._next
+        gnss = self.gnss
+        if gnss is not None and gnss.queue and gnss.queue[0].delivered_ns <= t:
+            out.gnss.extend(gnss.deliver(t))
         if t < min(nxt.values()):
             return
         for key in ("gt", "odom", "speed", "imu", "lidar", "patch"):
@@ -337,6 +347,9 @@ class Simulator:
                     out.imu.append(self.imu_sample())
                 elif key in self._scan_sources:
                     out.scans.append(self.lidar_scan() if key == "lidar" else self.patch_scan())
+        if gnss is not None and t >= nxt["gnss"]:
+            nxt["gnss"] += self._period["gnss"] * ((t - nxt["gnss"]) // self._period["gnss"] + 1)
+            self.gnss_measure()
 
     # ------------------------------------------------------------------ sensors (sample now)
 
@@ -402,6 +415,12 @@ class Simulator:
             gt.yaw_rate,
             (left, right),
         )
+
+    def gnss_measure(self) -> None:
+        """The receiver measures the true position now (the fix is delivered after its latency)."""
+        assert self.gnss is not None
+        pos, _ = p.getBasePositionAndOrientation(self.vehicle.body, physicsClientId=self.client)
+        self.gnss.measure(self.time_ns, np.asarray(pos, dtype=float), self._class_under(pos[0], pos[1]))
 
     def lidar_scan(self) -> SemanticScan:
         """A semantic lidar scan now (whatever the perception option)."""

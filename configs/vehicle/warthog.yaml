@@ -43,3 +43,17 @@ sensors:
     rate_hz: 10.0
     half_size: 20.0            # m, square window around the robot (world-aligned)
     resolution: 0.4            # m, one labelled point per cell
+  gnss:                        # sim/gnss: absolute position fixes (sim/gnss.py, docs/long-missions.md)
+    mode: "off"                # off (the paper's setting) | standard | rtk; a launch sets sim.gnss
+    rate_hz: 5.0
+    noise_std: 1.2             # m per horizontal axis, white per fix
+    bias_std: 0.5              # m per horizontal axis, slowly wandering bias (Gauss-Markov)
+    bias_time_constant_s: 120.0
+    vertical_factor: 1.5       # altitude noise and bias = this × horizontal
+    rtk_noise_std: 0.02        # m (mode rtk)
+    rtk_bias_std: 0.01         # m (mode rtk)
+    latency_s: 0.1             # s from measurement (the fix's stamp) to delivery
+    outage_probability: 0.01   # per second: an outage of outage_s seconds starts
+    outage_s: [2.0, 8.0]
+    canopy_classes: [vegetation]
+    canopy_loss: 0.3           # a second starting over canopy loses its fixes with this probability

@@ -52,6 +52,57 @@ class FilterConfig:
 
 
 @dataclass
+class FixesConfig:
+    """Absolute position fixes (sim/gnss, foxglove.LocationFix) fused into the pose: docs/long-missions.md.
+
+    The pose (x, y, yaw) carries a covariance P, propagated with the dead reckoning. A fix z with
+    covariance R is fused at its own stamp (the pose then, from a short history) if it passes the gate:
+    its innovation ν = z − (x, y) has d² = νᵀ(P_xy + R)⁻¹ν ≤ `gate_chi2`, or |ν| ≤ `gate_min_m`. A fix
+    that fails is an outlier and is ignored — unless `relocalize_after` fixes in a row fail with
+    innovations within `relocalize_spread_m` of each other: then the estimate, not the fixes, is wrong
+    (a long dead-reckoned drift, a spin) and the position jumps to the fix (a relocalization). Heading is
+    corrected through its correlation with the position the motion builds up."""
+
+    enabled: bool = True  # fuse sim/gnss when fixes come; false: dead reckoning only (the paper's setting)
+    gate_chi2: float = 16.0  # d² (2 dof) above this: outlier (P(χ²₂ > 16) = 3e-4)
+    gate_min_m: float = 2.0  # m, an innovation this small always passes (centimetre-σ RTK after a bump)
+    relocalize_after: int = 15  # gated fixes in a row (3 s at 5 Hz) that agree → jump to the fix
+    relocalize_spread_m: float = 3.0  # m, ... agree: innovations within this of their mean
+    region: tuple[float, float, float, float] = (-1000.0, -1000.0, 10000.0, 10000.0)  # m; fixes outside: refused
+    future_tolerance_s: float = 0.05  # s, a fix stamped later than the newest sample by more: refused
+    history_s: float = 2.0  # s of poses kept to fuse a late fix at its stamp; older fixes are refused
+    min_std_m: float = 0.005  # m, a reported fix σ below this is taken as this
+    max_std_m: float = 100.0  # m, a fix reporting a σ above this (or none) is refused
+    speed_noise_std: float = 0.05  # m/s, dead-reckoning speed error beyond the speed filter's own
+    speed_noise_fraction: float = 0.05  # × |v|, ... growing with speed
+    lateral_noise_fraction: float = 0.05  # × |v|, sideways slip the model does not have
+    yaw_noise_std: float = 0.01  # rad/√s, heading random walk (gyro bias, impacts)
+    initial_position_std: float = 0.1  # m, at reset
+    initial_yaw_std: float = 0.02  # rad, at reset
+
+    def validate(self) -> None:
+        for name in ("gate_chi2", "relocalize_spread_m", "history_s", "min_std_m", "max_std_m", "future_tolerance_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0")
+        for name in (
+            "gate_min_m",
+            "speed_noise_std",
+            "speed_noise_fraction",
+            "lateral_noise_fraction",
+            "yaw_noise_std",
+            "initial_position_std",
+            "initial_yaw_std",
+        ):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0")
+        if self.relocalize_after < 1:
+            raise ValueError("relocalize_after: must be >= 1")
+        r = self.region
+        if not (len(r) == 4 and r[0] < r[2] and r[1] < r[3]):
+            raise ValueError(f"region: expected [xmin, ymin, xmax, ymax] with min < max, got {list(r)}")
+
+
+@dataclass
 class EstimationNodeConfig:
     rate_hz: float = 50.0  # pose/state publishing rate (realtime; lockstep: every tick)
     frame_id: str = "odom"
@@ -64,6 +115,7 @@ class EstimationNodeConfig:
 @dataclass
 class EstimationConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
+    fixes: FixesConfig = field(default_factory=FixesConfig)
     node: EstimationNodeConfig = field(default_factory=EstimationNodeConfig)
 
 

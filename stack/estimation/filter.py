@@ -30,11 +30,11 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, StrEnum
 
 import numpy as np
 
-from stack.estimation.config import FilterConfig
+from stack.estimation.config import FilterConfig, FixesConfig
 from stack.msgs.trialtime import TrialSeconds
 
 GRAVITY = 9.81
@@ -63,6 +63,40 @@ class EstimatorOutput:
     stall_count: int
     stalled_s: float
     stall_xy: tuple[float, float]
+    covariance: tuple[float, ...] = (0.0,) * 9  # 3×3 row-major over (x, y, yaw)
+    fixes_fused: int = 0
+    fixes_gated: int = 0
+    since_fix_s: float = -1.0  # s since the last fused fix (-1: none yet)
+    relocalizations: int = 0
+
+
+class FixVerdict(StrEnum):
+    """What the estimator did with an absolute fix."""
+
+    FUSED = "fused"
+    GATED = "gated"  # outlier: ignored
+    RELOCALIZED = "relocalized"  # a run of agreeing outliers: the position jumped to the fix
+    STALE = "stale"  # older than the pose history: cannot be fused at its stamp
+
+
+def check_fix(
+    stamp_ns: int, x: float, y: float, cov: tuple[float, float, float], newest_ns: int | None, cfg: FixesConfig
+) -> str | None:
+    """Why an absolute fix must be refused (NaN, far outside the region, a future stamp, a covariance that
+    is no covariance), or None for a sane one. One line, naming the field."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return f"position ({x}, {y}) is not finite"
+    r = cfg.region
+    if not (r[0] <= x <= r[2] and r[1] <= y <= r[3]):
+        return f"position ({x:.1f}, {y:.1f}) is outside the region {list(r)} (far outside the world)"
+    if newest_ns is not None and stamp_ns > newest_ns + cfg.future_tolerance_s * 1e9:
+        return f"timestamp {stamp_ns} is {(stamp_ns - newest_ns) * 1e-9:.3f} s in the future of the newest sample"
+    cxx, cxy, cyy = cov
+    if not all(math.isfinite(c) for c in cov) or cxx <= 0 or cyy <= 0 or cxy * cxy >= cxx * cyy:
+        return f"position_covariance ({cxx}, {cxy}, {cyy}) is not a positive-definite covariance"
+    if max(cxx, cyy) > cfg.max_std_m**2:
+        return f"position_covariance σ {math.sqrt(max(cxx, cyy)):.1f} m is above max_std_m {cfg.max_std_m:g} m"
+    return None
 
 
 def wrap(angle: float) -> float:
@@ -77,8 +111,9 @@ class StateEstimator:
     est.imu(stamp_ns, accel_xyz, gyro_xyz); est.wheels(stamp_ns, [w_fl, w_rl, w_fr, w_rr])
     """
 
-    def __init__(self, config: FilterConfig, wheel_radius: float):
+    def __init__(self, config: FilterConfig, wheel_radius: float, fixes: FixesConfig | None = None):
         self.config, self.wheel_radius = config, float(wheel_radius)
+        self.fixes = fixes or FixesConfig()
         self.reset()
 
     def reset(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, stamp_ns: int | None = None) -> None:
@@ -105,6 +140,17 @@ class StateEstimator:
         # round differently as a serving stack's epoch grows from trial to trial (stack/msgs/trialtime.py)
         self._seconds = TrialSeconds(stamp_ns)
         self.now_s = 0.0
+        # the pose covariance over (x, y, yaw), six entries of the symmetric 3×3, and the fixes
+        f = self.fixes
+        self.p_xx = self.p_yy = f.initial_position_std**2
+        self.p_tt = f.initial_yaw_std**2
+        self.p_xy = self.p_xt = self.p_yt = 0.0
+        self.history: deque[tuple[int, float, float, float]] = deque()  # (stamp, x, y, yaw) for late fixes
+        if stamp_ns is not None:
+            self.history.append((int(stamp_ns), self.x, self.y, self.yaw))
+        self.fixes_fused = self.fixes_gated = self.relocalizations = 0
+        self.last_fix_s: float | None = None
+        self.gated_run: list[tuple[float, float]] = []  # innovations of the gated fixes in a row
 
     # ---- inputs ---------------------------------------------------------------------------------
     def imu(self, stamp_ns: int, accel: np.ndarray | list[float], gyro: np.ndarray | list[float]) -> None:
@@ -138,7 +184,9 @@ class StateEstimator:
             self.cov = f @ self.cov @ f.T + q
         else:
             self.v = self.wheel_v
+        self._propagate_covariance(dt, wz)
         self._integrate_pose(dt, wz)
+        self._remember(stamp_ns)
 
     def wheels(self, stamp_ns: int, wheel_speeds: np.ndarray | list[float]) -> None:
         """Correct with the encoders' wheel speeds (rad/s; the mean over wheels is the forward speed)."""
@@ -211,6 +259,104 @@ class StateEstimator:
         self.y += ground * math.sin(mid) * dt
         self.yaw = wrap(self.yaw + yaw_rate * dt)
 
+    def _propagate_covariance(self, dt: float, yaw_rate: float) -> None:
+        """P ← F P Fᵀ + Q for one dead-reckoning step (scalar: it runs at the IMU rate). F is the Jacobian of
+        x += g cos(mid) dt, y += g sin(mid) dt, yaw += ω dt (g the ground speed) with respect to yaw; Q has
+        the speed's variance along the heading (the speed filter's own, plus `speed_noise_*`, plus the
+        wheel-vs-body gap while the wheels slip), `lateral_noise_fraction`·|v| across it, and the heading
+        random walk `yaw_noise_std`² dt."""
+        f = self.fixes
+        mid = self.yaw + 0.5 * yaw_rate * dt
+        c, s = math.cos(mid), math.sin(mid)
+        g = self.v * math.cos(self.pitch_up)
+        a, b = -g * s * dt, g * c * dt
+        pxx, pxy, pyy, pxt, pyt, ptt = self.p_xx, self.p_xy, self.p_yy, self.p_xt, self.p_yt, self.p_tt
+        speed = abs(self.v)
+        sigma_v = f.speed_noise_std + f.speed_noise_fraction * speed
+        var_v = self.cov[0, 0] + sigma_v * sigma_v
+        if self.traction != Traction.GRIP:
+            gap = self.wheel_v - self.v
+            var_v += gap * gap
+        q_along = var_v * dt * dt
+        lateral = f.lateral_noise_fraction * speed * dt
+        q_across = lateral * lateral
+        self.p_xx = pxx + 2 * a * pxt + a * a * ptt + q_along * c * c + q_across * s * s
+        self.p_yy = pyy + 2 * b * pyt + b * b * ptt + q_along * s * s + q_across * c * c
+        self.p_xy = pxy + a * pyt + b * pxt + a * b * ptt + (q_along - q_across) * s * c
+        self.p_xt = pxt + a * ptt
+        self.p_yt = pyt + b * ptt
+        self.p_tt = ptt + f.yaw_noise_std * f.yaw_noise_std * dt
+
+    def _remember(self, stamp_ns: int) -> None:
+        hist = self.history
+        hist.append((stamp_ns, self.x, self.y, self.yaw))
+        oldest = stamp_ns - int(self.fixes.history_s * 1e9)
+        while len(hist) > 2 and hist[1][0] <= oldest:
+            hist.popleft()
+
+    def covariance(self) -> np.ndarray:
+        """The pose covariance, 3×3 over (x, y, yaw)."""
+        return np.array(
+            [
+                [self.p_xx, self.p_xy, self.p_xt],
+                [self.p_xy, self.p_yy, self.p_yt],
+                [self.p_xt, self.p_yt, self.p_tt],
+            ]
+        )
+
+    def fix(self, stamp_ns: int, x: float, y: float, cov: tuple[float, float, float]) -> FixVerdict:
+        """Fuse an absolute position fix (world = odom frame) measured at `stamp_ns` with covariance
+        (xx, xy, yy) m²; sanity is the caller's (`check_fix`). A late fix is compared with the pose at its
+        stamp (the history), and the correction is applied to the pose now."""
+        f = self.fixes
+        past = None
+        for entry in reversed(self.history):
+            if entry[0] <= stamp_ns:
+                past = entry
+                break
+        if past is None:
+            return FixVerdict.STALE
+        floor = f.min_std_m**2
+        r = np.array([[max(cov[0], floor), cov[1]], [cov[1], max(cov[2], floor)]])
+        nu = np.array([x - past[1], y - past[2]])
+        p = self.covariance()
+        s = p[:2, :2] + r
+        d2 = float(nu @ np.linalg.solve(s, nu))
+        if d2 > f.gate_chi2 and math.hypot(nu[0], nu[1]) > f.gate_min_m:
+            self.gated_run.append((float(nu[0]), float(nu[1])))
+            del self.gated_run[: -f.relocalize_after]
+            run = np.asarray(self.gated_run[-f.relocalize_after :])
+            if len(run) >= f.relocalize_after and np.hypot(*(run - run.mean(axis=0)).T).max() <= f.relocalize_spread_m:
+                self._shift(float(nu[0]), float(nu[1]), 0.0)
+                self.p_xx, self.p_xy, self.p_yy = float(r[0, 0]), float(r[0, 1]), float(r[1, 1])
+                self.p_xt = self.p_yt = 0.0
+                self.p_tt = max(self.p_tt, 0.3**2)  # the heading is suspect too: let the next fixes fix it
+                self.relocalizations += 1
+                self.gated_run.clear()
+                self.last_fix_s = self._seconds(stamp_ns)
+                return FixVerdict.RELOCALIZED
+            self.fixes_gated += 1
+            return FixVerdict.GATED
+        self.gated_run.clear()
+        gain = p[:, :2] @ np.linalg.inv(s)  # [3, 2]
+        dx, dy, dyaw = gain @ nu
+        self._shift(float(dx), float(dy), float(dyaw))
+        i_kh = np.eye(3)
+        i_kh[:, :2] -= gain
+        p = i_kh @ p @ i_kh.T + gain @ r @ gain.T  # Joseph form: stays symmetric positive
+        self.p_xx, self.p_xy, self.p_xt = float(p[0, 0]), float(p[0, 1]), float(p[0, 2])
+        self.p_yy, self.p_yt, self.p_tt = float(p[1, 1]), float(p[1, 2]), float(p[2, 2])
+        self.fixes_fused += 1
+        self.last_fix_s = self._seconds(stamp_ns)
+        return FixVerdict.FUSED
+
+    def _shift(self, dx: float, dy: float, dyaw: float) -> None:
+        """Move the pose now, and the remembered ones, by a correction."""
+        self.x += dx
+        self.y += dy
+        self.yaw = wrap(self.yaw + dyaw)
+        self.history = deque((t, hx + dx, hy + dy, wrap(hyaw + dyaw)) for t, hx, hy, hyaw in self.history)
+
     def _update_stall(self, now: float, spinning: bool | None = None) -> None:
         cfg = self.config
         if spinning is None:  # wheel odometry alone cannot tell slip from motion
@@ -264,4 +410,9 @@ class StateEstimator:
             self.stall_count,
             stalled_s,
             self.stall_xy,
+            tuple(float(v) for v in self.covariance().ravel()),
+            self.fixes_fused,
+            self.fixes_gated,
+            -1.0 if self.last_fix_s is None else max(0.0, self.now_s - self.last_fix_s),
+            self.relocalizations,
         )

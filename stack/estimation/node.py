@@ -5,6 +5,13 @@ Thin adapter over stack.estimation.filter.StateEstimator. The odom frame is the 
 estimate starts at the first sim/odom pose after start or `reset` (that is where odom begins) and from
 then on integrates its own speed and the gyro. Samples are fed in stamp order, IMU before wheels at
 equal stamps. Only sensors are read: no ground truth.
+
+Absolute fixes (sim/gnss, foxglove.LocationFix; `fixes.enabled`): a sane fix (finite, inside
+`fixes.region`, not stamped in the future, with a covariance) is fused at its stamp, late as it comes
+(StateEstimator.fix: outlier gate, relocalization); an insane one is refused with a rate-limited one-line
+warning and counted, and the estimate goes on from dead reckoning. estimation/pose_covariance carries the
+pose's covariance and the fix counters with every pose. Without fixes the odom frame drifts from the
+world; with them it is held to the world (the fixes' frame, stack/msgs/geodesy.py).
 """
 
 from __future__ import annotations
@@ -16,9 +23,10 @@ import numpy as np
 
 from stack.config import load_vehicle_geometry
 from stack.estimation.config import EstimationConfig
-from stack.estimation.filter import StateEstimator
+from stack.estimation.filter import FixVerdict, StateEstimator, check_fix
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs.checks import InsaneMessage, check_int_stamp, stamp_ns
+from stack.msgs.geodesy import fix_from_msg
 from stack.msgs.geometry import pose_from_msg, pose_msg
 from stack.runtime.main import node_main
 from stack.runtime.node import Node, Received
@@ -37,18 +45,22 @@ class EstimationNode(Node):
         self.reset_state()
         self.pose_pub = self.publisher("pose")
         self.state_pub = self.publisher("state")
+        self.covariance_pub = self.publisher("pose_covariance")
         self.subscribe("sim/imu", self.on_imu)
         self.subscribe("sim/wheels", self.on_wheels)
         self.subscribe("sim/odom", self.on_odom)
+        if self.p.fixes.enabled:  # (off: not even subscribed, the paper's dead reckoning)
+            self.subscribe("sim/gnss", self.on_fix)
         self.service("reset", self.on_reset)
         if not self.lockstep:
             self.every(1.0 / self.p.node.rate_hz, self.publish_estimate)
 
     def reset_state(self) -> None:
-        self.estimator = StateEstimator(self.p.filter, self.geometry.wheel_radius)
+        self.estimator = StateEstimator(self.p.filter, self.geometry.wheel_radius, self.p.fixes)
+        self.fixes_refused = 0
         self.started = False
         self.start_stamp = -1  # the sim/odom stamp the estimate started from: older samples are not fed
-        self.pending: list[tuple[int, int, tuple]] = []  # (stamp, 0 imu | 1 wheels, data)
+        self.pending: list[tuple[int, int, tuple]] = []  # (stamp, 0 imu | 1 wheels | 2 fix, data)
 
     def on_reset(self, request: dict) -> dict:
         self.reset_state()
@@ -82,6 +94,16 @@ class EstimationNode(Node):
             raise InsaneMessage(f"sim/wheels wheel_speeds {speeds} must be 1+ finite values within ±{limit:.1f} rad/s")
         self.pending.append((check_int_stamp(msg.stamp_ns, "sim/wheels stamp_ns"), 1, (speeds,)))
 
+    def on_fix(self, msg, info: Received) -> None:
+        """An absolute fix: refused (one rate-limited line, counted) when insane, else fused at its stamp."""
+        fix = fix_from_msg(msg)
+        newest = max([p[0] for p in self.pending] + [self.estimator.stamp_ns or 0]) if self.started else None
+        reason = check_fix(fix.stamp_ns, fix.x, fix.y, (fix.cov_xx, fix.cov_xy, fix.cov_yy), newest, self.p.fixes)
+        if reason is not None:
+            self.fixes_refused += 1
+            raise InsaneMessage(f"sim/gnss fix refused, dead reckoning goes on: {reason}")
+        self.pending.append((fix.stamp_ns, 2, (fix.x, fix.y, (fix.cov_xx, fix.cov_xy, fix.cov_yy))))
+
     def feed_pending(self) -> None:
         if not self.started:
             return
@@ -92,8 +114,10 @@ class EstimationNode(Node):
                 continue
             if kind == 0:
                 self.estimator.imu(stamp, *data)
-            else:
+            elif kind == 1:
                 self.estimator.wheels(stamp, *data)
+            elif self.estimator.fix(stamp, *data) == FixVerdict.STALE:
+                self.warn("fix:stale", f"sim/gnss fix at {stamp} is older than the {self.p.fixes.history_s:g} s history")
         self.pending.clear()
 
     # ----- outputs -------------------------------------------------------------------------------
@@ -126,11 +150,29 @@ class EstimationNode(Node):
             stamp,
         )
 
+        self.covariance_pub.publish(
+            bw.PoseCovariance(
+                stamp_ns=stamp,
+                frame_id=frame,
+                x=out.x,
+                y=out.y,
+                yaw=out.yaw,
+                covariance=list(out.covariance),
+                fixes_fused=out.fixes_fused,
+                fixes_gated=out.fixes_gated,
+                fixes_refused=self.fixes_refused,
+                since_fix_s=out.since_fix_s,
+                relocalizations=out.relocalizations,
+            ),
+            stamp,
+        )
+
     def on_tick(self, tick: int, stamp_ns: int) -> None:
         self.publish_estimate(stamp_ns)
 
     def on_param_change(self, name: str, old, new) -> None:
         self.estimator.config = self.p.filter  # filter parameters apply from the next sample on
+        self.estimator.fixes = self.p.fixes
 
 
 if __name__ == "__main__":

@@ -46,9 +46,12 @@ CATALOG: dict[str, TopicSpec] = {
         _T("sim", "scene", "foxglove.SceneUpdate", "newest", 1, doc="bushes (rigid marked in truth view)"),
         _T("sim", "imu", "bushwhack.Imu", "fifo", 256, doc="base_link specific force + angular rate, 100 Hz"),
         _T("sim", "wheels", "bushwhack.WheelSpeeds", "fifo", 256, doc="measured wheel speeds (encoders)"),
+        _T("sim", "gnss", "foxglove.LocationFix", "fifo", 64, doc="absolute position fixes (sim.gnss; off by default)"),
+        _T("sim", "left_world", "bushwhack.WorldExit", "fifo", 8, doc="the vehicle left the world or fell"),
         # state estimation
         _T("estimation", "pose", "foxglove.PoseInFrame", "newest", 4, doc="wheel odometry + IMU fused pose, odom"),
         _T("estimation", "state", "bushwhack.EstimatorState", "fifo", 256, doc="velocity, slip, stall (speed samples)"),
+        _T("estimation", "pose_covariance", "bushwhack.PoseCovariance", "newest", 4, doc="pose covariance, fixes"),
         # mapping
         _T("mapping", "semantic_map", "foxglove.Grid", "newest", 1, doc="label + p_<class> fields, odom"),
         _T("mapping", "semantic_info", "bushwhack.SemanticMapInfo", "newest", 1),

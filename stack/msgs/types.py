@@ -23,6 +23,7 @@ _FOXGLOVE = [
     "SceneUpdate",
     "Log",
     "LaserScan",
+    "LocationFix",
 ]
 _MODULES = {f"foxglove.{name}": f"foxglove_schemas_protobuf.{name}_pb2" for name in _FOXGLOVE}
 _PROJECT_MODULE = "stack.msgs.bushwhack_pb2"
