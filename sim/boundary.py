@@ -26,6 +26,7 @@ WALL = 32  # collision group of the berm (sim/scene.py keeps 1..16)
 BERM_HEIGHT = 2.0  # m above the highest terrain vertex
 BERM_DEPTH = 5.0  # m below the lowest
 BERM_THICKNESS = 2.0  # m
+BERM_FRICTION = 0.05  # lateral friction of the berm's faces
 OUTSIDE_MARGIN = 1.0  # m past the border (the berm's inner face is on it): the vehicle is out
 FALL_DEPTH = 3.0  # m below the terrain: the vehicle fell
 
@@ -50,6 +51,8 @@ def build_boundary(client: int, world: World) -> list[int]:
     for centre, half in berm_boxes(world):
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=client)
         body = p.createMultiBody(0, shape, -1, list(centre), physicsClientId=client)
+        # slippery: with grip the wheels climb a vertical face and tip the robot over onto it (measured)
+        p.changeDynamics(body, -1, lateralFriction=BERM_FRICTION, restitution=0.0, physicsClientId=client)
         p.setCollisionFilterGroupMask(body, -1, WALL, ROBOT, physicsClientId=client)
         ids.append(body)
     return ids

@@ -18,11 +18,13 @@ class MissionState(StrEnum):
     ACTIVE = "active"  # driving to current_goal
     SUCCEEDED = "succeeded"  # every goal reached
     FAILED = "failed"  # a goal timed out (and stop_on_failure)
+    LEFT_WORLD = "left_world"  # the vehicle left the world or fell (sim/boundary.py): the run is over
 
 
 class GoalOutcome(StrEnum):
     REACHED = "reached"
     TIMED_OUT = "timed_out"
+    LEFT_WORLD = "left_world"
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,21 @@ class Mission:
             failed = any(r.outcome == GoalOutcome.TIMED_OUT for r in self.results)
             self.state = MissionState.FAILED if failed else MissionState.SUCCEEDED
             self._message = summary
+
+    def leave_world(self, now: float, reason: str) -> None:
+        """The vehicle left the world: the current goal ends `left_world`, the mission with it (the goals
+        after it are not tried)."""
+        if self.state != MissionState.ACTIVE:
+            return
+        if self._start_time is not None:
+            self._elapsed = now - self._start_time
+        speed = self._distance / self._elapsed if self._elapsed > 0 else 0.0
+        goal = self.goals[self.index]
+        self.results.append(
+            GoalResult(self.index, goal, GoalOutcome.LEFT_WORLD, self._elapsed, self._distance, speed)
+        )
+        self.state = MissionState.LEFT_WORLD
+        self._message = f"goal {self.index} ended: {reason}"
 
     def status(self, position: tuple[float, float] | None = None) -> MissionStatus:
         """The current status (distance to goal needs a position)."""

@@ -33,7 +33,9 @@ _STATE = {
     MissionState.ACTIVE: bw.NavStatus.ACTIVE,
     MissionState.SUCCEEDED: bw.NavStatus.SUCCEEDED,
     MissionState.FAILED: bw.NavStatus.FAILED_TIMEOUT,
+    MissionState.LEFT_WORLD: bw.NavStatus.ABORTED,
 }
+MAX_REASON = 300  # characters of a left_world reason kept
 
 
 class MissionNode(Node):
@@ -53,6 +55,8 @@ class MissionNode(Node):
         self.goal_pub = self.publisher("goal")
         self.status_pub = self.publisher("nav_status")
         self.subscribe("sim/ground_truth", self.on_true_pose)
+        self.subscribe("sim/left_world", self.on_left_world)
+        self.left_world: str | None = None  # why the simulator says the vehicle left the world
         self.service("goal", self.on_goal_request)
         self.service("start", self.on_start)
         self.service("result", lambda request: {"ok": self.result is not None, **(self.result or {"error": "running"})})
@@ -65,6 +69,11 @@ class MissionNode(Node):
         if not (math.isfinite(x) and math.isfinite(y)):
             raise InsaneMessage(f"true pose ({x}, {y}) is not finite")
         self.position = (x, y)
+
+    def on_left_world(self, msg: bw.WorldExit, info: Received) -> None:
+        """The simulator's word that the vehicle left the world: the mission ends at its next update."""
+        if self.left_world is None:
+            self.left_world = (msg.reason or "left_world")[:MAX_REASON]
 
     def on_goal_request(self, request: dict) -> dict:
         goals = request.get("goals")
@@ -99,6 +108,7 @@ class MissionNode(Node):
             return {"ok": False, "error": f"timeout must be > 0, got {timeout}"}
         self.mission = Mission(replace(self.p, goals=goals, timeout=timeout))
         self.position = None
+        self.left_world = None
         self.goal_id += 1
         self.last_state = self.mission.state
         self.tick_base = None
@@ -144,7 +154,10 @@ class MissionNode(Node):
         if self.position is None:
             return
         index_before = self.mission.index
-        status = self.mission.update(self.seconds(stamp), self.position)
+        now = self.seconds(stamp)
+        if self.left_world is not None:
+            self.mission.leave_world(now, self.left_world)
+        status = self.mission.update(now, self.position)
         msg = bw.NavStatus(
             stamp_ns=stamp,
             state=_STATE[status.state],
@@ -166,7 +179,7 @@ class MissionNode(Node):
             self.log.info("mission: %s", status.message)
             self.last_state = status.state
             self.publish_goal(stamp)
-            if status.state in (MissionState.SUCCEEDED, MissionState.FAILED):
+            if status.state in (MissionState.SUCCEEDED, MissionState.FAILED, MissionState.LEFT_WORLD):
                 self.finish(status)
 
     def finish(self, status) -> None:
@@ -186,6 +199,7 @@ class MissionNode(Node):
             "message": status.message,
             "results": results,
             "final_position": list(self.position or ()),
+            "left_world": status.state == MissionState.LEFT_WORLD,
             "ticks": None if self.tick_base is None else self.tick_now - self.tick_base,
         }
         if self.result_file:

@@ -1,8 +1,8 @@
-"""Wheel odometry + IMU fusion with slip and stall detection. Pure numpy, no middleware.
+"""Wheel odometry + IMU fusion with slip and stall detection, and absolute fixes. Pure numpy, no middleware.
 
-Why this filter. The robot has no absolute position sensor, so nothing can correct x, y or yaw: a full
-pose EKF would only propagate their covariance. What the IMU *can* fix is the forward speed, the one
-quantity wheel odometry gets badly wrong when the wheels spin against a bush. So the filter is small:
+Why this filter. Without an absolute position sensor nothing can correct x, y or yaw; what the IMU *can*
+fix is the forward speed, the one quantity wheel odometry gets badly wrong when the wheels spin against a
+bush. So the dead reckoning is small:
   - tilt (roll, pitch): a complementary filter — the gyro integrated short-term, the accelerometer's
     gravity direction long-term (time constant `tilt_time_constant_s`) — to take gravity out of the
     forward specific force on slopes;
@@ -23,6 +23,15 @@ Stall: slip with the body stopped (|v| < stall_speed) while the wheels turn (> s
 `stall_time_s`.
 A slip that lasts `max_slip_s` without a stall re-trusts the wheels (a drifting speed must not lock the
 filter out of its only correction). With `use_imu` off this is wheel odometry with the IMU's gyro.
+Absolute fixes (GNSS, `fix`; docs/long-missions.md). The pose carries a 3×3 covariance P over (x, y, yaw),
+propagated with the dead reckoning (`_propagate_covariance`: the Jacobian of the motion with respect to
+yaw, noise along and across the heading and on the heading). A fix is an EKF position update at the
+fix's own stamp: the innovation is taken against the pose remembered for that stamp (fixes come
+`latency` late), the correction K·ν goes to the pose now. Heading is corrected through the position-yaw
+correlation that driving builds up (a heading error shows as a growing sideways error). Outlier gate:
+d² = νᵀ(P_xy + R)⁻¹ν > `gate_chi2` and |ν| > `gate_min_m` → ignored; `relocalize_after` such fixes in a
+row that agree with each other → the position jumps to them. Without fixes (none sent, or the node's
+`fixes.enabled` off) the pose is exactly the dead reckoning: P is propagated beside it, nothing else.
 """
 
 from __future__ import annotations
@@ -263,7 +272,7 @@ class StateEstimator:
         """P ← F P Fᵀ + Q for one dead-reckoning step (scalar: it runs at the IMU rate). F is the Jacobian of
         x += g cos(mid) dt, y += g sin(mid) dt, yaw += ω dt (g the ground speed) with respect to yaw; Q has
         the speed's variance along the heading (the speed filter's own, plus `speed_noise_*`, plus the
-        wheel-vs-body gap while the wheels slip), `lateral_noise_fraction`·|v| across it, and the heading
+        wheel-vs-body gap while the wheels slip, a tenth of it in a stall), `lateral_noise_fraction`·|v| across it, and the heading
         random walk `yaw_noise_std`² dt."""
         f = self.fixes
         mid = self.yaw + 0.5 * yaw_rate * dt
@@ -274,9 +283,9 @@ class StateEstimator:
         speed = abs(self.v)
         sigma_v = f.speed_noise_std + f.speed_noise_fraction * speed
         var_v = self.cov[0, 0] + sigma_v * sigma_v
-        if self.traction != Traction.GRIP:
-            gap = self.wheel_v - self.v
-            var_v += gap * gap
+        if self.traction != Traction.GRIP:  # slipping: the speed may be anywhere up to the wheels'; a detected
+            gap = self.wheel_v - self.v  # stall holds the body (zero-velocity update), so a tenth of that
+            var_v += gap * gap if self.traction == Traction.SLIP else 0.01 * gap * gap
         q_along = var_v * dt * dt
         lateral = f.lateral_noise_fraction * speed * dt
         q_across = lateral * lateral

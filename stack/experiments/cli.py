@@ -10,6 +10,7 @@ from stack.experiments.dispatch import add_module_commands
 EXPERIMENTS = {
     "gridworld": ("stack.experiments.gridworld", "grid world: best-first search over speed PMFs, beta sweep"),
     "nav": ("stack.experiments.nav", "navigation benchmark in the simulator: success rate and speed per beta"),
+    "patrol": ("stack.experiments.patrol", "long patrol: goals reached and position error with and without fixes"),
     "drift": ("stack.experiments.drift", "state estimator vs wheel odometry on scripted drives: drift, stalls"),
 }
 

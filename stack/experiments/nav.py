@@ -525,6 +525,7 @@ def run(args: argparse.Namespace) -> int:
             write(False)
             eta = (time.monotonic() - t0) / n * (len(pending) - n)
             outcome = "success" if r["success"] else ("failure" if r["ok"] else f"ERROR {r['error']}")
+            outcome += " (left the world)" if r.get("left_world") else ""
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
             retried = f" (retried: {r['retried_because']})" if r.get("retried_because") else ""
             label = f"variant={r['beta']:<17}" if variants else f"β={fmt_beta(r['beta'], '<5')}"
@@ -601,6 +602,7 @@ def throughput_summary(records: list[dict], wall_s: float, timeout_s: float, exe
         "max_overhead_s": float(np.max(overheads)) if overheads else None,
         "retried": sum(1 for r in records if r.get("retried_because")),
         "errors": sum(1 for r in records if not r.get("ok")),
+        "left_world": sum(1 for r in records if r.get("left_world")),  # the vehicle left the world (sim/boundary.py)
     }
 
 
@@ -773,6 +775,7 @@ def summarise(
                 "trials": n,
                 "successes": k,
                 "errors": errors[beta],
+                "left_world": sum(1 for r in rs if r.get("left_world")),
                 "success_rate": k / n if n else None,
                 "success_ci95": list(wilson_interval(k, n)) if n else None,
                 "mcnemar_p_vs_beta0": vs0["p"] if vs0 else None,  # vs `reference` when given

@@ -273,6 +273,7 @@ def trial_record(spec: TrialSpec, res: dict) -> dict:
         "average_speed": final.get("average_speed"),
         "reference_time_s": spec.reference_time_s,
         "final_position": res.get("final_position"),
+        "left_world": bool(res.get("left_world", False)),  # the vehicle left the world or fell (sim/boundary.py)
         "early_lost_inputs": res.get("early_lost_inputs"),
         "wall_s": res.get("wall_s"),
         "error": res.get("error"),
