@@ -23,6 +23,7 @@ fixes:                       # absolute position fixes (sim/gnss) → pose + cov
   enabled: true              # fuse fixes when they come (the sim sends none unless sim.gnss is set); false: dead reckoning
   gate_chi2: 16.0            # outlier gate: d² = νᵀ(P + R)⁻¹ν above this (2 dof, ≈ 4σ) → the fix is ignored ...
   gate_min_m: 2.0            # ... unless the innovation is at most this many metres
+  gate_inflation: 2.0        # P × this at each gated fix (a run of them widens the gate until they pass)
   relocalize_after: 15       # gated fixes in a row that agree (innovations within relocalize_spread_m) → jump to them
   relocalize_spread_m: 3.0
   region: [-1000.0, -1000.0, 10000.0, 10000.0]  # m, world frame: fixes outside are refused (far outside the world)

@@ -82,7 +82,9 @@ class GnssReceiver:
         self._last_ns = stamp_ns
         draws = self.rng.normal(0.0, 1.0, 6)  # always drawn: the stream does not depend on outages
         phi = math.exp(-dt / self.cfg.bias_time_constant_s)
-        self.bias = phi * self.bias + math.sqrt(max(0.0, 1.0 - phi * phi)) * self.bias_std * self.axis_factor * draws[:3]
+        self.bias = (
+            phi * self.bias + math.sqrt(max(0.0, 1.0 - phi * phi)) * self.bias_std * self.axis_factor * draws[:3]
+        )
         if self.in_outage():
             self.lost += 1
             return None

@@ -307,7 +307,9 @@ class SimNode(Node):
         if self.gnss_pub is not None:
             for fix in out.gnss:  # stamped when measured, published when delivered (after the latency)
                 x, y, z = (float(v) for v in fix.position)
-                self.gnss_pub.publish(fix_msg(x, y, z, fix.std_xy, fix.std_z, base + fix.stamp_ns), base + fix.delivered_ns)
+                self.gnss_pub.publish(
+                    fix_msg(x, y, z, fix.std_xy, fix.std_z, base + fix.stamp_ns), base + fix.delivered_ns
+                )
         if out.ground_truth and self.exited is None:
             self.check_in_world(out.ground_truth[-1], base)
         names = self.sim.world.config.classes
@@ -347,7 +349,9 @@ class SimNode(Node):
         self.exited = reason
         self.log.error("%s (t = %.2f s)", reason, gt.stamp_ns * 1e-9)
         x, y, z = (float(v) for v in gt.position)
-        self.exit_pub.publish(bw.WorldExit(stamp_ns=base + gt.stamp_ns, reason=reason, x=x, y=y, z=z), base + gt.stamp_ns)
+        self.exit_pub.publish(
+            bw.WorldExit(stamp_ns=base + gt.stamp_ns, reason=reason, x=x, y=y, z=z), base + gt.stamp_ns
+        )
 
     def publish_world(self, stamp: int) -> None:
         grid = self.sim.world.semantic_grid()

@@ -379,3 +379,36 @@ def test_an_imu_topic_is_exported_as_sensor_msgs_imu_when_the_log_has_one(tmp_pa
     assert all(m.linear_acceleration.z == pytest.approx(9.81) and m.header.frame_id == "imu_link" for m in imus)
     assert imus[0].orientation_covariance[0] == -1.0 and imus[1].orientation_covariance[0] == 0.0
     assert imus[2].header.stamp.nanosec == 20_000_000
+
+
+def test_gnss_fixes_are_exported_as_sensor_msgs_navsatfix(tmp_path: Path) -> None:
+    from stack.msgs.geodesy import fix_msg, to_geodetic
+
+    log = tmp_path / "gnss.mcap"
+    writer = LogWriter(log)
+    fixes = [(1.0, 2.0, 0.5, 1.3, 2.0), (3.0, 2.5, 0.5, 0.02, 0.03)]  # metre-level, then RTK
+    items = [
+        (
+            f"bw/{ROBOT}/sim/gnss",
+            encoding_for("foxglove.LocationFix"),
+            Header(1_100_000_000 + k * 200_000_000, k + 1, 5),
+            1_100_000_100 + k * 200_000_000,
+            fix_msg(x, y, z, sxy, sz, 1_000_000_000 + k * 200_000_000).SerializeToString(),
+        )
+        for k, (x, y, z, sxy, sz) in enumerate(fixes)
+    ]
+    writer.write_batch(items)
+    writer.close()
+    report = export_ros2(log, tmp_path / "bag")
+    assert [(t.topic, t.type, t.count) for t in report.exported.values()] == [
+        (f"/{ROBOT}/gnss/fix", "sensor_msgs/msg/NavSatFix", 2)
+    ]
+    _, _, messages = read_back_rosbags(tmp_path / "bag")
+    got = [m for _, m in messages[f"/{ROBOT}/gnss/fix"]]
+    for m, (x, y, z, sxy, sz) in zip(got, fixes, strict=True):
+        lat, lon, alt = to_geodetic(x, y, z)
+        assert (m.latitude, m.longitude, m.altitude) == pytest.approx((lat, lon, alt), abs=1e-9)
+        assert m.position_covariance[0] == pytest.approx(sxy**2) and m.position_covariance[8] == pytest.approx(sz**2)
+        assert m.position_covariance_type == 2 and m.header.frame_id == "base_link"  # DIAGONAL_KNOWN
+    assert [m.status.status for m in got] == [0, 2]  # STATUS_FIX, then STATUS_GBAS_FIX (RTK)
+    assert got[0].header.stamp.sec == 1 and got[1].header.stamp.nanosec == 200_000_000  # measured, not delivered

@@ -131,9 +131,7 @@ class Mission:
             self._elapsed = now - self._start_time
         speed = self._distance / self._elapsed if self._elapsed > 0 else 0.0
         goal = self.goals[self.index]
-        self.results.append(
-            GoalResult(self.index, goal, GoalOutcome.LEFT_WORLD, self._elapsed, self._distance, speed)
-        )
+        self.results.append(GoalResult(self.index, goal, GoalOutcome.LEFT_WORLD, self._elapsed, self._distance, speed))
         self.state = MissionState.LEFT_WORLD
         self._message = f"goal {self.index} ended: {reason}"
 

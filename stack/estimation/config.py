@@ -58,14 +58,16 @@ class FixesConfig:
     The pose (x, y, yaw) carries a covariance P, propagated with the dead reckoning. A fix z with
     covariance R is fused at its own stamp (the pose then, from a short history) if it passes the gate:
     its innovation ν = z − (x, y) has d² = νᵀ(P_xy + R)⁻¹ν ≤ `gate_chi2`, or |ν| ≤ `gate_min_m`. A fix
-    that fails is an outlier and is ignored — unless `relocalize_after` fixes in a row fail with
-    innovations within `relocalize_spread_m` of each other: then the estimate, not the fixes, is wrong
-    (a long dead-reckoned drift, a spin) and the position jumps to the fix (a relocalization). Heading is
-    corrected through its correlation with the position the motion builds up."""
+    that fails is an outlier and is ignored, and P grows by `gate_inflation` (the estimate may be the
+    one that is off: a bump spun the robot round; a run of such fixes widens the gate until they pass);
+    `relocalize_after` failing fixes in a row with innovations within `relocalize_spread_m` of each
+    other make the position jump to the fix (a relocalization). Heading is corrected through its
+    correlation with the position, which the motion builds up."""
 
     enabled: bool = True  # fuse sim/gnss when fixes come; false: dead reckoning only (the paper's setting)
     gate_chi2: float = 16.0  # d² (2 dof) above this: outlier (P(χ²₂ > 16) = 3e-4)
     gate_min_m: float = 2.0  # m, an innovation this small always passes (centimetre-σ RTK after a bump)
+    gate_inflation: float = 2.0  # P × this at each gated fix: a run of them widens the gate until they pass
     relocalize_after: int = 15  # gated fixes in a row (3 s at 5 Hz) that agree → jump to the fix
     relocalize_spread_m: float = 3.0  # m, ... agree: innovations within this of their mean
     region: tuple[float, float, float, float] = (-1000.0, -1000.0, 10000.0, 10000.0)  # m; fixes outside: refused
@@ -95,6 +97,8 @@ class FixesConfig:
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be >= 0")
+        if not self.gate_inflation >= 1.0:
+            raise ValueError("gate_inflation: must be >= 1")
         if self.relocalize_after < 1:
             raise ValueError("relocalize_after: must be >= 1")
         r = self.region

@@ -272,8 +272,8 @@ class StateEstimator:
         """P ← F P Fᵀ + Q for one dead-reckoning step (scalar: it runs at the IMU rate). F is the Jacobian of
         x += g cos(mid) dt, y += g sin(mid) dt, yaw += ω dt (g the ground speed) with respect to yaw; Q has
         the speed's variance along the heading (the speed filter's own, plus `speed_noise_*`, plus the
-        wheel-vs-body gap while the wheels slip, a tenth of it in a stall), `lateral_noise_fraction`·|v| across it, and the heading
-        random walk `yaw_noise_std`² dt."""
+        wheel-vs-body gap while the wheels slip, a tenth of it in a stall), `lateral_noise_fraction`·|v|
+        across it, and the heading random walk `yaw_noise_std`² dt."""
         f = self.fixes
         mid = self.yaw + 0.5 * yaw_rate * dt
         c, s = math.cos(mid), math.sin(mid)
@@ -306,11 +306,7 @@ class StateEstimator:
     def covariance(self) -> np.ndarray:
         """The pose covariance, 3×3 over (x, y, yaw)."""
         return np.array(
-            [
-                [self.p_xx, self.p_xy, self.p_xt],
-                [self.p_xy, self.p_yy, self.p_yt],
-                [self.p_xt, self.p_yt, self.p_tt],
-            ]
+            [[self.p_xx, self.p_xy, self.p_xt], [self.p_xy, self.p_yy, self.p_yt], [self.p_xt, self.p_yt, self.p_tt]]
         )
 
     def fix(self, stamp_ns: int, x: float, y: float, cov: tuple[float, float, float]) -> FixVerdict:
@@ -345,6 +341,7 @@ class StateEstimator:
                 self.last_fix_s = self._seconds(stamp_ns)
                 return FixVerdict.RELOCALIZED
             self.fixes_gated += 1
+            self._inflate(f.gate_inflation)  # maybe the estimate, not the fix, is off: widen the gate a little
             return FixVerdict.GATED
         self.gated_run.clear()
         gain = p[:, :2] @ np.linalg.inv(s)  # [3, 2]
@@ -358,6 +355,20 @@ class StateEstimator:
         self.fixes_fused += 1
         self.last_fix_s = self._seconds(stamp_ns)
         return FixVerdict.FUSED
+
+    def _inflate(self, factor: float) -> None:
+        """P ← factor · P (stays positive definite), the heading variance capped at 1 rad²."""
+        self.p_xx *= factor
+        self.p_xy *= factor
+        self.p_yy *= factor
+        self.p_xt *= factor
+        self.p_yt *= factor
+        self.p_tt *= factor
+        if self.p_tt > 1.0:  # keep the correlations consistent while capping the heading's variance
+            scale = math.sqrt(1.0 / self.p_tt)
+            self.p_xt *= scale
+            self.p_yt *= scale
+            self.p_tt = 1.0
 
     def _shift(self, dx: float, dy: float, dyaw: float) -> None:
         """Move the pose now, and the remembered ones, by a correction."""

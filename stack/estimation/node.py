@@ -117,7 +117,9 @@ class EstimationNode(Node):
             elif kind == 1:
                 self.estimator.wheels(stamp, *data)
             elif self.estimator.fix(stamp, *data) == FixVerdict.STALE:
-                self.warn("fix:stale", f"sim/gnss fix at {stamp} is older than the {self.p.fixes.history_s:g} s history")
+                self.warn(
+                    "fix:stale", f"sim/gnss fix at {stamp} is older than the {self.p.fixes.history_s:g} s history"
+                )
         self.pending.clear()
 
     # ----- outputs -------------------------------------------------------------------------------

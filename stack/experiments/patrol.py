@@ -197,17 +197,12 @@ def run_patrol(
     wall = time.monotonic() - t0
     report: dict = {"fixes": fixes, "gnss": FIX_MODES[fixes], "log": str(log), "wall_s": wall, "launch_exit": code}
     if not finished:
-        report.update(ok=False, error=f"no result within {wall_limit:.0f} s", tail="\n".join(run.lines[-15:]))
+        why = f"no result within {wall_limit:.0f} s" if wall >= wall_limit else f"the launch exited (code {code})"
+        report.update(ok=False, error=f"{why} without a result", tail="\n".join(run.lines[-15:]))
         return report
     result = json.loads(result_file.read_text())
     per_goal = [
-        {
-            "index": i,
-            "goal": r["goal"],
-            "outcome": r["outcome"],
-            "time_s": r["time_s"],
-            "distance_m": r["distance_m"],
-        }
+        {"index": i, "goal": r["goal"], "outcome": r["outcome"], "time_s": r["time_s"], "distance_m": r["distance_m"]}
         for i, r in enumerate(result.get("results", []))
     ]
     series = error_series(log)

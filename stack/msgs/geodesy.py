@@ -52,7 +52,11 @@ def to_local(
 ) -> tuple[float, float, float]:
     """(latitude deg, longitude deg, altitude m) → world (ENU) metres."""
     north, east = datum.metres_per_degree()
-    return (longitude - datum.longitude_deg) * east, (latitude - datum.latitude_deg) * north, altitude - datum.altitude_m
+    return (
+        (longitude - datum.longitude_deg) * east,
+        (latitude - datum.latitude_deg) * north,
+        altitude - datum.altitude_m,
+    )
 
 
 def fix_msg(

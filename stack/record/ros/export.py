@@ -13,6 +13,7 @@ Topics (``/<ns>`` is the robot namespace of the key; ``--namespace`` changes it)
 - sim/speed → /<ns>/speed/commanded and /<ns>/speed/realized, geometry_msgs/TwistStamped (base_link): the
   applied command and the true body velocity; and /<ns>/terrain/class, std_msgs/String (class under the robot)
 - sim/imu (when the log has it; logs from before the IMU do not) → /<ns>/imu, sensor_msgs/Imu
+- sim/gnss (foxglove.LocationFix, when the run had fixes) → /<ns>/gnss/fix, sensor_msgs/NavSatFix
 - point clouds (sim/patch, sim/lidar) → /<ns>/<name>, sensor_msgs/PointCloud2 with the cloud's fields
   (x, y, z float32, label uint8)
 - grids with a ``label`` field (sim/truth_map, mapping/semantic_map) → /<ns>/<name>, nav_msgs/OccupancyGrid
@@ -54,6 +55,8 @@ STRING = "std_msgs/msg/String"
 POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 OCCUPANCY_GRID = "nav_msgs/msg/OccupancyGrid"
 IMU = "sensor_msgs/msg/Imu"
+NAVSATFIX = "sensor_msgs/msg/NavSatFix"
+RTK_VARIANCE_M2 = 0.01  # a fix reporting less horizontal variance is an RTK (ground-based augmented) fix
 LOG = "rcl_interfaces/msg/Log"
 
 # foxglove.PackedElementField.NumericType → sensor_msgs/PointField datatype (the small integers differ)
@@ -297,6 +300,33 @@ def imu(S: Any, msg: Any, stamp_ns: int, frame: str) -> Any:
     )
 
 
+def navsatfix(S: Any, msg: Any) -> Any:
+    """foxglove.LocationFix (sim/gnss) → sensor_msgs/NavSatFix: latitude, longitude, altitude and the ENU
+    covariance as they are; status FIX, or GBAS_FIX for a centimetre-level (RTK) covariance; service GPS."""
+    cov = np.zeros(9)
+    given = list(msg.position_covariance)
+    if len(given) == 9:
+        cov[:] = given
+    status = S.types["sensor_msgs/msg/NavSatStatus"]
+    rtk = 0 < cov[0] < RTK_VARIANCE_M2 and 0 < cov[4] < RTK_VARIANCE_M2
+    return new_message(
+        S,
+        NAVSATFIX,
+        header=header_msg(S, _stamp_ns(msg.timestamp), msg.frame_id or "base_link"),
+        status=new_message(
+            S,
+            "sensor_msgs/msg/NavSatStatus",
+            status=status.STATUS_GBAS_FIX if rtk else status.STATUS_FIX,
+            service=status.SERVICE_GPS,
+        ),
+        latitude=float(msg.latitude),
+        longitude=float(msg.longitude),
+        altitude=float(msg.altitude),
+        position_covariance=cov,
+        position_covariance_type=int(msg.position_covariance_type),  # same numbering (0 unknown … 3 known)
+    )
+
+
 def rosout(S: Any, msg: Any) -> Any:
     return new_message(
         S,
@@ -399,6 +429,8 @@ def export_ros2(
             yield ros_name(robot, "terrain/class"), STRING, S.types[STRING](data=msg.terrain_name)
         elif name == "imu" and all(hasattr(msg, f) for f in ("angular_velocity", "linear_acceleration")):
             yield ros_name(robot, "imu"), IMU, imu(S, msg, stamp, "base_link")
+        elif kind == "foxglove.LocationFix":
+            yield ros_name(robot, "gnss/fix"), NAVSATFIX, navsatfix(S, msg)
         elif kind == "foxglove.PointCloud":
             yield ros_name(robot, name), POINT_CLOUD2, point_cloud2(S, msg)
         elif kind == "foxglove.Grid":
