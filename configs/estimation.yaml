@@ -34,6 +34,7 @@ fixes:                       # absolute position fixes (sim/gnss) → pose + cov
   speed_noise_std: 0.05      # m/s, dead-reckoning process noise (+ speed_noise_fraction × |v|)
   speed_noise_fraction: 0.05
   lateral_noise_fraction: 0.05
+  speed_correlation_s: 1.0   # s a speed error lasts: the position variance grows σ_v²·τ per second
   yaw_noise_std: 0.01        # rad/√s, heading random walk
   initial_position_std: 0.1  # m
   initial_yaw_std: 0.02      # rad

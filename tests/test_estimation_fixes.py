@@ -53,7 +53,7 @@ def test_a_late_fix_is_compared_with_the_pose_at_its_stamp():
     est = StateEstimator(FilterConfig(use_imu=False), 0.3)
     est.reset(0.0, 0.0, 0.0, 0)
     t = drive_straight(est, 0, 3.0, 2.0)  # 2 m/s east
-    x_then = next(hx for stamp, hx, _, _ in reversed(est.history) if stamp <= (t - 200) * MS)
+    x_then = est.pose_at((t - 200) * MS)[0]
     x_now = est.x
     assert x_now - x_then == pytest.approx(0.4, abs=0.03)
     # a fix of where the robot was 0.2 s ago: no correction at all (compared with the present it would be 0.4 m)

@@ -78,12 +78,21 @@ class FixesConfig:
     speed_noise_std: float = 0.05  # m/s, dead-reckoning speed error beyond the speed filter's own
     speed_noise_fraction: float = 0.05  # × |v|, ... growing with speed
     lateral_noise_fraction: float = 0.05  # × |v|, sideways slip the model does not have
+    speed_correlation_s: float = 1.0  # s a dead-reckoning speed error lasts: variance grows σ_v²·τ per s
     yaw_noise_std: float = 0.01  # rad/√s, heading random walk (gyro bias, impacts)
     initial_position_std: float = 0.1  # m, at reset
     initial_yaw_std: float = 0.02  # rad, at reset
 
     def validate(self) -> None:
-        for name in ("gate_chi2", "relocalize_spread_m", "history_s", "min_std_m", "max_std_m", "future_tolerance_s"):
+        for name in (
+            "gate_chi2",
+            "relocalize_spread_m",
+            "history_s",
+            "min_std_m",
+            "max_std_m",
+            "future_tolerance_s",
+            "speed_correlation_s",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0")
         for name in (

@@ -154,7 +154,10 @@ class StateEstimator:
         self.p_xx = self.p_yy = f.initial_position_std**2
         self.p_tt = f.initial_yaw_std**2
         self.p_xy = self.p_xt = self.p_yt = 0.0
-        self.history: deque[tuple[int, float, float, float]] = deque()  # (stamp, x, y, yaw) for late fixes
+        # (stamp, x, y, yaw) for late fixes, less the corrections made so far: the pose then with every
+        # correction since is the entry plus `_corrected` (no rewrite of the history at each fix)
+        self.history: deque[tuple[int, float, float, float]] = deque()
+        self._corrected = (0.0, 0.0, 0.0)
         if stamp_ns is not None:
             self.history.append((int(stamp_ns), self.x, self.y, self.yaw))
         self.fixes_fused = self.fixes_gated = self.relocalizations = 0
@@ -273,7 +276,9 @@ class StateEstimator:
         x += g cos(mid) dt, y += g sin(mid) dt, yaw += ω dt (g the ground speed) with respect to yaw; Q has
         the speed's variance along the heading (the speed filter's own, plus `speed_noise_*`, plus the
         wheel-vs-body gap while the wheels slip, a tenth of it in a stall), `lateral_noise_fraction`·|v|
-        across it, and the heading random walk `yaw_noise_std`² dt."""
+        across it — both lasting `speed_correlation_s` (a slip or a bush holds an error for seconds, so the
+        position's variance grows by σ²·τ per second, as an integrated correlated error does) — and the
+        heading random walk `yaw_noise_std`² dt."""
         f = self.fixes
         mid = self.yaw + 0.5 * yaw_rate * dt
         c, s = math.cos(mid), math.sin(mid)
@@ -286,9 +291,10 @@ class StateEstimator:
         if self.traction != Traction.GRIP:  # slipping: the speed may be anywhere up to the wheels'; a detected
             gap = self.wheel_v - self.v  # stall holds the body (zero-velocity update), so a tenth of that
             var_v += gap * gap if self.traction == Traction.SLIP else 0.01 * gap * gap
-        q_along = var_v * dt * dt
-        lateral = f.lateral_noise_fraction * speed * dt
-        q_across = lateral * lateral
+        # speed errors last (a slip, a bush): the position's variance grows by σ_v²·τ per second, not σ_v²·dt
+        q_along = var_v * dt * f.speed_correlation_s
+        lateral = f.lateral_noise_fraction * speed
+        q_across = lateral * lateral * dt * f.speed_correlation_s
         self.p_xx = pxx + 2 * a * pxt + a * a * ptt + q_along * c * c + q_across * s * s
         self.p_yy = pyy + 2 * b * pyt + b * b * ptt + q_along * s * s + q_across * c * c
         self.p_xy = pxy + a * pyt + b * pxt + a * b * ptt + (q_along - q_across) * s * c
@@ -298,10 +304,20 @@ class StateEstimator:
 
     def _remember(self, stamp_ns: int) -> None:
         hist = self.history
-        hist.append((stamp_ns, self.x, self.y, self.yaw))
+        cx, cy, cyaw = self._corrected
+        hist.append((stamp_ns, self.x - cx, self.y - cy, self.yaw - cyaw))
         oldest = stamp_ns - int(self.fixes.history_s * 1e9)
         while len(hist) > 2 and hist[1][0] <= oldest:
             hist.popleft()
+
+    def pose_at(self, stamp_ns: int) -> tuple[float, float, float] | None:
+        """(x, y, yaw) at the last pose stamped at or before `stamp_ns`, with every correction made since
+        (None: older than the history)."""
+        cx, cy, cyaw = self._corrected
+        for stamp, x, y, yaw in reversed(self.history):
+            if stamp <= stamp_ns:
+                return x + cx, y + cy, wrap(yaw + cyaw)
+        return None
 
     def covariance(self) -> np.ndarray:
         """The pose covariance, 3×3 over (x, y, yaw)."""
@@ -314,26 +330,23 @@ class StateEstimator:
         (xx, xy, yy) m²; sanity is the caller's (`check_fix`). A late fix is compared with the pose at its
         stamp (the history), and the correction is applied to the pose now."""
         f = self.fixes
-        past = None
-        for entry in reversed(self.history):
-            if entry[0] <= stamp_ns:
-                past = entry
-                break
+        past = self.pose_at(stamp_ns)
         if past is None:
             return FixVerdict.STALE
         floor = f.min_std_m**2
-        r = np.array([[max(cov[0], floor), cov[1]], [cov[1], max(cov[2], floor)]])
-        nu = np.array([x - past[1], y - past[2]])
-        p = self.covariance()
-        s = p[:2, :2] + r
-        d2 = float(nu @ np.linalg.solve(s, nu))
-        if d2 > f.gate_chi2 and math.hypot(nu[0], nu[1]) > f.gate_min_m:
-            self.gated_run.append((float(nu[0]), float(nu[1])))
+        rxx, rxy, ryy = max(cov[0], floor), cov[1], max(cov[2], floor)
+        nx, ny = x - past[0], y - past[1]
+        # scalar 2×2 algebra (a fix per 4 ticks; numpy's call overhead is most of the cost at this size)
+        sa, sb, sc = self.p_xx + rxx, self.p_xy + rxy, self.p_yy + ryy  # S = P_xy + R
+        det = sa * sc - sb * sb
+        d2 = (sc * nx * nx - 2.0 * sb * nx * ny + sa * ny * ny) / det
+        if d2 > f.gate_chi2 and math.hypot(nx, ny) > f.gate_min_m:
+            self.gated_run.append((nx, ny))
             del self.gated_run[: -f.relocalize_after]
-            run = np.asarray(self.gated_run[-f.relocalize_after :])
+            run = np.asarray(self.gated_run)
             if len(run) >= f.relocalize_after and np.hypot(*(run - run.mean(axis=0)).T).max() <= f.relocalize_spread_m:
-                self._shift(float(nu[0]), float(nu[1]), 0.0)
-                self.p_xx, self.p_xy, self.p_yy = float(r[0, 0]), float(r[0, 1]), float(r[1, 1])
+                self._shift(nx, ny, 0.0)
+                self.p_xx, self.p_xy, self.p_yy = rxx, rxy, ryy
                 self.p_xt = self.p_yt = 0.0
                 self.p_tt = max(self.p_tt, 0.3**2)  # the heading is suspect too: let the next fixes fix it
                 self.relocalizations += 1
@@ -344,14 +357,22 @@ class StateEstimator:
             self._inflate(f.gate_inflation)  # maybe the estimate, not the fix, is off: widen the gate a little
             return FixVerdict.GATED
         self.gated_run.clear()
-        gain = p[:, :2] @ np.linalg.inv(s)  # [3, 2]
-        dx, dy, dyaw = gain @ nu
-        self._shift(float(dx), float(dy), float(dyaw))
-        i_kh = np.eye(3)
-        i_kh[:, :2] -= gain
-        p = i_kh @ p @ i_kh.T + gain @ r @ gain.T  # Joseph form: stays symmetric positive
-        self.p_xx, self.p_xy, self.p_xt = float(p[0, 0]), float(p[0, 1]), float(p[0, 2])
-        self.p_yy, self.p_yt, self.p_tt = float(p[1, 1]), float(p[1, 2]), float(p[2, 2])
+        # K = P[:, :2] S⁻¹ (rows x, y, yaw); P ← P − K S Kᵀ, i.e. P_ij − P_i,:2 · K_j (symmetric)
+        rows = ((self.p_xx, self.p_xy), (self.p_xy, self.p_yy), (self.p_xt, self.p_yt))
+        gain = [((px * sc - py * sb) / det, (py * sa - px * sb) / det) for px, py in rows]
+        self._shift(*(k0 * nx + k1 * ny for k0, k1 in gain))
+
+        def reduced(i: int, j: int, p_ij: float) -> float:
+            return p_ij - (rows[i][0] * gain[j][0] + rows[i][1] * gain[j][1])
+
+        self.p_xx, self.p_xy, self.p_xt, self.p_yy, self.p_yt, self.p_tt = (
+            reduced(0, 0, self.p_xx),
+            reduced(0, 1, self.p_xy),
+            reduced(0, 2, self.p_xt),
+            reduced(1, 1, self.p_yy),
+            reduced(1, 2, self.p_yt),
+            reduced(2, 2, self.p_tt),
+        )
         self.fixes_fused += 1
         self.last_fix_s = self._seconds(stamp_ns)
         return FixVerdict.FUSED
@@ -375,7 +396,8 @@ class StateEstimator:
         self.x += dx
         self.y += dy
         self.yaw = wrap(self.yaw + dyaw)
-        self.history = deque((t, hx + dx, hy + dy, wrap(hyaw + dyaw)) for t, hx, hy, hyaw in self.history)
+        cx, cy, cyaw = self._corrected
+        self._corrected = (cx + dx, cy + dy, cyaw + dyaw)
 
     def _update_stall(self, now: float, spinning: bool | None = None) -> None:
         cfg = self.config
