@@ -90,7 +90,7 @@ def test_init_writes_private_keys_signed_certificates_and_a_policy_that_checks(t
         "estimation/ack",
         "mission/ack",
     ]
-    assert grants["estimation"].subscribe == ["sim/imu", "sim/wheels", "sim/odom", "sim/clock"]
+    assert grants["estimation"].subscribe == ["sim/imu", "sim/wheels", "sim/odom", "sim/gnss", "sim/clock"]
     assert grants["recorder"].subscribe == ["**"] and grants["sim"].serve == [
         "sim/@param",
         "sim/@param/set",

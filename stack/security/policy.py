@@ -57,7 +57,7 @@ ENTRY_ROLES = {
 # modules the catalog does not know) may subscribe to the whole namespace.
 READS: dict[str, list[str]] = {
     "sim": ["control/wheel_cmd"],
-    "estimation": ["sim/imu", "sim/wheels", "sim/odom"],
+    "estimation": ["sim/imu", "sim/wheels", "sim/odom", "sim/gnss"],
     "mapping": [
         "sim/odom",
         "estimation/pose",
@@ -69,7 +69,7 @@ READS: dict[str, list[str]] = {
     ],
     "speedmap": ["mapping/semantic_map", "estimation/state", "control/wheel_cmd"],
     "control": ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map", "mission/goal"],
-    "mission": ["sim/ground_truth"],
+    "mission": ["sim/ground_truth", "sim/left_world"],
     "launcher": ["*/status", "*/node_event"],
 }
 EVERYTHING = ["**"]
