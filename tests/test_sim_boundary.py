@@ -106,6 +106,9 @@ class WorldExitFeed(Node):
         self.t += 1
         stamp = self.t * 20_000_000
         self.truth.publish(pose_msg(1.0, -3.0, 0.0, "world", stamp), stamp)
+        if self.t == 20:  # not where the vehicle is: refused
+            forged = bw.WorldExit(stamp_ns=stamp, reason="left_world: elsewhere", x=60.0, y=30.0, z=0.0)
+            self.exit.publish(forged, stamp)
         if self.t == 30:
             reason = "left_world: (1.0, -3.0) is outside the world [0, 120] x [0, 60]"
             self.exit.publish(bw.WorldExit(stamp_ns=stamp, reason=reason, x=1.0, y=-3.0, z=-5.0), stamp)
@@ -122,6 +125,7 @@ def test_the_mission_node_ends_the_run_when_the_sim_says_the_vehicle_left_the_wo
         )
         assert wait_until(lambda: mission.result is not None, 5)
     assert "left_world" in statuses[-1].message and "outside the world" in statuses[-1].message
+    assert mission.stats()["sim/left_world"]["rejected"] == 1  # the one far from the true pose
     result = mission.result
     assert result["left_world"] is True and result["state"] == "left_world"
     assert [r["outcome"] for r in result["results"]] == ["left_world"]

@@ -36,6 +36,7 @@ _STATE = {
     MissionState.LEFT_WORLD: bw.NavStatus.ABORTED,
 }
 MAX_REASON = 300  # characters of a left_world reason kept
+EXIT_MATCH_M = 5.0  # a WorldExit must name a place this close to the true pose the mission last had
 
 
 class MissionNode(Node):
@@ -71,9 +72,18 @@ class MissionNode(Node):
         self.position = (x, y)
 
     def on_left_world(self, msg: bw.WorldExit, info: Received) -> None:
-        """The simulator's word that the vehicle left the world: the mission ends at its next update."""
+        """The simulator's word that the vehicle left the world: the mission ends at its next update. Trusted
+        only when it says so in its reason and names a place near the true pose the mission has."""
+        if not msg.reason.startswith("left_world"):
+            raise InsaneMessage(f"sim/left_world reason {msg.reason[:60]!r} does not start with 'left_world'")
+        if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
+            raise InsaneMessage(f"sim/left_world position ({msg.x}, {msg.y}, {msg.z}) is not finite")
+        if self.position is None or math.hypot(msg.x - self.position[0], msg.y - self.position[1]) > EXIT_MATCH_M:
+            raise InsaneMessage(
+                f"sim/left_world at ({msg.x:.1f}, {msg.y:.1f}) is not where the vehicle is ({self.position})"
+            )
         if self.left_world is None:
-            self.left_world = (msg.reason or "left_world")[:MAX_REASON]
+            self.left_world = msg.reason[:MAX_REASON]
 
     def on_goal_request(self, request: dict) -> dict:
         goals = request.get("goals")
@@ -88,6 +98,7 @@ class MissionNode(Node):
         if len(goals) > MAX_GOALS:
             return self.refuse(goals[:3], f"at most {MAX_GOALS} goals, got {len(goals)}")
         self.mission.set_goals(goals)
+        self.left_world = None  # new goals: a new mission (after the operator has put the vehicle back)
         self.goal_id += 1
         self.log.info("new goals: %s", goals)
         self.publish_goal()

@@ -50,6 +50,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--collect-s", type=float, default=180.0, help="data collection when no --model (sim s)")
     p.add_argument("--out", default="logs/patrol", help="output folder (default logs/patrol)")
     p.add_argument("--set", action="append", default=[], metavar="MODULE.PARAM=VALUE", help="launch overrides")
+    p.add_argument(
+        "--replay",
+        metavar="MCAP",
+        help="no new run: re-estimate a recorded patrol's sensors with each --fixes mode (open loop)",
+    )
     p.add_argument("--json", action="store_true")
 
 
@@ -150,6 +155,87 @@ def error_series(log: Path) -> ErrorSeries:
     return ErrorSeries((es[:, 0] - es[0, 0]) * 1e-9, error, std)
 
 
+# ----- re-estimating a recorded patrol -----------------------------------------------------------------
+def replay_estimate(log: Path, fixes: str, seed: int = 0, vehicle: str = "vehicle/warthog.yaml") -> ErrorSeries:
+    """The estimator (stack.estimation.filter, configs/estimation.yaml) run again on a recorded patrol's
+    sim/imu, sim/wheels and sim/odom, with fixes `off` (dead reckoning), or `on` / `rtk`: fixes made anew
+    from the recorded truth by the simulator's receiver model (sim.gnss, the vehicle file's parameters in
+    that mode, its own stream of `seed`). Open loop: the trajectory is the recorded one, whatever the
+    estimate would have made the controller do. Samples are fed in stamp order (IMU before wheels), each
+    fix once its delivery time has passed, as the node does."""
+    from sim.config import load_vehicle_config, replace
+    from sim.gnss import make_receiver
+    from stack.estimation.config import load_estimation_config
+    from stack.estimation.filter import StateEstimator
+    from stack.msgs.catalog import split_key
+    from stack.msgs.geometry import pose_from_msg
+    from stack.record.reading import decode, iter_messages
+
+    samples: list[tuple[int, int, tuple]] = []
+    truth: list[tuple[int, float, float, float]] = []
+    start = None
+    for schema, channel, message in iter_messages(log):
+        parsed = split_key(channel.topic)
+        path = parsed[1] if parsed else channel.topic
+        if path not in ("sim/imu", "sim/wheels", "sim/odom", "sim/ground_truth"):
+            continue
+        msg = decode(schema, message)
+        if msg is None:
+            continue
+        if path == "sim/imu":
+            a, w = msg.linear_acceleration, msg.angular_velocity
+            samples.append((msg.stamp_ns, 0, ((a.x, a.y, a.z), (w.x, w.y, w.z))))
+        elif path == "sim/wheels":
+            samples.append((msg.stamp_ns, 1, (list(msg.wheel_speeds),)))
+        else:
+            stamp = msg.timestamp.seconds * 1_000_000_000 + msg.timestamp.nanos
+            x, y, yaw = pose_from_msg(msg)
+            if path == "sim/ground_truth":
+                truth.append((stamp, x, y, msg.pose.position.z))
+            elif start is None:
+                start = (stamp, x, y, yaw)
+    if start is None or not truth or not samples:
+        raise ValueError(
+            f"{log}: needs sim/odom, sim/imu, sim/wheels and sim/ground_truth (record them: launch/patrol.yaml)"
+        )
+    tr = np.array(sorted(truth), dtype=float)
+    cfg = load_estimation_config()
+    geometry = load_vehicle_config(vehicle)
+    receiver = None
+    if fixes != "off":
+        gnss = replace(geometry.sensors.gnss, mode=FIX_MODES[fixes])
+        from sim.config import load_world_config
+
+        receiver = make_receiver(gnss, tuple(load_world_config("worlds/default.yaml").classes), seed)
+    est = StateEstimator(cfg.filter, geometry.wheel_radius, replace(cfg.fixes, enabled=fixes != "off"))
+    est.reset(start[1], start[2], start[3], start[0])
+    period = int(round(1e9 / geometry.sensors.gnss.rate_hz))
+    next_fix = (start[0] // period + 1) * period
+    out: list[tuple[int, float, float, float]] = []
+    for stamp, kind, data in sorted(samples, key=lambda e: (e[0], e[1])):
+        if stamp <= start[0]:
+            continue
+        if receiver is not None:
+            while next_fix <= stamp:  # the receiver measures the (interpolated) truth at its own times
+                position = np.array([np.interp(next_fix, tr[:, 0], tr[:, k]) for k in (1, 2, 3)])
+                receiver.measure(next_fix, position, 0)  # (no canopy: the ground class is not recorded)
+                next_fix += period
+            for fix in receiver.deliver(stamp):
+                v = fix.std_xy**2
+                est.fix(fix.stamp_ns, float(fix.position[0]), float(fix.position[1]), (v, 0.0, v))
+        if kind == 0:
+            est.imu(stamp, *data)
+        else:
+            est.wheels(stamp, *data)
+            out.append((stamp, est.x, est.y, math.sqrt(max(est.p_xx, est.p_yy))))
+    es = np.array(out, dtype=float)
+    es = es[(es[:, 0] >= tr[0, 0]) & (es[:, 0] <= tr[-1, 0])]
+    error = np.hypot(
+        es[:, 1] - np.interp(es[:, 0], tr[:, 0], tr[:, 1]), es[:, 2] - np.interp(es[:, 0], tr[:, 0], tr[:, 2])
+    )
+    return ErrorSeries((es[:, 0] - es[0, 0]) * 1e-9, error, es[:, 3])
+
+
 # ----- one run ---------------------------------------------------------------------------------------
 def run_patrol(
     *,
@@ -226,7 +312,7 @@ def run_patrol(
     return report
 
 
-def plot_errors(runs: list[dict], out: Path, path: Path) -> Path | None:
+def plot_errors(runs: list[dict], out: Path, path: Path, replay: bool = False) -> Path | None:
     """The error over time of each run (from its saved series), one curve per run, as a PNG."""
     import matplotlib
 
@@ -241,7 +327,9 @@ def plot_errors(runs: list[dict], out: Path, path: Path) -> Path | None:
             continue
         data = np.load(f)
         s = r["position_error_m"]
-        label = f"fixes {r['fixes']}: p95 {s['p95']:.2f} m, {r['goals_reached']}/{r['goals']} goals"
+        label = f"fixes {r['fixes']}: p95 {s['p95']:.2f} m" + (
+            "" if replay else f", {r['goals_reached']}/{r['goals']} goals"
+        )
         ax.plot(data["t_s"] / 60.0, data["error_m"], lw=0.9, label=label)
         drawn += 1
     if not drawn:
@@ -252,7 +340,7 @@ def plot_errors(runs: list[dict], out: Path, path: Path) -> Path | None:
     ax.set_yscale("log")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    ax.set_title("patrol: the estimate's position error over time")
+    ax.set_title("patrol: the estimate's position error over time" + (" (re-estimated, open loop)" if replay else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -267,6 +355,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.replay:
+        return run_replay(args, modes, out)
     try:
         start, goals = patrol_route(args.world, args.goals)
     except Exception as e:  # a bad world file: ConfigError or ValueError, one line
@@ -337,3 +427,43 @@ def run(args: argparse.Namespace) -> int:
         if figure:
             print(f"figure: {figure}")
     return 0 if all(r.get("ok") for r in runs) else 1
+
+
+def run_replay(args: argparse.Namespace, modes: list[str], out: Path) -> int:
+    """`--replay MCAP`: the error of each fix mode on one recorded trajectory (open loop), and its figure."""
+    from stack.record.reading import LogError
+
+    runs = []
+    for mode in modes:
+        try:
+            series = replay_estimate(Path(args.replay), mode, args.seed)
+        except (ValueError, LogError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        np.savez_compressed(
+            out / f"patrol_{mode}_error.npz", t_s=series.t_s, error_m=series.error_m, std_m=series.std_m
+        )
+        runs.append(
+            {
+                "fixes": mode,
+                "ok": True,
+                "replay": args.replay,
+                "position_error_m": series.stats(),
+                "sim_s": float(series.t_s[-1]) if series.t_s.size else None,
+                "goals": 0,
+                "goals_reached": 0,
+            }
+        )
+    figure = plot_errors(runs, out, out / "patrol_replay_error.png", replay=True)
+    report = {"replay": args.replay, "runs": runs, "figure": str(figure) if figure else None}
+    (out / "patrol_replay.json").write_text(json.dumps(report, indent=2))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for r in runs:
+            s = r["position_error_m"]
+            head = f"replay fixes {r['fixes']:<4} error p50 {s['p50']:.2f}  p95 {s['p95']:.2f}"
+            print(f"{head}  max {s['max']:.2f} m over {r['sim_s']:.0f} s")
+        if figure:
+            print(f"figure: {figure}")
+    return 0
