@@ -35,7 +35,10 @@ _STATE = {
     MissionState.ACTIVE: bw.NavStatus.ACTIVE,
     MissionState.SUCCEEDED: bw.NavStatus.SUCCEEDED,
     MissionState.FAILED: bw.NavStatus.FAILED_TIMEOUT,
+    MissionState.LEFT_WORLD: bw.NavStatus.ABORTED,
 }
+MAX_REASON = 300  # characters of a left_world reason kept
+EXIT_MATCH_M = 5.0  # a WorldExit must name a place this close to the true pose the mission last had
 
 
 class MissionNode(Node):
@@ -57,6 +60,8 @@ class MissionNode(Node):
         self.subscribe("sim/ground_truth", self.on_true_pose)
         self.subscribe("mapping/map_quality", self.on_map_quality)
         self.quality_sums = [0.0, 0.0, 0]  # Σ accuracy, Σ seen fraction, maps: the mission's averages
+        self.subscribe("sim/left_world", self.on_left_world)
+        self.left_world: str | None = None  # why the simulator says the vehicle left the world
         self.service("goal", self.on_goal_request)
         self.service("start", self.on_start)
         self.service("result", lambda request: {"ok": self.result is not None, **(self.result or {"error": "running"})})
@@ -85,6 +90,19 @@ class MissionNode(Node):
             "map_accuracy": total_accuracy / maps if maps else None,
             "seen_fraction": total_seen / maps if maps else None,
         }
+    def on_left_world(self, msg: bw.WorldExit, info: Received) -> None:
+        """The simulator's word that the vehicle left the world: the mission ends at its next update. Trusted
+        only when it says so in its reason and names a place near the true pose the mission has."""
+        if not msg.reason.startswith("left_world"):
+            raise InsaneMessage(f"sim/left_world reason {msg.reason[:60]!r} does not start with 'left_world'")
+        if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
+            raise InsaneMessage(f"sim/left_world position ({msg.x}, {msg.y}, {msg.z}) is not finite")
+        if self.position is None or math.hypot(msg.x - self.position[0], msg.y - self.position[1]) > EXIT_MATCH_M:
+            raise InsaneMessage(
+                f"sim/left_world at ({msg.x:.1f}, {msg.y:.1f}) is not where the vehicle is ({self.position})"
+            )
+        if self.left_world is None:
+            self.left_world = msg.reason[:MAX_REASON]
 
     def on_goal_request(self, request: dict) -> dict:
         goals = request.get("goals")
@@ -99,6 +117,7 @@ class MissionNode(Node):
         if len(goals) > MAX_GOALS:
             return self.refuse(goals[:3], f"at most {MAX_GOALS} goals, got {len(goals)}")
         self.mission.set_goals(goals)
+        self.left_world = None  # new goals: a new mission (after the operator has put the vehicle back)
         self.goal_id += 1
         self.log.info("new goals: %s", goals)
         self.publish_goal()
@@ -119,6 +138,7 @@ class MissionNode(Node):
             return {"ok": False, "error": f"timeout must be > 0, got {timeout}"}
         self.mission = Mission(replace(self.p, goals=goals, timeout=timeout))
         self.position = None
+        self.left_world = None
         self.goal_id += 1
         self.last_state = self.mission.state
         self.tick_base = None
@@ -165,7 +185,10 @@ class MissionNode(Node):
         if self.position is None:
             return
         index_before = self.mission.index
-        status = self.mission.update(self.seconds(stamp), self.position)
+        now = self.seconds(stamp)
+        if self.left_world is not None:
+            self.mission.leave_world(now, self.left_world)
+        status = self.mission.update(now, self.position)
         msg = bw.NavStatus(
             stamp_ns=stamp,
             state=_STATE[status.state],
@@ -187,7 +210,7 @@ class MissionNode(Node):
             self.log.info("mission: %s", status.message)
             self.last_state = status.state
             self.publish_goal(stamp)
-            if status.state in (MissionState.SUCCEEDED, MissionState.FAILED):
+            if status.state in (MissionState.SUCCEEDED, MissionState.FAILED, MissionState.LEFT_WORLD):
                 self.finish(status)
 
     def finish(self, status) -> None:
@@ -208,6 +231,7 @@ class MissionNode(Node):
             "results": results,
             "final_position": list(self.position or ()),
             **self.quality_means(),
+            "left_world": status.state == MissionState.LEFT_WORLD,
             "ticks": None if self.tick_base is None else self.tick_now - self.tick_base,
         }
         if self.result_file:

@@ -1,8 +1,8 @@
-"""Wheel odometry + IMU fusion with slip and stall detection. Pure numpy, no middleware.
+"""Wheel odometry + IMU fusion with slip and stall detection, and absolute fixes. Pure numpy, no middleware.
 
-Why this filter. The robot has no absolute position sensor, so nothing can correct x, y or yaw: a full
-pose EKF would only propagate their covariance. What the IMU *can* fix is the forward speed, the one
-quantity wheel odometry gets badly wrong when the wheels spin against a bush. So the filter is small:
+Why this filter. Without an absolute position sensor nothing can correct x, y or yaw; what the IMU *can*
+fix is the forward speed, the one quantity wheel odometry gets badly wrong when the wheels spin against a
+bush. So the dead reckoning is small:
   - tilt (roll, pitch): a complementary filter — the gyro integrated short-term, the accelerometer's
     gravity direction long-term (time constant `tilt_time_constant_s`) — to take gravity out of the
     forward specific force on slopes;
@@ -23,6 +23,15 @@ Stall: slip with the body stopped (|v| < stall_speed) while the wheels turn (> s
 `stall_time_s`.
 A slip that lasts `max_slip_s` without a stall re-trusts the wheels (a drifting speed must not lock the
 filter out of its only correction). With `use_imu` off this is wheel odometry with the IMU's gyro.
+Absolute fixes (GNSS, `fix`; docs/long-missions.md). The pose carries a 3×3 covariance P over (x, y, yaw),
+propagated with the dead reckoning (`_propagate_covariance`: the Jacobian of the motion with respect to
+yaw, noise along and across the heading and on the heading). A fix is an EKF position update at the
+fix's own stamp: the innovation is taken against the pose remembered for that stamp (fixes come
+`latency` late), the correction K·ν goes to the pose now. Heading is corrected through the position-yaw
+correlation that driving builds up (a heading error shows as a growing sideways error). Outlier gate:
+d² = νᵀ(P_xy + R)⁻¹ν > `gate_chi2` and |ν| > `gate_min_m` → ignored; `relocalize_after` such fixes in a
+row that agree with each other → the position jumps to them. Without fixes (none sent, or the node's
+`fixes.enabled` off) the pose is exactly the dead reckoning: P is propagated beside it, nothing else.
 """
 
 from __future__ import annotations
@@ -30,11 +39,11 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, StrEnum
 
 import numpy as np
 
-from stack.estimation.config import FilterConfig
+from stack.estimation.config import FilterConfig, FixesConfig
 from stack.msgs.trialtime import TrialSeconds
 
 GRAVITY = 9.81
@@ -63,6 +72,40 @@ class EstimatorOutput:
     stall_count: int
     stalled_s: float
     stall_xy: tuple[float, float]
+    covariance: tuple[float, ...] = (0.0,) * 9  # 3×3 row-major over (x, y, yaw)
+    fixes_fused: int = 0
+    fixes_gated: int = 0
+    since_fix_s: float = -1.0  # s since the last fused fix (-1: none yet)
+    relocalizations: int = 0
+
+
+class FixVerdict(StrEnum):
+    """What the estimator did with an absolute fix."""
+
+    FUSED = "fused"
+    GATED = "gated"  # outlier: ignored
+    RELOCALIZED = "relocalized"  # a run of agreeing outliers: the position jumped to the fix
+    STALE = "stale"  # older than the pose history: cannot be fused at its stamp
+
+
+def check_fix(
+    stamp_ns: int, x: float, y: float, cov: tuple[float, float, float], newest_ns: int | None, cfg: FixesConfig
+) -> str | None:
+    """Why an absolute fix must be refused (NaN, far outside the region, a future stamp, a covariance that
+    is no covariance), or None for a sane one. One line, naming the field."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return f"position ({x}, {y}) is not finite"
+    r = cfg.region
+    if not (r[0] <= x <= r[2] and r[1] <= y <= r[3]):
+        return f"position ({x:.1f}, {y:.1f}) is outside the region {list(r)} (far outside the world)"
+    if newest_ns is not None and stamp_ns > newest_ns + cfg.future_tolerance_s * 1e9:
+        return f"timestamp {stamp_ns} is {(stamp_ns - newest_ns) * 1e-9:.3f} s in the future of the newest sample"
+    cxx, cxy, cyy = cov
+    if not all(math.isfinite(c) for c in cov) or cxx <= 0 or cyy <= 0 or cxy * cxy >= cxx * cyy:
+        return f"position_covariance ({cxx}, {cxy}, {cyy}) is not a positive-definite covariance"
+    if max(cxx, cyy) > cfg.max_std_m**2:
+        return f"position_covariance σ {math.sqrt(max(cxx, cyy)):.1f} m is above max_std_m {cfg.max_std_m:g} m"
+    return None
 
 
 def wrap(angle: float) -> float:
@@ -77,8 +120,9 @@ class StateEstimator:
     est.imu(stamp_ns, accel_xyz, gyro_xyz); est.wheels(stamp_ns, [w_fl, w_rl, w_fr, w_rr])
     """
 
-    def __init__(self, config: FilterConfig, wheel_radius: float):
+    def __init__(self, config: FilterConfig, wheel_radius: float, fixes: FixesConfig | None = None):
         self.config, self.wheel_radius = config, float(wheel_radius)
+        self.fixes = fixes or FixesConfig()
         self.reset()
 
     def reset(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, stamp_ns: int | None = None) -> None:
@@ -105,6 +149,20 @@ class StateEstimator:
         # round differently as a serving stack's epoch grows from trial to trial (stack/msgs/trialtime.py)
         self._seconds = TrialSeconds(stamp_ns)
         self.now_s = 0.0
+        # the pose covariance over (x, y, yaw), six entries of the symmetric 3×3, and the fixes
+        f = self.fixes
+        self.p_xx = self.p_yy = f.initial_position_std**2
+        self.p_tt = f.initial_yaw_std**2
+        self.p_xy = self.p_xt = self.p_yt = 0.0
+        # (stamp, x, y, yaw) for late fixes, less the corrections made so far: the pose then with every
+        # correction since is the entry plus `_corrected` (no rewrite of the history at each fix)
+        self.history: deque[tuple[int, float, float, float]] = deque()
+        self._corrected = (0.0, 0.0, 0.0)
+        if stamp_ns is not None:
+            self.history.append((int(stamp_ns), self.x, self.y, self.yaw))
+        self.fixes_fused = self.fixes_gated = self.relocalizations = 0
+        self.last_fix_s: float | None = None
+        self.gated_run: list[tuple[float, float]] = []  # innovations of the gated fixes in a row
 
     # ---- inputs ---------------------------------------------------------------------------------
     def imu(self, stamp_ns: int, accel: np.ndarray | list[float], gyro: np.ndarray | list[float]) -> None:
@@ -138,7 +196,9 @@ class StateEstimator:
             self.cov = f @ self.cov @ f.T + q
         else:
             self.v = self.wheel_v
+        self._propagate_covariance(dt, wz)
         self._integrate_pose(dt, wz)
+        self._remember(stamp_ns)
 
     def wheels(self, stamp_ns: int, wheel_speeds: np.ndarray | list[float]) -> None:
         """Correct with the encoders' wheel speeds (rad/s; the mean over wheels is the forward speed)."""
@@ -211,6 +271,134 @@ class StateEstimator:
         self.y += ground * math.sin(mid) * dt
         self.yaw = wrap(self.yaw + yaw_rate * dt)
 
+    def _propagate_covariance(self, dt: float, yaw_rate: float) -> None:
+        """P ← F P Fᵀ + Q for one dead-reckoning step (scalar: it runs at the IMU rate). F is the Jacobian of
+        x += g cos(mid) dt, y += g sin(mid) dt, yaw += ω dt (g the ground speed) with respect to yaw; Q has
+        the speed's variance along the heading (the speed filter's own, plus `speed_noise_*`, plus the
+        wheel-vs-body gap while the wheels slip, a tenth of it in a stall), `lateral_noise_fraction`·|v|
+        across it — both lasting `speed_correlation_s` (a slip or a bush holds an error for seconds, so the
+        position's variance grows by σ²·τ per second, as an integrated correlated error does) — and the
+        heading random walk `yaw_noise_std`² dt."""
+        f = self.fixes
+        mid = self.yaw + 0.5 * yaw_rate * dt
+        c, s = math.cos(mid), math.sin(mid)
+        g = self.v * math.cos(self.pitch_up)
+        a, b = -g * s * dt, g * c * dt
+        pxx, pxy, pyy, pxt, pyt, ptt = self.p_xx, self.p_xy, self.p_yy, self.p_xt, self.p_yt, self.p_tt
+        speed = abs(self.v)
+        sigma_v = f.speed_noise_std + f.speed_noise_fraction * speed
+        var_v = self.cov[0, 0] + sigma_v * sigma_v
+        if self.traction != Traction.GRIP:  # slipping: the speed may be anywhere up to the wheels'; a detected
+            gap = self.wheel_v - self.v  # stall holds the body (zero-velocity update), so a tenth of that
+            var_v += gap * gap if self.traction == Traction.SLIP else 0.01 * gap * gap
+        # speed errors last (a slip, a bush): the position's variance grows by σ_v²·τ per second, not σ_v²·dt
+        q_along = var_v * dt * f.speed_correlation_s
+        lateral = f.lateral_noise_fraction * speed
+        q_across = lateral * lateral * dt * f.speed_correlation_s
+        self.p_xx = pxx + 2 * a * pxt + a * a * ptt + q_along * c * c + q_across * s * s
+        self.p_yy = pyy + 2 * b * pyt + b * b * ptt + q_along * s * s + q_across * c * c
+        self.p_xy = pxy + a * pyt + b * pxt + a * b * ptt + (q_along - q_across) * s * c
+        self.p_xt = pxt + a * ptt
+        self.p_yt = pyt + b * ptt
+        self.p_tt = ptt + f.yaw_noise_std * f.yaw_noise_std * dt
+
+    def _remember(self, stamp_ns: int) -> None:
+        hist = self.history
+        cx, cy, cyaw = self._corrected
+        hist.append((stamp_ns, self.x - cx, self.y - cy, self.yaw - cyaw))
+        oldest = stamp_ns - int(self.fixes.history_s * 1e9)
+        while len(hist) > 2 and hist[1][0] <= oldest:
+            hist.popleft()
+
+    def pose_at(self, stamp_ns: int) -> tuple[float, float, float] | None:
+        """(x, y, yaw) at the last pose stamped at or before `stamp_ns`, with every correction made since
+        (None: older than the history)."""
+        cx, cy, cyaw = self._corrected
+        for stamp, x, y, yaw in reversed(self.history):
+            if stamp <= stamp_ns:
+                return x + cx, y + cy, wrap(yaw + cyaw)
+        return None
+
+    def covariance(self) -> np.ndarray:
+        """The pose covariance, 3×3 over (x, y, yaw)."""
+        return np.array(
+            [[self.p_xx, self.p_xy, self.p_xt], [self.p_xy, self.p_yy, self.p_yt], [self.p_xt, self.p_yt, self.p_tt]]
+        )
+
+    def fix(self, stamp_ns: int, x: float, y: float, cov: tuple[float, float, float]) -> FixVerdict:
+        """Fuse an absolute position fix (world = odom frame) measured at `stamp_ns` with covariance
+        (xx, xy, yy) m²; sanity is the caller's (`check_fix`). A late fix is compared with the pose at its
+        stamp (the history), and the correction is applied to the pose now."""
+        f = self.fixes
+        past = self.pose_at(stamp_ns)
+        if past is None:
+            return FixVerdict.STALE
+        floor = f.min_std_m**2
+        rxx, rxy, ryy = max(cov[0], floor), cov[1], max(cov[2], floor)
+        nx, ny = x - past[0], y - past[1]
+        # scalar 2×2 algebra (a fix per 4 ticks; numpy's call overhead is most of the cost at this size)
+        sa, sb, sc = self.p_xx + rxx, self.p_xy + rxy, self.p_yy + ryy  # S = P_xy + R
+        det = sa * sc - sb * sb
+        d2 = (sc * nx * nx - 2.0 * sb * nx * ny + sa * ny * ny) / det
+        if d2 > f.gate_chi2 and math.hypot(nx, ny) > f.gate_min_m:
+            self.gated_run.append((nx, ny))
+            del self.gated_run[: -f.relocalize_after]
+            run = np.asarray(self.gated_run)
+            if len(run) >= f.relocalize_after and np.hypot(*(run - run.mean(axis=0)).T).max() <= f.relocalize_spread_m:
+                self._shift(nx, ny, 0.0)
+                self.p_xx, self.p_xy, self.p_yy = rxx, rxy, ryy
+                self.p_xt = self.p_yt = 0.0
+                self.p_tt = max(self.p_tt, 0.3**2)  # the heading is suspect too: let the next fixes fix it
+                self.relocalizations += 1
+                self.gated_run.clear()
+                self.last_fix_s = self._seconds(stamp_ns)
+                return FixVerdict.RELOCALIZED
+            self.fixes_gated += 1
+            self._inflate(f.gate_inflation)  # maybe the estimate, not the fix, is off: widen the gate a little
+            return FixVerdict.GATED
+        self.gated_run.clear()
+        # K = P[:, :2] S⁻¹ (rows x, y, yaw); P ← P − K S Kᵀ, i.e. P_ij − P_i,:2 · K_j (symmetric)
+        rows = ((self.p_xx, self.p_xy), (self.p_xy, self.p_yy), (self.p_xt, self.p_yt))
+        gain = [((px * sc - py * sb) / det, (py * sa - px * sb) / det) for px, py in rows]
+        self._shift(*(k0 * nx + k1 * ny for k0, k1 in gain))
+
+        def reduced(i: int, j: int, p_ij: float) -> float:
+            return p_ij - (rows[i][0] * gain[j][0] + rows[i][1] * gain[j][1])
+
+        self.p_xx, self.p_xy, self.p_xt, self.p_yy, self.p_yt, self.p_tt = (
+            reduced(0, 0, self.p_xx),
+            reduced(0, 1, self.p_xy),
+            reduced(0, 2, self.p_xt),
+            reduced(1, 1, self.p_yy),
+            reduced(1, 2, self.p_yt),
+            reduced(2, 2, self.p_tt),
+        )
+        self.fixes_fused += 1
+        self.last_fix_s = self._seconds(stamp_ns)
+        return FixVerdict.FUSED
+
+    def _inflate(self, factor: float) -> None:
+        """P ← factor · P (stays positive definite), the heading variance capped at 1 rad²."""
+        self.p_xx *= factor
+        self.p_xy *= factor
+        self.p_yy *= factor
+        self.p_xt *= factor
+        self.p_yt *= factor
+        self.p_tt *= factor
+        if self.p_tt > 1.0:  # keep the correlations consistent while capping the heading's variance
+            scale = math.sqrt(1.0 / self.p_tt)
+            self.p_xt *= scale
+            self.p_yt *= scale
+            self.p_tt = 1.0
+
+    def _shift(self, dx: float, dy: float, dyaw: float) -> None:
+        """Move the pose now, and the remembered ones, by a correction."""
+        self.x += dx
+        self.y += dy
+        self.yaw = wrap(self.yaw + dyaw)
+        cx, cy, cyaw = self._corrected
+        self._corrected = (cx + dx, cy + dy, cyaw + dyaw)
+
     def _update_stall(self, now: float, spinning: bool | None = None) -> None:
         cfg = self.config
         if spinning is None:  # wheel odometry alone cannot tell slip from motion
@@ -264,4 +452,9 @@ class StateEstimator:
             self.stall_count,
             stalled_s,
             self.stall_xy,
+            tuple(float(v) for v in self.covariance().ravel()),
+            self.fixes_fused,
+            self.fixes_gated,
+            -1.0 if self.last_fix_s is None else max(0.0, self.now_s - self.last_fix_s),
+            self.relocalizations,
         )

@@ -275,6 +275,7 @@ def trial_record(spec: TrialSpec, res: dict) -> dict:
         "final_position": res.get("final_position"),
         "map_accuracy": res.get("map_accuracy"),  # the mission's mean of mapping/map_quality (None: no maps)
         "seen_fraction": res.get("seen_fraction"),
+        "left_world": bool(res.get("left_world", False)),  # the vehicle left the world or fell (sim/boundary.py)
         "early_lost_inputs": res.get("early_lost_inputs"),
         "wall_s": res.get("wall_s"),
         "error": res.get("error"),
