@@ -435,6 +435,7 @@ class Simulator:
         """The segmentation sensor's scans now (camera, then lidar), whatever the perception option."""
         pos, orn = p.getBasePositionAndOrientation(self.vehicle.body, physicsClientId=self.client)
         return self.segmentation.scan(self.time_ns, np.asarray(pos, dtype=float), np.asarray(orn, dtype=float))
+
     def gnss_measure(self) -> None:
         """The receiver measures the true position now (the fix is delivered after its latency)."""
         assert self.gnss is not None

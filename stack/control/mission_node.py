@@ -90,6 +90,7 @@ class MissionNode(Node):
             "map_accuracy": total_accuracy / maps if maps else None,
             "seen_fraction": total_seen / maps if maps else None,
         }
+
     def on_left_world(self, msg: bw.WorldExit, info: Received) -> None:
         """The simulator's word that the vehicle left the world: the mission ends at its next update. Trusted
         only when it says so in its reason and names a place near the true pose the mission has."""
