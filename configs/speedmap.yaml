@@ -29,7 +29,7 @@ map:
   publish_distribution: false
   stall_memory_threshold: 0.5  # cells the mapping remembers a stall at (stall_memory ≥ this) → 0 m/s obstacles
   publish_hazard: true    # 'hazard@LO-HI' fields: the model's stall hazard (stalls/m) per layer, for the stall_hazard critic
-  online_beta:            # β from speed surprise (stack/speedmap/ONLINE_BETA.md); every change is a ParamEvent
+  online_beta:            # β from speed surprise (docs/concepts/beyond-the-paper.md); every change is a ParamEvent
                           # (samples: control/wheel_cmd + estimation/state + the map's class there; no sim truth)
     enabled: false
     beta_min: 0.3         # β while realized speeds match the model (relaxes toward it)

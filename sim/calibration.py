@@ -1,6 +1,6 @@
 """Physics calibration measured on the simulator: traction, soft-bush drag, odometry drift.
 
-`bushwhack world physics [--json]` prints these figures; the README quotes them. Nothing here is
+`bushwhack world physics [--json]` prints these figures; docs/tutorials/benchmark.md quotes them. Nothing here is
 fitted: each figure is a scripted drive on real pybullet (DIRECT) and a measurement of its outcome.
 
 - Traction: at full command on dirt with an extra linear drag c (N·s/m), the robot settles where

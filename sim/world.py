@@ -3,7 +3,7 @@
 Everything random is drawn from a numpy Generator seeded from the world seed, in a fixed order, so
 one (config, seed) pair always gives the same world. `sim.scene` turns a World into pybullet bodies.
 
-Grid convention (DESIGN.md): row-major (rows = H along y, cols = W along x); `origin` is the world
+Grid convention (docs/concepts/design.md): row-major (rows = H along y, cols = W along x); `origin` is the world
 position of cell (0, 0)'s corner; labels are int8 indices into `classes`, -1 = unknown/outside.
 """
 

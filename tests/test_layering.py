@@ -1,4 +1,4 @@
-"""Dependencies point one way (DESIGN.md): read by AST from the sources, so a new import that breaks a
+"""Dependencies point one way (docs/concepts/design.md): read by AST from the sources, so a new import that breaks a
 rule fails here instead of in review.
 
 - No module imports another package's node (`sim.node`, `stack.<pkg>.node`, `stack.control.mission_node`):

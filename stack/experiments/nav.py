@@ -189,7 +189,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--variant-beta",
         type=float,
         default=0.3,
-        help="fixed β of every variant (default 0.3: the paper stack's best β in the README's sweep)",
+        help="fixed β of every variant (default 0.3: the paper stack's best β in docs/results/navigation.md)",
     )
     p.add_argument(
         "--shift",
@@ -797,7 +797,7 @@ def summarise(
 
 
 def table(summary: list[dict]) -> str:
-    """The summary as a markdown table (the README's tables are this output)."""
+    """The summary as a markdown table (the tables in docs/results/ are this output)."""
     reference = summary[0].get("reference", 0.0) if summary else 0.0
     versus = "β=0" if reference == 0.0 else str(reference)
     lines = [

@@ -9,7 +9,7 @@ trial it was running is retried (`max_task_retries`), on whichever node Ray choo
 
 Without `--address` a private Ray instance starts on 127.0.0.1 (no dashboard) with `jobs` CPUs. On a
 multi-node cluster every node needs this checkout installed at the same path (trial files and world
-files are read by path) — README, "Sweeps on a Ray cluster".
+files are read by path) — docs/tutorials/ray.md.
 
 This module imports Ray only when an executor is built: the default local executor never needs it.
 """

@@ -1,6 +1,6 @@
 """Launch files: parse, merge includes, validate everything before anything starts.
 
-A launch file is YAML (README "Launching the stack" describes the format). Every error names the
+A launch file is YAML (docs/reference/launch-format.md describes the format). Every error names the
 file and line of the offending key and the reason, as a `stack.config.ConfigError`. The plain
 settings of a launch and of each module are dataclasses with declared constraints, built by the one
 configuration loader (`stack.config.from_dict`); this module adds what only a launch file has:

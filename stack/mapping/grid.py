@@ -4,7 +4,7 @@ Pure numpy core of the mapping module (no middleware). The grid lives in the `od
 centred on the robot; it scrolls by whole cells so that its origin stays a multiple of the
 resolution and the evidence of the cells that stay in view is kept exactly. Hits arrive in the
 robot's `base_link` frame with the robot's ESTIMATED pose, so odometry drift shows in the map as it
-would on a real robot. Grid conventions (DESIGN.md): rows = H along y, cols = W along x, origin =
+would on a real robot. Grid conventions (docs/concepts/design.md): rows = H along y, cols = W along x, origin =
 position of the corner of cell (0, 0).
 """
 

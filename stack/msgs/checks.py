@@ -1,4 +1,4 @@
-"""Sanity bounds for messages that decode but may not be sane (DESIGN.md principle 8).
+"""Sanity bounds for messages that decode but may not be sane (docs/concepts/design.md, principle 8).
 
 Every consumer checks what it reads with these, and raises `InsaneMessage` (a ValueError) with the
 field and the reason; the runtime counts it as a rejection on that topic and logs one line per topic

@@ -2,7 +2,7 @@
 
 Every map layer in Bushwhack travels as a foxglove.Grid so that it opens in Foxglove as it is.
 Layers are packed per cell, in the order given, without padding (cell_stride = sum of the layer
-item sizes, row_stride = W · cell_stride), little-endian. Grid conventions (DESIGN.md): row-major,
+item sizes, row_stride = W · cell_stride), little-endian. Grid conventions (docs/concepts/design.md): row-major,
 rows = H along y, cols = W along x, `pose` = position of the corner of cell (0, 0), axis-aligned.
 """
 

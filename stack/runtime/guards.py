@@ -2,7 +2,7 @@
 
 Clocks, acknowledgements and sequence numbers steer every node: one forged clock with tick 2^63, a
 stamp 1e9 s ahead or an announced sequence number of 2^60 would otherwise leave a node waiting for
-ever. The rules (documented in README, "Lockstep and clock validation"):
+ever. The rules (documented in docs/concepts/runtime.md, "Untrusted input"):
 
 - a clock tick may move forward by at most `max_tick_step` ticks, its stamp by at most
   `max_stamp_step_s` (backwards is allowed: a simulator reset restarts time); the first clock a node

@@ -1,4 +1,4 @@
-"""Lockstep (see DESIGN.md, "Time"): the participant's side and the simulator's.
+"""Lockstep (see docs/concepts/design.md, "Time"): the participant's side and the simulator's.
 
 `LockstepParticipant` is every node's side of sim time: it follows sim/clock (rejecting forged or
 impossible clocks), and in lockstep handles tick t only once the messages announced for t and the

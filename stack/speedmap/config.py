@@ -48,7 +48,7 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class OnlineBetaConfig:
-    """Online β from speed surprise (stack/speedmap/online_beta.py, rule in ONLINE_BETA.md)."""
+    """Online β from speed surprise (stack/speedmap/online_beta.py, rule in docs/concepts/beyond-the-paper.md)."""
 
     enabled: bool = False
     beta_min: Fraction = 0.3  # β when the realized speeds match the model (relax toward it)

@@ -1,4 +1,4 @@
-"""Online β from speed surprise (pure core, no middleware). The rule and its rationale: ONLINE_BETA.md.
+"""Online β from speed surprise (pure core, no middleware). Rule and rationale: docs/concepts/beyond-the-paper.md.
 
 Per speed sample (commanded s_c, realized s_r, terrain class c):
 1. The layer: the commanded speed low-passed with the vehicle's response time (so an acceleration
