@@ -1,5 +1,7 @@
 """The `bushwhack` command: one subcommand per user task.
 
+PYTHON_ARGCOMPLETE_OK (shell completion: `eval "$(register-python-argcomplete bushwhack)"`)
+
 Subcommands live next to the code they drive and are imported only when used, so `bushwhack nodes`
 does not pay for torch or pybullet. Each entry names `module:function`, where the function adds the
 subcommand's parser to argparse subparsers and sets `func` (args → exit code).
@@ -8,7 +10,10 @@ subcommand's parser to argparse subparsers and sets `func` (args → exit code).
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
+import importlib.metadata
+import os
 import sys
 from collections.abc import Sequence
 
@@ -16,7 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "nodes": ("stack.runtime.cli:add_nodes", "list alive nodes with state and message rates"),
     "topics": ("stack.runtime.cli:add_topics", "list live topics with type, rate and lost messages"),
     "echo": ("stack.runtime.cli:add_echo", "print decoded messages of a topic"),
-    "param": ("stack.runtime.cli:add_param", "list/get/set a running node's parameters"),
+    "hz": ("stack.runtime.cli:add_hz", "measure the rate of a topic"),
+    "param": ("stack.runtime.cli:add_param", "list/get/set/dump a running node's parameters"),
     "bench": ("stack.experiments.bench:add_bench", "performance benchmarks (runtime, mapping, speedmap, ...)"),
     "launch": ("stack.launcher.cli:add_launch", "start the stack from a launch file"),
     "status": ("stack.launcher.cli:add_status", "status of a running launch"),
@@ -37,11 +43,31 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# ROS habits: `bushwhack topic list` is `bushwhack topics`, and so on (the first two words are rewritten).
+ALIASES: dict[tuple[str, str], list[str]] = {
+    ("topic", "list"): ["topics"],
+    ("topic", "echo"): ["echo"],
+    ("topic", "hz"): ["hz"],
+    ("node", "list"): ["nodes"],
+    ("bag", "record"): ["record"],
+    ("bag", "play"): ["replay"],
+    ("bag", "info"): ["log", "info"],
+}
+
+
+def version() -> str:
+    try:
+        return importlib.metadata.version("bushwhack")
+    except importlib.metadata.PackageNotFoundError:  # running from a tree that was not installed
+        return "unknown"
+
+
 def _usage() -> str:
     width = max(map(len, COMMANDS))
     lines = ["usage: bushwhack <command> [options]", "", "commands:"]
     lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
-    lines += ["", "Run 'bushwhack <command> --help' for a command's options."]
+    lines += ["", "ROS-style aliases: " + ", ".join(f"{' '.join(k)} = {' '.join(v)}" for k, v in ALIASES.items())]
+    lines += ["Run 'bushwhack <command> --help' for a command's options; 'bushwhack --version' for the version."]
     return "\n".join(lines)
 
 
@@ -54,13 +80,57 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     return parser
 
 
+def full_parser() -> argparse.ArgumentParser:
+    """Every command's parser under one (for shell completion and the generated CLI reference)."""
+    parser = argparse.ArgumentParser(prog="bushwhack")
+    parser.add_argument("--version", action="version", version=f"bushwhack {version()}")
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    for target, _ in COMMANDS.values():
+        module_name, _, func_name = target.partition(":")
+        try:
+            getattr(importlib.import_module(module_name), func_name)(subparsers)
+        except ModuleNotFoundError:  # a command whose optional dependency is missing is left out
+            continue
+    return parser
+
+
+def _complete() -> None:
+    """Shell completion through argcomplete, when the shell asks (it sets _ARGCOMPLETE); exits then."""
+    if "_ARGCOMPLETE" not in os.environ:
+        return
+    try:
+        import argcomplete
+    except ModuleNotFoundError:
+        return
+    argcomplete.autocomplete(full_parser())
+
+
+def _unknown(command: str) -> str:
+    names = [*COMMANDS, *{k[0] for k in ALIASES}]
+    close = difflib.get_close_matches(command, names, n=3, cutoff=0.5)
+    hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+    return f"bushwhack: unknown command '{command}'{hint}; 'bushwhack --help' lists the commands"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if argv is None:
+        _complete()
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
+    if argv[0] in ("--version", "-V", "version"):
+        print(f"bushwhack {version()}")
+        return 0
+    if len(argv) >= 2 and (argv[0], argv[1]) in ALIASES:
+        argv = ALIASES[(argv[0], argv[1])] + argv[2:]
+    elif argv[0] in {k[0] for k in ALIASES} and argv[0] not in COMMANDS:
+        subs = sorted(k[1] for k in ALIASES if k[0] == argv[0])
+        got = f" '{argv[1]}'" if len(argv) > 1 else ""
+        print(f"bushwhack {argv[0]}: unknown subcommand{got}; known: {', '.join(subs)}", file=sys.stderr)
+        return 2
     if argv[0] not in COMMANDS:
-        print(f"bushwhack: unknown command '{argv[0]}'\n\n{_usage()}", file=sys.stderr)
+        print(_unknown(argv[0]), file=sys.stderr)
         return 2
     try:
         parser = build_parser(argv[0])

@@ -106,7 +106,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
         print(
             f"bushwhack launch: WARNING: listening on {', '.join(exposed)} without security: anyone who reaches "
             "it can drive the robot, change parameters and swap modules (give the launch `security: DIR`, "
-            'see docs/tutorials/security.md)',
+            "see docs/tutorials/security.md)",
             file=sys.stderr,
         )
     if args.check:

@@ -170,16 +170,58 @@ class GraphClient:
 
         return undeclare
 
-    def echo(self, topic: str, count: int | None = None, timeout_s: float | None = None):
-        """Yield (key, header, decoded message or raw bytes) for messages on a topic path or key."""
-        key = topic if topic.startswith("bw/") else self.key(topic)
-        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    def topic_key(self, topic: str) -> str:
+        """The key of a topic path (`control/wheel_cmd`), a key (`bw/r/control/wheel_cmd`), or a ROS-style
+        name with a leading slash: `/control/wheel_cmd` in this namespace, `/r/control/wheel_cmd` in r's."""
+        if topic.startswith("bw/"):
+            return topic
+        if topic.startswith("/"):
+            parts = topic.strip("/").split("/")
+            if len(parts) >= 3:
+                return f"bw/{'/'.join(parts)}"
+            return self.key("/".join(parts))
+        return self.key(topic)
+
+    def echo(
+        self,
+        topic: str,
+        count: int | None = None,
+        timeout_s: float | None = None,
+        heard: set[str] | None = None,
+        on_idle: Callable[[], None] | None = None,
+        idle_s: float = 3.0,
+    ):
+        """Yield (key, header, decoded message or raw bytes) for messages on a topic path or key.
+
+        `heard`, when given, collects the keys of everything else heard in the namespace meanwhile (what a
+        user who typed the wrong name wants to see); `on_idle` is called once when `idle_s` passed with
+        nothing received. A key that is no valid key expression raises ValueError naming it."""
+        key = self.topic_key(topic)
+        try:
+            sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
+        except zenoh.ZError as e:
+            raise ValueError(f"'{topic}' is not a valid topic or key expression ({key}: {e})") from None
+        lock = threading.Lock()
+        watch = None
+        if heard is not None:
+
+            def on_any(sample: zenoh.Sample) -> None:
+                with lock:
+                    heard.add(str(sample.key_expr))
+
+            watch = self.session.declare_subscriber(f"bw/{self.robot}/**", on_any)
+        start = time.monotonic()
+        deadline = None if timeout_s is None else start + timeout_s
         n = 0
+        idle_reported = False
         try:
             while count is None or n < count:
-                if deadline is not None and time.monotonic() > deadline:
+                now = time.monotonic()
+                if deadline is not None and now > deadline:
                     return
+                if n == 0 and on_idle is not None and not idle_reported and now - start >= idle_s:
+                    idle_reported = True
+                    on_idle()
                 sample = sub.try_recv()
                 if sample is None:
                     time.sleep(0.005)
@@ -188,6 +230,8 @@ class GraphClient:
                 yield decode_sample(sample)
         finally:
             sub.undeclare()
+            if watch is not None:
+                watch.undeclare()
 
     # ----- parameters & services -----------------------------------------------------------------
     def _get_json(self, selector: str, payload: bytes | None, timeout_s: float) -> dict:
