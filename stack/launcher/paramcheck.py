@@ -49,10 +49,12 @@ def check_params(spec: LaunchSpec) -> list[str]:
         except Exception as e:  # the module fails to import: it would fail at start too
             problems.append(f"{spec.file}, modules[{module.id}]: cannot import {module.module}: {e}")
             continue
-        if cls is None or not module.set and not module.params:
+        if cls is None:
             continue
         try:
-            ParamSet(cls.Params, module.params, dict(module.set), cls.params_section)
+            params = ParamSet(cls.Params, module.params, dict(module.set), cls.params_section)
         except (ConfigError, ValueError) as e:
             problems.append(f"{spec.file}, modules[{module.id}].set: {e}")
+            continue
+        problems += [f"{spec.file}, modules[{module.id}]: {p}" for p in cls.start_problems(params.values, module.id)]
     return problems

@@ -197,6 +197,13 @@ class Node(WorkerCalls):
         """Last sequence number of each module topic this node has published (for barriers)."""
         return self.endpoints.published_seqs({self.key(f"{self.name}/{t}") for t in NODE_TOPICS})
 
+    @classmethod
+    def start_problems(cls, params: Any, name: str) -> list[str]:
+        """What keeps a node with these parameters from starting, beyond their types and ranges (a
+        required file not given, say): one line each. `launch --check` asks this before anything runs,
+        and `setup()` refuses to start with the first. `name` is the node id (a launch's module id)."""
+        return []
+
     @property
     def p(self) -> Any:
         """The current parameter values (a dataclass instance)."""

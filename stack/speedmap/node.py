@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 import sys
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,11 +43,25 @@ class SpeedMapNode(Node):
     Params = MapConfig
     params_section = "map"
 
+    @classmethod
+    def start_problems(cls, params: Any, name: str) -> list[str]:
+        if not params.model_path:
+            return [
+                f"no model file given: in a launch --set {name}.model_path=logs/model.pt, for the node alone "
+                "--set model_path=logs/model.pt (`bushwhack demo` trains logs/demo/model.pt, `bushwhack train` "
+                "any other)"
+            ]
+        if not Path(params.model_path).is_file():
+            return [
+                f"model_path: {params.model_path}: no such file (`bushwhack demo` writes logs/demo/model.pt, "
+                f"`bushwhack train LOG -o {params.model_path}` trains one)"
+            ]
+        return []
+
     def setup(self) -> None:
-        if not self.p.model_path:
-            raise ConfigError(
-                "no model file given (set model_path, e.g. --set model_path=logs/model.pt)", field="map.model_path"
-            )
+        problems = self.start_problems(self.p, self.name)
+        if problems:
+            raise ConfigError(problems[0], field="map.model_path")
         try:
             model = SpeedModel.load(self.p.model_path)
         except ModelFileError as e:
