@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from stack.config import ConfigError
 from stack.launcher.spec import LaunchSpec, ModuleSpec
@@ -52,7 +52,7 @@ def check_params(spec: LaunchSpec) -> list[str]:
         if cls is None:
             continue
         try:
-            params = ParamSet(cls.Params, module.params, dict(module.set), cls.params_section)
+            params: ParamSet[Any] = ParamSet(cls.Params, module.params, dict(module.set), cls.params_section)
         except (ConfigError, ValueError) as e:
             problems.append(f"{spec.file}, modules[{module.id}].set: {e}")
             continue
