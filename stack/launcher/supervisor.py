@@ -115,7 +115,9 @@ class Launcher(Node):
             zenoh_settings=launcher_settings(spec),
             lockstep=False,
             after=[],
-            time_source="wall",
+            # one clock per log: in a lockstep launch the launcher's logs, events and status carry sim time
+            # (0 until the simulator's first clock), as every module's do; its timers stay on the wall clock
+            time_source="sim" if spec.time == "lockstep" else "wall",
         )
         self.log.addHandler(_ConsoleLogHandler(console, self._own_log))
         self.log.propagate = False

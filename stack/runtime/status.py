@@ -67,8 +67,11 @@ class TopicLogHandler(logging.Handler):
         self._busy = threading.local()
 
     def emit(self, record: logging.LogRecord) -> None:
-        if getattr(self._busy, "on", False) or not self.is_open():
+        # The same handler also sits on the root logger (library logs reach the topic too), where a node's
+        # own records arrive a second time by propagation: each record is published once.
+        if getattr(self._busy, "on", False) or not self.is_open() or getattr(record, "bw_published", None) is self:
             return
+        record.bw_published = self
         self._busy.on = True  # a log line raised while publishing one must not recurse
         try:
             stamp = self.now_ns()
