@@ -28,6 +28,7 @@ from stack.msgs.grid import grid_to_msg
 from stack.msgs.ros_types import ros2_typestore
 from stack.record.cli import add_log
 from stack.record.loginfo import summarise
+from stack.record.reading import read_index
 from stack.record.ros.export import export_ros2
 from stack.record.writer import LogWriter
 from stack.runtime.wire import Header
@@ -379,3 +380,32 @@ def test_an_imu_topic_is_exported_as_sensor_msgs_imu_when_the_log_has_one(tmp_pa
     assert all(m.linear_acceleration.z == pytest.approx(9.81) and m.header.frame_id == "imu_link" for m in imus)
     assert imus[0].orientation_covariance[0] == -1.0 and imus[1].orientation_covariance[0] == 0.0
     assert imus[2].header.stamp.nanosec == 20_000_000
+
+
+def _chunk_compressions(bag: Path) -> set[str]:
+    with next(bag.glob("*.mcap")).open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return {index.compression for index in summary.chunk_indexes}
+
+
+def test_export_compresses_chunks_and_reports_progress(collection: Path, exported: tuple[Path, dict]) -> None:
+    bag, _ = exported
+    assert _chunk_compressions(bag) == {"zstd"}
+    seen: list[int] = []
+    plain = collection.parent / "bag_plain"
+    export_ros2(collection, plain, progress=seen.append, compress=False)
+    assert _chunk_compressions(plain) == {""}
+    size = sum(p.stat().st_size for p in bag.glob("*.mcap"))
+    plain_size = sum(p.stat().st_size for p in plain.glob("*.mcap"))
+    assert size < 0.9 * plain_size, (size, plain_size)  # 14.9 vs 18.0 MB on this 12 s collection (patch clouds)
+    total = read_index(collection).messages
+    assert seen == sorted(seen) and seen[-1] == total and len(seen) >= total // 500
+    assert read_back_rosbags(bag)[0] == read_back_rosbags(plain)[0]  # the same messages either way
+
+
+def test_cli_export_draws_no_progress_bar_off_a_terminal(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "maps.mcap"
+    write_map_log(log)
+    assert run_log_cli(["log", "export", str(log), "--ros2", "-o", str(tmp_path / "b")]) == 0
+    assert capsys.readouterr().err == ""

@@ -20,6 +20,7 @@ def add_export(cmds: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="rosbag2 folder to create (must not exist)")
     p.add_argument("--namespace", help="ROS namespace of the topics (default: the log's robot; '' for none)")
     p.add_argument("--vehicle", help="vehicle config for cmd_vel (default: the log's, else vehicle/warthog.yaml)")
+    p.add_argument("--no-compress", action="store_true", help="plain MCAP chunks (default: zstd-compressed chunks)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_export)
 
@@ -28,25 +29,20 @@ def cmd_export(args: argparse.Namespace) -> int:
     if not args.ros2:
         print("bushwhack log export: choose the output format: --ros2 (rosbag2, MCAP storage)", file=sys.stderr)
         return 2
-    from stack.record.reading import LogError
+    from stack.progress import bar
+    from stack.record.reading import LogError, read_index
     from stack.record.ros.export import ExportError, export_ros2, format_report
 
-    def progress(n: int) -> None:
-        sys.stderr.write(f"\rexported {n} messages")
-        sys.stderr.flush()
-
     try:
-        report = export_ros2(
-            args.log,
-            args.output,
-            args.namespace,
-            args.vehicle,
-            progress if sys.stderr.isatty() and not args.json else None,
-        )
+        total = read_index(args.log).messages
+        with bar(total, "export", "msg", enabled=None if not args.json else False) as progress:
+
+            def advance(n: int) -> None:
+                progress.update(n - progress.n)
+
+            report = export_ros2(args.log, args.output, args.namespace, args.vehicle, advance, not args.no_compress)
     except (LogError, ExportError) as e:
         print(f"bushwhack log export: {e}", file=sys.stderr)
         return 1
-    if sys.stderr.isatty() and not args.json:
-        sys.stderr.write("\n")
     print(json.dumps(report.as_dict(), indent=2) if args.json else format_report(report))
     return 0

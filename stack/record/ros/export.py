@@ -343,9 +343,14 @@ def export_ros2(
     namespace: str | None = None,
     vehicle: str | None = None,
     progress: Callable[[int], None] | None = None,
+    compress: bool = True,
 ) -> ExportReport:
-    """Write `log` as a rosbag2 folder `output` (which must not exist). Raises LogError / ExportError."""
+    """Write `log` as a rosbag2 folder `output` (which must not exist). Raises LogError / ExportError.
+
+    `progress(n)` is called with the number of source messages handled, every 500 and at the end.
+    `compress`: zstd-compressed MCAP chunks (rosbag2's storage compression; every MCAP reader reads them)."""
     from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
     log, output = Path(log), Path(output)
     if output.exists():
@@ -416,11 +421,13 @@ def export_ros2(
 
     try:
         writer = Writer(output, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         writer.open()
     except (WriterError, OSError) as e:
         raise ExportError(f"cannot write '{output}': {e}") from None
     connections: dict[tuple[str, str], Any] = {}
-    written = 0
+    written = handled = 0
     from mcap_protobuf.decoder import DecoderFactory
 
     schema_decoders = DecoderFactory()  # for protobuf types this version's stack.msgs does not know (sim/imu)
@@ -440,6 +447,9 @@ def export_ros2(
 
     try:
         for schema, channel, message in iter_messages(log):
+            handled += 1
+            if progress is not None and handled % 500 == 0:
+                progress(handled)
             kind = type_name(schema, channel)
             parts = split_key(channel.topic)
             msg = decode_any(schema, channel, message)
@@ -477,10 +487,10 @@ def export_ros2(
                 if channel.topic not in entry.source.split(", "):
                     entry.source += f", {channel.topic}"
             written += 1
-            if progress is not None and written % 1000 == 0:
-                progress(written)
     finally:
         writer.close()
+    if progress is not None:
+        progress(handled)
     return report
 
 
