@@ -33,7 +33,7 @@ from stack.record.ros.export import export_ros2
 from stack.record.writer import LogWriter
 from stack.runtime.wire import Header
 from stack.speedmap.config import ModelConfig, TrainConfig
-from stack.speedmap.dataset import load_dataset
+from stack.speedmap.dataset import DatasetError, load_dataset
 from stack.speedmap.rosbag_dataset import load_ros_dataset, load_topics_config
 from stack.speedmap.train import evaluate_nll, train_model
 
@@ -409,3 +409,28 @@ def test_cli_export_draws_no_progress_bar_off_a_terminal(tmp_path: Path, capsys:
     write_map_log(log)
     assert run_log_cli(["log", "export", str(log), "--ros2", "-o", str(tmp_path / "b")]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_the_shipped_topic_file_reads_an_export_under_another_namespace(
+    collection: Path, exported: tuple[Path, dict]
+) -> None:
+    bag, _ = exported  # exported under the log's robot, /rosx; the shipped file names /warthog
+    imported, report = load_ros_dataset([bag], load_topics_config(EXPORT_TOPICS))
+    direct = load_dataset([collection])
+    assert report.problems() == [
+        f"{bag.name}: read under namespace /{ROBOT} (the file names /warthog): "
+        "the bag's only namespace with every topic of the topic file"
+    ]
+    assert len(imported) == len(direct)
+    np.testing.assert_allclose(imported.realized_speed, direct.realized_speed, atol=1e-6)
+
+
+def test_a_topic_missing_from_the_bag_is_reported_with_the_bags_topics(exported: tuple[Path, dict], tmp_path) -> None:
+    bag, _ = exported
+    topics = _topics_for(
+        tmp_path, realized={"topic": f"/{ROBOT}/speed/realised", "type": "geometry_msgs/msg/TwistStamped"}
+    )
+    with pytest.raises(DatasetError) as e:
+        load_ros_dataset([bag], load_topics_config(topics))
+    assert f"topic /{ROBOT}/speed/realised not found (the bag has /rosout, /{ROBOT}/ground_truth/odom" in str(e.value)
+    assert f"/{ROBOT}/speed/realized" in str(e.value)

@@ -1,6 +1,7 @@
 # Topic mapping for a rosbag2 written by `bushwhack log export LOG --ros2 -o DIR` (robot namespace warthog):
 #   bushwhack train DIR --ros --topics configs/ros_topics/bushwhack_export.yaml -o model.pt
-# For another namespace, replace /warthog (or export with --namespace warthog).
+# An export under another namespace (a demo's /demo0c, ...) is read there when the bag has every topic
+# below under exactly one namespace; `bushwhack train` says which it used.
 command:
   topic: /warthog/speed/commanded       # the applied command (geometry_msgs/TwistStamped, base_link)
   type: geometry_msgs/msg/TwistStamped

@@ -181,6 +181,8 @@ class RosImportReport:
     messages: dict[str, int] = field(default_factory=dict)  # topic → messages read
     decode_errors: dict[str, int] = field(default_factory=dict)  # topic → messages that did not decode
     missing_topics: dict[str, list[str]] = field(default_factory=dict)  # bag → wanted topics not in it
+    bag_topics: dict[str, list[str]] = field(default_factory=dict)  # bag → its topics, when some were missing
+    namespaces: dict[str, str] = field(default_factory=dict)  # bag → "/warthog → /demo0c": the namespace used
     wrong_type: dict[str, str] = field(default_factory=dict)  # topic → "its type (wanted ...)"
     truncated_bags: list[str] = field(default_factory=list)
     samples: int = 0  # realized-speed samples
@@ -195,7 +197,14 @@ class RosImportReport:
 
     def problems(self) -> list[str]:
         """One line per problem, naming the bag or topic and the count."""
-        out = [f"{bag}: topic {', '.join(topics)} not found" for bag, topics in self.missing_topics.items()]
+        out = [
+            f"{bag}: topic {', '.join(topics)} not found (the bag has {_listing(self.bag_topics.get(bag, []))})"
+            for bag, topics in self.missing_topics.items()
+        ]
+        out += [
+            f"{bag}: read under namespace {ns}: the bag's only namespace with every topic of the topic file"
+            for bag, ns in self.namespaces.items()
+        ]
         out += [f"topic {t}: {n} message(s) did not decode" for t, n in self.decode_errors.items() if n]
         out += [f"topic {t}: type {what}" for t, what in self.wrong_type.items()]
         out += [f"{bag}: damaged; kept what was read before the damage" for bag in self.truncated_bags]
@@ -209,6 +218,46 @@ class RosImportReport:
             if n:
                 out.append(f"{n} of {self.samples} samples {name}")
         return out
+
+
+def _listing(topics: list[str], limit: int = 12) -> str:
+    if not topics:
+        return "no topics"
+    more = f", ... ({len(topics)} in all)" if len(topics) > limit else ""
+    return ", ".join(topics[:limit]) + more
+
+
+def namespace_swap(wanted: Iterable[str], available: Iterable[str]) -> tuple[str, str] | None:
+    """(old, new): the one namespace under which `available` has every `wanted` topic, the wanted topics'
+    first component (their namespace) replaced; '' is no namespace. None when there is no such single one.
+    A rosbag2 export is written under the log's robot (`/demo0c/speed/commanded`), and a topic file names
+    one robot (`/warthog/speed/commanded`): this finds the bag's."""
+    wanted, available = sorted(set(wanted)), set(available)
+    if not wanted:
+        return None
+    common: set[str] | None = None
+    olds = set()
+    for topic in wanted:
+        parts = topic.strip("/").split("/")
+        old, rest = (parts[0], parts[1:]) if len(parts) > 1 else ("", parts)
+        olds.add(old)
+        found = set()
+        for b in available:
+            bp = b.strip("/").split("/")
+            if bp[len(bp) - len(rest) :] == rest and len(bp) - len(rest) in (0, 1):
+                found.add(bp[0] if len(bp) > len(rest) else "")
+        common = found if common is None else common & found
+    if common is None or len(common) != 1 or len(olds) != 1:
+        return None
+    (new,) = common
+    (old,) = olds
+    return None if new == old else (f"/{old}" if old else "/", f"/{new}" if new else "/")
+
+
+def _renamed(topic: str, swap: tuple[str, str]) -> str:
+    old, new = (s.rstrip("/") for s in swap)
+    rest = topic[len(old) :] if old and topic.startswith(old + "/") else topic
+    return f"{new}{rest}" if rest.startswith("/") else f"{new}/{rest}"
 
 
 # ----- reading a bag ------------------------------------------------------------------------------
@@ -250,16 +299,25 @@ def _read_bag(
     except Exception as e:  # noqa: BLE001 - any reader failure is a bad input file, reported by name
         raise DatasetError(f"bag {path}: cannot read ({type(e).__name__}: {e})") from None
     try:
-        types = {c.topic: c.msgtype for c in reader.connections if c.topic in topics}
-        missing = sorted(t for t in topics if t not in types)
-        if missing:
+        available = {c.topic: c.msgtype for c in reader.connections}
+        missing = sorted(t for t in topics if t not in available)
+        source = {t: t for t in topics}  # wanted topic → the bag's topic
+        swap = namespace_swap(topics, available) if missing and len(missing) == len(topics) else None
+        if swap is not None:  # an export under another robot's namespace: read it there
+            source = {t: _renamed(t, swap) for t in topics}
+            report.namespaces[path.name] = f"{swap[1]} (the file names {swap[0]})"
+            missing = []
+        elif missing:
             report.missing_topics[path.name] = missing
-        connections = [c for c in reader.connections if c.topic in topics]
+            report.bag_topics[path.name] = sorted(available)
+        wanted_of = {b: t for t, b in source.items()}
+        types = {wanted_of[b]: kind for b, kind in available.items() if b in wanted_of}
+        connections = [c for c in reader.connections if c.topic in wanted_of]
         use_header = config.stamps == "header"
         if connections:
             try:
                 for connection, bag_ns, raw in reader.messages(connections=connections):
-                    topic = connection.topic
+                    topic = wanted_of[connection.topic]
                     report.add_count(report.messages, topic)
                     try:
                         msg = reader.deserialize(raw, connection.msgtype)
