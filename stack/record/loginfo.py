@@ -54,6 +54,9 @@ class _TopicStats:
     max_gap_at_ns: int = 0
     stamp_regressions: int = 0
     last_stamp: int = 0
+    min_stamp: int | None = None  # the messages' own stamps (sim time in a lockstep log), 0 = none
+    max_stamp: int = 0
+    stamped: int = 0
     publishers: dict[str, _PublisherSeqs] = field(default_factory=lambda: defaultdict(_PublisherSeqs))
 
 
@@ -78,6 +81,10 @@ def summarise(path: str | Path) -> dict[str, Any]:
         t.bytes += len(message.data)
         t.last_ns = message.log_time
         t.last_stamp = message.publish_time
+        if message.publish_time > 0:
+            t.stamped += 1
+            t.min_stamp = message.publish_time if t.min_stamp is None else min(t.min_stamp, message.publish_time)
+            t.max_stamp = max(t.max_stamp, message.publish_time)
         pid = channel.metadata.get("publisher_id")
         if pid is not None and message.sequence:
             t.publishers[pid].add(message.sequence)
@@ -94,6 +101,12 @@ def summarise(path: str | Path) -> dict[str, Any]:
     rows = []
     for topic, t in sorted(topics.items()):
         span = (t.last_ns - t.first_ns) * 1e-9
+        receipt_rate = (t.count - 1) / span if span > 0 else 0.0
+        # The rate on the log's own clock: the messages' stamps (sim time in a lockstep log), which the
+        # recorder's receipt times only follow at a distance (bursts, a faster-than-realtime run); topics
+        # without stamps fall back to receipt time.
+        stamp_span = (t.max_stamp - (t.min_stamp or 0)) * 1e-9
+        stamp_rate = (t.stamped - 1) / stamp_span if t.stamped > 1 and stamp_span > 0 else None
         pubs: list[dict[str, Any]] = [
             {"publisher_id": pid, "count": s.count, "first_seq": s.first, "last_seq": s.last, "lost": s.lost}
             for pid, s in sorted(t.publishers.items())
@@ -105,7 +118,9 @@ def summarise(path: str | Path) -> dict[str, Any]:
                 "message_encoding": t.encoding,
                 "count": t.count,
                 "bytes": t.bytes,
-                "rate_hz": (t.count - 1) / span if span > 0 else 0.0,
+                "rate_hz": stamp_rate if stamp_rate is not None else receipt_rate,
+                "rate_clock": "stamps" if stamp_rate is not None else "receipt",
+                "receipt_rate_hz": receipt_rate,
                 "first_s": (t.first_ns - start) * 1e-9,
                 "last_s": (t.last_ns - start) * 1e-9,
                 "max_gap_s": t.max_gap_ns * 1e-9,
@@ -171,7 +186,10 @@ def format_info(info: dict[str, Any]) -> str:
     )
     for r in info["topics"]:
         lines.append(
-            f"{r['topic']:<{width}}  {r['type']:<{tw}}  {r['count']:>7}  {r['rate_hz']:>8.1f}  "
+            f"{r['topic']:<{width}}  {r['type']:<{tw}}  {r['count']:>7}  {r['rate_hz']:>7.1f}"
+            f"{'r' if r.get('rate_clock') == 'receipt' else ' '}  "
             f"{r['bytes'] / 1e6:>7.2f}  {r['max_gap_s']:>9.3f}  {r['lost']:>5}  {len(r['publishers'])}"
         )
+    if any(r.get("rate_clock") == "receipt" for r in info["topics"]):
+        lines.append("rates from the messages' stamps; r: from receipt time (a topic without stamps)")
     return "\n".join(lines)
