@@ -100,3 +100,21 @@ def test_model_learned_from_the_sim_log_has_the_papers_shape(demo):
     # dirt: one mode near the command, nothing stuck
     assert dirt[near_cmd].sum() > 0.8 and dirt[0] < 0.05, dirt.round(3)
     assert int(np.argmax(dirt)) in np.flatnonzero(near_cmd)
+
+
+def test_report_prints_the_nll_with_four_digits_and_its_unit():
+    from stack.experiments.demo import _markdown
+
+    report = {
+        "world": "worlds/default.yaml",
+        "beta": 0.6,
+        "alpha": 0.1,
+        "seed": 0,
+        "wall_s": 1.0,
+        "collect": {"log": "collect.mcap", "wall_s": 1.0},
+        "train": {"samples": 10, "val_nll": 0.6772345678901234},
+        "learned_map_figure": "learned_map.png",
+        "runs": [],
+    }
+    text = _markdown(report)
+    assert "validation NLL 0.6772 nats;" in text and "0.67723" not in text

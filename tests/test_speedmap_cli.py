@@ -36,7 +36,9 @@ def test_train_then_show(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     assert model.training.seed == 4 and model.training.sources == ["drive.mcap"] and model.training.epochs == 2
 
     assert run(["model", "show", str(model_path), "--json"]) == 0
-    meta = json.loads(capsys.readouterr().out)
+    assert not model_path.with_suffix(".png").exists()  # no figure unless asked for
+    assert run(["model", "show", str(model_path), "--json", "--figure"]) == 0
+    meta = json.loads(capsys.readouterr().out.split("\n}\n", 1)[1])
     assert meta["class_names"] == ["dirt", "vegetation", "rock"] and meta["format_version"] == 1
     assert meta["training"]["class_counts"] == [145, 50, 50]
     figure = Path(meta["figure"])

@@ -196,6 +196,11 @@ def _summary(result: dict) -> dict:
     }
 
 
+def _nats(value: object) -> str:
+    """An NLL as a reader wants it: 4 significant digits and its unit (the JSON report keeps every digit)."""
+    return f"{value:.4g} nats" if isinstance(value, (int, float)) else "?"
+
+
 def _markdown(report: dict) -> str:
     t = report["train"]
     lines = [
@@ -203,7 +208,7 @@ def _markdown(report: dict) -> str:
         "",
         f"- world {report['world']}, β = {report['beta']}, α = {report['alpha']}, seed {report['seed']}",
         f"- collected: {report['collect']['log']} ({report['collect']['wall_s']} s wall)",
-        f"- trained: {t.get('samples', '?')} samples, validation NLL {t.get('val_nll', '?')}; "
+        f"- trained: {t.get('samples', '?')} samples, validation NLL {_nats(t.get('val_nll'))}; "
         f"learned map: {report['learned_map_figure']}",
         "",
         "| route | outcome | time s | distance m | avg speed m/s | plot |",

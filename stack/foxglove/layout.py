@@ -194,7 +194,7 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
                     "timestampMethod": "receiveTime",
                 },
             ],
-            "minYValue": 0,
+            "minYValue": -s_max / 2,  # backing out (recovery, the collection driver) is a negative speed
             "maxYValue": s_max + 0.5,
             "showLegend": True,
             "legendDisplay": "floating",

@@ -72,10 +72,12 @@ def add_model_parser(subparsers: Any) -> argparse.ArgumentParser:
     """`bushwhack model show MODEL`: metadata and the learned-map figure."""
     p = subparsers.add_parser("model", help="inspect speed-distribution model files")
     sub = p.add_subparsers(dest="model_command", metavar="COMMAND", required=True)
-    show = sub.add_parser("show", help="print a model file's metadata and write its learned-map figure")
+    show = sub.add_parser("show", help="print a model file's metadata (and, with --figure, its learned-map figure)")
     show.add_argument("model", metavar="MODEL", help="model file")
-    show.add_argument("--figure", help="PNG to write (default: MODEL with suffix .png)")
-    show.add_argument("--no-figure", action="store_true", help="do not write the figure")
+    show.add_argument(
+        "--figure", nargs="?", const="", metavar="PNG", help="write the learned-map figure (default path: MODEL.png)"
+    )
+    show.add_argument("--no-figure", action="store_true", help="(the default: no figure unless --figure is given)")
     show.add_argument("--layers", type=int, default=10, help="commanded-speed rows of the figure (default 10)")
     _add_json(show)
     show.set_defaults(func=run_model_show)
@@ -205,7 +207,7 @@ def run_model_show(args: argparse.Namespace) -> int:
     metadata = {k: v for k, v in payload.items() if k != "state_dict"}
     metadata["parameters"] = int(sum(p.numel() for p in model.net.parameters()))
     figure = None
-    if not args.no_figure:
+    if args.figure is not None and not args.no_figure:
         from stack.speedmap.figures import learned_map_figure
 
         figure = learned_map_figure(model, args.figure or Path(args.model).with_suffix(".png"), args.layers)
