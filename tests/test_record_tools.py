@@ -6,10 +6,12 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 from mcap.reader import make_reader
 
 from stack.msgs import bushwhack_pb2 as bw
 from stack.msgs import encoding_for, message_class
+from stack.msgs.scene import discs_update
 from stack.record.compare import compare
 from stack.record.recover import recover
 from stack.record.writer import LogWriter, WriterOptions
@@ -60,6 +62,22 @@ def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
             p = pose_cls(frame_id=frame)
             p.pose.position.x, p.pose.position.y = i * 0.1, off + 0.01 * i
             items.append((f"bw/r/{topic}", encoding_for(pose_cls), Header(t, i + 1, 1), t, p.SerializeToString()))
+        p = pose_cls(frame_id="odom")  # the fused estimate the controller drove on
+        p.pose.position.x, p.pose.position.y = i * 0.1, 0.05 + 0.01 * i
+        items.append(("bw/r/estimation/pose", encoding_for(pose_cls), Header(t, i + 1, 3), t, p.SerializeToString()))
+        st = bw.EstimatorState(stamp_ns=t, stall_count=1 if i >= 20 else 0, stall_x=2.0, stall_y=0.2)
+        items.append(("bw/r/estimation/state", encoding_for(st), Header(t, i + 1, 3), t, st.SerializeToString()))
+        cs = bw.ControllerStatus(stamp_ns=t, state="recovering" if 22 <= i < 30 else "driving")
+        items.append(("bw/r/control/state", encoding_for(cs), Header(t, i + 1, 4), t, cs.SerializeToString()))
+    goal = bw.Goal(stamp_ns=T0, frame_id="odom", x=4.5, y=1.0, tolerance=3.0)
+    items.append(("bw/r/mission/goal", encoding_for(goal), Header(T0, 1, 5), T0, goal.SerializeToString()))
+    scene = discs_update(
+        "bushes_soft", "world", np.array([[1.0, 1.0], [3.0, -1.0]]), np.array([0.5, 0.4]), T0, (0, 1, 0, 1)
+    )
+    scene.entities.extend(
+        discs_update("bushes_rigid", "world", np.array([[2.2, 0.2]]), np.array([0.6]), T0, (1, 0, 0, 1)).entities
+    )
+    items.append(("bw/r/sim/scene", encoding_for(scene), Header(T0, 1, 6), T0, scene.SerializeToString()))
     write_synthetic_log(tmp_path / "syn.mcap", robot="r")
     with open(tmp_path / "syn.mcap", "rb") as f:  # borrow its truth map and speed samples
         for schema, channel, message in make_reader(f).iter_messages():
@@ -74,7 +92,8 @@ def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
                     )
                 )
     items.sort(key=lambda it: it[3])
-    w = LogWriter(log, metadata={"bushwhack": {"robot": "r", "class_names": json.dumps(["dirt", "vegetation"])}})
+    meta = {"robot": "r", "class_names": json.dumps(["dirt", "vegetation"]), "launch_file": "launch/nav.yaml"}
+    w = LogWriter(log, metadata={"bushwhack": meta})
     w.write_batch(items)
     w.close()
     png = tmp_path / "drive.png"
@@ -87,8 +106,14 @@ def test_plot_writes_a_png_with_trajectories_map_and_speed(tmp_path):
         "estimated_poses": 50,
         "speed_samples": 100,
         "map": "sim/truth_map",
-        "classes": ["dirt", "vegetation"],
-    }  # the legend names the classes
+        "classes": ["dirt", "vegetation"],  # the legend names the classes
+        "controller_pose": "estimation/pose",  # drawn as the pose the controller used, odometry beside it
+        "goals": 1,
+        "bushes": {"soft": 2, "rigid": 1},
+        "stalls": 1,
+        "recoveries": 1,
+        "title": "nav run, robot r — drive.mcap",
+    }
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
 
