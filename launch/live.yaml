@@ -3,6 +3,7 @@
 # The model is the one `bushwhack demo` trains; another: --set speedmap.model_path=logs/model.pt
 include: stack_realtime.yaml
 description: live stack for the quickstart (realtime, Foxglove bridge, the demo's model)
+defaults: {alive_timeout_s: 60}   # a first start imports torch and builds the world: patient on a busy laptop
 modules:
   - id: sim
     set: {start: [66.0, 8.0, 0.679]}   # the demo's corridor route starts here, in the unseen test area
