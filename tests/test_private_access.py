@@ -32,6 +32,7 @@ EXCEPTIONS: dict[tuple[str, str], str] = {
     ("stack/experiments/bench_speedmap.py", "parser._option_string_actions"): "as for gridworld.py",
     ("stack/experiments/bench_mapping.py", "parser._option_string_actions"): "as for gridworld.py",
     ("stack/speedmap/cli.py", "parser._option_string_actions"): "as for gridworld.py",
+    ("stack/docsgen.py", "parser._actions"): "argparse has no public walk of a parser's arguments (the CLI reference)",
 }
 
 
