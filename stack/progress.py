@@ -10,12 +10,15 @@ import sys
 from typing import Any
 
 
-def bar(total: float | None, desc: str, unit: str = "it", enabled: bool | None = None, **kwargs: Any) -> Any:
-    """A tqdm bar on stderr; `enabled=None`: drawn when stderr is a terminal. Use as a context manager and
-    call `.update(n)`; a disabled bar accepts the same calls and draws nothing."""
+def bar(
+    total: float | None, desc: str, unit: str = "it", enabled: bool | None = None, file: Any = None, **kwargs: Any
+) -> Any:
+    """A tqdm bar on `file` (stderr); `enabled=None`: drawn when that stream is a terminal. Use as a context
+    manager or close it; call `.update(n)`; a disabled bar accepts the same calls and draws nothing."""
     from tqdm import tqdm
 
-    show = sys.stderr.isatty() if enabled is None else enabled
+    stream = sys.stderr if file is None else file
+    show = bool(getattr(stream, "isatty", lambda: False)()) if enabled is None else enabled
     return tqdm(
-        total=total, desc=desc, unit=unit, disable=not show, file=sys.stderr, leave=False, dynamic_ncols=True, **kwargs
+        total=total, desc=desc, unit=unit, disable=not show, file=stream, leave=False, dynamic_ncols=True, **kwargs
     )

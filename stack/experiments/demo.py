@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from stack.experiments.trial import LaunchRun, run_navigation
 
@@ -42,6 +43,39 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
 
 def _say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
+
+
+class SimTimeBar:
+    """A progress bar of a launch's sim time (its sim/clock) toward `total_s`, on a terminal only; off a
+    terminal it subscribes nothing and draws nothing."""
+
+    def __init__(self, run: LaunchRun, total_s: float, desc: str):
+        from stack.progress import bar
+
+        self.bar = bar(total_s, desc, "sim s", bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}]")
+        self.run = run
+        self.client: Any = None
+        self.unsubscribe: Any = None
+
+    def __enter__(self) -> SimTimeBar:
+        if not self.bar.disable:
+            from stack.runtime.client import GraphClient
+
+            self.client = GraphClient(self.run.robot, hub=self.run.hub)
+            self.unsubscribe = self.client.subscribe("sim/clock", self._on_clock)
+        return self
+
+    def _on_clock(self, key: str, header: object, msg: object) -> None:
+        seconds = getattr(msg, "stamp_ns", 0) * 1e-9
+        if seconds > self.bar.n:
+            self.bar.update(min(seconds, self.bar.total) - self.bar.n)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.unsubscribe is not None:
+            self.unsubscribe()
+        if self.client is not None:
+            self.client.close()
+        self.bar.close()
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -74,7 +108,8 @@ def run_demo(args: argparse.Namespace) -> int:
         str(out),
         echo,
     ).start()
-    finished = run.wait_until(lambda: run.saw("sim: finished"), 120 + args.collect_s)
+    with SimTimeBar(run, args.collect_s, "collect"):
+        finished = run.wait_until(lambda: run.saw("sim: finished"), 120 + args.collect_s)
     run.stop()
     if not finished or not collect_log.exists():
         _say("bushwhack demo: data collection did not finish:\n" + "\n".join(run.lines[-20:]))

@@ -518,6 +518,9 @@ def run(args: argparse.Namespace) -> int:
         return report
 
     write(False)
+    from stack.progress import bar
+
+    progress = bar(len(pending), "trials", "trial")
     try:
         for n, r in enumerate(executor.run(pending), 1):
             results.append(r)
@@ -528,11 +531,17 @@ def run(args: argparse.Namespace) -> int:
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
             retried = f" (retried: {r['retried_because']})" if r.get("retried_because") else ""
             label = f"variant={r['beta']:<17}" if variants else f"β={fmt_beta(r['beta'], '<5')}"
-            _say(
+            line = (
                 f"[{n}/{len(pending)}] {label} {r['world']} {r['route']:<14} seed {r['seed']}: "
                 f"{outcome}{took}{retried}   (eta {eta / 60:.1f} min)"
             )
+            if progress.disable:
+                _say(line)
+            else:  # above the bar
+                progress.write(line, file=sys.stderr)
+            progress.update(1)
     finally:
+        progress.close()
         executor.close()
     report = write(True)
     summary = report["summary"]

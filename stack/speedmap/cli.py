@@ -85,24 +85,32 @@ def add_model_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 class ProgressLine:
-    """A one-line progress bar per epoch on stderr (redrawn on a terminal, one line per epoch otherwise)."""
+    """Training progress on stderr: a tqdm bar over every batch of every epoch on a terminal (train and
+    validation NLL beside it); one line per epoch otherwise (a log, not a bar)."""
 
     def __init__(self, stream: Any = None, width: int = 30):
-        self.stream, self.width = stream if stream is not None else sys.stderr, width
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.bar: Any = None
 
     def __call__(self, p: TrainProgress) -> None:
-        if not p.done and not self.tty:
-            return
-        filled = int(self.width * p.batch / max(p.num_batches, 1))
-        bar = "#" * filled + "." * (self.width - filled)
         val = f"  val NLL {p.val_nll:.4f}" if p.val_nll is not None else ""
-        line = f"epoch {p.epoch:>3}/{p.epochs} [{bar}] train NLL {p.train_nll:.4f}{val}  {p.seconds:6.1f} s"
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if p.done else ""))
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
+        line = f"epoch {p.epoch:>3}/{p.epochs} train NLL {p.train_nll:.4f}{val}  {p.seconds:6.1f} s"
+        if not self.tty:
+            if p.done:
+                self.stream.write(line + "\n")
+                self.stream.flush()
+            return
+        if self.bar is None:
+            from stack.progress import bar
+
+            self.bar = bar(p.epochs * max(p.num_batches, 1), "train", "batch", enabled=True, file=self.stream)
+        self.bar.update((p.epoch - 1) * max(p.num_batches, 1) + p.batch - self.bar.n)
+        self.bar.set_postfix_str(f"epoch {p.epoch}/{p.epochs}, train NLL {p.train_nll:.4f}{val}", refresh=False)
+        if p.done:
+            self.bar.write(line, file=self.stream)
+            if p.epoch == p.epochs:
+                self.bar.close()
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
