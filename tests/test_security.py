@@ -143,7 +143,7 @@ def test_usrpwd_admits_only_password_holders(tmp_path, robot, monkeypatch):
             assert wait_until(lambda: witness.lefts[3.0] == 20, 10), witness.lefts
             assert witness.lefts[8.0] == witness.lefts[9.0] == 0, witness.lefts
             assert rogue.alive(0.5) == [] and impostor.alive(0.5) == [] and controller.alive(1.0) == ["sim"]
-            # usrpwd is admission only (README "Security"): a member's identity is not checked per topic
+            # usrpwd is admission only (docs/tutorials/security.md): a member's identity is not checked per topic
             put_commands(mapping, robot, 7.0, 5)
             assert wait_until(lambda: witness.lefts[7.0] == 5, 10)
     finally:

@@ -67,7 +67,7 @@ def test_swap_over_zenoh_refuses_a_command_line_and_starts_nothing(tmp_path, rob
 
 def _stack_body(model: str, hub: str) -> str:
     # Realtime, as on a robot: the controller publishes at 20 Hz, so a faster publisher would win the wheels
-    # (unsecured, the attack below moved the robot 9.9 m in 2.7 s; README "Security").
+    # (unsecured, the attack below moved the robot 9.9 m in 2.7 s; docs/tutorials/security.md).
     return f"""\
     time: realtime
     security: keys
