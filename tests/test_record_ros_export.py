@@ -39,7 +39,7 @@ from stack.speedmap.train import evaluate_nll, train_model
 
 ROBOT = "rosx"
 EXPORT_TOPICS = Path(__file__).resolve().parent.parent / "configs" / "ros_topics" / "bushwhack_export.yaml"
-ROUND_TRIP_NLL_NATS = 0.05  # docs/tutorials/train-from-ros-bag.md: a model from the exported bag is within this of the MCAP model
+ROUND_TRIP_NLL_NATS = 0.05  # a model from the exported bag is within this of the MCAP model (docs: train-from-ros-bag)
 
 
 @pytest.fixture(autouse=True)
