@@ -28,17 +28,18 @@ from stack.msgs.grid import grid_to_msg
 from stack.msgs.ros_types import ros2_typestore
 from stack.record.cli import add_log
 from stack.record.loginfo import summarise
+from stack.record.reading import read_index
 from stack.record.ros.export import export_ros2
 from stack.record.writer import LogWriter
 from stack.runtime.wire import Header
 from stack.speedmap.config import ModelConfig, TrainConfig
-from stack.speedmap.dataset import load_dataset
+from stack.speedmap.dataset import DatasetError, load_dataset
 from stack.speedmap.rosbag_dataset import load_ros_dataset, load_topics_config
 from stack.speedmap.train import evaluate_nll, train_model
 
 ROBOT = "rosx"
 EXPORT_TOPICS = Path(__file__).resolve().parent.parent / "configs" / "ros_topics" / "bushwhack_export.yaml"
-ROUND_TRIP_NLL_NATS = 0.05  # README: a model from the exported bag is within this of the MCAP model
+ROUND_TRIP_NLL_NATS = 0.05  # a model from the exported bag is within this of the MCAP model (docs: train-from-ros-bag)
 
 
 @pytest.fixture(autouse=True)
@@ -412,3 +413,57 @@ def test_gnss_fixes_are_exported_as_sensor_msgs_navsatfix(tmp_path: Path) -> Non
         assert m.position_covariance_type == 2 and m.header.frame_id == "base_link"  # DIAGONAL_KNOWN
     assert [m.status.status for m in got] == [0, 2]  # STATUS_FIX, then STATUS_GBAS_FIX (RTK)
     assert got[0].header.stamp.sec == 1 and got[1].header.stamp.nanosec == 200_000_000  # measured, not delivered
+
+
+def _chunk_compressions(bag: Path) -> set[str]:
+    with next(bag.glob("*.mcap")).open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return {index.compression for index in summary.chunk_indexes}
+
+
+def test_export_compresses_chunks_and_reports_progress(collection: Path, exported: tuple[Path, dict]) -> None:
+    bag, _ = exported
+    assert _chunk_compressions(bag) == {"zstd"}
+    seen: list[int] = []
+    plain = collection.parent / "bag_plain"
+    export_ros2(collection, plain, progress=seen.append, compress=False)
+    assert _chunk_compressions(plain) == {""}
+    size = sum(p.stat().st_size for p in bag.glob("*.mcap"))
+    plain_size = sum(p.stat().st_size for p in plain.glob("*.mcap"))
+    assert size < 0.9 * plain_size, (size, plain_size)  # 14.9 vs 18.0 MB on this 12 s collection (patch clouds)
+    total = read_index(collection).messages
+    assert seen == sorted(seen) and seen[-1] == total and len(seen) >= total // 500
+    assert read_back_rosbags(bag)[0] == read_back_rosbags(plain)[0]  # the same messages either way
+
+
+def test_cli_export_draws_no_progress_bar_off_a_terminal(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "maps.mcap"
+    write_map_log(log)
+    assert run_log_cli(["log", "export", str(log), "--ros2", "-o", str(tmp_path / "b")]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_the_shipped_topic_file_reads_an_export_under_another_namespace(
+    collection: Path, exported: tuple[Path, dict]
+) -> None:
+    bag, _ = exported  # exported under the log's robot, /rosx; the shipped file names /warthog
+    imported, report = load_ros_dataset([bag], load_topics_config(EXPORT_TOPICS))
+    direct = load_dataset([collection])
+    assert report.problems() == [
+        f"{bag.name}: read under namespace /{ROBOT} (the file names /warthog): "
+        "the bag's only namespace with every topic of the topic file"
+    ]
+    assert len(imported) == len(direct)
+    np.testing.assert_allclose(imported.realized_speed, direct.realized_speed, atol=1e-6)
+
+
+def test_a_topic_missing_from_the_bag_is_reported_with_the_bags_topics(exported: tuple[Path, dict], tmp_path) -> None:
+    bag, _ = exported
+    topics = _topics_for(
+        tmp_path, realized={"topic": f"/{ROBOT}/speed/realised", "type": "geometry_msgs/msg/TwistStamped"}
+    )
+    with pytest.raises(DatasetError) as e:
+        load_ros_dataset([bag], load_topics_config(topics))
+    assert f"topic /{ROBOT}/speed/realised not found (the bag has /rosout, /{ROBOT}/ground_truth/odom" in str(e.value)
+    assert f"/{ROBOT}/speed/realized" in str(e.value)

@@ -190,7 +190,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--variant-beta",
         type=float,
         default=0.3,
-        help="fixed β of every variant (default 0.3: the paper stack's best β in the README's sweep)",
+        help="fixed β of every variant (default 0.3: the paper stack's best β in docs/results/navigation.md)",
     )
     p.add_argument(
         "--shift",
@@ -528,6 +528,9 @@ def run(args: argparse.Namespace) -> int:
         return report
 
     write(False)
+    from stack.progress import bar
+
+    progress = bar(len(pending), "trials", "trial")
     try:
         for n, r in enumerate(executor.run(pending), 1):
             results.append(r)
@@ -539,11 +542,17 @@ def run(args: argparse.Namespace) -> int:
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
             retried = f" (retried: {r['retried_because']})" if r.get("retried_because") else ""
             label = f"variant={r['beta']:<17}" if variants else f"β={fmt_beta(r['beta'], '<5')}"
-            _say(
+            line = (
                 f"[{n}/{len(pending)}] {label} {r['world']} {r['route']:<14} seed {r['seed']}: "
                 f"{outcome}{took}{retried}   (eta {eta / 60:.1f} min)"
             )
+            if progress.disable:
+                _say(line)
+            else:  # above the bar
+                progress.write(line, file=sys.stderr)
+            progress.update(1)
     finally:
+        progress.close()
         executor.close()
     report = write(True)
     summary = report["summary"]
@@ -814,7 +823,7 @@ def summarise(
 
 
 def table(summary: list[dict]) -> str:
-    """The summary as a markdown table (the README's tables are this output)."""
+    """The summary as a markdown table (the tables in docs/results/ are this output)."""
     reference = summary[0].get("reference", 0.0) if summary else 0.0
     versus = "β=0" if reference == 0.0 else str(reference)
     lines = [
