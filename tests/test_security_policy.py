@@ -65,6 +65,7 @@ def test_init_writes_private_keys_signed_certificates_and_a_policy_that_checks(t
     assert grants["mapping"].publish == [
         "mapping/semantic_map",
         "mapping/semantic_info",
+        "mapping/map_quality",
         "mapping/status",
         "mapping/log",
         "mapping/param_event",

@@ -62,6 +62,7 @@ READS: dict[str, list[str]] = {
         "sim/odom",
         "estimation/pose",
         "estimation/state",
+        "sim/segmentation",
         "sim/patch",
         "sim/lidar",
         "sim/truth_map",
@@ -69,7 +70,7 @@ READS: dict[str, list[str]] = {
     ],
     "speedmap": ["mapping/semantic_map", "estimation/state", "control/wheel_cmd"],
     "control": ["sim/odom", "estimation/pose", "estimation/state", "speedmap/speed_map", "mission/goal"],
-    "mission": ["sim/ground_truth", "sim/left_world"],
+    "mission": ["sim/ground_truth", "sim/left_world", "mapping/map_quality"],
     "launcher": ["*/status", "*/node_event"],
 }
 EVERYTHING = ["**"]
