@@ -79,6 +79,30 @@ def add_model_parser(subparsers: Any) -> argparse.ArgumentParser:
     show.add_argument("--layers", type=int, default=10, help="commanded-speed rows of the figure (default 10)")
     _add_json(show)
     show.set_defaults(func=run_model_show)
+    ev = sub.add_parser(
+        "eval",
+        help="judge a model on held-out logs: NLL, CRPS, PIT, reliability, mean and CVaR, against baselines",
+        description="Score the model and two baselines fitted on its training data (a Dirichlet-smoothed "
+        "histogram and a Gaussian per (class, commanded-speed bin)) on logs NOT used for training, per class "
+        "and per commanded-speed layer, with intervals from a bootstrap over time blocks.",
+    )
+    ev.add_argument("model", metavar="MODEL", help="model file (from `bushwhack train`)")
+    ev.add_argument("logs", nargs="+", metavar="LOG", help="held-out MCAP logs")
+    ev.add_argument("--plot", metavar="FILE", help="write the calibration figure (PNG/PDF)")
+    ev.add_argument("--alpha", type=float, default=0.1, help="CVaR level (default 0.1)")
+    ev.add_argument("--layers", type=int, default=10, help="commanded-speed layers over [0, s_max] (default 10)")
+    ev.add_argument("--bootstrap", type=int, default=200, help="bootstrap replicates over time blocks (default 200)")
+    ev.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    ev.add_argument(
+        "--weights",
+        choices=["events", "samples"],
+        default="events",
+        help="held-out samples weigh their event weight (one long stall = one event; default) or 1 each",
+    )
+    ev.add_argument("--robot", help="use only this robot namespace's bw/<robot>/sim/speed (default: any)")
+    ev.add_argument("--config", default=DEFAULT_CONFIG, help="speed-map config (dataset and block rules)")
+    _add_json(ev)
+    ev.set_defaults(func=run_model_eval)
     return p
 
 
@@ -158,6 +182,8 @@ def run_train(args: argparse.Namespace) -> int:
     if len(dataset) == 0:
         print("bushwhack train: no usable samples in the logs (see the counts above)", file=sys.stderr)
         return 2
+    for line in data_warnings(dataset, config.training):  # not progress: shown with --quiet too
+        print(f"bushwhack train: warning: {line}", file=sys.stderr)
     model = train_model(dataset, config.model, config.training, None if args.quiet else ProgressLine())
     if not args.ros:  # the estimator's stalls in the same logs (stack/speedmap/hazard.py)
         from stack.speedmap.hazard import stall_hazard_from_logs
@@ -260,3 +286,101 @@ def print_stall_hazard(model: SpeedModel) -> None:
             for c in range(len(hazard.class_names))
         )
         print(f"  {edges[k]:4.1f}-{edges[k + 1]:<4.1f}  {cells}")
+
+
+def data_warnings(dataset: Any, cfg: Any) -> list[str]:
+    """One line per class whose tail the data cannot estimate: too few samples, or no stall events."""
+    from stack.speedmap.episodes import find_episodes
+    from stack.speedmap.train import episode_rules
+
+    counts = dataset.class_counts()
+    stalls = np.bincount(find_episodes(dataset, episode_rules(cfg)).stall_class, minlength=len(dataset.class_names))
+    out = []
+    for name, n, k in zip(dataset.class_names, counts, stalls, strict=True):
+        if n < cfg.min_class_samples:
+            out.append(
+                f"class {name}: {n} samples (fewer than training.min_class_samples = {cfg.min_class_samples}); "
+                "its distribution is mostly the prior"
+            )
+        elif k == 0:
+            out.append(
+                f"class {name}: no stall events in {n} samples (realized < {cfg.stall_speed:g} m/s and < "
+                f"{cfg.stall_ratio:g} x commanded); its lower tail rests on no stall"
+            )
+    return out
+
+
+def run_model_eval(args: argparse.Namespace) -> int:
+    """Score MODEL on held-out LOGs against the baselines; table (or JSON), optional figure. 2 on bad input."""
+    from stack.speedmap.evaluate import EvalError, EvalOptions, baselines_from_summary, evaluate, load_held_out
+
+    name = "bushwhack model eval"
+    try:
+        model = SpeedModel.load(args.model)
+        config = load_config(args.config)
+        data, episodes = load_held_out(args.logs, model, config, args.robot)
+        forecasters = {"model": model, **baselines_from_summary(model)}
+        options = EvalOptions(args.alpha, args.layers, args.bootstrap, args.seed, args.weights)
+        report = evaluate(forecasters, data, episodes, options)
+    except (ModelFileError, ConfigError, DatasetError, EvalError) as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+    report["model_file"] = str(args.model)
+    report["family"] = model.family
+    report["logs"] = [str(p) for p in args.logs]
+    if args.plot:
+        from stack.speedmap.figures import calibration_figure
+
+        report["plot"] = str(calibration_figure(report, args.plot))
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(eval_table(report))
+    if args.plot:
+        print(f"figure     {report['plot']}")
+    return 0
+
+
+def eval_table(report: dict) -> str:
+    """The text report: overall and per-class scores of the model and the baselines, and the CVaR per layer."""
+    rows = {"model": report["model"], **report["baselines"]}
+    names = report["class_names"]
+    counts = ", ".join(f"{c} {n}" for c, n in zip(names, report["class_samples"], strict=True))
+    stalls = ", ".join(f"{c} {n}" for c, n in zip(names, report["stall_events"], strict=True))
+    lines = [
+        f"held-out: {report['samples']} samples ({counts}) in {report['blocks']} time blocks; stall events: {stalls}; "
+        f"weights: {report['weights']}",
+        f"{'forecaster':<12}{'NLL nats [95% CI]':>26}{'CRPS m/s':>10}"
+        + "".join(f"{'KS ' + c:>16}" for c in names)
+        + f"{'ΔNLL vs model':>16}",
+    ]
+    for fname, r in rows.items():
+        ci = r["nll_ci"]
+        diff = r.get("nll_minus_model")
+        lines.append(
+            f"{fname:<12}{r['nll']:>10.4f} [{_f(ci[0])}, {_f(ci[1])}]{r['crps']:>10.4f}"
+            + "".join(f"{_f(r['pit_ks'][c]):>16}" for c in names)
+            + (f"{diff:>+16.4f}" if diff is not None else f"{'':>16}")
+        )
+    alpha = report["alpha"]
+    edges = report["layer_edges"]
+    for c in names:
+        emp = report["empirical"][c]
+        lines.append(
+            f"{c}: CVaR_{alpha:g} by commanded-speed layer (m/s; empirical [95% CI] | "
+            + " | ".join(rows)
+            + "; n = held-out samples)"
+        )
+        for k, cell in enumerate(emp["layers"]):
+            if not cell["samples"]:
+                continue
+            pred = " | ".join(_f(rows[f]["per_class"][c]["layers"][k]["cvar"]) for f in rows)
+            lines.append(
+                f"  {edges[k]:3.1f}-{edges[k + 1]:<3.1f}  n={cell['samples']:<5d} {_f(cell['cvar'])} "
+                f"[{_f(cell['cvar_ci'][0])}, {_f(cell['cvar_ci'][1])}] | {pred}"
+            )
+    return "\n".join(lines)
+
+
+def _f(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.3f}"

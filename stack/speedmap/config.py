@@ -18,6 +18,17 @@ class ModelConfig:
     s_max: PosFloat = 5.0  # m/s, top of the speed bins
     num_bins: Annotated[int, ge(2)] = 10  # B speed bins over [0, s_max]
     hidden_sizes: Annotated[tuple[int, ...], each(ge(1))] = (64, 64)  # ReLU hidden layers (units each)
+    # "mlp": the paper's network; "histogram": a Dirichlet-smoothed table per (class, commanded-speed bin);
+    # "kernel": that table on finer knots, smoothed across commanded speed (stack/speedmap/families.py)
+    family: Literal["mlp", "histogram", "kernel"] = "mlp"
+    commanded_bins: Annotated[int, ge(1)] = 10  # histogram: commanded-speed bins over [0, s_max]
+    concentration: PosFloat = 0.5  # histogram: Dirichlet pseudo-count per speed bin
+    kernel_knots: Annotated[int, ge(2)] = 20  # kernel: commanded-speed knots over [0, s_max]
+    ratio_bins: Annotated[int, ge(2)] = 24  # kernel: bins of realized / commanded speed over [0, ratio_max]
+    ratio_max: PosFloat = 1.2  # kernel: realized / commanded above this counts as this
+    kernel_bandwidths: Annotated[tuple[float, ...], each(ge(0.01))] = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)  # m/s
+    kernel_concentrations: Annotated[tuple[float, ...], each(ge(0.01))] = (0.5, 2.0, 8.0, 32.0)  # pseudo-counts
+    kernel_floors: Annotated[tuple[float, ...], each(ge(0.001))] = (0.01, 0.1, 0.5)  # pseudo-counts per bin
 
 
 @dataclass(frozen=True)
@@ -44,6 +55,15 @@ class TrainConfig:
     batch_size: PosInt = 64
     val_fraction: Annotated[float, in_range(0, 1, open_hi=True)] = 0.2
     seed: int = 0
+    # held-out split and event weighting (stack/speedmap/episodes.py)
+    split: Literal["blocks", "random"] = "blocks"  # whole time blocks held out; "random": samples (old)
+    block_s: PosFloat = 5.0  # s of one stream per time block
+    stall_speed: PosFloat = 0.25  # m/s: realized below this ...
+    stall_ratio: Fraction = 0.5  # ... and below this share of the command is a stall
+    stall_event_s: NonNegFloat = 1.0  # s: a longer stall weighs as this much driving (0 = no weighting)
+    early_stopping: bool = True  # mlp: keep the epoch with the lowest held-out NLL ...
+    patience: PosInt = 3  # ... and stop after this many epochs without improvement
+    min_class_samples: NonNegInt = 300  # `bushwhack train` warns below this many samples of a class
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,10 @@ class SpeedDataset:
     sources: list[str] = field(default_factory=list)
     stats: ExtractionStats = field(default_factory=ExtractionStats)
     rules: dict[str, Any] = field(default_factory=dict)
+    # time of each sample (ns) and its stream (one id per (log, channel)); None when unknown (a data set
+    # built from arrays): then every sample is its own moment of one stream (stack/speedmap/episodes.py)
+    stamp_ns: np.ndarray | None = None
+    stream: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.commanded_speed.shape[0])
@@ -282,8 +286,9 @@ def transient_mask(
 
 def extract(
     samples: SpeedSamples, class_names: Sequence[str], config: DatasetConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, ExtractionStats]:
-    """Apply the extraction rules to one log's samples → (commanded, class index, realized, stats)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, ExtractionStats, np.ndarray, np.ndarray]:
+    """Apply the extraction rules to one log's samples → (commanded, class index, realized, stats,
+    stamp_ns, channel) of the kept samples."""
     stats = samples.stats
     lookup = {name: i for i, name in enumerate(class_names)}
     names = sample_names(samples)
@@ -313,7 +318,7 @@ def extract(
         stats.reverse_clipped += int(np.count_nonzero(reverse & keep))
         real = np.maximum(real, 0.0)
     stats.kept += int(np.count_nonzero(keep))
-    return cmd[keep], index[keep], real[keep], stats
+    return cmd[keep], index[keep], real[keep], stats, samples.stamp_ns[keep], samples.channel[keep]
 
 
 def load_dataset(
@@ -338,10 +343,18 @@ def load_dataset(
 
 
 def join_parts(parts: Sequence[tuple], names: Sequence[str], sources: list[str], rules: dict) -> SpeedDataset:
-    """One data set from per-log (commanded, class, realized, stats) parts, the statistics summed."""
+    """One data set from per-log (commanded, class, realized, stats[, stamp_ns, channel]) parts, the
+    statistics summed; each (part, channel) becomes one stream."""
     stats = ExtractionStats()
-    for _, _, _, s in parts:
-        stats.add(s)
+    for p in parts:
+        stats.add(p[3])
+    timed = all(len(p) >= 6 for p in parts)
+    streams: list[np.ndarray] = []
+    offset = 0
+    for p in parts if timed else ():
+        _, channel_id = np.unique(np.asarray(p[5]), return_inverse=True)
+        streams.append(offset + channel_id.reshape(-1).astype(np.int64))
+        offset += int(channel_id.max()) + 1 if channel_id.size else 0
     return SpeedDataset(
         commanded_speed=np.concatenate([p[0] for p in parts]).astype(np.float32),
         class_index=np.concatenate([p[1] for p in parts]).astype(np.int64),
@@ -350,6 +363,8 @@ def join_parts(parts: Sequence[tuple], names: Sequence[str], sources: list[str],
         sources=sources,
         stats=stats,
         rules=rules,
+        stamp_ns=np.concatenate([np.asarray(p[4], np.int64) for p in parts]) if timed and parts else None,
+        stream=np.concatenate(streams) if timed and parts else None,
     )
 
 

@@ -19,6 +19,12 @@ Model file (``torch.save`` of a plain dict, loaded with ``weights_only=True``):
                       commanded-speed bin, for out-of-distribution checks), sources (log names), seed,
                       num_train, num_val, train_nll, val_nll (nats), epochs, learning_rate,
                       batch_size, extraction {rules, counts}
+    family            optional (absent in older files = "mlp"): "mlp" (the paper's network) or a table
+                      family, "histogram" | "kernel" (stack/speedmap/families.py), whose state_dict holds
+                      `table` [C, Kc, B] (PMFs per class and commanded-speed knot; kernel: [C, Kc, M]
+                      over bins of realized / commanded speed on [0, ratio_max]), `knots` [Kc]
+                      (commanded speed / s_max of each knot) and `ratio_max` [1] (0 = speed bins)
+    family_params     optional: the family's fitted settings (e.g. bandwidth, concentration)
     stall_hazard      optional (absent in older files): stalls per metre by (class, commanded speed),
                       learned from the estimator's stall detection in the training logs
                       (stack/speedmap/hazard.py: class_names, commanded_speed_edges, metres, stalls, prior)
@@ -40,6 +46,8 @@ from stack.speedmap.hazard import StallHazard
 
 FORMAT = "bushwhack.speedmap.model"
 FORMAT_VERSION = 1
+FAMILIES = ("mlp", "histogram", "kernel")
+TABLE_FAMILIES = ("histogram", "kernel")
 INPUT_ENCODING = "class_probs+commanded_speed/s_max"
 _REQUIRED_KEYS = (
     "format",
@@ -79,6 +87,16 @@ class TrainingSummary:
     learning_rate: float | None = None
     batch_size: int | None = None
     extraction: dict[str, Any] = field(default_factory=dict)  # data-set rules and drop counts
+    # held-out split and event weighting (stack/speedmap/episodes.py); absent in older files
+    split: str = "random"  # "blocks" (whole time blocks held out) or "random" (older files)
+    blocks: int = 0  # time blocks in the data set
+    stall_events: list[int] = field(default_factory=list)  # [C] stall events per class
+    weights: dict[str, Any] = field(default_factory=dict)  # the event-weighting rules
+    best_epoch: int | None = None  # early stopping: the epoch whose held-out NLL was lowest
+    # the training split's realized-speed bins per (class, commanded-speed bin), event-weighted, and its
+    # weighted moments (n, Σs, Σs²): the baselines of `bushwhack model eval` are fitted from these
+    speed_counts: list[list[list[float]]] = field(default_factory=list)  # [C][Kc][B]
+    speed_moments: list[list[list[float]]] = field(default_factory=list)  # [C][Kc][3]
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -116,6 +134,67 @@ class SpeedDistributionNet(nn.Module):
         return self.layers(features)
 
 
+class TableNet(nn.Module):
+    """A table of PMFs per (class, commanded-speed knot) behind the network interface: features
+    [N, C+1] → log-PMF [N, B] (valid logits). The PMF at a commanded speed is the knot's
+    (piecewise constant, `interpolate=False`) or the linear interpolation between the two nearest knots
+    (`interpolate=True`, constant beyond the end knots); class probabilities mix the class PMFs.
+
+    With `ratio_max` > 0 the table's last axis holds M bins of the ratio realized / commanded speed over
+    [0, ratio_max] (uniform inside each); at commanded speed s, ratio bin [r₀, r₁] covers speeds
+    [r₀·s, r₁·s], spread over the B equal speed bins on [0, s_max] (speeds above s_max count in the last
+    bin, as the training targets do)."""
+
+    def __init__(
+        self,
+        table: torch.Tensor,
+        knots: torch.Tensor,
+        interpolate: bool,
+        ratio_max: float = 0.0,
+        num_bins: int | None = None,
+    ):
+        super().__init__()
+        table = torch.as_tensor(table, dtype=torch.float32).clone()
+        self.register_buffer("table", table)  # [C, Kc, B or M]
+        self.register_buffer("knots", torch.as_tensor(knots, dtype=torch.float32).clone())  # [Kc], cmd / s_max
+        self.register_buffer("ratio_max", torch.tensor([float(ratio_max)]))
+        self.interpolate = bool(interpolate)
+        self.num_bins = int(num_bins if num_bins is not None else table.shape[-1])
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        table: torch.Tensor = self.table  # type: ignore[assignment]
+        knots: torch.Tensor = self.knots  # type: ignore[assignment]
+        c, kc, _ = table.shape
+        probs, s = features[:, :c], features[:, c].contiguous()
+        if self.interpolate and kc > 1:
+            hi = torch.clamp(torch.searchsorted(knots, s), 1, kc - 1)
+            lo = hi - 1
+            w = torch.clamp((s - knots[lo]) / (knots[hi] - knots[lo]), 0.0, 1.0)  # [N]
+            per_class = table[:, lo] * (1 - w)[None, :, None] + table[:, hi] * w[None, :, None]  # [C, N, ·]
+        else:
+            # the knot's bin: knots are bin centres of equal commanded-speed bins over [0, 1]
+            k = torch.clamp((s * kc).floor().long(), 0, kc - 1)
+            per_class = table[:, k]  # [C, N, ·]
+        mixture = torch.einsum("nc,cnb->nb", probs, per_class)
+        r_max = float(self.ratio_max[0])  # type: ignore[index]
+        if r_max > 0:
+            mixture = torch.einsum("nm,nmb->nb", mixture, ratio_to_speed(s, table.shape[-1], r_max, self.num_bins))
+        return torch.log(torch.clamp(mixture, min=1e-12))
+
+
+def ratio_to_speed(s: torch.Tensor, num_ratio_bins: int, ratio_max: float, num_bins: int) -> torch.Tensor:
+    """[N, M, B]: the share of ratio bin m's mass in speed bin b at commanded speed s [N] (s/s_max);
+    speeds are in units of s_max, the speed bins equal over [0, 1], the last one open upward."""
+    r = torch.linspace(0.0, ratio_max, num_ratio_bins + 1, dtype=s.dtype)
+    lo = s[:, None] * r[None, :-1]  # [N, M]
+    width = torch.clamp(s[:, None] * (r[1] - r[0]), min=1e-9)
+    inner = torch.arange(1, num_bins, dtype=s.dtype) / num_bins  # [B−1]
+    below = torch.clamp((inner[None, None, :] - lo[..., None]) / width[..., None], 0.0, 1.0)  # [N, M, B−1]
+    n, m = lo.shape
+    cdf = torch.cat([torch.zeros(n, m, 1, dtype=s.dtype), below, torch.ones(n, m, 1, dtype=s.dtype)], dim=-1)
+    return cdf[..., 1:] - cdf[..., :-1]
+
+
 class SpeedModel:
     """The network plus everything needed to use it correctly: class names, bins, s_max, provenance."""
 
@@ -125,10 +204,12 @@ class SpeedModel:
         s_max: float = 5.0,
         num_bins: int = 10,
         hidden_sizes: Sequence[int] = (64, 64),
-        net: SpeedDistributionNet | None = None,
+        net: nn.Module | None = None,
         training: TrainingSummary | None = None,
         seed: int | None = None,
         stall_hazard: StallHazard | None = None,
+        family: str = "mlp",
+        family_params: dict[str, Any] | None = None,
     ):
         if len(class_names) < 1 or len(set(class_names)) != len(class_names):
             raise ValueError(f"class_names must be non-empty and unique, got {list(class_names)}")
@@ -139,6 +220,13 @@ class SpeedModel:
         self.num_bins = int(num_bins)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         self.edges = bin_edges(self.s_max, self.num_bins)
+        if family not in FAMILIES:
+            raise ValueError(f"model family must be one of {FAMILIES}, got {family!r}")
+        self.family = family
+        self.family_params = dict(family_params or {})
+        if net is None and family in TABLE_FAMILIES:  # an unfitted table: uniform PMFs at one knot
+            uniform = torch.full((len(self.class_names), 1, self.num_bins), 1.0 / self.num_bins)
+            net = TableNet(uniform, torch.tensor([0.5]), family == "kernel")
         if net is None:
             with torch.random.fork_rng(devices=[]):  # seeded init without touching the global RNG
                 if seed is not None:
@@ -171,7 +259,7 @@ class SpeedModel:
     @torch.no_grad()
     def pmf(self, class_probs: np.ndarray | torch.Tensor, commanded_speed: np.ndarray | torch.Tensor) -> np.ndarray:
         """PMF [N, B] (float32) for N (class probabilities [N, C], commanded speed [N]) inputs."""
-        param = next(self.net.parameters())
+        param = next(iter([*self.net.parameters(), *self.net.buffers()]))
         probs = torch.as_tensor(class_probs, dtype=param.dtype, device=param.device)
         speed = torch.as_tensor(commanded_speed, dtype=param.dtype, device=param.device)
         return torch.softmax(self.logits(probs, speed), dim=-1).cpu().numpy().astype(np.float32)
@@ -189,6 +277,8 @@ class SpeedModel:
         return {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
+            "family": self.family,
+            "family_params": dict(self.family_params),
             "class_names": list(self.class_names),
             "bin_edges": [float(e) for e in self.edges],
             "s_max": self.s_max,
@@ -228,7 +318,30 @@ class SpeedModel:
         num_bins = len(payload["bin_edges"]) - 1
         if expected_num_bins is not None and num_bins != expected_num_bins:
             raise ModelFileError(path, f"{num_bins} speed bins do not match the expected {expected_num_bins}")
-        net = SpeedDistributionNet(len(names), num_bins, payload["hidden_sizes"])
+        family = payload.get("family", "mlp")
+        net: nn.Module
+        if family in TABLE_FAMILIES:
+            table, knots = payload["state_dict"].get("table"), payload["state_dict"].get("knots")
+            if not isinstance(table, torch.Tensor) or not isinstance(knots, torch.Tensor):
+                raise ModelFileError(path, f"a {family} model needs `table` and `knots` tensors in its state_dict")
+            if table.ndim != 3 or table.shape[0] != len(names) or table.shape[2] < 2:
+                raise ModelFileError(
+                    path, f"table shape {list(table.shape)} is not [{len(names)}, Kc, bins] (classes, knots, bins)"
+                )
+            if knots.ndim != 1 or knots.shape[0] != table.shape[1]:
+                raise ModelFileError(path, f"knots shape {list(knots.shape)} is not [{table.shape[1]}]")
+            if bool((table < 0).any()) or not torch.allclose(table.sum(-1), torch.ones(()), atol=1e-4):
+                raise ModelFileError(path, "table rows are not PMFs (negative, or not summing to 1)")
+            ratio = payload["state_dict"].get("ratio_max", torch.zeros(1))
+            ratio_max = float(ratio.reshape(-1)[0]) if isinstance(ratio, torch.Tensor) and ratio.numel() == 1 else -1.0
+            if not (ratio_max >= 0 and math.isfinite(ratio_max)) or (ratio_max == 0 and table.shape[2] != num_bins):
+                raise ModelFileError(
+                    path,
+                    f"table shape {list(table.shape)} with ratio_max {ratio_max:g} does not fit {num_bins} speed bins",
+                )
+            net = TableNet(table, knots, family == "kernel", ratio_max, num_bins)
+        else:
+            net = SpeedDistributionNet(len(names), num_bins, payload["hidden_sizes"])
         try:
             net.load_state_dict(payload["state_dict"], strict=True)
         except (RuntimeError, TypeError, KeyError) as e:
@@ -253,6 +366,8 @@ class SpeedModel:
             net=net,
             training=TrainingSummary.from_dict(training if isinstance(training, dict) else {}),
             stall_hazard=hazard,
+            family=family,
+            family_params=payload.get("family_params") or {},
         )
 
 
@@ -302,4 +417,9 @@ def read_model_file(path: str | Path) -> dict[str, Any]:
         raise ModelFileError(path, f"hidden_sizes must be a list of positive integers, got {hidden!r}")
     if not isinstance(payload["state_dict"], dict):
         raise ModelFileError(path, "state_dict is not a mapping of tensors")
+    family = payload.get("family", "mlp")
+    if family not in FAMILIES:
+        raise ModelFileError(path, f"family {family!r} is not one of {', '.join(FAMILIES)}")
+    if not isinstance(payload.get("family_params", {}), dict):
+        raise ModelFileError(path, "family_params is not a mapping")
     return payload
