@@ -29,9 +29,9 @@ def write_terrain_drive(
     repeats: int = 3,
 ) -> dict:
     """A drive at 50 Hz in 4 s segments of constant command (COMMANDS, `repeats` times), terrain alternating
-    dirt / vegetation (or dirt only). Dirt drives at 0.95 × the command, vegetation at 0.7 × (noise
-    0.05 / 0.1 m/s). Known stalls on vegetation: one long one (`stall_s` s at `stall_cmd`, after the 1 s
-    settle time of its segment) and one short one (`short_stall_s` s, in the segment at 2.0 m/s of the
+    dirt / vegetation by segment and repeat (or dirt only). Dirt drives at 0.95 × the command, vegetation
+    at 0.7 × (noise 0.05 / 0.1 m/s). Known stalls on vegetation: one long one (`stall_s` s at `stall_cmd`, after the 1 s
+    settle time of its segment) and one short one (`short_stall_s` s, in the segment at 1.0 m/s of the
     second repeat). Returns what was written."""
     rng = np.random.default_rng(seed)
     log = LogWriter(path, list(classes))
@@ -40,8 +40,8 @@ def write_terrain_drive(
     plan = []
     for r in range(repeats):
         for k, cmd in enumerate(COMMANDS):
-            veg = vegetation and k % 2 == 1
-            plan.append((cmd, veg, 0.0, r == 1 and cmd == 2.0))
+            veg = vegetation and (k + r) % 2 == 1
+            plan.append((cmd, veg, 0.0, r == 1 and cmd == 1.0))
     if vegetation:
         plan.insert(2, (stall_cmd, True, stall_s, False))  # the long stall, after the first two segments
     for cmd, veg, stall, short in plan:
