@@ -2,7 +2,16 @@
 model:
   s_max: 5.0              # m/s; speed bins (and commanded-speed layers) span [0, s_max]
   num_bins: 10            # B output speed bins
-  hidden_sizes: [64, 64]  # the paper's network: two ReLU layers of 64
+  family: kernel          # kernel | mlp (the paper's network) | histogram; docs/speed-model.md has the held-out comparison
+  hidden_sizes: [64, 64]  # mlp: the paper's network, two ReLU layers of 64
+  commanded_bins: 10      # histogram: commanded-speed bins over [0, s_max]
+  concentration: 0.5      # histogram: Dirichlet pseudo-count per speed bin
+  kernel_knots: 20        # kernel: commanded-speed knots over [0, s_max]
+  ratio_bins: 30          # kernel: bins of realized / max(commanded, s_max/num_bins) over [0, ratio_max]
+  ratio_max: 1.5
+  kernel_bandwidths: [0.1, 0.2, 0.35, 0.5, 0.75, 1.0]   # m/s; chosen per class by the held-out NLL ...
+  kernel_concentrations: [0.5, 2.0, 8.0, 32.0]          # ... with the pull toward the class's pooled PMF ...
+  kernel_floors: [0.01, 0.1, 0.5]                       # ... and the pseudo-count per ratio bin
 
 dataset:
   topic_suffix: /sim/speed     # bw/<robot>/sim/speed, any robot namespace
@@ -12,13 +21,21 @@ dataset:
   max_gap: 0.25                # s; a longer silence on the topic also counts as a step
   reverse: clip                # clip | drop: negative realized speed → 0 m/s, or drop the sample
 
-training:
+training:                 # epochs .. batch_size: the mlp's optimiser
   epochs: 10
   learning_rate: 0.005
   lr_schedule: cosine    # cosine (anneal to 0 over the run) | constant (the paper's plain Adam)
   batch_size: 64
-  val_fraction: 0.2
+  val_fraction: 0.2       # share of time blocks held out (early stopping, kernel smoothing choice)
   seed: 0
+  split: blocks           # blocks: whole time blocks held out | random: random samples (the old split)
+  block_s: 5.0            # s of one stream per block (a stall stays in the block it started in)
+  stall_speed: 0.25       # m/s; realized below this and below stall_ratio × commanded is a stall ...
+  stall_ratio: 0.5
+  stall_event_s: 1.0      # s; a longer stall weighs as this much driving in total (0 = every sample weighs 1)
+  early_stopping: true    # mlp: keep the epoch with the lowest held-out NLL ...
+  patience: 3             # ... stop after this many epochs without a better one
+  min_class_samples: 300  # bushwhack train warns below this many samples of a class (or with no stall events)
 
 map:
   model_path: ""          # model file from `bushwhack train`

@@ -141,3 +141,30 @@ def test_bad_world_file_is_a_one_line_error(tmp_path):
         timeout=120,
     )
     assert done.returncode == 2 and "bad.yaml" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_several_models_are_paired_per_model_and_pooled(tmp_path):
+    from stack.experiments.nav import parse_models, per_model_summaries
+
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    for m in (a, b):
+        SpeedModel(["dirt", "vegetation"], seed=1).save(m)
+    # model a: β 1 wins on both triples, β 0 on one; model b: β 0 wins on both, β 1 on none
+    results = []
+    for i in range(2):
+        for model, wins in ((a, {0.0: i == 0, 1.0: True}), (b, {0.0: True, 1.0: False})):
+            for beta, ok in wins.items():
+                results.append({**_trial("w", f"r{i}", 0, beta, ok), "model": str(model.resolve())})
+    per_model = per_model_summaries(results, [a.resolve(), b.resolve()], [0.0, 1.0], 40.0, None)
+    rows_a = {r["beta"]: r for r in per_model[str(a.resolve())]}
+    rows_b = {r["beta"]: r for r in per_model[str(b.resolve())]}
+    assert [rows_a[0.0]["successes"], rows_a[1.0]["successes"]] == [1, 2]
+    assert [rows_b[0.0]["successes"], rows_b[1.0]["successes"]] == [2, 0]
+    # pooled: a (world, route, seed) triple run with two models is two paired units, not one
+    assert len(complete_triples(results, [0.0, 1.0])) == 4
+    pooled = {r["beta"]: r for r in summarise(results, [0.0, 1.0], 40.0)}
+    assert pooled[0.0]["trials"] == 4 and pooled[0.0]["successes"] == 3 and pooled[1.0]["successes"] == 2
+    assert parse_models(f"{a},{b}") == [a.resolve(), b.resolve()]
+    for text, reason in ((str(a), "at least two"), (f"{a},{tmp_path / 'c.pt'}", "not found"), (f"{a},{a}", "repeat")):
+        with pytest.raises(ValueError, match=reason):
+            parse_models(text)

@@ -27,7 +27,8 @@ def test_train_then_show(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     log = tmp_path / "drive.mcap"
     write_drive(log)
     model_path = tmp_path / "models" / "m.pt"
-    assert run(["train", str(log), "-o", str(model_path), "--epochs", "2", "--seed", "4", "--json"]) == 0
+    argv = ["train", str(log), "-o", str(model_path), "--epochs", "2", "--seed", "4", "--json"]
+    assert run([*argv, "--set", "model.family=mlp"]) == 0
     out = capsys.readouterr()
     summary = json.loads(out.out)
     assert summary["samples"] == 245 and summary["extraction"]["transients"] == 200

@@ -62,6 +62,9 @@ def test_ratio_table_moves_with_the_command() -> None:
     # at 0.7 m/s the ratio bin covers 0.490–0.525 m/s: (0.5 − 0.49)/0.035 of it below the 0.5 m/s edge
     straddling = model.pmf(np.ones((1, 1)), np.array([0.7]))[0]
     np.testing.assert_allclose(straddling[:2], [0.01 / 0.035, 0.025 / 0.035], atol=1e-5)
+    # at a crawl the ratio's scale is one speed bin (0.5 m/s), not the command: 0.35–0.375 m/s at 0.2 m/s
+    crawl = model.pmf(np.ones((1, 1)), np.array([0.2]))[0]
+    assert crawl[0] == pytest.approx(1.0, abs=1e-5)
 
 
 def test_table_models_round_trip_and_bad_tables_fail(tmp_path: Path) -> None:

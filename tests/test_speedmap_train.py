@@ -18,6 +18,7 @@ bound_k = 1.5·sqrt(B/n_k) (≈ 0.13 for n_k ≈ 1400; over 8 seeds the largest 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from stack.speedmap.config import ModelConfig, TrainConfig
@@ -51,12 +52,15 @@ def true_pmf(class_name: str, cmd: float, edges: np.ndarray) -> np.ndarray:
     return P_STUCK * stuck + (1 - P_STUCK) * _normal_binned(0.85 * cmd, 0.3, edges)
 
 
-def test_training_recovers_bimodal_and_unimodal_distributions() -> None:
+@pytest.mark.parametrize("family", ["mlp", "kernel"])
+def test_training_recovers_bimodal_and_unimodal_distributions(family: str) -> None:
     rng = np.random.default_rng(7)
     data = synthetic_dataset(rng, 30_000, CLASSES, sample_realized, S_MAX)
     reports = []
-    model = train_model(data, ModelConfig(S_MAX, BINS, (64, 64)), TrainConfig(seed=3), progress=reports.append)
-    assert [r.epoch for r in reports if r.done] == list(range(1, 11))
+    config = ModelConfig(S_MAX, BINS, (64, 64), family=family)
+    model = train_model(data, config, TrainConfig(seed=3), progress=reports.append)
+    if family == "mlp":  # i.i.d. samples: the held-out NLL keeps falling, no early stop
+        assert [r.epoch for r in reports if r.done] == list(range(1, 11))
     edges = bin_edges(S_MAX, BINS)
     speeds = layer_speeds(K, S_MAX)
     table = model.pmf_table(speeds)  # [K, C, B]
@@ -79,15 +83,17 @@ def test_training_recovers_bimodal_and_unimodal_distributions() -> None:
     assert summary.class_counts == [int(x) for x in np.bincount(data.class_index)]
     assert np.array(summary.class_speed_counts).sum() == len(data)
     assert summary.num_train + summary.num_val == len(data) and summary.seed == 3
-    assert summary.val_nll is not None and abs(summary.val_nll - reports[-1].val_nll) < 1e-9
+    assert summary.val_nll is not None
+    if family == "mlp":
+        assert abs(summary.val_nll - min(r.val_nll for r in reports if r.done)) < 1e-9
 
 
 def test_training_is_reproducible_and_beats_the_prior() -> None:
     rng = np.random.default_rng(1)
     data = synthetic_dataset(rng, 3_000, CLASSES, sample_realized, S_MAX)
     cfg = TrainConfig(epochs=2, seed=5)
-    a = train_model(data, train_config=cfg)
-    b = train_model(data, train_config=cfg)
+    a = train_model(data, ModelConfig(family="mlp"), cfg)
+    b = train_model(data, ModelConfig(family="mlp"), cfg)
     for (ka, va), (kb, vb) in zip(a.net.state_dict().items(), b.net.state_dict().items(), strict=True):
         assert ka == kb and torch.equal(va, vb)
     untrained = SpeedModel(CLASSES, seed=0)

@@ -75,6 +75,12 @@ def beta_order(beta: float | str) -> tuple[int, float]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="speed model file; default: collect and train one first (into --out)")
     p.add_argument(
+        "--models",
+        metavar="M1,M2,...",
+        help="several speed model files (e.g. from independent collections, other sim seeds): every condition "
+        "runs on the same triples with each model; reported per model and pooled (instead of --model)",
+    )
+    p.add_argument(
         "--world",
         action="append",
         default=None,
@@ -294,6 +300,7 @@ def settings_key(args: argparse.Namespace, worlds: list[BenchWorld], model: Path
         "variants": args.variants,
         "variant_beta": args.variant_beta if args.variants else None,
         "shift": args.shift,
+        **({"models": args.models} if getattr(args, "models", None) else {}),
     }
 
 
@@ -321,8 +328,32 @@ def condition(spec: TrialSpec) -> float | str:
     return spec.variant or spec.beta
 
 
-def trial_key(r: dict) -> tuple:
-    return (r["world"], r["route"], r["seed"], str(r["beta"]))
+def trial_key(r: dict, with_model: bool = False) -> tuple:
+    """What identifies a trial in results.json (with several --models: its model file too)."""
+    return (r["world"], r["route"], r["seed"], str(r["beta"]), *((r.get("model"),) if with_model else ()))
+
+
+def parse_models(text: str) -> list[Path]:
+    """--models M1,M2,...: existing, distinct model files (resolved); ValueError names the problem."""
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    if len(names) < 2:
+        raise ValueError(f"give at least two comma-separated model files, got {text!r}")
+    paths = [Path(n).resolve() for n in names]
+    missing = [n for n, p in zip(names, paths, strict=True) if not p.is_file()]
+    if missing:
+        raise ValueError(f"model file(s) not found: {', '.join(missing)}")
+    if len(set(paths)) != len(paths):
+        raise ValueError(f"model files repeat: {text!r}")
+    return paths
+
+
+def per_model_summaries(
+    results: list[dict], models: list[Path], betas: list[float | str], timeout_s: float, reference: float | str | None
+) -> dict[str, list[dict]]:
+    """summarise() of each model's own trials, keyed by the model file."""
+    return {
+        str(m): summarise([r for r in results if r.get("model") == str(m)], betas, timeout_s, reference) for m in models
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -388,8 +419,24 @@ def run(args: argparse.Namespace) -> int:
         known = sorted({r.name for c in configs.values() for r in c.routes})
         _say(f"bushwhack experiment nav: unknown route(s) {args.routes}; known: {known}")
         return 2
-    model = Path(args.model) if args.model else train_default_model(out, DEFAULT_WORLD, args.collect_s, args.seed)
+    models: list[Path] = []
+    if args.models:
+        if args.model:
+            _say("bushwhack experiment nav: give --model or --models, not both")
+            return 2
+        try:
+            models = parse_models(args.models)
+        except ValueError as e:
+            _say(f"bushwhack experiment nav: --models: {e}")
+            return 2
+    model = (
+        models[0]
+        if models
+        else (Path(args.model) if args.model else train_default_model(out, DEFAULT_WORLD, args.collect_s, args.seed))
+    )
     model = model.resolve()
+    multi = len(models) > 1
+    run_models = models or [model]
     trial_launch, record_sets = None, []  # run_trial's defaults: nav_bench.yaml, nav.yaml when recording
     if args.ood:
         trial_launch, record_sets = OOD_LAUNCH, variant_sets(OOD_LAUNCH)
@@ -405,9 +452,14 @@ def run(args: argparse.Namespace) -> int:
         extra = tuple([*world_class_sets(configs[w.name].classes), *args.set])
         world = world_cache.setdefault((w.name, seed), World(configs[w.name], seed))
         t_ref = route_reference_time(world, route.start[:2], route.goal)
-        for beta in betas:
+        for trial_model, beta in [(m, b) for m in run_models for b in betas]:
             record = None
-            if (w.name, route.name, seed) == example and beta in EXAMPLE_BETAS and not variants:
+            if (
+                (w.name, route.name, seed) == example
+                and beta in EXAMPLE_BETAS
+                and not variants
+                and trial_model == run_models[0]
+            ):
                 record = str(out / f"example_beta{beta:g}.mcap")
             specs.append(
                 TrialSpec(
@@ -419,7 +471,7 @@ def run(args: argparse.Namespace) -> int:
                     seed=seed,
                     beta=variant_beta(cast(str, beta), args.variant_beta) if variants else beta,
                     alpha=args.alpha,
-                    model=str(model),
+                    model=str(trial_model),
                     robot=f"nav{len(specs)}",
                     out_dir=str(out),
                     timeout_s=args.timeout,
@@ -435,25 +487,25 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and (out / "results.json").exists():
         previous = json.loads((out / "results.json").read_text())
         if previous.get("settings") == settings:
-            done = {trial_key(r): r for r in previous.get("trials", []) if r.get("ok")}
+            done = {trial_key(r, multi): r for r in previous.get("trials", []) if r.get("ok")}
         else:
             _say("--resume: the earlier results.json has other settings; starting afresh")
-    pending = [
-        s
-        for s in specs
-        if trial_key({"world": s.world_name, "route": s.route, "seed": s.seed, "beta": condition(s)}) not in done
-    ]
-    n_triples = len(specs) // len(betas)
+
+    def spec_key(s: TrialSpec) -> tuple:
+        return trial_key(
+            {"world": s.world_name, "route": s.route, "seed": s.seed, "beta": condition(s), "model": s.model}, multi
+        )
+
+    pending = [s for s in specs if spec_key(s) not in done]
+    n_triples = len(specs) // (len(betas) * len(run_models))
     _say(
         f"{len(specs)} trials: {len(worlds)} worlds, {n_triples} (world, route, seed) triples × β {betas}, "
-        f"α = {args.alpha}, {args.jobs} in parallel" + (f"; {len(specs) - len(pending)} reused" if done else "")
+        f"α = {args.alpha}, {args.jobs} in parallel"
+        + (f", {len(run_models)} models" if multi else "")
+        + (f"; {len(specs) - len(pending)} reused" if done else "")
     )
-    results: list[dict] = [
-        r
-        for r in done.values()
-        if trial_key(r)
-        in {trial_key({"world": s.world_name, "route": s.route, "seed": s.seed, "beta": condition(s)}) for s in specs}
-    ]
+    planned = {spec_key(s) for s in specs}
+    results: list[dict] = [r for r in done.values() if trial_key(r, multi) in planned]
     t0 = time.monotonic()
     meta = {
         "worlds": [
@@ -468,6 +520,7 @@ def run(args: argparse.Namespace) -> int:
         "skipped_world_seeds": skipped,
         "style": None if args.world or args.ood else args.style,
         "model": str(model),
+        **({"models": [str(m) for m in models]} if multi else {}),
         "alpha": args.alpha,
         "betas": betas,
         "seeds": seeds,
@@ -506,6 +559,15 @@ def run(args: argparse.Namespace) -> int:
             "summary": summarise(
                 results, cast("list[float | str]", betas), args.timeout, betas[0] if variants else None
             ),
+            **(
+                {
+                    "per_model": per_model_summaries(
+                        results, models, cast("list[float | str]", betas), args.timeout, betas[0] if variants else None
+                    )
+                }
+                if multi
+                else {}
+            ),
             "throughput": throughput_summary(
                 new, time.monotonic() - t0, args.timeout, {"jobs": args.jobs, **executor.stats()}
             ),
@@ -528,14 +590,19 @@ def run(args: argparse.Namespace) -> int:
             took = "" if r["time_s"] is None else f" {r['time_s']:.1f} s"
             retried = f" (retried: {r['retried_because']})" if r.get("retried_because") else ""
             label = f"variant={r['beta']:<17}" if variants else f"β={fmt_beta(r['beta'], '<5')}"
+            on = f" model {Path(r['model']).name}" if multi else ""
             _say(
-                f"[{n}/{len(pending)}] {label} {r['world']} {r['route']:<14} seed {r['seed']}: "
+                f"[{n}/{len(pending)}] {label}{on} {r['world']} {r['route']:<14} seed {r['seed']}: "
                 f"{outcome}{took}{retried}   (eta {eta / 60:.1f} min)"
             )
     finally:
         executor.close()
     report = write(True)
     summary = report["summary"]
+    if multi and not args.json:
+        for m, rows in report["per_model"].items():
+            print(f"model {m}:\n{table(rows)}\n")
+        print(f"pooled over {len(models)} models ((world, route, seed, model) paired):")
     if variants:
         print(table(summary))
         print(throughput_line(report["throughput"]))
@@ -733,10 +800,11 @@ def online_beta_settings(sets: list[str]) -> dict:
 
 
 def complete_triples(results: list[dict], betas: list[float | str]) -> dict[tuple, dict]:
-    """(world, route, seed) → {β: record} for the triples that ran without error under every β."""
+    """(world, route, seed, model) → {β: record} for the triples that ran without error under every β (one
+    model per sweep unless --models: then each model's run of a triple is paired on its own)."""
     by_triple: dict[tuple, dict] = {}
     for r in results:
-        by_triple.setdefault((r["world"], r["route"], r["seed"]), {})[str(r["beta"])] = r
+        by_triple.setdefault((r["world"], r["route"], r["seed"], r.get("model")), {})[str(r["beta"])] = r
     return {k: v for k, v in by_triple.items() if all(str(b) in v and v[str(b)]["ok"] for b in betas)}
 
 

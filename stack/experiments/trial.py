@@ -266,6 +266,7 @@ def trial_record(spec: TrialSpec, res: dict) -> dict:
         "beta": spec.variant if spec.variant else spec.beta,
         "variant": spec.variant,
         "risk_beta": spec.beta,
+        "model": spec.model,
         "ok": res.get("ok", False),
         "success": res.get("state") == "succeeded",
         "time_s": final.get("time_s"),

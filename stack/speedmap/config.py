@@ -13,19 +13,21 @@ DEFAULT_CONFIG = "speedmap.yaml"
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Shape of p_θ(s | s_cmd, o): the paper's network by default."""
+    """Shape of p_θ(s | s_cmd, o): the kernel table by default, the paper's network with family "mlp"."""
 
     s_max: PosFloat = 5.0  # m/s, top of the speed bins
     num_bins: Annotated[int, ge(2)] = 10  # B speed bins over [0, s_max]
     hidden_sizes: Annotated[tuple[int, ...], each(ge(1))] = (64, 64)  # ReLU hidden layers (units each)
-    # "mlp": the paper's network; "histogram": a Dirichlet-smoothed table per (class, commanded-speed bin);
-    # "kernel": that table on finer knots, smoothed across commanded speed (stack/speedmap/families.py)
-    family: Literal["mlp", "histogram", "kernel"] = "mlp"
+    # "kernel" (default: best held-out NLL, docs/speed-model.md): realized/commanded ratio table on knots,
+    # kernel-smoothed across commanded speed; "mlp": the paper's network; "histogram": a Dirichlet-smoothed
+    # table per (class, commanded-speed bin) (stack/speedmap/families.py)
+    family: Literal["mlp", "histogram", "kernel"] = "kernel"
     commanded_bins: Annotated[int, ge(1)] = 10  # histogram: commanded-speed bins over [0, s_max]
     concentration: PosFloat = 0.5  # histogram: Dirichlet pseudo-count per speed bin
     kernel_knots: Annotated[int, ge(2)] = 20  # kernel: commanded-speed knots over [0, s_max]
-    ratio_bins: Annotated[int, ge(2)] = 24  # kernel: bins of realized / commanded speed over [0, ratio_max]
-    ratio_max: PosFloat = 1.2  # kernel: realized / commanded above this counts as this
+    # kernel: bins of realized / max(commanded, s_max / num_bins) over [0, ratio_max]
+    ratio_bins: Annotated[int, ge(2)] = 30
+    ratio_max: PosFloat = 1.5  # kernel: a higher ratio counts as this
     kernel_bandwidths: Annotated[tuple[float, ...], each(ge(0.01))] = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)  # m/s
     kernel_concentrations: Annotated[tuple[float, ...], each(ge(0.01))] = (0.5, 2.0, 8.0, 32.0)  # pseudo-counts
     kernel_floors: Annotated[tuple[float, ...], each(ge(0.001))] = (0.01, 0.1, 0.5)  # pseudo-counts per bin

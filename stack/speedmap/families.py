@@ -8,7 +8,8 @@ fitted from (event-weighted) counts, pure numpy.
   samples' mean and variance (σ ≥ `min_std`), integrated over the speed bins, the tails below 0 and
   above s_max folded into the end bins (where the data's speeds are clamped too). A cell with fewer than
   two samples' weight uses its class's pooled moments.
-- ``kernel``: counts of the ratio r = realized / commanded speed (M bins over [0, ratio_max]; a terrain
+- ``kernel``: counts of the ratio r = realized / max(commanded, one speed bin) (M bins over
+  [0, ratio_max]; a terrain
   that slows the vehicle to 70 % does so at every command, and stuck is r ≈ 0 at any command) on finer
   commanded-speed knots, smoothed across commanded speed with a Gaussian
   kernel of bandwidth h (m/s), n'_kb = Σ_j exp(−½((x_k − x_j)/h)²)·n_jb, then shrunk toward the class's
@@ -67,14 +68,16 @@ def ratio_counts(
     cmd_edges: np.ndarray,
     num_ratio_bins: int,
     ratio_max: float,
+    speed_bin_width: float,
 ) -> np.ndarray:
-    """Weighted counts [C, Kc, M] of realized / commanded ratio bins on [0, ratio_max] (clamped to the ends;
-    a realized speed above s_max counts as s_max, as the speed bins do)."""
+    """Weighted counts [C, Kc, M] of realized / scale ratio bins on [0, ratio_max] (clamped to the ends;
+    a realized speed above s_max counts as s_max, as the speed bins do); the scale is the commanded speed,
+    at least `speed_bin_width` (as TableNet reads the table)."""
     kc = len(cmd_edges) - 1
-    cmd = np.maximum(np.asarray(commanded, np.float64), 1e-9)
+    scale = np.maximum(np.asarray(commanded, np.float64), speed_bin_width)
     real = np.clip(np.asarray(realized, np.float64), 0.0, cmd_edges[-1])
     ratio_edges = np.linspace(0.0, ratio_max, num_ratio_bins + 1)
-    m = bin_of(real / cmd, ratio_edges)
+    m = bin_of(real / scale, ratio_edges)
     flat = (np.asarray(class_index, np.int64) * kc + bin_of(commanded, cmd_edges)) * num_ratio_bins + m
     return np.bincount(
         flat, weights=np.asarray(weight, np.float64), minlength=num_classes * kc * num_ratio_bins

@@ -140,10 +140,11 @@ class TableNet(nn.Module):
     (piecewise constant, `interpolate=False`) or the linear interpolation between the two nearest knots
     (`interpolate=True`, constant beyond the end knots); class probabilities mix the class PMFs.
 
-    With `ratio_max` > 0 the table's last axis holds M bins of the ratio realized / commanded speed over
-    [0, ratio_max] (uniform inside each); at commanded speed s, ratio bin [r₀, r₁] covers speeds
-    [r₀·s, r₁·s], spread over the B equal speed bins on [0, s_max] (speeds above s_max count in the last
-    bin, as the training targets do)."""
+    With `ratio_max` > 0 the table's last axis holds M bins of the ratio realized / scale over
+    [0, ratio_max] (uniform inside each), the scale being the commanded speed s but at least one speed
+    bin (s_max / B: at a crawl, noise of a few tenths of a m/s is not a ratio); ratio bin [r₀, r₁] covers
+    speeds [r₀·scale, r₁·scale], spread over the B equal speed bins on [0, s_max] (speeds above s_max
+    count in the last bin, as the training targets do)."""
 
     def __init__(
         self,
@@ -184,10 +185,12 @@ class TableNet(nn.Module):
 
 def ratio_to_speed(s: torch.Tensor, num_ratio_bins: int, ratio_max: float, num_bins: int) -> torch.Tensor:
     """[N, M, B]: the share of ratio bin m's mass in speed bin b at commanded speed s [N] (s/s_max);
-    speeds are in units of s_max, the speed bins equal over [0, 1], the last one open upward."""
+    speeds are in units of s_max, the speed bins equal over [0, 1], the last one open upward; the ratio's
+    scale is max(s, 1/B) (see TableNet)."""
     r = torch.linspace(0.0, ratio_max, num_ratio_bins + 1, dtype=s.dtype)
-    lo = s[:, None] * r[None, :-1]  # [N, M]
-    width = torch.clamp(s[:, None] * (r[1] - r[0]), min=1e-9)
+    scale = torch.clamp(s, min=1.0 / num_bins)[:, None]  # [N, 1]: the command, at least one speed bin
+    lo = scale * r[None, :-1]  # [N, M]
+    width = scale * (r[1] - r[0])
     inner = torch.arange(1, num_bins, dtype=s.dtype) / num_bins  # [B−1]
     below = torch.clamp((inner[None, None, :] - lo[..., None]) / width[..., None], 0.0, 1.0)  # [N, M, B−1]
     n, m = lo.shape

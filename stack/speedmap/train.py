@@ -271,7 +271,7 @@ def _fit_table(
     ratio_max = model_config.ratio_max if family == "kernel" else 0.0
     rows = (train_set.commanded_speed, train_set.class_index, train_set.realized_speed, w_train, c, cmd_edges)
     if family == "kernel":
-        counts = families.ratio_counts(*rows, model_config.ratio_bins, ratio_max)
+        counts = families.ratio_counts(*rows, model_config.ratio_bins, ratio_max, s_max / b)
     else:
         counts = families.speed_counts(*rows, edges)
 
