@@ -31,6 +31,11 @@ class ModelConfig:
     kernel_bandwidths: Annotated[tuple[float, ...], each(ge(0.01))] = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)  # m/s
     kernel_concentrations: Annotated[tuple[float, ...], each(ge(0.01))] = (0.5, 2.0, 8.0, 32.0)  # pseudo-counts
     kernel_floors: Annotated[tuple[float, ...], each(ge(0.001))] = (0.01, 0.1, 0.5)  # pseudo-counts per bin
+    # kernel: the stuck share (ratio below stuck_ratio) pooled over a wider bandwidth (m/s; 0 = not). Fixed
+    # at 1 m/s by default: the in-log held-out blocks prefer 0 (no pooling), another seed's log prefers 1 m/s
+    # (NLL 0.44 vs 0.52) and its CVaR then changes smoothly across layers (docs/speed-model.md)
+    stuck_ratio: PosFloat = 0.1
+    stall_bandwidths: Annotated[tuple[float, ...], each(ge(0))] = (1.0,)
 
 
 @dataclass(frozen=True)

@@ -154,6 +154,31 @@ def kernel_table(
     return (smoothed + prior) / (smoothed.sum(-1, keepdims=True) + prior.sum(-1, keepdims=True))
 
 
+def pool_stall_share(
+    table: np.ndarray, counts: np.ndarray, knot_speeds: np.ndarray, stuck_bins: int, bandwidth: np.ndarray | float
+) -> np.ndarray:
+    """[C, Kc, B]: `table` with its share of mass in the first `stuck_bins` bins (stuck) replaced by the
+    Nadaraya–Watson estimate π_k = (Σ_j K(k, j)·S_j + π̄) / (Σ_j K(k, j)·N_j + 1) over a wider bandwidth
+    (S_j stuck counts, N_j all counts at knot j, π̄ the class's pooled stuck share, one pseudo-count), the
+    shapes inside the stuck and the moving bins kept. Stalls are rare events: their rate is pooled over
+    more commanded speed than the moving speeds' shape. A bandwidth of 0 leaves the class as it is."""
+    table = np.asarray(table, np.float64).copy()
+    counts = np.asarray(counts, np.float64)
+    c = counts.shape[0]
+    h = np.broadcast_to(np.asarray(bandwidth, np.float64), (c,))
+    x = np.asarray(knot_speeds, np.float64)
+    d = (x[:, None] - x[None, :])[None] / np.maximum(h, 1e-9)[:, None, None]
+    kernel = np.exp(-0.5 * d**2)  # [C, Kc, Kc]
+    stuck, total = counts[..., :stuck_bins].sum(-1), counts.sum(-1)  # [C, Kc]
+    pooled = (stuck.sum(1) + 0.5) / (total.sum(1) + 1.0)  # [C]
+    share = (np.einsum("ckj,cj->ck", kernel, stuck) + pooled[:, None]) / (np.einsum("ckj,cj->ck", kernel, total) + 1.0)
+    low, high = table[..., :stuck_bins], table[..., stuck_bins:]
+    low = low / np.maximum(low.sum(-1, keepdims=True), 1e-300) * share[..., None]
+    high = high / np.maximum(high.sum(-1, keepdims=True), 1e-300) * (1.0 - share[..., None])
+    out = np.concatenate([low, high], axis=-1)
+    return np.where((h > 0)[:, None, None], out, table)
+
+
 def knot_centres(s_max: float, num_knots: int) -> np.ndarray:
     """Commanded speed (m/s) at the centre of each of `num_knots` equal bins over [0, s_max]."""
     return (np.arange(num_knots) + 0.5) / num_knots * s_max

@@ -288,13 +288,18 @@ def _fit_table(
     if family == "histogram":
         table = families.histogram_table(counts, model_config.concentration)
         return build(table, {"commanded_bins": kc, "concentration": model_config.concentration})
+    stuck_bins = max(1, int(round(model_config.stuck_ratio / (ratio_max / model_config.ratio_bins))))
     grid = [
-        (h, a, f)
+        (h, a, f, hs)
         for h in model_config.kernel_bandwidths
         for a in model_config.kernel_concentrations
         for f in model_config.kernel_floors
+        for hs in model_config.stall_bandwidths
     ]
-    tables = [families.kernel_table(counts, knots, h, a, f) for h, a, f in grid]
+    tables = [
+        families.pool_stall_share(families.kernel_table(counts, knots, h, a, f), counts, knots, stuck_bins, hs)
+        for h, a, f, hs in grid
+    ]
     best = np.zeros(c, np.int64)
     if len(val_set):
         nll = np.stack([_class_nll(build(t, {}), val_set, w_val, c) for t in tables])  # [G, C]
@@ -307,6 +312,8 @@ def _fit_table(
         "bandwidth_m_s": [grid[g][0] for g in best],
         "concentration": [grid[g][1] for g in best],
         "floor": [grid[g][2] for g in best],
+        "stall_bandwidth_m_s": [grid[g][3] for g in best],
+        "stuck_ratio_bins": stuck_bins,
     }
     return build(table, params)
 
