@@ -242,16 +242,23 @@ def run_model_show(args: argparse.Namespace) -> int:
     t = model.training
     print(f"model      {args.model}  (format {metadata['format']} v{metadata['format_version']})")
     print(f"classes    {', '.join(model.class_names)}")
-    print(
-        f"speed bins {model.num_bins} over [0, {model.s_max:g}] m/s; hidden layers {list(model.hidden_sizes)}; "
-        f"{metadata['parameters']} parameters"
+    shape = (
+        f"hidden layers {list(model.hidden_sizes)}; {metadata['parameters']} parameters"
+        if model.family == "mlp"
+        else f"table {list(model.net.state_dict()['table'].shape)} ({json.dumps(model.family_params)})"
     )
+    print(f"speed bins {model.num_bins} over [0, {model.s_max:g}] m/s; family {model.family}: {shape}")
     if t.class_counts:
         counts = ", ".join(f"{c}: {n}" for c, n in zip(model.class_names, t.class_counts, strict=True))
         print(f"trained on {t.num_train} + {t.num_val} validation samples ({counts})")
+        fit = (
+            f"{t.epochs} epochs (best {t.best_epoch}), lr {t.learning_rate}, batch {t.batch_size}"
+            if model.family == "mlp"
+            else "fitted from counts"
+        )
         print(
-            f"sources    {', '.join(t.sources) or '-'}; seed {t.seed}; {t.epochs} epochs, lr {t.learning_rate}, "
-            f"batch {t.batch_size}"
+            f"sources    {', '.join(t.sources) or '-'}; seed {t.seed}; {fit}; held-out split {t.split} "
+            f"({t.blocks} time blocks); stall events {t.stall_events}"
         )
         val = f"{t.val_nll:.4f}" if t.val_nll is not None else "n/a"
         print(

@@ -122,7 +122,7 @@ def calibration_figure(report: dict, path: str | Path, dpi: int = 150) -> Path:
             ylim=(0, edges[-1]),
             xlabel="commanded speed (m/s)",
             ylabel="realized speed (m/s)",
-            title=f"{c}: mean and CVaR by layer (numbers: samples)",
+            title=f"{c}: mean, CVaR by layer (n per layer)",
         )
         ax.legend(fontsize=6, ncol=2)
     fig.suptitle(
