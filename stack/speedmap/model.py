@@ -178,8 +178,16 @@ class TableNet(nn.Module):
             per_class = table[:, k]  # [C, N, ·]
         mixture = torch.einsum("nc,cnb->nb", probs, per_class)
         r_max = float(self.ratio_max[0])  # type: ignore[index]
-        if r_max > 0:
-            mixture = torch.einsum("nm,nmb->nb", mixture, ratio_to_speed(s, table.shape[-1], r_max, self.num_bins))
+        if r_max > 0:  # in chunks of rows: the [rows, M, B] mapping stays a few MB
+            m, chunk = table.shape[-1], 8192
+            mixture = torch.cat(
+                [
+                    torch.einsum(
+                        "nm,nmb->nb", mixture[i : i + chunk], ratio_to_speed(s[i : i + chunk], m, r_max, self.num_bins)
+                    )
+                    for i in range(0, s.shape[0], chunk)
+                ]
+            )
         return torch.log(torch.clamp(mixture, min=1e-12))
 
 
