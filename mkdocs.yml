@@ -28,7 +28,7 @@ nav:
       - The runtime: concepts/runtime.md
       - Beyond the paper (online β, OOD): concepts/beyond-the-paper.md
       - Perception (what the robot sees): perception.md
-      # - Speed model: speed-model.md
+      - The speed model (evaluation, families): speed-model.md
   - Tutorials:
       - Live run + Foxglove: tutorials/live-foxglove.md
       - Record, replay, counterfactual, re-run: tutorials/record-replay.md

@@ -13,11 +13,29 @@ DEFAULT_CONFIG = "speedmap.yaml"
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Shape of p_θ(s | s_cmd, o): the paper's network by default."""
+    """Shape of p_θ(s | s_cmd, o): the kernel table by default, the paper's network with family "mlp"."""
 
     s_max: PosFloat = 5.0  # m/s, top of the speed bins
     num_bins: Annotated[int, ge(2)] = 10  # B speed bins over [0, s_max]
     hidden_sizes: Annotated[tuple[int, ...], each(ge(1))] = (64, 64)  # ReLU hidden layers (units each)
+    # "kernel" (default: best held-out NLL, docs/speed-model.md): realized/commanded ratio table on knots,
+    # kernel-smoothed across commanded speed; "mlp": the paper's network; "histogram": a Dirichlet-smoothed
+    # table per (class, commanded-speed bin) (stack/speedmap/families.py)
+    family: Literal["mlp", "histogram", "kernel"] = "kernel"
+    commanded_bins: Annotated[int, ge(1)] = 10  # histogram: commanded-speed bins over [0, s_max]
+    concentration: PosFloat = 0.5  # histogram: Dirichlet pseudo-count per speed bin
+    kernel_knots: Annotated[int, ge(2)] = 20  # kernel: commanded-speed knots over [0, s_max]
+    # kernel: bins of realized / max(commanded, s_max / num_bins) over [0, ratio_max]
+    ratio_bins: Annotated[int, ge(2)] = 30
+    ratio_max: PosFloat = 1.5  # kernel: a higher ratio counts as this
+    kernel_bandwidths: Annotated[tuple[float, ...], each(ge(0.01))] = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)  # m/s
+    kernel_concentrations: Annotated[tuple[float, ...], each(ge(0.01))] = (0.5, 2.0, 8.0, 32.0)  # pseudo-counts
+    kernel_floors: Annotated[tuple[float, ...], each(ge(0.001))] = (0.01, 0.1, 0.5)  # pseudo-counts per bin
+    # kernel: the stuck share (ratio below stuck_ratio) pooled over a wider bandwidth (m/s; 0 = not). Fixed
+    # at 1 m/s by default: the in-log held-out blocks prefer 0 (no pooling), another seed's log prefers 1 m/s
+    # (NLL 0.44 vs 0.52) and its CVaR then changes smoothly across layers (docs/speed-model.md)
+    stuck_ratio: PosFloat = 0.1
+    stall_bandwidths: Annotated[tuple[float, ...], each(ge(0))] = (1.0,)
 
 
 @dataclass(frozen=True)
@@ -44,6 +62,15 @@ class TrainConfig:
     batch_size: PosInt = 64
     val_fraction: Annotated[float, in_range(0, 1, open_hi=True)] = 0.2
     seed: int = 0
+    # held-out split and event weighting (stack/speedmap/episodes.py)
+    split: Literal["blocks", "random"] = "blocks"  # whole time blocks held out; "random": samples (old)
+    block_s: PosFloat = 5.0  # s of one stream per time block
+    stall_speed: PosFloat = 0.25  # m/s: realized below this ...
+    stall_ratio: Fraction = 0.5  # ... and below this share of the command is a stall
+    stall_event_s: NonNegFloat = 1.0  # s: a longer stall weighs as this much driving (0 = no weighting)
+    early_stopping: bool = True  # mlp: keep the epoch with the lowest held-out NLL ...
+    patience: PosInt = 3  # ... and stop after this many epochs without improvement
+    min_class_samples: NonNegInt = 300  # `bushwhack train` warns below this many samples of a class
 
 
 @dataclass(frozen=True)
