@@ -15,5 +15,5 @@ lockstep_timeout_s: 10.0   # a participant later than this is reported, and the 
 command_timeout_s: 0.5     # no wheel command for this long → wheels stop (a robot's watchdog)
 truth_map_period_s: 5.0    # ground-truth semantic map and bushes (for views, plots, ground-truth mapping)
 realtime_rate: 1.0         # realtime mode: sim seconds per wall second
-gnss: ""                   # absolute fixes on sim/gnss: "" = the vehicle file's mode (off) | off | standard | rtk
+gnss: ""                   # absolute fixes on sim/gnss: "" = the vehicle file's mode (none) | none | standard | rtk
 gui: false                 # open the pybullet window (needs a display)

@@ -264,9 +264,10 @@ class GnssConfig:
     its stamp and delivered `latency_s` later. Whole seconds go without a fix: an outage starts in a second
     with probability `outage_probability` and lasts `outage_s` seconds (uniform), and a second that starts
     with the robot over a `canopy_classes` ground class loses its fixes with probability `canopy_loss`.
-    `mode`: off (no fixes: the paper's setting), standard (metre-level), rtk (the rtk_* noise and bias)."""
+    `mode`: none (no fixes: the paper's setting), standard (metre-level), rtk (the rtk_* noise and bias);
+    `none`, not `off`, which YAML reads as false."""
 
-    mode: Literal["off", "standard", "rtk"] = "off"
+    mode: Literal["none", "standard", "rtk"] = "none"
     rate_hz: PosFloat = 5.0
     noise_std: NonNegFloat = 1.2  # m per horizontal axis, white per fix (horizontal RMS 1.7 m)
     bias_std: NonNegFloat = 0.5  # m per horizontal axis, stationary std of the wandering bias

@@ -37,7 +37,7 @@ class GnssReceiver:
     """The receiver model (see the module docstring); `canopy` holds the class labels that block the sky."""
 
     def __init__(self, cfg: GnssConfig, rng: np.random.Generator, canopy_labels: tuple[int, ...] = ()):
-        if cfg.mode == "off":
+        if cfg.mode == "none":
             raise ValueError("mode: a receiver needs mode standard or rtk")
         self.cfg, self.rng = cfg, rng
         self.rtk = cfg.mode == "rtk"
@@ -110,8 +110,8 @@ GNSS_STREAM = 0x6E55  # the receiver's own SeedSequence key: adding it leaves ev
 
 
 def make_receiver(cfg: GnssConfig, classes: tuple[str, ...], seed: int) -> GnssReceiver | None:
-    """The receiver of a run (None with mode off), on its own random stream of the simulator seed."""
-    if cfg.mode == "off":
+    """The receiver of a run (None with mode none), on its own random stream of the simulator seed."""
+    if cfg.mode == "none":
         return None
     canopy = tuple(classes.index(name) for name in cfg.canopy_classes if name in classes)
     return GnssReceiver(cfg, np.random.default_rng(np.random.SeedSequence([int(seed), GNSS_STREAM])), canopy)

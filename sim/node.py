@@ -64,7 +64,7 @@ class SimParams:
     hold: bool = False  # serve trials: step only between `resume` and the mission's end
     reset_world_dirs: list[str] = field(default_factory=list)  # `reset` may also load worlds from these
     realtime_rate: float = 1.0  # realtime mode: sim seconds per wall second
-    gnss: Literal["", "off", "standard", "rtk"] = ""  # absolute fixes on sim/gnss; "": the vehicle file's mode
+    gnss: Literal["", "none", "standard", "rtk"] = ""  # absolute fixes on sim/gnss; "": the vehicle file's mode
     gui: bool = False
 
 

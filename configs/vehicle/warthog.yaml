@@ -44,7 +44,7 @@ sensors:
     half_size: 20.0            # m, square window around the robot (world-aligned)
     resolution: 0.4            # m, one labelled point per cell
   gnss:                        # sim/gnss: absolute position fixes (sim/gnss.py, docs/long-missions.md)
-    mode: "off"                # off (the paper's setting) | standard | rtk; a launch sets sim.gnss
+    mode: none                 # none (the paper's setting) | standard | rtk; a launch sets sim.gnss
     rate_hz: 5.0
     noise_std: 1.2             # m per horizontal axis, white per fix
     bias_std: 0.5              # m per horizontal axis, slowly wandering bias (Gauss-Markov)

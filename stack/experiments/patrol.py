@@ -24,7 +24,7 @@ import numpy as np
 
 from stack.experiments.trial import PATIENT_LOCKSTEP_SETS, LaunchRun, lost_input_tick, unclean_line, yaml_value
 
-FIX_MODES = {"on": "standard", "rtk": "rtk", "off": "off"}  # --fixes → sim.gnss
+FIX_MODES = {"on": "standard", "rtk": "rtk", "off": "none"}  # --fixes → sim.gnss
 MIN_GOALS = 20
 MIN_LENGTH_M = 1000.0
 
