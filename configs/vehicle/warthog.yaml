@@ -68,7 +68,7 @@ sensors:
     calibration: calibrated    # calibrated | overconfident (networks are over-confident: Guo et al., ICML 2017)
     overconfidence: 0.2        # overconfident: the reported error mass is this fraction of the calibrated one
   gnss:                        # sim/gnss: absolute position fixes (sim/gnss.py, docs/long-missions.md)
-    mode: "off"                # off (the paper's setting) | standard | rtk; a launch sets sim.gnss
+    mode: none                 # none (the paper's setting) | standard | rtk; a launch sets sim.gnss
     rate_hz: 5.0
     noise_std: 1.2             # m per horizontal axis, white per fix
     bias_std: 0.5              # m per horizontal axis, slowly wandering bias (Gauss-Markov)
