@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from stack.experiments.stats import mcnemar_exact, mcnemar_p, mean_time_with_failures, sct, wilson_interval
@@ -70,3 +71,83 @@ def test_paired_time_ratio_against_hand_computed_cases():
     assert many["p"] < 0.001 and many["ci95"] == [0.5, 0.5]
     with pytest.raises(ValueError, match="equal 1-D lengths"):
         paired_time_ratio([1.0], [1.0, 2.0])
+
+
+def test_p_values_at_the_resampling_floor_say_so():
+    from stack.experiments.stats import p_floor, p_text
+
+    assert p_floor(10000) == 1 / 10001
+    assert p_text(1 / 10001, 10000) == "p ≤ 1/10001"
+    assert p_text(0.0123, 10000) == "p 0.0123"
+    assert p_text(2 / 10001, 10000) == "p 0.0002"  # one resample as extreme: above the floor, printed as is
+    assert p_text(2e-5) == "p 2e-05"  # an exact p (McNemar) has no floor
+    assert p_text(None) == "-"
+
+
+def _two_world_records():
+    # world A: the setting always succeeds in 10 s, the reference always fails (40 s); world B: both succeed in 20 s
+    # each world has one route with two simulator seeds
+    worlds = ["A", "A", "B", "B"]
+    routes = ["r", "r", "r", "r"]
+    return [True, True, True, True], [False, False, True, True], [10.0, 10.0, 20.0, 20.0], [40.0, 40.0, 20.0, 20.0], worlds, routes
+
+
+def test_cluster_bootstrap_over_two_worlds_by_hand():
+    from stack.experiments.stats import cluster_bootstrap
+
+    result = cluster_bootstrap(*_two_world_records(), resamples=10000, seed=3)
+    # drawing 2 of the worlds {A, B}: AA (¼) diff 1, ratio 10/40; AB (½) diff ½, ratio 30/60; BB (¼) diff 0, ratio 1
+    assert result["success_diff"] == 0.5 and result["time_ratio"] == pytest.approx(30 / 60)
+    assert result["success_diff_ci95"] == [0.0, 1.0]
+    assert result["time_ratio_ci95"] == pytest.approx([0.25, 1.0])
+    assert result["success_diff_se"] == pytest.approx(math.sqrt(0.125), abs=0.01)  # var = ¼·¼ + ¼·¼
+    assert (result["worlds"], result["routes"], result["resamples"]) == (2, 2, 10000)
+    assert cluster_bootstrap(*_two_world_records(), resamples=10000, seed=3) == result  # seeded
+
+
+def test_two_stage_cluster_bootstrap_variance_matches_the_formula():
+    from stack.experiments.stats import cluster_bootstrap
+
+    # W worlds of R routes, 2 seeds per route, equal sizes: the resampled mean difference has variance
+    # (1/W)·(Var_w(world means) + mean_w(within-world route variance) / R) (populations, ddof 0)
+    rng = np.random.default_rng(11)
+    n_worlds, n_routes = 6, 4
+    p_world = rng.uniform(0.2, 0.9, n_worlds)
+    success, worlds, routes = [], [], []
+    for w in range(n_worlds):
+        for r in range(n_routes):
+            for _ in range(2):
+                success.append(bool(rng.random() < p_world[w]))
+                worlds.append(f"w{w}")
+                routes.append(f"r{r}")
+    reference = [False] * len(success)
+    route_means = np.array(success, dtype=float).reshape(n_worlds, n_routes, 2).mean(axis=2)
+    expected = (route_means.mean(axis=1).var() + route_means.var(axis=1).mean() / n_routes) / n_worlds
+    times = [10.0 if s else 40.0 for s in success]
+    result = cluster_bootstrap(success, reference, times, [40.0] * len(times), worlds, routes, 20000, seed=0)
+    assert result["success_diff"] == pytest.approx(np.mean(success))
+    assert result["success_diff_se"] == pytest.approx(math.sqrt(expected), rel=0.03)
+    assert (result["worlds"], result["routes"]) == (n_worlds, n_worlds * n_routes)
+
+
+def test_cluster_bootstrap_with_identical_worlds_is_a_point_and_refuses_bad_input():
+    from stack.experiments.stats import cluster_bootstrap
+
+    # every route of every world: setting succeeds, reference fails, times 10 vs 40 → every resample equal
+    n = 12
+    worlds = [f"w{i // 4}" for i in range(n)]
+    routes = [f"r{i // 2 % 2}" for i in range(n)]
+    result = cluster_bootstrap([True] * n, [False] * n, [10.0] * n, [40.0] * n, worlds, routes, resamples=500)
+    assert result["success_diff_ci95"] == [1.0, 1.0] and result["time_ratio_ci95"] == [0.25, 0.25]
+    assert (result["worlds"], result["routes"]) == (3, 6)
+    with pytest.raises(ValueError, match="equal non-empty lengths"):
+        cluster_bootstrap([True], [True, False], [1.0], [1.0], ["w"], ["r"])
+    with pytest.raises(ValueError, match="positive reference mean"):
+        cluster_bootstrap([True], [True], [1.0], [0.0], ["w"], ["r"])
+
+
+def test_paired_time_ratio_reports_its_floor():
+    from stack.experiments.stats import paired_time_ratio
+
+    many = paired_time_ratio([5.0] * 100, [10.0] * 100, resamples=10000)
+    assert many["p"] == many["p_floor"] == 1 / 10001 and many["resamples"] == 10000

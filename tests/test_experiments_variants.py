@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -91,10 +93,10 @@ def test_variant_summary_is_paired_against_the_paper_stack():
     assert rows["full"]["mean_time_with_failures_s"] == pytest.approx((9 * 10 + 40) / 10)
     text = table(list(rows.values()))
     assert "| variant | successes / trials |" in text and "McNemar p vs paper" in text
-    assert "| full (best) | 9 / 10 | 90% (60%–98%) | 0.0312 |" in text
+    assert "| full (best, post hoc) | 9 / 10 | 90% (60%–98%) | 0.0312 |" in text
 
 
-def _sweep(out, variants, trials, model="m.pt"):
+def _sweep(out, variants, trials, model="m.pt", sets=(), perception="ideal", commit="c0ffee"):
     import json
 
     out.mkdir()
@@ -108,6 +110,9 @@ def _sweep(out, variants, trials, model="m.pt"):
         "timeout_s": 40.0,
         "goal_tolerance_m": 3.0,
         "trials": trials,
+        "settings": {"sets": list(sets), "perception": perception},
+        "perception": perception,
+        "commit": commit,
     }
     (out / "results.json").write_text(json.dumps(report))
     return out
@@ -133,7 +138,7 @@ def test_summarise_with_pairs_a_later_sweep_on_the_triples_both_ran(tmp_path, ca
     assert run(main_args(["--summarise", "--out", str(first), "--with", str(later)])) == 0
     out = capsys.readouterr().out
     assert "| variant | successes / trials |" in out and "8 triples paired across 2 sweeps" in out
-    assert "| paper | 3 / 8 |" in out and "| full (best) | 8 / 8 |" in out and "| paper@1 | 6 / 8 |" in out
+    assert "| paper | 3 / 8 |" in out and "| full (best, post hoc) | 8 / 8 |" in out and "| paper@1 | 6 / 8 |" in out
     other_model = _sweep(tmp_path / "c", ["paper@1"], [], model="other.pt")
     assert run(main_args(["--summarise", "--out", str(first), "--with", str(other_model)])) == 2
     assert f"{other_model / 'results.json'} differs from {first / 'results.json'} in model" in capsys.readouterr().err
@@ -149,3 +154,38 @@ def test_shifted_worlds_double_the_rigid_fraction_and_keep_the_rigid_bushes(tmp_
     a, b = World(base, 0).bushes, World(harder, 0).bushes
     np.testing.assert_array_equal(a.position, b.position)  # the same bushes ...
     assert (b.rigid >= a.rigid).all() and b.rigid.sum() == pytest.approx(2 * a.rigid.sum(), abs=1)  # ... twice rigid
+
+
+def test_summarise_with_refuses_other_overrides_perception_or_commit(tmp_path, capsys):
+    import argparse
+
+    from stack.experiments.nav import add_arguments, run
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    first = _sweep(
+        tmp_path / "a",
+        ["paper", "full"],
+        [_trial(f"r{i}", "paper", i < 3) for i in range(4)] + [_trial(f"r{i}", "full", i < 4) for i in range(4)],
+    )
+    later = [_trial(f"r{i}", "paper@1", i < 2) for i in range(4)]
+
+    def join(other, *extra):
+        code = run(parser.parse_args(["--summarise", "--out", str(first), "--with", str(other), *extra]))
+        return code, capsys.readouterr()
+
+    code, out = join(_sweep(tmp_path / "sets", ["paper@1"], later, sets=["mppi.samples=64"]))
+    assert code == 2 and out.out == ""
+    err = out.err.strip()
+    assert "\n" not in err and err.endswith(
+        "in settings.sets (['mppi.samples=64'] vs []): its trials are not paired with those"
+    )
+    code, out = join(_sweep(tmp_path / "perc", ["paper@1"], later, perception="realistic"))
+    assert code == 2 and "differs from" in out.err and "in perception, settings.perception ('realistic' vs 'ideal')" in out.err
+    other_commit = _sweep(tmp_path / "commit", ["paper@1"], later, commit="deadbeef")
+    code, out = join(other_commit)
+    assert code == 2 and "in commit (deadbeef vs c0ffee; --allow-other-commits to join)" in out.err
+    code, out = join(other_commit, "--allow-other-commits")
+    assert code == 0 and "| paper@1 | 2 / 4 |" in out.out and "4 triples paired across 2 sweeps" in out.out
+    code, out = join(other_commit, "--allow-other-commits", "--json")
+    assert code == 0 and json.loads(out.out)["commits"] == ["c0ffee", "deadbeef"]

@@ -37,7 +37,15 @@ from typing import cast
 import numpy as np
 
 from stack.experiments.perception import DEFAULT_PERCEPTION, PERCEPTION_SETS
-from stack.experiments.stats import mcnemar_exact, mean_time_with_failures, paired_time_ratio, sct, wilson_interval
+from stack.experiments.stats import (
+    cluster_bootstrap,
+    mcnemar_exact,
+    mean_time_with_failures,
+    p_text,
+    paired_time_ratio,
+    sct,
+    wilson_interval,
+)
 from stack.experiments.trial import AUTO_BETA, LaunchRun, TrialSpec, run_trial, yaml_value
 from stack.experiments.variants import parse_variants, variant_beta, variant_of
 
@@ -169,6 +177,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="with --summarise: pair the variants of DIR/results.json too (a later sweep of other variants on "
         "the same worlds, seeds, model and timeout) on the triples both ran; prints the joint table",
+    )
+    p.add_argument(
+        "--allow-other-commits",
+        action="store_true",
+        help="with --summarise --with: join sweeps that ran at different code commits (refused by default)",
     )
     p.add_argument(
         "--set",
@@ -342,7 +355,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.summarise:
         if args.with_dirs:
-            return summarise_joint([out, *map(Path, args.with_dirs)], args.json)
+            return summarise_joint([out, *map(Path, args.with_dirs)], args.json, args.allow_other_commits)
         return summarise_file(out, args.json)
     out.mkdir(parents=True, exist_ok=True)
     preset = QUICK if args.quick else HEADLINE
@@ -486,6 +499,7 @@ def run(args: argparse.Namespace) -> int:
         if sys.argv[1:3] == ["experiment", "nav"]
         else None,
         "settings": settings,
+        "commit": git_commit(),
     }
     if args.ood:
         meta["ood"] = {"launch": OOD_LAUNCH, "sets": record_sets}
@@ -680,6 +694,30 @@ def summarise_file(out: Path, as_json: bool) -> int:
 
 
 JOINT_KEYS = ("model", "alpha", "seeds", "timeout_s", "goal_tolerance_m", "shift", "ood", "perception")
+JOINT_SETTINGS = ("sets", "perception")  # settings.<key>: the --set overrides and the perception model
+
+
+def git_commit() -> str | None:
+    """HEAD of the checkout the sweep runs from ('+dirty' when tracked files have local changes), or None."""
+    from stack.record.metadata import git_revision
+
+    rev = git_revision()
+    if not rev["git_revision"]:
+        return None
+    return rev["git_revision"] + ("+dirty" if rev["git_dirty"] == "true" else "")
+
+
+def joint_differences(report: dict, first: dict, allow_other_commits: bool = False) -> list[str]:
+    """What keeps `report`'s trials from pairing with `first`'s: the keys that differ, with both values."""
+    differ = [k for k in JOINT_KEYS if report.get(k) != first.get(k)]
+    mine, theirs = report.get("settings") or {}, first.get("settings") or {}
+    differ += [
+        f"settings.{k} ({mine.get(k)!r} vs {theirs.get(k)!r})" for k in JOINT_SETTINGS if mine.get(k) != theirs.get(k)
+    ]
+    if not allow_other_commits and report.get("commit") != first.get("commit"):
+        differ.append(f"commit ({report.get('commit')} vs {first.get('commit')}; --allow-other-commits to join)")
+    differ += ["worlds"] if _world_keys(report) != _world_keys(first) else []
+    return differ
 
 
 def _world_keys(report: dict) -> list[tuple]:
@@ -687,7 +725,7 @@ def _world_keys(report: dict) -> list[tuple]:
     return [(w.get("name"), w.get("generator_seed"), tuple(w.get("routes", []))) for w in report.get("worlds", [])]
 
 
-def summarise_joint(outs: list[Path], as_json: bool) -> int:
+def summarise_joint(outs: list[Path], as_json: bool, allow_other_commits: bool = False) -> int:
     """One paired table over the variants of several sweeps of the same triples (read only, writes nothing)."""
     reports = []
     for out in outs:
@@ -704,8 +742,7 @@ def summarise_joint(outs: list[Path], as_json: bool) -> int:
         if not report.get("variants"):
             _say(f"bushwhack experiment nav --summarise --with: {path} is a β sweep, not a --variants sweep")
             return 2
-        differ = [k for k in JOINT_KEYS if report.get(k) != first.get(k)]
-        differ += ["worlds"] if _world_keys(report) != _world_keys(first) else []
+        differ = joint_differences(report, first, allow_other_commits)
         if differ:
             _say(
                 f"bushwhack experiment nav --summarise --with: {path} differs from {first_path} in "
@@ -720,7 +757,8 @@ def summarise_joint(outs: list[Path], as_json: bool) -> int:
         trials += report["trials"]
     summary = summarise(trials, labels, float(first["timeout_s"]), labels[0])
     if as_json:
-        print(json.dumps({"sweeps": [str(p) for p, _ in reports], "summary": summary}, indent=2))
+        commits = [r.get("commit") for _, r in reports]
+        print(json.dumps({"sweeps": [str(p) for p, _ in reports], "commits": commits, "summary": summary}, indent=2))
     else:
         print(f"{table(summary)}\n{len(complete_triples(trials, labels))} triples paired across {len(reports)} sweeps")
     return 0
@@ -779,6 +817,13 @@ def summarise(
         vs0 = mcnemar_exact(ok, success[base]) if base in success and n else None
         vs_best = mcnemar_exact(ok, success[best]) if best is not None and n else None
         time_vs = paired_time_ratio(times[beta], times[base]) if base in times and n else None
+        cluster = (
+            cluster_bootstrap(
+                ok, success[base], times[beta], times[base], [k[0] for k in keys], [k[1] for k in keys]
+            )
+            if base in times and n
+            else None
+        )
         rows.append(
             {
                 "beta": beta,
@@ -791,6 +836,7 @@ def summarise(
                 "reference": base,
                 "discordant_vs_beta0": [vs0["a_only"], vs0["b_only"]] if vs0 else None,
                 "best_beta": best,
+                "best_is_post_hoc": True,  # the best is chosen on these same trials: its p is not a test
                 "mcnemar_p_vs_best": vs_best["p"] if vs_best else None,
                 "discordant_vs_best": [vs_best["a_only"], vs_best["b_only"]] if vs_best else None,
                 "mean_time_with_failures_s": mean_time_with_failures(ok, [r["time_s"] for r in rs], timeout_s)
@@ -799,6 +845,12 @@ def summarise(
                 "time_ratio_vs_beta0": time_vs["ratio"] if time_vs else None,  # mean time / the reference's
                 "time_ratio_ci95": time_vs["ci95"] if time_vs else None,
                 "time_p_vs_beta0": time_vs["p"] if time_vs else None,
+                "time_p_floor": time_vs["p_floor"] if time_vs else None,  # 1/(R+1): the smallest p it can say
+                "time_p_resamples": time_vs["resamples"] if time_vs else None,
+                "success_diff_vs_beta0": cluster["success_diff"] if cluster else None,
+                "success_diff_cluster_ci95": cluster["success_diff_ci95"] if cluster else None,
+                "time_ratio_cluster_ci95": cluster["time_ratio_ci95"] if cluster else None,
+                "cluster": {k: cluster[k] for k in ("worlds", "routes", "resamples")} if cluster else None,
                 "sct": float(np.mean(scts)) if scts else None,
                 "average_speed": float(np.mean(speeds)) if speeds else None,
                 "average_speed_std": float(np.std(speeds)) if speeds else None,
@@ -816,10 +868,11 @@ def table(summary: list[dict]) -> str:
     versus = "β=0" if reference == 0.0 else str(reference)
     lines = [
         f"| {'β' if versus == 'β=0' else 'variant'} | successes / trials | success rate (95 % CI) | "
-        f"McNemar p vs {versus} | p vs best | "
+        f"McNemar p vs {versus} | p vs best (post hoc) | "
         "mean time, failures at timeout (s) | SCT | avg speed of successes (m/s) | "
-        f"mean time / {versus}'s (95 % CI), paired p | map accuracy / seen |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"mean time / {versus}'s (95 % CI), paired p | "
+        f"cluster 95 % CI (worlds, routes): success − {versus}'s / time ratio | map accuracy / seen |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def f(value, spec: str) -> str:
@@ -828,12 +881,12 @@ def table(summary: list[dict]) -> str:
     for r in summary:
         ci = r["success_ci95"]
         rate = "-" if ci is None else f"{r['success_rate']:.0%} ({ci[0]:.0%}–{ci[1]:.0%})"
-        best = " (best)" if r["beta"] == r["best_beta"] else ""
+        best = " (best, post hoc)" if r["beta"] == r["best_beta"] else ""
         lines.append(
             f"| {fmt_beta(r['beta'], '')}{best} | {r['successes']} / {r['trials']} | {rate} | "
             f"{f(r['mcnemar_p_vs_beta0'], '.3g')} | {f(r['mcnemar_p_vs_best'], '.3g')} | "
             f"{f(r['mean_time_with_failures_s'], '.1f')} | {f(r['sct'], '.3f')} | "
-            f"{f(r['average_speed'], '.2f')} | {time_ratio_text(r)} | "
+            f"{f(r['average_speed'], '.2f')} | {time_ratio_text(r)} | {cluster_text(r)} | "
             f"{f(r.get('map_accuracy'), '.3f')} / {f(r.get('seen_fraction'), '.2f')} |"
         )
     return "\n".join(lines)
@@ -845,7 +898,17 @@ def time_ratio_text(row: dict) -> str:
         return "-"
     if row["beta"] == row.get("reference"):
         return "1"
-    return f"{ratio:.3f} ({ci[0]:.3f}–{ci[1]:.3f}), p {row['time_p_vs_beta0']:.3g}"
+    return f"{ratio:.3f} ({ci[0]:.3f}–{ci[1]:.3f}), {p_text(row['time_p_vs_beta0'], row.get('time_p_resamples'))}"
+
+
+def cluster_text(row: dict) -> str:
+    """The cluster-bootstrap intervals of the success difference (points) and the time ratio."""
+    d, r = row.get("success_diff_cluster_ci95"), row.get("time_ratio_cluster_ci95")
+    if d is None or r is None:
+        return "-"
+    if row["beta"] == row.get("reference"):
+        return "0 / 1"
+    return f"{d[0]:+.0%} to {d[1]:+.0%} / {r[0]:.3f}–{r[1]:.3f}"
 
 
 def plot_summary(summary: list[dict], path: Path) -> Path:
