@@ -56,19 +56,19 @@ def test_summary_is_paired_over_complete_triples():
 
 def test_cluster_interval_knows_the_worlds_and_best_is_post_hoc():
     # 4 worlds × 4 routes × 2 seeds: in w0 and w1 the setting succeeds where β = 0 fails, in w2 and w3 both
-    # succeed in the same time. Paired intervals treat the 32 triples as independent; the worlds are not.
+    # succeed, the setting 1 s faster. Paired intervals treat the 32 triples as independent; the worlds are not.
     results = []
     for w in range(4):
         for r in range(4):
             for seed in range(2):
                 good = w < 2
                 results.append(_trial(f"w{w}", f"r{r}", seed, 0.0, not good, time_s=20.0))
-                results.append(_trial(f"w{w}", f"r{r}", seed, 0.5, True, time_s=10.0 if good else 20.0))
+                results.append(_trial(f"w{w}", f"r{r}", seed, 0.5, True, time_s=10.0 if good else 19.0))
     rows = {r["beta"]: r for r in summarise(results, [0.0, 0.5], timeout_s=40.0)}
     row = rows[0.5]
     assert row["success_diff_vs_beta0"] == 0.5 and row["cluster"] == {"worlds": 4, "routes": 16, "resamples": 10000}
     paired, cluster = row["time_ratio_ci95"], row["time_ratio_cluster_ci95"]
-    assert row["time_ratio_vs_beta0"] == pytest.approx((16 * 10 + 16 * 20) / (16 * 40 + 16 * 20))
+    assert row["time_ratio_vs_beta0"] == pytest.approx((16 * 10 + 16 * 19) / (16 * 40 + 16 * 20))
     assert cluster[0] < paired[0] and cluster[1] > paired[1]  # wider: only 4 independent worlds
     # drawing 4 worlds of which k are good (k ~ Binomial(4, ½)): the difference is k/4; P(k = 0) = P(k = 4) = 1/16
     assert row["success_diff_cluster_ci95"] == [0.0, 1.0]
@@ -79,7 +79,7 @@ def test_cluster_interval_knows_the_worlds_and_best_is_post_hoc():
     assert "cluster 95 % CI (worlds, routes): success − β=0's / time ratio" in text
     d, t = row["success_diff_cluster_ci95"], cluster
     assert f"| {d[0]:+.0%} to {d[1]:+.0%} / {t[0]:.3f}–{t[1]:.3f} |" in text and "| 0 / 1 |" in text
-    # the paired permutation p is at its floor: every pair of w0/w1 is 30 s faster, none slower
+    # the paired permutation p is at its floor: every pair is faster (30 s or 1 s), none slower
     assert row["time_p_vs_beta0"] == row["time_p_floor"] == 1 / 10001
     assert "p ≤ 1/10001" in text and "p 0.0001" not in text
 

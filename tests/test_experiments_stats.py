@@ -89,7 +89,14 @@ def _two_world_records():
     # each world has one route with two simulator seeds
     worlds = ["A", "A", "B", "B"]
     routes = ["r", "r", "r", "r"]
-    return [True, True, True, True], [False, False, True, True], [10.0, 10.0, 20.0, 20.0], [40.0, 40.0, 20.0, 20.0], worlds, routes
+    return (
+        [True, True, True, True],
+        [False, False, True, True],
+        [10.0, 10.0, 20.0, 20.0],
+        [40.0, 40.0, 20.0, 20.0],
+        worlds,
+        routes,
+    )
 
 
 def test_cluster_bootstrap_over_two_worlds_by_hand():

@@ -181,7 +181,11 @@ def test_summarise_with_refuses_other_overrides_perception_or_commit(tmp_path, c
         "in settings.sets (['mppi.samples=64'] vs []): its trials are not paired with those"
     )
     code, out = join(_sweep(tmp_path / "perc", ["paper@1"], later, perception="realistic"))
-    assert code == 2 and "differs from" in out.err and "in perception, settings.perception ('realistic' vs 'ideal')" in out.err
+    assert (
+        code == 2
+        and "differs from" in out.err
+        and "in perception, settings.perception ('realistic' vs 'ideal')" in out.err
+    )
     other_commit = _sweep(tmp_path / "commit", ["paper@1"], later, commit="deadbeef")
     code, out = join(other_commit)
     assert code == 2 and "in commit (deadbeef vs c0ffee; --allow-other-commits to join)" in out.err

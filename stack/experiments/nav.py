@@ -818,9 +818,7 @@ def summarise(
         vs_best = mcnemar_exact(ok, success[best]) if best is not None and n else None
         time_vs = paired_time_ratio(times[beta], times[base]) if base in times and n else None
         cluster = (
-            cluster_bootstrap(
-                ok, success[base], times[beta], times[base], [k[0] for k in keys], [k[1] for k in keys]
-            )
+            cluster_bootstrap(ok, success[base], times[beta], times[base], [k[0] for k in keys], [k[1] for k in keys])
             if base in times and n
             else None
         )

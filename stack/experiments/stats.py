@@ -146,8 +146,10 @@ def cluster_bootstrap(
     t, rt = np.asarray(times, dtype=float), np.asarray(reference_times, dtype=float)
     n = s.size
     if not (rs.size == t.size == rt.size == len(worlds) == len(routes) == n) or n == 0:
-        raise ValueError(f"cluster bootstrap needs equal non-empty lengths, got {s.size}, {rs.size}, {t.size}, "
-                         f"{rt.size}, {len(worlds)}, {len(routes)}")
+        raise ValueError(
+            f"cluster bootstrap needs equal non-empty lengths, got {s.size}, {rs.size}, {t.size}, "
+            f"{rt.size}, {len(worlds)}, {len(routes)}"
+        )
     if not rt.sum() > 0:
         raise ValueError("need a positive reference mean time")
     # per route cluster (world, route): sums of the four series and the number of trials
