@@ -35,6 +35,7 @@ nav:
       - Swap a running module: tutorials/swap.md
       - Train from a ROS 2 bag: tutorials/train-from-ros-bag.md
       - The navigation benchmark: tutorials/benchmark.md
+      - Statistics of the benchmark: statistics.md
       - Security: tutorials/security.md
       - Many trials and Ray: tutorials/ray.md
       - Several machines: tutorials/multi-machine.md
