@@ -180,7 +180,7 @@ def test_log_layout_picks_the_namespace_in_the_log_and_says_what_is_missing(tmp_
     res = subprocess.run(
         [sys.executable, "-m", "stack.cli", "log", "layout", str(plain)], capture_output=True, text=True, timeout=60
     )
-    assert res.returncode == 1 and "no Bushwhack topics" in res.stderr and "Traceback" not in res.stderr
+    assert res.returncode == 2 and "no Bushwhack topics" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_speed_plot_shows_backing_out_below_zero():

@@ -47,7 +47,10 @@ def test_soft_bush_at_full_speed_slows_without_stalling():
     little, and it drives through; it does not stall as on a rigid bush."""
     full = 5.0
     with Simulator("worlds/bush_field.yaml", seed=0, perception="none") as sim:
-        soft = [int(i) for i in isolated_bushes(sim.world, clearance=5.0) if not sim.world.bushes.rigid[i]][:6]
+        # room to drive 4 s at full speed east of the bush: the world's border is a wall now (sim/boundary.py)
+        room = sim.world.bushes.position[:, 0] + full * 4.0 < sim.world.size[0] - 1.0
+        candidates = isolated_bushes(sim.world, clearance=5.0)
+        soft = [int(i) for i in candidates if not sim.world.bushes.rigid[i] and room[i]][:6]
         results = [bush_trial(sim, i, full) for i in soft]
     ratio = np.array([r.contact_speed for r in results]) / full
     assert ((ratio > 0.75) & (ratio < 0.97)).all(), ratio

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from mcap.records import Channel
-from mcap.stream_reader import StreamReader
 
+from stack.record.reading import StreamReader
 from stack.speedmap import families, risk, scores
 from stack.speedmap.config import SpeedMapConfig
 from stack.speedmap.dataset import SpeedDataset, load_dataset, observed_class_names, read_speed_samples
