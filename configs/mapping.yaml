@@ -18,7 +18,8 @@ grid:
 node:
   rate_hz: 10.0            # semantic grid publishing rate (realtime mode)
   source: segmentation     # segmentation (sim perception realistic) | patch (ideal) | lidar | ground_truth
-  diagnostics: true        # mapping/map_quality: the map against the truth (a diagnostic no planner reads)
+  diagnostics: false       # true: mapping/map_quality, the map against the truth (a diagnostic no planner reads;
+                           # the benchmark turns it on: stack/experiments/perception.py)
   frame_id: odom
   class_names: [dirt, vegetation]   # label i of the sensor hits is class_names[i] (the world's class list)
   pose_topic: estimation/pose       # the fused estimate (stack/estimation); sim/odom = wheel odometry alone

@@ -41,6 +41,8 @@ def test_only_the_simulator_and_the_mission_subscribe_to_ground_truth(robot, tmp
         overrides = dict(module.set)
         if module.id == "speedmap":
             overrides["model_path"] = str(model)
+        if module.id == "mapping":
+            overrides["node.diagnostics"] = True  # as the benchmark runs it (stack/experiments/perception.py)
         node = node_class(module.module)(
             name=module.id, robot=robot, params_file=module.params, overrides=overrides, lockstep=False
         )

@@ -12,7 +12,17 @@ is, what the mapping fuses, and what the speed map reads of the semantic map.
 from __future__ import annotations
 
 PERCEPTION_SETS: dict[str, tuple[str, ...]] = {
-    "realistic": ("sim.perception=realistic", "mapping.node.source=segmentation", "speedmap.input=probabilities"),
-    "ideal": ("sim.perception=ideal", "mapping.node.source=patch", "speedmap.input=labels"),
+    "realistic": (
+        "sim.perception=realistic",
+        "mapping.node.source=segmentation",
+        "speedmap.input=probabilities",
+        "mapping.node.diagnostics=true",  # map_accuracy and seen_fraction in every trial record
+    ),
+    "ideal": (
+        "sim.perception=ideal",
+        "mapping.node.source=patch",
+        "speedmap.input=labels",
+        "mapping.node.diagnostics=true",
+    ),
 }
 DEFAULT_PERCEPTION = "realistic"
