@@ -135,35 +135,20 @@ def build_layout(robot: str = "warthog") -> dict[str, Any]:
         k("sim/scene"): {"visible": True, "color": SOFT_BUSH_RGBA},
         k("sim/odom"): robot_arrow,
     }
+    labelled_cloud = {  # point clouds coloured by their label field
+        "visible": True,
+        "colorMode": "colormap",
+        "colorMap": "turbo",
+        "colorField": "label",
+        "minValue": -1,
+        "maxValue": classes - 1,
+        "pointSize": 3,
+    }
     semantic: dict[str, dict[str, Any]] = {
         k("mapping/semantic_map"): {"visible": True, **label_colours},
-        k("sim/patch"): {
-            "visible": True,
-            "colorMode": "colormap",
-            "colorMap": "turbo",
-            "colorField": "label",
-            "minValue": -1,
-            "maxValue": classes - 1,
-            "pointSize": 3,
-        },
-        k("sim/lidar"): {
-            "visible": True,
-            "colorMode": "colormap",
-            "colorMap": "turbo",
-            "colorField": "label",
-            "minValue": -1,
-            "maxValue": classes - 1,
-            "pointSize": 3,
-        },
-        k("sim/segmentation"): {  # what the segmentation sensor read (its most likely class per point)
-            "visible": True,
-            "colorMode": "colormap",
-            "colorMap": "turbo",
-            "colorField": "label",
-            "minValue": -1,
-            "maxValue": classes - 1,
-            "pointSize": 3,
-        },
+        k("sim/patch"): labelled_cloud,
+        k("sim/lidar"): labelled_cloud,
+        k("sim/segmentation"): labelled_cloud,  # what the segmentation sensor read (most likely class)
         k("control/trajectory"): {"visible": True},
         k("sim/odom"): robot_arrow,
     }

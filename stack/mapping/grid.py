@@ -157,6 +157,31 @@ class SemanticGrid:
         if labels.shape != (hits.shape[0],):
             raise ValueError(f"labels must have shape ({hits.shape[0]},), got {labels.shape}")
         pose = np.asarray(pose_xyyaw, dtype=np.float64)
+        early = self._start_scan(hits, pose, stamp_s)
+        if early is not None:
+            return early
+        label_ok = (labels >= 0) & (labels < self.num_classes)
+        finite, in_range, keep, row, col, inside = self._place(hits, pose, label_ok)
+        cfg = self.config
+        height, width = self.shape
+        kept_labels = labels[keep][inside].astype(np.int64)
+        flat = (kept_labels * height + row[inside]) * width + col[inside]
+        counts = np.bincount(flat, minlength=self._evidence.size)
+        self._evidence += (counts.reshape(self._evidence.shape) * cfg.hit_weight).astype(np.float32)
+
+        return self._counted(
+            FuseStats(
+                fused=int(flat.size),
+                nan_hits=int(np.count_nonzero(~finite)),
+                out_of_range=int(np.count_nonzero(finite & ~in_range)),
+                bad_label=int(np.count_nonzero(finite & in_range & ~label_ok)),
+                outside_grid=int(inside.size - flat.size),
+            )
+        )
+
+    def _start_scan(self, hits: np.ndarray, pose: np.ndarray, stamp_s: float | None) -> FuseStats | None:
+        """The steps every scan takes before its hits: count it; drop it whole on a bad pose; decay;
+        recentre. Returns the scan's stats when nothing more is to be done (bad pose, no hits)."""
         if pose.shape != (3,):
             raise ValueError(f"pose must be (x, y, yaw), got shape {pose.shape}")
         self.counters.scans += 1
@@ -172,32 +197,28 @@ class SemanticGrid:
         if count == 0:
             self.counters.scans_empty += 1
             return FuseStats()
+        return None
 
+    def _place(
+        self, hits: np.ndarray, pose: np.ndarray, valid: np.ndarray | bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Hits (base_link) → cells: (finite, in_range, keep = finite & in_range & valid, row, col of the
+        kept hits, inside the grid of those)."""
         cfg = self.config
         finite = np.isfinite(hits).all(axis=1)
         range_sq = hits[:, 0].astype(np.float64) ** 2 + hits[:, 1].astype(np.float64) ** 2
         with np.errstate(invalid="ignore"):
             in_range = (range_sq >= cfg.min_range**2) & (range_sq <= cfg.max_range**2)
-        label_ok = (labels >= 0) & (labels < self.num_classes)
-        keep = finite & in_range & label_ok
-
+        keep = finite & in_range & valid
         cos_yaw, sin_yaw = math.cos(pose[2]), math.sin(pose[2])
         bx, by = hits[keep, 0].astype(np.float64), hits[keep, 1].astype(np.float64)
         row, col = self.cell_of(pose[0] + cos_yaw * bx - sin_yaw * by, pose[1] + sin_yaw * bx + cos_yaw * by)
         height, width = self.shape
         inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
-        kept_labels = labels[keep][inside].astype(np.int64)
-        flat = (kept_labels * height + row[inside]) * width + col[inside]
-        counts = np.bincount(flat, minlength=self._evidence.size)
-        self._evidence += (counts.reshape(self._evidence.shape) * cfg.hit_weight).astype(np.float32)
+        return finite, in_range, keep, row, col, inside
 
-        stats = FuseStats(
-            fused=int(flat.size),
-            nan_hits=int(np.count_nonzero(~finite)),
-            out_of_range=int(np.count_nonzero(finite & ~in_range)),
-            bad_label=int(np.count_nonzero(finite & in_range & ~label_ok)),
-            outside_grid=int(inside.size - flat.size),
-        )
+    def _counted(self, stats: FuseStats) -> FuseStats:
+        """Add one scan's hit counts to the running totals."""
         c = self.counters
         c.hits_fused += stats.fused
         c.hits_nan += stats.nan_hits
@@ -333,32 +354,12 @@ class ProbabilisticGrid(SemanticGrid):
         if problem:
             raise ValueError(problem)
         pose = np.asarray(pose_xyyaw, dtype=np.float64)
-        if pose.shape != (3,):
-            raise ValueError(f"pose must be (x, y, yaw), got shape {pose.shape}")
-        self.counters.scans += 1
-        count = hits.shape[0]
-        if not np.isfinite(pose).all():
-            self.counters.scans_nan_pose += 1
-            self.counters.hits_nan_pose += count
-            return FuseStats(nan_pose=True)
-        if stamp_s is not None:
-            self.advance_time(stamp_s)
-        if self.config.follow_robot:
-            self.recenter(pose[0], pose[1])
-        if count == 0:
-            self.counters.scans_empty += 1
-            return FuseStats()
+        early = self._start_scan(hits, pose, stamp_s)
+        if early is not None:
+            return early
+        finite, in_range, keep, row, col, inside = self._place(hits, pose)
         cfg = self.config
-        finite = np.isfinite(hits).all(axis=1)
-        range_sq = hits[:, 0].astype(np.float64) ** 2 + hits[:, 1].astype(np.float64) ** 2
-        with np.errstate(invalid="ignore"):
-            in_range = (range_sq >= cfg.min_range**2) & (range_sq <= cfg.max_range**2)
-        keep = finite & in_range
-        cos_yaw, sin_yaw = math.cos(pose[2]), math.sin(pose[2])
-        bx, by = hits[keep, 0].astype(np.float64), hits[keep, 1].astype(np.float64)
-        row, col = self.cell_of(pose[0] + cos_yaw * bx - sin_yaw * by, pose[1] + sin_yaw * bx + cos_yaw * by)
         height, width = self.shape
-        inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
         cell = row[inside] * width + col[inside]
         if cell.size:
             log_p = np.log(np.maximum(probs[keep][inside].astype(np.float64), cfg.probability_floor))  # [M, C]
@@ -373,18 +374,14 @@ class ProbabilisticGrid(SemanticGrid):
             updated -= updated.max(axis=0, keepdims=True)
             flat[:, seen] = np.maximum(updated, -cfg.max_log_odds).astype(np.float32)
             self._views.reshape(-1)[seen] += np.float32(1.0)
-        stats = FuseStats(
-            fused=int(cell.size),
-            nan_hits=int(np.count_nonzero(~finite)),
-            out_of_range=int(np.count_nonzero(finite & ~in_range)),
-            outside_grid=int(inside.size - cell.size),
+        return self._counted(
+            FuseStats(
+                fused=int(cell.size),
+                nan_hits=int(np.count_nonzero(~finite)),
+                out_of_range=int(np.count_nonzero(finite & ~in_range)),
+                outside_grid=int(inside.size - cell.size),
+            )
         )
-        c = self.counters
-        c.hits_fused += stats.fused
-        c.hits_nan += stats.nan_hits
-        c.hits_out_of_range += stats.out_of_range
-        c.hits_outside_grid += stats.outside_grid
-        return stats
 
     def fuse(self, hits_xyz, labels, pose_xyyaw, stamp_s=None) -> FuseStats:
         """Labels as certain probabilities (one-hot, clipped to the floor by the log)."""
